@@ -1,0 +1,52 @@
+# The two set-up commands of README: `make demo` and `make test`. Both idempotent, both from a fresh clone.
+SHELL := /bin/bash
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.owmm-installed
+PYTEST_ARGS ?=
+
+.PHONY: install demo test test-host test-vcan lint format bench clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+
+# Reinstall only when the project's dependencies change.
+$(STAMP): pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $@
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/owmm demo
+
+test: $(STAMP)
+	$(MAKE) --no-print-directory lint
+	$(MAKE) --no-print-directory test-host
+	$(MAKE) --no-print-directory test-vcan
+
+# Every tier that runs on this kernel (unit, sim, e2e, slow).
+test-host: $(STAMP)
+	$(PY) -m pytest -m "not vcan" $(PYTEST_ARGS)
+
+# The vcan tier: on the host's vcan0 when the kernel has CAN, otherwise inside User-Mode Linux.
+test-vcan: $(STAMP)
+	$(PY) tests/vcan/run.py $(PYTEST_ARGS)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+# Figures only; never part of pass/fail.
+bench: $(STAMP)
+	$(PY) -m benchmarks
+
+clean:
+	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache

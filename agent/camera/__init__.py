@@ -1,0 +1,1 @@
+"""The camera family: the `Camera` interface and its backends (RealSense D435, replay)."""

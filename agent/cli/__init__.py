@@ -1,0 +1,81 @@
+"""The `owmm` command (also `python -m agent`): a thin shell of subcommands over importable code.
+
+Subcommands are found lazily, so `owmm --help` imports no driver: the table below maps a name to a
+`module:register` function, and the harness adds its own through the `owmm.commands` entry points.
+`register(subparsers)` adds one parser whose `func(args) -> int` runs the command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any
+
+from agent.errors import AgentError
+
+log = logging.getLogger("owmm")
+
+COMMANDS_GROUP = "owmm.commands"
+
+# name -> "module:register". One line per command family; keep them sorted.
+COMMANDS: dict[str, str] = {
+    "config": "agent.cli.config_cmd:register",
+}
+
+Register = Callable[[Any], None]
+
+
+def _registrars() -> list[Register]:
+    found: list[Register] = []
+    for target in COMMANDS.values():
+        module_name, func = target.split(":")
+        found.append(getattr(importlib.import_module(module_name), func))
+    for ep in entry_points(group=COMMANDS_GROUP):
+        try:
+            found.append(ep.load())
+        except ImportError as err:  # an optional extra is not installed: its commands are not listed
+            log.debug("command group %s unavailable: %s", ep.name, err)
+    return found
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="owmm", description="Open-world mobile manipulation agent.")
+    parser.add_argument(
+        "--config", type=Path, default=None, help="agent config file (TOML); default: the simulated robot"
+    )
+    parser.add_argument("--log-level", default=None, choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for register in _registrars():
+        register(sub)
+    return parser
+
+
+def configure_logging(level: str) -> None:
+    """Configure logging once, journald-friendly: plain lines, no colour, timestamps only on a TTY
+    (journald stamps every line itself)."""
+    fmt = (
+        "%(asctime)s %(levelname)s %(name)s: %(message)s"
+        if sys.stderr.isatty()
+        else "%(levelname)s %(name)s: %(message)s"
+    )
+    logging.basicConfig(level=level, format=fmt, stream=sys.stderr, force=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(args.log_level or "INFO")
+    try:
+        status: int = args.func(args)
+    except AgentError as err:
+        log.error("%s", err)
+        return 2
+    except KeyboardInterrupt:
+        log.warning("interrupted")
+        return 130
+    return status

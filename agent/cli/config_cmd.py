@@ -1,0 +1,42 @@
+"""`owmm config check|show`: validate a config file, or print the effective config as TOML."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from agent.config import load_config, to_mapping
+
+
+def register(sub: Any) -> None:
+    parser: argparse.ArgumentParser = sub.add_parser("config", help="validate or show the agent config")
+    parser.add_argument("action", choices=["check", "show"])
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    if args.action == "check":
+        print(f"config OK: {args.config or '<defaults: simulated robot>'}")
+        return 0
+    print(_to_toml(to_mapping(config)))
+    return 0
+
+
+def _to_toml(data: dict[str, Any], prefix: str = "") -> str:
+    scalars = [f"{k} = {_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    tables = [_to_toml(v, f"{prefix}{k}.") for k, v in data.items() if isinstance(v, dict)]
+    head = f"[{prefix[:-1]}]\n" if prefix and scalars else ""
+    return "\n".join(filter(None, [head + "\n".join(scalars), *tables]))
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if v is None:
+        return '""'
+    return repr(v)

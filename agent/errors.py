@@ -1,0 +1,45 @@
+"""The agent's exception tree: one root, a few families, each also its matching builtin.
+
+Callers catch `AgentError` to contain a failure, or a builtin (`TimeoutError`, `ValueError`,
+`ConnectionError`) where that is the natural question. Every boundary re-raises `from err`.
+"""
+
+
+class AgentError(Exception):
+    """Root of every error the agent raises on purpose."""
+
+
+class ConfigError(AgentError, ValueError):
+    """A configuration key or value is wrong; the message names the key, the value and what was expected."""
+
+
+class DeviceError(AgentError):
+    """A device cannot do what was asked (not connected, refused, faulted)."""
+
+
+class DeviceConnectionError(DeviceError, ConnectionError):
+    """A device link is down or could not be opened."""
+
+
+class DeviceTimeoutError(DeviceError, TimeoutError):
+    """A device did not answer or report in time."""
+
+
+class StaleDataError(DeviceError, TimeoutError):
+    """The newest sample is older than the caller allows."""
+
+
+class ProtocolError(DeviceError, ValueError):
+    """Bytes on a wire do not decode (wrong length, bad field, unknown layout)."""
+
+
+class SafetyTripError(AgentError):
+    """A safety limit tripped; motion is stopped and stays latched until an explicit reset."""
+
+
+class ClosedError(AgentError, RuntimeError):
+    """An object was used before `open()` or after `close()`."""
+
+
+class DataError(AgentError, ValueError):
+    """A stored record (episode, trial, checkpoint, calibration) is missing, corrupt or mismatched."""

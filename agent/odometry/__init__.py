@@ -1,0 +1,1 @@
+"""Odometry: pose sources (T265 visual odometry, simulation, replay), the fusion filter, return to start."""

@@ -1,0 +1,103 @@
+"""The robot as the agent sees it: one bundle of devices, opened and closed together.
+
+Backends are found by name through the `owmm.robots` entry-point group (python-can's pattern for
+out-of-tree interfaces), so the agent never imports the harness: `sim` is the pybullet robot the
+harness registers, `hardware` is the real drivers below (on the robot, or against the firmware shims).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import Any, Protocol
+
+from agent.arm.interface import Arm
+from agent.base.interface import MobileBase
+from agent.camera.interface import Camera
+from agent.clock import Clock
+from agent.errors import ConfigError
+from agent.lifecycle import Lifecycle
+from agent.odometry.interface import PoseSource
+from agent.safety import SafetyMonitor
+from agent.types import GraspTarget
+
+log = logging.getLogger(__name__)
+
+ROBOTS_GROUP = "owmm.robots"
+
+
+class SimulationAccess(Protocol):
+    """Privileged hooks only a simulator has. The agent uses them only where they are marked as such:
+    the oracle reward, the privileged grasp target until perception lands, and resetting the object."""
+
+    def object_success(self) -> bool: ...
+
+    def privileged_grasp_target(self) -> GraspTarget: ...
+
+    def close_object(self) -> None: ...
+
+
+@dataclass
+class Robot(Lifecycle):
+    """The devices of one robot and the clock they run on."""
+
+    clock: Clock
+    safety: SafetyMonitor
+    base: MobileBase
+    arm: Arm
+    camera: Camera
+    visual_odometry: PoseSource | None = None
+    sim: SimulationAccess | None = None
+    _opened: list[Lifecycle] = field(default_factory=list, repr=False)
+
+    def _open(self) -> None:
+        try:
+            for device in self._devices():
+                device.open()
+                self._opened.append(device)
+        except BaseException:
+            self._close()
+            raise
+
+    def _close(self) -> None:
+        # Stop motion first, then release in reverse order of opening.
+        for mover in (self.base, self.arm):
+            try:
+                mover.stop()
+            except Exception:
+                log.exception("stopping %s failed during close", type(mover).__name__)
+        while self._opened:
+            device = self._opened.pop()
+            try:
+                device.close()
+            except Exception:
+                log.exception("closing %s failed", type(device).__name__)
+
+    def _devices(self) -> list[Lifecycle]:
+        devices: list[Lifecycle] = [self.base, self.arm, self.camera]
+        if self.visual_odometry is not None:
+            devices.append(self.visual_odometry)
+        return devices
+
+    def stop_all(self) -> None:
+        self.base.stop()
+        self.arm.stop()
+
+
+RobotFactory = Callable[..., Robot]
+
+
+def robot_backends() -> dict[str, str]:
+    """Names of the registered robot backends and where they live (`module:function`)."""
+    return {ep.name: ep.value for ep in entry_points(group=ROBOTS_GROUP)}
+
+
+def load_robot_factory(name: str) -> RobotFactory:
+    """The factory registered under `name`; `ConfigError` naming the choices if there is none."""
+    for ep in entry_points(group=ROBOTS_GROUP):
+        if ep.name == name:
+            factory: Any = ep.load()
+            return factory  # type: ignore[no-any-return]
+    raise ConfigError(f"robot.backend = {name!r}: expected one of {sorted(robot_backends())}")

@@ -1,0 +1,104 @@
+"""Measurement and command types shared by the device families, the primitives and the learner.
+
+SI units throughout (m, rad, s, A). Frames are named in the docstrings: `base` is the mobile base's
+body frame (x forward, y left, z up, REP-103), `odom` the fixed frame the base started in.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from typing import NamedTuple
+
+
+class Pose2D(NamedTuple):
+    """An SE(2) pose: position in m, heading in rad."""
+
+    x: float
+    y: float
+    yaw: float
+
+    def compose(self, other: Pose2D) -> Pose2D:
+        """`self ⊕ other`: `other` expressed in `self`'s frame, returned in the parent frame."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return Pose2D(
+            self.x + c * other.x - s * other.y,
+            self.y + s * other.x + c * other.y,
+            wrap_angle(self.yaw + other.yaw),
+        )
+
+    def inverse(self) -> Pose2D:
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return Pose2D(-c * self.x - s * self.y, s * self.x - c * self.y, wrap_angle(-self.yaw))
+
+    def relative_to(self, origin: Pose2D) -> Pose2D:
+        """This pose expressed in `origin`'s frame: `origin⁻¹ ⊕ self`."""
+        return origin.inverse().compose(self)
+
+
+class BodyTwist(NamedTuple):
+    """A planar body-frame velocity of the base: vx, vy in m/s, wz in rad/s (CCW positive)."""
+
+    vx: float = 0.0
+    vy: float = 0.0
+    wz: float = 0.0
+
+    def is_zero(self) -> bool:
+        return self.vx == 0.0 and self.vy == 0.0 and self.wz == 0.0
+
+
+ZERO_BODY_TWIST = BodyTwist()
+
+
+class Twist3D(NamedTuple):
+    """An end-effector velocity: linear m/s and angular rad/s (roll, pitch, yaw rates about x, y, z)."""
+
+    vx: float = 0.0
+    vy: float = 0.0
+    vz: float = 0.0
+    wx: float = 0.0
+    wy: float = 0.0
+    wz: float = 0.0
+
+    def is_zero(self) -> bool:
+        return not any(self)
+
+
+ZERO_TWIST_3D = Twist3D()
+
+
+class Pose3D(NamedTuple):
+    """A rigid pose: position in m and orientation as a unit quaternion (x, y, z, w)."""
+
+    x: float
+    y: float
+    z: float
+    qx: float = 0.0
+    qy: float = 0.0
+    qz: float = 0.0
+    qw: float = 1.0
+
+
+def wrap_angle(angle: float) -> float:
+    """Map an angle to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class GraspTarget(NamedTuple):
+    """Where to grasp, in the mobile base frame: the handle point and the door's unit normal.
+
+    `n_base` points out of the door towards the robot. `source` says where it came from
+    ("perception", or "privileged" when the simulator supplied it from object geometry).
+    """
+
+    p_base: tuple[float, float, float]
+    n_base: tuple[float, float, float]
+    source: str
+
+
+class PrimitiveType(enum.IntEnum):
+    """The constrained primitive types C_i (system.md, Action space); values are class indices."""
+
+    UNLOCK = 0  # (0, 0, v_z, v_yaw, 0, 0, 0, 0, 0): press and turn a lever
+    ROTATE = 1  # (0, 0, 0, v_yaw, 0, 0, 0, 0, 0): turn a knob
+    OPEN = 2  # (0, 0, 0, 0, 0, 0, V_x, 0, 0): drive the base forward or backward
