@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,7 +123,7 @@ def load_episode(path: Path) -> Episode:
             depth = data.get("image_depth_m", None)
     except DataError:
         raise
-    except (OSError, ValueError, EOFError, KeyError) as err:  # truncated zip, bad JSON, ...
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:  # truncated, bad JSON
         raise DataError(f"{path}: unreadable episode file: {err}") from err
     if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
         raise DataError(f"{path}: field 'format_version' must be {FORMAT_VERSION}")

@@ -57,13 +57,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def configure_logging(level: str) -> None:
     """Configure logging once, journald-friendly: plain lines, no colour, timestamps only on a TTY
-    (journald stamps every line itself)."""
-    fmt = (
-        "%(asctime)s %(levelname)s %(name)s: %(message)s"
-        if sys.stderr.isatty()
-        else "%(levelname)s %(name)s: %(message)s"
-    )
-    logging.basicConfig(level=level, format=fmt, stream=sys.stderr, force=True)
+    (journald stamps every line itself). An already configured root logger (a host program, pytest)
+    keeps its handlers and only gets the level."""
+    root = logging.getLogger()
+    if not root.handlers:
+        tty = sys.stderr.isatty()
+        fmt = (
+            "%(asctime)s %(levelname)s %(name)s: %(message)s"
+            if tty
+            else "%(levelname)s %(name)s: %(message)s"
+        )
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter(fmt))
+        root.addHandler(handler)
+    root.setLevel(level)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
