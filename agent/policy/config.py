@@ -1,0 +1,126 @@
+"""Typed settings of the policy networks and of the trainer (one frozen dataclass each)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from agent.policy.losses import RewardBaseline
+
+Device = Literal["cpu", "cuda"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicyConfig:
+    """The networks pi_phi and pi_theta and how they run.
+
+    Exploration after BC: the learnable log-stds (of the pre-tanh Gaussian) are soft-bounded,
+    `log_std = lo + (hi - lo) * sigmoid(raw)`, so they always keep a gradient and never fall below `lo`.
+    BC on consistent demos drives them towards `lo`; the default floor for the primitive parameters
+    (std 0.6 before tanh) leaves a few percent of samples with the opposite sign of a confident BC mean
+    (tanh(u) = 0.6, so u = 0.69: P(u < 0) = 12 %), which is what lets 25 trials flip a wrong direction.
+    The grasp offset's floor is lower (0.3), it refines a point rather than choosing a direction.
+    """
+
+    image_size_px: int = 96  # square policy input; camera images are resized to it
+    use_depth: bool = True  # RGB-D input (a missing depth image reads as all zeros, "no depth")
+    depth_max_m: float = 4.0  # depth is scaled by 1 / depth_max_m and clipped to [0, 1]
+    num_primitives: int = 2  # N, the number of constrained primitives per trajectory
+    encoder_channels: tuple[int, ...] = (32, 64, 64, 128)  # one stride-2 conv per entry
+    encoder_pool_cells: int = 3  # the last feature map is average-pooled to a cells x cells grid
+    feature_dim: int = 128
+    hidden_dim: int = 128
+    pretrained_encoder_path: Path | None = None  # a local encoder state_dict; nothing is downloaded
+    grasp_log_std_init: float = math.log(0.5)
+    grasp_log_std_min: float = math.log(0.3)
+    grasp_log_std_max: float = math.log(1.0)
+    param_log_std_init: float = math.log(0.8)
+    param_log_std_min: float = math.log(0.6)
+    param_log_std_max: float = math.log(1.5)
+    action_clip_eps: float = 1e-3  # stored actions of +-1 are read as +-(1 - eps) before atanh
+    device: Device = "cpu"
+    num_threads: int = 1  # torch intra-op threads; the agent is one lightweight process
+
+    def __post_init__(self) -> None:
+        if self.image_size_px < 8:
+            raise ValueError(f"image_size_px = {self.image_size_px}: expected >= 8")
+        if self.depth_max_m <= 0:
+            raise ValueError(f"depth_max_m = {self.depth_max_m}: expected > 0")
+        if self.num_primitives < 1:
+            raise ValueError(f"num_primitives = {self.num_primitives}: expected >= 1")
+        if not self.encoder_channels or any(c < 1 for c in self.encoder_channels):
+            raise ValueError(f"encoder_channels = {self.encoder_channels}: expected positive widths")
+        if self.image_size_px >> len(self.encoder_channels) < 1:
+            raise ValueError(
+                f"encoder_channels: {len(self.encoder_channels)} stride-2 layers are too many for "
+                f"image_size_px = {self.image_size_px}"
+            )
+        if self.encoder_pool_cells < 1 or self.feature_dim < 1 or self.hidden_dim < 1:
+            raise ValueError("encoder_pool_cells, feature_dim and hidden_dim must be >= 1")
+        for name in ("grasp", "param"):
+            lo = getattr(self, f"{name}_log_std_min")
+            init = getattr(self, f"{name}_log_std_init")
+            hi = getattr(self, f"{name}_log_std_max")
+            if not lo < init < hi:
+                raise ValueError(
+                    f"{name}_log_std_init = {init}: expected strictly between "
+                    f"{name}_log_std_min = {lo} and {name}_log_std_max = {hi}"
+                )
+        if not 0.0 < self.action_clip_eps < 0.5:
+            raise ValueError(f"action_clip_eps = {self.action_clip_eps}: expected in (0, 0.5)")
+        if self.num_threads < 1:
+            raise ValueError(f"num_threads = {self.num_threads}: expected >= 1")
+
+    @property
+    def in_channels(self) -> int:
+        return 4 if self.use_depth else 3
+
+    @property
+    def action_dim(self) -> int:
+        """3 grasp-offset components followed by the N primitive parameters."""
+        return 3 + self.num_primitives
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainerConfig:
+    """Behaviour cloning and the online update; the defaults are the paper's plain objective."""
+
+    seed: int = 0
+    # Behaviour cloning.
+    bc_learning_rate: float = 1e-3
+    bc_batch_size: int = 32
+    bc_max_epochs: int = 300
+    bc_patience_epochs: int = 20  # stop when the held-out loss has not improved for this many epochs
+    bc_holdout_fraction: float = 0.2
+    bc_weight_decay: float = 0.0
+    bc_label_smoothing: float = 0.05  # 0 = the plain log-likelihood; see smoothed_type_log_likelihood
+    bc_random_shift_px: int = 4  # random-translation augmentation of BC images (0 = off)
+    # The online update after each iteration: L = L_online + alpha * L_offline.
+    online_learning_rate: float = 1e-3
+    online_gradient_steps: int = 10
+    alpha: float = 1.0
+    offline_batch_size: int | None = None  # None = as many offline demos as online trials (the paper)
+    reward_baseline: RewardBaseline = "none"
+    grad_clip_norm: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("bc_learning_rate", "online_learning_rate"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} = {getattr(self, name)}: expected > 0")
+        for name in ("bc_batch_size", "bc_max_epochs", "bc_patience_epochs", "online_gradient_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
+        if not 0.0 < self.bc_holdout_fraction < 1.0:
+            raise ValueError(f"bc_holdout_fraction = {self.bc_holdout_fraction}: expected in (0, 1)")
+        if self.bc_weight_decay < 0 or self.alpha < 0:
+            raise ValueError("bc_weight_decay and alpha must be >= 0")
+        if not 0.0 <= self.bc_label_smoothing < 1.0:
+            raise ValueError(f"bc_label_smoothing = {self.bc_label_smoothing}: expected in [0, 1)")
+        if self.bc_random_shift_px < 0:
+            raise ValueError(f"bc_random_shift_px = {self.bc_random_shift_px}: expected >= 0")
+        if self.offline_batch_size is not None and self.offline_batch_size < 0:
+            raise ValueError(f"offline_batch_size = {self.offline_batch_size}: expected >= 0 or unset")
+        if self.grad_clip_norm is not None and self.grad_clip_norm <= 0:
+            raise ValueError(f"grad_clip_norm = {self.grad_clip_norm}: expected > 0 or unset")

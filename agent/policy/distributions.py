@@ -1,0 +1,74 @@
+"""The policy's two distributions as pure tensor functions: a categorical per primitive step and a
+tanh-squashed diagonal Gaussian over actions in [-1, 1], with the exact change-of-variables log-density.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch.nn import functional as F  # noqa: N812 (the usual torch alias)
+
+LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+LOG_2 = math.log(2.0)
+
+
+def categorical_log_prob(logits: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """`log pi_phi(C_1..N | I) = sum_i log softmax(logits_i)[C_i]`; logits (B, N, K), index (B, N) -> (B,)."""
+    log_p = F.log_softmax(logits, dim=-1)  # log p_ik = l_ik - log sum_j exp l_ij
+    return log_p.gather(-1, index.unsqueeze(-1)).squeeze(-1).sum(dim=-1)
+
+
+def categorical_sample(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """One index per step from softmax(logits); logits (B, N, K) -> (B, N) int64."""
+    probs = F.softmax(logits, dim=-1)
+    flat = probs.reshape(-1, probs.shape[-1])
+    return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
+
+
+def categorical_entropy(logits: torch.Tensor) -> torch.Tensor:
+    """`H = -sum_i sum_k p_ik log p_ik` summed over steps; (B, N, K) -> (B,)."""
+    log_p = F.log_softmax(logits, dim=-1)
+    return -(log_p.exp() * log_p).sum(dim=(-1, -2))
+
+
+def gaussian_log_prob(u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """Elementwise `log N(u; mu, sigma) = -(u - mu)^2 / (2 sigma^2) - log sigma - log sqrt(2 pi)`."""
+    z = (u - mean) * torch.exp(-log_std)  # z = (u - mu) / sigma
+    return -0.5 * z * z - log_std - LOG_SQRT_2PI
+
+
+def tanh_log_abs_det_jacobian(u: torch.Tensor) -> torch.Tensor:
+    """Elementwise `log |d tanh(u) / du| = log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`.
+
+    The right-hand form is exact and stays finite where `1 - tanh(u)^2` underflows.
+    """
+    return 2.0 * (LOG_2 - u - F.softplus(-2.0 * u))
+
+
+def squashed_log_prob_from_pre_tanh(
+    u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor
+) -> torch.Tensor:
+    """`log p(a) = sum_d [log N(u_d; mu_d, sigma_d) - log(1 - tanh(u_d)^2)]` with `a = tanh(u)`; -> (B,)."""
+    return (gaussian_log_prob(u, mean, log_std) - tanh_log_abs_det_jacobian(u)).sum(dim=-1)
+
+
+def clipped_atanh(a: torch.Tensor, eps: float) -> torch.Tensor:
+    """`u = atanh(clip(a, -1 + eps, 1 - eps))`: stored actions of exactly +-1 have no finite pre-image,
+    so they are read as +-(1 - eps) (atanh(1 - 1e-3) = 3.8)."""
+    bound = 1.0 - eps
+    return torch.atanh(a.clamp(-bound, bound))
+
+
+def squashed_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor, eps: float) -> torch.Tensor:
+    """Log-density of actions `a` in [-1, 1]^D (B, D) under the tanh-squashed Gaussian; -> (B,)."""
+    return squashed_log_prob_from_pre_tanh(clipped_atanh(a, eps), mean, log_std)
+
+
+def squashed_sample(
+    mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Draw `u = mu + sigma * eps_n`, `a = tanh(u)`; returns `(a, log p(a))` with the exact density of u."""
+    noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
+    u = mean + torch.exp(log_std) * noise  # u ~ N(mu, sigma^2)
+    return torch.tanh(u), squashed_log_prob_from_pre_tanh(u, mean, log_std)

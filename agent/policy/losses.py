@@ -1,0 +1,58 @@
+"""The learning objectives (system.md, Learning) as small pure functions over per-sample log-probabilities.
+
+Every loss is a mean over its batch, so the online and offline terms are on the same scale whatever
+the batch size; `finetune_loss` adds them with the weight alpha.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from torch.nn import functional as F  # noqa: N812 (the usual torch alias)
+
+RewardBaseline = Literal["none", "batch_mean", "batch_normalise"]
+
+
+def smoothed_type_log_likelihood(logits: torch.Tensor, types: torch.Tensor, smoothing: float) -> torch.Tensor:
+    """Per-sample `sum_i [(1 - eps) log p(C_i) + eps * mean_k log p(k)]`; (B, N, K), (B, N) -> (B,).
+
+    With `smoothing = 0` this is exactly `log pi_phi(C_1..N | I)`. A small eps keeps the classifier's
+    logits finite after BC so sampling still tries the other primitive types during adaptation.
+    """
+    log_p = F.log_softmax(logits, dim=-1)
+    observed = log_p.gather(-1, types.unsqueeze(-1)).squeeze(-1)  # log p(C_i)
+    uniform = log_p.mean(dim=-1)  # (1/K) sum_k log p(k)
+    return ((1.0 - smoothing) * observed + smoothing * uniform).sum(dim=-1)
+
+
+def bc_loss(type_log_likelihood: torch.Tensor, continuous_log_prob: torch.Tensor) -> torch.Tensor:
+    """`L_BC = -mean_j [log pi_phi(C^j | I^j) + log pi_theta(g^j, c^j | C^j, I^j)]` over the demos."""
+    return -(type_log_likelihood + continuous_log_prob).mean()
+
+
+def reinforce_loss(
+    type_log_prob: torch.Tensor, continuous_log_prob: torch.Tensor, advantage: torch.Tensor
+) -> torch.Tensor:
+    """`L_online = -mean_j [(log pi_phi(C^j | I^j) + log pi_theta(g^j, c^j | C^j, I^j)) * R^j]`.
+
+    Its gradient is the single-step REINFORCE estimate `-E[(grad log pi_phi + grad log pi_theta) R]`;
+    `advantage` is R itself unless a baseline is chosen (`reward_advantage`), and carries no gradient.
+    """
+    return -((type_log_prob + continuous_log_prob) * advantage.detach()).mean()
+
+
+def finetune_loss(online_loss: torch.Tensor, offline_loss: torch.Tensor, alpha: float) -> torch.Tensor:
+    """`L = L_online + alpha * L_offline` (online by REINFORCE, offline by BC)."""
+    return online_loss + alpha * offline_loss
+
+
+def reward_advantage(reward: torch.Tensor, baseline: RewardBaseline) -> torch.Tensor:
+    """The weight of each online sample: `R` (the paper), `R - mean(R)`, or `(R - mean(R)) / std(R)`."""
+    if baseline == "none":
+        return reward
+    centred = reward - reward.mean()  # A = R - b, b = mean_j R^j
+    if baseline == "batch_mean":
+        return centred
+    std = reward.std(unbiased=False)
+    return centred / std.clamp_min(1e-6)  # A = (R - b) / sigma_R (zero when every R is equal)
