@@ -1,0 +1,142 @@
+"""Loading the vendor SDK (`xarm-python-sdk`) with its process-wide side effects contained.
+
+What the SDK does to the whole process, and what this module does about it:
+- it calls `socket.setdefaulttimeout(1)` every time it opens a socket (the command socket at connect,
+  the report socket at connect *and on every report reconnect*, from its own thread). Its own sockets
+  set `settimeout(1)` explicitly, so the default is not needed: the SDK's socket module is replaced by a
+  proxy whose `setdefaulttimeout` only logs. `guard_default_timeout()` also restores the previous default
+  if anything else changed it during a call.
+- it prints to stdout (`SDK_VERSION` at import, `ROBOT_IP ...` at connect, state notices): its modules'
+  `print` is rebound to this module's logger, and the import itself runs under `redirect_stdout`.
+- its loggers write to stdout (a private `Logger` with a `StreamHandler(sys.stdout)`, and the
+  `origin.print` logger in the standard tree, which would also propagate to the agent's root handlers):
+  their handlers are replaced by one that forwards to `agent.arm.sdk` at DEBUG, and propagation is off.
+- it creates `~/.UFACTORY/log/xarm/sdk` at import (nothing is written there by the calls we use).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import socket
+import sys
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+log = logging.getLogger("agent.arm.sdk")
+
+_load_lock = threading.Lock()
+_api_class: Any = None
+
+
+class _ForwardToAgentLog(logging.Handler):
+    """Re-emit every SDK record on `agent.arm.sdk` at DEBUG (the driver reports what matters itself)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            message = record.getMessage()
+        except Exception:  # a malformed SDK log call must not surface anywhere
+            message = str(record.msg)
+        log.debug("[%s] %s", record.levelname, message)
+
+    def handleError(self, record: logging.LogRecord) -> None:  # noqa: N802  (logging's API)
+        """The default prints a traceback to stderr; the agent inherits nothing from the SDK."""
+
+
+def _sdk_print(*args: object, sep: str | None = " ", end: str | None = "\n", **_: object) -> None:
+    log.debug("%s", (sep if sep is not None else " ").join(str(a) for a in args))
+
+
+class _SocketWithoutGlobalTimeout:
+    """The `socket` module as the SDK's socket code sees it, minus the process-wide default timeout."""
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(socket, name)
+
+    @staticmethod
+    def setdefaulttimeout(timeout: float | None) -> None:
+        log.debug("SDK asked for socket.setdefaulttimeout(%s); not applied to the process", timeout)
+
+
+def _rebind_prints() -> None:
+    for name, module in list(sys.modules.items()):
+        if module is not None and (name == "xarm" or name.startswith("xarm.")):
+            module.print = _sdk_print  # type: ignore[attr-defined]  # module global shadows the builtin
+
+
+def xarm_api_class() -> Any:
+    """`xarm.wrapper.XArmAPI`, imported once with stdout, logging and the socket default contained."""
+    global _api_class  # noqa: PLW0603  (one import per process)
+    with _load_lock:
+        if _api_class is not None:
+            _rebind_prints()  # modules the SDK imported lazily since
+            return _api_class
+        captured = io.StringIO()
+        with guard_default_timeout(), contextlib.redirect_stdout(captured):
+            from xarm.core.comm import socket_port  # noqa: PLC0415
+            from xarm.core.utils import log as sdk_log  # noqa: PLC0415
+            from xarm.wrapper import XArmAPI  # noqa: PLC0415
+        for line in captured.getvalue().splitlines():
+            log.debug("%s", line)
+        forward = _ForwardToAgentLog()
+        for sdk_logger in (sdk_log.logger, sdk_log.origin_logger):
+            for handler in list(sdk_logger.handlers):
+                sdk_logger.removeHandler(handler)
+            sdk_logger.addHandler(forward)
+            sdk_logger.propagate = False
+        socket_port.socket = _SocketWithoutGlobalTimeout()
+        _rebind_prints()
+        _api_class = XArmAPI
+        return _api_class
+
+
+@contextlib.contextmanager
+def guard_default_timeout() -> Iterator[None]:
+    """Restore `socket.getdefaulttimeout()` after the block if anything inside changed it."""
+    before = socket.getdefaulttimeout()
+    try:
+        yield
+    finally:
+        if socket.getdefaulttimeout() != before:
+            log.debug("restoring socket default timeout %s", before)
+            socket.setdefaulttimeout(before)
+
+
+def controller_error_words(code: int) -> str:
+    """The SDK's English title for a controller error code (x_code.ControllerErrorCodeMap)."""
+    from xarm.core.config.x_code import ControllerError  # noqa: PLC0415
+
+    return str(ControllerError(code).title["en"]) if code else "no error"
+
+
+def controller_warn_words(code: int) -> str:
+    from xarm.core.config.x_code import ControllerWarn  # noqa: PLC0415
+
+    return str(ControllerWarn(code).title["en"]) if code else "no warning"
+
+
+_API_CODE_WORDS = {
+    -1: "not connected (command socket closed)",
+    -2: "not ready (not enabled or state not set)",
+    -3: "API exception",
+    -9: "emergency stop / stopped state",
+    1: "the controller has an uncleared error",
+    2: "the controller has a warning",
+    3: "reply timeout",
+    4: "reply length error",
+    5: "reply transaction id error",
+    6: "reply protocol id error",
+    7: "reply register mismatch",
+    8: "write to the socket failed",
+    9: "state not ready (state 4/5, motors disabled or error)",
+    10: "result invalid",
+    11: "other error",
+    12: "parameter error",
+}
+
+
+def api_code_words(code: int) -> str:
+    """Words for an SDK API return code (x3/code.py APIState, core UxbusState)."""
+    return _API_CODE_WORDS.get(code, f"API code {code}")
