@@ -1,0 +1,147 @@
+"""What one adaptation trial was: the sampled action, the images, the reward and where it came from,
+the safety events, the reset's pose error, timings and the policy version (system.md, Trials)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.errors import DataError
+from agent.safety import SafetyEvent
+from agent.types import GraspTarget, Pose2D, PrimitiveType
+
+
+def _unit(v: float) -> bool:
+    return math.isfinite(v) and -1.0 <= v <= 1.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class SampledAction:
+    """One draw from the policy given I_s, in its normalised space (every component in [-1, 1]).
+
+    `log_prob_types` is log pi_phi(C_1..N | I_s); `log_prob_params` is log pi_theta(g, c_1..N | C, I_s).
+    """
+
+    types: tuple[PrimitiveType, ...]
+    grasp_offset: tuple[float, float, float]
+    params: tuple[float, ...]
+    log_prob_types: float
+    log_prob_params: float
+    policy_version: int
+
+    def __post_init__(self) -> None:
+        if not self.types or not all(isinstance(t, PrimitiveType) for t in self.types):
+            raise DataError(f"action: types must be one or more PrimitiveType, got {self.types!r}")
+        if len(self.params) != len(self.types) or not all(_unit(v) for v in self.params):
+            raise DataError(
+                f"action: params must be {len(self.types)} numbers in [-1, 1], got {self.params!r}"
+            )
+        if len(self.grasp_offset) != 3 or not all(_unit(v) for v in self.grasp_offset):
+            raise DataError(f"action: grasp_offset must be 3 numbers in [-1, 1], got {self.grasp_offset!r}")
+        for name in ("log_prob_types", "log_prob_params"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value <= 1e-9):
+                raise DataError(f"action: {name} = {value!r} is not a log-probability")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ResetReport:
+    """Where a reset was asked to go, where it ended, and how sure the pose source is.
+
+    `error` is `reached` expressed in `goal`'s frame; `covariance` the 3 x 3 pose covariance of
+    (x, y, yaw) in m², rad² row-major, or () when the source gives none.
+    """
+
+    goal: Pose2D
+    reached: Pose2D
+    covariance: tuple[float, ...] = ()
+    ok: bool = True
+    detail: str = ""
+
+    def __post_init__(self) -> None:
+        if self.covariance and len(self.covariance) != 9:
+            raise DataError(f"reset: covariance must have 9 entries (3 x 3), got {len(self.covariance)}")
+
+    @property
+    def error(self) -> Pose2D:
+        return self.reached.relative_to(self.goal)
+
+
+class PhaseTiming(NamedTuple):
+    """How long one phase of a trial took, in clock seconds."""
+
+    phase: str
+    duration_s: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialRecord:
+    """One trial. `reward` is None when the reward source gave none (the reason says why); such a trial
+    is kept but no policy update learns from it. `next_start_pose` is where the following trial starts
+    (the perturbed start pose), decided before this record is written."""
+
+    run_id: str
+    iteration: int
+    rollout: int
+    trial_index: int
+    object_id: str
+    start_rgb: npt.NDArray[np.uint8]
+    final_rgb: npt.NDArray[np.uint8] | None
+    action: SampledAction
+    grasp_target: GraspTarget
+    reward: int | None
+    reward_source: str
+    reward_reason: str
+    safety_events: tuple[SafetyEvent, ...]
+    start_pose: Pose2D
+    reset: ResetReport | None
+    next_start_pose: Pose2D
+    started_ns: int
+    ended_ns: int
+    wall_time_ns: int  # time.time_ns() when the trial ended, for people browsing the folder
+    timings: tuple[PhaseTiming, ...] = ()
+    notes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("iteration", "rollout", "trial_index"):
+            if getattr(self, name) < 0:
+                raise DataError(f"trial: {name} = {getattr(self, name)} must be >= 0")
+        for name in ("start_rgb", "final_rgb"):
+            img = getattr(self, name)
+            if img is None and name == "final_rgb":
+                continue
+            if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+                raise DataError(f"trial {self.trial_index}: {name} must be an H x W x 3 uint8 array")
+        if self.reward is not None and self.reward not in (-1, 0, 1):
+            raise DataError(f"trial {self.trial_index}: reward {self.reward!r} not in (-1, 0, 1)")
+        if self.safety_events and self.reward != -1:
+            raise DataError(f"trial {self.trial_index}: a trial with a safety trip must have reward -1")
+        if not self.reward_source:
+            raise DataError(f"trial {self.trial_index}: reward_source must name the source")
+
+    @property
+    def policy_version(self) -> int:
+        return self.action.policy_version
+
+    @property
+    def success(self) -> bool:
+        return self.reward == 1
+
+
+class TrialSummary(NamedTuple):
+    """The few fields of a trial that listings and progress need, read without the images."""
+
+    trial_index: int
+    iteration: int
+    rollout: int
+    object_id: str
+    reward: int | None
+    reward_source: str
+    safety_trips: int
+    policy_version: int
+    types: tuple[str, ...]
+    duration_s: float

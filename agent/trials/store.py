@@ -1,0 +1,553 @@
+"""The durable, browseable store of one adaptation run; a `kill -9` anywhere loses at most the trial
+in flight.
+
+Layout (every JSON body carries its own sha256; every file is fsync'd before it is renamed into place):
+
+    runs/<run_id>/manifest.json          what the run is (written once, last step of creation)
+    runs/<run_id>/state.json             progress: trials done, updates done, policy version, next pose
+    runs/<run_id>/trials/000012/         one folder per trial, renamed into place complete:
+        record.json, I_s.png, I_f.png
+    runs/<run_id>/updates/000001.json    one record per policy update (the update's commit point)
+    runs/<run_id>/checkpoints/           the policy's own checkpoints, one per version
+
+Commit order: trial folder, then state; policy checkpoint, then update record, then state. The files
+are the truth and `state.json` follows them: `recover()` advances a state that lags (a trial or an
+update committed just before a crash) and refuses, as `DataError`, a state that runs ahead of them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import re
+import shutil
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from agent.errors import DataError
+from agent.safety import SafetyEvent
+from agent.storage import atomic_write_bytes, fsync_dir
+from agent.trials.record import PhaseTiming, ResetReport, SampledAction, TrialRecord, TrialSummary
+from agent.types import GraspTarget, Pose2D, PrimitiveType
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+_TRIAL_DIR = re.compile(r"^\d{6}$")
+_UPDATE_FILE = re.compile(r"^(\d{6})\.json$")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunManifest:
+    """What a run is; a resumed run must match it exactly (`DataError` otherwise)."""
+
+    run_id: str
+    object_id: str
+    iterations: int
+    rollouts_per_iteration: int
+    seed: int
+    reward_kind: str
+    initial_policy_version: int
+    nominal_start_pose: Pose2D
+
+    def __post_init__(self) -> None:
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", self.run_id):
+            raise ValueError(f"run_id {self.run_id!r}: letters, digits, '.', '_', '-' only")
+        if self.iterations < 1 or self.rollouts_per_iteration < 1:
+            raise ValueError("iterations and rollouts_per_iteration must be >= 1")
+
+    @property
+    def total_trials(self) -> int:
+        return self.iterations * self.rollouts_per_iteration
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunState:
+    """Progress. `trials_done` trials (indices 0..trials_done-1) and `updates_done` updates are
+    committed; `in_flight_trial` is set while a trial runs, so a resume knows one was lost."""
+
+    trials_done: int
+    updates_done: int
+    policy_version: int
+    next_start_pose: Pose2D
+    in_flight_trial: int | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class UpdateRecord:
+    """One policy update after iteration `iteration`; `skipped` when no trial of it had a reward."""
+
+    iteration: int
+    from_version: int
+    to_version: int
+    trial_indices: tuple[int, ...]
+    skipped: bool
+    duration_s: float
+    wall_time_ns: int
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What `recover()` found: the reconciled state, and the index of a trial that was in flight and
+    lost (None when the run stopped between trials)."""
+
+    state: RunState
+    lost_trial: int | None
+    repaired: tuple[str, ...]
+
+
+class TrialStore:
+    """One run folder. `create()` a new run or `open_existing()` one to resume; not thread-safe."""
+
+    def __init__(self, run_dir: Path, manifest: RunManifest) -> None:
+        self.run_dir = run_dir
+        self.manifest = manifest
+
+    # ---- creation and opening
+
+    @classmethod
+    def create(cls, run_dir: Path, manifest: RunManifest) -> TrialStore:
+        """Make an empty run. The manifest is written last: a folder without one is an unfinished
+        creation and is made again."""
+        if (run_dir / "manifest.json").exists():
+            raise DataError(f"{run_dir}: a run already exists here; resume it or choose another folder")
+        for sub in ("trials", "updates", "checkpoints"):
+            (run_dir / sub).mkdir(parents=True, exist_ok=True)
+        store = cls(run_dir, manifest)
+        store.write_state(
+            RunState(
+                trials_done=0,
+                updates_done=0,
+                policy_version=manifest.initial_policy_version,
+                next_start_pose=manifest.nominal_start_pose,
+            )
+        )
+        _write_json(run_dir / "manifest.json", {"kind": "owmm-run", **_manifest_to_json(manifest)})
+        log.info("created run %s in %s", manifest.run_id, run_dir)
+        return store
+
+    @classmethod
+    def exists(cls, run_dir: Path) -> bool:
+        return (run_dir / "manifest.json").is_file()
+
+    @classmethod
+    def open_existing(cls, run_dir: Path) -> TrialStore:
+        body = _read_json(run_dir / "manifest.json")
+        try:
+            manifest = _manifest_from_json(body)
+        except (KeyError, TypeError, ValueError) as err:
+            raise DataError(f"{run_dir}/manifest.json: malformed: {err}") from err
+        return cls(run_dir, manifest)
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        return self.run_dir / "checkpoints"
+
+    def trial_dir(self, index: int) -> Path:
+        return self.run_dir / "trials" / f"{index:06d}"
+
+    # ---- state
+
+    def read_state(self) -> RunState:
+        body = _read_json(self.run_dir / "state.json")
+        try:
+            in_flight = body["in_flight_trial"]
+            return RunState(
+                trials_done=int(body["trials_done"]),
+                updates_done=int(body["updates_done"]),
+                policy_version=int(body["policy_version"]),
+                next_start_pose=Pose2D(*(float(v) for v in body["next_start_pose"])),
+                in_flight_trial=None if in_flight is None else int(in_flight),
+            )
+        except (KeyError, TypeError, ValueError) as err:
+            raise DataError(f"{self.run_dir}/state.json: malformed: {err}") from err
+
+    def write_state(self, state: RunState) -> None:
+        _write_json(
+            self.run_dir / "state.json",
+            {
+                "trials_done": state.trials_done,
+                "updates_done": state.updates_done,
+                "policy_version": state.policy_version,
+                "next_start_pose": list(state.next_start_pose),
+                "in_flight_trial": state.in_flight_trial,
+            },
+        )
+
+    # ---- trials
+
+    def write_trial(self, record: TrialRecord) -> Path:
+        """Commit one trial: write its files into a hidden folder, fsync them, rename it into place."""
+        if record.run_id != self.manifest.run_id:
+            raise DataError(f"trial {record.trial_index} belongs to run {record.run_id!r}")
+        final = self.trial_dir(record.trial_index)
+        if final.exists():
+            raise DataError(f"{final}: trial {record.trial_index} is already recorded; not counting it twice")
+        tmp = final.with_name(f".{final.name}.tmp")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+        files = {"I_s.png": _png(record.start_rgb)}
+        if record.final_rgb is not None:
+            files["I_f.png"] = _png(record.final_rgb)
+        body = _record_to_json(record, {name: _sha256(data) for name, data in files.items()})
+        files["record.json"] = _checked_json_bytes(body)
+        for name, data in files.items():
+            with (tmp / name).open("wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        fsync_dir(tmp)
+        os.rename(tmp, final)
+        fsync_dir(final.parent)
+        return final
+
+    def trial_indices(self) -> list[int]:
+        folder = self.run_dir / "trials"
+        if not folder.is_dir():
+            return []
+        return sorted(int(p.name) for p in folder.iterdir() if p.is_dir() and _TRIAL_DIR.match(p.name))
+
+    def load_trial(self, index: int) -> TrialRecord:
+        """Read and verify one trial (checksums of the record and both images); `DataError` if bad."""
+        folder = self.trial_dir(index)
+        body = _read_json(folder / "record.json")
+        images: dict[str, npt.NDArray[np.uint8] | None] = {}
+        listed = body.get("files")
+        if not isinstance(listed, dict):
+            raise DataError(f"{folder}/record.json: no file list")
+        for name in ("I_s.png", "I_f.png"):
+            expected = listed.get(name)
+            if expected is None:
+                images[name] = None
+                continue
+            try:
+                data = (folder / name).read_bytes()
+            except OSError as err:
+                raise DataError(f"{folder / name}: missing: {err}") from err
+            if _sha256(data) != expected:
+                raise DataError(f"{folder / name}: checksum mismatch")
+            images[name] = _unpng(data, folder / name)
+        start = images["I_s.png"]
+        if start is None:
+            raise DataError(f"{folder}: I_s.png is not listed in record.json")
+        try:
+            return _record_from_json(body, start, images["I_f.png"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise DataError(f"{folder}/record.json: malformed: {err}") from err
+
+    def load_trials(self, indices: Sequence[int]) -> list[TrialRecord]:
+        return [self.load_trial(i) for i in indices]
+
+    def summary(self, index: int) -> TrialSummary:
+        """The listing fields of one trial, from record.json only."""
+        body = _read_json(self.trial_dir(index) / "record.json")
+        try:
+            return TrialSummary(
+                trial_index=int(body["trial_index"]),
+                iteration=int(body["iteration"]),
+                rollout=int(body["rollout"]),
+                object_id=str(body["object_id"]),
+                reward=body["reward"],
+                reward_source=str(body["reward_source"]),
+                safety_trips=len(body["safety_events"]),
+                policy_version=int(body["action"]["policy_version"]),
+                types=tuple(body["action"]["types"]),
+                duration_s=(int(body["ended_ns"]) - int(body["started_ns"])) * 1e-9,
+            )
+        except (KeyError, TypeError, ValueError) as err:
+            raise DataError(f"{self.trial_dir(index)}/record.json: malformed: {err}") from err
+
+    def summaries(self) -> Iterator[TrialSummary]:
+        for index in self.trial_indices():
+            yield self.summary(index)
+
+    # ---- updates
+
+    def write_update(self, update: UpdateRecord) -> None:
+        path = self.run_dir / "updates" / f"{update.iteration:06d}.json"
+        if path.exists():
+            raise DataError(f"{path}: update {update.iteration} is already recorded")
+        _write_json(
+            path,
+            {
+                "iteration": update.iteration,
+                "from_version": update.from_version,
+                "to_version": update.to_version,
+                "trial_indices": list(update.trial_indices),
+                "skipped": update.skipped,
+                "duration_s": update.duration_s,
+                "wall_time_ns": update.wall_time_ns,
+            },
+        )
+
+    def updates(self) -> list[UpdateRecord]:
+        folder = self.run_dir / "updates"
+        found: list[UpdateRecord] = []
+        if not folder.is_dir():
+            return found
+        for path in sorted(folder.iterdir()):
+            if not _UPDATE_FILE.match(path.name):
+                continue
+            body = _read_json(path)
+            try:
+                found.append(
+                    UpdateRecord(
+                        iteration=int(body["iteration"]),
+                        from_version=int(body["from_version"]),
+                        to_version=int(body["to_version"]),
+                        trial_indices=tuple(int(i) for i in body["trial_indices"]),
+                        skipped=bool(body["skipped"]),
+                        duration_s=float(body["duration_s"]),
+                        wall_time_ns=int(body["wall_time_ns"]),
+                    )
+                )
+            except (KeyError, TypeError, ValueError) as err:
+                raise DataError(f"{path}: malformed: {err}") from err
+        return found
+
+    # ---- resume
+
+    def recover(self) -> Recovery:
+        """Clean what a crash left, check the records, and bring `state.json` level with them."""
+        repaired = self._remove_torn_files()
+        state = self.read_state()
+        indices = self.trial_indices()
+        n = len(indices)
+        if indices != list(range(n)):
+            raise DataError(f"{self.run_dir}: trial folders are not contiguous from 0: {indices}")
+        updates = self.updates()
+        u = len(updates)
+        if [up.iteration for up in updates] != list(range(u)):
+            raise DataError(f"{self.run_dir}: update records are not 0..{u - 1}")
+        per = self.manifest.rollouts_per_iteration
+        if n > self.manifest.total_trials or u > self.manifest.iterations:
+            raise DataError(f"{self.run_dir}: more trials or updates than the manifest allows")
+        if n > (u + 1) * per:
+            raise DataError(f"{self.run_dir}: {n} trials recorded but only {u} updates before them")
+        if u > n // per:
+            raise DataError(f"{self.run_dir}: {u} updates recorded for only {n} trials")
+        if state.trials_done > n or state.updates_done > u:
+            raise DataError(
+                f"{self.run_dir}: state.json claims {state.trials_done} trials and {state.updates_done}"
+                f" updates but only {n} and {u} are recorded"
+            )
+        lost = (
+            state.in_flight_trial
+            if state.in_flight_trial is not None and state.in_flight_trial >= n
+            else None
+        )
+        fixed = state
+        if state.trials_done < n:
+            last = self.load_trial(n - 1)
+            fixed = replace(fixed, trials_done=n, next_start_pose=last.next_start_pose)
+            repaired.append(f"state advanced to {n} trials (trial {n - 1} was committed before the crash)")
+        if state.updates_done < u:
+            fixed = replace(fixed, updates_done=u, policy_version=updates[-1].to_version)
+            repaired.append(f"state advanced to {u} updates, policy version {updates[-1].to_version}")
+        if fixed.in_flight_trial is not None:
+            fixed = replace(fixed, in_flight_trial=None)
+        if fixed != state:
+            self.write_state(fixed)
+        for line in repaired:
+            log.warning("resume %s: %s", self.manifest.run_id, line)
+        return Recovery(fixed, lost, tuple(repaired))
+
+    def _remove_torn_files(self) -> list[str]:
+        removed: list[str] = []
+        for folder in (self.run_dir, self.run_dir / "trials", self.run_dir / "updates"):
+            if not folder.is_dir():
+                continue
+            for path in folder.iterdir():
+                if not (path.name.startswith(".") and path.name.endswith(".tmp")):
+                    continue
+                if path.is_dir():
+                    shutil.rmtree(path)
+                else:
+                    path.unlink()
+                removed.append(f"removed torn {path.relative_to(self.run_dir)}")
+        return removed
+
+
+# ---- encoding
+
+
+def _png(rgb: npt.NDArray[np.uint8]) -> bytes:
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise DataError(f"cannot encode a {rgb.shape} image as PNG")
+    return bytes(buf.tobytes())
+
+
+def _unpng(data: bytes, where: Path) -> npt.NDArray[np.uint8]:
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise DataError(f"{where}: not a PNG image")
+    return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dtype=np.uint8)
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _checked_json_bytes(body: dict[str, Any]) -> bytes:
+    canonical = json.dumps(body, sort_keys=True, separators=(",", ":"))
+    wrapped = {"format_version": FORMAT_VERSION, "sha256": _sha256(canonical.encode()), "body": body}
+    return json.dumps(wrapped, indent=1, sort_keys=True).encode() + b"\n"
+
+
+def _write_json(path: Path, body: dict[str, Any]) -> None:
+    atomic_write_bytes(path, _checked_json_bytes(body))
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        wrapped = json.loads(path.read_bytes())
+    except FileNotFoundError as err:
+        raise DataError(f"{path}: missing") from err
+    except (OSError, ValueError) as err:
+        raise DataError(f"{path}: unreadable: {err}") from err
+    if not isinstance(wrapped, dict) or wrapped.get("format_version") != FORMAT_VERSION:
+        raise DataError(f"{path}: not a format-{FORMAT_VERSION} owmm record")
+    body = wrapped.get("body")
+    if not isinstance(body, dict):
+        raise DataError(f"{path}: no body")
+    canonical = json.dumps(body, sort_keys=True, separators=(",", ":"))
+    if _sha256(canonical.encode()) != wrapped.get("sha256"):
+        raise DataError(f"{path}: checksum mismatch")
+    return body
+
+
+def _manifest_to_json(m: RunManifest) -> dict[str, Any]:
+    return {
+        "run_id": m.run_id,
+        "object_id": m.object_id,
+        "iterations": m.iterations,
+        "rollouts_per_iteration": m.rollouts_per_iteration,
+        "seed": m.seed,
+        "reward_kind": m.reward_kind,
+        "initial_policy_version": m.initial_policy_version,
+        "nominal_start_pose": list(m.nominal_start_pose),
+    }
+
+
+def _manifest_from_json(body: dict[str, Any]) -> RunManifest:
+    return RunManifest(
+        run_id=str(body["run_id"]),
+        object_id=str(body["object_id"]),
+        iterations=int(body["iterations"]),
+        rollouts_per_iteration=int(body["rollouts_per_iteration"]),
+        seed=int(body["seed"]),
+        reward_kind=str(body["reward_kind"]),
+        initial_policy_version=int(body["initial_policy_version"]),
+        nominal_start_pose=Pose2D(*(float(v) for v in body["nominal_start_pose"])),
+    )
+
+
+def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
+    a = r.action
+    return {
+        "run_id": r.run_id,
+        "iteration": r.iteration,
+        "rollout": r.rollout,
+        "trial_index": r.trial_index,
+        "object_id": r.object_id,
+        "files": files,
+        "action": {
+            "types": [t.name for t in a.types],
+            "grasp_offset": list(a.grasp_offset),
+            "params": list(a.params),
+            "log_prob_types": a.log_prob_types,
+            "log_prob_params": a.log_prob_params,
+            "policy_version": a.policy_version,
+        },
+        "grasp_target": {
+            "p_base": list(r.grasp_target.p_base),
+            "n_base": list(r.grasp_target.n_base),
+            "source": r.grasp_target.source,
+        },
+        "reward": r.reward,
+        "reward_source": r.reward_source,
+        "reward_reason": r.reward_reason,
+        "safety_events": [e._asdict() for e in r.safety_events],
+        "start_pose": list(r.start_pose),
+        "reset": None
+        if r.reset is None
+        else {
+            "goal": list(r.reset.goal),
+            "reached": list(r.reset.reached),
+            "error": list(r.reset.error),
+            "covariance": list(r.reset.covariance),
+            "ok": r.reset.ok,
+            "detail": r.reset.detail,
+        },
+        "next_start_pose": list(r.next_start_pose),
+        "started_ns": r.started_ns,
+        "ended_ns": r.ended_ns,
+        "wall_time_ns": r.wall_time_ns,
+        "timings": [[t.phase, t.duration_s] for t in r.timings],
+        "notes": list(r.notes),
+    }
+
+
+def _pose(values: Any) -> Pose2D:
+    x, y, yaw = (float(v) for v in values)
+    return Pose2D(x, y, yaw)
+
+
+def _record_from_json(
+    b: dict[str, Any], start: npt.NDArray[np.uint8], final: npt.NDArray[np.uint8] | None
+) -> TrialRecord:
+    a = b["action"]
+    g = b["grasp_target"]
+    reset = b["reset"]
+    return TrialRecord(
+        run_id=str(b["run_id"]),
+        iteration=int(b["iteration"]),
+        rollout=int(b["rollout"]),
+        trial_index=int(b["trial_index"]),
+        object_id=str(b["object_id"]),
+        start_rgb=start,
+        final_rgb=final,
+        action=SampledAction(
+            types=tuple(PrimitiveType[name] for name in a["types"]),
+            grasp_offset=tuple(float(v) for v in a["grasp_offset"]),  # type: ignore[arg-type]
+            params=tuple(float(v) for v in a["params"]),
+            log_prob_types=float(a["log_prob_types"]),
+            log_prob_params=float(a["log_prob_params"]),
+            policy_version=int(a["policy_version"]),
+        ),
+        grasp_target=GraspTarget(
+            tuple(float(v) for v in g["p_base"]),  # type: ignore[arg-type]
+            tuple(float(v) for v in g["n_base"]),  # type: ignore[arg-type]
+            str(g["source"]),
+        ),
+        reward=None if b["reward"] is None else int(b["reward"]),
+        reward_source=str(b["reward_source"]),
+        reward_reason=str(b["reward_reason"]),
+        safety_events=tuple(SafetyEvent(**e) for e in b["safety_events"]),
+        start_pose=_pose(b["start_pose"]),
+        reset=None
+        if reset is None
+        else ResetReport(
+            goal=_pose(reset["goal"]),
+            reached=_pose(reset["reached"]),
+            covariance=tuple(float(v) for v in reset["covariance"]),
+            ok=bool(reset["ok"]),
+            detail=str(reset["detail"]),
+        ),
+        next_start_pose=_pose(b["next_start_pose"]),
+        started_ns=int(b["started_ns"]),
+        ended_ns=int(b["ended_ns"]),
+        wall_time_ns=int(b["wall_time_ns"]),
+        timings=tuple(PhaseTiming(str(p), float(d)) for p, d in b["timings"]),
+        notes=tuple(str(n) for n in b["notes"]),
+    )
