@@ -119,7 +119,7 @@ def cache_root() -> Path:
 
 def run_tool(
     command: Sequence[str], *, what: str, timeout_s: float = FETCH_TIMEOUT_S, cwd: Path | None = None
-) -> str:
+) -> subprocess.CompletedProcess[str]:
     """Run a set-up command; its failure becomes RouteUnavailableError carrying the command's own words."""
     try:
         done = subprocess.run(
@@ -139,7 +139,7 @@ def run_tool(
     if done.returncode != 0:
         tail = (done.stderr or done.stdout).strip().splitlines()[-3:]
         raise RouteUnavailableError(f"{what} failed (exit {done.returncode}): {' | '.join(tail)}")
-    return done.stdout
+    return done
 
 
 def ensure_host_tools() -> None:
@@ -223,6 +223,7 @@ class PrivateApt:
         sources = state_dir / "sources.list"
         sources.write_text(f"deb {option}{mirror} sid main\n")
         self.mirror = mirror
+        self.lists = state_dir / "lists"
         self.options = [
             f"-oDir::Etc::SourceList={sources}",
             "-oDir::Etc::SourceParts=/dev/null",
@@ -235,10 +236,17 @@ class PrivateApt:
         ]
 
     def update(self) -> None:
-        run_tool(["apt-get", *self.options, "update"], what=f"apt-get update of sid from {self.mirror}")
+        what = f"apt-get update of sid from {self.mirror}"
+        done = run_tool(["apt-get", *self.options, "update"], what=what)
+        # apt-get update exits 0 when a mirror cannot be reached; an empty lists folder tells.
+        if not any(self.lists.glob("*Packages*")):
+            problems = [ln for ln in (done.stdout + done.stderr).splitlines() if ln.startswith(("E:", "W:"))]
+            raise RouteUnavailableError(f"{what} fetched no package list: {' | '.join(problems[-3:])}")
 
     def versions(self, package: str) -> list[str]:
-        out = run_tool(["apt-cache", *self.options, "madison", package], what=f"apt-cache madison {package}")
+        out = run_tool(
+            ["apt-cache", *self.options, "madison", package], what=f"apt-cache madison {package}"
+        ).stdout
         return [line.split("|")[1].strip() for line in out.splitlines() if line.count("|") >= 2]
 
     def download(self, specs: Sequence[str], into: Path) -> list[Path]:
@@ -347,7 +355,7 @@ def install_entry(entry: Path, version: str, debs: Sequence[Path]) -> UmlKernel:
         ],
         what="patchelf linux.uml",
     )
-    reported = run_tool([str(binary), "--version"], what="linux.uml --version", timeout_s=60).strip()
+    reported = run_tool([str(binary), "--version"], what="linux.uml --version", timeout_s=60).stdout.strip()
     if reported != release:
         raise RouteUnavailableError(
             f"linux.uml {version} reports kernel {reported!r} but its modules are {release!r}"
@@ -482,6 +490,10 @@ def kill_group(process: subprocess.Popen[bytes]) -> None:
         process.wait(timeout=30)
 
 
+def raise_exit(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def run_in_uml(kernel: UmlKernel, pytest_args: Sequence[str], test_files: Sequence[str]) -> int:
     timeout_s = env_float("OWMM_VCAN_TIMEOUT_S", 1200.0)
     mem = os.environ.get("OWMM_VCAN_MEM", "1G")
@@ -504,6 +516,9 @@ def run_in_uml(kernel: UmlKernel, pytest_args: Sequence[str], test_files: Sequen
             "con=null",
             "con0=fd:0,fd:1",
         ]
+        # UML runs in its own session (so it can be killed whole); take it down with us on SIGTERM too.
+        for stop in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(stop, raise_exit)
         started = time.monotonic()
         process = subprocess.Popen(
             command,
