@@ -1,0 +1,289 @@
+"""Return to start: drive the base from its fused estimate to a goal SE2 pose, and gate the next trial.
+
+The Ranger drives one motion mode per command (ranger-mini-2-can.md §4), so the controller moves in
+rounds: translate in parallel mode (no rotation), then spin in place, then check both tolerances.
+Speeds follow a trapezoid under the speed and acceleration limits, slowing to an approach speed near
+the goal so the odometry keeps up. Every wait goes through the `Clock`, so it runs in simulated time.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from agent.base.interface import MobileBase
+from agent.clock import Clock
+from agent.errors import AgentError
+from agent.odometry.fused import FusedOdometry
+from agent.odometry.fusion import PoseEstimate
+from agent.odometry.modes import MotionMode, mode_for_twist
+from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D, wrap_angle
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ResetConfig:
+    """Limits and tolerances of the return-to-start controller (m, rad, s)."""
+
+    max_linear_speed: float = 0.3  # m/s
+    max_angular_speed: float = 0.6  # rad/s
+    max_linear_accel: float = 0.5  # m/s²
+    max_angular_accel: float = 1.0  # rad/s²
+    approach_distance: float = 0.08  # m: inside this, at most the approach speed
+    approach_linear_speed: float = 0.04  # m/s
+    approach_angle: float = 0.15  # rad
+    approach_angular_speed: float = 0.12  # rad/s
+    min_linear_speed: float = 0.01  # m/s: slower commands do not move a real base
+    min_angular_speed: float = 0.03  # rad/s
+    position_tolerance: float = 0.01  # m
+    yaw_tolerance: float = 0.008  # rad (0.46 deg)
+    settle_linear_speed: float = 0.005  # m/s: "at rest" for the estimate
+    settle_angular_speed: float = 0.01  # rad/s
+    settle_timeout_s: float = 1.5
+    control_period_s: float = 0.02
+    time_limit_s: float = 90.0
+    max_rounds: int = 4
+
+    def __post_init__(self) -> None:
+        for name, value in vars(self).items():
+            if isinstance(value, float) and not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} = {value!r}: expected a positive number")
+        if self.max_rounds < 1:
+            raise ValueError(f"max_rounds = {self.max_rounds!r}: expected >= 1")
+        if self.approach_linear_speed > self.max_linear_speed:
+            raise ValueError("approach_linear_speed must not exceed max_linear_speed")
+        if self.approach_angular_speed > self.max_angular_speed:
+            raise ValueError("approach_angular_speed must not exceed max_angular_speed")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialStartBounds:
+    """When a trial may start after a reset: estimated error and its uncertainty under bound."""
+
+    max_position_error: float = 0.03  # m
+    max_yaw_error: float = 0.035  # rad (2 deg)
+    max_position_std: float = 0.03  # m, worst horizontal axis
+    max_yaw_std: float = 0.035  # rad
+
+    def __post_init__(self) -> None:
+        for name, value in vars(self).items():
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} = {value!r}: expected a positive number")
+
+
+class ResetResult(NamedTuple):
+    """Where a reset ended, as far as the robot knows: the estimate and its error from the goal."""
+
+    goal: Pose2D
+    estimate: PoseEstimate
+    error: Pose2D  # estimate in the goal's frame: goal⁻¹ ⊕ estimate
+    duration_s: float
+    rounds: int
+
+    @property
+    def position_error(self) -> float:
+        return math.hypot(self.error.x, self.error.y)
+
+    @property
+    def yaw_error(self) -> float:
+        return abs(self.error.yaw)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """3x3 covariance of the final pose estimate (px, py, yaw)."""
+        return self.estimate.covariance
+
+
+class ResetError(AgentError):
+    """A reset did not reach its goal; `result` says where it ended."""
+
+    def __init__(self, message: str, result: ResetResult) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+class ResetTimeoutError(ResetError, TimeoutError):
+    """The reset ran past its time limit."""
+
+
+class ResetNotConvergedError(ResetError):
+    """The reset used all its translate/rotate rounds without ending inside both tolerances."""
+
+
+class TrialStartRefusedError(AgentError):
+    """The gate refused the next trial: the reset's error or uncertainty is above bound."""
+
+
+class TrialStartDecision(NamedTuple):
+    allowed: bool
+    reasons: tuple[str, ...]  # empty when allowed
+
+
+def trial_may_start(result: ResetResult, bounds: TrialStartBounds) -> TrialStartDecision:
+    """Allow the next trial only if the estimated reset error and its standard deviations are in bound."""
+    reasons = []
+    if result.position_error > bounds.max_position_error:
+        reasons.append(f"position error {result.position_error:.3f} m > {bounds.max_position_error} m")
+    if result.yaw_error > bounds.max_yaw_error:
+        reasons.append(f"yaw error {result.yaw_error:.4f} rad > {bounds.max_yaw_error} rad")
+    if result.estimate.xy_std > bounds.max_position_std:
+        reasons.append(f"position std {result.estimate.xy_std:.3f} m > {bounds.max_position_std} m")
+    if result.estimate.yaw_std > bounds.max_yaw_std:
+        reasons.append(f"yaw std {result.estimate.yaw_std:.4f} rad > {bounds.max_yaw_std} rad")
+    return TrialStartDecision(not reasons, tuple(reasons))
+
+
+def require_trial_may_start(result: ResetResult, bounds: TrialStartBounds) -> None:
+    """`TrialStartRefusedError` naming every bound exceeded, else nothing."""
+    decision = trial_may_start(result, bounds)
+    if not decision.allowed:
+        raise TrialStartRefusedError("trial may not start: " + "; ".join(decision.reasons))
+
+
+def perturbed_goal(start: Pose2D, perturbation: Pose2D) -> Pose2D:
+    """The reset goal: the trial's start pose moved by a perturbation expressed in the start frame."""
+    return start.compose(perturbation)
+
+
+def random_perturbation(rng: np.random.Generator, max_xy: float = 0.05, max_yaw: float = 0.087) -> Pose2D:
+    """A uniform random SE2 perturbation within ±`max_xy` m and ±`max_yaw` rad (system.md, Reset)."""
+    return Pose2D(
+        float(rng.uniform(-max_xy, max_xy)),
+        float(rng.uniform(-max_xy, max_xy)),
+        float(rng.uniform(-max_yaw, max_yaw)),
+    )
+
+
+def _ramp(target: float, previous: float, accel: float, dt: float) -> float:
+    """Limit the change of a speed magnitude to `accel·dt` per tick."""
+    return min(target, previous + accel * dt)
+
+
+class ReturnToStart:
+    """Drives `base` to a goal from `odometry`'s estimate; see the module docstring."""
+
+    def __init__(self, base: MobileBase, odometry: FusedOdometry, clock: Clock, config: ResetConfig) -> None:
+        self.base = base
+        self.odometry = odometry
+        self.clock = clock
+        self.config = config
+        self._mode = MotionMode.STOPPED
+        self._round = 0
+
+    def drive_to(self, goal: Pose2D) -> ResetResult:
+        """Reach `goal` (odom frame) within both tolerances; raises a `ResetError` with the result if not.
+
+        The base is commanded to zero on every exit, including errors.
+        """
+        cfg = self.config
+        start_ns = self.clock.now_ns()
+        deadline_ns = start_ns + round(cfg.time_limit_s * 1e9)
+        log.info("reset: driving to %s", goal)
+        try:
+            for rounds in range(1, cfg.max_rounds + 1):
+                self._round = rounds
+                self._translate(goal, deadline_ns)
+                self._rotate(goal, deadline_ns)
+                estimate = self._settle(deadline_ns)
+                result = self._result(goal, estimate, start_ns, rounds)
+                if result.position_error <= cfg.position_tolerance and result.yaw_error <= cfg.yaw_tolerance:
+                    log.info(
+                        "reset reached goal in %.1f s, %d round(s): error %.4f m, %.4f rad",
+                        result.duration_s,
+                        rounds,
+                        result.position_error,
+                        result.yaw_error,
+                    )
+                    return result
+            raise ResetNotConvergedError(
+                f"reset not within tolerance after {cfg.max_rounds} rounds: "
+                f"{result.position_error:.3f} m, {result.yaw_error:.4f} rad",
+                result,
+            )
+        except _DeadlineReachedError as err:
+            result = self._result(goal, err.estimate, start_ns, err.rounds)
+            message = (
+                f"reset ran past {cfg.time_limit_s} s: "
+                f"{result.position_error:.3f} m, {result.yaw_error:.4f} rad off"
+            )
+            raise ResetTimeoutError(message, result) from None
+        finally:
+            self.base.stop()
+
+    def _result(self, goal: Pose2D, estimate: PoseEstimate, start_ns: int, rounds: int) -> ResetResult:
+        error = estimate.pose.relative_to(goal)
+        return ResetResult(goal, estimate, error, (self.clock.now_ns() - start_ns) * 1e-9, rounds)
+
+    def _tick(self, command: BodyTwist, deadline_ns: int) -> PoseEstimate:
+        """Send `command`, wait one control period, fuse what arrived; raise at the deadline."""
+        if not command.is_zero():
+            self._mode = mode_for_twist(command)  # while braking the wheels stay in the last mode
+        self.base.set_twist(command)
+        self.clock.sleep(self.config.control_period_s)
+        estimate = self.odometry.poll(self._mode)
+        if self.clock.now_ns() > deadline_ns:
+            raise _DeadlineReachedError(estimate, self._round)
+        return estimate
+
+    def _translate(self, goal: Pose2D, deadline_ns: int) -> None:
+        cfg = self.config
+        dt = cfg.control_period_s
+        estimate = self.odometry.poll(self._mode)
+        speed = 0.0
+        while True:
+            dx, dy = goal.x - estimate.pose.x, goal.y - estimate.pose.y
+            distance = math.hypot(dx, dy)
+            if distance <= cfg.position_tolerance * 0.5:
+                break
+            # v = min(v_max, √(2·a·d)), slower near the goal, never below the base's dead band
+            target = min(cfg.max_linear_speed, math.sqrt(2.0 * cfg.max_linear_accel * distance))
+            if distance < cfg.approach_distance:
+                target = min(target, cfg.approach_linear_speed)
+            speed = max(_ramp(target, speed, cfg.max_linear_accel, dt), cfg.min_linear_speed)
+            c, s = math.cos(estimate.pose.yaw), math.sin(estimate.pose.yaw)
+            bx, by = c * dx + s * dy, -s * dx + c * dy  # goal direction in the body frame
+            estimate = self._tick(BodyTwist(speed * bx / distance, speed * by / distance, 0.0), deadline_ns)
+        self._settle(deadline_ns)
+
+    def _rotate(self, goal: Pose2D, deadline_ns: int) -> None:
+        cfg = self.config
+        dt = cfg.control_period_s
+        estimate = self.odometry.poll(self._mode)
+        rate = 0.0
+        while True:
+            error = wrap_angle(goal.yaw - estimate.pose.yaw)
+            if abs(error) <= cfg.yaw_tolerance * 0.5:
+                break
+            target = min(cfg.max_angular_speed, math.sqrt(2.0 * cfg.max_angular_accel * abs(error)))
+            if abs(error) < cfg.approach_angle:
+                target = min(target, cfg.approach_angular_speed)
+            rate = max(_ramp(target, rate, cfg.max_angular_accel, dt), cfg.min_angular_speed)
+            estimate = self._tick(BodyTwist(0.0, 0.0, math.copysign(rate, error)), deadline_ns)
+        self._settle(deadline_ns)
+
+    def _settle(self, deadline_ns: int) -> PoseEstimate:
+        """Hold zero until the estimate is at rest (or `settle_timeout_s`), so the next phase starts still."""
+        cfg = self.config
+        until_ns = self.clock.now_ns() + round(cfg.settle_timeout_s * 1e9)
+        while True:
+            estimate = self._tick(ZERO_BODY_TWIST, deadline_ns)
+            t = estimate.twist
+            at_rest = (
+                math.hypot(t.vx, t.vy) < cfg.settle_linear_speed and abs(t.wz) < cfg.settle_angular_speed
+            )
+            if at_rest or self.clock.now_ns() >= until_ns:
+                return estimate
+
+
+class _DeadlineReachedError(Exception):
+    """Internal: unwinds the phase loops to `drive_to` when the time limit passes."""
+
+    def __init__(self, estimate: PoseEstimate, rounds: int) -> None:
+        super().__init__("deadline")
+        self.estimate = estimate
+        self.rounds = rounds
