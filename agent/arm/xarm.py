@@ -75,7 +75,7 @@ class XArmConfig:
     report_type: ReportType = "real"  # 'real' = 30003 at 100 Hz; 'rich' = 30002 at 5 Hz (currents at 355)
     command_timeout_s: float = 2.0  # the SDK's default reply timeout
     connect_report_timeout_s: float = 3.0  # wait this long for the first report at open
-    report_timeout_s: float = 0.06  # no report this long -> stop and refuse motion (100 Hz: 6 periods)
+    report_timeout_s: float = 0.1  # no report this long -> stop and refuse motion (100 Hz: 10 periods)
     watchdog_period_s: float = 0.01
     error_poll_period_s: float = 0.1  # reg 15; the real-time report carries no error code
     reconnect_initial_s: float = 0.2

@@ -24,6 +24,7 @@ COMMANDS_GROUP = "owmm.commands"
 
 # name -> "module:register". One line per command family; keep them sorted.
 COMMANDS: dict[str, str] = {
+    "arm": "agent.cli.arm_cmd:register",
     "config": "agent.cli.config_cmd:register",
 }
 
