@@ -8,6 +8,9 @@ from collections.abc import Iterator
 
 import pytest
 
+# The vcan tier's fixtures (`vcan_channel`, `vcan_link`) for vcan tests in any folder.
+pytest_plugins = ["tests.vcan.fixtures"]
+
 
 def _agent_threads() -> set[threading.Thread]:
     return {t for t in threading.enumerate() if t.name.startswith("owmm")}
