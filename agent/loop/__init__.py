@@ -1,0 +1,23 @@
+"""The adaptation loop (system.md, Algorithm) and the small Protocols of the pieces it drives."""
+
+from agent.loop.config import LoopConfig, PerturbationConfig, policy_rng, start_pose_for
+from agent.loop.grasp import PrivilegedGraspTargets
+from agent.loop.loop import AdaptationLoop, LoopError, LoopProgress, RunSummary
+from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, Policy, Resetter
+
+__all__ = [
+    "AdaptationLoop",
+    "ExecutionResult",
+    "Executor",
+    "GraspTargetSource",
+    "LoopConfig",
+    "LoopError",
+    "LoopProgress",
+    "PerturbationConfig",
+    "Policy",
+    "PrivilegedGraspTargets",
+    "Resetter",
+    "RunSummary",
+    "policy_rng",
+    "start_pose_for",
+]

@@ -1,0 +1,64 @@
+"""The `[adapt]` config table: the trial budget, seeding and the start-pose perturbation."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent.types import Pose2D
+
+
+@dataclass(frozen=True, kw_only=True)
+class PerturbationConfig:
+    """Bounds of the uniform random SE(2) offset from the nominal start pose before each trial."""
+
+    max_x_m: float = 0.05
+    max_y_m: float = 0.05
+    max_yaw_rad: float = 0.087  # about 5 degrees
+
+    def __post_init__(self) -> None:
+        for name in ("max_x_m", "max_y_m", "max_yaw_rad"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} = {value!r}: expected a bound >= 0")
+        if self.max_yaw_rad >= math.pi:
+            raise ValueError(f"max_yaw_rad = {self.max_yaw_rad}: expected < pi")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoopConfig:
+    """The paper's protocol by default: 5 iterations of 5 rollouts, one update after each iteration."""
+
+    iterations: int = 5
+    rollouts_per_iteration: int = 5
+    seed: int = 0
+    perturbation: PerturbationConfig = field(default_factory=PerturbationConfig)
+    frame_timeout_s: float = 2.0
+    reset_attempts: int = 3
+    close_on_success: bool = True
+    close_after_lost_trial: bool = True  # a trial cut off by a crash may have left the object open
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.rollouts_per_iteration < 1:
+            raise ValueError("iterations and rollouts_per_iteration must be >= 1")
+        if not (math.isfinite(self.frame_timeout_s) and self.frame_timeout_s > 0.0):
+            raise ValueError(f"frame_timeout_s = {self.frame_timeout_s!r}: expected > 0")
+        if self.reset_attempts < 1:
+            raise ValueError(f"reset_attempts = {self.reset_attempts}: expected >= 1")
+
+
+def start_pose_for(trial_index: int, nominal: Pose2D, seed: int, bounds: PerturbationConfig) -> Pose2D:
+    """The start pose of a trial: trial 0 at the nominal pose, every later one at nominal ⊕ δ with δ
+    uniform in the bounds. Seeded by (seed, trial index), so a resumed run draws the same poses."""
+    if trial_index == 0:
+        return nominal
+    rng = np.random.default_rng([seed, trial_index, 0x5E2])
+    dx, dy, dyaw = rng.uniform(-1.0, 1.0, 3) * (bounds.max_x_m, bounds.max_y_m, bounds.max_yaw_rad)
+    return nominal.compose(Pose2D(float(dx), float(dy), float(dyaw)))
+
+
+def policy_rng(seed: int, trial_index: int) -> np.random.Generator:
+    """The generator the policy samples trial `trial_index` with (same draw after a resume)."""
+    return np.random.default_rng([seed, trial_index, 0xAC7])

@@ -1,0 +1,77 @@
+"""The pieces the adaptation loop drives, as small Protocols (the real ones live in other packages).
+
+- `Policy` (agent/policy): `version` (an int that grows with every update); `sample(I_s, rng)` draws
+  the primitive types, grasp offset and parameters with their log-probabilities and the version that
+  drew them; `update(trials)` runs one update on the rewarded trials of one iteration (REINFORCE plus
+  the offline BC term) and returns the new version, which becomes `version`; `save(folder)` writes the
+  checkpoint of the current version atomically (overwriting one of the same version is allowed: an
+  update interrupted by a crash is redone); `load(folder, version)` restores exactly that version or
+  raises `DataError`.
+- `Executor` (agent/primitives): `execute(robot, action, target)` runs the grasp and the primitives
+  open loop and reports a safety trip as the result's `safety_event` or by letting `SafetyTripError`
+  out; `release(robot)` opens the gripper and backs off; `close_object(robot)` is the scripted close.
+  None of them may leave the robot moving when they return or raise.
+- `Resetter` (agent/odometry): `current_pose()` in a frame that survives a restart of the agent;
+  `return_to_start(goal)` drives the base to `goal` and reports where it got and how sure it is;
+  `trial_may_start()` says localisation is good enough to begin a trial.
+- `GraspTargetSource` (agent/perception, or `PrivilegedGraspTargets` in simulation): the nominal grasp
+  point and door normal from the start frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.camera.interface import RGBDFrame
+from agent.robot import Robot
+from agent.safety import SafetyEvent
+from agent.trials.record import PhaseTiming, ResetReport, SampledAction, TrialRecord
+from agent.types import GraspTarget, Pose2D
+
+
+class Policy(Protocol):
+    @property
+    def version(self) -> int: ...
+
+    def sample(self, image_rgb: npt.NDArray[np.uint8], rng: np.random.Generator) -> SampledAction: ...
+
+    def update(self, trials: Sequence[TrialRecord]) -> int: ...
+
+    def save(self, folder: Path) -> None: ...
+
+    def load(self, folder: Path, version: int) -> None: ...
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExecutionResult:
+    """How an execution ended: `safety_event` when a trip cut it short; phase timings and notes."""
+
+    safety_event: SafetyEvent | None = None
+    timings: tuple[PhaseTiming, ...] = ()
+    notes: tuple[str, ...] = ()
+
+
+class Executor(Protocol):
+    def execute(self, robot: Robot, action: SampledAction, target: GraspTarget) -> ExecutionResult: ...
+
+    def release(self, robot: Robot) -> None: ...
+
+    def close_object(self, robot: Robot) -> None: ...
+
+
+class Resetter(Protocol):
+    def current_pose(self) -> Pose2D: ...
+
+    def return_to_start(self, goal: Pose2D) -> ResetReport: ...
+
+    def trial_may_start(self) -> bool: ...
+
+
+class GraspTargetSource(Protocol):
+    def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget: ...

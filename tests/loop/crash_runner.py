@@ -1,0 +1,68 @@
+"""A whole adaptation run on the fakes, in its own process, that can hang at a chosen point so a test
+can `kill -9` it there: `python -m tests.loop.crash_runner RUN_DIR [--block-execute N] ...`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from agent.loop import AdaptationLoop, LoopConfig
+from agent.rewards.oracle import SimOracleRewardSource
+from tests.loop.fakes import (
+    FakeExecutor,
+    FakePolicy,
+    FakeResetter,
+    FakeSim,
+    FixedGraspTargets,
+    World,
+    make_robot,
+)
+
+ITERATIONS = 3
+ROLLOUTS = 3
+
+
+def build_loop(run_dir: Path, world: World | None = None) -> tuple[AdaptationLoop, FakePolicy, FakeExecutor]:
+    world = world or World()
+    robot = make_robot(world)
+    policy = FakePolicy()
+    executor = FakeExecutor(world)
+    assert isinstance(robot.sim, FakeSim)
+    loop = AdaptationLoop(
+        robot=robot,
+        policy=policy,
+        executor=executor,
+        resetter=FakeResetter(world),
+        grasp_targets=FixedGraspTargets(),
+        reward_source=SimOracleRewardSource(robot.sim).open(),
+        run_dir=run_dir,
+        object_id="door-fake",
+        config=LoopConfig(iterations=ITERATIONS, rollouts_per_iteration=ROLLOUTS, seed=11),
+    )
+    return loop, policy, executor
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--block-execute", type=int, default=None, help="hang in this process's Nth execute")
+    parser.add_argument("--block-update", type=int, default=None, help="hang updating from this version")
+    parser.add_argument("--block-after-save", type=int, default=None, help="hang after saving this version")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    loop, policy, executor = build_loop(args.run_dir)
+    executor.block_on_call = args.block_execute
+    policy.block_update = args.block_update
+    policy.block_after_save = args.block_after_save
+    summary = loop.run()
+    loop.robot.close()
+    print("DONE " + json.dumps({"trials": summary.trials, "version": summary.policy_version}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,248 @@
+"""The adaptation loop's logic on fakes: the algorithm's order, safety trips, rewards, resets, progress."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.errors import DataError, DeviceError
+from agent.loop import (
+    AdaptationLoop,
+    LoopConfig,
+    LoopError,
+    LoopProgress,
+    PerturbationConfig,
+    PrivilegedGraspTargets,
+    start_pose_for,
+)
+from agent.rewards.oracle import SimOracleRewardSource
+from agent.rewards.terminal import TerminalConfig, TerminalRewardSource
+from agent.trials import TrialStore
+from agent.types import Pose2D
+from tests.loop.fakes import (
+    FakeArm,
+    FakeBase,
+    FakeExecutor,
+    FakePolicy,
+    FakeResetter,
+    FakeSim,
+    FixedGraspTargets,
+    World,
+    make_robot,
+)
+
+pytestmark = pytest.mark.unit
+
+
+class Rig:
+    """One loop on fakes, with handles on every fake."""
+
+    def __init__(self, run_dir: Path, *, iterations: int = 2, rollouts: int = 3, reward: str = "sim") -> None:
+        self.world = World()
+        self.robot = make_robot(self.world)
+        assert isinstance(self.robot.sim, FakeSim)
+        self.sim = self.robot.sim
+        self.policy = FakePolicy()
+        self.executor = FakeExecutor(self.world)
+        self.resetter = FakeResetter(self.world)
+        self.progress: list[LoopProgress] = []
+        self.answers = io.StringIO()
+        source = (
+            SimOracleRewardSource(self.sim)
+            if reward == "sim"
+            else TerminalRewardSource(TerminalConfig(), answers=self.answers, prompts=io.StringIO())
+        )
+        self.loop = AdaptationLoop(
+            robot=self.robot,
+            policy=self.policy,
+            executor=self.executor,
+            resetter=self.resetter,
+            grasp_targets=FixedGraspTargets(),
+            reward_source=source.open(),
+            run_dir=run_dir,
+            object_id="door-fake",
+            config=LoopConfig(iterations=iterations, rollouts_per_iteration=rollouts, seed=5),
+            on_progress=self.progress.append,
+        )
+
+    @property
+    def store(self) -> TrialStore:
+        return TrialStore.open_existing(self.loop.run_dir)
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Rig:
+    return Rig(tmp_path / "run")
+
+
+def test_a_run_on_fakes_records_every_trial_and_one_update_per_iteration(rig: Rig) -> None:
+    summary = rig.loop.run()
+    store = rig.store
+    assert (summary.trials, summary.policy_version, store.trial_indices()) == (6, 2, list(range(6)))
+    assert [u.trial_indices for u in store.updates()] == [(0, 1, 2), (3, 4, 5)]
+
+
+def test_each_trial_is_sampled_by_the_policy_version_of_its_iteration(rig: Rig) -> None:
+    rig.loop.run()
+    assert [s.policy_version for s in rig.store.summaries()] == [0, 0, 0, 1, 1, 1]
+
+
+def test_every_trial_records_the_reward_source_and_both_images(rig: Rig) -> None:
+    rig.loop.run()
+    records = rig.store.load_trials(range(6))
+    assert {r.reward_source for r in records} == {"sim"}
+    assert all(r.final_rgb is not None and r.start_rgb.shape == (6, 8, 3) for r in records)
+
+
+def test_the_final_image_shows_the_opened_door_the_reward_saw(rig: Rig) -> None:
+    rig.loop.run()
+    for record in rig.store.load_trials(range(6)):
+        assert record.final_rgb is not None
+        assert (record.final_rgb[3, 3, 0] == 220) == (record.reward == 1)
+
+
+def test_progress_counts_trials_and_the_running_success_rate(rig: Rig) -> None:
+    rig.loop.run()
+    rewards = [s.reward for s in rig.store.summaries()]
+    assert [(p.trial_number, p.total_trials) for p in rig.progress] == [(i, 6) for i in range(1, 7)]
+    assert rig.progress[-1].successes == rewards.count(1)
+    assert rig.progress[-1].success_rate == pytest.approx(rewards.count(1) / 6)
+
+
+def test_the_close_routine_runs_after_each_success_only(rig: Rig) -> None:
+    rig.loop.run()
+    successes = [s.reward for s in rig.store.summaries()].count(1)
+    assert (successes > 0, rig.executor.closes) == (True, successes)
+
+
+def test_each_trial_starts_at_its_seeded_perturbed_pose(rig: Rig) -> None:
+    rig.loop.run()
+    nominal = rig.store.manifest.nominal_start_pose
+    bounds = PerturbationConfig()
+    expected = [start_pose_for(i, nominal, 5, bounds) for i in range(6)]
+    assert [r.start_pose for r in rig.store.load_trials(range(6))] == expected
+
+
+def test_the_reset_goes_back_to_the_trial_start_before_the_final_image(rig: Rig) -> None:
+    rig.loop.run()
+    record = rig.store.load_trial(2)
+    assert record.reset is not None
+    assert record.reset.goal == record.start_pose
+    assert record.reset.error.x == pytest.approx(0.003, abs=1e-3)
+
+
+def test_a_safety_trip_mid_trial_gives_minus_one_and_the_loop_goes_on(rig: Rig) -> None:
+    rig.executor.trip_on_calls = {1}
+    rig.loop.run()
+    summaries = list(rig.store.summaries())
+    tripped = rig.store.load_trial(1)
+    assert (tripped.reward, tripped.reward_source, len(tripped.safety_events)) == (-1, "safety", 1)
+    assert tripped.safety_events[0].joint == 1
+    assert [s.reward_source for s in summaries if s.trial_index != 1] == ["sim"] * 5
+
+
+def test_a_safety_trip_stops_the_arm_and_the_base(rig: Rig) -> None:
+    rig.executor.trip_on_calls = {0}
+    arm, base = rig.robot.arm, rig.robot.base
+    assert isinstance(arm, FakeArm)
+    assert isinstance(base, FakeBase)
+    stops_seen: list[tuple[int, int]] = []
+    rig.robot.safety.add_stop_hook(lambda: stops_seen.append((arm.stops, base.stops)))
+    rig.loop.run()
+    assert stops_seen
+    assert stops_seen[0][0] >= 1
+    assert stops_seen[0][1] >= 1
+
+
+def test_after_a_trip_the_latch_is_cleared_and_the_robot_reset(rig: Rig) -> None:
+    rig.executor.trip_on_calls = {1}
+    rig.loop.run()
+    tripped = rig.store.load_trial(1)
+    assert rig.robot.safety.tripped is False
+    assert tripped.reset is not None
+    assert tripped.reset.goal == tripped.start_pose
+    assert rig.executor.releases == 6
+
+
+def test_a_trip_reported_only_by_the_executor_still_gives_minus_one(rig: Rig) -> None:
+    from agent.loop import ExecutionResult
+    from agent.safety import SafetyEvent
+
+    execute = rig.executor.execute
+
+    def tripping(robot, action, target):  # type: ignore[no-untyped-def]
+        execute(robot, action, target)
+        return ExecutionResult(safety_event=SafetyEvent(1, "executor watchdog", None, None, None))
+
+    rig.executor.execute = tripping  # type: ignore[method-assign]
+    rig.loop.run()
+    assert {s.reward for s in rig.store.summaries()} == {-1}
+
+
+def test_a_trial_without_a_reward_is_kept_but_not_learned_from(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run", iterations=1, rollouts=3, reward="terminal")
+    rig.answers.write("1\n0\n")  # the third trial meets end of input: no reward
+    rig.answers.seek(0)
+    rig.loop.run()
+    assert [s.reward for s in rig.store.summaries()] == [1, 0, None]
+    assert rig.policy.updates == [(0, 1)]
+
+
+def test_an_iteration_without_any_reward_skips_the_update(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run", iterations=1, rollouts=2, reward="terminal")
+    summary = rig.loop.run()
+    update = rig.store.updates()[0]
+    assert (summary.policy_version, update.skipped, update.to_version, rig.policy.updates) == (0, True, 0, [])
+
+
+def test_a_finished_run_run_again_does_nothing_more(rig: Rig) -> None:
+    rig.loop.run()
+    again = Rig(rig.loop.run_dir)
+    summary = again.loop.run()
+    assert (summary.resumed, summary.trials, again.executor.calls, again.policy.version) == (True, 6, 0, 2)
+
+
+def test_resuming_with_other_settings_is_refused(rig: Rig, tmp_path: Path) -> None:
+    rig.loop.run()
+    other = Rig(rig.loop.run_dir, rollouts=4)
+    with pytest.raises(DataError, match="same settings"):
+        other.loop.run()
+
+
+def test_a_robot_that_cannot_get_ready_stops_the_run_resumably(rig: Rig) -> None:
+    rig.resetter.ready = False
+    with pytest.raises(LoopError, match="could not be made ready"):
+        rig.loop.run()
+    assert (rig.store.trial_indices(), rig.store.read_state().in_flight_trial) == ([], 0)
+
+
+def test_a_device_failure_mid_trial_stops_everything_and_ends_the_run(rig: Rig) -> None:
+    def broken(robot, action, target):  # type: ignore[no-untyped-def]
+        raise DeviceError("arm link down")
+
+    rig.executor.execute = broken  # type: ignore[method-assign]
+    base = rig.robot.base
+    assert isinstance(base, FakeBase)
+    with pytest.raises(DeviceError, match="link down"):
+        rig.loop.run()
+    assert base.sent[-1].is_zero()
+
+
+def test_start_poses_are_seeded_and_within_the_bounds() -> None:
+    bounds = PerturbationConfig(max_x_m=0.1, max_y_m=0.02, max_yaw_rad=0.05)
+    poses = [start_pose_for(i, Pose2D(1.0, 2.0, 0.0), 9, bounds) for i in range(1, 200)]
+    again = [start_pose_for(i, Pose2D(1.0, 2.0, 0.0), 9, bounds) for i in range(1, 200)]
+    offsets = np.array([[p.x - 1.0, p.y - 2.0, p.yaw] for p in poses])
+    assert poses == again
+    assert np.all(np.abs(offsets) <= [0.1, 0.02, 0.05])
+    assert np.all(np.abs(offsets).max(axis=0) > [0.09, 0.018, 0.045])
+
+
+def test_privileged_grasp_targets_come_from_the_simulator_and_say_so() -> None:
+    robot = make_robot()
+    frame = robot.camera.read()
+    target = PrivilegedGraspTargets().grasp_target(robot, frame)
+    assert (target.source, target.p_base) == ("privileged", (0.7, 0.0, 0.95))
