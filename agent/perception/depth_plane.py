@@ -1,0 +1,169 @@
+"""The model-free fallback segmenter: the door is the largest upright plane in the depth image, the
+handle the largest blob standing out of it towards the camera. Needs the camera's extrinsic to tell
+upright from floor; no learned model, so the agent still works when the model server is down."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from agent.camera.interface import RGBDFrame
+from agent.perception.geometry import (
+    Mask,
+    PerceptionError,
+    Plane,
+    Transform,
+    backproject,
+    fit_plane,
+    orient_towards,
+    transform_direction,
+    transform_points,
+)
+from agent.perception.segmentation import SegmentationMasks, Segmenter
+
+
+@dataclass(frozen=True, kw_only=True)
+class DepthPlaneConfig:
+    pixel_stride: int = 4  # plane search on every n-th pixel in each direction
+    floor_clearance_m: float = 0.05  # points lower than this in the base frame are floor
+    max_tilt_rad: float = math.radians(20.0)  # an upright plane's normal is this close to horizontal
+    max_planes: int = 3  # planes tried before giving up
+    ransac_iterations: int = 200
+    plane_threshold_m: float = 0.01
+    plane_threshold_per_m2: float = 0.012
+    min_protrusion_m: float = 0.025  # a handle stands this far out of the door at least...
+    max_protrusion_m: float = 0.12  # ...and at most this far
+    max_handle_extent_m: float = 0.4  # a blob wider than this is a door leaf proud of its wall, not a handle
+    min_handle_px: int = 30
+    hull_margin_px: int = 15
+    min_door_px: int = 500
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.pixel_stride < 1 or self.max_planes < 1 or self.ransac_iterations < 3:
+            raise ValueError("pixel_stride, max_planes and ransac_iterations must be positive")
+        if not 0.0 < self.min_protrusion_m < self.max_protrusion_m:
+            raise ValueError(
+                f"protrusion band [{self.min_protrusion_m}, {self.max_protrusion_m}] m: "
+                "expected 0 < min < max"
+            )
+
+
+def _largest_component(mask: Mask, min_px: int) -> Mask | None:
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if count <= 1:
+        return None
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if stats[best, cv2.CC_STAT_AREA] < min_px:
+        return None
+    component: Mask = labels == best
+    return component
+
+
+def _blobs_by_size(mask: Mask, min_px: int) -> list[Mask]:
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    order = sorted(range(1, count), key=lambda i: -int(stats[i, cv2.CC_STAT_AREA]))
+    return [labels == i for i in order if stats[i, cv2.CC_STAT_AREA] >= min_px]
+
+
+def find_upright_planes(
+    frame: RGBDFrame, T_base_cam: Transform, config: DepthPlaneConfig, rng: np.random.Generator
+) -> list[Plane]:
+    """Upright planes (camera frame, normals towards the camera), the best supported first."""
+    grid = np.zeros(frame.depth_m.shape, bool)
+    grid[:: config.pixel_stride, :: config.pixel_stride] = True
+    points = backproject(frame.depth_m, grid, frame.intrinsics)
+    points = points[transform_points(T_base_cam, points)[:, 2] > config.floor_clearance_m]
+    planes: list[Plane] = []
+    for _ in range(config.max_planes):
+        if points.shape[0] < 50:
+            break
+        plane = fit_plane(
+            points,
+            rng=rng,
+            iterations=config.ransac_iterations,
+            threshold_m=config.plane_threshold_m,
+            threshold_per_m2=config.plane_threshold_per_m2,
+        )
+        n_base = transform_direction(T_base_cam, plane.n)
+        if abs(float(n_base[2])) < math.sin(config.max_tilt_rad):
+            planes.append(orient_towards(plane, np.zeros(3)))
+        tol = config.plane_threshold_m + config.plane_threshold_per_m2 * points[:, 2] ** 2
+        points = points[np.abs(plane.signed_distance(points)) >= tol]  # drop that plane, try the next
+    if not planes:
+        raise PerceptionError("no upright plane in the depth image")
+    return planes
+
+
+class DepthPlaneSegmenter(Segmenter):
+    """Door = the largest upright plane's biggest connected region; handle = the biggest blob in front
+    of it within the protrusion band, inside the door region's outline."""
+
+    def __init__(self, T_base_cam: Transform, config: DepthPlaneConfig | None = None) -> None:
+        self.T_base_cam = T_base_cam
+        self.config = config or DepthPlaneConfig()
+
+    def _segment(self, frame: RGBDFrame) -> SegmentationMasks:
+        planes = find_upright_planes(
+            frame, self.T_base_cam, self.config, np.random.default_rng(self.config.seed)
+        )
+        failures = []
+        for plane in planes:  # the best supported plane with a handle on it is the door
+            try:
+                return self._door_and_handle(frame, plane)
+            except PerceptionError as err:
+                failures.append(str(err))
+        raise PerceptionError(
+            f"no door with a handle among {len(planes)} upright planes: {'; '.join(failures)}"
+        )
+
+    def _door_and_handle(self, frame: RGBDFrame, plane: Plane) -> SegmentationMasks:
+        cfg = self.config
+        K = frame.intrinsics
+        z = frame.depth_m.astype(np.float64)
+        v, u = np.indices(z.shape)
+        # every pixel's point: x = (u - cx) z / fx, y = (v - cy) z / fy; its height over the plane n · p + d
+        x_cam, y_cam = (u - K.cx) * z / K.fx, (v - K.cy) * z / K.fy
+        R, t = self.T_base_cam[:3, :3], self.T_base_cam[:3, 3]
+        z_base = R[2, 0] * x_cam + R[2, 1] * y_cam + R[2, 2] * z + t[2]
+        valid = (z > 0.0) & (z_base > cfg.floor_clearance_m)  # the floor is neither door nor handle
+        h = plane.n[0] * x_cam + plane.n[1] * y_cam + plane.n[2] * z + plane.d
+        tol = cfg.plane_threshold_m + cfg.plane_threshold_per_m2 * z**2
+        on_plane = valid & (np.abs(h) < tol)
+        kernel = np.ones((5, 5), np.uint8)
+        door = _largest_component(
+            cv2.morphologyEx(on_plane.astype(np.uint8), cv2.MORPH_OPEN, kernel) > 0, cfg.min_door_px
+        )
+        if door is None:
+            raise PerceptionError("the upright plane has no connected region large enough for a door")
+        # The handle hides part of the door and, seen obliquely, may overhang its edge: look inside the
+        # door region's convex hull, grown by a margin.
+        hull = cv2.convexHull(cv2.findNonZero(door.astype(np.uint8)))
+        filled = np.zeros(z.shape, np.uint8)
+        cv2.fillConvexPoly(filled, hull, 1)
+        margin = cfg.hull_margin_px
+        outline = cv2.dilate(filled, np.ones((2 * margin + 1, 2 * margin + 1), np.uint8)) > 0
+        bump = valid & outline & (h > cfg.min_protrusion_m) & (h < cfg.max_protrusion_m)
+        bump = cv2.morphologyEx(bump.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+        handle = self._handle_blob(frame, bump)
+        if handle is None:
+            raise PerceptionError("nothing stands out of the door plane like a handle")
+        # The handle's rim sits between the band's floor and the door; grow it back by a pixel.
+        handle = (
+            cv2.dilate(handle.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & valid & (h > 0.005)
+        )
+        return SegmentationMasks(
+            door=door & ~handle, handle=handle, source="depth_plane", stamp_ns=frame.stamp_ns
+        )
+
+    def _handle_blob(self, frame: RGBDFrame, bump: Mask) -> Mask | None:
+        """The biggest blob no wider than a handle can be."""
+        for blob in _blobs_by_size(bump, self.config.min_handle_px):
+            points = backproject(frame.depth_m, blob, frame.intrinsics)
+            extent = np.quantile(points, 0.98, axis=0) - np.quantile(points, 0.02, axis=0)
+            if float(np.linalg.norm(extent)) <= self.config.max_handle_extent_m:
+                return blob
+        return None
