@@ -219,7 +219,7 @@ class KinematicBase(MobileBase):
         self._odom_pose = integrate_twist(self._odom_pose, measured, dt_s)
         self._odom_twist = measured
         self._since_odom_s += dt_s
-        if self._since_odom_s + 1e-9 >= self.odom_period_s or self._odom is None:
+        if self._since_odom_s + 1e-9 >= self.odom_period_s:
             self._since_odom_s = 0.0
             self._odom = WheelOdometry(self.clock.now_ns(), self._odom_pose, self._odom_twist)
 

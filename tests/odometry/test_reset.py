@@ -1,0 +1,116 @@
+"""Return to start in closed loop on the kinematic base with the odometry error models, and the trial gate."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agent.config import from_mapping
+from agent.errors import ConfigError
+from agent.odometry.fused import FusedOdometry
+from agent.odometry.fusion import FusionConfig, OdometryFilter, PoseEstimate
+from agent.odometry.reset import (
+    ResetConfig,
+    ResetResult,
+    ResetTimeoutError,
+    ReturnToStart,
+    TrialStartBounds,
+    TrialStartRefusedError,
+    require_trial_may_start,
+    trial_may_start,
+)
+from agent.types import BodyTwist, Pose2D
+from harness.odometry_sim import KinematicBase, SteppedClock, run_reset_trial
+
+pytestmark = pytest.mark.unit
+
+
+def _perfect_rig() -> tuple[SteppedClock, KinematicBase, ReturnToStart]:
+    clock = SteppedClock(0.01)
+    base = KinematicBase(clock).open()  # no wheel error
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None)
+    return clock, base, ReturnToStart(base, odometry, clock, ResetConfig())
+
+
+def test_reset_reaches_the_goal_within_tolerance_with_perfect_odometry() -> None:
+    _, base, controller = _perfect_rig()
+    goal = Pose2D(0.8, -0.4, 1.2)
+    result = controller.drive_to(goal)
+    true_error = base.true_pose().relative_to(goal)
+    cfg = controller.config
+    assert math.hypot(true_error.x, true_error.y) <= cfg.position_tolerance
+    assert abs(true_error.yaw) <= cfg.yaw_tolerance
+    assert result.position_error <= cfg.position_tolerance
+    assert base.true_twist() == BodyTwist()
+    base.close()
+
+
+def test_reset_respects_the_speed_limits() -> None:
+    clock, base, controller = _perfect_rig()
+    speeds: list[float] = []
+    clock.add_stepper(lambda _dt: speeds.append(math.hypot(base.true_twist().vx, base.true_twist().vy)))
+    controller.drive_to(Pose2D(2.0, 0.0, 0.0))
+    assert max(speeds) <= controller.config.max_linear_speed + 1e-9
+    base.close()
+
+
+def test_reset_past_its_time_limit_raises_with_the_result_and_stops_the_base() -> None:
+    clock = SteppedClock(0.01)
+    base = KinematicBase(clock).open()
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None)
+    controller = ReturnToStart(base, odometry, clock, ResetConfig(time_limit_s=2.0))
+    with pytest.raises(ResetTimeoutError) as caught:
+        controller.drive_to(Pose2D(3.0, 0.0, 0.0))
+    assert caught.value.result.position_error > 1.0
+    clock.sleep(1.0)
+    assert base.true_twist() == BodyTwist()
+    base.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fused_reset_with_the_error_models_ends_near_the_perturbed_start(seed: int) -> None:
+    outcome = run_reset_trial(seed, "fused")
+    assert outcome.failure is None
+    assert outcome.position_error < 0.05
+    assert outcome.yaw_error < math.radians(3.0)
+
+
+def test_reset_through_a_vo_dropout_completes_on_wheels() -> None:
+    outcome = run_reset_trial(2, "fused")  # seed 2 has a T265 dropout during the episode
+    assert outcome.vo_dropouts >= 1
+    assert outcome.fusion_stats.vo_recoveries + outcome.fusion_stats.vo_low_confidence >= 1
+    assert outcome.failure is None
+    assert outcome.position_error < 0.05
+
+
+def _result(error: Pose2D, covariance: np.ndarray) -> ResetResult:
+    estimate = PoseEstimate(0, error, BodyTwist(), covariance, True)
+    return ResetResult(Pose2D(0.0, 0.0, 0.0), estimate, error, 10.0, 1)
+
+
+def test_trial_may_start_after_a_good_reset() -> None:
+    decision = trial_may_start(
+        _result(Pose2D(0.005, 0.0, 0.005), np.diag([1e-4, 1e-4, 1e-4])), TrialStartBounds()
+    )
+    assert decision.allowed
+    assert decision.reasons == ()
+
+
+def test_trial_refused_when_the_covariance_is_above_bound() -> None:
+    decision = trial_may_start(
+        _result(Pose2D(0.0, 0.0, 0.0), np.diag([0.01, 1e-4, 1e-4])), TrialStartBounds()
+    )
+    assert not decision.allowed
+    assert "position std" in decision.reasons[0]
+
+
+def test_trial_refused_when_the_reset_error_is_above_bound() -> None:
+    with pytest.raises(TrialStartRefusedError, match="yaw error"):
+        require_trial_may_start(_result(Pose2D(0.0, 0.0, 0.1), np.diag([1e-4] * 3)), TrialStartBounds())
+
+
+def test_reset_config_rejects_an_approach_faster_than_the_maximum() -> None:
+    with pytest.raises(ConfigError, match="approach_linear_speed"):
+        from_mapping(ResetConfig, {"approach_linear_speed": 0.5, "max_linear_speed": 0.3})
