@@ -26,6 +26,7 @@ COMMANDS_GROUP = "owmm.commands"
 COMMANDS: dict[str, str] = {
     "arm": "agent.cli.arm_cmd:register",
     "config": "agent.cli.config_cmd:register",
+    "trials": "agent.cli.trials_cmd:register",
 }
 
 Register = Callable[[Any], None]

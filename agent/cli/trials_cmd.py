@@ -1,0 +1,97 @@
+"""`owmm trials list|show RUN_DIR`: browse the trials an adaptation run recorded."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from agent.errors import DataError
+from agent.trials import TrialStore
+
+
+def register(sub: Any) -> None:
+    parser: argparse.ArgumentParser = sub.add_parser("trials", help="list or inspect recorded trials")
+    actions = parser.add_subparsers(dest="trials_action", metavar="ACTION", required=True)
+    listing = actions.add_parser("list", help="one line per trial and success per iteration")
+    listing.add_argument("run_dir", type=Path, help="the run folder (runs/<run_id>)")
+    listing.set_defaults(func=run_list)
+    show = actions.add_parser("show", help="every field of one trial")
+    show.add_argument("run_dir", type=Path)
+    show.add_argument("index", type=int, help="global trial index (as listed)")
+    show.set_defaults(func=run_show)
+
+
+def _open(run_dir: Path) -> TrialStore:
+    if not TrialStore.exists(run_dir):
+        raise DataError(f"{run_dir}: not a run folder (no manifest.json)")
+    return TrialStore.open_existing(run_dir)
+
+
+def run_list(args: argparse.Namespace) -> int:
+    store = _open(args.run_dir)
+    m = store.manifest
+    state = store.read_state()
+    print(
+        f"run {m.run_id}: object {m.object_id}, {m.iterations} x {m.rollouts_per_iteration} trials, "
+        f"reward {m.reward_kind}, seed {m.seed}; {state.trials_done} trials and {state.updates_done} "
+        f"updates done, policy version {state.policy_version}"
+    )
+    print(f"{'trial':>5} {'iter':>4} {'roll':>4} {'reward':>6} {'source':<9} {'trips':>5} {'policy':>6} "
+          f"{'time_s':>7}  types")  # fmt: skip
+    per_iteration: dict[int, list[int]] = {}
+    for s in store.summaries():
+        reward = _reward_text(s.reward)
+        print(
+            f"{s.trial_index:>5} {s.iteration + 1:>4} {s.rollout + 1:>4} {reward:>6} {s.reward_source:<9} "
+            f"{s.safety_trips:>5} {s.policy_version:>6} {s.duration_s:>7.1f}  {' '.join(s.types)}"
+        )
+        if s.reward is not None:
+            per_iteration.setdefault(s.iteration, []).append(s.reward)
+    for iteration, rewards in sorted(per_iteration.items()):
+        wins = rewards.count(1)
+        print(
+            f"iteration {iteration + 1}: {wins}/{len(rewards)} opened ({100.0 * wins / len(rewards):.0f} %)"
+        )
+    return 0
+
+
+def run_show(args: argparse.Namespace) -> int:
+    store = _open(args.run_dir)
+    if args.index not in store.trial_indices():
+        raise DataError(f"{args.run_dir}: no trial {args.index} (recorded: {len(store.trial_indices())})")
+    r = store.load_trial(args.index)
+    a = r.action
+    lines = [
+        f"trial {r.trial_index} of run {r.run_id} (iteration {r.iteration + 1}, rollout {r.rollout + 1})",
+        f"folder          {store.trial_dir(r.trial_index)}",
+        f"object          {r.object_id}",
+        f"policy version  {a.policy_version}",
+        f"types           {' '.join(t.name for t in a.types)}",
+        f"params          {', '.join(f'{p:+.3f}' for p in a.params)}",
+        f"grasp offset    {', '.join(f'{g:+.3f}' for g in a.grasp_offset)}",
+        f"log-probs       types {a.log_prob_types:.4f}, params {a.log_prob_params:.4f}",
+        f"grasp target    p {r.grasp_target.p_base} n {r.grasp_target.n_base} ({r.grasp_target.source})",
+        f"reward          {_reward_text(r.reward)} from {r.reward_source} ({r.reward_reason})",
+        f"safety events   {len(r.safety_events)}",
+    ]
+    lines += [f"  - {e.reason} (joint {e.joint}, {e.value_a} A > {e.threshold_a} A)" for e in r.safety_events]
+    lines.append(
+        f"start pose      x {r.start_pose.x:+.3f} m, y {r.start_pose.y:+.3f} m, yaw {r.start_pose.yaw:+.3f}"
+    )
+    if r.reset is not None:
+        e = r.reset.error
+        lines.append(
+            f"reset error     x {e.x:+.4f} m, y {e.y:+.4f} m, yaw {e.yaw:+.4f} rad (ok: {r.reset.ok})"
+        )
+        if r.reset.covariance:
+            lines.append(f"reset cov       {', '.join(f'{c:.2e}' for c in r.reset.covariance)}")
+    lines.append(f"duration        {(r.ended_ns - r.started_ns) * 1e-9:.2f} s")
+    lines += [f"  {t.phase:<16}{t.duration_s:.3f} s" for t in r.timings]
+    lines += [f"note            {n}" for n in r.notes]
+    print("\n".join(lines))
+    return 0
+
+
+def _reward_text(reward: int | None) -> str:
+    return "none" if reward is None else {1: "+1", 0: "0", -1: "-1"}[reward]
