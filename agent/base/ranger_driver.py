@@ -1,0 +1,848 @@
+"""`RangerBase`: the AgileX Ranger Mini 2 driven over CAN (SocketCAN on the robot, any python-can bus).
+
+Two threads: `owmm-ranger-rx` decodes feedback and owns the bus (reopening it with backoff when it
+fails); `owmm-ranger-tx` streams the current command at `stream_rate`, ramped by the acceleration
+limits, switching motion mode only from standstill, and streams zeros once the agent has not
+refreshed its command for `hold_time` (the base's own 500 ms timeout is the second line of defence).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import errno
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Generic, TypeVar
+
+import can
+
+from agent.base import ranger_codec as rc
+from agent.base.interface import BaseLimits, MobileBase, WheelOdometry
+from agent.base.ranger_kinematics import (
+    SPIN_RIM_RADIUS,
+    ParallelReverse,
+    SpinField,
+    WireMotion,
+    feedback_to_twist,
+    integrate_twist,
+    twist_to_wire,
+    wire_to_twist,
+)
+from agent.clock import Clock, WallClock
+from agent.errors import DeviceConnectionError, DeviceError, DeviceTimeoutError, StaleDataError
+from agent.safety import SafetyMonitor
+from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D
+
+log = logging.getLogger(__name__)
+TRACE = 5  # per-frame logs sit below DEBUG
+
+T = TypeVar("T")
+_FATAL_SEND_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.EBADF, errno.ENXIO})
+_CONSECUTIVE_SEND_FAILURES_FOR_DOWN = 10
+
+
+@dataclass(frozen=True, kw_only=True)
+class RangerConfig:
+    """How to reach and drive the base. Times in s, rates in Hz.
+
+    UNCONFIRMED protocol readings are options with the vendor's choice as default:
+    `spin_speed_field` (where the firmware reads the spin rate: "angular" = yaw rate in B2-B3 as ugv_sdk
+    and ranger_ros2 send it; "lateral_rim_speed" = rim speed wz·r in B4-B5 as ugv_sdk PR #10 proposes;
+    "both") and `parallel_reverse` (crab mode when reversing: "negate" = ranger_ros2's negated heading;
+    "geometric" = the heading that gives the requested (vx, vy) under the spec's parallel model).
+    """
+
+    interface: str = "socketcan"
+    channel: str = "can0"
+    hold_time: float = 0.2  # s without set_twist before the stream falls back to zeros
+    stream_rate: float = 50.0  # Hz of 0x111 frames (ugv_sdk asks for >= 50 Hz)
+    limits: BaseLimits = field(default_factory=BaseLimits)
+    enable_timeout: float = 3.0  # s for 0x211 to report CAN control after 0x421
+    enable_resend_period: float = 0.1  # s between 0x421 frames while waiting
+    mode_timeout: float = 5.0  # s for 0x291 to confirm a motion mode
+    state_max_age: float = 0.5  # s: motion is refused when 0x211 is older than this
+    spin_speed_field: SpinField = "angular"
+    parallel_reverse: ParallelReverse = "negate"
+    send_timeout: float = 0.005  # s a send may wait for the transmit queue
+    send_retries: int = 3  # extra tries on ENOBUFS / a full queue
+    send_retry_delay: float = 0.002  # s
+    reconnect_backoff: float = 0.1  # s, first wait after the bus fails; doubles
+    reconnect_backoff_max: float = 2.0  # s
+    max_integration_gap: float = 0.1  # s: a longer gap between 0x221 frames is integrated over this
+
+    def __post_init__(self) -> None:
+        positive = (
+            "hold_time",
+            "stream_rate",
+            "enable_timeout",
+            "enable_resend_period",
+            "mode_timeout",
+            "state_max_age",
+            "send_timeout",
+            "send_retry_delay",
+            "reconnect_backoff",
+            "reconnect_backoff_max",
+            "max_integration_gap",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} = {value!r}: expected a positive number")
+        if not 1.0 <= self.stream_rate <= 500.0:
+            raise ValueError(f"stream_rate = {self.stream_rate!r}: expected 1..500 Hz")
+        if self.send_retries < 0:
+            raise ValueError(f"send_retries = {self.send_retries!r}: expected >= 0")
+        if self.spin_speed_field not in ("angular", "lateral_rim_speed", "both"):
+            raise ValueError(f"spin_speed_field = {self.spin_speed_field!r}")
+        if self.parallel_reverse not in ("negate", "geometric"):
+            raise ValueError(f"parallel_reverse = {self.parallel_reverse!r}")
+        if not self.interface or not self.channel:
+            raise ValueError("interface and channel must be non-empty")
+
+
+class RangerRefusedError(DeviceError):
+    """The base will not move now; the message says why."""
+
+
+class RangerEStopError(RangerRefusedError):
+    """The base reports an emergency stop (0x211 vehicle state 1)."""
+
+
+class RangerFaultError(RangerRefusedError):
+    """The base reports a fault (0x211 vehicle state 2); `error_code` holds the 0x211 bits."""
+
+    def __init__(self, message: str, error_code: int) -> None:
+        super().__init__(message)
+        self.error_code = error_code
+
+
+class RangerRcOverrideError(RangerRefusedError):
+    """The RC transmitter has control (control mode 3, SWB not up)."""
+
+
+class RangerEnableError(DeviceTimeoutError):
+    """0x211 never reported CAN control after 0x421; the message says why."""
+
+
+class RangerLinkDownError(DeviceConnectionError):
+    """The CAN bus is down (interface down, bus error); the driver is reconnecting."""
+
+
+class LinkState(enum.Enum):
+    UP = "up"
+    RECOVERING = "recovering"  # bus reopened, no feedback yet
+    DOWN = "down"
+
+
+@dataclass(frozen=True)
+class Stamped(Generic[T]):
+    """A decoded frame with its receive time (`Clock.now_ns`)."""
+
+    stamp_ns: int
+    value: T
+
+
+@dataclass(frozen=True, kw_only=True)
+class Odometer:
+    """0x311 odometers relative to the first frame after `open()`, m; `distance` = mean of the two."""
+
+    stamp_ns: int
+    left: float
+    right: float
+
+    @property
+    def distance(self) -> float:
+        return 0.5 * (self.left + self.right)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RangerStats:
+    frames_received: int = 0
+    frames_decoded: int = 0
+    unknown_ids: int = 0
+    codec_errors: int = 0
+    error_frames: int = 0
+    frames_sent: int = 0
+    send_retries: int = 0
+    send_failures: int = 0
+    hold_expiries: int = 0
+    bus_failures: int = 0
+    reconnects: int = 0
+    integration_gaps: int = 0
+
+
+@dataclass(frozen=True, kw_only=True)
+class RangerState:
+    """The newest decoded feedback, each with its receive time; None where no such frame arrived yet."""
+
+    link: LinkState
+    link_error: str | None
+    system: Stamped[rc.SystemState] | None = None
+    motion: Stamped[rc.MotionState] | None = None
+    motion_mode: Stamped[rc.MotionModeState] | None = None
+    lights: Stamped[rc.LightState] | None = None
+    radio: Stamped[rc.RcState] | None = None
+    steering: Stamped[rc.SteeringAngles] | None = None
+    wheels: Stamped[rc.WheelSpeeds] | None = None
+    odometers: Stamped[rc.Odometers] | None = None
+    bms: Stamped[rc.BmsBasic] | None = None
+    bms_status: Stamped[rc.BmsExtended] | None = None
+    actuators: tuple[Stamped[rc.ActuatorHighSpeed] | None, ...] = (None,) * 8
+    drivers: tuple[Stamped[rc.ActuatorLowSpeed] | None, ...] = (None,) * 8
+    version: Stamped[rc.VersionInfo] | None = None
+    version_text: str = ""
+    sent_twist: BodyTwist = ZERO_BODY_TWIST
+    stats: RangerStats = field(default_factory=RangerStats)
+
+
+_ZERO_WIRE = WireMotion(rc.MotionMode.DUAL_ACKERMANN, 0.0, 0.0, 0.0, 0.0)
+
+
+def _approach(current: float, target: float, max_step: float) -> float:
+    return current + max(-max_step, min(max_step, target - current))
+
+
+def _describe_state(state: RangerState) -> str:
+    """Why a base is not in CAN control, in words."""
+    sys_state = state.system
+    if sys_state is None:
+        return "no 0x211 system state received (bus silent, wrong channel, or base off)"
+    s = sys_state.value
+    reasons = []
+    if s.control_mode is rc.ControlMode.REMOTE:
+        swb = state.radio.value.swb.name if state.radio is not None else "unknown"
+        reasons.append(f"RC override: control mode 3 (remote control), SWB is {swb}, put it up")
+    elif s.control_mode is not rc.ControlMode.CAN:
+        reasons.append(f"control mode is {s.control_mode.name}")
+    if s.vehicle_state is rc.VehicleState.ESTOP:
+        reasons.append("emergency stop engaged")
+    if s.error_code:
+        reasons.append("errors: " + ", ".join(rc.describe_errors(s.error_code)))
+    return "; ".join(reasons) or "base is in CAN control"
+
+
+class RangerBase(MobileBase):
+    """The Ranger Mini 2 on a python-can bus. `open()` takes control; `close()` stops and releases it."""
+
+    def __init__(
+        self,
+        config: RangerConfig,
+        *,
+        clock: Clock | None = None,
+        safety: SafetyMonitor | None = None,
+        bus_factory: Callable[[], can.BusABC] | None = None,
+    ) -> None:
+        super().__init__(limits=config.limits, safety=safety)
+        self.config = config
+        self.clock = clock or WallClock()
+        self._bus_factory = bus_factory or (
+            lambda: can.Bus(interface=config.interface, channel=config.channel)
+        )
+        self._bus: can.BusABC | None = None
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._send_lock = threading.Lock()
+        self._stop_event = threading.Event()
+        self._rx_thread: threading.Thread | None = None
+        self._tx_thread: threading.Thread | None = None
+        self._period = 1.0 / config.stream_rate
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self._state = RangerState(link=LinkState.DOWN, link_error=None)
+        self._stats: dict[str, int] = {f.name: 0 for f in dataclasses.fields(RangerStats)}
+        self._target = ZERO_BODY_TWIST
+        self._target_ns = 0
+        self._commanded = _ZERO_WIRE
+        self._requested_mode: rc.MotionMode | None = None
+        self._last_vx_sign = 1.0
+        self._hold_expired = True
+        self._bus_failed: str | None = None
+        self._consecutive_send_failures = 0
+        self._pose = Pose2D(0.0, 0.0, 0.0)
+        self._last_motion: tuple[int, BodyTwist] | None = None
+        self._odometer_origin: rc.Odometers | None = None
+        self._version_chunks: list[rc.VersionTextChunk] = []
+        self._last_enable_ns = 0
+        self._light_count = 0
+
+    # --- lifecycle ------------------------------------------------------------------------------
+
+    def _open(self) -> None:
+        self._reset_state()
+        self._stop_event.clear()
+        try:
+            self._bus = self._bus_factory()
+        except (can.CanError, OSError, ValueError) as err:
+            raise DeviceConnectionError(
+                f"cannot open CAN {self.config.interface}:{self.config.channel}: {err}"
+            ) from err
+        self._update(link=LinkState.RECOVERING)
+        self._rx_thread = threading.Thread(target=self._rx_loop, name="owmm-ranger-rx", daemon=True)
+        self._rx_thread.start()
+        try:
+            self._enable()
+        except BaseException:
+            self._shutdown_threads()
+            raise
+        self._tx_thread = threading.Thread(target=self._tx_loop, name="owmm-ranger-tx", daemon=True)
+        self._tx_thread.start()
+        log.info("Ranger base in CAN control on %s:%s", self.config.interface, self.config.channel)
+
+    def _enable(self) -> None:
+        """Send 0x421 until 0x211 reports CAN control and 0x291 + 0x221 give odometry, or raise why not."""
+        deadline = self.clock.now_ns() + round(self.config.enable_timeout * 1e9)
+        while True:
+            self._send(rc.encode_control_mode(rc.ControlMode.CAN))
+            resend_at = self.clock.now_ns() + round(self.config.enable_resend_period * 1e9)
+            with self._changed:
+                while True:
+                    state = self._state
+                    if self._in_can_control(state) and self._last_motion is not None:
+                        return
+                    now = self.clock.now_ns()
+                    if now >= deadline:
+                        reason = _describe_state(state)
+                        if self._in_can_control(state):
+                            reason = "no 0x291 motion mode with 0x221 motion state feedback"
+                        raise RangerEnableError(
+                            f"Ranger not in CAN control after {self.config.enable_timeout} s: {reason}"
+                        )
+                    if now >= resend_at:
+                        break
+                    self._changed.wait(min(0.02, (min(deadline, resend_at) - now) * 1e-9))
+
+    @staticmethod
+    def _in_can_control(state: RangerState) -> bool:
+        return state.system is not None and state.system.value.control_mode is rc.ControlMode.CAN
+
+    def _close(self) -> None:
+        with self._lock:
+            self._target = ZERO_BODY_TWIST
+            self._requested_mode = None
+        self._shutdown_threads()
+        log.info("Ranger base released")
+
+    def _shutdown_threads(self) -> None:
+        self._stop_event.set()
+        for thread in (self._tx_thread, self._rx_thread):
+            if thread is not None:
+                thread.join(timeout=5.0)
+        self._tx_thread = self._rx_thread = None
+        with self._send_lock:
+            if self._bus is not None:
+                try:
+                    self._bus.shutdown()
+                except (can.CanError, OSError):
+                    log.debug("bus shutdown raised", exc_info=True)
+                self._bus = None
+        self._update(link=LinkState.DOWN)
+
+    # --- public API beyond MobileBase ----------------------------------------------------------------
+
+    def state(self) -> RangerState:
+        """A snapshot of everything decoded so far, with the counters."""
+        with self._lock:
+            return dataclasses.replace(self._state, stats=RangerStats(**self._stats))
+
+    def system_state(self, max_age_s: float | None = None) -> Stamped[rc.SystemState]:
+        return self._fresh(self.state().system, max_age_s, "0x211 system state")
+
+    def motion_mode(self, max_age_s: float | None = None) -> Stamped[rc.MotionModeState]:
+        return self._fresh(self.state().motion_mode, max_age_s, "0x291 motion mode")
+
+    def odometer(self, max_age_s: float | None = None) -> Odometer:
+        """The 0x311 odometers since `open()` (int32 wrap handled)."""
+        self._require_open()
+        with self._lock:
+            frame = self._state.odometers
+            origin = self._odometer_origin
+        frame = self._fresh(frame, max_age_s, "0x311 odometry")
+        assert origin is not None  # set with the first frame
+
+        def delta(now_mm: int, then_mm: int) -> float:
+            return (((now_mm - then_mm + 2**31) % 2**32) - 2**31) * 0.001  # int32 wrap
+
+        return Odometer(
+            stamp_ns=frame.stamp_ns,
+            left=delta(frame.value.left_mm, origin.left_mm),
+            right=delta(frame.value.right_mm, origin.right_mm),
+        )
+
+    def wait_for(self, predicate: Callable[[RangerState], bool], timeout: float, what: str) -> RangerState:
+        """Block until `predicate(state())` holds; raise `DeviceTimeoutError` naming `what` otherwise."""
+        deadline = self.clock.now_ns() + round(timeout * 1e9)
+        with self._changed:
+            while True:
+                snapshot = dataclasses.replace(self._state, stats=RangerStats(**self._stats))
+                if predicate(snapshot):
+                    return snapshot
+                now = self.clock.now_ns()
+                if now >= deadline:
+                    raise DeviceTimeoutError(f"timed out after {timeout} s waiting for {what}")
+                self._changed.wait(min(0.05, (deadline - now) * 1e-9))
+
+    def set_motion_mode(self, mode: rc.MotionMode, timeout: float | None = None) -> None:
+        """Stop, send 0x141 and wait until 0x291 reports `mode` with the changing flag clear."""
+        self._require_open()
+        mode = rc.MotionMode(mode)
+        self._check_can_move()
+        with self._lock:
+            self._target = ZERO_BODY_TWIST
+            self._requested_mode = mode
+        try:
+            self.wait_for(
+                lambda s: (
+                    s.motion_mode is not None
+                    and s.motion_mode.value.mode is mode
+                    and not s.motion_mode.value.changing
+                ),
+                self.config.mode_timeout if timeout is None else timeout,
+                f"0x291 to confirm {mode.name}",
+            )
+        finally:
+            with self._lock:
+                if self._requested_mode is mode:
+                    self._requested_mode = None
+
+    def clear_errors(self, code: int = 0, timeout: float = 2.0) -> None:
+        """Send 0x441 until 0x211 reports no fault (the cause must be gone: protective faults latch)."""
+        self._require_open()
+        frame = rc.encode_clear_errors(code)
+        deadline = time.monotonic() + timeout
+        while True:
+            self._send(frame)
+            try:
+                self.wait_for(_no_fault, min(0.2, max(0.0, deadline - time.monotonic())), "errors to clear")
+            except DeviceTimeoutError:
+                if time.monotonic() >= deadline:
+                    state = self.state()
+                    raise DeviceTimeoutError(
+                        f"errors did not clear within {timeout} s: {_describe_state(state)}"
+                    ) from None
+            else:
+                return
+
+    def set_lights(self, command: rc.LightCommand) -> None:
+        self._require_open()
+        with self._lock:
+            self._light_count = (self._light_count + 1) & 0xFF
+            count = self._light_count
+        self._send(rc.encode_light_command(command, count))
+
+    def query_version(self, timeout: float = 1.0) -> str:
+        """Ask both version variants (0x4A1 ASCII, then 0x411 -> 0x41A); the first answer wins."""
+        self._require_open()
+        with self._lock:
+            self._version_chunks = []
+        self._send(rc.encode_version_request_ascii())
+        self._send(rc.encode_version_request())
+        state = self.wait_for(
+            lambda s: len(s.version_text) >= 80 or s.version is not None, timeout, "a version reply"
+        )
+        if len(state.version_text) >= 80:
+            return state.version_text.strip()
+        assert state.version is not None
+        v = state.version.value
+        return (
+            f"controller hw {v.controller_hw[0]}.{v.controller_hw[1]} sw {v.controller_sw[0]}."
+            f"{v.controller_sw[1]}, driver hw {v.driver_hw[0]}.{v.driver_hw[1]} sw {v.driver_sw[0]}."
+            f"{v.driver_sw[1]}"
+        )
+
+    # --- MobileBase hooks ------------------------------------------------------------------------
+
+    def _set_twist(self, twist: BodyTwist) -> BodyTwist:
+        now = self.clock.now_ns()
+        if not twist.is_zero():
+            try:
+                self._check_can_move()
+            except DeviceError:
+                with self._lock:
+                    self._target = ZERO_BODY_TWIST
+                    self._target_ns = now
+                raise
+        with self._lock:
+            self._target = twist
+            self._target_ns = now
+            self._hold_expired = False
+            if twist.vx != 0.0:
+                self._last_vx_sign = 1.0 if twist.vx > 0.0 else -1.0
+            wire = self._next_wire(twist, self._state)
+        return wire_to_twist(wire, spin_field=self.config.spin_speed_field)
+
+    def _wheel_odometry(self, max_age_s: float | None) -> WheelOdometry:
+        with self._lock:
+            last = self._last_motion
+            pose = self._pose
+        if last is None:
+            raise StaleDataError("no 0x221 motion state received yet")
+        stamp_ns, twist = last
+        self._check_age(stamp_ns, max_age_s, "0x221 motion state")
+        return WheelOdometry(stamp_ns, pose, twist)
+
+    # --- refusal ---------------------------------------------------------------------------------
+
+    def _check_can_move(self) -> None:
+        state = self.state()
+        if state.link is not LinkState.UP:
+            raise RangerLinkDownError(
+                f"motion refused: CAN bus {state.link.value} ({state.link_error or 'no feedback yet'})"
+            )
+        system = self._fresh(state.system, self.config.state_max_age, "0x211 system state").value
+        if system.vehicle_state is rc.VehicleState.ESTOP:
+            raise RangerEStopError("motion refused: the base reports an emergency stop")
+        if system.vehicle_state is rc.VehicleState.FAULT:
+            words = ", ".join(rc.describe_errors(system.error_code)) or "no error bits set"
+            raise RangerFaultError(
+                f"motion refused: base fault ({words}); clear it with clear_errors()", system.error_code
+            )
+        if system.control_mode is rc.ControlMode.REMOTE:
+            raise RangerRcOverrideError(f"motion refused: {_describe_state(state)}")
+        if system.control_mode is not rc.ControlMode.CAN:
+            raise RangerRefusedError(
+                f"motion refused: control mode {system.control_mode.name} (re-enabling CAN control)"
+            )
+
+    def _fresh(self, item: Stamped[T] | None, max_age_s: float | None, name: str) -> Stamped[T]:
+        if item is None:
+            raise StaleDataError(f"no {name} received yet")
+        self._check_age(item.stamp_ns, max_age_s, name)
+        return item
+
+    def _check_age(self, stamp_ns: int, max_age_s: float | None, name: str) -> None:
+        if max_age_s is None:
+            return
+        age = (self.clock.now_ns() - stamp_ns) * 1e-9
+        if age > max_age_s:
+            raise StaleDataError(f"newest {name} is {age:.3f} s old (max {max_age_s} s)")
+
+    # --- command stream ----------------------------------------------------------------------------
+
+    def _wanted(self, target: BodyTwist, state: RangerState) -> tuple[rc.MotionMode, WireMotion]:
+        confirmed = state.motion_mode.value.mode if state.motion_mode else rc.MotionMode.DUAL_ACKERMANN
+        if self._requested_mode is not None:
+            return self._requested_mode, WireMotion(self._requested_mode, 0.0, 0.0, 0.0, 0.0)
+        wire = twist_to_wire(
+            target,
+            current_mode=confirmed,
+            last_nonzero_vx_sign=self._last_vx_sign,
+            spin_field=self.config.spin_speed_field,
+            parallel_reverse=self.config.parallel_reverse,
+        )
+        return wire.mode, wire
+
+    def _next_wire(self, target: BodyTwist, state: RangerState) -> WireMotion:
+        """One period of the ramp from the last sent command towards `target` (called under the lock)."""
+        mode_state = state.motion_mode.value if state.motion_mode else None
+        current = self._commanded
+        wanted_mode, wanted = self._wanted(target, state)
+        ready = mode_state is not None and mode_state.mode is wanted_mode and not mode_state.changing
+        if not ready or current.mode is not wanted_mode:
+            # Stop in the mode we are in, keeping the steering, before the wheels re-orient.
+            wanted = current._replace(linear=0.0, angular=0.0, lateral=0.0)
+        limits = self.limits
+        dl, da = limits.max_linear_accel * self._period, limits.max_angular_accel * self._period
+        moving_target = wanted.linear != 0.0 or wanted.angular != 0.0 or wanted.lateral != 0.0
+        return WireMotion(
+            wanted.mode,
+            _approach(current.linear, wanted.linear, dl),
+            _approach(current.angular, wanted.angular, da),
+            _approach(current.lateral, wanted.lateral, da * SPIN_RIM_RADIUS),
+            wanted.steering if moving_target else current.steering,
+        )
+
+    def _tx_loop(self) -> None:
+        period_ns = round(self._period * 1e9)
+        next_at = time.monotonic_ns()
+        while not self._stop_event.is_set():
+            self._tx_once()
+            next_at += period_ns
+            delay = next_at - time.monotonic_ns()
+            if delay < -period_ns:  # fell behind (stalled machine): restart the schedule, do not burst
+                next_at = time.monotonic_ns()
+                continue
+            if delay > 0:
+                self._stop_event.wait(delay * 1e-9)
+        # Leaving control: a last zero command so the base does not wait for its own timeout.
+        self._send(rc.encode_motion_command(0.0, 0.0, 0.0, 0.0))
+
+    def _tx_once(self) -> None:
+        now = self.clock.now_ns()
+        frames: list[rc.CanFrame] = []
+        with self._lock:
+            state = self._state
+            if state.link is LinkState.DOWN:
+                self._commanded = self._commanded._replace(linear=0.0, angular=0.0, lateral=0.0)
+                return
+            target = self._target
+            if now - self._target_ns > round(self.config.hold_time * 1e9) and not target.is_zero():
+                target = self._target = ZERO_BODY_TWIST
+                if not self._hold_expired:
+                    self._hold_expired = True
+                    self._stats["hold_expiries"] += 1
+                    log.info("no base command for %.0f ms: streaming zeros", self.config.hold_time * 1e3)
+            system = state.system.value if state.system else None
+            if (
+                state.link is not LinkState.UP
+                or system is None
+                or system.vehicle_state is not rc.VehicleState.NORMAL
+            ):
+                target = ZERO_BODY_TWIST
+            if system is not None and system.control_mode is rc.ControlMode.STANDBY:
+                target = ZERO_BODY_TWIST
+                if now - self._last_enable_ns > round(self.config.enable_resend_period * 1e9):
+                    self._last_enable_ns = now
+                    frames.append(rc.encode_control_mode(rc.ControlMode.CAN))
+            wanted_mode, _ = self._wanted(target, state)
+            mode_state = state.motion_mode.value if state.motion_mode else None
+            c = self._commanded
+            stopped = c.linear == 0.0 and c.angular == 0.0 and c.lateral == 0.0
+            wire = self._next_wire(target, state)
+            if mode_state is not None and mode_state.mode is not wanted_mode and stopped:
+                frames.append(rc.encode_motion_mode(wanted_mode))
+                wire = WireMotion(wanted_mode, 0.0, 0.0, 0.0, 0.0)
+            elif stopped and mode_state is not None and self._commanded.mode is not mode_state.mode:
+                wire = WireMotion(mode_state.mode, 0.0, 0.0, 0.0, 0.0)
+            self._commanded = wire
+            self._state = dataclasses.replace(
+                state, sent_twist=wire_to_twist(wire, spin_field=self.config.spin_speed_field)
+            )
+        try:
+            frames.append(rc.encode_motion_command(wire.linear, wire.angular, wire.lateral, wire.steering))
+        except rc.RangerCodecError:
+            log.exception("command does not fit the wire; sending zeros")
+            frames.append(rc.encode_motion_command(0.0, 0.0, 0.0, 0.0))
+        for frame in frames:
+            self._send(frame)
+
+    # --- bus I/O -----------------------------------------------------------------------------------
+
+    def _send(self, frame: rc.CanFrame) -> bool:
+        """Send with bounded retries on ENOBUFS / a full queue; flag the bus as failed on a fatal error."""
+        msg = can.Message(arbitration_id=frame.can_id, data=frame.data, is_extended_id=False)
+        with self._send_lock:
+            bus = self._bus
+            if bus is None:
+                return False
+            for attempt in range(self.config.send_retries + 1):
+                try:
+                    bus.send(msg, timeout=self.config.send_timeout)
+                except (can.CanError, OSError) as err:
+                    code = getattr(err, "error_code", None) or getattr(err, "errno", None)
+                    if code in _FATAL_SEND_ERRNOS or (
+                        isinstance(err, can.CanOperationError) and "closed" in str(err)
+                    ):
+                        self._flag_bus_failure(f"send failed: {err}")
+                        return False
+                    if attempt < self.config.send_retries:
+                        self._count("send_retries")
+                        time.sleep(self.config.send_retry_delay)
+                        continue
+                    self._count("send_failures")
+                    self._consecutive_send_failures += 1
+                    if self._consecutive_send_failures >= _CONSECUTIVE_SEND_FAILURES_FOR_DOWN:
+                        self._flag_bus_failure(
+                            f"{self._consecutive_send_failures} sends failed in a row: {err}"
+                        )
+                    return False
+                else:
+                    self._consecutive_send_failures = 0
+                    self._count("frames_sent")
+                    log.log(TRACE, "sent %03X#%s", frame.can_id, frame.data.hex())
+                    return True
+        return False
+
+    def _flag_bus_failure(self, reason: str) -> None:
+        with self._lock:
+            if self._bus_failed is None:
+                self._bus_failed = reason
+
+    def _count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._stats[name] += n
+
+    def _rx_loop(self) -> None:
+        backoff = self.config.reconnect_backoff
+        reopen_at = 0.0
+        while not self._stop_event.is_set():
+            with self._lock:
+                failed, self._bus_failed = self._bus_failed, None
+            if failed is not None:
+                self._on_bus_failure(failed)
+                reopen_at = time.monotonic() + backoff
+                backoff = min(backoff * 2.0, self.config.reconnect_backoff_max)
+                continue
+            bus = self._bus
+            if bus is None:
+                wait = reopen_at - time.monotonic()
+                if wait > 0.0:
+                    self._stop_event.wait(min(wait, 0.1))
+                    continue
+                try:
+                    new_bus = self._bus_factory()
+                except (can.CanError, OSError, ValueError) as err:
+                    log.debug("CAN bus still unavailable: %s", err)
+                    reopen_at = time.monotonic() + backoff
+                    backoff = min(backoff * 2.0, self.config.reconnect_backoff_max)
+                    continue
+                with self._send_lock:
+                    self._bus = new_bus
+                self._update(link=LinkState.RECOVERING)
+                self._count("reconnects")
+                log.info("CAN bus reopened; waiting for feedback")
+                continue
+            try:
+                msg = bus.recv(timeout=0.05)
+            except (can.CanError, OSError) as err:
+                self._on_bus_failure(f"receive failed: {err}")
+                reopen_at = time.monotonic() + backoff
+                backoff = min(backoff * 2.0, self.config.reconnect_backoff_max)
+                continue
+            if msg is None:
+                continue
+            if self._ingest(msg, self.clock.now_ns()):
+                backoff = self.config.reconnect_backoff
+
+    def _on_bus_failure(self, reason: str) -> None:
+        log.warning("CAN bus failed (%s): command stream stopped, reconnecting", reason)
+        with self._send_lock:
+            bus, self._bus = self._bus, None
+            if bus is not None:
+                try:
+                    bus.shutdown()
+                except (can.CanError, OSError):
+                    log.debug("shutdown of a failed bus raised", exc_info=True)
+        with self._lock:
+            self._stats["bus_failures"] += 1
+            self._target = ZERO_BODY_TWIST
+            self._state = dataclasses.replace(self._state, link=LinkState.DOWN, link_error=reason)
+            self._changed.notify_all()
+
+    def _update(self, **changes: object) -> None:
+        with self._lock:
+            self._state = dataclasses.replace(self._state, **changes)  # type: ignore[arg-type]
+            self._changed.notify_all()
+
+    def _ingest(self, msg: can.Message, stamp_ns: int) -> bool:
+        """Decode one received frame into the state; True when it was a Ranger feedback frame."""
+        with self._lock:
+            self._stats["frames_received"] += 1
+            if msg.is_error_frame:
+                self._stats["error_frames"] += 1
+                return False
+            try:
+                decoded = rc.decode_frame(
+                    msg.arbitration_id,
+                    msg.data,
+                    is_extended_id=msg.is_extended_id,
+                    is_remote_frame=msg.is_remote_frame,
+                )
+            except rc.RangerCodecError as err:
+                self._stats["codec_errors"] += 1
+                log.log(TRACE, "dropped frame: %s", err)
+                return False
+            if isinstance(decoded, rc.UnknownFrame | rc.VersionQuery):
+                self._stats["unknown_ids"] += 1
+                return False
+            self._stats["frames_decoded"] += 1
+            self._apply(decoded, stamp_ns)
+            self._changed.notify_all()
+            return True
+
+    def _apply(self, decoded: rc.Feedback, stamp_ns: int) -> None:
+        """Store one decoded frame (called under the lock)."""
+        s = self._state
+        changes: dict[str, object] = {}
+        if s.link is not LinkState.UP:
+            if s.link is LinkState.RECOVERING and s.link_error is not None:
+                log.info("CAN bus recovered")
+            changes["link"] = LinkState.UP
+        stamped = Stamped(stamp_ns, decoded)
+        match decoded:
+            case rc.SystemState():
+                changes["system"] = stamped
+            case rc.MotionState():
+                changes["motion"] = stamped
+                self._integrate(decoded, stamp_ns, s.motion_mode)
+            case rc.MotionModeState():
+                changes["motion_mode"] = stamped
+            case rc.LightState():
+                changes["lights"] = stamped
+            case rc.RcState():
+                changes["radio"] = stamped
+            case rc.SteeringAngles():
+                changes["steering"] = stamped
+            case rc.WheelSpeeds():
+                changes["wheels"] = stamped
+            case rc.Odometers():
+                changes["odometers"] = stamped
+                if self._odometer_origin is None:
+                    self._odometer_origin = decoded
+            case rc.BmsBasic():
+                changes["bms"] = stamped
+            case rc.BmsExtended():
+                changes["bms_status"] = stamped
+            case rc.ActuatorHighSpeed():
+                actuators = list(s.actuators)
+                actuators[decoded.actuator - 1] = Stamped(stamp_ns, decoded)
+                changes["actuators"] = tuple(actuators)
+            case rc.ActuatorLowSpeed():
+                drivers = list(s.drivers)
+                drivers[decoded.actuator - 1] = Stamped(stamp_ns, decoded)
+                changes["drivers"] = tuple(drivers)
+            case rc.VersionInfo():
+                changes["version"] = stamped
+            case rc.VersionTextChunk():
+                self._version_chunks.append(decoded)
+                changes["version_text"] = "".join(c.text for c in self._version_chunks)
+        self._state = dataclasses.replace(s, **changes)  # type: ignore[arg-type]
+
+    def _integrate(
+        self, motion: rc.MotionState, stamp_ns: int, mode: Stamped[rc.MotionModeState] | None
+    ) -> None:
+        """Dead-reckon from 0x221 read in the 0x291 mode (§3): trapezoid of the twists over dt."""
+        if mode is None:
+            return
+        twist = feedback_to_twist(motion, mode.value.mode)
+        if self._last_motion is not None:
+            last_ns, last_twist = self._last_motion
+            dt = (stamp_ns - last_ns) * 1e-9
+            if dt > self.config.max_integration_gap:
+                self._stats["integration_gaps"] += 1
+                dt = self.config.max_integration_gap
+            if dt > 0.0:
+                mean = BodyTwist(*((a + b) * 0.5 for a, b in zip(last_twist, twist, strict=True)))
+                self._pose = integrate_twist(self._pose, mean, dt)
+        self._last_motion = (stamp_ns, twist)
+
+
+def _no_fault(state: RangerState) -> bool:
+    if state.system is None:
+        return False
+    s = state.system.value
+    return s.vehicle_state is not rc.VehicleState.FAULT and not (
+        s.error_code & ~rc.ErrorFlags.BATTERY_WARNING
+    )
+
+
+__all__ = [
+    "LinkState",
+    "Odometer",
+    "RangerBase",
+    "RangerConfig",
+    "RangerEStopError",
+    "RangerEnableError",
+    "RangerFaultError",
+    "RangerLinkDownError",
+    "RangerRcOverrideError",
+    "RangerRefusedError",
+    "RangerState",
+    "RangerStats",
+    "Stamped",
+]

@@ -1,0 +1,164 @@
+"""Ranger Mini 2 kinematics as pure functions: body twist -> (mode, 0x111 fields), feedback -> body twist.
+
+Spec ranger-mini-2-can.md §3 (odometry) and §4 (twist-to-mode mapping, after ranger_ros2 for Mini V2).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, NamedTuple
+
+from agent.base.ranger_codec import MotionMode, MotionState
+from agent.types import BodyTwist, Pose2D
+
+WHEELBASE = 0.494  # m, L
+TRACK = 0.364  # m, W
+MIN_TURN_RADIUS = 0.4764  # m; the radius at the 0.6981 rad inner-angle limit
+MAX_ACKERMANN_STEER = 0.6981  # rad (40°), inner wheel
+MAX_PARALLEL_STEER = 1.570  # rad
+MAX_SPIN_RATE = 4.8  # rad/s
+SPIN_RIM_RADIUS = 0.5 * math.hypot(WHEELBASE, TRACK)  # m, r = ½·√(L²+W²) ≈ 0.3068
+
+# Where the RM2 firmware reads the spin rate (UNCONFIRMED, ugv_sdk issue #8 / PR #10):
+#   "angular": yaw rate in B2-B3 (ugv_sdk and ranger_ros2; the default);
+#   "lateral_rim_speed": wheel rim speed wz·r in B4-B5 (the open PR's reading);
+#   "both": both fields filled.
+SpinField = Literal["angular", "lateral_rim_speed", "both"]
+# How parallel mode treats reversing (UNCONFIRMED, ranger_ros2 #23):
+#   "negate": ranger_ros2's mapping: heading negated for vx < 0 and, at vx = 0, sign taken from the
+#             last non-zero vx (the default, the vendor driver's choice);
+#   "geometric": heading = atan(vy/vx) with the speed signed by vx, so that the §4 table's
+#             body velocity speed·(cosφ, sinφ) equals the requested (vx, vy).
+ParallelReverse = Literal["negate", "geometric"]
+
+
+class WireMotion(NamedTuple):
+    """One motion command as the base sees it: the mode and the four 0x111 fields (SI)."""
+
+    mode: MotionMode
+    linear: float  # m/s
+    angular: float  # rad/s
+    lateral: float  # m/s
+    steering: float  # rad
+
+
+def _clip(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
+
+
+def _sign(value: float) -> float:
+    return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else 0.0)
+
+
+def twist_to_wire(
+    twist: BodyTwist,
+    *,
+    current_mode: MotionMode,
+    last_nonzero_vx_sign: float = 1.0,
+    spin_field: SpinField = "angular",
+    parallel_reverse: ParallelReverse = "negate",
+) -> WireMotion:
+    """Pick a mode and fill 0x111 for `twist` (§4). A zero twist keeps `current_mode` with zeros."""
+    vx, vy, wz = twist
+    if vx == 0.0 and vy == 0.0 and wz == 0.0:
+        return WireMotion(current_mode, 0.0, 0.0, 0.0, 0.0)
+    if vy != 0.0:
+        speed = math.hypot(vx, vy)
+        if vx != 0.0:
+            heading = math.atan(vy / vx)  # φ = atan(vy/vx)
+            speed *= _sign(vx)
+            if parallel_reverse == "negate" and vx < 0.0:
+                heading = -heading
+        else:
+            heading = math.copysign(math.pi / 2.0, vy)
+            speed *= _sign(vy)
+            if parallel_reverse == "negate" and last_nonzero_vx_sign < 0.0:
+                heading = -heading
+        return WireMotion(MotionMode.PARALLEL, speed, 0.0, 0.0, _clip(heading, MAX_PARALLEL_STEER))
+    radius = abs(vx) / abs(wz) if wz != 0.0 else math.inf  # R = |vx|/|wz|
+    if radius < MIN_TURN_RADIUS:
+        rate = _clip(wz, MAX_SPIN_RATE)
+        angular = rate if spin_field in ("angular", "both") else 0.0
+        lateral = rate * SPIN_RIM_RADIUS if spin_field in ("lateral_rim_speed", "both") else 0.0
+        return WireMotion(MotionMode.SPIN, 0.0, angular, lateral, 0.0)
+    inner = _sign(vx * wz) * math.atan((WHEELBASE / 2.0) / (radius - TRACK / 2.0))  # φi = atan((L/2)/(R−W/2))
+    return WireMotion(MotionMode.DUAL_ACKERMANN, vx, 0.0, 0.0, _clip(inner, MAX_ACKERMANN_STEER))
+
+
+def ackermann_yaw_rate(linear: float, inner_steering: float) -> float:
+    """θ̇ = sgn(φ)·2v / (L/|tanφ| + W), φ the inner wheel angle (ranger_ros, §3)."""
+    if inner_steering == 0.0:
+        return 0.0
+    return _sign(inner_steering) * 2.0 * linear / (WHEELBASE / abs(math.tan(inner_steering)) + TRACK)
+
+
+def wire_to_twist(motion: WireMotion, *, spin_field: SpinField = "angular") -> BodyTwist:
+    """The body twist a motion command (or 0x221 feedback in that mode) means under the §3 model."""
+    mode = motion.mode
+    if mode is MotionMode.DUAL_ACKERMANN:
+        return BodyTwist(motion.linear, 0.0, ackermann_yaw_rate(motion.linear, motion.steering))
+    if mode is MotionMode.PARALLEL:
+        return BodyTwist(
+            motion.linear * math.cos(motion.steering),  # vx = v·cosφ
+            motion.linear * math.sin(motion.steering),  # vy = v·sinφ
+            0.0,
+        )
+    if mode is MotionMode.SPIN:
+        if spin_field == "lateral_rim_speed" or (motion.angular == 0.0 and motion.lateral != 0.0):
+            return BodyTwist(0.0, 0.0, motion.lateral / SPIN_RIM_RADIUS)
+        return BodyTwist(0.0, 0.0, motion.angular)
+    if mode is MotionMode.SIDE_SLIP:
+        return BodyTwist(0.0, motion.linear, 0.0)  # parallel with φ = π/2
+    return BodyTwist()  # park
+
+
+def feedback_to_twist(state: MotionState, mode: MotionMode) -> BodyTwist:
+    """0x221 read per mode (§4): Ackermann v and φ, parallel v and φ, spin w only."""
+    return wire_to_twist(WireMotion(mode, state.linear, state.angular, state.lateral, state.steering))
+
+
+def integrate_twist(pose: Pose2D, twist: BodyTwist, dt: float) -> Pose2D:
+    """pose ⊕ exp(twist·dt): exact for a body twist held constant over dt."""
+    vx, vy, wz = twist
+    dtheta = wz * dt
+    if abs(dtheta) < 1e-9:
+        dx, dy = vx * dt, vy * dt
+    else:
+        # exp of se(2): [sinθ/ω, -(1-cosθ)/ω; (1-cosθ)/ω, sinθ/ω]·(vx, vy)
+        s, c = math.sin(dtheta), math.cos(dtheta)
+        dx = (s * vx - (1.0 - c) * vy) / wz
+        dy = ((1.0 - c) * vx + s * vy) / wz
+    return pose.compose(Pose2D(dx, dy, dtheta))
+
+
+def step_towards(
+    current: BodyTwist, target: BodyTwist, *, linear_step: float, angular_step: float
+) -> BodyTwist:
+    """Move `current` towards `target` by at most `linear_step` in (vx, vy) norm and `angular_step` in wz."""
+    dvx, dvy = target.vx - current.vx, target.vy - current.vy
+    dist = math.hypot(dvx, dvy)
+    scale = min(1.0, linear_step / dist) if dist > 0.0 else 1.0
+    dwz = _clip(target.wz - current.wz, angular_step)
+    vx = target.vx if scale == 1.0 else current.vx + dvx * scale
+    vy = target.vy if scale == 1.0 else current.vy + dvy * scale
+    return BodyTwist(vx, vy, current.wz + dwz)
+
+
+__all__ = [
+    "MAX_ACKERMANN_STEER",
+    "MAX_PARALLEL_STEER",
+    "MAX_SPIN_RATE",
+    "MIN_TURN_RADIUS",
+    "SPIN_RIM_RADIUS",
+    "TRACK",
+    "WHEELBASE",
+    "ParallelReverse",
+    "SpinField",
+    "WireMotion",
+    "ackermann_yaw_rate",
+    "feedback_to_twist",
+    "integrate_twist",
+    "step_towards",
+    "twist_to_wire",
+    "wire_to_twist",
+]
