@@ -18,10 +18,13 @@ class PolicyConfig:
 
     Exploration after BC: the learnable log-stds (of the pre-tanh Gaussian) are soft-bounded,
     `log_std = lo + (hi - lo) * sigmoid(raw)`, so they always keep a gradient and never fall below `lo`.
-    BC on consistent demos drives them towards `lo`; the default floor for the primitive parameters
-    (std 0.6 before tanh) leaves a few percent of samples with the opposite sign of a confident BC mean
-    (tanh(u) = 0.6, so u = 0.69: P(u < 0) = 12 %), which is what lets 25 trials flip a wrong direction.
-    The grasp offset's floor is lower (0.3), it refines a point rather than choosing a direction.
+    BC on consistent demos drives them towards `lo`. The floor for the primitive parameters (std 0.7
+    before tanh) keeps samples of the opposite sign to a confident BC mean: for a mean of tanh(u) = 0.7
+    (u = 0.87) P(u < 0) = 11 %, about 3 of 25 trials, which is what lets 5 x 5 trials flip a wrong
+    direction (for a mean of 0.9, 2 %: demos far out at +-1 make a wrong sign hard to unlearn). The
+    grasp offset's floor is lower (0.3): it refines a point rather than choosing a direction.
+    Raising a floor widens exploration and lowers BC's success; `tests/policy/test_bandit.py` checks
+    that the defaults flip a reversed sign on the synthetic bandit.
     """
 
     image_size_px: int = 96  # square policy input; camera images are resized to it
@@ -36,8 +39,8 @@ class PolicyConfig:
     grasp_log_std_init: float = math.log(0.5)
     grasp_log_std_min: float = math.log(0.3)
     grasp_log_std_max: float = math.log(1.0)
-    param_log_std_init: float = math.log(0.8)
-    param_log_std_min: float = math.log(0.6)
+    param_log_std_init: float = math.log(0.9)
+    param_log_std_min: float = math.log(0.7)
     param_log_std_max: float = math.log(1.5)
     action_clip_eps: float = 1e-3  # stored actions of +-1 are read as +-(1 - eps) before atanh
     device: Device = "cpu"
@@ -98,9 +101,10 @@ class TrainerConfig:
     bc_label_smoothing: float = 0.05  # 0 = the plain log-likelihood; see smoothed_type_log_likelihood
     bc_random_shift_px: int = 4  # random-translation augmentation of BC images (0 = off)
     # The online update after each iteration: L = L_online + alpha * L_offline.
-    online_learning_rate: float = 1e-3
+    online_optimizer: Literal["adam", "sgd"] = "adam"
+    online_learning_rate: float = 5e-3
     online_gradient_steps: int = 10
-    alpha: float = 1.0
+    alpha: float = 0.3
     offline_batch_size: int | None = None  # None = as many offline demos as online trials (the paper)
     reward_baseline: RewardBaseline = "none"
     grad_clip_norm: float | None = None

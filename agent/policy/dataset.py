@@ -1,0 +1,135 @@
+"""From demonstrations and trial records to tensors: image preprocessing and batches for the losses."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from torch.nn import functional as F  # noqa: N812 (the usual torch alias)
+
+from agent.episodes import Episode, iter_episodes, load_episode
+from agent.errors import DataError
+from agent.policy.config import PolicyConfig
+from agent.types import PrimitiveType
+
+
+@dataclass(frozen=True, kw_only=True)
+class OnlineTrial:
+    """One executed rollout as the update needs it: I_s, the sampled actions, and the reward R."""
+
+    image_rgb: npt.NDArray[np.uint8]
+    image_depth_m: npt.NDArray[np.float32] | None
+    types: tuple[PrimitiveType, ...]
+    grasp_offset: tuple[float, float, float]
+    params: tuple[float, ...]
+    reward: float
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.reward):
+            raise DataError(f"online trial: reward {self.reward!r} is not finite")
+        if len(self.params) != len(self.types) or len(self.grasp_offset) != 3:
+            raise DataError(
+                f"online trial: {len(self.types)} types, {len(self.params)} params and "
+                f"{len(self.grasp_offset)} grasp components; expected N, N and 3"
+            )
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Tensors for the losses: images (B, C, S, S), types (B, N) int64, actions (B, 3 + N) in [-1, 1]."""
+
+    images: torch.Tensor
+    types: torch.Tensor
+    actions: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.types.shape[0])
+
+
+def preprocess_image(
+    image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None, config: PolicyConfig
+) -> torch.Tensor:
+    """H x W x 3 uint8 (and H x W depth in m, 0 = none) -> (C, S, S) float32 in [0, 1]."""
+    if image_rgb.dtype != np.uint8 or image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
+        raise DataError(f"image_rgb must be H x W x 3 uint8, got {image_rgb.dtype} {image_rgb.shape}")
+    channels = [torch.from_numpy(np.ascontiguousarray(image_rgb)).permute(2, 0, 1).float() / 255.0]
+    if config.use_depth:
+        if image_depth_m is None:
+            depth = torch.zeros(1, *image_rgb.shape[:2])  # RGB-only source: "no depth" everywhere
+        else:
+            if image_depth_m.shape != image_rgb.shape[:2]:
+                raise DataError(f"depth {image_depth_m.shape} does not match rgb {image_rgb.shape[:2]}")
+            depth_m = torch.from_numpy(np.nan_to_num(image_depth_m.astype(np.float32), nan=0.0))
+            depth = (depth_m / config.depth_max_m).clamp(0.0, 1.0).unsqueeze(0)  # d / d_max in [0, 1]
+        channels.append(depth)
+    image = torch.cat(channels, dim=0).unsqueeze(0)
+    size = config.image_size_px
+    if image.shape[-2:] != (size, size):
+        image = F.interpolate(image, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+    return image.squeeze(0)
+
+
+def _check_length(types: Sequence[PrimitiveType], config: PolicyConfig, where: str) -> None:
+    if len(types) != config.num_primitives:
+        raise DataError(
+            f"{where}: {len(types)} primitives, but the policy is configured for "
+            f"num_primitives = {config.num_primitives}"
+        )
+
+
+def episode_name(episode: Episode) -> str:
+    return f"episode of {episode.object_id!r} ({episode.source}, stamp_ns={episode.stamp_ns})"
+
+
+def episodes_to_batch(episodes: Sequence[Episode], config: PolicyConfig) -> Batch:
+    if not episodes:
+        raise DataError("no demonstrations given")
+    for ep in episodes:
+        _check_length(ep.types, config, episode_name(ep))
+    return Batch(
+        images=torch.stack([preprocess_image(ep.image_rgb, ep.image_depth_m, config) for ep in episodes]),
+        types=torch.tensor([[int(t) for t in ep.types] for ep in episodes], dtype=torch.int64),
+        actions=torch.tensor([[*ep.grasp_offset, *ep.params] for ep in episodes], dtype=torch.float32),
+    )
+
+
+def trials_to_batch(trials: Sequence[OnlineTrial], config: PolicyConfig) -> tuple[Batch, torch.Tensor]:
+    """The online batch and its rewards (B,)."""
+    if not trials:
+        raise DataError("no online trials given")
+    for i, trial in enumerate(trials):
+        _check_length(trial.types, config, f"online trial {i}")
+    batch = Batch(
+        images=torch.stack([preprocess_image(t.image_rgb, t.image_depth_m, config) for t in trials]),
+        types=torch.tensor([[int(c) for c in t.types] for t in trials], dtype=torch.int64),
+        actions=torch.tensor([[*t.grasp_offset, *t.params] for t in trials], dtype=torch.float32),
+    )
+    return batch, torch.tensor([t.reward for t in trials], dtype=torch.float32)
+
+
+def load_demonstrations(folder: Path, config: PolicyConfig) -> list[Episode]:
+    """Every episode in `folder`, checked against the policy's N; a bad one is a DataError naming its file."""
+    episodes = []
+    for path in iter_episodes(folder):
+        episode = load_episode(path)
+        _check_length(episode.types, config, str(path))
+        episodes.append(episode)
+    if not episodes:
+        raise DataError(f"{folder}: no episode files (*.episode.npz)")
+    return episodes
+
+
+def random_shift(images: torch.Tensor, max_shift_px: int, generator: torch.Generator) -> torch.Tensor:
+    """Translate each image by up to +-max_shift_px (edge pixels repeat): BC augmentation."""
+    if max_shift_px == 0:
+        return images
+    p = max_shift_px
+    padded = F.pad(images, (p, p, p, p), mode="replicate")
+    size = images.shape[-1]
+    offsets = torch.randint(0, 2 * p + 1, (images.shape[0], 2), generator=generator).tolist()
+    return torch.stack([padded[i, :, y : y + size, x : x + size] for i, (y, x) in enumerate(offsets)])

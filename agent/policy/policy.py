@@ -1,0 +1,134 @@
+"""The policy as the robot runs it: images in, sampled primitive types, grasp offset and parameters out."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from agent.policy.config import PolicyConfig
+from agent.policy.dataset import Batch, preprocess_image
+from agent.policy.distributions import (
+    categorical_log_prob,
+    categorical_sample,
+    squashed_log_prob,
+    squashed_sample,
+)
+from agent.policy.networks import PolicyNetwork, load_pretrained_encoder
+from agent.types import PrimitiveType
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicySample:
+    """One action `(C_1..N, g, c_1..N)` chosen from I_s, its log-probabilities and the policy version.
+
+    Every action component lies in [-1, 1]. `log_prob_types` is `log pi_phi(C | I)` and
+    `log_prob_continuous` is `log pi_theta(g, c | C, I)`, the density of the squashed Gaussian
+    (with its log-det-Jacobian) at the exact pre-tanh sample.
+    """
+
+    types: tuple[PrimitiveType, ...]
+    grasp_offset: tuple[float, float, float]
+    params: tuple[float, ...]
+    log_prob_types: float
+    log_prob_continuous: float
+    policy_version: int
+
+    @property
+    def log_prob(self) -> float:
+        return self.log_prob_types + self.log_prob_continuous
+
+
+class Policy:
+    """pi_phi and pi_theta on the configured device, in eval mode for acting.
+
+    `torch.set_num_threads(config.num_threads)` is applied on construction (it is process-wide).
+    """
+
+    def __init__(self, config: PolicyConfig, *, seed: int = 0, load_pretrained: bool = True) -> None:
+        torch.set_num_threads(config.num_threads)
+        self.config = config
+        self.device = torch.device(config.device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise RuntimeError("policy device is 'cuda' but torch sees no CUDA device")
+        torch.manual_seed(seed)
+        self.network = PolicyNetwork(config)
+        if load_pretrained and config.pretrained_encoder_path is not None:
+            load_pretrained_encoder(self.network.encoder, config.pretrained_encoder_path)
+        self.network.to(self.device).eval()
+        self.version = -1  # -1: not trained yet; 0: the BC checkpoint; k: after k online updates
+        self._generator = torch.Generator().manual_seed(seed)
+
+    # --- acting ---------------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def sample(
+        self,
+        image_rgb: npt.NDArray[np.uint8],
+        image_depth_m: npt.NDArray[np.float32] | None = None,
+        *,
+        seed: int | None = None,
+    ) -> PolicySample:
+        """Sample `C ~ pi_phi(. | I)`, then `(g, c) ~ pi_theta(. | I, C)`. `seed` makes this one draw
+        reproducible (e.g. per trial, for a resumed run); without it the policy's own stream is used."""
+        generator = self._generator if seed is None else torch.Generator().manual_seed(seed)
+        features = self._features(image_rgb, image_depth_m)
+        logits = self.network.type_logits(features).cpu()
+        types = categorical_sample(logits, generator)
+        mean, log_std = self.network.action_distribution(features, types.to(self.device))
+        actions, log_prob_continuous = squashed_sample(mean.cpu(), log_std.cpu(), generator)
+        return self._result(types, actions, categorical_log_prob(logits, types), log_prob_continuous)
+
+    @torch.no_grad()
+    def act_deterministic(
+        self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None = None
+    ) -> PolicySample:
+        """The mode of each step's type and `tanh(mean)`, for evaluation without exploration."""
+        features = self._features(image_rgb, image_depth_m)
+        logits = self.network.type_logits(features).cpu()
+        types = logits.argmax(dim=-1)
+        mean, log_std = self.network.action_distribution(features, types.to(self.device))
+        actions = torch.tanh(mean.cpu())
+        eps = self.config.action_clip_eps
+        log_prob = squashed_log_prob(actions, mean.cpu(), log_std.cpu(), eps)
+        return self._result(types, actions, categorical_log_prob(logits, types), log_prob)
+
+    def _features(
+        self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None
+    ) -> torch.Tensor:
+        self.network.eval()
+        image = preprocess_image(image_rgb, image_depth_m, self.config).unsqueeze(0).to(self.device)
+        return self.network.features(image)
+
+    def _result(
+        self, types: torch.Tensor, actions: torch.Tensor, lp_types: torch.Tensor, lp_cont: torch.Tensor
+    ) -> PolicySample:
+        a = [float(v) for v in actions[0].tolist()]
+        return PolicySample(
+            types=tuple(PrimitiveType(int(t)) for t in types[0].tolist()),
+            grasp_offset=(a[0], a[1], a[2]),
+            params=tuple(a[3:]),
+            log_prob_types=float(lp_types[0]),
+            log_prob_continuous=float(lp_cont[0]),
+            policy_version=self.version,
+        )
+
+    # --- learning ---------------------------------------------------------------------------------------
+
+    def log_probs(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`(type logits (B, N, K), log pi_phi(C | I) (B,), log pi_theta(g, c | C, I) (B,))`."""
+        images = batch.images.to(self.device)
+        types = batch.types.to(self.device)
+        features = self.network.features(images)
+        logits = self.network.type_logits(features)
+        mean, log_std = self.network.action_distribution(features, types)
+        lp_cont = squashed_log_prob(batch.actions.to(self.device), mean, log_std, self.config.action_clip_eps)
+        return logits, categorical_log_prob(logits, types), lp_cont
+
+    def parameter_count(self) -> int:
+        return sum(p.numel() for p in self.network.parameters())

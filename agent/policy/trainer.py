@@ -1,0 +1,359 @@
+"""Behaviour cloning and the online fine-tuning update, with versioned checkpoints and a metrics CSV.
+
+Version 0 is the BC checkpoint; every `online_update` writes version k + 1 beside it. A run folder
+holds `checkpoints/` and `metrics.csv`; opening a folder that has checkpoints resumes at the latest.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import logging
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from agent.config.loader import to_mapping
+from agent.episodes import Episode
+from agent.errors import DataError
+from agent.policy.checkpoints import CheckpointStore, architecture_mapping, read_checkpoint
+from agent.policy.config import PolicyConfig, TrainerConfig
+from agent.policy.dataset import Batch, OnlineTrial, episodes_to_batch, random_shift, trials_to_batch
+from agent.policy.distributions import categorical_entropy
+from agent.policy.losses import (
+    bc_loss,
+    finetune_loss,
+    reinforce_loss,
+    reward_advantage,
+    smoothed_type_log_likelihood,
+)
+from agent.policy.policy import Policy, PolicySample
+
+log = logging.getLogger(__name__)
+
+METRICS_COLUMNS = (
+    "time_ns",
+    "phase",
+    "version",
+    "step",
+    "loss",
+    "loss_online",
+    "loss_offline",
+    "val_loss",
+    "mean_reward",
+    "type_entropy",
+    "grasp_std",
+    "param_std",
+)
+
+
+class MetricsLog:
+    """Append-only CSV of training metrics, one row per BC epoch or online gradient step, flushed per row."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def write(self, **values: float | int | str | None) -> None:
+        unknown = set(values) - set(METRICS_COLUMNS)
+        if unknown:
+            raise ValueError(f"unknown metrics columns {sorted(unknown)}")
+        new = not self.path.exists() or self.path.stat().st_size == 0
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a", newline="") as f:
+            writer = csv.writer(f)
+            if new:
+                writer.writerow(METRICS_COLUMNS)
+            row = {"time_ns": time.time_ns(), **values}
+            writer.writerow(["" if row.get(c) is None else row[c] for c in METRICS_COLUMNS])
+
+
+@dataclass(frozen=True, kw_only=True)
+class BCResult:
+    version: int
+    checkpoint: Path
+    epochs_run: int
+    best_epoch: int
+    best_val_loss: float
+    train_size: int
+    val_size: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class UpdateStep:
+    loss: float
+    loss_online: float
+    loss_offline: float
+    online_batch_size: int
+    offline_batch_size: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class UpdateResult:
+    version: int
+    checkpoint: Path
+    mean_reward: float
+    steps: tuple[UpdateStep, ...]
+
+
+class PolicyTrainer:
+    """Owns the policy, its optimisers, the run folder's checkpoints and metrics.
+
+    `run_dir` with checkpoints: resume at the latest version (a corrupt latest file is an error,
+    never skipped). Otherwise `init_checkpoint` (e.g. the BC checkpoint of another run) is loaded and
+    copied in under its own version; otherwise the policy starts untrained (version -1).
+    """
+
+    def __init__(
+        self,
+        policy_config: PolicyConfig,
+        trainer_config: TrainerConfig,
+        run_dir: Path,
+        *,
+        init_checkpoint: Path | None = None,
+    ) -> None:
+        self.policy_config = policy_config
+        self.config = trainer_config
+        self.run_dir = run_dir
+        self.store = CheckpointStore(run_dir / "checkpoints")
+        self.metrics = MetricsLog(run_dir / "metrics.csv")
+        latest = self.store.latest_version()
+        resuming = latest is not None or init_checkpoint is not None
+        self.policy = Policy(policy_config, seed=trainer_config.seed, load_pretrained=not resuming)
+        self._online_optimizer: torch.optim.Optimizer | None = None
+        if latest is not None:
+            self._restore(self.store.read(latest, policy_config))
+            log.info("resumed policy version %d from %s", latest, self.store.folder)
+        elif init_checkpoint is not None:
+            payload = read_checkpoint(init_checkpoint, policy_config)
+            self._restore(payload)
+            self.store.write(payload)  # keep the starting point in this run, under its own version
+            log.info("started from %s (version %d)", init_checkpoint, self.version)
+
+    @property
+    def version(self) -> int:
+        return self.policy.version
+
+    def sample(
+        self,
+        image_rgb: npt.NDArray[np.uint8],
+        image_depth_m: npt.NDArray[np.float32] | None = None,
+        *,
+        seed: int | None = None,
+    ) -> PolicySample:
+        """See `Policy.sample`; the result carries the current policy version."""
+        return self.policy.sample(image_rgb, image_depth_m, seed=seed)
+
+    # --- behaviour cloning --------------------------------------------------------------------------------
+
+    def train_bc(self, episodes: Sequence[Episode]) -> BCResult:
+        """Maximise `log pi_phi(C | I) + log pi_theta(g, c | C, I)` on a split of `episodes`, stop early on
+        the held-out loss, keep the best weights and write them as version 0."""
+        if self.store.latest_version() is not None:
+            raise DataError(f"{self.store.folder}: already has checkpoints; BC would not overwrite them")
+        cfg = self.config
+        if len(episodes) < 2:
+            raise DataError(f"BC needs at least 2 demonstrations (train and held-out), got {len(episodes)}")
+        rng = np.random.default_rng(cfg.seed)
+        order = rng.permutation(len(episodes))
+        n_val = min(len(episodes) - 1, max(1, round(cfg.bc_holdout_fraction * len(episodes))))
+        val = episodes_to_batch([episodes[i] for i in order[:n_val]], self.policy_config)
+        train = episodes_to_batch([episodes[i] for i in order[n_val:]], self.policy_config)
+        net = self.policy.network
+        optimizer = torch.optim.Adam(
+            net.parameters(), lr=cfg.bc_learning_rate, weight_decay=cfg.bc_weight_decay
+        )
+        generator = torch.Generator().manual_seed(cfg.seed)
+        best_loss, best_epoch, best_state = math.inf, -1, copy.deepcopy(net.state_dict())
+        epoch = 0
+        for epoch in range(cfg.bc_max_epochs):
+            net.train()
+            order_t = torch.randperm(len(train), generator=generator)
+            train_losses = []
+            for start in range(0, len(train), cfg.bc_batch_size):
+                idx = order_t[start : start + cfg.bc_batch_size]
+                images = random_shift(train.images[idx], cfg.bc_random_shift_px, generator)
+                batch = Batch(images=images, types=train.types[idx], actions=train.actions[idx])
+                loss = self._offline_loss(batch, cfg.bc_label_smoothing)
+                optimizer.zero_grad()
+                loss.backward()  # type: ignore[no-untyped-call]
+                self._clip_gradients()
+                optimizer.step()
+                train_losses.append(loss.item())
+            val_loss = self._evaluate_bc(val)
+            self.metrics.write(
+                phase="bc", version=0, step=epoch, loss=float(np.mean(train_losses)), val_loss=val_loss
+            )
+            if val_loss < best_loss:
+                best_loss, best_epoch, best_state = val_loss, epoch, copy.deepcopy(net.state_dict())
+            elif epoch - best_epoch >= cfg.bc_patience_epochs:
+                break
+        net.load_state_dict(best_state)
+        net.eval()
+        self.policy.version = 0
+        path = self._save(kind="bc", extra={"best_val_loss": best_loss, "best_epoch": best_epoch})
+        log.info("BC: %d epochs, best held-out loss %.4f at epoch %d", epoch + 1, best_loss, best_epoch)
+        return BCResult(
+            version=0,
+            checkpoint=path,
+            epochs_run=epoch + 1,
+            best_epoch=best_epoch,
+            best_val_loss=best_loss,
+            train_size=len(train),
+            val_size=len(val),
+        )
+
+    @torch.no_grad()
+    def _evaluate_bc(self, batch: Batch) -> float:
+        self.policy.network.eval()
+        return float(self._offline_loss(batch, 0.0))
+
+    def _offline_loss(self, batch: Batch, smoothing: float) -> torch.Tensor:
+        logits, _, lp_cont = self.policy.log_probs(batch)
+        type_ll = smoothed_type_log_likelihood(logits, batch.types.to(logits.device), smoothing)
+        return bc_loss(type_ll, lp_cont)
+
+    # --- the online update ------------------------------------------------------------------------------
+
+    def offline_batch_size(self, online_batch_size: int) -> int:
+        """Equal to the online batch unless the config names a size (system.md: equal-sized batches)."""
+        size = self.config.offline_batch_size
+        return online_batch_size if size is None else size
+
+    def online_update(
+        self, online_trials: Sequence[OnlineTrial], offline_demos: Sequence[Episode]
+    ) -> UpdateResult:
+        """`online_gradient_steps` steps on `L = L_online + alpha * L_offline`, then write version k + 1.
+
+        The online batch is every trial of the iteration; each step draws a fresh offline batch of demos
+        (without replacement where there are enough). The draw is seeded by (seed, version), so a rerun
+        after a crash mid-update gives the same new version.
+        """
+        if self.version < 0:
+            raise DataError("online_update needs a trained policy (the BC checkpoint, version 0)")
+        cfg = self.config
+        online, rewards = trials_to_batch(online_trials, self.policy_config)
+        rewards = rewards.to(self.policy.device)
+        advantage = reward_advantage(rewards, cfg.reward_baseline)
+        n_offline = self.offline_batch_size(len(online)) if cfg.alpha > 0 else 0
+        if n_offline > 0 and not offline_demos:
+            raise DataError("online_update: alpha > 0 needs offline demonstrations")
+        rng = np.random.default_rng([cfg.seed, self.version + 1])
+        cache: dict[int, Batch] = {}
+        optimizer = self._optimizer()
+        net = self.policy.network
+        net.train()
+        steps = []
+        for step in range(cfg.online_gradient_steps):
+            _, lp_types, lp_cont = self.policy.log_probs(online)
+            loss_online = reinforce_loss(lp_types, lp_cont, advantage)
+            if n_offline > 0:
+                picks = rng.choice(len(offline_demos), n_offline, replace=n_offline > len(offline_demos))
+                offline = _stack([self._demo_batch(cache, offline_demos, int(i)) for i in picks])
+                loss_offline = self._offline_loss(offline, cfg.bc_label_smoothing)
+            else:
+                loss_offline = torch.zeros((), device=self.policy.device)
+            loss = finetune_loss(loss_online, loss_offline, cfg.alpha)
+            optimizer.zero_grad()
+            loss.backward()  # type: ignore[no-untyped-call]
+            self._clip_gradients()
+            optimizer.step()
+            steps.append(
+                UpdateStep(
+                    loss=loss.item(),
+                    loss_online=loss_online.item(),
+                    loss_offline=loss_offline.item(),
+                    online_batch_size=len(online),
+                    offline_batch_size=n_offline,
+                )
+            )
+            self.metrics.write(
+                phase="online",
+                version=self.version + 1,
+                step=step,
+                loss=loss.item(),
+                loss_online=loss_online.item(),
+                loss_offline=loss_offline.item(),
+                mean_reward=float(rewards.mean()),
+                **self._exploration_stats(online),
+            )
+        net.eval()
+        self.policy.version += 1
+        path = self._save(kind="online", extra={"mean_reward": float(rewards.mean())})
+        return UpdateResult(
+            version=self.version, checkpoint=path, mean_reward=float(rewards.mean()), steps=tuple(steps)
+        )
+
+    def _demo_batch(self, cache: dict[int, Batch], demos: Sequence[Episode], i: int) -> Batch:
+        if i not in cache:
+            cache[i] = episodes_to_batch([demos[i]], self.policy_config)
+        return cache[i]
+
+    def _optimizer(self) -> torch.optim.Optimizer:
+        if self._online_optimizer is None:
+            params = self.policy.network.parameters()
+            lr = self.config.online_learning_rate
+            if self.config.online_optimizer == "sgd":
+                self._online_optimizer = torch.optim.SGD(params, lr=lr)
+            else:
+                self._online_optimizer = torch.optim.Adam(params, lr=lr)
+        return self._online_optimizer
+
+    @torch.no_grad()
+    def _exploration_stats(self, batch: Batch) -> dict[str, float]:
+        net = self.policy.network
+        logits = net.type_logits(net.features(batch.images.to(self.policy.device)))
+        return {
+            "type_entropy": float(categorical_entropy(logits).mean()),
+            "grasp_std": float(net.grasp_log_std().exp().mean()),
+            "param_std": float(net.param_log_std().exp().mean()),
+        }
+
+    def _clip_gradients(self) -> None:
+        if self.config.grad_clip_norm is not None:
+            torch.nn.utils.clip_grad_norm_(self.policy.network.parameters(), self.config.grad_clip_norm)
+
+    # --- checkpoints ---------------------------------------------------------------------------------------
+
+    def _save(self, *, kind: str, extra: Mapping[str, float | int | str]) -> Path:
+        optimizer = None if self._online_optimizer is None else self._online_optimizer.state_dict()
+        return self.store.write(
+            {
+                "version": self.version,
+                "kind": kind,
+                "created_ns": time.time_ns(),
+                "policy_config": architecture_mapping(self.policy_config),
+                "trainer_config": to_mapping(self.config),
+                "model": {k: v.detach().cpu() for k, v in self.policy.network.state_dict().items()},
+                "online_optimizer": optimizer,
+                "sampling_rng": self.policy._generator.get_state(),
+                "metadata": dict(extra),
+            }
+        )
+
+    def _restore(self, payload: dict[str, Any]) -> None:
+        try:
+            self.policy.network.load_state_dict(payload["model"])
+            version = int(payload["version"])
+            if payload["online_optimizer"] is not None:
+                optimizer = self._optimizer()
+                optimizer.load_state_dict(payload["online_optimizer"])
+            self.policy._generator.set_state(payload["sampling_rng"])
+        except (RuntimeError, KeyError, TypeError, ValueError) as err:
+            raise DataError(f"checkpoint does not fit this policy: {err}") from err
+        self.policy.network.eval()
+        self.policy.version = version
+
+
+def _stack(batches: Sequence[Batch]) -> Batch:
+    return Batch(
+        images=torch.cat([b.images for b in batches]),
+        types=torch.cat([b.types for b in batches]),
+        actions=torch.cat([b.actions for b in batches]),
+    )

@@ -1,0 +1,74 @@
+"""Demonstration loading rejects a bad record, naming it; images are preprocessed to the policy's input."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.episodes import Episode, save_episode
+from agent.errors import DataError
+from agent.policy import OnlineTrial, load_demonstrations
+from agent.policy.dataset import preprocess_image
+from agent.types import PrimitiveType
+from tests.policy.bandit import noisy_demos, tiny_policy_config
+
+pytestmark = pytest.mark.unit
+
+
+def _one_demo(types: tuple[PrimitiveType, ...] = (PrimitiveType.UNLOCK, PrimitiveType.OPEN)) -> Episode:
+    demo = noisy_demos(np.random.default_rng(0), 1)[0]
+    return dataclasses.replace(demo, types=types, params=(0.5,) * len(types))
+
+
+def test_loads_a_folder_of_demonstrations(tmp_path: Path) -> None:
+    for i, demo in enumerate(noisy_demos(np.random.default_rng(0), 2)):
+        save_episode(tmp_path / f"d{i}", demo)
+    assert len(load_demonstrations(tmp_path, tiny_policy_config())) == 6
+
+
+def test_a_truncated_episode_file_is_rejected_by_name(tmp_path: Path) -> None:
+    path = save_episode(tmp_path / "good", _one_demo())
+    bad = tmp_path / "bad.episode.npz"
+    bad.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(DataError, match=r"bad\.episode\.npz: unreadable episode file"):
+        load_demonstrations(tmp_path, tiny_policy_config())
+
+
+def test_an_episode_with_the_wrong_number_of_primitives_is_rejected_by_name(tmp_path: Path) -> None:
+    save_episode(tmp_path / "three", _one_demo((PrimitiveType.UNLOCK,) * 3))
+    with pytest.raises(DataError, match=r"three\.episode\.npz: 3 primitives, .* num_primitives = 2"):
+        load_demonstrations(tmp_path, tiny_policy_config())
+
+
+def test_an_empty_folder_is_an_error(tmp_path: Path) -> None:
+    with pytest.raises(DataError, match="no episode files"):
+        load_demonstrations(tmp_path, tiny_policy_config())
+
+
+def test_preprocessing_resizes_and_scales_depth() -> None:
+    config = dataclasses.replace(tiny_policy_config(), use_depth=True, depth_max_m=2.0)
+    image = preprocess_image(np.full((40, 60, 3), 255, np.uint8), np.full((40, 60), 1.0, np.float32), config)
+    assert image.shape == (4, 16, 16)
+    assert float(image[:3].min()) == pytest.approx(1.0)
+    assert float(image[3].mean()) == pytest.approx(0.5)
+
+
+def test_missing_depth_reads_as_no_depth() -> None:
+    config = dataclasses.replace(tiny_policy_config(), use_depth=True)
+    image = preprocess_image(np.zeros((16, 16, 3), np.uint8), None, config)
+    assert float(image[3].abs().max()) == 0.0
+
+
+def test_online_trial_rejects_a_non_finite_reward() -> None:
+    with pytest.raises(DataError, match="reward"):
+        OnlineTrial(
+            image_rgb=np.zeros((4, 4, 3), np.uint8),
+            image_depth_m=None,
+            types=(PrimitiveType.OPEN,),
+            grasp_offset=(0.0, 0.0, 0.0),
+            params=(0.1,),
+            reward=float("nan"),
+        )

@@ -1,0 +1,178 @@
+"""The trainer: the fine-tuning loss is what the config says, versions advance, metrics are written."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.episodes import Episode
+from agent.errors import DataError
+from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig
+from agent.types import PrimitiveType
+from tests.policy.bandit import noisy_demos, render, tiny_policy_config
+
+pytestmark = pytest.mark.unit
+
+FAST = TrainerConfig(bc_max_epochs=3, online_gradient_steps=3)
+
+
+@pytest.fixture(scope="module")
+def demos() -> list[Episode]:
+    return noisy_demos(np.random.default_rng(0), 4)
+
+
+@pytest.fixture(scope="module")
+def bc_checkpoint(tmp_path_factory: pytest.TempPathFactory, demos: list[Episode]) -> Path:
+    run_dir = tmp_path_factory.mktemp("bc")
+    return PolicyTrainer(tiny_policy_config(), FAST, run_dir).train_bc(demos).checkpoint
+
+
+def _trials(trainer: PolicyTrainer, n: int, seed: int = 0) -> list[OnlineTrial]:
+    rng = np.random.default_rng(seed)
+    trials = []
+    for i in range(n):
+        image = render("knob", rng)
+        s = trainer.sample(image)
+        trials.append(
+            OnlineTrial(
+                image_rgb=image,
+                image_depth_m=None,
+                types=s.types,
+                grasp_offset=s.grasp_offset,
+                params=s.params,
+                reward=float(i % 2),
+            )
+        )
+    return trials
+
+
+def _trainer(tmp_path: Path, bc: Path, **changes: object) -> PolicyTrainer:
+    return PolicyTrainer(
+        tiny_policy_config(), dataclasses.replace(FAST, **changes), tmp_path, init_checkpoint=bc
+    )
+
+
+def test_offline_batch_is_as_large_as_the_online_batch_by_default(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    trainer = _trainer(tmp_path, bc_checkpoint)
+    result = trainer.online_update(_trials(trainer, 5), demos)
+    assert [(s.online_batch_size, s.offline_batch_size) for s in result.steps] == [(5, 5)] * 3
+
+
+def test_offline_batch_size_follows_the_config(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    trainer = _trainer(tmp_path, bc_checkpoint, offline_batch_size=2)
+    result = trainer.online_update(_trials(trainer, 5), demos)
+    assert {s.offline_batch_size for s in result.steps} == {2}
+
+
+def test_loss_is_online_plus_alpha_times_offline(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    trainer = _trainer(tmp_path, bc_checkpoint, alpha=0.25)
+    result = trainer.online_update(_trials(trainer, 5), demos)
+    for step in result.steps:
+        assert step.loss == pytest.approx(step.loss_online + 0.25 * step.loss_offline, rel=1e-5)
+        assert step.loss_offline != 0.0
+
+
+def test_alpha_zero_ignores_the_offline_demos(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    a = _trainer(tmp_path / "a", bc_checkpoint, alpha=0.0)
+    b = _trainer(tmp_path / "b", bc_checkpoint, alpha=0.0)
+    trials = _trials(a, 4)
+    a.online_update(trials, demos)
+    b.online_update(trials, demos[:1])
+    image = render("lever", np.random.default_rng(5))
+    assert a.sample(image, seed=1) == b.sample(image, seed=1)
+
+
+def test_update_writes_a_new_version_and_keeps_the_bc_checkpoint(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    trainer = _trainer(tmp_path, bc_checkpoint)
+    trainer.online_update(_trials(trainer, 5), demos)
+    trainer.online_update(_trials(trainer, 5, seed=1), demos)
+    assert trainer.store.versions() == [0, 1, 2]
+    assert trainer.sample(render("knob", np.random.default_rng(0))).policy_version == 2
+    assert PolicyTrainer(tiny_policy_config(), FAST, tmp_path).version == 2
+
+
+def test_an_update_rerun_after_a_crash_gives_the_same_version(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    first = _trainer(tmp_path / "a", bc_checkpoint)
+    trials = _trials(first, 5)
+    first.online_update(trials, demos)
+    (tmp_path / "a" / "checkpoints" / "policy-v00001.pt").unlink()  # the crash: v1 never reached disk
+    rerun = PolicyTrainer(tiny_policy_config(), FAST, tmp_path / "a")
+    rerun.online_update(trials, demos)
+    image = render("lever", np.random.default_rng(5))
+    assert rerun.sample(image, seed=3) == first.sample(image, seed=3)
+
+
+def test_update_before_bc_is_refused(tmp_path: Path, demos: list[Episode]) -> None:
+    trainer = PolicyTrainer(tiny_policy_config(), FAST, tmp_path)
+    with pytest.raises(DataError, match="needs a trained policy"):
+        trainer.online_update(_trials(trainer, 2), demos)
+
+
+def test_metrics_csv_has_a_row_per_bc_epoch_and_per_online_step(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    trainer = PolicyTrainer(tiny_policy_config(), FAST, tmp_path)
+    result = trainer.train_bc(demos)
+    trainer.online_update(_trials(trainer, 5), demos)
+    with (tmp_path / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["phase"] for r in rows] == ["bc"] * result.epochs_run + ["online"] * 3
+    assert all(float(r["val_loss"]) == float(r["val_loss"]) for r in rows[: result.epochs_run])
+    assert {r["version"] for r in rows[result.epochs_run :]} == {"1"}
+
+
+def test_bc_stops_early_when_the_held_out_loss_stalls(tmp_path: Path, demos: list[Episode]) -> None:
+    config = TrainerConfig(bc_max_epochs=500, bc_patience_epochs=3, bc_learning_rate=0.05)
+    result = PolicyTrainer(tiny_policy_config(), config, tmp_path).train_bc(demos)
+    assert result.epochs_run < 500
+    assert result.epochs_run == result.best_epoch + 1 + 3
+
+
+def test_bc_holds_out_the_configured_fraction(tmp_path: Path, demos: list[Episode]) -> None:
+    result = PolicyTrainer(tiny_policy_config(), FAST, tmp_path).train_bc(demos)
+    assert (result.train_size, result.val_size) == (10, 2)
+
+
+def test_sample_returns_actions_in_range_with_float_log_probs(tmp_path: Path, bc_checkpoint: Path) -> None:
+    trainer = _trainer(tmp_path, bc_checkpoint)
+    sample = trainer.sample(render("drawer", np.random.default_rng(0)))
+    assert len(sample.types) == 2
+    assert all(isinstance(t, PrimitiveType) for t in sample.types)
+    assert all(-1.0 <= v <= 1.0 for v in (*sample.grasp_offset, *sample.params))
+    assert isinstance(sample.log_prob_types, float)
+    assert isinstance(sample.log_prob_continuous, float)
+    assert sample.log_prob == sample.log_prob_types + sample.log_prob_continuous
+    assert sample.policy_version == 0
+
+
+def test_sample_accepts_camera_sized_rgbd_images(tmp_path: Path) -> None:
+    config = dataclasses.replace(tiny_policy_config(), use_depth=True)
+    trainer = PolicyTrainer(config, FAST, tmp_path)
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    depth = np.full((480, 640), 1.5, np.float32)
+    assert len(trainer.sample(rgb, depth).params) == 2
+
+
+def test_same_seed_same_bc_policy(tmp_path: Path, demos: list[Episode]) -> None:
+    a = PolicyTrainer(tiny_policy_config(), FAST, tmp_path / "a")
+    b = PolicyTrainer(tiny_policy_config(), FAST, tmp_path / "b")
+    a.train_bc(demos)
+    b.train_bc(demos)
+    image = render("lever", np.random.default_rng(5))
+    assert a.sample(image, seed=2) == b.sample(image, seed=2)
