@@ -1,0 +1,91 @@
+"""The simulated D435: a pinhole camera on the mast, RGB, metric depth with D435-like noise, labels.
+
+Depth noise follows the stereo error model sigma_z = z^2 * subpixel / (f * baseline) with the
+D435's 50 mm baseline, plus dropouts inside the minimum range and at random (about 1 %).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pybullet as p
+
+from agent.camera.interface import CameraIntrinsics
+from harness.objects import HANDLE_LINK, LEAF_LINK
+from harness.world import SimWorld
+
+# Segmentation labels of `render_rgbd`.
+LABELS = {"background": 0, "robot": 1, "frame": 2, "leaf": 3, "handle": 4}
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraModel:
+    intrinsics: CameraIntrinsics
+    near: float = 0.1
+    far: float = 10.0
+    baseline: float = 0.050  # m, D435 stereo baseline
+    subpixel: float = 0.08  # px, D435 subpixel RMS
+    min_range: float = 0.28  # m, minimum depth at the default resolution
+    dropout: float = 0.01
+
+    @staticmethod
+    def d435_like(size: int) -> CameraModel:
+        """A square crop of the D435 colour view: 69 deg horizontal field of view."""
+        f = (size / 2.0) / math.tan(math.radians(69.0) / 2.0)
+        return CameraModel(
+            intrinsics=CameraIntrinsics(width=size, height=size, fx=f, fy=f, cx=size / 2.0, cy=size / 2.0)
+        )
+
+
+def camera_pose_world(world: SimWorld) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Eye position and forward unit vector of the camera in the world."""
+    bp = world.base_pose
+    mx, my, mz = world.config.camera_mount
+    c, s = math.cos(bp.yaw), math.sin(bp.yaw)
+    eye = np.array([bp.x + c * mx - s * my, bp.y + s * mx + c * my, mz])
+    pitch = world.config.camera_pitch
+    forward = np.array([c * math.cos(pitch), s * math.cos(pitch), -math.sin(pitch)])
+    return eye, forward
+
+
+def render_rgbd(
+    world: SimWorld, model: CameraModel, rng: np.random.Generator | None
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32], npt.NDArray[np.int32]]:
+    """One RGB, depth (m, 0 = no return) and label image from the camera's current pose."""
+    k = model.intrinsics
+    eye, forward = camera_pose_world(world)
+    view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), [0.0, 0.0, 1.0])
+    fov_v = math.degrees(2.0 * math.atan(k.height / 2.0 / k.fy))
+    proj = p.computeProjectionMatrixFOV(fov_v, k.width / k.height, model.near, model.far)
+    _, _, rgba, zbuf, seg = p.getCameraImage(
+        k.width,
+        k.height,
+        view,
+        proj,
+        renderer=p.ER_TINY_RENDERER,
+        flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+        physicsClientId=world.cid,
+    )
+    rgb = np.asarray(rgba, dtype=np.uint8).reshape(k.height, k.width, 4)[:, :, :3].copy()
+    zb = np.asarray(zbuf, dtype=np.float64).reshape(k.height, k.width)
+    # Linearise the OpenGL depth buffer: z = f n / (f - (f - n) d).
+    depth = model.far * model.near / (model.far - (model.far - model.near) * zb)
+    if rng is not None:
+        f_px = k.fx
+        sigma = depth**2 * model.subpixel / (f_px * model.baseline)
+        depth = depth + rng.standard_normal(depth.shape) * sigma
+        depth[rng.random(depth.shape) < model.dropout] = 0.0
+    depth[(depth < model.min_range) | (depth > model.far * 0.99)] = 0.0
+    raw = np.asarray(seg, dtype=np.int64).reshape(k.height, k.width)
+    body = np.where(raw >= 0, raw & ((1 << 24) - 1), -1)
+    link = np.where(raw >= 0, (raw >> 24) - 1, -2)
+    labels = np.zeros(raw.shape, dtype=np.int32)
+    labels[(body == world.arm) | (body == world.base_body)] = LABELS["robot"]
+    obj = body == world.obj
+    labels[obj] = LABELS["frame"]
+    labels[obj & (link == LEAF_LINK)] = LABELS["leaf"]
+    labels[obj & (link == HANDLE_LINK)] = LABELS["handle"]
+    return rgb, depth.astype(np.float32), labels

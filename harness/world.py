@@ -1,0 +1,591 @@
+"""The pybullet world: one articulated object, the xArm 6 on a Ranger-Mini-2-sized base, and physics.
+
+Everything advances only through `step()` (240 Hz by default), which the simulated clock calls from
+`sleep`. World frame = the object's frame (x into the object, y left, z up); the robot starts in
+front of it facing +x. Robot and object do not collide: they interact only through the hook grasp,
+a pair of force-bounded point constraints, so a grasp pulled too hard or in the wrong place slips.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pybullet as p
+import pybullet_data
+
+from agent.types import BodyTwist, Pose2D, Pose3D, Twist3D, wrap_angle
+from harness.objects import HANDLE_LINK, LEAF_LINK, ObjectSpec, to_urdf
+
+log = logging.getLogger(__name__)
+
+Vec3 = npt.NDArray[np.float64]
+
+ARM_JOINTS = (1, 2, 3, 4, 5, 6)
+GRIPPER_JOINTS = (8, 9, 10, 11, 12, 13)
+TOOL_LINK = 7  # xarm_gripper_base_link, on the flange
+ARM_MAX_TORQUE = (50.0, 50.0, 32.0, 32.0, 32.0, 20.0)  # N m, from the URDF
+BASE_SIZE = (0.74, 0.50, 0.35)  # Ranger Mini 2 footprint and body height, m
+
+
+@dataclass(frozen=True, kw_only=True)
+class WorldConfig:
+    """Physics and robot geometry of the simulated world (SI units)."""
+
+    physics_hz: float = 240.0
+    arm_control_every: int = 2  # physics steps per arm IK update
+    current_report_every: int = 2  # physics steps per joint-current sample (120 Hz)
+    arm_mount: tuple[float, float, float] = (0.20, 0.0, 0.55)  # arm base in the mobile base frame
+    tcp_offset: float = 0.172  # m along the flange z-axis to the hook
+    camera_mount: tuple[float, float, float] = (0.05, 0.0, 1.35)  # D435 in the base frame
+    camera_pitch: float = 0.30  # rad, looking down
+    dls_damping: float = 0.04
+    joint_gain: float = 20.0  # 1/s: joint velocity per rad of lag behind the integrated target
+    grasp_force: float = 70.0  # N: bounded force of each of the hook's two anchor points
+    grasp_spacing: float = 0.04  # m: the anchors sit this far above and below the hook centre
+    grasp_capture_radius: float = 0.03  # m: hook centre to handle axis for a grasp to form
+    slip_distance: float = 0.02  # m: anchor separation at which the grasp is lost
+    hooked_shoulder_torque: float = 8.0  # N m: the shoulder's torque limit while hooked
+    # Joint "current" = torque / torque constant (N m / A); chosen so the rated torque is ~5 A.
+    torque_constants: tuple[float, ...] = (10.0, 10.0, 6.4, 6.4, 6.4, 0.4)
+    base_watchdog_s: float = 0.3  # the base stops when its command is not refreshed this long
+    base_max_linear_accel: float = 1.0
+    base_max_angular_accel: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.physics_hz <= 0 or self.arm_control_every < 1 or self.current_report_every < 1:
+            raise ValueError("physics_hz, arm_control_every, current_report_every must be positive")
+        if len(self.torque_constants) != 6 or any(k <= 0 for k in self.torque_constants):
+            raise ValueError("torque_constants: expected 6 positive numbers")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.physics_hz
+
+
+def _quat_to_matrix(q: tuple[float, ...] | list[float]) -> npt.NDArray[np.float64]:
+    return np.array(p.getMatrixFromQuaternion(q), dtype=float).reshape(3, 3)
+
+
+def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
+
+
+class SimWorld:
+    """One simulated trial scene; not thread-safe, owned by the simulated clock's caller."""
+
+    def __init__(self, spec: ObjectSpec, *, start_pose: Pose2D, config: WorldConfig | None = None) -> None:
+        self.spec = spec
+        self.config = config or WorldConfig()
+        self.cid = p.connect(p.DIRECT)
+        self.step_count = 0
+        self.on_currents: Callable[[int, tuple[float, ...]], None] | None = None
+        self.step_hooks: list[Callable[[], None]] = []  # called after every physics step
+        c = self.cid
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setTimeStep(self.config.dt, physicsClientId=c)
+        p.setPhysicsEngineParameter(
+            numSolverIterations=30, deterministicOverlappingPairs=1, physicsClientId=c
+        )
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
+        self.plane = p.loadURDF("plane.urdf", physicsClientId=c)
+        with tempfile.TemporaryDirectory(prefix="owmm-obj-") as tmp:
+            path = Path(tmp) / "object.urdf"
+            path.write_text(to_urdf(spec))
+            self.obj = p.loadURDF(str(path), useFixedBase=True, physicsClientId=c)
+        self._setup_object_joints()
+
+        self.base_pose = start_pose
+        self.base_twist = BodyTwist()  # actual, after acceleration limits
+        self._base_cmd = BodyTwist()
+        self._base_cmd_until = 0
+        bx, by, bz = BASE_SIZE
+        vis = p.createVisualShape(
+            p.GEOM_BOX,
+            halfExtents=[bx / 2, by / 2, bz / 2],
+            rgbaColor=[0.15, 0.15, 0.15, 1],
+            physicsClientId=c,
+        )
+        mast = p.createVisualShape(
+            p.GEOM_BOX,
+            halfExtents=[0.03, 0.03, 0.5],
+            rgbaColor=[0.6, 0.6, 0.6, 1],
+            visualFramePosition=[-0.05, 0.0, 0.65],
+            physicsClientId=c,
+        )
+        self.base_body = p.createMultiBody(
+            0.0,
+            -1,
+            vis,
+            [start_pose.x, start_pose.y, bz / 2],
+            linkMasses=[0.0],
+            linkCollisionShapeIndices=[-1],
+            linkVisualShapeIndices=[mast],
+            linkPositions=[[0, 0, 0]],
+            linkOrientations=[[0, 0, 0, 1]],
+            linkInertialFramePositions=[[0, 0, 0]],
+            linkInertialFrameOrientations=[[0, 0, 0, 1]],
+            linkParentIndices=[0],
+            linkJointTypes=[p.JOINT_FIXED],
+            linkJointAxis=[[0, 0, 1]],
+            physicsClientId=c,
+        )
+        self.arm = p.loadURDF("xarm/xarm6_with_gripper.urdf", useFixedBase=True, physicsClientId=c)
+        for link in range(-1, p.getNumJoints(self.arm, physicsClientId=c)):
+            p.setCollisionFilterGroupMask(self.arm, link, 0, 0, physicsClientId=c)
+        p.setCollisionFilterGroupMask(self.base_body, -1, 0, 0, physicsClientId=c)
+        self.grasp: list[int] = []
+        self._place_robot()
+        self._home_q = self._solve_home()
+        self.q_target = np.array(self._home_q)
+        self.reset_arm()
+        self._ee_twist = np.zeros(6)
+        self._ee_frame = "base"
+        self._ee_until = 0
+        self.gripper_opening = 1.0
+        self._grasp_child: list[tuple[float, float, float]] = []
+        self._grasp_parent: list[tuple[float, float, float]] = []
+        self.grasp_lost = False
+        self.latched = spec.category in ("A", "B")
+        self.max_opening = 0.0
+        self.last_currents: tuple[float, ...] = (0.0,) * 6
+        self.last_currents_ns = 0
+
+    # ---- object ---------------------------------------------------------------------------------
+
+    def _setup_object_joints(self) -> None:
+        c, s = self.cid, self.spec
+        p.changeDynamics(self.obj, LEAF_LINK, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        for link in (LEAF_LINK, HANDLE_LINK):
+            p.setJointMotorControl2(
+                self.obj, link, p.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0, physicsClientId=c
+            )
+        self._leaf_friction = s.hinge_friction
+
+    def opening(self) -> float:
+        """Hinge angle (rad) or drawer travel (m) of the leaf: the success signal's only input."""
+        return float(p.getJointState(self.obj, LEAF_LINK, physicsClientId=self.cid)[0])
+
+    def handle_angle(self) -> float:
+        if self.spec.category not in ("A", "B"):
+            return 0.0
+        return float(p.getJointState(self.obj, HANDLE_LINK, physicsClientId=self.cid)[0])
+
+    def _object_forces(self) -> None:
+        """Latch, closer, friction and handle spring: joint motors with bounded torque."""
+        c, s = self.cid, self.spec
+        q = self.opening()
+        if s.category in ("A", "B"):
+            h = self.handle_angle()
+            if self.latched and h >= s.unlatch_angle:
+                self.latched = False
+                log.debug("latch released at handle angle %.3f", h)
+            elif not self.latched and h < s.unlatch_angle and q < 0.01:
+                self.latched = True  # the bolt springs back into the strike
+            # Return spring: a bounded torque towards rest.
+            p.setJointMotorControl2(
+                self.obj,
+                HANDLE_LINK,
+                p.POSITION_CONTROL,
+                targetPosition=0.0,
+                positionGain=0.05,
+                force=s.handle_spring,
+                physicsClientId=c,
+            )
+        if self.latched:
+            p.setJointMotorControl2(
+                self.obj,
+                LEAF_LINK,
+                p.POSITION_CONTROL,
+                targetPosition=0.0,
+                force=s.latch_strength,
+                physicsClientId=c,
+            )
+        elif q < s.closer_zone and s.closer_torque > 0.0:
+            p.setJointMotorControl2(
+                self.obj,
+                LEAF_LINK,
+                p.POSITION_CONTROL,
+                targetPosition=0.0,
+                positionGain=0.02,
+                force=s.closer_torque + s.hinge_friction,
+                physicsClientId=c,
+            )
+        else:
+            p.setJointMotorControl2(
+                self.obj,
+                LEAF_LINK,
+                p.VELOCITY_CONTROL,
+                targetVelocity=0.0,
+                force=s.hinge_friction,
+                physicsClientId=c,
+            )
+
+    def close_object(self) -> None:
+        """Put the leaf and handle back at rest and latch (the scripted close routine's end state)."""
+        self.release_grasp()
+        for link in (LEAF_LINK, HANDLE_LINK):
+            if link == HANDLE_LINK and self.spec.category not in ("A", "B"):
+                continue
+            p.resetJointState(self.obj, link, 0.0, 0.0, physicsClientId=self.cid)
+        self.latched = self.spec.category in ("A", "B")
+        self.max_opening = 0.0
+
+    def leaf_normal_world(self) -> Vec3:
+        """Unit normal of the leaf's outer face (towards the robot when closed), world frame."""
+        _, orn = self._link_frame(self.obj, LEAF_LINK)
+        return _quat_to_matrix(orn) @ np.array([-1.0, 0.0, 0.0])
+
+    def close(self) -> None:
+        """Disconnect the physics client; idempotent."""
+        if self.cid >= 0:
+            p.disconnect(physicsClientId=self.cid)
+            self.cid = -1
+
+    def object_point_world(self, link: int, local: tuple[float, float, float]) -> Vec3:
+        """A point given in a link's frame of the object, in world coordinates."""
+        pos, orn = self._link_frame(self.obj, link)
+        return np.asarray(pos) + _quat_to_matrix(orn) @ np.asarray(local)
+
+    def _com_frame(self, body: int, link: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """A link's centre-of-mass frame, the frame constraint pivots are given in."""
+        st = p.getLinkState(body, link, computeForwardKinematics=True, physicsClientId=self.cid)
+        return st[0], st[1]
+
+    def _link_frame(self, body: int, link: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        if link == -1:
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.cid)
+            return pos, orn
+        st = p.getLinkState(body, link, computeForwardKinematics=True, physicsClientId=self.cid)
+        return st[4], st[5]
+
+    # ---- robot placement ---------------------------------------------------------------------
+
+    def arm_base_world(self) -> tuple[Vec3, npt.NDArray[np.float64]]:
+        """Position and rotation matrix of the arm base frame in the world."""
+        mx, my, mz = self.config.arm_mount
+        bp = self.base_pose
+        cy, sy = math.cos(bp.yaw), math.sin(bp.yaw)
+        pos = np.array([bp.x + cy * mx - sy * my, bp.y + sy * mx + cy * my, mz])
+        rot = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        return pos, rot
+
+    def _place_robot(self) -> None:
+        bp = self.base_pose
+        p.resetBasePositionAndOrientation(
+            self.base_body, [bp.x, bp.y, BASE_SIZE[2] / 2], _yaw_quat(bp.yaw), physicsClientId=self.cid
+        )
+        pos, _ = self.arm_base_world()
+        p.resetBasePositionAndOrientation(self.arm, pos.tolist(), _yaw_quat(bp.yaw), physicsClientId=self.cid)
+
+    def _solve_home(self) -> list[float]:
+        """A ready pose: hook 0.3 m ahead of and 0.35 m above the arm base, pointing forward."""
+        pos, rot = self.arm_base_world()
+        target = pos + rot @ np.array([0.30, 0.0, 0.35])
+        yaw = self.base_pose.yaw
+        orn = p.getQuaternionFromEuler([0.0, math.pi / 2, yaw])
+        rest = [0.0, -0.5, -0.8, 0.0, 1.3, 0.0]
+        for j, q in zip(ARM_JOINTS, rest, strict=True):
+            p.resetJointState(self.arm, j, q, physicsClientId=self.cid)
+        sol = rest
+        for _ in range(4):
+            sol_all = p.calculateInverseKinematics(
+                self.arm,
+                TOOL_LINK,
+                target.tolist(),
+                orn,
+                maxNumIterations=200,
+                residualThreshold=1e-5,
+                physicsClientId=self.cid,
+            )
+            sol = list(sol_all[:6])
+            for j, q in zip(ARM_JOINTS, sol, strict=True):
+                p.resetJointState(self.arm, j, q, physicsClientId=self.cid)
+        return [float(v) for v in sol]
+
+    def reset_arm(self) -> None:
+        """Put the arm at its ready pose at once (a harness reset, not a motion)."""
+        for j, q in zip(ARM_JOINTS, self._home_q, strict=True):
+            p.resetJointState(self.arm, j, q, 0.0, physicsClientId=self.cid)
+        self.q_target = np.array(self._home_q)
+        self._apply_arm_motors()
+        self._set_gripper_joints(1.0)
+
+    def _apply_arm_motors(self, dq: npt.NDArray[np.float64] | None = None) -> None:
+        """Joint velocity servo: feed-forward `dq` plus a pull towards the integrated targets."""
+        q = self._arm_q()
+        ff = np.zeros(6) if dq is None else dq
+        velocities = ff + self.config.joint_gain * (self.q_target - q)
+        forces = list(ARM_MAX_TORQUE)
+        if self.grasp:
+            # Hooked, the shoulder yields (the xArm's compliant mode) so a swinging leaf can pull the
+            # hook sideways; every other joint stays stiff.
+            forces[0] = self.config.hooked_shoulder_torque
+        p.setJointMotorControlArray(
+            self.arm,
+            list(ARM_JOINTS),
+            p.VELOCITY_CONTROL,
+            targetVelocities=velocities.tolist(),
+            forces=forces,
+            physicsClientId=self.cid,
+        )
+
+    def _set_gripper_joints(self, opening: float) -> None:
+        angle = 0.85 * (1.0 - opening)
+        p.setJointMotorControlArray(
+            self.arm,
+            list(GRIPPER_JOINTS),
+            p.POSITION_CONTROL,
+            targetPositions=[angle] * 6,
+            forces=[5.0] * 6,
+            physicsClientId=self.cid,
+        )
+
+    # ---- commands from the backends --------------------------------------------------------------
+
+    def command_base(self, twist: BodyTwist, hold_s: float | None = None) -> None:
+        self._base_cmd = twist
+        hold = self.config.base_watchdog_s if hold_s is None else hold_s
+        self._base_cmd_until = self.step_count + round(hold * self.config.physics_hz)
+
+    def command_ee(self, twist: Twist3D, frame: str, duration_s: float) -> None:
+        self._ee_twist = np.array(twist, dtype=float)
+        self._ee_frame = frame
+        self._ee_until = self.step_count + round(duration_s * self.config.physics_hz)
+
+    def stop_arm(self) -> None:
+        self._ee_twist = np.zeros(6)
+        self._ee_until = self.step_count
+        self.q_target = self._arm_q()
+
+    def tcp_world(self) -> tuple[Vec3, npt.NDArray[np.float64]]:
+        pos, orn = self._link_frame(self.arm, TOOL_LINK)
+        rot = _quat_to_matrix(orn)
+        return np.asarray(pos) + rot[:, 2] * self.config.tcp_offset, rot
+
+    def ee_pose_arm_frame(self) -> Pose3D:
+        pos, rot = self.tcp_world()
+        bpos, brot = self.arm_base_world()
+        local = brot.T @ (pos - bpos)
+        qx, qy, qz, qw = _matrix_to_quat(brot.T @ rot)
+        return Pose3D(float(local[0]), float(local[1]), float(local[2]), qx, qy, qz, qw)
+
+    def _arm_q(self) -> npt.NDArray[np.float64]:
+        return np.array(
+            [s[0] for s in p.getJointStates(self.arm, list(ARM_JOINTS), physicsClientId=self.cid)]
+        )
+
+    # ---- grasp -------------------------------------------------------------------------------------
+
+    def set_gripper(self, opening: float) -> None:
+        was_open = self.gripper_opening > 0.5
+        self.gripper_opening = opening
+        self._set_gripper_joints(opening)
+        if opening <= 0.5 and was_open:
+            self._try_grasp()
+        elif opening > 0.5:
+            self.release_grasp()
+
+    def handle_axis_world(self) -> tuple[Vec3, Vec3, float]:
+        """The graspable segment: centre, unit direction and half length, in world coordinates."""
+        s = self.spec
+        so = s.handle_standoff
+        if s.category == "A":
+            centre_local = (-so, s.lever_dir * s.handle_length / 2.0, 0.0)
+            direction_local, half = (0.0, 1.0, 0.0), s.handle_length / 2.0
+        elif s.category in {"B", "C"}:
+            centre_local, direction_local, half = (-so, 0.0, 0.0), (0.0, 0.0, 1.0), s.handle_length / 2.0
+        else:
+            centre_local, direction_local, half = (-so, 0.0, 0.0), (0.0, 1.0, 0.0), s.handle_length / 2.0
+        _, orn = self._link_frame(self.obj, HANDLE_LINK)
+        centre = self.object_point_world(HANDLE_LINK, centre_local)
+        direction = _quat_to_matrix(orn) @ np.asarray(direction_local)
+        return centre, direction, half
+
+    def best_grasp_world(self) -> Vec3:
+        s = self.spec
+        best = s.best_grasp_point()
+        nominal = s.nominal_grasp_point()
+        centre, direction, _ = self.handle_axis_world()
+        along = (best[1] - nominal[1]) if s.grasp_axis()[1] else (best[2] - nominal[2])
+        return centre + direction * along
+
+    def _try_grasp(self) -> None:
+        """Close the hook: a grasp forms if the hook centre is on the handle; its strength falls with
+        the distance from the handle's best grasp point."""
+        tcp, _rot = self.tcp_world()
+        centre, direction, half = self.handle_axis_world()
+        rel = tcp - centre
+        along = float(rel @ direction)
+        radial = float(np.linalg.norm(rel - along * direction))
+        if radial > self.config.grasp_capture_radius or abs(along) > half + 0.01:
+            log.debug("hook closed on nothing (radial %.3f m, along %.3f m of %.3f)", radial, along, half)
+            return
+        miss = float(np.linalg.norm(tcp - self.best_grasp_world()))
+        quality = max(0.25, 1.0 - (miss / 0.05) ** 2)
+        force = self.config.grasp_force * quality
+        hpos, horn = self._com_frame(self.obj, HANDLE_LINK)
+        hrot = _quat_to_matrix(horn)
+        lpos, lorn = self._com_frame(self.arm, TOOL_LINK)
+        lrot = _quat_to_matrix(lorn)
+        self.grasp = []
+        self._grasp_child = []
+        self._grasp_parent = []
+        for sign in (1.0, -1.0):
+            anchor = tcp + np.array([0.0, 0.0, sign * self.config.grasp_spacing])
+            parent_local = lrot.T @ (anchor - np.asarray(lpos))
+            child_local = hrot.T @ (anchor - np.asarray(hpos))
+            cid = p.createConstraint(
+                self.arm,
+                TOOL_LINK,
+                self.obj,
+                HANDLE_LINK,
+                p.JOINT_POINT2POINT,
+                [0, 0, 0],
+                parent_local.tolist(),
+                child_local.tolist(),
+                physicsClientId=self.cid,
+            )
+            p.changeConstraint(cid, maxForce=force, physicsClientId=self.cid)
+            self.grasp.append(cid)
+            self._grasp_parent.append(tuple(parent_local))
+            self._grasp_child.append(tuple(child_local))
+        self.grasp_lost = False
+        log.debug("hook grasp formed: quality %.2f, %.0f N per anchor", quality, force)
+
+    def release_grasp(self) -> None:
+        for cid in self.grasp:
+            p.removeConstraint(cid, physicsClientId=self.cid)
+        self.grasp = []
+        self._grasp_child = []
+        self._grasp_parent = []
+
+    @property
+    def grasped(self) -> bool:
+        return bool(self.grasp)
+
+    def _anchor_errors(self) -> list[Vec3]:
+        """Per anchor: handle-side point minus hook-side point, world frame."""
+        lpos, lorn = self._com_frame(self.arm, TOOL_LINK)
+        lrot = _quat_to_matrix(lorn)
+        hpos, horn = self._com_frame(self.obj, HANDLE_LINK)
+        hrot = _quat_to_matrix(horn)
+        out = []
+        for parent, child in zip(self._grasp_parent, self._grasp_child, strict=True):
+            a = np.asarray(lpos) + lrot @ np.asarray(parent)
+            b = np.asarray(hpos) + hrot @ np.asarray(child)
+            out.append(b - a)
+        return out
+
+    # ---- stepping ----------------------------------------------------------------------------------
+
+    def step(self) -> None:
+        cfg = self.config
+        self._step_base()
+        if self.step_count % cfg.arm_control_every == 0:
+            self._step_arm(cfg.dt * cfg.arm_control_every)
+        self._object_forces()
+        p.stepSimulation(physicsClientId=self.cid)
+        self.step_count += 1
+        if self.grasp:
+            errors = self._anchor_errors()
+            if max(float(np.linalg.norm(e)) for e in errors) > cfg.slip_distance:
+                log.debug("hook grasp slipped")
+                self.release_grasp()
+                self.grasp_lost = True
+        self.max_opening = max(self.max_opening, self.opening())
+        for hook in self.step_hooks:
+            hook()
+        if self.step_count % cfg.current_report_every == 0:
+            torques = [s[3] for s in p.getJointStates(self.arm, list(ARM_JOINTS), physicsClientId=self.cid)]
+            self.last_currents = tuple(t / k for t, k in zip(torques, cfg.torque_constants, strict=True))
+            self.last_currents_ns = self.now_ns()
+            if self.on_currents is not None:
+                self.on_currents(self.last_currents_ns, self.last_currents)
+
+    def now_ns(self) -> int:
+        return round(self.step_count * 1e9 / self.config.physics_hz)
+
+    def _step_base(self) -> None:
+        cfg = self.config
+        dt = cfg.dt
+        cmd = self._base_cmd if self.step_count < self._base_cmd_until else BodyTwist()
+        cur = self.base_twist
+        dl = cfg.base_max_linear_accel * dt
+        da = cfg.base_max_angular_accel * dt
+        vx = cur.vx + max(-dl, min(dl, cmd.vx - cur.vx))
+        vy = cur.vy + max(-dl, min(dl, cmd.vy - cur.vy))
+        wz = cur.wz + max(-da, min(da, cmd.wz - cur.wz))
+        self.base_twist = BodyTwist(vx, vy, wz)
+        if self.base_twist.is_zero():
+            return
+        bp = self.base_pose
+        mid = bp.yaw + 0.5 * wz * dt  # midpoint heading for the planar integration
+        c, s = math.cos(mid), math.sin(mid)
+        self.base_pose = Pose2D(
+            bp.x + (c * vx - s * vy) * dt, bp.y + (s * vx + c * vy) * dt, wrap_angle(bp.yaw + wz * dt)
+        )
+        self._place_robot()
+
+    def _step_arm(self, dt: float) -> None:
+        cfg = self.config
+        q = self._arm_q()
+        active = self.step_count < self._ee_until
+        need = active or bool(self.grasp)
+        if not need:
+            self._apply_arm_motors()
+            return
+        _bpos, brot = self.arm_base_world()
+        v = np.zeros(6)
+        if active:
+            twist = self._ee_twist
+            if self._ee_frame == "tool":
+                _, trot = self.tcp_world()
+                v[:3] = trot @ twist[:3]
+                v[3:] = trot @ twist[3:]
+            else:
+                v[:3] = brot @ twist[:3]
+                v[3:] = brot @ twist[3:]
+        all_q = [
+            s[0]
+            for s in p.getJointStates(
+                self.arm, list(ARM_JOINTS) + list(GRIPPER_JOINTS), physicsClientId=self.cid
+            )
+        ]
+        zeros = [0.0] * len(all_q)
+        # calculateJacobian takes the point in the link's centre-of-mass frame.
+        tcp, _ = self.tcp_world()
+        cpos, corn = self._com_frame(self.arm, TOOL_LINK)
+        local = _quat_to_matrix(corn).T @ (tcp - np.asarray(cpos))
+        jl, ja = p.calculateJacobian(
+            self.arm, TOOL_LINK, local.tolist(), all_q, zeros, zeros, physicsClientId=self.cid
+        )
+        J = np.vstack([np.asarray(jl)[:, :6], np.asarray(ja)[:, :6]])
+        lam2 = cfg.dls_damping**2
+        dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), v)  # dq = Jᵀ (J Jᵀ + λ² I)⁻¹ v
+        # Track from the measured joints so a blocked arm does not wind up its targets.
+        self.q_target = q + np.clip(self.q_target - q, -0.05, 0.05) + dq * dt
+        if self.grasp:
+            self.q_target[0] = q[0] + dq[0] * dt  # the yielding shoulder does not wind up
+        self._apply_arm_motors(dq)
+
+
+def _matrix_to_quat(m: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:
+    tr = float(m[0, 0] + m[1, 1] + m[2, 2])
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        return ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s)
+    if m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        return (0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
+    if m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        return ((m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
+    s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+    return ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s)
