@@ -197,7 +197,7 @@ class AdaptationLoop:
             with _timed(timings, "grasp_target", clock.now_ns):
                 target = self.grasp_targets.grasp_target(self.robot, frame)
             with _timed(timings, "sample", clock.now_ns):
-                action = self.policy.sample(frame.rgb, policy_rng(self.config.seed, index))
+                action = self.policy.sample(frame.rgb, frame.depth_m, policy_rng(self.config.seed, index))
             if action.policy_version != state.policy_version:
                 raise DataError(
                     f"policy sampled with version {action.policy_version}, run is at {state.policy_version}"
@@ -242,6 +242,7 @@ class AdaptationLoop:
             trial_index=index,
             object_id=self.object_id,
             start_rgb=_rgb(frame.rgb),
+            start_depth_m=np.ascontiguousarray(frame.depth_m, dtype=np.float32),
             final_rgb=_rgb(final.rgb),
             action=action,
             grasp_target=target,
@@ -309,20 +310,24 @@ class AdaptationLoop:
     ) -> T | None:
         """Run one phase; a safety trip stops arm and base, is recorded, and is cleared so the robot can
         be reset. Any other failure stops everything and ends the run (it can be resumed)."""
+        raised: SafetyTripError | None = None
         try:
             result = step()
-        except SafetyTripError:
-            result = None
+        except SafetyTripError as err:
+            result, raised = None, err
         except BaseException:
             self.robot.stop_all()
             raise
         event = self.robot.safety.event
+        if event is None and raised is not None:  # a trip raised without the monitor's latch: still a trip
+            event = SafetyEvent(self.robot.clock.now_ns(), f"{phase}: {raised}")
         if event is not None:
             log.warning("safety trip during %s: %s", phase, event.reason)
             self.robot.stop_all()
             if events is not None and event not in events:
                 events.append(event)
-            self.robot.safety.reset()
+            if self.robot.safety.tripped:
+                self.robot.safety.reset()
         return result
 
     def _clear_latched_trip(self, when: str) -> None:

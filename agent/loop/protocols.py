@@ -1,6 +1,7 @@
 """The pieces the adaptation loop drives, as small Protocols (the real ones live in other packages).
 
-- `Policy` (agent/policy): `version` (an int that grows with every update); `sample(I_s, rng)` draws
+- `Policy` (agent/policy): `version` (an int that grows with every update); `sample(rgb, depth, rng)`
+  draws from I_s (depth in m, or None)
   the primitive types, grasp offset and parameters with their log-probabilities and the version that
   drew them; `update(trials)` runs one update on the rewarded trials of one iteration (REINFORCE plus
   the offline BC term) and returns the new version, which becomes `version`; `save(folder)` writes the
@@ -39,7 +40,12 @@ class Policy(Protocol):
     @property
     def version(self) -> int: ...
 
-    def sample(self, image_rgb: npt.NDArray[np.uint8], rng: np.random.Generator) -> SampledAction: ...
+    def sample(
+        self,
+        image_rgb: npt.NDArray[np.uint8],
+        image_depth_m: npt.NDArray[np.float32] | None,
+        rng: np.random.Generator,
+    ) -> SampledAction: ...
 
     def update(self, trials: Sequence[TrialRecord]) -> int: ...
 

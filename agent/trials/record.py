@@ -90,6 +90,7 @@ class TrialRecord:
     trial_index: int
     object_id: str
     start_rgb: npt.NDArray[np.uint8]
+    start_depth_m: npt.NDArray[np.float32] | None  # aligned with I_s, 0 = no depth; the update needs it
     final_rgb: npt.NDArray[np.uint8] | None
     action: SampledAction
     grasp_target: GraspTarget
@@ -116,6 +117,15 @@ class TrialRecord:
                 continue
             if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
                 raise DataError(f"trial {self.trial_index}: {name} must be an H x W x 3 uint8 array")
+        depth = self.start_depth_m
+        if depth is not None and (
+            not isinstance(depth, np.ndarray)
+            or depth.dtype != np.float32
+            or depth.shape != self.start_rgb.shape[:2]
+        ):
+            raise DataError(
+                f"trial {self.trial_index}: start_depth_m must be an H x W float32 array like I_s"
+            )
         if self.reward is not None and self.reward not in (-1, 0, 1):
             raise DataError(f"trial {self.trial_index}: reward {self.reward!r} not in (-1, 0, 1)")
         if self.safety_events and self.reward != -1:

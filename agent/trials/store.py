@@ -6,7 +6,7 @@ Layout (every JSON body carries its own sha256; every file is fsync'd before it 
     runs/<run_id>/manifest.json          what the run is (written once, last step of creation)
     runs/<run_id>/state.json             progress: trials done, updates done, policy version, next pose
     runs/<run_id>/trials/000012/         one folder per trial, renamed into place complete:
-        record.json, I_s.png, I_f.png
+        record.json, I_s.png, I_f.png, I_s_depth.npy (float32 metres, when the camera gave depth)
     runs/<run_id>/updates/000001.json    one record per policy update (the update's commit point)
     runs/<run_id>/checkpoints/           the policy's own checkpoints, one per version
 
@@ -18,6 +18,7 @@ update committed just before a crash) and refuses, as `DataError`, a state that 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import logging
 import os
@@ -196,6 +197,8 @@ class TrialStore:
             shutil.rmtree(tmp)
         tmp.mkdir(parents=True)
         files = {"I_s.png": _png(record.start_rgb)}
+        if record.start_depth_m is not None:
+            files["I_s_depth.npy"] = _npy(record.start_depth_m)
         if record.final_rgb is not None:
             files["I_f.png"] = _png(record.final_rgb)
         body = _record_to_json(record, {name: _sha256(data) for name, data in files.items()})
@@ -229,20 +232,27 @@ class TrialStore:
             if expected is None:
                 images[name] = None
                 continue
-            try:
-                data = (folder / name).read_bytes()
-            except OSError as err:
-                raise DataError(f"{folder / name}: missing: {err}") from err
-            if _sha256(data) != expected:
-                raise DataError(f"{folder / name}: checksum mismatch")
-            images[name] = _unpng(data, folder / name)
+            images[name] = _unpng(self._verified(folder / name, expected), folder / name)
         start = images["I_s.png"]
         if start is None:
             raise DataError(f"{folder}: I_s.png is not listed in record.json")
+        depth = None
+        if "I_s_depth.npy" in listed:
+            depth = _unnpy(self._verified(folder / "I_s_depth.npy", listed["I_s_depth.npy"]), folder)
         try:
-            return _record_from_json(body, start, images["I_f.png"])
+            return _record_from_json(body, start, depth, images["I_f.png"])
         except (KeyError, TypeError, ValueError) as err:
             raise DataError(f"{folder}/record.json: malformed: {err}") from err
+
+    @staticmethod
+    def _verified(path: Path, expected: object) -> bytes:
+        try:
+            data = path.read_bytes()
+        except OSError as err:
+            raise DataError(f"{path}: missing: {err}") from err
+        if _sha256(data) != expected:
+            raise DataError(f"{path}: checksum mismatch")
+        return data
 
     def load_trials(self, indices: Sequence[int]) -> list[TrialRecord]:
         return [self.load_trial(i) for i in indices]
@@ -394,6 +404,20 @@ def _unpng(data: bytes, where: Path) -> npt.NDArray[np.uint8]:
     return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
 
+def _npy(depth: npt.NDArray[np.float32]) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(depth, dtype=np.float32), allow_pickle=False)
+    return buf.getvalue()
+
+
+def _unnpy(data: bytes, where: Path) -> npt.NDArray[np.float32]:
+    try:
+        depth = np.load(io.BytesIO(data), allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise DataError(f"{where}/I_s_depth.npy: unreadable: {err}") from err
+    return np.asarray(depth, dtype=np.float32)
+
+
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
@@ -504,7 +528,10 @@ def _pose(values: Any) -> Pose2D:
 
 
 def _record_from_json(
-    b: dict[str, Any], start: npt.NDArray[np.uint8], final: npt.NDArray[np.uint8] | None
+    b: dict[str, Any],
+    start: npt.NDArray[np.uint8],
+    start_depth: npt.NDArray[np.float32] | None,
+    final: npt.NDArray[np.uint8] | None,
 ) -> TrialRecord:
     a = b["action"]
     g = b["grasp_target"]
@@ -516,6 +543,7 @@ def _record_from_json(
         trial_index=int(b["trial_index"]),
         object_id=str(b["object_id"]),
         start_rgb=start,
+        start_depth_m=start_depth,
         final_rgb=final,
         action=SampledAction(
             types=tuple(PrimitiveType[name] for name in a["types"]),

@@ -160,7 +160,12 @@ class FakePolicy:
     def version(self) -> int:
         return self._version
 
-    def sample(self, image_rgb: npt.NDArray[np.uint8], rng: np.random.Generator) -> SampledAction:
+    def sample(
+        self,
+        image_rgb: npt.NDArray[np.uint8],
+        image_depth_m: npt.NDArray[np.float32] | None,
+        rng: np.random.Generator,
+    ) -> SampledAction:
         c = float(np.clip(rng.normal(self.bias, 0.4), -1.0, 1.0))
         log_p = -0.5 * ((c - self.bias) / 0.4) ** 2 - math.log(0.4 * math.sqrt(2 * math.pi))
         return SampledAction(

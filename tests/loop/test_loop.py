@@ -182,6 +182,18 @@ def test_a_trip_reported_only_by_the_executor_still_gives_minus_one(rig: Rig) ->
     assert {s.reward for s in rig.store.summaries()} == {-1}
 
 
+def test_a_trip_raised_without_the_monitor_latch_still_gives_minus_one(rig: Rig) -> None:
+    from agent.errors import SafetyTripError
+
+    def raising(robot, action, target):  # type: ignore[no-untyped-def]
+        raise SafetyTripError("gripper force limit")
+
+    rig.executor.execute = raising  # type: ignore[method-assign]
+    rig.loop.run()
+    record = rig.store.load_trial(0)
+    assert (record.reward, record.safety_events[0].reason) == (-1, "execute: gripper force limit")
+
+
 def test_a_trial_without_a_reward_is_kept_but_not_learned_from(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run", iterations=1, rollouts=3, reward="terminal")
     rig.answers.write("1\n0\n")  # the third trial meets end of input: no reward

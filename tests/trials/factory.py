@@ -32,6 +32,7 @@ def make_record(
         trial_index=index,
         object_id=MANIFEST.object_id,
         start_rgb=rng.integers(0, 255, (6, 8, 3), dtype=np.uint8),
+        start_depth_m=rng.uniform(0.3, 3.0, (6, 8)).astype(np.float32),
         final_rgb=rng.integers(0, 255, (6, 8, 3), dtype=np.uint8),
         action=SampledAction(
             types=(PrimitiveType.UNLOCK, PrimitiveType.OPEN),

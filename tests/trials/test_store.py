@@ -23,7 +23,7 @@ def store(tmp_path: Path) -> TrialStore:
 
 def _fields(record: object) -> dict[str, object]:
     values = {f.name: getattr(record, f.name) for f in dataclasses.fields(record)}  # type: ignore[arg-type]
-    return {k: v for k, v in values.items() if k not in ("start_rgb", "final_rgb")}
+    return {k: v for k, v in values.items() if k not in ("start_rgb", "start_depth_m", "final_rgb")}
 
 
 def test_a_trial_reads_back_exactly_as_written(store: TrialStore) -> None:
@@ -32,6 +32,9 @@ def test_a_trial_reads_back_exactly_as_written(store: TrialStore) -> None:
     loaded = store.load_trial(1)
     assert _fields(loaded) == _fields(record)
     assert np.array_equal(loaded.start_rgb, record.start_rgb)
+    assert loaded.start_depth_m is not None
+    assert record.start_depth_m is not None
+    assert np.array_equal(loaded.start_depth_m, record.start_depth_m)
     assert loaded.final_rgb is not None
     assert record.final_rgb is not None
     assert np.array_equal(loaded.final_rgb, record.final_rgb)
@@ -40,7 +43,7 @@ def test_a_trial_reads_back_exactly_as_written(store: TrialStore) -> None:
 def test_a_trial_is_a_browseable_folder(store: TrialStore) -> None:
     store.write_trial(make_record(0))
     folder = store.run_dir / "trials" / "000000"
-    assert sorted(p.name for p in folder.iterdir()) == ["I_f.png", "I_s.png", "record.json"]
+    assert sorted(p.name for p in folder.iterdir()) == ["I_f.png", "I_s.png", "I_s_depth.npy", "record.json"]
 
 
 def test_a_trial_written_twice_is_refused(store: TrialStore) -> None:
