@@ -10,7 +10,8 @@ What the SDK does to the whole process, and what this module does about it:
   `print` is rebound to this module's logger, and the import itself runs under `redirect_stdout`.
 - its loggers write to stdout (a private `Logger` with a `StreamHandler(sys.stdout)`, and the
   `origin.print` logger in the standard tree, which would also propagate to the agent's root handlers):
-  their handlers are replaced by one that forwards to `agent.arm.sdk` at DEBUG, and propagation is off.
+  their handlers are replaced by one that forwards to `agent.arm.sdk` at DEBUG, and propagation is off;
+  its deprecated `logger.warn` (a DeprecationWarning per velocity command) is aliased to `warning`.
 - it creates `~/.UFACTORY/log/xarm/sdk` at import (nothing is written there by the calls we use).
 """
 
@@ -86,6 +87,8 @@ def xarm_api_class() -> Any:
                 sdk_logger.removeHandler(handler)
             sdk_logger.addHandler(forward)
             sdk_logger.propagate = False
+        # `logger.warn(...)` would raise a DeprecationWarning in the agent on every mode reminder.
+        sdk_log.logger.warn = sdk_log.logger.warning
         socket_port.socket = _SocketWithoutGlobalTimeout()
         _rebind_prints()
         _api_class = XArmAPI

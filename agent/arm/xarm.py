@@ -47,6 +47,11 @@ log = logging.getLogger(__name__)
 ReportType = Literal["real", "rich"]
 CARTESIAN_VELOCITY_MODE = 5
 NOT_READY_STATES = (4, 5)
+# SDK codes that mean the byte stream itself is bad: timeout, length, transaction id, protocol, register.
+STREAM_ERROR_CODES = frozenset({3, 4, 5, 6, 7})
+STREAM_ERRORS_BEFORE_RECONNECT = (
+    3  # a desynchronised stream (e.g. a truncated frame) only heals on a new socket
+)
 
 
 class XArmError(DeviceError):
@@ -161,6 +166,7 @@ class XArm(Arm):
         self._fault: XArmControllerError | None = None
         self._link_up = False
         self._report_ok = False
+        self._stream_errors = 0  # consecutive; reset by any good reply
         self.counters = {"malformed": 0, "reconnects": 0, "report_losses": 0, "watchdog_stops": 0}
 
     # ------------------------------------------------------------------ lifecycle
@@ -258,6 +264,11 @@ class XArm(Arm):
 
     @staticmethod
     def _disconnect(api: Any) -> None:
+        # Without this the SDK's report thread, seeing its socket closed while the command socket still
+        # looks up, sleeps 2 s in a report reconnect and `disconnect()` waits 1 s for it (SDK internals).
+        stream = getattr(getattr(api, "_arm", None), "_stream", None)
+        if stream is not None and hasattr(stream, "_connected"):
+            stream._connected = False
         try:
             api.disconnect()
         except Exception:
@@ -267,12 +278,21 @@ class XArm(Arm):
     def _call(self, api: Any, name: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
         """Run one SDK call; any exception (e.g. a reply too short to decode) becomes `ProtocolError`."""
         try:
-            return fn(*args, **kwargs)
+            result = fn(*args, **kwargs)
         except Exception as err:
             self.counters["malformed"] += 1
+            self._stream_errors += 1
             raise ProtocolError(
                 f"xArm {name}: the SDK failed on the reply ({type(err).__name__}: {err})"
             ) from err
+        self._note_code(result[0] if isinstance(result, tuple | list) and result else result)
+        return result
+
+    def _note_code(self, code: Any) -> None:
+        if code in STREAM_ERROR_CODES:
+            self._stream_errors += 1
+        elif code == 0:
+            self._stream_errors = 0
 
     def _check(self, api: Any, name: str, fn: Callable[..., Any], *args: Any) -> None:
         result = self._call(api, name, fn, *args)
@@ -333,8 +353,10 @@ class XArm(Arm):
             self._moving = False
             try:
                 code: int = api.vc_set_cartesian_velocity([0.0] * 6, is_radian=True, duration=0)
+                self._note_code(code)
             except Exception:
                 self.counters["malformed"] += 1
+                self._stream_errors += 1
                 log.warning("xArm stop command failed on a malformed reply", exc_info=True)
                 return -3
             if code not in (0, 1, 9):  # 1/9: the controller is already stopped (error or not ready)
@@ -426,8 +448,10 @@ class XArm(Arm):
     def _poll_errors(self, api: Any) -> None:
         try:
             code, err_warn = api.get_err_warn_code()
+            self._note_code(code)
         except Exception:
             self.counters["malformed"] += 1
+            self._stream_errors += 1
             return
         if code not in (0, 1, 2):
             return
@@ -481,6 +505,9 @@ class XArm(Arm):
             api = self._api
             if api is None:
                 return
+            if self._stream_errors >= STREAM_ERRORS_BEFORE_RECONNECT and self._link_up:
+                log.warning("xArm command stream unreadable (%d bad replies in a row)", self._stream_errors)
+                self._link_up = False
             if not self._link_up or not api.connected:
                 if self._link_up:
                     log.warning("xArm command socket lost; reconnecting with backoff")
@@ -521,6 +548,7 @@ class XArm(Arm):
             return False
         with self._send_lock:
             self._api = api
+            self._stream_errors = 0
         try:
             self._prepare(api)
         except (DeviceError, SafetyTripError) as err:

@@ -127,6 +127,14 @@ class Controller:
         if len(self.version) > 39:
             raise ValueError("the version string must fit 39 characters plus its NUL (spec §3.1)")
         self.lock = threading.RLock()
+        self.reset()
+
+    def reset(self) -> None:
+        """Power-on state: motors disabled, state 4, mode 0, no error, initial angles."""
+        with self.lock:
+            self._reset()
+
+    def _reset(self) -> None:
         self.enabled = False
         self.state = STATE_STOPPED
         self.mode = 0

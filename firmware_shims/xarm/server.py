@@ -52,14 +52,27 @@ class Faults:
 
     lock: threading.Lock = field(default_factory=threading.Lock)
     reply_delay_s: float = 0.0
-    malformed_replies: list[str] = field(default_factory=list)  # consumed one per reply
+    malformed_replies: list[tuple[str, int | None]] = field(default_factory=list)  # (kind, register or any)
     malformed_reports: list[str] = field(default_factory=list)  # consumed one per real frame
     refuse_command_until_ns: int = 0
     refuse_report_until_ns: int = 0
 
-    def next_malformed_reply(self) -> str | None:
+    def next_malformed_reply(self, register: int) -> str | None:
+        """The fault for this reply, consumed; None for a well-formed reply."""
         with self.lock:
-            return self.malformed_replies.pop(0) if self.malformed_replies else None
+            for i, (kind, only) in enumerate(self.malformed_replies):
+                if only is None or only == register:
+                    del self.malformed_replies[i]
+                    return kind
+            return None
+
+    def clear(self) -> None:
+        with self.lock:
+            self.reply_delay_s = 0.0
+            self.malformed_replies.clear()
+            self.malformed_reports.clear()
+            self.refuse_command_until_ns = 0
+            self.refuse_report_until_ns = 0
 
     def next_malformed_report(self) -> str | None:
         with self.lock:
@@ -198,7 +211,7 @@ class MockServer:
         delay = self.faults.reply_delay_s
         if delay > 0.0:
             time.sleep(delay)
-        kind = self.faults.next_malformed_reply()
+        kind = self.faults.next_malformed_reply(request.register)
         if kind is None:
             return protocol.encode_response(request, status, payload)
         log.info("malformed reply (%s) to register %d", kind, request.register)
@@ -342,8 +355,11 @@ class MockServer:
                 kind = req["kind"]
                 if kind not in MALFORMED_KINDS:
                     raise ValueError(f"kind must be one of {MALFORMED_KINDS}")
+                only = req.get("register")
                 with self.faults.lock:
-                    self.faults.malformed_replies.extend([kind] * int(req.get("count", 1)))
+                    self.faults.malformed_replies.extend(
+                        [(kind, None if only is None else int(only))] * int(req.get("count", 1))
+                    )
             elif op == "malform_reports":
                 kind = req["kind"]
                 if kind not in REPORT_FAULT_KINDS:
@@ -358,6 +374,9 @@ class MockServer:
                 }
             elif op == "command_log":
                 result = self.controller.command_log(int(req.get("since_ns", 0)))
+            elif op == "reset":  # back to power-on: faults off, no error, initial pose, disabled
+                self.faults.clear()
+                self.controller.reset()
             elif op == "now":
                 result = _now_ns()
             else:

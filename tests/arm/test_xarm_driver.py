@@ -1,0 +1,251 @@
+"""The agent's xArm driver (`XArm`) on the unmodified SDK against the mock controller process."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+
+from agent.arm.interface import ArmLimits
+from agent.arm.xarm import XArm, XArmConfig, XArmControllerError, XArmError
+from agent.errors import DeviceConnectionError, DeviceError, SafetyTripError, StaleDataError
+from agent.safety import SafetyMonitor
+from agent.types import Twist3D
+from firmware_shims.xarm.kinematics import XArm6Kinematics
+from tests.arm.conftest import MockProcess
+
+pytestmark = pytest.mark.e2e
+
+THRESHOLDS_A = (5.0,) * 6
+
+
+def _wait_for(predicate: Callable[[], bool], timeout_s: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+@pytest.fixture
+def safety() -> SafetyMonitor:
+    return SafetyMonitor(THRESHOLDS_A)
+
+
+def _config(mock: MockProcess, **kw: object) -> XArmConfig:
+    return XArmConfig(ip=mock.ip, command_timeout_s=0.3, **kw)  # type: ignore[arg-type]
+
+
+@pytest.fixture
+def arm(mock: MockProcess, safety: SafetyMonitor) -> Iterator[XArm]:
+    with XArm(_config(mock), safety=safety) as arm:
+        yield arm
+
+
+def test_open_enables_cartesian_velocity_mode_and_reports_currents(arm: XArm, mock: MockProcess) -> None:
+    status = mock.status()
+    assert (status["enabled"], status["mode"], status["state"], status["report_current"]) == (
+        True,
+        5,
+        2,
+        True,
+    )
+    assert arm.joint_currents(max_age_s=0.1).amps == pytest.approx(status["currents_a"], abs=0.05)
+
+
+def test_open_fails_with_a_connection_error_when_nothing_listens(safety: SafetyMonitor) -> None:
+    with pytest.raises(DeviceConnectionError, match=r"127\.0\.0\.250"):
+        XArm(XArmConfig(ip="127.0.0.250"), safety=safety).open()
+
+
+def test_twist_is_clamped_in_the_send_path_and_the_call_returns_what_was_sent(
+    arm: XArm, mock: MockProcess
+) -> None:
+    sent = arm.set_ee_twist(Twist3D(vx=1.0), duration_s=0.05)
+    assert sent == Twist3D(vx=ArmLimits().max_linear_speed)
+    last = mock.status()["last_command"]
+    assert last["speeds"][0] == pytest.approx(sent.vx * 1e3)  # m/s -> mm/s on the wire
+
+
+def test_every_velocity_command_carries_the_firmware_duration(arm: XArm, mock: MockProcess) -> None:
+    arm.set_ee_twist(Twist3D(vy=0.01), duration_s=5.0)  # clamped to max_command_duration
+    assert mock.status()["last_command"]["duration_s"] == pytest.approx(ArmLimits().max_command_duration)
+
+
+def test_commanded_twist_moves_the_pose_and_joints_consistently(arm: XArm) -> None:
+    start = arm.ee_pose()
+    for _ in range(20):
+        arm.set_ee_twist(Twist3D(vz=0.02), duration_s=0.05)
+        time.sleep(0.01)
+    time.sleep(0.1)
+    end = arm.ee_pose()
+    assert end.z - start.z == pytest.approx(0.02 * 0.2, rel=0.5)  # about 20 command periods of 10 ms
+    assert (end.x, end.y) == pytest.approx((start.x, start.y), abs=5e-4)
+    x, y, z, *_ = XArm6Kinematics().pose(np.array(arm.joint_angles()))
+    assert (x, y, z) == pytest.approx((end.x, end.y, end.z), abs=1e-5)
+
+
+def test_ee_pose_orientation_is_the_flange_pointing_down(arm: XArm) -> None:
+    pose = arm.ee_pose()
+    assert abs(pose.qx) == pytest.approx(1.0, abs=1e-4)  # roll pi about x
+
+
+def test_hold_watchdog_zeroes_the_arm_when_commands_stop(arm: XArm, mock: MockProcess) -> None:
+    arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.1)
+    assert _wait_for(lambda: mock.status()["last_command"]["speeds"] == [0.0] * 6, timeout_s=1.0)
+    assert arm.counters["watchdog_stops"] >= 1
+
+
+def test_currents_arrive_at_the_real_time_report_rate(arm: XArm) -> None:
+    stamps = set()
+    deadline = time.monotonic() + 0.5
+    while time.monotonic() < deadline:
+        stamps.add(arm.joint_currents().stamp_ns)
+        time.sleep(0.002)
+    assert len(stamps) >= 25  # 100 Hz nominal; generous for a loaded CI machine
+
+
+def test_gripper_position_round_trips_through_the_sdk(arm: XArm) -> None:
+    arm.set_gripper(0.5)
+    assert _wait_for(lambda: abs(arm.gripper_opening() - 0.5) < 0.01)
+
+
+def test_current_spike_trips_the_monitor_and_the_mock_sees_zero_velocity(
+    arm: XArm, mock: MockProcess, safety: SafetyMonitor
+) -> None:
+    arm.set_ee_twist(Twist3D(vx=0.02), duration_s=0.5)
+    base_stops: list[int] = []
+    safety.add_stop_hook(lambda: base_stops.append(1))
+    mock.control.call("spike", joint=2, amps=20.0, duration_s=0.2)
+    assert _wait_for(lambda: safety.tripped, timeout_s=1.0)
+    assert safety.event is not None
+    assert safety.event.joint == 2
+    assert base_stops == [1]
+    assert _wait_for(lambda: not mock.status()["moving"], timeout_s=0.5)
+    assert mock.status()["last_command"]["speeds"] == [0.0] * 6
+
+
+def test_a_trip_stays_latched_and_refuses_motion(arm: XArm, mock: MockProcess, safety: SafetyMonitor) -> None:
+    mock.control.call("spike", joint=1, amps=20.0, duration_s=0.05)
+    assert _wait_for(lambda: safety.tripped, timeout_s=1.0)
+    time.sleep(0.1)  # the spike is over; the latch is not
+    with pytest.raises(SafetyTripError):
+        arm.set_ee_twist(Twist3D(vx=0.01))
+
+
+def test_controller_error_is_decoded_latched_and_stops_everything(
+    arm: XArm, mock: MockProcess, safety: SafetyMonitor
+) -> None:
+    mock.control.call("inject_error", code=31)
+    assert _wait_for(lambda: arm.fault is not None, timeout_s=1.0)
+    assert arm.fault is not None
+    assert arm.fault.controller_code == 31
+    assert "Collision" in arm.fault.words
+    assert safety.event is not None
+    assert "31" in safety.event.reason
+    safety.reset()
+    with pytest.raises(XArmControllerError, match="31"):
+        arm.set_ee_twist(Twist3D(vx=0.01))
+
+
+def test_recover_clears_the_error_without_touching_collision_sensitivity(
+    arm: XArm, mock: MockProcess, safety: SafetyMonitor
+) -> None:
+    mock.control.call("inject_error", code=31)
+    assert _wait_for(lambda: arm.fault is not None, timeout_s=1.0)
+    arm.recover()
+    safety.reset()
+    assert arm.fault is None
+    assert mock.status()["collision_sensitivity"] == arm.config.collision_sensitivity
+    assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+
+
+def test_recover_raises_while_the_controller_error_persists(arm: XArm, mock: MockProcess) -> None:
+    mock.control.call("inject_error", code=31)
+    assert _wait_for(lambda: arm.fault is not None, timeout_s=1.0)
+    mock.control.call("malform_replies", kind="no_reply", register=16)  # clean_error never answers
+    with pytest.raises(XArmError):
+        arm.recover()
+    assert arm.fault is not None
+
+
+def test_warning_does_not_block_motion(arm: XArm, mock: MockProcess) -> None:
+    mock.control.call("inject_warn", code=11)
+    assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+
+
+def test_report_loss_stops_the_arm_and_refuses_motion(arm: XArm, mock: MockProcess) -> None:
+    arm.set_ee_twist(Twist3D(vx=0.02), duration_s=0.5)
+    mock.control.call("drop_report", refuse_s=1.0)
+    assert _wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
+    assert mock.status()["last_command"]["speeds"] == [0.0] * 6
+    with pytest.raises(StaleDataError):
+        arm.set_ee_twist(Twist3D(vx=0.01))
+
+
+@pytest.mark.slow
+def test_motion_resumes_once_the_sdk_reconnects_the_report(arm: XArm, mock: MockProcess) -> None:
+    mock.control.call("drop_report", refuse_s=0.2)
+    assert _wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
+    assert _wait_for(lambda: arm.reports_ok, timeout_s=6.0)  # the SDK sleeps 2 s before reconnecting
+    assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+
+
+def test_command_socket_loss_reconnects_with_backoff(arm: XArm, mock: MockProcess) -> None:
+    arm.set_ee_twist(Twist3D(vx=0.02), duration_s=0.3)
+    mock.control.call("drop_command", refuse_s=0.3)
+    assert _wait_for(lambda: not arm.link_up, timeout_s=2.0)
+    with pytest.raises(DeviceConnectionError):
+        arm.set_ee_twist(Twist3D(vx=0.01))
+    assert _wait_for(lambda: arm.link_up and arm.reports_ok, timeout_s=5.0)
+    assert arm.counters["reconnects"] == 1
+    assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+    assert mock.status()["mode"] == 5
+
+
+@pytest.mark.parametrize("kind", ["short_payload", "wrong_register", "invalid", "garbage", "no_reply"])
+def test_malformed_replies_raise_typed_errors_and_the_driver_keeps_working(
+    arm: XArm, mock: MockProcess, kind: str
+) -> None:
+    mock.control.call("malform_replies", kind=kind, register=41)
+    with pytest.raises(DeviceError):
+        arm.ee_pose()
+    pose = arm.ee_pose()
+    assert math.isfinite(pose.x)
+
+
+def test_a_truncated_reply_does_not_crash_the_driver(arm: XArm, mock: MockProcess) -> None:
+    mock.control.call("malform_replies", kind="truncated", register=41)
+    with pytest.raises(DeviceError):
+        arm.ee_pose()
+    # The truncated frame swallows the start of the next reply; only a fresh socket resynchronises.
+    assert _wait_for(lambda: _pose_ok(arm), timeout_s=3.0)
+    assert arm.counters["reconnects"] == 1
+
+
+def _pose_ok(arm: XArm) -> bool:
+    try:
+        arm.ee_pose()
+    except DeviceError:
+        return False
+    return True
+
+
+def test_malformed_report_frames_only_cost_a_report_reconnect(arm: XArm, mock: MockProcess) -> None:
+    mock.control.call("malform_reports", kind="bad_size", count=1)
+    assert _wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
+    assert arm.is_open
+    assert math.isfinite(arm.ee_pose().x)
+
+
+def test_close_joins_the_watchdog_thread(mock: MockProcess, safety: SafetyMonitor) -> None:
+    import threading
+
+    arm = XArm(_config(mock), safety=safety).open()
+    assert "owmm-xarm-watchdog" in {t.name for t in threading.enumerate()}
+    arm.close()
+    assert "owmm-xarm-watchdog" not in {t.name for t in threading.enumerate()}
