@@ -52,10 +52,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--block-execute", type=int, default=None, help="hang in this process's Nth execute")
     parser.add_argument("--block-update", type=int, default=None, help="hang updating from this version")
     parser.add_argument("--block-after-save", type=int, default=None, help="hang after saving this version")
+    parser.add_argument("--block-close", type=int, default=None, help="hang in this process's Nth close")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
-    loop, policy, executor = build_loop(args.run_dir)
+    # The door outlives the process, as a real one outlives a crash of the agent.
+    world = World(state_file=args.run_dir.parent / f"{args.run_dir.name}.door.json")
+    loop, policy, executor = build_loop(args.run_dir, world)
     executor.block_on_call = args.block_execute
+    executor.block_on_close = args.block_close
     policy.block_update = args.block_update
     policy.block_after_save = args.block_after_save
     summary = loop.run()

@@ -35,10 +35,24 @@ THRESHOLDS_A = (5.0,) * 6
 
 
 class World:
-    def __init__(self, open_threshold: float = 0.3) -> None:
+    """The door, and where the base is. With `state_file` the door keeps its state across processes,
+    as a real door does across a crash of the agent."""
+
+    def __init__(self, open_threshold: float = 0.3, state_file: Path | None = None) -> None:
         self.open_threshold = open_threshold
-        self.is_open = False
+        self.state_file = state_file
+        self._is_open = bool(state_file and state_file.exists() and json.loads(state_file.read_text()))
         self.base_pose = Pose2D(0.0, 0.0, 0.0)
+
+    @property
+    def is_open(self) -> bool:
+        return self._is_open
+
+    @is_open.setter
+    def is_open(self, value: bool) -> None:
+        self._is_open = value
+        if self.state_file is not None:
+            atomic_write_bytes(self.state_file, json.dumps(value).encode())
 
 
 class FakeBase(MobileBase):
@@ -212,6 +226,7 @@ class FakeExecutor:
         self.calls = 0
         self.trip_on_calls: set[int] = set()
         self.block_on_call: int | None = None
+        self.block_on_close: int | None = None
         self.releases = 0
         self.closes = 0
 
@@ -241,6 +256,8 @@ class FakeExecutor:
         robot.arm.open_gripper()
 
     def close_object(self, robot: Robot) -> None:
+        if self.block_on_close == self.closes:
+            _block(f"close {self.closes}")
         self.closes += 1
         assert robot.sim is not None
         robot.sim.close_object()

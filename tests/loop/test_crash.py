@@ -102,6 +102,17 @@ def test_kill_after_the_checkpoint_but_before_the_update_record(
     assert _outcome(run_dir) == reference
 
 
+def test_kill_in_the_close_routine_closes_the_door_again_on_resume(
+    tmp_path: Path, reference: tuple[object, ...]
+) -> None:
+    run_dir = tmp_path / "run"
+    assert _kill_when_blocked(run_dir, "--block-close", "0") == "BLOCKED close 0"
+    door = json.loads((tmp_path / "run.door.json").read_text())
+    assert door is True  # the success left it open and the close routine never ran
+    _finish(run_dir)
+    assert _outcome(run_dir) == reference  # a door left open would have rewarded the next trial
+
+
 def test_kill_twice_in_one_run_still_completes_it(tmp_path: Path, reference: tuple[object, ...]) -> None:
     run_dir = tmp_path / "run"
     _kill_when_blocked(run_dir, "--block-execute", "1")
