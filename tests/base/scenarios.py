@@ -24,7 +24,7 @@ from agent.base.ranger_driver import (
 from agent.types import BodyTwist
 from tests.base.rig import EmulatorHandle, wait_until
 
-MakeBase = Callable[[], RangerBase]
+MakeBase = Callable[..., RangerBase]  # keyword overrides of RangerConfig fields
 COMMAND_PERIOD = 0.05  # s between set_twist calls in the drive loops (the agent's control rate)
 
 
@@ -159,7 +159,7 @@ class BackToBackScenarios:
     ) -> None:
         emulator.set_fault("rc_override", True)
         with pytest.raises(RangerEnableError, match="RC override"):
-            make_base().open()
+            make_base(enable_timeout=3.0).open()
 
     def test_control_returns_after_rc_override_is_released(
         self, emulator: EmulatorHandle, make_base: MakeBase

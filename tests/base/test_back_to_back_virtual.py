@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Iterator
 
@@ -37,7 +38,7 @@ def make_base(channel: str) -> MakeBase:
         channel=channel,
         limits=BaseLimits(max_linear_speed=0.5, max_angular_speed=1.0),
     )
-    return lambda: RangerBase(config)
+    return lambda **overrides: RangerBase(dataclasses.replace(config, **overrides))
 
 
 class TestVirtualBus(BackToBackScenarios):
