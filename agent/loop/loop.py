@@ -129,12 +129,19 @@ class AdaptationLoop:
     def _open_store(self) -> tuple[TrialStore, bool]:
         if TrialStore.exists(self.run_dir):
             store = TrialStore.open_existing(self.run_dir)
-            expected = self._manifest(
-                store.manifest.initial_policy_version, store.manifest.nominal_start_pose
-            )
-            if store.manifest != expected:
+            stored = store.manifest
+            expected = self._manifest(stored.initial_policy_version, stored.nominal_start_pose)
+            if stored.reward_kind != expected.reward_kind:
+                log.warning(
+                    "run %s was started with reward %r and goes on with %r (each trial records its source)",
+                    stored.run_id,
+                    stored.reward_kind,
+                    expected.reward_kind,
+                )
+                expected = replace(expected, reward_kind=stored.reward_kind)
+            if stored != expected:
                 raise DataError(
-                    f"{self.run_dir}: the run there is {store.manifest}, not {expected}: "
+                    f"{self.run_dir}: the run there is {stored}, not {expected}: "
                     "resume with the same settings or choose another folder"
                 )
             log.info("resuming run %s in %s", store.manifest.run_id, self.run_dir)
@@ -183,15 +190,14 @@ class AdaptationLoop:
         index = state.trials_done
         iteration, rollout = divmod(index, per)
         start_pose = state.next_start_pose
-        store.write_state(replace(state, in_flight_trial=index))
         clock = self.robot.clock
         started_ns = clock.now_ns()
         timings: list[PhaseTiming] = []
-        notes, self._pending_notes = list(self._pending_notes), []
         events: list[SafetyEvent] = []
         try:
             with _timed(timings, "ready", clock.now_ns):
                 self._ready_at(start_pose)
+            notes, self._pending_notes = list(self._pending_notes), []
             with _timed(timings, "capture_start", clock.now_ns):
                 frame = self.robot.camera.async_read(self.config.frame_timeout_s)
             with _timed(timings, "grasp_target", clock.now_ns):
@@ -202,6 +208,8 @@ class AdaptationLoop:
                 raise DataError(
                     f"policy sampled with version {action.policy_version}, run is at {state.policy_version}"
                 )
+            # From here the object may move: a crash now leaves a trial "in flight" for the resume.
+            store.write_state(replace(state, in_flight_trial=index))
             with _timed(timings, "execute", clock.now_ns):
                 result = self._guarded(
                     "execute", lambda: self.executor.execute(self.robot, action, target), events
@@ -272,11 +280,15 @@ class AdaptationLoop:
     def _ready_at(self, start_pose: Pose2D) -> None:
         """Make sure a trial may start: localised, and no trip latched."""
         self._clear_latched_trip("before the trial")
+        events: list[SafetyEvent] = []
         for _ in range(self.config.reset_attempts):
             if self.resetter.trial_may_start():
-                return
+                break
             log.warning("trial may not start yet (localisation); returning to the start pose again")
-            self._guarded("ready", lambda: self.resetter.return_to_start(start_pose))
+            self._guarded("ready", lambda: self.resetter.return_to_start(start_pose), events)
+        self._pending_notes.extend(f"safety trip while getting ready: {e.reason}" for e in events)
+        if self.resetter.trial_may_start():
+            return
         if not self.resetter.trial_may_start():
             raise LoopError(
                 f"the robot could not be made ready at {start_pose} in {self.config.reset_attempts} tries"

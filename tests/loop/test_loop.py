@@ -20,7 +20,8 @@ from agent.loop import (
 )
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.rewards.terminal import TerminalConfig, TerminalRewardSource
-from agent.trials import TrialStore
+from agent.safety import SafetyEvent
+from agent.trials import ResetReport, TrialStore
 from agent.types import Pose2D
 from tests.loop.fakes import (
     FakeArm,
@@ -169,7 +170,6 @@ def test_after_a_trip_the_latch_is_cleared_and_the_robot_reset(rig: Rig) -> None
 
 def test_a_trip_reported_only_by_the_executor_still_gives_minus_one(rig: Rig) -> None:
     from agent.loop import ExecutionResult
-    from agent.safety import SafetyEvent
 
     execute = rig.executor.execute
 
@@ -224,11 +224,33 @@ def test_resuming_with_other_settings_is_refused(rig: Rig, tmp_path: Path) -> No
         other.loop.run()
 
 
+def test_a_run_may_go_on_with_another_reward_source(rig: Rig) -> None:
+    rig.loop.run()
+    again = Rig(rig.loop.run_dir, reward="terminal")
+    assert again.loop.run().trials == 6
+
+
 def test_a_robot_that_cannot_get_ready_stops_the_run_resumably(rig: Rig) -> None:
     rig.resetter.ready = False
     with pytest.raises(LoopError, match="could not be made ready"):
         rig.loop.run()
-    assert (rig.store.trial_indices(), rig.store.read_state().in_flight_trial) == ([], 0)
+    assert (rig.store.trial_indices(), rig.store.read_state().in_flight_trial) == ([], None)
+
+
+def test_a_trip_while_getting_ready_is_noted_on_the_trial_not_punished(rig: Rig) -> None:
+    rig.resetter.ready = False
+    return_to_start = rig.resetter.return_to_start
+
+    def tripping_reset(goal: Pose2D) -> ResetReport:
+        if not rig.resetter.ready:  # only the first reset, while getting ready for trial 0
+            rig.resetter.ready = True
+            rig.robot.safety.trip(SafetyEvent(1, "base bumper", None, None, None))
+        return return_to_start(goal)
+
+    rig.resetter.return_to_start = tripping_reset  # type: ignore[method-assign]
+    rig.loop.run()
+    first = rig.store.load_trial(0)
+    assert (first.notes[0], first.reward_source) == ("safety trip while getting ready: base bumper", "sim")
 
 
 def test_a_device_failure_mid_trial_stops_everything_and_ends_the_run(rig: Rig) -> None:
