@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import io
 import logging
 import math
 import time
@@ -23,7 +24,14 @@ import torch
 from agent.config.loader import to_mapping
 from agent.episodes import Episode
 from agent.errors import DataError
-from agent.policy.checkpoints import CheckpointStore, architecture_mapping, read_checkpoint
+from agent.policy.checkpoints import (
+    FORMAT,
+    FORMAT_VERSION,
+    CheckpointStore,
+    architecture_mapping,
+    read_checkpoint,
+    write_checkpoint,
+)
 from agent.policy.config import PolicyConfig, TrainerConfig
 from agent.policy.dataset import Batch, OnlineTrial, episodes_to_batch, random_shift, trials_to_batch
 from agent.policy.distributions import categorical_entropy
@@ -35,6 +43,7 @@ from agent.policy.losses import (
     smoothed_type_log_likelihood,
 )
 from agent.policy.policy import Policy, PolicySample
+from agent.storage import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +106,7 @@ class UpdateStep:
 @dataclass(frozen=True, kw_only=True)
 class UpdateResult:
     version: int
-    checkpoint: Path
+    checkpoint: Path | None  # None when the caller asked not to save
     mean_reward: float
     steps: tuple[UpdateStep, ...]
 
@@ -127,6 +136,8 @@ class PolicyTrainer:
         resuming = latest is not None or init_checkpoint is not None
         self.policy = Policy(policy_config, seed=trainer_config.seed, load_pretrained=not resuming)
         self._online_optimizer: torch.optim.Optimizer | None = None
+        self._last_kind = "init"
+        self._last_extra: dict[str, float | int | str] = {}
         if latest is not None:
             self._restore(self.store.read(latest, policy_config))
             log.info("resumed policy version %d from %s", latest, self.store.folder)
@@ -227,9 +238,10 @@ class PolicyTrainer:
         return online_batch_size if size is None else size
 
     def online_update(
-        self, online_trials: Sequence[OnlineTrial], offline_demos: Sequence[Episode]
+        self, online_trials: Sequence[OnlineTrial], offline_demos: Sequence[Episode], *, save: bool = True
     ) -> UpdateResult:
-        """`online_gradient_steps` steps on `L = L_online + alpha * L_offline`, then write version k + 1.
+        """`online_gradient_steps` steps on `L = L_online + alpha * L_offline`, then write version k + 1
+        into this run's checkpoints (unless `save` is False: a caller that keeps its own checkpoints).
 
         The online batch is every trial of the iteration; each step draws a fresh offline batch of demos
         (without replacement where there are enough). The draw is seeded by (seed, version), so a rerun
@@ -285,7 +297,9 @@ class PolicyTrainer:
             )
         net.eval()
         self.policy.version += 1
-        path = self._save(kind="online", extra={"mean_reward": float(rewards.mean())})
+        extra: dict[str, float | int | str] = {"mean_reward": float(rewards.mean())}
+        path = self._save(kind="online", extra=extra) if save else None
+        self._last_kind, self._last_extra = "online", extra
         return UpdateResult(
             version=self.version, checkpoint=path, mean_reward=float(rewards.mean()), steps=tuple(steps)
         )
@@ -321,26 +335,48 @@ class PolicyTrainer:
 
     # --- checkpoints ---------------------------------------------------------------------------------------
 
+    def restore(self, path: Path) -> None:
+        """Load exactly the checkpoint at `path` (weights, online optimiser, sampling stream, version)."""
+        payload = read_checkpoint(path, self.policy_config)
+        try:
+            self._restore(payload)
+        except DataError as err:
+            raise DataError(f"{path}: {err}") from err
+
+    def export(self, path: Path, *, overwrite: bool = False) -> None:
+        """Write the current version to `path` atomically; `overwrite` lets a redone update replace a
+        file of the same version (the adaptation loop's contract), otherwise an existing file is an error."""
+        payload = self._payload(kind=self._last_kind, extra=self._last_extra)
+        if overwrite:
+            buffer = io.BytesIO()
+            torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, **payload}, buffer)
+            atomic_write_bytes(path, buffer.getvalue())
+        else:
+            write_checkpoint(path, payload)
+
     def _save(self, *, kind: str, extra: Mapping[str, float | int | str]) -> Path:
+        self._last_kind, self._last_extra = kind, dict(extra)
+        return self.store.write(self._payload(kind=kind, extra=extra))
+
+    def _payload(self, *, kind: str, extra: Mapping[str, float | int | str]) -> dict[str, Any]:
         optimizer = None if self._online_optimizer is None else self._online_optimizer.state_dict()
-        return self.store.write(
-            {
-                "version": self.version,
-                "kind": kind,
-                "created_ns": time.time_ns(),
-                "policy_config": architecture_mapping(self.policy_config),
-                "trainer_config": to_mapping(self.config),
-                "model": {k: v.detach().cpu() for k, v in self.policy.network.state_dict().items()},
-                "online_optimizer": optimizer,
-                "sampling_rng": self.policy._generator.get_state(),
-                "metadata": dict(extra),
-            }
-        )
+        return {
+            "version": self.version,
+            "kind": kind,
+            "created_ns": time.time_ns(),
+            "policy_config": architecture_mapping(self.policy_config),
+            "trainer_config": to_mapping(self.config),
+            "model": {k: v.detach().cpu() for k, v in self.policy.network.state_dict().items()},
+            "online_optimizer": optimizer,
+            "sampling_rng": self.policy._generator.get_state(),
+            "metadata": dict(extra),
+        }
 
     def _restore(self, payload: dict[str, Any]) -> None:
         try:
             self.policy.network.load_state_dict(payload["model"])
             version = int(payload["version"])
+            self._online_optimizer = None
             if payload["online_optimizer"] is not None:
                 optimizer = self._optimizer()
                 optimizer.load_state_dict(payload["online_optimizer"])
@@ -349,6 +385,9 @@ class PolicyTrainer:
             raise DataError(f"checkpoint does not fit this policy: {err}") from err
         self.policy.network.eval()
         self.policy.version = version
+        self._last_kind = str(payload["kind"])
+        metadata = payload.get("metadata")
+        self._last_extra = dict(metadata) if isinstance(metadata, dict) else {}
 
 
 def _stack(batches: Sequence[Batch]) -> Batch:

@@ -1,0 +1,84 @@
+"""`LoopPolicy`: the trainer behind the adaptation loop's `Policy` protocol (agent/loop/protocols.py)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.episodes import Episode
+from agent.errors import DataError
+from agent.policy.checkpoints import CheckpointStore
+from agent.policy.dataset import OnlineTrial
+from agent.policy.trainer import PolicyTrainer
+from agent.trials.record import SampledAction, TrialRecord
+
+if TYPE_CHECKING:
+    from agent.loop.protocols import Policy as LoopProtocol
+
+
+class LoopPolicy:
+    """Samples with the loop's generator, updates on its trial records (with `offline_demos` as the BC
+    term), and keeps the checkpoints in the folder the loop names (`policy-v00000.pt`, ...)."""
+
+    def __init__(self, trainer: PolicyTrainer, offline_demos: Sequence[Episode]) -> None:
+        self.trainer = trainer
+        self.offline_demos = list(offline_demos)
+
+    @property
+    def version(self) -> int:
+        return self.trainer.version
+
+    def sample(
+        self,
+        image_rgb: npt.NDArray[np.uint8],
+        image_depth_m: npt.NDArray[np.float32] | None,
+        rng: np.random.Generator,
+    ) -> SampledAction:
+        s = self.trainer.sample(image_rgb, image_depth_m, seed=int(rng.integers(0, 2**63 - 1)))
+        return SampledAction(
+            types=s.types,
+            grasp_offset=s.grasp_offset,
+            params=s.params,
+            log_prob_types=s.log_prob_types,
+            log_prob_params=s.log_prob_continuous,
+            policy_version=s.policy_version,
+        )
+
+    def update(self, trials: Sequence[TrialRecord]) -> int:
+        """One online update on the rewarded trials of an iteration; returns the new version."""
+        online = [
+            OnlineTrial(
+                image_rgb=t.start_rgb,
+                image_depth_m=t.start_depth_m,
+                types=t.action.types,
+                grasp_offset=t.action.grasp_offset,
+                params=t.action.params,
+                reward=float(t.reward),
+            )
+            for t in trials
+            if t.reward is not None
+        ]
+        if not online:
+            raise DataError("LoopPolicy.update: no trial has a reward")
+        return self.trainer.online_update(online, self.offline_demos, save=False).version
+
+    def save(self, folder: Path) -> None:
+        """Write the current version into `folder`; a file of the same version (an update redone after a
+        crash, deterministic given the same trials) is replaced atomically."""
+        self.trainer.export(CheckpointStore(folder).path(self.version), overwrite=True)
+
+    def load(self, folder: Path, version: int) -> None:
+        path = CheckpointStore(folder).path(version)
+        self.trainer.restore(path)
+        if self.trainer.version != version:
+            raise DataError(f"{path}: holds version {self.trainer.version}, expected {version}")
+
+
+if TYPE_CHECKING:  # mypy checks that LoopPolicy satisfies the loop's protocol
+
+    def _conforms(policy: LoopPolicy) -> LoopProtocol:
+        return policy
