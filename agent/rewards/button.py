@@ -361,7 +361,9 @@ class EvdevReader(EventReader):
             caps = device.capabilities()
             if on and self.config.cue_sound and SND_BELL in caps.get(EV_SND, ()):
                 device.write(EV_SND, SND_BELL, 1)
+                device.syn()
                 device.write(EV_SND, SND_BELL, 0)
+                device.syn()
             led = LED_CODES.get(self.config.cue_led)
             if led is not None and led in caps.get(EV_LED, ()):
                 device.set_led(led, 1 if on else 0)

@@ -204,6 +204,9 @@ class _FakeInputDevice:
     def write(self, etype: int, code: int, value: int) -> None:
         self.written.append((etype, code, value))
 
+    def syn(self) -> None:
+        self.written.append((0, 0, 0))
+
     def set_led(self, led: int, value: int) -> None:
         self.leds.append((led, value))
 
