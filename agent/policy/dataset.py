@@ -6,7 +6,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 import torch
@@ -54,24 +56,37 @@ class Batch:
 def preprocess_image(
     image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None, config: PolicyConfig
 ) -> torch.Tensor:
-    """H x W x 3 uint8 (and H x W depth in m, 0 = none) -> (C, S, S) float32 in [0, 1]."""
+    """H x W x 3 uint8 (and H x W depth in m, 0 = none) -> (C, S, S) float32 in [0, 1].
+
+    Resizing happens first, on the small integer image (area averaging when shrinking), so a camera
+    frame costs well under a millisecond; depth is area-averaged too (holes blend into their edges).
+    """
     if image_rgb.dtype != np.uint8 or image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
         raise DataError(f"image_rgb must be H x W x 3 uint8, got {image_rgb.dtype} {image_rgb.shape}")
-    channels = [torch.from_numpy(np.ascontiguousarray(image_rgb)).permute(2, 0, 1).float() / 255.0]
+    size = config.image_size_px
+    rgb = _resize(np.ascontiguousarray(image_rgb), size)
+    channels = [torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0]
     if config.use_depth:
         if image_depth_m is None:
-            depth = torch.zeros(1, *image_rgb.shape[:2])  # RGB-only source: "no depth" everywhere
+            depth = torch.zeros(1, size, size)  # RGB-only source: "no depth" everywhere
         else:
             if image_depth_m.shape != image_rgb.shape[:2]:
                 raise DataError(f"depth {image_depth_m.shape} does not match rgb {image_rgb.shape[:2]}")
-            depth_m = torch.from_numpy(np.nan_to_num(image_depth_m.astype(np.float32), nan=0.0))
-            depth = (depth_m / config.depth_max_m).clamp(0.0, 1.0).unsqueeze(0)  # d / d_max in [0, 1]
+            depth_m = _resize(np.nan_to_num(image_depth_m.astype(np.float32), nan=0.0), size)
+            depth = (torch.from_numpy(depth_m) / config.depth_max_m).clamp(0.0, 1.0).unsqueeze(0)  # d / d_max
         channels.append(depth)
-    image = torch.cat(channels, dim=0).unsqueeze(0)
-    size = config.image_size_px
-    if image.shape[-2:] != (size, size):
-        image = F.interpolate(image, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
-    return image.squeeze(0)
+    return torch.cat(channels, dim=0)
+
+
+def _resize(image: npt.NDArray[Any], size: int) -> npt.NDArray[Any]:
+    height, width = image.shape[:2]
+    if (height, width) == (size, size):
+        return image
+    shrinking = height >= size and width >= size
+    resized: npt.NDArray[Any] = cv2.resize(
+        image, (size, size), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
+    )
+    return resized
 
 
 def _check_length(types: Sequence[PrimitiveType], config: PolicyConfig, where: str) -> None:
