@@ -215,25 +215,21 @@ class XArm(Arm):
         return api
 
     def _prepare(self, api: Any) -> None:
-        """Report currents, collision sensitivity, enable, mode 5, state 0; wait for the first report."""
+        """Report currents, collision sensitivity, enable, mode 5, state 0; wait for the first report.
+
+        A controller error present at connect is latched (see `fault`) instead of failing the open.
+        """
         self._first_report.clear()
         self._call(api, "set_timeout", api.set_timeout, self.config.command_timeout_s)  # returns the timeout
         code, err_warn = self._call(api, "get_err_warn_code", api.get_err_warn_code)
         if code not in (0, 1, 2):
             raise XArmError(f"get_err_warn_code failed: {api_code_words(code)}", code)
-        if err_warn[0]:
+        if err_warn[0]:  # open anyway, faulted, so that `recover()` can be called
             self._latch_fault(int(err_warn[0]))
-            raise XArmControllerError(int(err_warn[0]))
         if self.config.report_type == "real":
             self._check(api, "set_report_tau_or_i", api.set_report_tau_or_i, 1)
-        self._check(
-            api, "set_collision_sensitivity", api.set_collision_sensitivity, self.config.collision_sensitivity
-        )
-        self._enable_velocity_mode(api)
-        if self.config.gripper:
-            self._check(api, "set_gripper_mode", api.set_gripper_mode, 0)
-            self._check(api, "set_gripper_enable", api.set_gripper_enable, True)
-            self._check(api, "set_gripper_speed", api.set_gripper_speed, self.config.gripper_speed_rpm)
+        if self._fault is None:
+            self._configure_motion(api)
         api.register_report_callback(
             self._on_report,
             report_cartesian=False,
@@ -251,6 +247,17 @@ class XArm(Arm):
                 f"{self.config.connect_report_timeout_s} s"
             )
         self._report_ok = True
+
+    def _configure_motion(self, api: Any) -> None:
+        """Collision sensitivity as configured, enable, mode 5, state 0, and the gripper."""
+        self._check(
+            api, "set_collision_sensitivity", api.set_collision_sensitivity, self.config.collision_sensitivity
+        )
+        self._enable_velocity_mode(api)
+        if self.config.gripper:
+            self._check(api, "set_gripper_mode", api.set_gripper_mode, 0)
+            self._check(api, "set_gripper_enable", api.set_gripper_enable, True)
+            self._check(api, "set_gripper_speed", api.set_gripper_speed, self.config.gripper_speed_rpm)
 
     def _enable_velocity_mode(self, api: Any) -> None:
         self._check(api, "motion_enable", api.motion_enable, True)
@@ -464,7 +471,7 @@ class XArm(Arm):
     def recover(self) -> None:
         """Clear a controller error: clean error/warn, enable, mode 5, state 0. Raises if it persists.
 
-        The collision sensitivity is left exactly as configured (checked, never lowered). The safety
+        The collision sensitivity is set to the configured value again (never lowered). The safety
         monitor's latch is separate (it also stops the base): the trial resets it with `safety.reset()`.
         """
         self._require_open()
@@ -475,7 +482,7 @@ class XArm(Arm):
             code, err_warn = self._call(api, "get_err_warn_code", api.get_err_warn_code)
             if code in (0, 1, 2) and err_warn[0]:
                 raise XArmControllerError(int(err_warn[0]))
-            self._enable_velocity_mode(api)
+            self._configure_motion(api)  # the configured sensitivity again: never a weaker one
             self._fault = None
         log.info("xArm recovered; collision sensitivity stays %s", self.config.collision_sensitivity)
 
@@ -553,9 +560,8 @@ class XArm(Arm):
             self._prepare(api)
         except (DeviceError, SafetyTripError) as err:
             log.warning("xArm reconnected but not ready: %s", err)
-            if self._fault is None:  # keep the link: recover() can clear a latched controller error
-                self._disconnect(api)
-                return False
+            self._disconnect(api)
+            return False
         self.counters["reconnects"] += 1
         self._link_up = True
         log.info("xArm reconnected")

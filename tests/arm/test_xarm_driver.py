@@ -249,3 +249,29 @@ def test_close_joins_the_watchdog_thread(mock: MockProcess, safety: SafetyMonito
     assert "owmm-xarm-watchdog" in {t.name for t in threading.enumerate()}
     arm.close()
     assert "owmm-xarm-watchdog" not in {t.name for t in threading.enumerate()}
+
+
+def test_an_error_present_at_connect_opens_faulted_and_recover_clears_it(
+    mock: MockProcess, safety: SafetyMonitor
+) -> None:
+    mock.control.call("inject_error", code=31)
+    with XArm(_config(mock), safety=safety) as arm:
+        assert arm.fault is not None
+        arm.recover()
+        safety.reset()
+        assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+
+
+def test_delayed_replies_within_the_timeout_still_succeed(arm: XArm, mock: MockProcess) -> None:
+    mock.control.call("delay_replies", ms=50)
+    start = time.monotonic()
+    assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.2) == Twist3D(vx=0.01)
+    assert time.monotonic() - start >= 0.05
+    mock.control.call("delay_replies", ms=0)
+
+
+def test_replies_slower_than_the_timeout_raise_a_timeout_error(arm: XArm, mock: MockProcess) -> None:
+    mock.control.call("delay_replies", ms=400)  # command_timeout_s is 0.3 in these tests
+    with pytest.raises(XArmError, match="timeout"):
+        arm.ee_pose()
+    mock.control.call("delay_replies", ms=0)
