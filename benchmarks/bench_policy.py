@@ -92,7 +92,8 @@ def main() -> None:
             f"p99 {_percentile(forward_ms, 99):.2f} ms"
         )
 
-        update_s, update_no_save_s = [], []
+        update_s: list[float] = []
+        update_no_save_s: list[float] = []
         for repeat in range(6):
             trials = []
             for i in range(5):

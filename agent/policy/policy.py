@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from agent.errors import DeviceError
 from agent.policy.config import PolicyConfig
 from agent.policy.dataset import Batch, preprocess_image
 from agent.policy.distributions import (
@@ -55,7 +56,7 @@ class Policy:
         self.config = config
         self.device = torch.device(config.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise RuntimeError("policy device is 'cuda' but torch sees no CUDA device")
+            raise DeviceError("policy device is 'cuda' but torch sees no CUDA device")
         torch.manual_seed(seed)
         self.network = PolicyNetwork(config)
         if load_pretrained and config.pretrained_encoder_path is not None:

@@ -30,7 +30,7 @@ def test_reinforce_gradient_matches_the_hand_computed_gradient() -> None:
     batch_logits = logits.unsqueeze(0).expand(2, 1, 3)
     log_pi_phi = categorical_log_prob(batch_logits, types)
     log_pi_theta = squashed_log_prob(actions, mu.expand(2, 1), s.expand(2, 1), eps=1e-6)
-    reinforce_loss(log_pi_phi, log_pi_theta, rewards).backward()
+    reinforce_loss(log_pi_phi, log_pi_theta, rewards).backward()  # type: ignore[no-untyped-call]
 
     # By hand: d/dl log softmax(l)[k] = onehot(k) - p; d/dmu log N(u) = (u - mu) / sigma^2;
     # d/ds log N(u) = (u - mu)^2 / sigma^2 - 1 (the tanh Jacobian does not depend on mu, s).
@@ -59,7 +59,7 @@ def test_reinforce_loss_value_is_minus_mean_log_prob_times_reward() -> None:
 
 def test_zero_reward_gives_no_gradient() -> None:
     x = torch.tensor([0.3], requires_grad=True)
-    reinforce_loss(x * 2, x * 3, torch.tensor([0.0])).backward()
+    reinforce_loss(x * 2, x * 3, torch.tensor([0.0])).backward()  # type: ignore[no-untyped-call]
     assert x.grad is not None
     assert x.grad.item() == 0.0
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -50,7 +51,7 @@ def _trials(trainer: PolicyTrainer, n: int, seed: int = 0) -> list[OnlineTrial]:
     return trials
 
 
-def _trainer(tmp_path: Path, bc: Path, **changes: object) -> PolicyTrainer:
+def _trainer(tmp_path: Path, bc: Path, **changes: Any) -> PolicyTrainer:
     return PolicyTrainer(
         tiny_policy_config(), dataclasses.replace(FAST, **changes), tmp_path, init_checkpoint=bc
     )
