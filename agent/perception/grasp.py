@@ -39,14 +39,15 @@ class PerceptionConfig:
     """Parameters of the grasp geometry. Depth-scaled tolerances follow the D435's noise, which grows
     with z² (about 4 mm at 1 m at the default preset)."""
 
-    ransac_iterations: int = 150
+    ransac_iterations: int = 120
     ransac_threshold_m: float = 0.006
     ransac_threshold_per_m2: float = 0.012  # tol = threshold_m + threshold_per_m2 z²
-    max_sample_points: int = 3000
+    max_sample_points: int = 1500
     min_door_points: int = 200
     min_handle_points: int = 15
     min_inlier_fraction: float = 0.3
-    door_pixel_stride: int = 2  # fit the plane on every n-th pixel in each direction: 4x fewer points
+    door_pixel_stride: int = 2  # fit the plane on every n-th pixel in each direction, at least...
+    max_door_points: int = 12000  # ...and coarser still for a door filling the view
     mask_erosion_px: int = 1  # mask edges carry mixed depth; drop a rim of this width
     handle_front_tolerance_m: float = 0.006
     handle_front_tolerance_per_m2: float = 0.01
@@ -57,7 +58,13 @@ class PerceptionConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("ransac_iterations", "max_sample_points", "min_door_points", "min_handle_points"):
+        for name in (
+            "ransac_iterations",
+            "max_sample_points",
+            "max_door_points",
+            "min_door_points",
+            "min_handle_points",
+        ):
             if getattr(self, name) < 3:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected at least 3")
         for name in (
@@ -113,14 +120,18 @@ def perceive_grasp(
     rng = np.random.default_rng(config.seed)
     door_mask = erode(masks.door, config.mask_erosion_px) & ~masks.handle
     handle_mask = erode(masks.handle, config.mask_erosion_px)
-    if config.door_pixel_stride > 1:
+    # stride² ≥ pixels / max points, so the fit's cost stays bounded however close the door is
+    stride = max(
+        config.door_pixel_stride, math.ceil(math.sqrt(np.count_nonzero(door_mask) / config.max_door_points))
+    )
+    if stride > 1:
         grid = np.zeros_like(door_mask)
-        grid[:: config.door_pixel_stride, :: config.door_pixel_stride] = True
+        grid[::stride, ::stride] = True
         door_mask &= grid
     p_cam_door = backproject(frame.depth_m, door_mask, frame.intrinsics)
     if p_cam_door.shape[0] < config.min_door_points:
         raise PerceptionError(
-            f"{p_cam_door.shape[0]} door points with depth (stride {config.door_pixel_stride}): "
+            f"{p_cam_door.shape[0]} door points with depth (stride {stride}): "
             f"expected at least {config.min_door_points}"
         )
     plane = fit_plane(
