@@ -75,13 +75,16 @@ class SafetyMonitor:
                 return self._event
             self._event = event
             hooks = list(self._stop_hooks)
-        log.warning(
-            "safety trip: %s (joint %s, %s A > %s A)",
-            event.reason,
-            event.joint,
-            event.value_a,
-            event.threshold_a,
-        )
+        if event.joint is None:  # a trip without a current reading (e.g. a controller collision error)
+            log.warning("safety trip: %s", event.reason)
+        else:
+            log.warning(
+                "safety trip: %s (joint %s, %s A > %s A)",
+                event.reason,
+                event.joint,
+                event.value_a,
+                event.threshold_a,
+            )
         for hook in hooks:
             try:
                 hook()

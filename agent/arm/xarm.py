@@ -46,6 +46,7 @@ log = logging.getLogger(__name__)
 
 ReportType = Literal["real", "rich"]
 CARTESIAN_VELOCITY_MODE = 5
+DURATION_FIRMWARE = (1, 8, 0)  # reg 82 carries the auto-stop `duration` from this firmware on
 NOT_READY_STATES = (4, 5)
 # SDK codes that mean the byte stream itself is bad: timeout, length, transaction id, protocol, register.
 STREAM_ERROR_CODES = frozenset({3, 4, 5, 6, 7})
@@ -221,6 +222,12 @@ class XArm(Arm):
         """
         self._first_report.clear()
         self._call(api, "set_timeout", api.set_timeout, self.config.command_timeout_s)  # returns the timeout
+        firmware = tuple(api.version_number)
+        if firmware < DURATION_FIRMWARE:  # the SDK then drops `duration` silently (spec §1.5)
+            log.warning(
+                "xArm firmware %s < 1.8.0: no firmware auto-stop; only the agent's watchdog stops the arm",
+                ".".join(str(v) for v in firmware),
+            )
         code, err_warn = self._call(api, "get_err_warn_code", api.get_err_warn_code)
         if code not in (0, 1, 2):
             raise XArmError(f"get_err_warn_code failed: {api_code_words(code)}", code)
@@ -320,6 +327,8 @@ class XArm(Arm):
                 raise DeviceConnectionError("xArm command link is down (reconnecting)")
             if not self._report_ok:
                 raise StaleDataError("xArm report stream lost: motion refused until it returns")
+            if not all(math.isfinite(v) for v in twist):
+                raise ValueError(f"non-finite twist {twist}: refused (the clamp cannot bound NaN)")
             if duration_s <= 0.0:
                 return self._send_zero_checked(api)
             code = self._call(

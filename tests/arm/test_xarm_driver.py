@@ -124,7 +124,7 @@ def test_current_spike_trips_the_monitor_and_the_mock_sees_zero_velocity(
     assert _wait_for(lambda: safety.tripped, timeout_s=1.0)
     assert safety.event is not None
     assert safety.event.joint == 2
-    assert base_stops == [1]
+    assert _wait_for(lambda: base_stops == [1], timeout_s=0.5)  # hooks run just after the latch
     assert _wait_for(lambda: not mock.status()["moving"], timeout_s=0.5)
     assert mock.status()["last_command"]["speeds"] == [0.0] * 6
 
@@ -235,8 +235,11 @@ def _pose_ok(arm: XArm) -> bool:
     return True
 
 
-def test_malformed_report_frames_only_cost_a_report_reconnect(arm: XArm, mock: MockProcess) -> None:
-    mock.control.call("malform_reports", kind="bad_size", count=1)
+@pytest.mark.parametrize("kind", ["bad_size", "truncated"])
+def test_malformed_report_frames_only_cost_a_report_reconnect(
+    arm: XArm, mock: MockProcess, kind: str
+) -> None:
+    mock.control.call("malform_reports", kind=kind, count=1)
     assert _wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
     assert arm.is_open
     assert math.isfinite(arm.ee_pose().x)
@@ -275,3 +278,19 @@ def test_replies_slower_than_the_timeout_raise_a_timeout_error(arm: XArm, mock: 
     with pytest.raises(XArmError, match="timeout"):
         arm.ee_pose()
     mock.control.call("delay_replies", ms=0)
+
+
+def test_a_non_finite_twist_is_refused_before_the_wire(arm: XArm, mock: MockProcess) -> None:
+    before = mock.status()["last_command"]
+    with pytest.raises(ValueError, match="non-finite"):
+        arm.set_ee_twist(Twist3D(vx=math.nan))
+    assert mock.status()["last_command"] == before
+
+
+def test_owmm_arm_status_prints_the_arm_state(mock: MockProcess, capsys: pytest.CaptureFixture[str]) -> None:
+    from agent.cli import main
+
+    assert main(["arm", "status", "--ip", mock.ip]) == 0
+    out = capsys.readouterr().out
+    assert "link up, reports ok" in out
+    assert "thresholds" in out
