@@ -1,0 +1,138 @@
+"""What the grasp primitive calls: one fresh frame in, the grasp perception out.
+
+`GraspPerceiver` reads a frame no older than a bound, segments it (the model server first, the
+depth-plane fallback when the server is down or finds nothing) and runs the grasp geometry with the
+stored calibration. `build_segmenter` makes the segmenter chain from config.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+from agent.camera.interface import Camera, RGBDFrame
+from agent.errors import DeviceError
+from agent.perception.calibration_files import CameraCalibration
+from agent.perception.depth_plane import DepthPlaneConfig, DepthPlaneSegmenter
+from agent.perception.geometry import PerceptionError
+from agent.perception.grasp import GraspPerception, PerceptionConfig, perceive_grasp
+from agent.perception.model_server import ModelServerConfig, ModelServerSegmenter
+from agent.perception.segmentation import SegmentationMasks, Segmenter
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SegmentationConfig:
+    """`backend` is tried first; with `fallback`, the depth-plane segmenter follows it."""
+
+    backend: Literal["model_server", "depth_plane"] = "model_server"
+    fallback: bool = True
+    model_server: ModelServerConfig = field(default_factory=ModelServerConfig)
+    depth_plane: DepthPlaneConfig = field(default_factory=DepthPlaneConfig)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraspPerceptionConfig:
+    """The `[perception]` table: segmentation, geometry, and how fresh the frame must be."""
+
+    max_frame_age_s: float = 0.5
+    frame_timeout_s: float = 2.0  # waiting for a fresh frame when the newest is too old
+    use_calibrated_intrinsics: bool = True  # the calibration file's K over the camera's own
+    segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
+    geometry: PerceptionConfig = field(default_factory=PerceptionConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("max_frame_age_s", "frame_timeout_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} = {value!r}: expected a positive duration in s")
+
+
+class FallbackSegmenter(Segmenter):
+    """Tries each segmenter in turn; a device error or an empty result moves on to the next.
+
+    A segmenter that cannot open (a server that is down at start-up) is skipped, not fatal.
+    """
+
+    def __init__(self, segmenters: Sequence[Segmenter]) -> None:
+        if not segmenters:
+            raise ValueError("a fallback chain needs at least one segmenter")
+        self._segmenters = list(segmenters)
+        self._opened: list[Segmenter] = []
+
+    def _open(self) -> None:
+        for segmenter in self._segmenters:
+            try:
+                segmenter.open()
+            except DeviceError as err:
+                log.warning("%s unavailable, falling back: %s", type(segmenter).__name__, err)
+                continue
+            self._opened.append(segmenter)
+        if not self._opened:
+            raise DeviceError("no segmenter could be opened")
+
+    def _close(self) -> None:
+        while self._opened:
+            self._opened.pop().close()
+
+    def _segment(self, frame: RGBDFrame) -> SegmentationMasks:
+        failures = []
+        for segmenter in self._opened:
+            try:
+                return segmenter.segment(frame)
+            except (DeviceError, PerceptionError) as err:
+                log.warning("%s failed, trying the next: %s", type(segmenter).__name__, err)
+                failures.append(f"{type(segmenter).__name__}: {err}")
+        raise PerceptionError("every segmenter failed: " + "; ".join(failures))
+
+
+def build_segmenter(config: SegmentationConfig, calibration: CameraCalibration) -> Segmenter:
+    depth_plane = DepthPlaneSegmenter(calibration.T_base_cam, config.depth_plane)
+    if config.backend == "depth_plane":
+        return depth_plane
+    server = ModelServerSegmenter(config.model_server)
+    return FallbackSegmenter([server, depth_plane]) if config.fallback else server
+
+
+class GraspPerceiver:
+    """Frame -> masks -> grasp perception. The camera and segmenter are opened and closed by the owner."""
+
+    def __init__(
+        self,
+        camera: Camera,
+        segmenter: Segmenter,
+        calibration: CameraCalibration,
+        config: GraspPerceptionConfig,
+    ) -> None:
+        self.camera = camera
+        self.segmenter = segmenter
+        self.calibration = calibration
+        self.config = config
+
+    def fresh_frame(self) -> RGBDFrame:
+        """The newest frame if young enough, else the next one (`DeviceTimeoutError` if none comes)."""
+        try:
+            frame = self.camera.read_latest(self.config.max_frame_age_s)
+        except DeviceError:
+            frame = self.camera.async_read(self.config.frame_timeout_s)
+        K = self.calibration.intrinsics
+        if self.config.use_calibrated_intrinsics:
+            if (K.width, K.height) != (frame.intrinsics.width, frame.intrinsics.height):
+                raise PerceptionError(
+                    f"calibration is for {K.width} x {K.height}, the camera streams "
+                    f"{frame.intrinsics.width} x {frame.intrinsics.height}"
+                )
+            frame = frame._replace(intrinsics=K)
+        return frame
+
+    def perceive(self) -> GraspPerception:
+        """The grasp perception from one fresh frame; `PerceptionError` or a device error on failure."""
+        frame = self.fresh_frame()
+        masks = self.segmenter.segment(frame)
+        result = perceive_grasp(frame, masks, self.calibration.T_base_cam, self.config.geometry)
+        log.debug("grasp target from %s masks: %s", masks.source, result.target)
+        return result
