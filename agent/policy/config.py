@@ -98,7 +98,7 @@ class TrainerConfig:
     bc_patience_epochs: int = 20  # stop when the held-out loss has not improved for this many epochs
     bc_holdout_fraction: float = 0.2
     bc_weight_decay: float = 0.0
-    bc_label_smoothing: float = 0.05  # 0 = the plain log-likelihood; see smoothed_type_log_likelihood
+    bc_label_smoothing: float = 0.0  # 0 = the paper's plain log-likelihood; see smoothed_type_log_likelihood
     bc_random_shift_px: int = 4  # random-translation augmentation of BC images (0 = off)
     # The online update after each iteration: L = L_online + alpha * L_offline.
     online_optimizer: Literal["adam", "sgd"] = "adam"
