@@ -102,7 +102,7 @@ class ObjectSpec:
         or the middle of a bar. Off the axis, turning the hook fights the handle and the grasp slips."""
         x = -self.handle_standoff
         if self.category == "A":
-            return (x, self.handle_y + self.lever_dir * 0.015, self.handle_height)
+            return (x, self.handle_y, self.handle_height)
         return (x, self.handle_y, self.handle_height)
 
     def grasp_axis(self) -> tuple[float, float, float]:

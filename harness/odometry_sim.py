@@ -28,6 +28,8 @@ from agent.odometry.reset import (
     ResetError,
     ResetResult,
     ReturnToStart,
+    TrialStartBounds,
+    TrialStartRefusedError,
     perturbed_goal,
     random_perturbation,
 )
@@ -428,16 +430,21 @@ def run_reset_trial(
     spec: ResetTrialSpec | None = None,
     fusion: FusionConfig | None = None,
     reset: ResetConfig | None = None,
+    bounds: TrialStartBounds | None = None,
     wheel_params: WheelErrorParams | None = None,
     vo_params: VisualOdometryErrorParams | None = None,
 ) -> ResetTrialOutcome:
     """One episode (approach, turn, slow pull back) then a reset to the perturbed start, on a kinematic base.
+
+    The reset is `ReturnToStart.reset` with the trial gate; a refusal is reported in `failure` with
+    the true error where the base ended.
 
     The error models are drawn from `seed` independently of `sources`, so the three configurations
     of one seed face the same wheel and VO errors.
     """
     spec = spec or ResetTrialSpec()
     reset = reset or ResetConfig()
+    bounds = bounds or TrialStartBounds()
     streams = np.random.SeedSequence(seed).spawn(3)
     wheel_rng, vo_rng, task_rng = (np.random.default_rng(s) for s in streams)
     clock = SteppedClock(step_s=0.01)
@@ -471,9 +478,9 @@ def run_reset_trial(
             base.set_twist(BodyTwist(-open_speed, 0.0, 0.0))
             clock.sleep(reset.control_period_s)
             odometry.poll(MotionMode.ACKERMANN)
-        result: ResetResult | None = controller.drive_to(perturbed_goal(start.pose, perturbation))
+        result: ResetResult | None = controller.reset(perturbed_goal(start.pose, perturbation), bounds)
         failure = None
-    except ResetError as err:
+    except (ResetError, TrialStartRefusedError) as err:
         result, failure = err.result, f"{type(err).__name__}: {err}"
     finally:
         vo.close()

@@ -47,10 +47,12 @@ class WorldConfig:
     camera_pitch: float = 0.30  # rad, looking down
     dls_damping: float = 0.04
     joint_gain: float = 20.0  # 1/s: joint velocity per rad of lag behind the integrated target
-    grasp_force: float = 70.0  # N: bounded force of each of the hook's two anchor points
+    grasp_force: float = 45.0  # N: bounded force of each of the hook's two anchor points
     grasp_spacing: float = 0.04  # m: the anchors sit this far above and below the hook centre
     grasp_capture_radius: float = 0.03  # m: hook centre to handle axis for a grasp to form
     slip_distance: float = 0.02  # m: anchor separation at which the grasp is lost
+    hook_follow: float = 0.8  # fraction of the hook-to-handle offset taken up per arm control step
+    joint_max_accel: float = 6.0  # rad/s² on the commanded joint velocities
     hooked_shoulder_torque: float = 8.0  # N m: the shoulder's torque limit while hooked
     # Joint "current" = torque / torque constant (N m / A); chosen so the rated torque is ~5 A.
     torque_constants: tuple[float, ...] = (10.0, 10.0, 6.4, 6.4, 6.4, 0.4)
@@ -141,6 +143,10 @@ class SimWorld:
             p.setCollisionFilterGroupMask(self.arm, link, 0, 0, physicsClientId=c)
         p.setCollisionFilterGroupMask(self.base_body, -1, 0, 0, physicsClientId=c)
         self.grasp: list[int] = []
+        self._joint_velocity = np.zeros(6)
+        info = [p.getJointInfo(self.arm, j, physicsClientId=c) for j in ARM_JOINTS]
+        self._q_lower = np.array([i[8] for i in info])
+        self._q_upper = np.array([i[9] for i in info])
         self._place_robot()
         self._home_q = self._solve_home()
         self.q_target = np.array(self._home_q)
@@ -314,6 +320,7 @@ class SimWorld:
         for j, q in zip(ARM_JOINTS, self._home_q, strict=True):
             p.resetJointState(self.arm, j, q, 0.0, physicsClientId=self.cid)
         self.q_target = np.array(self._home_q)
+        self._joint_velocity = np.zeros(6)
         self._apply_arm_motors()
         self._set_gripper_joints(1.0)
 
@@ -321,7 +328,11 @@ class SimWorld:
         """Joint velocity servo: feed-forward `dq` plus a pull towards the integrated targets."""
         q = self._arm_q()
         ff = np.zeros(6) if dq is None else dq
-        velocities = ff + self.config.joint_gain * (self.q_target - q)
+        wanted = ff + self.config.joint_gain * (self.q_target - q)
+        # Joint acceleration limit, as the xArm controller ramps every velocity change.
+        step = self.config.joint_max_accel * self.config.dt * self.config.arm_control_every
+        velocities = self._joint_velocity + np.clip(wanted - self._joint_velocity, -step, step)
+        self._joint_velocity = velocities
         forces = list(ARM_MAX_TORQUE)
         if self.grasp:
             # Hooked, the shoulder yields (the xArm's compliant mode) so a swinging leaf can pull the
@@ -430,6 +441,12 @@ class SimWorld:
         miss = float(np.linalg.norm(tcp - self.best_grasp_world()))
         quality = max(0.25, 1.0 - (miss / 0.05) ** 2)
         force = self.config.grasp_force * quality
+        self._make_anchors(tcp, force)
+        self.grasp_lost = False
+        log.debug("hook grasp formed: quality %.2f, %.0f N per anchor", quality, force)
+
+    def _make_anchors(self, tcp: Vec3, force: float) -> None:
+        """Two force-bounded point constraints, above and below the hook centre."""
         hpos, horn = self._com_frame(self.obj, HANDLE_LINK)
         hrot = _quat_to_matrix(horn)
         lpos, lorn = self._com_frame(self.arm, TOOL_LINK)
@@ -437,6 +454,7 @@ class SimWorld:
         self.grasp = []
         self._grasp_child = []
         self._grasp_parent = []
+        self._grasp_max_force = force
         for sign in (1.0, -1.0):
             anchor = tcp + np.array([0.0, 0.0, sign * self.config.grasp_spacing])
             parent_local = lrot.T @ (anchor - np.asarray(lpos))
@@ -456,8 +474,20 @@ class SimWorld:
             self.grasp.append(cid)
             self._grasp_parent.append(tuple(parent_local))
             self._grasp_child.append(tuple(child_local))
-        self.grasp_lost = False
-        log.debug("hook grasp formed: quality %.2f, %.0f N per anchor", quality, force)
+
+    def _anchor_tilt(self) -> float:
+        """Angle (rad) between the hook's anchor pair and the vertical."""
+        lpos, lorn = self._com_frame(self.arm, TOOL_LINK)
+        lrot = _quat_to_matrix(lorn)
+        d = lrot @ (np.asarray(self._grasp_parent[0]) - np.asarray(self._grasp_parent[1]))
+        return math.acos(max(-1.0, min(1.0, float(d[2]) / (float(np.linalg.norm(d)) or 1.0))))
+
+    def _reseat_grasp(self) -> None:
+        force = self._grasp_max_force
+        for cid in self.grasp:
+            p.removeConstraint(cid, physicsClientId=self.cid)
+        tcp, _ = self.tcp_world()
+        self._make_anchors(tcp, force)
 
     def release_grasp(self) -> None:
         for cid in self.grasp:
@@ -493,6 +523,9 @@ class SimWorld:
         self._object_forces()
         p.stepSimulation(physicsClientId=self.cid)
         self.step_count += 1
+        if self.grasp and not self.base_twist.is_zero() and self._anchor_tilt() > 0.15:
+            # A hook has play: once the pull starts it settles upright on the (turned) handle.
+            self._reseat_grasp()
         if self.grasp:
             errors = self._anchor_errors()
             if max(float(np.linalg.norm(e)) for e in errors) > cfg.slip_distance:
@@ -569,6 +602,10 @@ class SimWorld:
         J = np.vstack([np.asarray(jl)[:, :6], np.asarray(ja)[:, :6]])
         lam2 = cfg.dls_damping**2
         dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), v)  # dq = Jᵀ (J Jᵀ + λ² I)⁻¹ v
+        # Like the arm's controller, never drive a joint into its limit.
+        near_upper = (q > self._q_upper - 0.05) & (dq > 0.0)
+        near_lower = (q < self._q_lower + 0.05) & (dq < 0.0)
+        dq[near_upper | near_lower] = 0.0
         # Track from the measured joints so a blocked arm does not wind up its targets.
         self.q_target = q + np.clip(self.q_target - q, -0.05, 0.05) + dq * dt
         if self.grasp:

@@ -1,0 +1,202 @@
+"""Executes one primitive-space action open loop: grasp G(g), then M(C_1, c_1) .. M(C_N, c_N).
+
+Only the `Arm`, `MobileBase` and `Clock` interfaces are used. A safety trip stops everything at once
+(the safety monitor's stop hooks) and comes back as `ExecutionResult.safety_event`; nothing here leaves
+the robot moving when it returns or raises.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.errors import SafetyTripError
+from agent.loop.protocols import ExecutionResult
+from agent.primitives.config import PrimitiveConfig
+from agent.primitives.control import ControlVector, control_vector, duration_s
+from agent.primitives.geometry import approach_frame, quat_to_matrix, rotation_vector
+from agent.robot import Robot
+from agent.trials.record import PhaseTiming, SampledAction
+from agent.types import BodyTwist, GraspTarget, Pose2D, PrimitiveType, Twist3D
+
+log = logging.getLogger(__name__)
+
+Vec = npt.NDArray[np.float64]
+
+
+class PrimitiveExecutor:
+    """The `Executor` of the adaptation loop (agent.loop.protocols)."""
+
+    def __init__(self, config: PrimitiveConfig | None = None) -> None:
+        self.config = config or PrimitiveConfig()
+
+    # ---- the loop's interface ----------------------------------------------------------------------
+
+    def execute(self, robot: Robot, action: SampledAction, target: GraspTarget) -> ExecutionResult:
+        """Grasp with offset `action.grasp_offset`, then run each primitive; a trip ends it early."""
+        timings: list[PhaseTiming] = []
+        notes: list[str] = []
+        try:
+            start = robot.clock.now_s()
+            grasped = self.grasp(robot, target, action.grasp_offset)
+            timings.append(PhaseTiming("grasp", robot.clock.now_s() - start))
+            if not grasped:
+                notes.append("grasp did not converge")
+            for kind, c in zip(action.types, action.params, strict=True):
+                start = robot.clock.now_s()
+                self.run_primitive(robot, kind, c)
+                timings.append(PhaseTiming(kind.name.lower(), robot.clock.now_s() - start))
+        except SafetyTripError:
+            robot.stop_all()
+            log.info("execution cut short by a safety trip")
+            return ExecutionResult(
+                safety_event=robot.safety.event, timings=tuple(timings), notes=tuple(notes)
+            )
+        finally:
+            robot.stop_all()
+        return ExecutionResult(timings=tuple(timings), notes=tuple(notes))
+
+    def release(self, robot: Robot) -> None:
+        """Open the hook, back off along the approach, and return the hook to its ready pose.
+
+        Runs after a safety trip too (the caller resets the latch first); motion errors propagate.
+        """
+        cfg = self.config
+        robot.arm.open_gripper()
+        robot.clock.sleep(cfg.grasp_settle_s)
+        pose = robot.arm.ee_pose()
+        rot = quat_to_matrix(pose.qx, pose.qy, pose.qz, pose.qw)
+        pos = np.array([pose.x, pose.y, pose.z])
+        try:
+            self._reach(robot, pos - rot[:, 2] * cfg.retract_distance, rot, timeout_s=2.0)
+            ready = approach_frame(np.array([1.0, 0.0, 0.0]))
+            self._reach(robot, np.asarray(cfg.ready_position), ready, timeout_s=cfg.arm_timeout_s)
+        finally:
+            robot.arm.stop()
+
+    def close_object(self, robot: Robot) -> None:
+        """The scripted close routine. In simulation the harness resets the object; the real robot's
+        routine is a teleoperated step (system.md, Reset)."""
+        if robot.sim is None:
+            raise SafetyTripError("no scripted close routine for this robot: close the object by hand")
+        robot.sim.close_object()
+
+    # ---- grasp G(g) ------------------------------------------------------------------------------------
+
+    def grasp(self, robot: Robot, target: GraspTarget, offset: tuple[float, float, float]) -> bool:
+        """Align the base perpendicular to the door at the standoff, reach the handle point plus the
+        scaled offset g, close the hook. Returns whether both servos converged."""
+        cfg = self.config
+        p = np.asarray(target.p_base, dtype=float)
+        n = np.asarray(target.n_base, dtype=float)
+        into = -np.array([n[0], n[1], 0.0])
+        into /= np.linalg.norm(into) or 1.0
+        left = np.array([-into[1], into[0], 0.0])
+        g = np.clip(np.asarray(offset, dtype=float), -1.0, 1.0) * np.asarray(cfg.grasp_offset_scale)
+        point = p + into * g[0] + left * g[1] + np.array([0.0, 0.0, g[2]])  # handle point + g (door frame)
+        heading = math.atan2(into[1], into[0])
+        goal = Pose2D(
+            point[0] - math.cos(heading) * cfg.standoff, point[1] - math.sin(heading) * cfg.standoff, heading
+        )
+        start = robot.base.wheel_odometry().pose
+        aligned = self._drive_to(robot, start.compose(goal))
+        # Where the point is now, from the base's own odometry.
+        moved = robot.base.wheel_odometry().pose.relative_to(start)
+        c, s = math.cos(moved.yaw), math.sin(moved.yaw)
+        dx, dy = point[0] - moved.x, point[1] - moved.y
+        local = np.array([c * dx + s * dy, -s * dx + c * dy, point[2]])
+        into_local = np.array([c * into[0] + s * into[1], -s * into[0] + c * into[1], 0.0])
+        mx, my, mz, myaw = cfg.arm_mount
+        cm, sm = math.cos(myaw), math.sin(myaw)
+        rel = local - np.array([mx, my, mz])
+        in_arm = np.array([cm * rel[0] + sm * rel[1], -sm * rel[0] + cm * rel[1], rel[2]])
+        a_arm = np.array(
+            [cm * into_local[0] + sm * into_local[1], -sm * into_local[0] + cm * into_local[1], 0.0]
+        )
+        orientation = approach_frame(a_arm)
+        robot.arm.open_gripper()
+        reached = self._reach(robot, in_arm - a_arm * cfg.pregrasp_distance, orientation, cfg.arm_timeout_s)
+        reached = self._reach(robot, in_arm, orientation, cfg.arm_timeout_s) and reached
+        robot.arm.close_gripper()
+        robot.clock.sleep(cfg.grasp_settle_s)
+        return aligned and reached
+
+    def _drive_to(self, robot: Robot, goal_odom: Pose2D) -> bool:
+        """Proportional servo of the base to `goal_odom` on its own wheel odometry."""
+        cfg = self.config
+        deadline = robot.clock.now_s() + cfg.base_timeout_s
+        try:
+            while robot.clock.now_s() < deadline:
+                err = goal_odom.relative_to(robot.base.wheel_odometry().pose)
+                if math.hypot(err.x, err.y) < cfg.base_tolerance and abs(err.yaw) < cfg.base_tolerance:
+                    return True
+                vx, vy = cfg.base_gain * err.x, cfg.base_gain * err.y
+                speed = math.hypot(vx, vy)
+                if speed > cfg.base_speed:
+                    vx, vy = vx * cfg.base_speed / speed, vy * cfg.base_speed / speed
+                wz = max(-cfg.base_turn_rate, min(cfg.base_turn_rate, cfg.base_gain * err.yaw))
+                robot.base.set_twist(BodyTwist(vx, vy, wz))
+                robot.clock.sleep(cfg.control_period_s)
+            log.debug("base alignment timed out")
+            return False
+        finally:
+            robot.base.stop()
+
+    def _reach(
+        self, robot: Robot, position: Vec, orientation: npt.NDArray[np.float64], timeout_s: float
+    ) -> bool:
+        """Servo the hook to a pose in the arm base frame by end-effector velocity on `ee_pose()`."""
+        cfg = self.config
+        deadline = robot.clock.now_s() + timeout_s
+        try:
+            while robot.clock.now_s() < deadline:
+                pose = robot.arm.ee_pose()
+                e_pos = position - np.array([pose.x, pose.y, pose.z])
+                e_rot = rotation_vector(orientation @ quat_to_matrix(pose.qx, pose.qy, pose.qz, pose.qw).T)
+                if float(np.linalg.norm(e_pos)) < cfg.arm_tolerance and float(np.linalg.norm(e_rot)) < 0.01:
+                    return True
+                v = cfg.arm_gain * e_pos
+                w = cfg.arm_gain * e_rot
+                v *= min(1.0, cfg.arm_speed / (float(np.linalg.norm(v)) or 1.0))
+                w *= min(1.0, cfg.arm_turn_rate / (float(np.linalg.norm(w)) or 1.0))
+                robot.arm.set_ee_twist(Twist3D(*v, *w), frame="base", duration_s=2 * cfg.control_period_s)
+                robot.clock.sleep(cfg.control_period_s)
+            log.debug("arm reach timed out")
+            return False
+        finally:
+            robot.arm.stop()
+
+    # ---- constrained primitives ------------------------------------------------------------------
+
+    def run_primitive(self, robot: Robot, kind: PrimitiveType, c: float) -> ControlVector:
+        """Hold the control vector of (kind, c) for its configured duration, refreshing every period.
+
+        Raises `SafetyTripError` as soon as a trip is latched.
+        """
+        cfg = self.config
+        vector = control_vector(kind, c, cfg)
+        end = robot.clock.now_s() + duration_s(kind, cfg)
+        try:
+            while robot.clock.now_s() < end - 1e-9:
+                robot.safety.require_clear()
+                if vector.moves_arm():
+                    pose = robot.arm.ee_pose()
+                    rot = quat_to_matrix(pose.qx, pose.qy, pose.qz, pose.qw)
+                    # Angular rates are about the tool's axes; send them in the arm base frame.
+                    w = rot @ np.array([vector.v_roll, vector.v_pitch, vector.v_yaw])
+                    robot.arm.set_ee_twist(
+                        Twist3D(vector.v_x, vector.v_y, vector.v_z, *w),
+                        frame="base",
+                        duration_s=2 * cfg.control_period_s,
+                    )
+                if vector.moves_base():
+                    robot.base.set_twist(BodyTwist(vector.V_x, vector.V_y, vector.V_omega))
+                robot.clock.sleep(min(cfg.control_period_s, max(0.0, end - robot.clock.now_s())))
+            robot.safety.require_clear()
+        finally:
+            robot.arm.stop()
+            robot.base.stop()
+        return vector

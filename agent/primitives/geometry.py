@@ -1,0 +1,45 @@
+"""Small rotation helpers for the primitives (pure numpy; quaternions as x, y, z, w)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+Matrix = npt.NDArray[np.float64]
+
+
+def quat_to_matrix(qx: float, qy: float, qz: float, qw: float) -> Matrix:
+    """The rotation matrix of a unit quaternion."""
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw) or 1.0
+    x, y, z, w = qx / n, qy / n, qz / n, qw / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def rotation_vector(r: Matrix) -> npt.NDArray[np.float64]:
+    """The axis-angle vector (rad) of rotation matrix `r` (log map of SO(3))."""
+    cos_angle = max(-1.0, min(1.0, (float(np.trace(r)) - 1.0) / 2.0))
+    angle = math.acos(cos_angle)
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    if angle < 1e-6:
+        return 0.5 * axis  # small angles: vee(R - R^T) / 2
+    if math.pi - angle < 1e-4:  # near pi the antisymmetric part vanishes: use the diagonal
+        d = np.sqrt(np.maximum((np.diag(r) + 1.0) / 2.0, 0.0))
+        return angle * d / (np.linalg.norm(d) or 1.0)
+    return angle * axis / (2.0 * math.sin(angle))
+
+
+def approach_frame(approach: npt.NDArray[np.float64]) -> Matrix:
+    """A tool orientation whose z-axis is `approach` (horizontalised) and whose x-axis points down."""
+    a = np.array([approach[0], approach[1], 0.0])
+    a = a / (np.linalg.norm(a) or 1.0)
+    x = np.array([0.0, 0.0, -1.0])
+    y = np.cross(a, x)
+    return np.column_stack([x, y, a])
