@@ -11,8 +11,9 @@ with motion to model VO drift. A VO pose measures `T_odom_vo⁻¹ ⊕ pose`; whe
 body twist, with the components the motion mode fixes at zero as tight zero measurements.
 
 filterpy's `ExtendedKalmanFilter` holds the arrays (x, P, F, Q, K, y, S, SI, x_prior, P_prior,
-x_post, P_post); predict and update are written here with preallocated numpy, so the filter runs
-well over 10 k updates/s, and so that each update can be gated on its Mahalanobis distance first.
+x_post, P_post); predict and update are written here with preallocated numpy, so that each update
+is gated on its Mahalanobis distance before it touches the state (filterpy's `update` has no gate),
+with the measurement Jacobians written out beside their equations.
 """
 
 from __future__ import annotations
@@ -86,6 +87,9 @@ class FusionConfig:
     vo_medium_confidence_std_scale: float = 3.0  # stds multiplied by this at confidence 2
     vo_timeout_s: float = 0.5  # no sample for longer: the stream is lost
     vo_reanchor_after_s: float = 1.0  # VO poses rejected for this long: the T265 jumped; re-anchor
+    # After a gap (stream loss, confidence 0) the T265 may or may not have restarted its frame: keep the
+    # old alignment when the first sample passes the gate through it, else re-anchor.
+    vo_keep_consistent_frame: bool = True
 
     gate_probability: float = 0.999  # chi² quantile of the Mahalanobis gate (per update)
 
@@ -126,6 +130,7 @@ class FusionStats:
     vo_low_confidence: int = 0
     vo_anchors: int = 0  # alignments: first sample, recoveries and re-anchors after jumps
     vo_jump_reanchors: int = 0
+    vo_frames_kept: int = 0  # gaps after which the T265 was still in its old frame
     vo_losses: int = 0
     vo_recoveries: int = 0
     late_measurements: int = 0  # stamped before the filter time; applied at the filter time
@@ -198,13 +203,14 @@ class OdometryFilter:
         self.stamp_ns = stamp_ns
         self.stats = FusionStats()
         self._vo_anchored = False
+        self._vo_frame_suspect = False
         self._vo_lost = False
         self._last_vo_stamp_ns: int | None = None
         self._vo_rejected_since_ns: int | None = None
 
     @property
     def vo_tracking(self) -> bool:
-        return self._vo_anchored and not self._vo_lost
+        return self._vo_anchored and not self._vo_lost and not self._vo_frame_suspect
 
     def estimate(self) -> PoseEstimate:
         x = self.x
@@ -364,18 +370,29 @@ class OdometryFilter:
         cfg = self.config
         if self._vo_lost:
             self._vo_lost = False
-            self._vo_anchored = False  # the T265 may have restarted its frame
+            self._vo_frame_suspect = True  # the T265 may have restarted its frame
             self.stats.vo_recoveries += 1
-            log.info("T265 stream back; re-anchoring its frame")
+            log.info("T265 stream back")
         if sample.confidence < cfg.vo_min_confidence:
             self.stats.vo_low_confidence += 1
             if sample.confidence == 0:
-                self._vo_anchored = False  # tracking failed: its frame may jump when it returns
+                self._vo_frame_suspect = True  # tracking failed: its frame may jump when it returns
             return Outcome.LOW_CONFIDENCE
         scale = cfg.vo_medium_confidence_std_scale if sample.confidence == 2 else 1.0
         if sample.twist is not None:
             self._update_vo_twist(sample.twist, scale)
         if not self._vo_anchored:
+            self._anchor(sample.pose, scale)
+            return Outcome.ANCHORED
+        if self._vo_frame_suspect:
+            self._vo_frame_suspect = False
+            # after a gap: keep the old alignment only if the sample passes the gate through it
+            if cfg.vo_keep_consistent_frame and self._update_vo_pose(sample.pose, scale):
+                self.stats.vo_frames_kept += 1
+                self.stats.vo_pose_fused += 1
+                log.info("T265 back in its old frame; alignment kept")
+                return Outcome.FUSED
+            log.info("T265 back in a new frame; re-anchoring it to the estimate")
             self._anchor(sample.pose, scale)
             return Outcome.ANCHORED
         if self._update_vo_pose(sample.pose, scale):

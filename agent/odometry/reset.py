@@ -48,6 +48,10 @@ class ResetConfig:
     control_period_s: float = 0.02
     time_limit_s: float = 90.0
     max_rounds: int = 4
+    # `reset()`: when the gate refuses, hold still up to `vo_wait_s` for the T265 to track again, then
+    # drive again from the corrected estimate; at most `gate_retries` times.
+    gate_retries: int = 2
+    vo_wait_s: float = 5.0
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
@@ -55,6 +59,8 @@ class ResetConfig:
                 raise ValueError(f"{name} = {value!r}: expected a positive number")
         if self.max_rounds < 1:
             raise ValueError(f"max_rounds = {self.max_rounds!r}: expected >= 1")
+        if self.gate_retries < 0:
+            raise ValueError(f"gate_retries = {self.gate_retries!r}: expected >= 0")
         if self.approach_linear_speed > self.max_linear_speed:
             raise ValueError("approach_linear_speed must not exceed max_linear_speed")
         if self.approach_angular_speed > self.max_angular_speed:
@@ -118,6 +124,11 @@ class ResetNotConvergedError(ResetError):
 class TrialStartRefusedError(AgentError):
     """The gate refused the next trial: the reset's error or uncertainty is above bound."""
 
+    def __init__(self, message: str, result: ResetResult, reasons: tuple[str, ...]) -> None:
+        super().__init__(message)
+        self.result = result
+        self.reasons = reasons
+
 
 class TrialStartDecision(NamedTuple):
     allowed: bool
@@ -142,7 +153,8 @@ def require_trial_may_start(result: ResetResult, bounds: TrialStartBounds) -> No
     """`TrialStartRefusedError` naming every bound exceeded, else nothing."""
     decision = trial_may_start(result, bounds)
     if not decision.allowed:
-        raise TrialStartRefusedError("trial may not start: " + "; ".join(decision.reasons))
+        message = "trial may not start: " + "; ".join(decision.reasons)
+        raise TrialStartRefusedError(message, result, decision.reasons)
 
 
 def perturbed_goal(start: Pose2D, perturbation: Pose2D) -> Pose2D:
@@ -174,6 +186,35 @@ class ReturnToStart:
         self.config = config
         self._mode = MotionMode.STOPPED
         self._round = 0
+
+    def reset(self, goal: Pose2D, bounds: TrialStartBounds) -> ResetResult:
+        """Drive to `goal` until the trial gate allows the next trial; the loop's entry point.
+
+        Raises a `ResetError` when the goal cannot be reached, `TrialStartRefusedError` when it was
+        reached but the estimate is still not good enough after `gate_retries` VO waits and re-drives.
+        """
+        result = self.drive_to(goal)
+        for _ in range(self.config.gate_retries):
+            if trial_may_start(result, bounds).allowed:
+                return result
+            if not self._wait_for_vo():
+                break
+            log.info("reset: T265 tracking again; driving once more from the corrected estimate")
+            result = self.drive_to(goal)
+        require_trial_may_start(result, bounds)
+        return result
+
+    def _wait_for_vo(self) -> bool:
+        """Hold still until the fused estimate tracks the T265 again; False if it does not in time."""
+        if self.odometry.vo is None:
+            return False
+        until_ns = self.clock.now_ns() + round(self.config.vo_wait_s * 1e9)
+        while self.clock.now_ns() < until_ns:
+            self.base.set_twist(ZERO_BODY_TWIST)
+            self.clock.sleep(self.config.control_period_s)
+            if self.odometry.poll(self._mode).vo_tracking:
+                return True
+        return False
 
     def drive_to(self, goal: Pose2D) -> ResetResult:
         """Reach `goal` (odom frame) within both tolerances; raises a `ResetError` with the result if not.

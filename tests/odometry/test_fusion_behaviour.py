@@ -134,3 +134,24 @@ def test_duplicate_vo_sample_is_ignored() -> None:
 def test_fusion_config_rejects_a_zero_timeout_through_the_loader() -> None:
     with pytest.raises(ConfigError, match="vo_timeout_s"):
         from_mapping(FusionConfig, {"vo_timeout_s": 0.0})
+
+
+def test_recovery_keeps_the_old_frame_when_the_t265_did_not_restart() -> None:
+    ekf = OdometryFilter(FusionConfig(vo_timeout_s=0.5))
+    drive(ekf, 50)
+    drive(ekf, 50, vo_offset=None, start_step=50)
+    ekf.check_vo_timeout(ekf.stamp_ns)
+    outcomes = drive(ekf, 5, start_step=100)  # same frame as before the loss
+    assert outcomes == [Outcome.FUSED] * 5
+    assert ekf.stats.vo_frames_kept == 1
+    assert ekf.stats.vo_anchors == 1  # only the first one
+
+
+def test_tracking_failure_marks_the_frame_for_a_check() -> None:
+    ekf = OdometryFilter(FusionConfig())
+    drive(ekf, 20)
+    drive(ekf, 5, confidence=0, start_step=20)
+    assert not ekf.estimate().vo_tracking
+    outcomes = drive(ekf, 5, vo_frame=Pose2D(0.5, 0.5, 1.0), start_step=25)
+    assert outcomes[0] is Outcome.ANCHORED
+    assert ekf.estimate().vo_tracking

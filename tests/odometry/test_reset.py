@@ -69,7 +69,7 @@ def test_reset_past_its_time_limit_raises_with_the_result_and_stops_the_base() -
     base.close()
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1, 3])
 def test_fused_reset_with_the_error_models_ends_near_the_perturbed_start(seed: int) -> None:
     outcome = run_reset_trial(seed, "fused")
     assert outcome.failure is None
@@ -77,12 +77,19 @@ def test_fused_reset_with_the_error_models_ends_near_the_perturbed_start(seed: i
     assert outcome.yaw_error < math.radians(3.0)
 
 
-def test_reset_through_a_vo_dropout_completes_on_wheels() -> None:
-    outcome = run_reset_trial(2, "fused")  # seed 2 has a T265 dropout during the episode
-    assert outcome.vo_dropouts >= 1
-    assert outcome.fusion_stats.vo_recoveries + outcome.fusion_stats.vo_low_confidence >= 1
+def test_reset_waits_for_the_t265_after_a_dropout_and_drives_again() -> None:
+    outcome = run_reset_trial(76, "fused")  # seed 76: T265 tracking fails during the final spin
+    assert outcome.fusion_stats.vo_frames_kept >= 1  # it came back in its old frame
     assert outcome.failure is None
-    assert outcome.position_error < 0.05
+    assert outcome.yaw_error < math.radians(1.0)
+
+
+def test_gate_refuses_the_trial_after_the_t265_restarted_its_frame() -> None:
+    outcome = run_reset_trial(2, "fused")  # seed 2: the T265 restarts its frame mid-episode
+    assert outcome.fusion_stats.vo_anchors == 2
+    assert outcome.failure is not None
+    assert outcome.failure.startswith("TrialStartRefusedError")
+    assert "position std" in outcome.failure
 
 
 def _result(error: Pose2D, covariance: np.ndarray) -> ResetResult:
@@ -114,3 +121,9 @@ def test_trial_refused_when_the_reset_error_is_above_bound() -> None:
 def test_reset_config_rejects_an_approach_faster_than_the_maximum() -> None:
     with pytest.raises(ConfigError, match="approach_linear_speed"):
         from_mapping(ResetConfig, {"approach_linear_speed": 0.5, "max_linear_speed": 0.3})
+
+
+def test_gate_refuses_a_wheel_only_reset_as_too_uncertain() -> None:
+    outcome = run_reset_trial(0, "wheel")
+    assert outcome.failure is not None
+    assert "std" in outcome.failure

@@ -1,0 +1,134 @@
+"""Return-to-start error over 100 seeded simulated resets (wheel-only, VO-only, fused) and the EKF rate."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import fields
+from typing import Any
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from agent.odometry.fusion import FusionConfig, OdometryFilter
+from agent.odometry.interface import VisualOdometrySample
+from agent.odometry.modes import MotionMode
+from agent.odometry.reset import ResetConfig
+from agent.types import BodyTwist, Pose2D
+from harness.odometry_sim import (
+    ResetTrialSpec,
+    VisualOdometryErrorParams,
+    WheelErrorParams,
+    run_reset_trial,
+)
+
+SEEDS = range(100)
+
+
+def _describe(obj: Any) -> str:
+    return ", ".join(f"{f.name}={getattr(obj, f.name)!r}" for f in fields(obj))
+
+
+def reset_errors() -> None:
+    print("error models (defaults, not tuned per configuration):")
+    print(f"  wheel: {_describe(WheelErrorParams())}")
+    print(f"  T265:  {_describe(VisualOdometryErrorParams())}")
+    print(f"  episode: {_describe(ResetTrialSpec())}")
+    cfg = ResetConfig()
+    print(
+        f"  reset tolerance: {cfg.position_tolerance * 100:.1f} cm, {math.degrees(cfg.yaw_tolerance):.2f} deg"
+    )
+    print(f"\nreturn-to-start true error over {len(SEEDS)} seeded resets (kinematic base, sim time),")
+    print("all resets counted whether or not the trial gate admitted them:")
+    head = "  sources  pos median   pos p95   yaw median   yaw p95  unreached refused  jumps drops  cpu s"
+    print(head)
+    admitted_rows = []
+    for sources in ("wheel", "vo", "fused"):
+        start = time.perf_counter()
+        outcomes = [run_reset_trial(seed, sources) for seed in SEEDS]
+        elapsed = time.perf_counter() - start
+        pos = np.array([o.position_error for o in outcomes]) * 100.0
+        yaw = np.degrees([o.yaw_error for o in outcomes])
+        refused = [o.failure is not None and o.failure.startswith("TrialStartRefused") for o in outcomes]
+        unreached = sum(o.failure is not None for o in outcomes) - sum(refused)
+        jumps, drops = sum(o.vo_jumps for o in outcomes), sum(o.vo_dropouts for o in outcomes)
+        print(
+            f"  {sources:<7} {np.median(pos):7.2f} cm {np.percentile(pos, 95):7.2f} cm"
+            f" {np.median(yaw):8.3f} deg {np.percentile(yaw, 95):7.3f} deg"
+            f" {unreached:7d} {sum(refused):7d} {jumps:6d} {drops:5d} {elapsed:6.1f}"
+        )
+        admitted = [o for o in outcomes if o.failure is None]
+        if admitted:
+            a_pos = np.array([o.position_error for o in admitted]) * 100.0
+            a_yaw = np.degrees([o.yaw_error for o in admitted])
+            admitted_rows.append((sources, len(admitted), a_pos, a_yaw))
+    print("the resets the gate admitted (the trials that would start):")
+    for sources, n, a_pos, a_yaw in admitted_rows:
+        print(
+            f"  {sources:<7} n={n:3d}  pos median {np.median(a_pos):.2f} cm, max {a_pos.max():.2f} cm;"
+            f" yaw median {np.median(a_yaw):.3f} deg, max {a_yaw.max():.3f} deg"
+        )
+
+
+def update_rate() -> None:
+    rng = np.random.default_rng(0)
+    n = 20_000
+    wheel = [BodyTwist(*(np.array([0.2, 0.0, 0.1]) + rng.normal(0, 0.01, 3))) for _ in range(n)]
+    vo = [
+        VisualOdometrySample(
+            (k + 1) * 20_000_000 + 10_000_000,
+            Pose2D(*rng.normal(0, 0.002, 3)),
+            BodyTwist(0.2, 0.0, 0.1),
+            3,
+        )
+        for k in range(n)
+    ]
+    ekf = OdometryFilter(FusionConfig(gate_probability=0.999999))
+    # process time as well as wall time: the machine is shared, and wall time counts the others' load
+    wall, cpu = time.perf_counter(), time.process_time()
+    for k in range(n):
+        ekf.update_wheel((k + 1) * 20_000_000, wheel[k], MotionMode.UNKNOWN)
+    wheel_s, wheel_cpu = time.perf_counter() - wall, time.process_time() - cpu
+    wall, cpu = time.perf_counter(), time.process_time()
+    for k in range(n):
+        ekf.update_vo(vo[k])
+    vo_s, vo_cpu = time.perf_counter() - wall, time.process_time() - cpu
+    print("\nfilter rate on this CPU (9-state EKF; each call = predict + gated update(s)), wall | CPU time:")
+    print(
+        f"  wheel twist calls:      {n / wheel_s:7.0f} /s | {n / wheel_cpu:7.0f} /s"
+        f"  ({wheel_cpu / n * 1e6:.1f} us)"
+    )
+    print(f"  T265 pose+twist calls:  {n / vo_s:7.0f} /s | {n / vo_cpu:7.0f} /s  ({vo_cpu / n * 1e6:.1f} us)")
+    updates = n + 2 * n  # one gated update per wheel call, two (twist, pose) per VO call
+    print(
+        f"  gated EKF updates:      {updates / (wheel_s + vo_s):7.0f} /s"
+        f" | {updates / (wheel_cpu + vo_cpu):7.0f} /s"
+    )
+    print(
+        f"  measurement calls:      {2 * n / (wheel_s + vo_s):7.0f} /s"
+        f" | {2 * n / (wheel_cpu + vo_cpu):7.0f} /s"
+    )
+
+    # filterpy's generic update on the same arrays, for comparison
+    fp = ExtendedKalmanFilter(dim_x=9, dim_z=3)
+    fp.x, fp.P = ekf.x.copy(), ekf.P.copy()
+    H = np.zeros((3, 9))
+    H[:, 3:6] = np.eye(3)
+    R = np.eye(3) * 1e-4
+    z = np.array([0.2, 0.0, 0.1])
+    m = 5_000
+    cpu = time.process_time()
+    for _ in range(m):
+        fp.update(z, lambda _x: H, lambda x: H @ x, R=R)
+        fp.predict()
+    fp_cpu = time.process_time() - cpu
+    print(f"  filterpy EKF.update + predict, fixed F and Q, no gate (comparison): {m / fp_cpu:7.0f} /s CPU")
+
+
+def main() -> None:
+    reset_errors()
+    update_rate()
+
+
+if __name__ == "__main__":
+    main()
