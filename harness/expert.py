@@ -18,6 +18,7 @@ from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import SampledAction
 from agent.types import GraspTarget, PrimitiveType
+from harness.backend import world_of
 from harness.objects import ObjectSpec
 
 EXPERT_TYPES = {
@@ -101,8 +102,6 @@ def run_trial(
         robot.safety.reset()
     ex.release(robot)
     robot.clock.sleep(settle_s)
-    from harness.backend import world_of  # the world is the harness's own; success still from joints
-
     opening = world_of(robot).opening()
     return TrialOutcome(
         success=robot.sim.object_success() and result.safety_event is None,

@@ -477,7 +477,7 @@ class SimWorld:
 
     def _anchor_tilt(self) -> float:
         """Angle (rad) between the hook's anchor pair and the vertical."""
-        lpos, lorn = self._com_frame(self.arm, TOOL_LINK)
+        _, lorn = self._com_frame(self.arm, TOOL_LINK)
         lrot = _quat_to_matrix(lorn)
         d = lrot @ (np.asarray(self._grasp_parent[0]) - np.asarray(self._grasp_parent[1]))
         return math.acos(max(-1.0, min(1.0, float(d[2]) / (float(np.linalg.norm(d)) or 1.0))))
