@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -43,8 +44,8 @@ class Plane(NamedTuple):
 def backproject(depth_m: npt.NDArray[np.float32], mask: Mask | None, intrinsics: CameraIntrinsics) -> Points:
     """The 3-D points (camera frame) of the pixels in `mask` that have depth; N x 3.
 
-    Pinhole model: x = (u - cx) z / fx, y = (v - cy) z / fy. Distortion is ignored: the D435 colour
-    stream and aligned depth are rectified.
+    Pinhole model: x = (u - cx) z / fx, y = (v - cy) z / fy. With distortion coefficients (a
+    calibrated lens), pixels are first undistorted to normalised coordinates with OpenCV's model.
     """
     if depth_m.ndim != 2:
         raise PerceptionError(f"depth image of shape {depth_m.shape}: expected H x W")
@@ -55,6 +56,11 @@ def backproject(depth_m: npt.NDArray[np.float32], mask: Mask | None, intrinsics:
         valid &= mask
     v, u = np.nonzero(valid)
     z = depth_m[v, u].astype(np.float64)
+    if any(intrinsics.distortion) and u.size:
+        pixels = np.stack([u, v], axis=1).astype(np.float64).reshape(-1, 1, 2)
+        normalised = cv2.undistortPoints(pixels, intrinsics.matrix(), np.array(intrinsics.distortion))
+        xn, yn = normalised[:, 0, 0], normalised[:, 0, 1]
+        return np.stack([xn * z, yn * z, z], axis=1)
     x = (u - intrinsics.cx) * z / intrinsics.fx
     y = (v - intrinsics.cy) * z / intrinsics.fy
     return np.stack([x, y, z], axis=1)
@@ -183,6 +189,30 @@ def handle_point(
     mid = 0.5 * (lo + hi)  # midpoint of the trimmed extent
     result: Vector = centre + axes @ mid + height * plane.n
     return result
+
+
+def handle_point_from_mask_centre(
+    depth_m: npt.NDArray[np.float32], handle_mask: Mask, intrinsics: CameraIntrinsics, *, min_samples: int = 5
+) -> Vector:
+    """The paper's nominal grasp point: the handle mask's 2-D centre, back-projected with the median
+    depth of the handle pixels nearest to it (the window grows until it holds `min_samples`)."""
+    v, u = np.nonzero(handle_mask)
+    if u.size == 0:
+        raise PerceptionError("the handle mask is empty")
+    uc, vc = float(u.mean()), float(v.mean())
+    z = depth_m[v, u].astype(np.float64)
+    has_depth = np.isfinite(z) & (z > 0.0)
+    if has_depth.sum() < min_samples:
+        raise PerceptionError(f"{int(has_depth.sum())} handle pixels with depth: expected {min_samples}")
+    distance = np.hypot(u - uc, v - vc)[has_depth]
+    nearest = np.argsort(distance)[:min_samples]
+    zc = float(np.median(z[has_depth][nearest]))
+    pixel = np.array([[[uc, vc]]])
+    if any(intrinsics.distortion):
+        xn, yn = cv2.undistortPoints(pixel, intrinsics.matrix(), np.array(intrinsics.distortion))[0, 0]
+    else:
+        xn, yn = (uc - intrinsics.cx) / intrinsics.fx, (vc - intrinsics.cy) / intrinsics.fy
+    return np.array([xn * zc, yn * zc, zc])
 
 
 def weighted_quantile(values: npt.NDArray[np.float64], weights: npt.NDArray[np.float64], q: float) -> float:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import cv2
 import numpy as np
@@ -22,6 +22,7 @@ from agent.perception.geometry import (
     fit_plane,
     gripper_rotation,
     handle_point,
+    handle_point_from_mask_centre,
     orient_towards,
     rotation_to_quaternion,
     standoff_base_pose,
@@ -49,6 +50,9 @@ class PerceptionConfig:
     door_pixel_stride: int = 2  # fit the plane on every n-th pixel in each direction, at least...
     max_door_points: int = 12000  # ...and coarser still for a door filling the view
     mask_erosion_px: int = 1  # mask edges carry mixed depth; drop a rim of this width
+    # front_face: centre of the handle's outermost face (robust, default); mask_centre: the paper's
+    # nominal point, the mask's 2-D centre back-projected with the depth there
+    handle_method: Literal["front_face", "mask_centre"] = "front_face"
     handle_front_tolerance_m: float = 0.006
     handle_front_tolerance_per_m2: float = 0.01
     handle_trim_fraction: float = 0.01
@@ -148,14 +152,17 @@ def perceive_grasp(
         )
     plane = orient_towards(plane, np.zeros(3))  # the camera sits at the optical frame's origin
     p_cam_handle = backproject(frame.depth_m, handle_mask, frame.intrinsics)
-    p_cam = handle_point(
-        p_cam_handle,
-        plane,
-        front_tolerance_m=config.handle_front_tolerance_m,
-        front_tolerance_per_m2=config.handle_front_tolerance_per_m2,
-        trim_fraction=config.handle_trim_fraction,
-        min_points=config.min_handle_points,
-    )
+    if config.handle_method == "mask_centre":
+        p_cam = handle_point_from_mask_centre(frame.depth_m, handle_mask, frame.intrinsics)
+    else:
+        p_cam = handle_point(
+            p_cam_handle,
+            plane,
+            front_tolerance_m=config.handle_front_tolerance_m,
+            front_tolerance_per_m2=config.handle_front_tolerance_per_m2,
+            trim_fraction=config.handle_trim_fraction,
+            min_points=config.min_handle_points,
+        )
     p_base = transform_points(T_base_cam, p_cam[None, :])[0]
     n_base = transform_direction(T_base_cam, plane.n)
     base_goal = standoff_base_pose(

@@ -300,3 +300,43 @@ def test_replay_camera_plays_a_bag(tmp_path: Path) -> None:
             stamps.append(camera.async_read(timeout_s=1.0).stamp_ns)
     assert set(stamps) <= {10**9, 10**9 + 33_000_000}
     assert stamps == sorted(set(stamps))
+
+
+def test_a_failed_restart_is_reported_and_retried() -> None:
+    clock = ManualClock()
+    events: list[StallEvent] = []
+    second = threading.Event()
+
+    def on_stall(event: StallEvent) -> None:
+        events.append(event)
+        if len(events) == 2:
+            second.set()
+
+    camera, driver = _camera(clock, on_stall)
+    with camera:
+        real_start = driver.start
+        attempts = []
+
+        def flaky_start() -> None:
+            attempts.append(1)
+            if len(attempts) == 1:
+                raise DeviceConnectionError("USB reset in progress")
+            real_start()
+
+        driver.start = flaky_start  # type: ignore[method-assign]
+        driver.stalled = True
+        clock.advance(1.5)
+        while not second.is_set():  # each stall needs another silent stall_timeout_s
+            clock.advance(0.5)
+            second.wait(timeout=0.02)
+    assert [e.restarted for e in events] == [False, True]
+    assert "USB reset" in events[0].error
+
+
+def test_backends_are_found_by_name() -> None:
+    from agent.camera import camera_class
+    from agent.errors import ConfigError
+
+    assert camera_class("replay") is ReplayCamera
+    with pytest.raises(ConfigError, match="realsense"):
+        camera_class("kinect")

@@ -16,6 +16,7 @@ from agent.perception.geometry import (
     fit_plane,
     gripper_rotation,
     handle_point,
+    handle_point_from_mask_centre,
     invert_transform,
     make_transform,
     orient_towards,
@@ -140,3 +141,36 @@ def test_invert_transform_composes_to_identity() -> None:
     T = make_transform(quaternion_to_rotation((0.1, 0.2, 0.3, 0.9)), np.array([1.0, -2.0, 0.5]))
     p = np.array([[0.3, 0.4, 0.5]])
     np.testing.assert_allclose(transform_points(invert_transform(T), transform_points(T, p)), p, atol=1e-12)
+
+
+def test_backproject_undoes_lens_distortion() -> None:
+    import cv2
+
+    distorted = CameraIntrinsics(
+        width=64, height=48, fx=60.0, fy=61.0, cx=31.5, cy=23.5, distortion=(0.1, -0.05, 0, 0, 0)
+    )
+    p_cam = np.array([[0.2, -0.1, 1.0]])
+    uv, _ = cv2.projectPoints(
+        p_cam, np.zeros(3), np.zeros(3), distorted.matrix(), np.array(distorted.distortion)
+    )
+    u, v = uv[0, 0]
+    depth = np.zeros((48, 64), np.float32)
+    mask = np.zeros((48, 64), bool)
+    # a pixel-exact check: put the point's depth at the nearest pixel and compare that pixel's ray
+    iu, iv = round(u), round(v)
+    depth[iv, iu] = 1.0
+    mask[iv, iu] = True
+    point = backproject(depth, mask, distorted)[0]
+    ray_uv, _ = cv2.projectPoints(
+        point[None, :], np.zeros(3), np.zeros(3), distorted.matrix(), np.array(distorted.distortion)
+    )
+    np.testing.assert_allclose(ray_uv[0, 0], [iu, iv], atol=1e-6)
+
+
+def test_mask_centre_point_back_projects_the_centre_pixel() -> None:
+    depth = np.zeros((48, 64), np.float32)
+    mask = np.zeros((48, 64), bool)
+    mask[20:27, 40:45] = True  # centre pixel (42, 23)
+    depth[mask] = 0.8
+    p = handle_point_from_mask_centre(depth, mask, K)
+    np.testing.assert_allclose(p, [(42 - 31.5) * 0.8 / 60.0, (23 - 23.5) * 0.8 / 61.0, 0.8], atol=1e-12)

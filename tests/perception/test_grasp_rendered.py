@@ -58,3 +58,11 @@ def test_grasp_target_refuses_a_frame_without_depth() -> None:
 
 def test_every_category_is_covered_by_the_views() -> None:
     assert {view[0] for view in VIEWS} == set(CATEGORIES)
+
+
+def test_mask_centre_method_lands_on_a_knob() -> None:
+    scene = render_scene("B", distance_m=1.0, angle_rad=0.0, seed=9)
+    masks = SegmentationMasks(door=scene.door_mask, handle=scene.handle_mask, source="ground_truth")
+    config = PerceptionConfig(handle_method="mask_centre")
+    result = perceive_grasp(scene.frame, masks, scene.truth.T_base_cam, config)
+    assert np.linalg.norm(result.p_base - scene.truth.p_base_handle) < 0.015
