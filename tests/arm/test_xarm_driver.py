@@ -152,16 +152,26 @@ def test_controller_error_is_decoded_latched_and_stops_everything(
         arm.set_ee_twist(Twist3D(vx=0.01))
 
 
-def test_recover_clears_the_error_without_touching_collision_sensitivity(
-    arm: XArm, mock: MockProcess, safety: SafetyMonitor
+def test_recover_clears_the_error_and_keeps_the_configured_collision_sensitivity(
+    mock: MockProcess, safety: SafetyMonitor
 ) -> None:
-    mock.control.call("inject_error", code=31)
-    assert _wait_for(lambda: arm.fault is not None, timeout_s=1.0)
-    arm.recover()
-    safety.reset()
-    assert arm.fault is None
-    assert mock.status()["collision_sensitivity"] == arm.config.collision_sensitivity
-    assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+    with XArm(_config(mock, collision_sensitivity=5), safety=safety) as arm:
+        mock.control.call("inject_error", code=31)
+        assert _wait_for(lambda: arm.fault is not None, timeout_s=1.0)
+        arm.recover()
+        safety.reset()
+        assert arm.fault is None
+        assert mock.status()["collision_sensitivity"] == 5
+        assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+
+
+def test_tool_frame_twist_is_rotated_by_the_flange_orientation(arm: XArm) -> None:
+    start = arm.ee_pose()
+    for _ in range(10):
+        arm.set_ee_twist(Twist3D(vz=0.02), frame="tool", duration_s=0.05)
+        time.sleep(0.01)
+    time.sleep(0.1)
+    assert arm.ee_pose().z < start.z - 0.001  # the flange points down: tool +z is base -z
 
 
 def test_recover_raises_while_the_controller_error_persists(arm: XArm, mock: MockProcess) -> None:
