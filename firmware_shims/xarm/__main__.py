@@ -10,6 +10,7 @@ import sys
 import threading
 
 from firmware_shims.xarm.controller import DEFAULT_VERSION, Controller
+from firmware_shims.xarm.currents import CurrentModel, DefaultCurrentModel, TorqueCurrentModel
 from firmware_shims.xarm.server import DEFAULT_CONTROL_PORT, MockServer
 
 
@@ -18,6 +19,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ip", default="127.0.0.1", help="loopback address to bind (127.0.0.0/8)")
     parser.add_argument("--control-port", type=int, default=DEFAULT_CONTROL_PORT)
     parser.add_argument("--version", default=DEFAULT_VERSION, help="reg 1 reply (firmware gates, spec §1.5)")
+    parser.add_argument(
+        "--current-model",
+        choices=["default", "torque"],
+        default="default",
+        help="default: gravity + friction + injectable spikes; torque: I = tau / kt (control op set_torques)",
+    )
+    parser.add_argument(
+        "--torque-constant", type=float, default=0.1, help="kt in N·m/A for --current-model torque"
+    )
     parser.add_argument("--log-level", default="WARNING")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
@@ -25,9 +35,13 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     signal.signal(signal.SIGINT, lambda *_: done.set())
     try:
-        server = MockServer(
-            args.ip, control_port=args.control_port, controller=Controller(version=args.version)
+        model: CurrentModel = (
+            TorqueCurrentModel([args.torque_constant] * 6)
+            if args.current_model == "torque"
+            else DefaultCurrentModel()
         )
+        controller = Controller(version=args.version, current_model=model)
+        server = MockServer(args.ip, control_port=args.control_port, controller=controller)
         server.start()
     except (OSError, ValueError) as err:
         print(json.dumps({"ready": False, "error": str(err)}), flush=True)

@@ -29,7 +29,7 @@ from typing import Any
 
 from firmware_shims.xarm import protocol
 from firmware_shims.xarm.controller import Controller
-from firmware_shims.xarm.currents import DefaultCurrentModel
+from firmware_shims.xarm.currents import DefaultCurrentModel, TorqueCurrentModel
 
 log = logging.getLogger(__name__)
 
@@ -372,6 +372,11 @@ class MockServer:
                         int(req["joint"]), float(req["amps"]), float(req["duration_s"])
                     )
                 }
+            elif op == "set_torques":  # the harness feeds its simulated joint torques (TorqueCurrentModel)
+                model = self.controller.current_model
+                if not isinstance(model, TorqueCurrentModel):
+                    raise TypeError("set_torques needs the mock started with --current-model torque")
+                model.set_torques([float(t) for t in req["torques_nm"]])
             elif op == "command_log":
                 result = self.controller.command_log(int(req.get("since_ns", 0)))
             elif op == "reset":  # back to power-on: faults off, no error, initial pose, disabled

@@ -141,3 +141,30 @@ def test_torque_current_model_divides_by_the_torque_constant() -> None:
     model = TorqueCurrentModel([2.0] * 6)
     model.set_torques([4.0, 2.0, 0.0, 0.0, 0.0, -2.0])
     assert model.currents((0.0,) * 6, (0.0,) * 6, 0) == (2.0, 1.0, 0.0, 0.0, 0.0, -1.0)
+
+
+def test_control_set_torques_feeds_the_torque_current_model() -> None:
+    from firmware_shims.xarm.server import MockServer
+
+    server = MockServer("127.0.0.1", controller=Controller(current_model=TorqueCurrentModel([0.1] * 6)))
+    assert server.control('{"op": "set_torques", "torques_nm": [0.1, 0.2, 0, 0, 0, 0.05]}') == {
+        "ok": True,
+        "result": None,
+    }
+    server.controller.step(0)
+    assert server.controller.currents_a == pytest.approx((1.0, 2.0, 0.0, 0.0, 0.0, 0.5))
+
+
+def test_control_reports_a_bad_request_instead_of_raising() -> None:
+    from firmware_shims.xarm.server import MockServer
+
+    reply = MockServer("127.0.0.1").control('{"op": "malform_replies", "kind": "nonsense"}')
+    assert reply["ok"] is False
+    assert "kind must be one of" in reply["error"]
+
+
+def test_the_mock_refuses_a_non_loopback_address() -> None:
+    from firmware_shims.xarm.server import MockServer
+
+    with pytest.raises(ValueError, match="loopback"):
+        MockServer("192.168.1.185")
