@@ -85,6 +85,31 @@ def read_samples(path: Path) -> list[VisualOdometrySample]:
     return samples
 
 
+class RecordingPoseSource(PoseSource):
+    """Wraps a live source and records every new sample it hands out; written to `path` on close."""
+
+    def __init__(self, inner: PoseSource, path: Path) -> None:
+        self.inner = inner
+        self.path = path
+        self.samples: list[VisualOdometrySample] = []
+
+    def _open(self) -> None:
+        self.inner.open()
+
+    def _close(self) -> None:
+        try:
+            write_samples(self.path, self.samples)
+        finally:
+            self.inner.close()
+
+    def latest(self, max_age_s: float | None = None) -> VisualOdometrySample:
+        self._require_open()
+        sample = self.inner.latest(max_age_s)
+        if not self.samples or sample.stamp_ns > self.samples[-1].stamp_ns:
+            self.samples.append(sample)
+        return sample
+
+
 class ReplayPoseSource(PoseSource):
     """Plays a recording against `clock`: `latest()` is the newest sample due by now (re-stamped)."""
 

@@ -9,10 +9,12 @@ from pathlib import Path
 import pytest
 
 from agent.clock import ManualClock
+from agent.config import from_mapping
 from agent.errors import DataError, DeviceConnectionError, DeviceTimeoutError, StaleDataError
+from agent.odometry.config import OdometryConfig
 from agent.odometry.interface import VisualOdometrySample
 from agent.odometry.modes import MotionMode, mode_for_twist, realisable_twist
-from agent.odometry.replay import ReplayPoseSource, read_samples, write_samples
+from agent.odometry.replay import RecordingPoseSource, ReplayPoseSource, read_samples, write_samples
 from agent.odometry.t265 import T265Config, T265PoseSource, t265_to_planar
 from agent.types import BodyTwist, Pose2D
 
@@ -119,3 +121,21 @@ def test_replay_before_the_first_sample_is_a_timeout(tmp_path: Path) -> None:
     write_samples(path, [])
     with ReplayPoseSource(path, ManualClock()) as source, pytest.raises(DeviceTimeoutError):
         source.latest()
+
+
+def test_recording_source_writes_what_it_handed_out(tmp_path: Path) -> None:
+    source_path, recorded_path = tmp_path / "in.jsonl", tmp_path / "out.jsonl"
+    write_samples(source_path, _recording())
+    clock = ManualClock(start_ns=1_000_000_000)
+    with RecordingPoseSource(ReplayPoseSource(source_path, clock), recorded_path) as recorder:
+        for _ in range(3):
+            recorder.latest()
+            recorder.latest()  # a repeat is not recorded twice
+            clock.advance(0.1)
+    assert [s.pose for s in read_samples(recorded_path)] == [s.pose for s in _recording()]
+
+
+def test_odometry_config_loads_nested_tables() -> None:
+    config = from_mapping(OdometryConfig, {"fusion": {"vo_timeout_s": 0.8}, "t265": {"camera_x": 0.25}})
+    assert config.fusion.vo_timeout_s == 0.8
+    assert config.t265.camera_in_base == Pose2D(0.25, 0.0, 0.0)
