@@ -83,7 +83,7 @@ def server() -> Iterator[tuple[ThreadingHTTPServer, list[Reply], threading.Event
 
     httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
     httpd.daemon_threads = True
-    thread = threading.Thread(target=httpd.serve_forever, name="test-model-server")
+    thread = threading.Thread(target=httpd.serve_forever, args=(0.02,), name="test-model-server")
     thread.start()
     yield httpd, replies, release
     release.set()
