@@ -16,9 +16,8 @@ from typing import Any
 
 import torch
 
-from agent.config.loader import to_mapping
 from agent.errors import DataError
-from agent.policy.config import PolicyConfig
+from agent.policy.config import PolicyConfig, plain_mapping
 from agent.storage import atomic_write_bytes
 
 log = logging.getLogger(__name__)
@@ -33,7 +32,7 @@ _REQUIRED_KEYS = ("version", "kind", "policy_config", "model", "online_optimizer
 
 def architecture_mapping(config: PolicyConfig) -> dict[str, Any]:
     """The config keys a checkpoint must agree with (everything but the runtime settings)."""
-    return {k: v for k, v in to_mapping(config).items() if k not in _RUNTIME_KEYS}
+    return {k: v for k, v in plain_mapping(config).items() if k not in _RUNTIME_KEYS}
 
 
 def read_checkpoint(path: Path, config: PolicyConfig) -> dict[str, Any]:

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from agent.policy.losses import RewardBaseline
 
@@ -128,3 +129,20 @@ class TrainerConfig:
             raise ValueError(f"offline_batch_size = {self.offline_batch_size}: expected >= 0 or unset")
         if self.grad_clip_norm is not None and self.grad_clip_norm <= 0:
             raise ValueError(f"grad_clip_norm = {self.grad_clip_norm}: expected > 0 or unset")
+
+
+def plain_mapping(config: PolicyConfig | TrainerConfig) -> dict[str, Any]:
+    """The config as plain values (tuples as lists, paths as strings) for a checkpoint.
+
+    Written here rather than taken from `agent.config` so that importing the policy never imports the
+    config package (which composes subsystems, the policy among them).
+    """
+
+    def plain(value: Any) -> Any:
+        if isinstance(value, tuple):
+            return [plain(v) for v in value]
+        if isinstance(value, Path):
+            return str(value)
+        return value
+
+    return {f.name: plain(getattr(config, f.name)) for f in dataclasses.fields(config)}

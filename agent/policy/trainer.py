@@ -21,7 +21,6 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from agent.config.loader import to_mapping
 from agent.episodes import Episode
 from agent.errors import DataError
 from agent.policy.checkpoints import (
@@ -32,7 +31,7 @@ from agent.policy.checkpoints import (
     read_checkpoint,
     write_checkpoint,
 )
-from agent.policy.config import PolicyConfig, TrainerConfig
+from agent.policy.config import PolicyConfig, TrainerConfig, plain_mapping
 from agent.policy.dataset import Batch, OnlineTrial, episodes_to_batch, random_shift, trials_to_batch
 from agent.policy.distributions import categorical_entropy
 from agent.policy.losses import (
@@ -365,7 +364,7 @@ class PolicyTrainer:
             "kind": kind,
             "created_ns": time.time_ns(),
             "policy_config": architecture_mapping(self.policy_config),
-            "trainer_config": to_mapping(self.config),
+            "trainer_config": plain_mapping(self.config),
             "model": {k: v.detach().cpu() for k, v in self.policy.network.state_dict().items()},
             "online_optimizer": optimizer,
             "sampling_rng": self.policy._generator.get_state(),
