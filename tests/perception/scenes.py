@@ -80,14 +80,22 @@ def look_at(position: npt.NDArray[np.float64], target: npt.NDArray[np.float64]) 
     return T
 
 
+# TinyRenderer samples half a pixel off OpenGL's pixel centres: measured, a symmetric frustum puts the
+# principal point at (W / 2, H / 2 - 1) in OpenCV's convention, not ((W - 1) / 2, (H - 1) / 2).
+TINY_RENDERER_OFFSET_PX = (0.5, -0.5)
+
+
 def gl_projection(intrinsics: CameraIntrinsics, near: float = NEAR_M, far: float = FAR_M) -> list[float]:
-    """OpenGL projection (column-major) that renders pixel (u, v) exactly where OpenCV projects it."""
+    """OpenGL projection (column-major) with which TinyRenderer draws a point at the pixel where
+    OpenCV's pinhole model with `intrinsics` projects it."""
     W, H = intrinsics.width, intrinsics.height
+    cx = intrinsics.cx - TINY_RENDERER_OFFSET_PX[0]
+    cy = intrinsics.cy - TINY_RENDERER_OFFSET_PX[1]
     P = np.zeros((4, 4))
     P[0, 0] = 2.0 * intrinsics.fx / W
-    P[0, 2] = 1.0 - (2.0 * intrinsics.cx + 1.0) / W
+    P[0, 2] = 1.0 - (2.0 * cx + 1.0) / W
     P[1, 1] = 2.0 * intrinsics.fy / H
-    P[1, 2] = (2.0 * intrinsics.cy + 1.0) / H - 1.0
+    P[1, 2] = (2.0 * cy + 1.0) / H - 1.0
     P[2, 2] = -(far + near) / (far - near)
     P[2, 3] = -2.0 * far * near / (far - near)
     P[3, 2] = -1.0

@@ -46,10 +46,21 @@ def test_calibration_round_trips_through_toml(tmp_path: Path) -> None:
     assert loaded.residuals == original.residuals
 
 
-def test_stored_sim_calibration_loads() -> None:
+@pytest.mark.sim
+def test_stored_sim_calibration_matches_the_harness_camera() -> None:
+    from harness.render import CameraModel
+    from harness.world import WorldConfig
+
     calibration = load_camera_calibration(SIM_CALIBRATION)
-    assert calibration.intrinsics.width == 640
-    assert calibration.T_base_cam[2, 3] > 0.5  # the camera is above the floor
+    world = WorldConfig()
+    model = CameraModel.d435_like(calibration.intrinsics.width)
+    np.testing.assert_allclose(calibration.T_base_cam[:3, 3], world.camera_mount, atol=1e-9)
+    optical_axis = calibration.T_base_cam[:3, 2]
+    assert math.asin(-optical_axis[2]) == pytest.approx(world.camera_pitch, abs=1e-9)
+    assert calibration.intrinsics.fx == pytest.approx(model.intrinsics.fx)
+    # TinyRenderer's symmetric frustum centres at (W / 2, H / 2 - 1) (tests/perception/scenes.py)
+    K = calibration.intrinsics
+    assert (K.cx, K.cy) == (K.width / 2, K.height / 2 - 1)
 
 
 @pytest.mark.parametrize(
