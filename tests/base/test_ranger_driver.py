@@ -1,0 +1,204 @@
+"""Driver behaviour against the in-process emulator on the virtual bus: send path, refusals, bad frames."""
+
+from __future__ import annotations
+
+import itertools
+import queue
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from agent.base import ranger_codec as rc
+from agent.base.interface import BaseLimits
+from agent.base.ranger_driver import RangerBase, RangerConfig, RangerEnableError
+from agent.clock import ManualClock
+from agent.config import from_mapping
+from agent.errors import ConfigError, SafetyTripError, StaleDataError
+from agent.safety import SafetyEvent, SafetyMonitor
+from agent.types import BodyTwist
+from firmware_shims.ranger.emulator import EmulatorConfig, RangerEmulator
+from tests.base.rig import wait_until
+
+pytestmark = pytest.mark.unit
+
+TIMEOUT = 5.0
+_channels = itertools.count()
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"ranger-driver-{next(_channels)}"
+
+
+@pytest.fixture
+def emulator(channel: str) -> Iterator[RangerEmulator]:
+    with RangerEmulator(
+        lambda: can.Bus(interface="virtual", channel=channel), config=EmulatorConfig()
+    ) as emu:
+        yield emu
+
+
+@pytest.fixture
+def config(channel: str) -> RangerConfig:
+    return RangerConfig(interface="virtual", channel=channel, limits=BaseLimits(max_linear_speed=0.5))
+
+
+class Sniffer:
+    """A second node on the virtual bus that keeps every 0x111 the driver sends."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.frames: queue.Queue[can.Message] = queue.Queue()
+        self.notifier = can.Notifier(self.bus, [self._on_message], timeout=0.05)
+
+    def _on_message(self, msg: can.Message) -> None:
+        if msg.arbitration_id == rc.ID_MOTION_COMMAND:
+            self.frames.put(msg)
+
+    def close(self) -> None:
+        self.notifier.stop()
+        self.bus.shutdown()
+
+
+def _i16x4(data: bytes) -> list[int]:
+    return [int.from_bytes(data[i : i + 2], "big", signed=True) for i in range(0, 8, 2)]
+
+
+@pytest.fixture
+def sniffer(channel: str) -> Iterator[Sniffer]:
+    s = Sniffer(channel)
+    yield s
+    s.close()
+
+
+def test_set_twist_returns_the_first_ramp_step_not_the_request(
+    emulator: RangerEmulator, config: RangerConfig
+) -> None:
+    with RangerBase(config) as base:
+        sent = base.set_twist(BodyTwist(2.0, 0.0, 0.0))
+    step = config.limits.max_linear_accel / config.stream_rate
+    assert sent.vx == pytest.approx(step)
+
+
+def test_stream_ramps_up_to_the_speed_limit(emulator: RangerEmulator, config: RangerConfig) -> None:
+    with RangerBase(config) as base:
+
+        def at_limit() -> bool:
+            base.set_twist(BodyTwist(2.0, 0.0, 0.0))
+            return base.state().sent_twist.vx >= config.limits.max_linear_speed - 1e-9
+
+        wait_until(at_limit, TIMEOUT, "the ramp to reach the limit")
+        assert base.state().sent_twist.vx == pytest.approx(config.limits.max_linear_speed)
+
+
+def test_hold_time_is_measured_on_the_injected_clock(
+    emulator: RangerEmulator, config: RangerConfig, sniffer: Sniffer
+) -> None:
+    clock = ManualClock(start_ns=10**12)
+    with RangerBase(config, clock=clock) as base:
+        base.set_twist(BodyTwist(0.2, 0.0, 0.0))
+        wait_until(lambda: base.state().sent_twist.vx > 0.0, TIMEOUT, "a non-zero frame")
+        clock.advance(config.hold_time + 0.001)
+        base.wait_for(lambda s: s.stats.hold_expiries == 1, TIMEOUT, "the hold to expire")
+        wait_until(lambda: base.state().sent_twist == BodyTwist(), TIMEOUT, "zeros in the stream")
+
+
+def test_stop_on_a_safety_trip_refuses_motion(emulator: RangerEmulator, config: RangerConfig) -> None:
+    safety = SafetyMonitor([5.0])
+    with RangerBase(config, safety=safety) as base:
+        base.set_twist(BodyTwist(0.2, 0.0, 0.0))
+        safety.trip(SafetyEvent(0, "test trip"))
+        with pytest.raises(SafetyTripError):
+            base.set_twist(BodyTwist(0.2, 0.0, 0.0))
+        wait_until(lambda: base.state().sent_twist == BodyTwist(), TIMEOUT, "zeros after the trip")
+
+
+def test_close_sends_a_final_zero_command(
+    emulator: RangerEmulator, config: RangerConfig, sniffer: Sniffer
+) -> None:
+    with RangerBase(config) as base:
+        wait_until(lambda: base.state().sent_twist == BodyTwist(), TIMEOUT, "the stream")
+        base.set_twist(BodyTwist(0.3, 0.0, 0.0))
+        wait_until(lambda: base.state().sent_twist.vx > 0.0, TIMEOUT, "a non-zero frame")
+    frames = []
+    while not sniffer.frames.empty():
+        frames.append(sniffer.frames.get())
+    assert _i16x4(frames[-1].data) == [0, 0, 0, 0]
+
+
+def test_corrupted_frames_are_counted_and_dropped(emulator: RangerEmulator, config: RangerConfig) -> None:
+    emulator.set_fault("corrupt_probability", 0.3)
+    with RangerBase(config) as base:
+        base.wait_for(lambda s: s.stats.codec_errors >= 20, TIMEOUT, "corrupted frames")
+        assert base.system_state(max_age_s=1.0).value.control_mode is rc.ControlMode.CAN
+
+
+def test_dropped_frames_do_not_stop_the_driver(emulator: RangerEmulator, config: RangerConfig) -> None:
+    emulator.set_fault("drop_probability", 0.5)
+    with RangerBase(config) as base:
+        wait_until(lambda: emulator.stats.frames_dropped > 50, TIMEOUT, "dropped frames")
+        assert base.set_twist(BodyTwist(0.2, 0.0, 0.0)).vx > 0.0
+
+
+def test_silent_base_refuses_motion_as_stale(emulator: RangerEmulator, config: RangerConfig) -> None:
+    with RangerBase(config) as base:
+        emulator.set_fault("silent", True)
+
+        def refused_as_stale() -> bool:
+            try:
+                base.set_twist(BodyTwist(0.2, 0.0, 0.0))
+            except StaleDataError as err:
+                return "0x211" in str(err)
+            return False
+
+        wait_until(refused_as_stale, TIMEOUT, "a stale-state refusal")
+
+
+def test_open_against_a_silent_bus_says_no_system_state(channel: str) -> None:
+    with pytest.raises(RangerEnableError, match="no 0x211"):
+        RangerBase(RangerConfig(interface="virtual", channel=channel, enable_timeout=0.3)).open()
+
+
+def test_unknown_and_extended_frames_are_counted(emulator: RangerEmulator, config: RangerConfig) -> None:
+    other = can.Bus(interface="virtual", channel=config.channel)
+    try:
+        with RangerBase(config) as base:
+            other.send(can.Message(arbitration_id=0x321, data=bytes(8), is_extended_id=False))
+            other.send(can.Message(arbitration_id=0x18FF0001, data=bytes(8), is_extended_id=True))
+            base.wait_for(
+                lambda s: s.stats.unknown_ids >= 1 and s.stats.codec_errors >= 1, TIMEOUT, "both frames"
+            )
+    finally:
+        other.shutdown()
+
+
+def test_both_version_queries_are_answered(emulator: RangerEmulator, config: RangerConfig) -> None:
+    with RangerBase(config) as base:
+        assert "emulator" in base.query_version(timeout=TIMEOUT)
+
+
+def test_low_battery_warning_does_not_refuse_motion(emulator: RangerEmulator, config: RangerConfig) -> None:
+    emulator.set_fault("low_battery", True)
+    with RangerBase(config) as base:
+        base.wait_for(
+            lambda s: s.system is not None and s.system.value.error_code & rc.ErrorFlags.BATTERY_WARNING,
+            TIMEOUT,
+            "the warning bit",
+        )
+        assert base.set_twist(BodyTwist(0.2, 0.0, 0.0)).vx > 0.0
+
+
+def test_config_loads_from_a_mapping_with_nested_limits() -> None:
+    config = from_mapping(RangerConfig, {"channel": "can1", "limits": {"max_linear_speed": 0.3}})
+    assert config.limits.max_linear_speed == 0.3
+
+
+def test_config_rejects_a_non_positive_hold_time() -> None:
+    with pytest.raises(ConfigError, match="hold_time"):
+        from_mapping(RangerConfig, {"hold_time": 0.0})
+
+
+def test_config_rejects_an_unknown_spin_field() -> None:
+    with pytest.raises(ConfigError, match="spin_speed_field"):
+        from_mapping(RangerConfig, {"spin_speed_field": "sideways"})

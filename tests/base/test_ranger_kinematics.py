@@ -1,0 +1,107 @@
+"""Twist-to-mode mapping (spec §4) and the odometry maths (§3)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from agent.base.ranger_codec import MotionMode
+from agent.base.ranger_kinematics import (
+    MAX_ACKERMANN_STEER,
+    MIN_TURN_RADIUS,
+    SPIN_RIM_RADIUS,
+    WireMotion,
+    ackermann_yaw_rate,
+    integrate_twist,
+    twist_to_wire,
+    wire_to_twist,
+)
+from agent.types import BodyTwist, Pose2D
+
+pytestmark = pytest.mark.unit
+
+ACK = MotionMode.DUAL_ACKERMANN
+
+
+def test_pure_forward_is_ackermann_straight() -> None:
+    assert twist_to_wire(BodyTwist(0.3, 0.0, 0.0), current_mode=ACK) == WireMotion(ACK, 0.3, 0.0, 0.0, 0.0)
+
+
+def test_pure_backward_is_ackermann_straight_reverse() -> None:
+    wire = twist_to_wire(BodyTwist(-0.3, 0.0, 0.0), current_mode=MotionMode.SPIN)
+    assert wire == WireMotion(ACK, -0.3, 0.0, 0.0, 0.0)
+
+
+def test_zero_twist_keeps_the_current_mode() -> None:
+    assert twist_to_wire(BodyTwist(), current_mode=MotionMode.PARALLEL).mode is MotionMode.PARALLEL
+
+
+def test_gentle_turn_uses_the_inner_wheel_angle_that_gives_the_yaw_rate() -> None:
+    wire = twist_to_wire(BodyTwist(0.4, 0.0, 0.4), current_mode=ACK)
+    assert wire.mode is ACK
+    assert wire.steering > 0.0
+    assert ackermann_yaw_rate(wire.linear, wire.steering) == pytest.approx(0.4)
+
+
+def test_tight_turn_switches_to_spin_with_the_yaw_rate_in_angular() -> None:
+    wire = twist_to_wire(BodyTwist(0.1, 0.0, 1.0), current_mode=ACK)
+    assert wire == WireMotion(MotionMode.SPIN, 0.0, 1.0, 0.0, 0.0)
+
+
+def test_spin_rim_speed_option_fills_the_lateral_field() -> None:
+    wire = twist_to_wire(BodyTwist(0.0, 0.0, 1.0), current_mode=ACK, spin_field="lateral_rim_speed")
+    assert wire == WireMotion(MotionMode.SPIN, 0.0, 0.0, pytest.approx(SPIN_RIM_RADIUS), 0.0)
+
+
+def test_turn_at_the_minimum_radius_stays_ackermann_within_the_steering_limit() -> None:
+    wire = twist_to_wire(BodyTwist(MIN_TURN_RADIUS, 0.0, 0.999), current_mode=ACK)
+    assert wire.mode is ACK
+    assert abs(wire.steering) <= MAX_ACKERMANN_STEER
+
+
+def test_pure_lateral_is_parallel_at_the_heading_limit() -> None:
+    wire = twist_to_wire(BodyTwist(0.0, 0.2, 0.0), current_mode=ACK)
+    assert wire.mode is MotionMode.PARALLEL
+    assert wire.linear == pytest.approx(0.2)
+    assert wire.steering == pytest.approx(1.570)
+
+
+def test_ros_mapping_negates_the_heading_when_reversing() -> None:
+    wire = twist_to_wire(BodyTwist(-0.2, 0.2, 0.0), current_mode=ACK, parallel_reverse="negate")
+    assert wire.linear < 0.0
+    assert wire.steering == pytest.approx(math.pi / 4)
+
+
+def test_geometric_mapping_gives_the_requested_twist_when_reversing() -> None:
+    wire = twist_to_wire(BodyTwist(-0.2, 0.2, 0.0), current_mode=ACK, parallel_reverse="geometric")
+    assert wire_to_twist(wire) == pytest.approx((-0.2, 0.2, 0.0))
+
+
+speeds = st.floats(min_value=-1.0, max_value=1.0).filter(lambda v: abs(v) > 1e-3)
+
+
+@given(speeds, speeds)
+def test_geometric_parallel_mapping_round_trips_through_the_odometry_model(vx: float, vy: float) -> None:
+    wire = twist_to_wire(BodyTwist(vx, vy, 0.0), current_mode=ACK, parallel_reverse="geometric")
+    assert wire_to_twist(wire) == pytest.approx((vx, vy, 0.0), abs=2e-3 * math.hypot(vx, vy))
+
+
+@given(speeds, st.floats(min_value=-0.8, max_value=0.8).filter(lambda w: abs(w) > 1e-3))
+def test_ackermann_or_spin_mapping_keeps_the_yaw_rate(vx: float, wz: float) -> None:
+    wire = twist_to_wire(BodyTwist(vx, 0.0, wz), current_mode=ACK)
+    assert wire.mode in (ACK, MotionMode.SPIN)
+    assert wire_to_twist(wire).wz == pytest.approx(wz, rel=1e-6)
+
+
+def test_integrating_a_turn_follows_the_arc() -> None:
+    pose = integrate_twist(Pose2D(0.0, 0.0, 0.0), BodyTwist(1.0, 0.0, math.pi / 2), 1.0)
+    radius = 1.0 / (math.pi / 2)
+    assert pose == pytest.approx((radius, radius, math.pi / 2), abs=1e-9)
+
+
+def test_integrating_a_lateral_twist_moves_in_y() -> None:
+    pose = integrate_twist(Pose2D(1.0, 0.0, math.pi / 2), BodyTwist(0.0, 0.5, 0.0), 2.0)
+    assert pose == pytest.approx((0.0, 0.0, math.pi / 2), abs=1e-9)
