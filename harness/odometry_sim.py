@@ -451,12 +451,13 @@ def run_reset_trial(
     wheel = WheelErrorModel(wheel_params or WheelErrorParams(), wheel_rng)
     base = KinematicBase(clock, wheel_error=wheel).open()
     vo = SimulatedVisualOdometry(base.truth, vo_params or VisualOdometryErrorParams(), vo_rng).open()
-    odometry_filter = OdometryFilter(fusion or FusionConfig(), pose=base.true_pose(), stamp_ns=clock.now_ns())
+    odometry_filter = OdometryFilter(fusion or FusionConfig())
     odometry = FusedOdometry(
         odometry_filter,
         clock,
         base=None if sources == "vo" else base,
         vo=None if sources == "wheel" else vo,
+        start_pose=base.true_pose(),
     )
     controller = ReturnToStart(base, odometry, clock, reset)
     try:

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import logging
 
-from agent.base.interface import MobileBase
+from agent.base.interface import MobileBase, WheelOdometry
 from agent.clock import Clock
 from agent.errors import DeviceTimeoutError, StaleDataError
 from agent.odometry.fusion import OdometryFilter, PoseEstimate
 from agent.odometry.interface import PoseSource
 from agent.odometry.modes import MotionMode
+from agent.types import Pose2D
 
 log = logging.getLogger(__name__)
 
@@ -19,6 +20,10 @@ class FusedOdometry:
 
     `base=None` runs on VO alone and `vo=None` on wheels alone (the benchmark compares the three).
     The caller that commands the base passes the motion mode it is driving in (`mode_for_twist`).
+    When nobody polled for longer than `max_wheel_gap_s` (a primitive drove the base meanwhile), the
+    gap is bridged with the base driver's integrated odometry pose, not the last twist.
+    The filter is reset to `start_pose` at the clock's now: the odom frame is where the base stands
+    when this object is made (unless `start_pose` says otherwise).
     """
 
     def __init__(
@@ -28,14 +33,18 @@ class FusedOdometry:
         *,
         base: MobileBase | None,
         vo: PoseSource | None,
+        max_wheel_gap_s: float = 0.1,
+        start_pose: Pose2D = Pose2D(0.0, 0.0, 0.0),  # noqa: B008 (an immutable NamedTuple)
     ) -> None:
         if base is None and vo is None:
             raise ValueError("FusedOdometry needs wheel odometry, a pose source, or both")
         self.filter = odometry_filter
         self.clock = clock
+        odometry_filter.reset(start_pose, clock.now_ns())  # the odom frame starts here and now
         self.base = base
         self.vo = vo
-        self._last_wheel_ns: int | None = None
+        self.max_wheel_gap_s = max_wheel_gap_s
+        self._last_wheel: WheelOdometry | None = None
 
     def poll(self, mode: MotionMode = MotionMode.UNKNOWN) -> PoseEstimate:
         """Fuse what arrived since the last poll and return the estimate at the clock's now."""
@@ -46,8 +55,11 @@ class FusedOdometry:
             except (DeviceTimeoutError, StaleDataError):
                 log.debug("no wheel odometry yet")
             else:
-                if self._last_wheel_ns is None or odom.stamp_ns > self._last_wheel_ns:
-                    self._last_wheel_ns = odom.stamp_ns
+                last = self._last_wheel
+                if last is None or odom.stamp_ns > last.stamp_ns:
+                    self._last_wheel = odom
+                    if last is not None and (odom.stamp_ns - last.stamp_ns) * 1e-9 > self.max_wheel_gap_s:
+                        self.filter.apply_odometry_increment(odom.stamp_ns, odom.pose.relative_to(last.pose))
                     self.filter.update_wheel(odom.stamp_ns, odom.twist, mode)
         if self.vo is not None:
             try:

@@ -133,6 +133,7 @@ class FusionStats:
     vo_frames_kept: int = 0  # gaps after which the T265 was still in its old frame
     vo_losses: int = 0
     vo_recoveries: int = 0
+    odometry_increments: int = 0  # gaps bridged with the base's integrated pose
     late_measurements: int = 0  # stamped before the filter time; applied at the filter time
 
 
@@ -276,6 +277,37 @@ class OdometryFilter:
         np.copyto(kf.x_prior, x)
         np.copyto(kf.P_prior, P)
         self.stats.predictions += 1
+
+    def apply_odometry_increment(self, stamp_ns: int, delta: Pose2D) -> None:
+        """Move the pose by a wheel-odometry increment `delta` (body frame at the start), up to `stamp_ns`.
+
+        For gaps in which nobody polled (a primitive drove the base): the base driver's integrated
+        pose moved by `delta`, which replaces the constant-twist prediction over the gap. Motion model
+        x_pose = x_pose ⊕ delta, with F = ∂/∂x_pose and the drift random walks of that distance and
+        rotation as Q; the twist becomes uncertain (the next twist update sets it).
+        """
+        cfg, kf = self.config, self.kf
+        x, P, F, Q = kf.x, kf.P, kf.F, kf.Q
+        yaw = float(x[2])
+        c, s = math.cos(yaw), math.sin(yaw)
+        F[:] = self._I
+        F[0, 2] = -s * delta.x - c * delta.y  # ∂(p ⊕ δ)_x / ∂yaw
+        F[1, 2] = c * delta.x - s * delta.y
+        x[0] += c * delta.x - s * delta.y
+        x[1] += s * delta.x + c * delta.y
+        x[2] = wrap_angle(yaw + delta.yaw)
+        distance, rotation = math.hypot(delta.x, delta.y), abs(delta.yaw)
+        Q[:] = 0.0
+        Q[0, 0] = Q[1, 1] = cfg.wheel_drift_xy_per_sqrt_m**2 * distance
+        Q[2, 2] = cfg.wheel_drift_yaw_per_sqrt_rad**2 * rotation
+        Q[3, 3] = Q[4, 4] = Q[5, 5] = cfg.initial_twist_std**2
+        Q[6, 6] = Q[7, 7] = cfg.vo_slow_drift_xy_per_sqrt_m**2 * distance  # speed unknown: the slow value
+        Q[8, 8] = cfg.vo_drift_yaw_per_sqrt_rad**2 * rotation
+        np.matmul(F, P, out=self._tmp)
+        np.matmul(self._tmp, F.T, out=P)
+        P += Q  # P = F P Fᵀ + Q
+        self.stamp_ns = max(self.stamp_ns, stamp_ns)
+        self.stats.odometry_increments += 1
 
     # --- update ---------------------------------------------------------------------------------
 

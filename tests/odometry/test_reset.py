@@ -127,3 +127,21 @@ def test_gate_refuses_a_wheel_only_reset_as_too_uncertain() -> None:
     outcome = run_reset_trial(0, "wheel")
     assert outcome.failure is not None
     assert "std" in outcome.failure
+
+
+def test_a_gap_without_polls_is_bridged_with_the_base_odometry_pose() -> None:
+    clock = SteppedClock(0.01)
+    base = KinematicBase(clock).open()
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None)
+    clock.sleep(0.02)
+    odometry.poll()  # the first wheel sample: the baseline
+    for _ in range(100):  # a primitive drives for 2 s and nobody polls the odometry
+        base.set_twist(BodyTwist(0.2, 0.0, 0.3))
+        clock.sleep(0.02)
+    base.stop()
+    clock.sleep(0.5)
+    estimate = odometry.poll()
+    truth = base.true_pose()
+    assert math.hypot(estimate.pose.x - truth.x, estimate.pose.y - truth.y) < 0.01
+    assert odometry.filter.stats.odometry_increments == 1
+    base.close()
