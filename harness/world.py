@@ -46,13 +46,17 @@ class WorldConfig:
     camera_mount: tuple[float, float, float] = (0.05, 0.0, 1.35)  # D435 in the base frame
     camera_pitch: float = 0.30  # rad, looking down
     dls_damping: float = 0.04
-    joint_gain: float = 20.0  # 1/s: joint velocity per rad of lag behind the integrated target
-    grasp_force: float = 45.0  # N: bounded force of each of the hook's two anchor points
-    grasp_spacing: float = 0.04  # m: the anchors sit this far above and below the hook centre
+    joint_kp: tuple[float, ...] = (300.0, 300.0, 200.0, 30.0, 20.0, 5.0)  # N m/rad
+    joint_kd: tuple[float, ...] = (20.0, 20.0, 10.0, 0.0, 0.0, 0.0)  # N m s/rad
+    wrist_gain: float = 20.0  # 1/s: wrist joint velocity per rad of lag
+    max_joint_lag: float = 0.15  # rad the target may run ahead of a blocked joint
+    grasp_force: float = 60.0  # N: bounded force of each of the hook's two anchor points
+    grasp_spacing: float = 0.05  # m: the anchors sit this far above and below the hook centre
     grasp_capture_radius: float = 0.03  # m: hook centre to handle axis for a grasp to form
     slip_distance: float = 0.02  # m: anchor separation at which the grasp is lost
     hook_follow: float = 0.8  # fraction of the hook-to-handle offset taken up per arm control step
     joint_max_accel: float = 6.0  # rad/s² on the commanded joint velocities
+    hooked_wrist_torque: float = 2.0  # N m: the wrist roll's limit while the hooked base moves
     hooked_shoulder_torque: float = 8.0  # N m: the shoulder's torque limit while hooked
     # Joint "current" = torque / torque constant (N m / A); chosen so the rated torque is ~5 A.
     torque_constants: tuple[float, ...] = (10.0, 10.0, 6.4, 6.4, 6.4, 0.4)
@@ -141,9 +145,15 @@ class SimWorld:
         self.arm = p.loadURDF("xarm/xarm6_with_gripper.urdf", useFixedBase=True, physicsClientId=c)
         for link in range(-1, p.getNumJoints(self.arm, physicsClientId=c)):
             p.setCollisionFilterGroupMask(self.arm, link, 0, 0, physicsClientId=c)
+        # The arm joints run on torque control (our servo); switch off pybullet's default motors.
+        p.setJointMotorControlArray(
+            self.arm, list(ARM_JOINTS), p.VELOCITY_CONTROL, forces=[0.0] * 6, physicsClientId=c
+        )
         p.setCollisionFilterGroupMask(self.base_body, -1, 0, 0, physicsClientId=c)
         self.grasp: list[int] = []
         self._joint_velocity = np.zeros(6)
+        self._gravity = np.zeros(6)
+        self._tau = np.zeros(6)
         info = [p.getJointInfo(self.arm, j, physicsClientId=c) for j in ARM_JOINTS]
         self._q_lower = np.array([i[8] for i in info])
         self._q_upper = np.array([i[9] for i in info])
@@ -325,27 +335,62 @@ class SimWorld:
         self._set_gripper_joints(1.0)
 
     def _apply_arm_motors(self, dq: npt.NDArray[np.float64] | None = None) -> None:
-        """Joint velocity servo: feed-forward `dq` plus a pull towards the integrated targets."""
-        q = self._arm_q()
-        ff = np.zeros(6) if dq is None else dq
-        wanted = ff + self.config.joint_gain * (self.q_target - q)
-        # Joint acceleration limit, as the xArm controller ramps every velocity change.
+        """Set the joint velocity feed-forward (acceleration-limited) and refresh gravity compensation."""
+        wanted = np.zeros(6) if dq is None else dq
         step = self.config.joint_max_accel * self.config.dt * self.config.arm_control_every
-        velocities = self._joint_velocity + np.clip(wanted - self._joint_velocity, -step, step)
-        self._joint_velocity = velocities
-        forces = list(ARM_MAX_TORQUE)
+        self._joint_velocity = self._joint_velocity + np.clip(wanted - self._joint_velocity, -step, step)
+        states = p.getJointStates(self.arm, list(ARM_JOINTS) + list(GRIPPER_JOINTS), physicsClientId=self.cid)
+        q_all = [st[0] for st in states]
+        zeros = [0.0] * len(q_all)
+        gravity = p.calculateInverseDynamics(self.arm, q_all, zeros, zeros, physicsClientId=self.cid)
+        self._gravity = np.asarray(gravity[:6])
+
+    def _apply_arm_torques(self) -> None:
+        """The joint servo, every physics step: tau = g(q) + Kp (q* - q) + Kd (dq* - dq), clipped."""
+        cfg = self.config
+        states = p.getJointStates(self.arm, list(ARM_JOINTS), physicsClientId=self.cid)
+        q = np.array([st[0] for st in states])
+        qd = np.array([st[1] for st in states])
+        self.q_target = self.q_target + self._joint_velocity * cfg.dt
+        lag = cfg.max_joint_lag
+        self.q_target = q + np.clip(self.q_target - q, -lag, lag)  # anti-windup
+        kp = np.asarray(cfg.joint_kp)
+        limit = np.asarray(ARM_MAX_TORQUE)
         if self.grasp:
             # Hooked, the shoulder yields (the xArm's compliant mode) so a swinging leaf can pull the
             # hook sideways; every other joint stays stiff.
-            forces[0] = self.config.hooked_shoulder_torque
+            self.q_target[0] = q[0]
+            limit = limit.copy()
+            limit[0] = cfg.hooked_shoulder_torque
+        tau = (
+            self._gravity + kp * (self.q_target - q) + np.asarray(cfg.joint_kd) * (self._joint_velocity - qd)
+        )
+        tau = np.clip(tau, -limit, limit)
+        # Shoulder and elbow: this PD on torque (the current rises with how hard they are held back).
+        # Wrist: pybullet's velocity motor (its small inertias make an explicit PD stiff to integrate);
+        # its torque is read back after the step.
         p.setJointMotorControlArray(
             self.arm,
-            list(ARM_JOINTS),
-            p.VELOCITY_CONTROL,
-            targetVelocities=velocities.tolist(),
-            forces=forces,
+            list(ARM_JOINTS[:3]),
+            p.TORQUE_CONTROL,
+            forces=tau[:3].tolist(),
             physicsClientId=self.cid,
         )
+        wrist_limit = list(ARM_MAX_TORQUE[3:])
+        if self.grasp and not self.base_twist.is_zero():
+            # Pulling or pushing on the hook, the wrist's roll yields too: the handle may twist in the hook.
+            self.q_target[5] = q[5]
+            wrist_limit[2] = cfg.hooked_wrist_torque
+        wrist_v = self._joint_velocity[3:] + cfg.wrist_gain * (self.q_target[3:] - q[3:])
+        p.setJointMotorControlArray(
+            self.arm,
+            list(ARM_JOINTS[3:]),
+            p.VELOCITY_CONTROL,
+            targetVelocities=wrist_v.tolist(),
+            forces=wrist_limit,
+            physicsClientId=self.cid,
+        )
+        self._tau = tau
 
     def _set_gripper_joints(self, opening: float) -> None:
         angle = 0.85 * (1.0 - opening)
@@ -521,6 +566,7 @@ class SimWorld:
         if self.step_count % cfg.arm_control_every == 0:
             self._step_arm(cfg.dt * cfg.arm_control_every)
         self._object_forces()
+        self._apply_arm_torques()
         p.stepSimulation(physicsClientId=self.cid)
         self.step_count += 1
         if self.grasp and not self.base_twist.is_zero() and self._anchor_tilt() > 0.15:
@@ -536,7 +582,10 @@ class SimWorld:
         for hook in self.step_hooks:
             hook()
         if self.step_count % cfg.current_report_every == 0:
-            torques = [s[3] for s in p.getJointStates(self.arm, list(ARM_JOINTS), physicsClientId=self.cid)]
+            wrist = [
+                st[3] for st in p.getJointStates(self.arm, list(ARM_JOINTS[3:]), physicsClientId=self.cid)
+            ]
+            torques = self._tau[:3].tolist() + wrist
             self.last_currents = tuple(t / k for t, k in zip(torques, cfg.torque_constants, strict=True))
             self.last_currents_ns = self.now_ns()
             if self.on_currents is not None:
@@ -606,10 +655,6 @@ class SimWorld:
         near_upper = (q > self._q_upper - 0.05) & (dq > 0.0)
         near_lower = (q < self._q_lower + 0.05) & (dq < 0.0)
         dq[near_upper | near_lower] = 0.0
-        # Track from the measured joints so a blocked arm does not wind up its targets.
-        self.q_target = q + np.clip(self.q_target - q, -0.05, 0.05) + dq * dt
-        if self.grasp:
-            self.q_target[0] = q[0] + dq[0] * dt  # the yielding shoulder does not wind up
         self._apply_arm_motors(dq)
 
 
