@@ -102,6 +102,44 @@ def grasp_geometry() -> None:
         print(f"  fallback handle error (mm):      {_stats(fallback_handle)}")
 
 
+def harness_resolution() -> None:
+    """The same scenes at the harness camera's 128 x 128 (calibration/sim/camera.toml)."""
+    from pathlib import Path  # noqa: PLC0415
+
+    from agent.perception.calibration_files import load_camera_calibration  # noqa: PLC0415
+
+    intrinsics = load_camera_calibration(Path("calibration/sim/camera.toml")).intrinsics
+    config = PerceptionConfig()
+    normal_deg, handle_mm, failures, seed = [], [], 0, 1000
+    for category in CATEGORIES:
+        for distance in (0.6, 1.0, 1.5):
+            for angle in (-40.0, 0.0, 40.0):
+                seed += 1
+                scene = render_scene(
+                    category,
+                    distance_m=distance,
+                    angle_rad=math.radians(angle),
+                    seed=seed,
+                    intrinsics=intrinsics,
+                )
+                masks = SegmentationMasks(
+                    door=scene.door_mask, handle=scene.handle_mask, source="ground_truth"
+                )
+                try:
+                    result = perceive_grasp(scene.frame, masks, scene.truth.T_base_cam, config)
+                except PerceptionError:
+                    failures += 1
+                    continue
+                normal_deg.append(math.degrees(angle_between(result.n_base, scene.truth.n_base_door)))
+                handle_mm.append(float(np.linalg.norm(result.p_base - scene.truth.p_base_handle)) * 1e3)
+    print(
+        f"at the harness camera's {intrinsics.width} x {intrinsics.height}: "
+        f"{failures} of {seed - 1000} scenes refused"
+    )
+    print(f"  door normal error (deg):         {_stats(normal_deg)}")
+    print(f"  handle point error (mm):         {_stats(handle_mm)}")
+
+
 def calibration_recovery(seeds: int = 3) -> None:
     true_k = CameraIntrinsics(
         width=640,
@@ -162,6 +200,7 @@ def calibration_recovery(seeds: int = 3) -> None:
 
 def main() -> None:
     grasp_geometry()
+    harness_resolution()
     calibration_recovery()
 
 

@@ -44,10 +44,10 @@ class PerceptionConfig:
     ransac_threshold_m: float = 0.006
     ransac_threshold_per_m2: float = 0.012  # tol = threshold_m + threshold_per_m2 z²
     max_sample_points: int = 1500
-    min_door_points: int = 200
-    min_handle_points: int = 15
+    min_door_points: int = 100
+    min_handle_points: int = 8
     min_inlier_fraction: float = 0.3
-    door_pixel_stride: int = 2  # fit the plane on every n-th pixel in each direction, at least...
+    door_pixel_stride: int = 1  # fit the plane on every n-th pixel in each direction, at least...
     max_door_points: int = 12000  # ...and coarser still for a door filling the view
     mask_erosion_px: int = 1  # mask edges carry mixed depth; drop a rim of this width
     # front_face: centre of the handle's outermost face (robust, default); mask_centre: the paper's
@@ -108,11 +108,15 @@ class GraspPerception(NamedTuple):
     stamp_ns: int
 
 
-def erode(mask: Mask, pixels: int) -> Mask:
+def erode(mask: Mask, pixels: int, *, keep_at_least: int = 0) -> Mask:
+    """`mask` without a rim of `pixels`; the mask itself where eroding leaves fewer than `keep_at_least`
+    pixels or under half of them (a handle a few pixels wide in a small image would all but vanish)."""
     if pixels <= 0:
         return mask
     kernel = np.ones((2 * pixels + 1, 2 * pixels + 1), np.uint8)
-    return cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
+    eroded: Mask = cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
+    kept = np.count_nonzero(eroded)
+    return eroded if kept >= keep_at_least and 2 * kept >= np.count_nonzero(mask) else mask
 
 
 def perceive_grasp(
@@ -122,8 +126,10 @@ def perceive_grasp(
     the base frame and derive the base goal and tool orientation. `PerceptionError` when the masks or
     depth do not support an estimate."""
     rng = np.random.default_rng(config.seed)
-    door_mask = erode(masks.door, config.mask_erosion_px) & ~masks.handle
-    handle_mask = erode(masks.handle, config.mask_erosion_px)
+    door_mask = (
+        erode(masks.door, config.mask_erosion_px, keep_at_least=config.min_door_points) & ~masks.handle
+    )
+    handle_mask = erode(masks.handle, config.mask_erosion_px, keep_at_least=config.min_handle_points)
     # stride² ≥ pixels / max points, so the fit's cost stays bounded however close the door is
     stride = max(
         config.door_pixel_stride, math.ceil(math.sqrt(np.count_nonzero(door_mask) / config.max_door_points))
