@@ -21,6 +21,7 @@ from agent.odometry.reset import (
     require_trial_may_start,
     trial_may_start,
 )
+from agent.odometry.resetter import OdometryResetter
 from agent.types import BodyTwist, Pose2D
 from harness.odometry_sim import KinematicBase, SteppedClock, run_reset_trial
 
@@ -144,4 +145,26 @@ def test_a_gap_without_polls_is_bridged_with_the_base_odometry_pose() -> None:
     truth = base.true_pose()
     assert math.hypot(estimate.pose.x - truth.x, estimate.pose.y - truth.y) < 0.01
     assert odometry.filter.stats.odometry_increments == 1
+    base.close()
+
+
+def test_resetter_reports_a_reached_goal_for_the_loop() -> None:
+    _, base, controller = _perfect_rig()
+    resetter = OdometryResetter(controller, TrialStartBounds(max_position_std=1.0, max_yaw_std=1.0))
+    report = resetter.return_to_start(Pose2D(0.3, 0.1, 0.2))
+    assert report.ok
+    assert len(report.covariance) == 9
+    assert math.hypot(report.error.x, report.error.y) <= controller.config.position_tolerance
+    assert resetter.trial_may_start()
+    base.close()
+
+
+def test_resetter_turns_a_timeout_into_a_failed_report() -> None:
+    clock = SteppedClock(0.01)
+    base = KinematicBase(clock).open()
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None)
+    controller = ReturnToStart(base, odometry, clock, ResetConfig(time_limit_s=1.0))
+    report = OdometryResetter(controller, TrialStartBounds()).return_to_start(Pose2D(3.0, 0.0, 0.0))
+    assert not report.ok
+    assert "ran past" in report.detail
     base.close()
