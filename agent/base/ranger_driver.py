@@ -74,6 +74,7 @@ class RangerConfig:
     reconnect_backoff: float = 0.1  # s, first wait after the bus fails; doubles
     reconnect_backoff_max: float = 2.0  # s
     max_integration_gap: float = 0.1  # s: a longer gap between 0x221 frames is integrated over this
+    take_control: bool = True  # False: listen only (diagnostics); nothing is sent, motion is refused
 
     def __post_init__(self) -> None:
         positive = (
@@ -285,6 +286,9 @@ class RangerBase(MobileBase):
         self._update(link=LinkState.RECOVERING)
         self._rx_thread = threading.Thread(target=self._rx_loop, name="owmm-ranger-rx", daemon=True)
         self._rx_thread.start()
+        if not self.config.take_control:
+            log.info("Ranger base: listening only on %s:%s", self.config.interface, self.config.channel)
+            return
         try:
             self._enable()
         except BaseException:
@@ -489,6 +493,10 @@ class RangerBase(MobileBase):
     # --- refusal ---------------------------------------------------------------------------------
 
     def _check_can_move(self) -> None:
+        if not self.config.take_control:
+            raise RangerRefusedError(
+                "motion refused: the driver was opened listen-only (take_control = false)"
+            )
         state = self.state()
         if state.link is not LinkState.UP:
             raise RangerLinkDownError(

@@ -67,7 +67,8 @@ def settle(base: RangerBase, emulator: EmulatorHandle, timeout: float) -> dict[s
 
 
 class BackToBackScenarios:
-    TIMEOUT = 5.0
+    TIMEOUT = 5.0  # s for any awaited event
+    REFUSED_ENABLE_TIMEOUT = 1.0  # s the driver tries to take control when the test expects a refusal
 
     def test_open_takes_can_control(self, emulator: EmulatorHandle, make_base: MakeBase) -> None:
         with make_base() as base:
@@ -159,7 +160,7 @@ class BackToBackScenarios:
     ) -> None:
         emulator.set_fault("rc_override", True)
         with pytest.raises(RangerEnableError, match="RC override"):
-            make_base(enable_timeout=3.0).open()
+            make_base(enable_timeout=self.REFUSED_ENABLE_TIMEOUT).open()
 
     def test_control_returns_after_rc_override_is_released(
         self, emulator: EmulatorHandle, make_base: MakeBase

@@ -53,6 +53,7 @@ def make_base(vcan_channel: str) -> MakeBase:
 
 
 class TestVcan(BackToBackScenarios):
+    REFUSED_ENABLE_TIMEOUT = 3.0
     TIMEOUT = 30.0
 
     def test_bus_down_and_up_recovers_automatically(

@@ -42,4 +42,5 @@ def make_base(channel: str) -> MakeBase:
 
 
 class TestVirtualBus(BackToBackScenarios):
+    REFUSED_ENABLE_TIMEOUT = 0.5
     TIMEOUT = 5.0

@@ -1,0 +1,118 @@
+"""`owmm base status|drive`: Ranger Mini 2 diagnostics over CAN (one screen of state; a short drive)."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from agent.base import ranger_codec as rc
+from agent.base.interface import BaseLimits
+from agent.base.ranger_driver import RangerBase, RangerConfig, RangerState, Stamped
+from agent.clock import WallClock
+from agent.types import BodyTwist
+
+
+def register(sub: Any) -> None:
+    parser: argparse.ArgumentParser = sub.add_parser("base", help="Ranger Mini 2 base diagnostics over CAN")
+    actions = parser.add_subparsers(dest="base_action", metavar="ACTION", required=True)
+    status = actions.add_parser("status", help="listen (sending nothing) and print the decoded state")
+    status.add_argument("--listen", type=float, default=0.5, help="seconds to listen before printing")
+    drive = actions.add_parser("drive", help="take control and hold a body twist for some seconds")
+    drive.add_argument("--vx", type=float, default=0.0, help="m/s forward")
+    drive.add_argument("--vy", type=float, default=0.0, help="m/s left")
+    drive.add_argument("--wz", type=float, default=0.0, help="rad/s counter-clockwise")
+    drive.add_argument("--seconds", type=float, required=True)
+    drive.add_argument("--max-speed", type=float, default=0.3, help="m/s limit for this drive")
+    for p in (status, drive):
+        p.add_argument("--interface", default="socketcan")
+        p.add_argument("--channel", default="can0")
+    status.set_defaults(func=run_status)
+    drive.set_defaults(func=run_drive)
+
+
+def run_status(args: argparse.Namespace) -> int:
+    config = RangerConfig(interface=args.interface, channel=args.channel, take_control=False)
+    with RangerBase(config) as base:
+        base.clock.sleep(args.listen)
+        print(format_state(base.state(), base.clock.now_ns()))
+    return 0
+
+
+def run_drive(args: argparse.Namespace) -> int:
+    if args.seconds <= 0.0:
+        raise SystemExit("--seconds must be positive")
+    limits = BaseLimits(max_linear_speed=args.max_speed)
+    config = RangerConfig(interface=args.interface, channel=args.channel, limits=limits)
+    clock = WallClock()
+    with RangerBase(config, clock=clock) as base:
+        start = base.wheel_odometry().pose
+        end_ns = clock.now_ns() + round(args.seconds * 1e9)
+        sent = BodyTwist()
+        while clock.now_ns() < end_ns:
+            sent = base.set_twist(BodyTwist(args.vx, args.vy, args.wz))
+            clock.sleep(0.05)
+        base.set_twist(BodyTwist())
+        clock.sleep(0.5)
+        pose = base.wheel_odometry().pose.relative_to(start)
+        print(f"last sent twist: vx {sent.vx:+.3f} m/s  vy {sent.vy:+.3f} m/s  wz {sent.wz:+.3f} rad/s")
+        print(f"odometry moved:  x {pose.x:+.3f} m  y {pose.y:+.3f} m  yaw {pose.yaw:+.3f} rad")
+        print(f"odometers:       {base.odometer().distance:+.3f} m (mean of left and right)")
+    return 0
+
+
+def _age(item: Stamped[Any] | None, now_ns: int) -> str:
+    return "never" if item is None else f"{(now_ns - item.stamp_ns) * 1e-6:.0f} ms ago"
+
+
+def format_state(state: RangerState, now_ns: int) -> str:
+    """One screen of decoded state, each line with the age of its frame."""
+    lines = [f"link: {state.link.value}" + (f" ({state.link_error})" if state.link_error else "")]
+    if state.system is not None:
+        s = state.system.value
+        errors = ", ".join(rc.describe_errors(s.error_code)) or "none"
+        lines.append(
+            f"system [{_age(state.system, now_ns)}]: {s.vehicle_state.name}, control {s.control_mode.name}, "
+            f"battery {s.battery_voltage:.1f} V, errors: {errors}"
+        )
+    else:
+        lines.append("system: no 0x211 received")
+    if state.motion_mode is not None:
+        m = state.motion_mode.value
+        lines.append(
+            f"mode [{_age(state.motion_mode, now_ns)}]: {m.mode.name}{' (changing)' if m.changing else ''}"
+        )
+    if state.motion is not None:
+        v = state.motion.value
+        lines.append(
+            f"motion [{_age(state.motion, now_ns)}]: linear {v.linear:+.3f} m/s, "
+            f"angular {v.angular:+.3f} rad/s, lateral {v.lateral:+.3f} m/s, steering {v.steering:+.3f} rad"
+        )
+    if state.steering is not None:
+        lines.append("steering angles (5-8): " + " ".join(f"{a:+.3f}" for a in state.steering.value.angles))
+    if state.wheels is not None:
+        lines.append("wheel speeds (1-4):    " + " ".join(f"{a:+.3f}" for a in state.wheels.value.speeds))
+    if state.odometers is not None:
+        o = state.odometers.value
+        lines.append(f"odometers: left {o.left:+.3f} m, right {o.right:+.3f} m")
+    if state.radio is not None:
+        r = state.radio.value
+        lines.append(f"RC: SWA {r.swa.name} SWB {r.swb.name} SWC {r.swc.name} SWD {r.swd.name}")
+    if state.bms is not None:
+        b = state.bms.value
+        lines.append(
+            f"BMS: SOC {b.soc_percent} %, SOH {b.soh_percent} %, {b.voltage:.2f} V, {b.current:+.1f} A, "
+            f"{b.temperature_c:.1f} °C"
+        )
+    for actuator in state.actuators:
+        if actuator is not None:
+            a = actuator.value
+            lines.append(
+                f"actuator {a.actuator}: {a.motor_speed_rpm:+d} rpm, {a.current:.1f} A, "
+                f"{a.position_pulses} pulses"
+            )
+    st = state.stats
+    lines.append(
+        f"frames: {st.frames_received} received, {st.frames_decoded} decoded, {st.unknown_ids} unknown IDs, "
+        f"{st.codec_errors} malformed"
+    )
+    return "\n".join(lines)
