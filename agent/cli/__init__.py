@@ -25,6 +25,7 @@ COMMANDS_GROUP = "owmm.commands"
 # name -> "module:register". One line per command family; keep them sorted.
 COMMANDS: dict[str, str] = {
     "arm": "agent.cli.arm_cmd:register",
+    "base": "agent.cli.base_cmd:register",
     "config": "agent.cli.config_cmd:register",
     "trials": "agent.cli.trials_cmd:register",
 }
