@@ -39,6 +39,7 @@ class WorldConfig:
     """Physics and robot geometry of the simulated world (SI units)."""
 
     physics_hz: float = 240.0
+    solver_iterations: int = 10
     arm_control_every: int = 2  # physics steps per arm IK update
     current_report_every: int = 2  # physics steps per joint-current sample (120 Hz)
     arm_mount: tuple[float, float, float] = (0.20, 0.0, 0.55)  # arm base in the mobile base frame
@@ -97,7 +98,9 @@ class SimWorld:
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         p.setTimeStep(self.config.dt, physicsClientId=c)
         p.setPhysicsEngineParameter(
-            numSolverIterations=30, deterministicOverlappingPairs=1, physicsClientId=c
+            numSolverIterations=self.config.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
         )
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
         self.plane = p.loadURDF("plane.urdf", physicsClientId=c)
@@ -106,6 +109,9 @@ class SimWorld:
             path.write_text(to_urdf(spec))
             self.obj = p.loadURDF(str(path), useFixedBase=True, physicsClientId=c)
         self._setup_object_joints()
+        # Nothing touches anything: the robot meets the object only through the hook's constraints.
+        for link in range(-1, p.getNumJoints(self.obj, physicsClientId=c)):
+            p.setCollisionFilterGroupMask(self.obj, link, 0, 0, physicsClientId=c)
 
         self.base_pose = start_pose
         self.base_twist = BodyTwist()  # actual, after acceleration limits
