@@ -13,7 +13,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from agent.odometry.fusion import FusionConfig, OdometryFilter
 from agent.odometry.interface import VisualOdometrySample
 from agent.odometry.modes import MotionMode
-from agent.odometry.reset import ResetConfig
+from agent.odometry.reset import ResetConfig, TrialStartBounds
 from agent.types import BodyTwist, Pose2D
 from harness.odometry_sim import (
     ResetTrialSpec,
@@ -35,12 +35,13 @@ def reset_errors() -> None:
     print(f"  T265:  {_describe(VisualOdometryErrorParams())}")
     print(f"  episode: {_describe(ResetTrialSpec())}")
     cfg = ResetConfig()
+    print(f"  trial gate: {_describe(TrialStartBounds())}")
     print(
         f"  reset tolerance: {cfg.position_tolerance * 100:.1f} cm, {math.degrees(cfg.yaw_tolerance):.2f} deg"
     )
     print(f"\nreturn-to-start true error over {len(SEEDS)} seeded resets (kinematic base, sim time),")
     print("all resets counted whether or not the trial gate admitted them:")
-    head = "  sources  pos median   pos p95   yaw median   yaw p95  unreached refused  jumps drops  cpu s"
+    head = "  sources  pos median   pos p95   yaw median   yaw p95  unreached refused  jumps drops wall s"
     print(head)
     admitted_rows = []
     for sources in ("wheel", "vo", "fused"):
