@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "arm": "agent.cli.arm_cmd:register",
     "base": "agent.cli.base_cmd:register",
     "config": "agent.cli.config_cmd:register",
+    "learn": "agent.cli.learn_cmd:register",
     "trials": "agent.cli.trials_cmd:register",
 }
 

@@ -24,7 +24,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _to_toml(data: dict[str, Any], prefix: str = "") -> str:
-    scalars = [f"{k} = {_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    # TOML has no null: an unset optional value is shown as a comment, and reads back as its default.
+    scalars = [
+        f"# {k} is unset" if v is None else f"{k} = {_value(v)}"
+        for k, v in data.items()
+        if not isinstance(v, dict)
+    ]
     tables = [_to_toml(v, f"{prefix}{k}.") for k, v in data.items() if isinstance(v, dict)]
     head = f"[{prefix[:-1]}]\n" if prefix and scalars else ""
     return "\n".join(filter(None, [head + "\n".join(scalars), *tables]))

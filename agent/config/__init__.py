@@ -1,7 +1,7 @@
 """The agent's configuration: one TOML file given explicitly with `--config`, typed and validated.
 
 Defaults describe the embedded simulated robot, so an empty file (or none) runs the simulation.
-Each subsystem owns its config dataclass beside its code; this module composes them.
+Each subsystem owns its config dataclass beside its code; this module composes them, one table each.
 """
 
 from __future__ import annotations
@@ -11,6 +11,12 @@ from pathlib import Path
 from typing import Literal
 
 from agent.config.loader import from_mapping, load_toml, to_mapping
+from agent.loop.config import LoopConfig
+from agent.odometry.config import OdometryConfig
+from agent.perception.grasp import PerceptionConfig
+from agent.policy.config import PolicyConfig, TrainerConfig
+from agent.primitives.config import PrimitiveConfig
+from agent.rewards.config import RewardConfig
 
 LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
 
@@ -24,6 +30,16 @@ class RobotConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class GraspConfig:
+    """The `[grasp]` table: where grasp targets come from. `privileged` is the simulator's object
+    geometry (simulation only; every trial records the source), `perception` the camera pipeline
+    (model-free depth-plane segmentation with the extrinsic of `calibration_path`)."""
+
+    source: Literal["perception", "privileged"] = "privileged"
+    calibration_path: Path | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
 class LoggingConfig:
     level: LogLevel = "INFO"
 
@@ -34,6 +50,14 @@ class AgentConfig:
 
     robot: RobotConfig = field(default_factory=RobotConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    primitives: PrimitiveConfig = field(default_factory=PrimitiveConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    adapt: LoopConfig = field(default_factory=LoopConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    grasp: GraspConfig = field(default_factory=GraspConfig)
 
 
 def load_config(path: Path | None) -> AgentConfig:
@@ -43,4 +67,12 @@ def load_config(path: Path | None) -> AgentConfig:
     return from_mapping(AgentConfig, load_toml(path))
 
 
-__all__ = ["AgentConfig", "LoggingConfig", "RobotConfig", "from_mapping", "load_config", "to_mapping"]
+__all__ = [
+    "AgentConfig",
+    "GraspConfig",
+    "LoggingConfig",
+    "RobotConfig",
+    "from_mapping",
+    "load_config",
+    "to_mapping",
+]

@@ -1,0 +1,257 @@
+"""Adapters from the real subsystems to the adaptation loop's Protocols (agent/loop/protocols.py).
+
+- `resetter_for_robot`: `agent.odometry.resetter.OdometryResetter` (the loop's `Resetter`; a failed
+  reset comes back as `ok=False`) over the robot's fused wheel and visual odometry.
+- `PerceptionGraspTargets`: the loop's `GraspTargetSource` over `agent.perception` (segmentation, then
+  the door plane and the handle point). `agent.loop.PrivilegedGraspTargets` is the simulator-only
+  fallback, marked "privileged" on every trial it serves.
+- The executor needs no adapter: `agent.primitives.PrimitiveExecutor` conforms (checked by mypy below).
+- `build_adaptation_loop` and `evaluate_policy` put the pieces together for the CLI and the harness.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import TYPE_CHECKING, TypeVar
+
+from agent.camera.interface import RGBDFrame
+from agent.episodes import Episode
+from agent.errors import ConfigError, DataError, SafetyTripError
+from agent.loop import AdaptationLoop, LoopProgress, PrivilegedGraspTargets
+from agent.loop.config import policy_rng, start_pose_for
+from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource
+from agent.odometry.config import OdometryConfig
+from agent.odometry.fused import FusedOdometry
+from agent.odometry.fusion import OdometryFilter
+from agent.odometry.reset import ReturnToStart
+from agent.odometry.resetter import OdometryResetter
+from agent.perception.calibration_files import load_camera_calibration
+from agent.perception.depth_plane import DepthPlaneSegmenter
+from agent.perception.geometry import Transform
+from agent.perception.grasp import PerceptionConfig, perceive_grasp_target
+from agent.perception.segmentation import Segmenter
+from agent.policy.loop_adapter import LoopPolicy
+from agent.policy.trainer import PolicyTrainer
+from agent.primitives.executor import PrimitiveExecutor
+from agent.rewards.interface import RewardRequest, RewardSource
+from agent.robot import Robot
+from agent.safety import SafetyEvent
+from agent.trials.record import ResetReport, SampledAction
+from agent.types import GraspTarget
+
+if TYPE_CHECKING:
+    from agent.config import AgentConfig
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+
+def resetter_for_robot(robot: Robot, config: OdometryConfig) -> OdometryResetter:
+    """The `Resetter`: the robot's wheel odometry fused with its visual odometry (when it has one),
+    anchored where the robot stands now, driving `ReturnToStart` under the `[odometry]` table."""
+    fused = FusedOdometry(
+        OdometryFilter(config.fusion, stamp_ns=robot.clock.now_ns()),
+        robot.clock,
+        base=robot.base,
+        vo=robot.visual_odometry,
+    )
+    if robot.visual_odometry is None:
+        log.warning("no visual odometry on this robot: resets run on wheel odometry alone")
+    controller = ReturnToStart(robot.base, fused, robot.clock, config.reset)
+    return OdometryResetter(controller, config.trial_gate)
+
+
+class PerceptionGraspTargets:
+    """`GraspTargetSource` from the start frame: segment door and handle, then fit the grasp geometry."""
+
+    def __init__(self, segmenter: Segmenter, T_base_cam: Transform, config: PerceptionConfig) -> None:
+        self.segmenter = segmenter
+        self.T_base_cam = T_base_cam
+        self.config = config
+
+    def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
+        """`PerceptionError` (an `AgentError`) when the frame shows no door and handle: the loop stops
+        with the robot still, and the run can be resumed once the view is fixed."""
+        masks = self.segmenter.segment(frame)
+        return perceive_grasp_target(frame, masks, self.T_base_cam, self.config)
+
+
+if TYPE_CHECKING:  # mypy checks that the real pieces conform to the loop's Protocols
+
+    def _targets(t: PerceptionGraspTargets) -> GraspTargetSource:
+        return t
+
+    def _executor(e: PrimitiveExecutor) -> Executor:
+        return e
+
+
+# ---- composition: the real pieces behind one adaptation run ---------------------------------------------
+
+
+def make_grasp_targets(robot: Robot, config: AgentConfig) -> GraspTargetSource:
+    """The `[grasp]` choice: perception (model-free depth-plane segmentation with the calibration file's
+    extrinsic), or the simulator's privileged targets (simulation only)."""
+    if config.grasp.source == "privileged":
+        if robot.sim is None:
+            raise ConfigError("grasp.source = 'privileged' needs the simulator: use 'perception'")
+        log.warning("grasp targets are PRIVILEGED (the simulator's object geometry), not perception")
+        return PrivilegedGraspTargets()
+    if config.grasp.calibration_path is None:
+        raise ConfigError("grasp.source = 'perception' needs grasp.calibration_path (a camera calibration)")
+    calibration = load_camera_calibration(config.grasp.calibration_path)
+    segmenter = DepthPlaneSegmenter(calibration.T_base_cam)
+    segmenter.open()
+    return PerceptionGraspTargets(segmenter, calibration.T_base_cam, config.perception)
+
+
+def open_loop_policy(
+    config: AgentConfig, run_dir: Path, *, init_checkpoint: Path | None, demos: Sequence[Episode]
+) -> LoopPolicy:
+    """The trainer in `run_dir` (resumed when it has checkpoints, else from `init_checkpoint`), with
+    `demos` as the offline BC term of every update."""
+    trainer = PolicyTrainer(config.policy, config.trainer, run_dir, init_checkpoint=init_checkpoint)
+    if trainer.version < 0:
+        raise DataError(f"{run_dir}: no policy to adapt (give a BC checkpoint)")
+    return LoopPolicy(trainer, demos)
+
+
+def build_adaptation_loop(
+    robot: Robot,
+    *,
+    config: AgentConfig,
+    object_id: str,
+    run_dir: Path,
+    policy: LoopPolicy,
+    reward_source: RewardSource,
+    grasp_targets: GraspTargetSource | None = None,
+    on_progress: Callable[[LoopProgress], None] | None = None,
+) -> AdaptationLoop:
+    """The loop over an opened robot: primitives, odometry resets, grasp targets, the given reward."""
+    return AdaptationLoop(
+        robot=robot,
+        policy=policy,
+        executor=PrimitiveExecutor(config.primitives),
+        resetter=resetter_for_robot(robot, config.odometry),
+        grasp_targets=grasp_targets or make_grasp_targets(robot, config),
+        reward_source=reward_source,
+        run_dir=run_dir,
+        object_id=object_id,
+        config=config.adapt,
+        reward_kind=config.reward.kind,
+        on_progress=on_progress,
+    )
+
+
+# ---- evaluation without learning ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvalTrial:
+    """One evaluation trial: the reward (-1 on a safety trip) and what was done."""
+
+    index: int
+    reward: int | None
+    reward_source: str
+    types: tuple[str, ...]
+    params: tuple[float, ...]
+    grasp_offset: tuple[float, float, float]
+    safety: str | None
+    reset_ok: bool
+    policy_version: int
+
+
+def evaluate_policy(
+    robot: Robot,
+    policy: LoopPolicy,
+    *,
+    config: AgentConfig,
+    reward_source: RewardSource,
+    object_id: str,
+    trials: int,
+    seed: int,
+    greedy: bool = False,
+    grasp_targets: GraspTargetSource | None = None,
+    on_trial: Callable[[EvalTrial], None] | None = None,
+) -> list[EvalTrial]:
+    """Run `trials` trials of a fixed policy (no update): the adaptation loop's trial without learning.
+
+    Start poses are perturbed as in the loop, seeded by `seed`; `greedy` takes the mode of every
+    distribution instead of a sample. A safety trip stops arm and base, earns -1, and is cleared.
+    """
+    executor = PrimitiveExecutor(config.primitives)
+    resetter = resetter_for_robot(robot, config.odometry)
+    targets = grasp_targets or make_grasp_targets(robot, config)
+    nominal = resetter.current_pose()
+    results: list[EvalTrial] = []
+    for k in range(trials):
+        start = start_pose_for(k, nominal, seed, config.adapt.perturbation)
+        if k > 0:
+            _guarded(robot, partial(resetter.return_to_start, start), [])
+        events: list[SafetyEvent] = []
+        frame = robot.camera.async_read(config.adapt.frame_timeout_s)
+        target = targets.grasp_target(robot, frame)
+        if greedy:
+            s = policy.trainer.policy.act_deterministic(frame.rgb, frame.depth_m)
+            action = SampledAction(
+                types=s.types,
+                grasp_offset=s.grasp_offset,
+                params=s.params,
+                log_prob_types=s.log_prob_types,
+                log_prob_params=s.log_prob_continuous,
+                policy_version=s.policy_version,
+            )
+        else:
+            action = policy.sample(frame.rgb, frame.depth_m, policy_rng(seed, k))
+        result = _guarded(robot, partial(executor.execute, robot, action, target), events)
+        if isinstance(result, ExecutionResult) and result.safety_event is not None and not events:
+            robot.stop_all()
+            events.append(result.safety_event)
+        _guarded(robot, partial(executor.release, robot), events)
+        report = _guarded(robot, partial(resetter.return_to_start, start), events)
+        final = robot.camera.async_read(config.adapt.frame_timeout_s)
+        outcome = reward_source.get_reward(
+            RewardRequest(
+                trial_index=k, object_id=object_id, final_rgb=final.rgb, safety_events=tuple(events)
+            )
+        )
+        trial = EvalTrial(
+            index=k,
+            reward=outcome.value,
+            reward_source=outcome.source,
+            types=tuple(t.name for t in action.types),
+            params=action.params,
+            grasp_offset=action.grasp_offset,
+            safety=events[0].reason if events else None,
+            reset_ok=isinstance(report, ResetReport) and report.ok,
+            policy_version=action.policy_version,
+        )
+        results.append(trial)
+        if on_trial is not None:
+            on_trial(trial)
+        if outcome.value == 1:
+            _guarded(robot, partial(executor.close_object, robot), [])
+    return results
+
+
+def _guarded(robot: Robot, step: Callable[[], T], events: list[SafetyEvent]) -> T | None:
+    """Run one phase; a safety trip stops arm and base, is recorded in `events`, and is cleared."""
+    raised: SafetyTripError | None = None
+    try:
+        result: T | None = step()
+    except SafetyTripError as err:
+        result, raised = None, err
+    event = robot.safety.event
+    if event is None and raised is not None:
+        event = SafetyEvent(robot.clock.now_ns(), str(raised))
+    if event is not None:
+        robot.stop_all()
+        if event not in events:
+            events.append(event)
+        if robot.safety.tripped:
+            robot.safety.reset()
+    return result

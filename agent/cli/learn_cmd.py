@@ -1,0 +1,206 @@
+"""`owmm train-bc`, `owmm adapt`, `owmm eval`: behaviour cloning, practice on one object, evaluation.
+
+A thin shell over `agent.policy.trainer`, `agent.adapters` and `agent.loop`. `open_robot` is the one
+place that opens a robot backend with its arguments: `sim` takes the object and the seed, `hardware`
+its own TOML file (`--hardware-config`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import json
+import logging
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from agent.adapters import build_adaptation_loop, evaluate_policy, open_loop_policy
+from agent.config import AgentConfig, load_config
+from agent.episodes import Episode, load_episodes
+from agent.errors import ConfigError, DataError
+from agent.loop import LoopProgress
+from agent.policy.loop_adapter import LoopPolicy
+from agent.policy.trainer import PolicyTrainer
+from agent.rewards.config import make_reward_source
+from agent.robot import Robot, load_robot_factory
+from agent.storage import atomic_write_bytes
+from agent.trials import TrialStore
+
+log = logging.getLogger(__name__)
+
+REWARD_KINDS = ("button", "clip", "sim", "terminal")
+
+
+def register(sub: Any) -> None:
+    bc = sub.add_parser("train-bc", help="behaviour cloning on a folder of demonstrations")
+    bc.add_argument("--demos", type=Path, required=True, help="folder of *.episode.npz demonstrations")
+    bc.add_argument("--out", type=Path, required=True, help="new folder for checkpoints and metrics.csv")
+    bc.set_defaults(func=run_train_bc)
+
+    adapt = sub.add_parser("adapt", help="practise on one object and improve (iterations x rollouts)")
+    adapt.add_argument("--object", required=True, help="the object id (catalogue id in simulation)")
+    adapt.add_argument("--checkpoint", type=Path, help="the BC checkpoint to start from (new runs)")
+    adapt.add_argument("--demos", type=Path, help="demonstrations for the offline BC term of each update")
+    adapt.add_argument("--run-dir", type=Path, help="the run folder (default runs/adapt-<object>)")
+    adapt.add_argument("--iterations", type=int, help="updates (default: [adapt] iterations)")
+    adapt.add_argument("--rollouts", type=int, help="rollouts per iteration (default: [adapt])")
+    adapt.add_argument("--reward", choices=REWARD_KINDS, help="reward source (default: [reward] kind)")
+    adapt.add_argument("--seed", type=int, help="seed of the robot and the run (default: config)")
+    adapt.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    adapt.add_argument("--hardware-config", type=Path, help="the hardware backend's TOML file")
+    adapt.set_defaults(func=run_adapt)
+
+    ev = sub.add_parser("eval", help="evaluate a fixed policy on one object (no learning)")
+    ev.add_argument("--object", required=True)
+    ev.add_argument("--checkpoint", type=Path, required=True, help="the policy checkpoint to evaluate")
+    ev.add_argument("--trials", type=int, default=5)
+    ev.add_argument("--greedy", action="store_true", help="the mode of each distribution, not a sample")
+    ev.add_argument("--reward", choices=REWARD_KINDS)
+    ev.add_argument("--seed", type=int)
+    ev.add_argument("--out", type=Path, help="write every trial as JSON here")
+    ev.add_argument("--hardware-config", type=Path)
+    ev.set_defaults(func=run_eval)
+
+
+# ---- the one place a robot backend is opened -----------------------------------------------------------
+
+
+def open_robot(config: AgentConfig, *, object_id: str, hardware_config: Path | None = None) -> Robot:
+    """The unopened robot of `config.robot.backend` with the arguments that backend takes."""
+    backend = config.robot.backend
+    factory = load_robot_factory(backend)
+    if backend == "hardware":
+        if hardware_config is None:
+            raise ConfigError("robot.backend = 'hardware' needs --hardware-config (the hardware TOML file)")
+        # Imported only here: the hardware drivers are not needed to simulate.
+        hardware = importlib.import_module("agent.hardware")
+        return factory(hardware.load_hardware_config(hardware_config))
+    return factory(object_id=object_id, seed=config.robot.seed)
+
+
+def _with_overrides(config: AgentConfig, args: argparse.Namespace) -> AgentConfig:
+    adapt = config.adapt
+    changes: dict[str, Any] = {}
+    if getattr(args, "iterations", None) is not None:
+        changes["iterations"] = args.iterations
+    if getattr(args, "rollouts", None) is not None:
+        changes["rollouts_per_iteration"] = args.rollouts
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    try:
+        adapt = dataclasses.replace(adapt, **changes)
+        robot = dataclasses.replace(config.robot, seed=args.seed) if args.seed is not None else config.robot
+        reward = dataclasses.replace(config.reward, kind=args.reward) if args.reward else config.reward
+    except ValueError as err:
+        raise ConfigError(str(err)) from err
+    return dataclasses.replace(config, adapt=adapt, robot=robot, reward=reward)
+
+
+def _demos(folder: Path | None, config: AgentConfig) -> list[Episode]:
+    if folder is None:
+        if config.trainer.alpha > 0:
+            raise ConfigError("--demos is needed: trainer.alpha > 0 mixes BC on demonstrations into updates")
+        return []
+    return load_episodes(folder)
+
+
+# ---- commands ------------------------------------------------------------------------------------------
+
+
+def run_train_bc(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    episodes = load_episodes(args.demos)
+    print(f"behaviour cloning on {len(episodes)} demonstrations from {args.demos}", flush=True)
+    trainer = PolicyTrainer(config.policy, config.trainer, args.out)
+    result = trainer.train_bc(episodes)
+    print(
+        f"BC: {result.epochs_run} epochs, best held-out loss {result.best_val_loss:.4f} at epoch "
+        f"{result.best_epoch} ({result.train_size} train, {result.val_size} held out); "
+        f"checkpoint {result.checkpoint}"
+    )
+    return 0
+
+
+def run_adapt(args: argparse.Namespace) -> int:
+    config = _with_overrides(load_config(args.config), args)
+    run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
+    exists = TrialStore.exists(run_dir)
+    if exists and not args.resume:
+        raise DataError(f"{run_dir} already holds a run: pass --resume to continue it, or another --run-dir")
+    if args.resume and not exists:
+        raise DataError(f"{run_dir}: no run to resume")
+    if not exists and args.checkpoint is None:
+        raise ConfigError("a new run needs --checkpoint (the BC checkpoint to start from)")
+    demos = _demos(args.demos, config)
+    total = config.adapt.iterations * config.adapt.rollouts_per_iteration
+
+    def progress(p: LoopProgress) -> None:
+        reward = "none" if p.reward is None else f"{p.reward:+d}"
+        print(
+            f"trial {p.trial_number} of {total} (iteration {p.iteration + 1}, rollout {p.rollout + 1}): "
+            f"reward {reward} from {p.reward_source}; running success {p.successes}/{p.rewarded} "
+            f"({100 * p.success_rate:.0f} %)",
+            flush=True,
+        )
+
+    with open_robot(config, object_id=args.object, hardware_config=args.hardware_config) as robot:
+        policy = open_loop_policy(
+            config, run_dir, init_checkpoint=None if exists else args.checkpoint, demos=demos
+        )
+        with make_reward_source(config.reward, sim=robot.sim) as reward:
+            loop = build_adaptation_loop(
+                robot,
+                config=config,
+                object_id=args.object,
+                run_dir=run_dir,
+                policy=policy,
+                reward_source=reward,
+                on_progress=progress,
+            )
+            summary = loop.run()
+    print(f"run {summary.run_id} ({'resumed' if summary.resumed else 'new'}): {summary.trials} trials")
+    for k, (wins, rewarded) in enumerate(summary.per_iteration):
+        rate = 100 * wins / rewarded if rewarded else 0.0
+        print(f"iteration {k + 1}: {wins}/{rewarded} opened ({rate:.0f} %)")
+    print(f"policy version {summary.policy_version}; trials in {run_dir} (owmm trials list {run_dir})")
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    config = _with_overrides(load_config(args.config), args)
+    with tempfile.TemporaryDirectory(prefix="owmm-eval-") as scratch:  # the trainer writes nothing there
+        trainer = PolicyTrainer(config.policy, config.trainer, Path(scratch))
+        trainer.restore(args.checkpoint)
+    policy = LoopPolicy(trainer, [])
+    seed = config.adapt.seed
+
+    def show(t: Any) -> None:
+        print(
+            f"trial {t.index + 1} of {args.trials}: reward {t.reward} from {t.reward_source}"
+            f"{'; safety trip: ' + t.safety if t.safety else ''}",
+            flush=True,
+        )
+
+    robot = open_robot(config, object_id=args.object, hardware_config=args.hardware_config)
+    with robot, make_reward_source(config.reward, sim=robot.sim) as reward:
+        trials = evaluate_policy(
+            robot,
+            policy,
+            config=config,
+            reward_source=reward,
+            object_id=args.object,
+            trials=args.trials,
+            seed=seed,
+            greedy=args.greedy,
+            on_trial=show,
+        )
+    rewarded = [t for t in trials if t.reward is not None]
+    wins = sum(t.reward == 1 for t in rewarded)
+    print(f"{args.object}: {wins}/{len(rewarded)} opened with policy version {trainer.version}")
+    if args.out is not None:
+        body = {"object_id": args.object, "checkpoint": str(args.checkpoint), "greedy": args.greedy,
+                "trials": [dataclasses.asdict(t) for t in trials]}  # fmt: skip
+        atomic_write_bytes(args.out, json.dumps(body, indent=2).encode())
+    return 0
