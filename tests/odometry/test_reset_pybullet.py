@@ -25,8 +25,8 @@ def test_fused_reset_in_the_pybullet_world_returns_to_the_perturbed_start() -> N
     robot = backend.open_sim_robot(object_id="A1", seed=0, wheel_error=wheel)
     with robot:
         base, clock = robot.base, robot.clock
-        # the simulated arm's currents spike while it settles at start-up and latch a trip (seen at
-        # 16:30 UTC; the sim engineer's world): let it settle, then clear the latch
+        # let the arm settle and clear any trip latched meanwhile (as harness/expert.py does): an
+        # earlier world latched one at start-up, and this test is about the base
         clock.sleep(0.5)
         robot.safety.reset()
 
