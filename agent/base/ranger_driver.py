@@ -13,11 +13,13 @@ import enum
 import errno
 import logging
 import math
+import os
+import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import can
 
@@ -75,6 +77,13 @@ class RangerConfig:
     reconnect_backoff_max: float = 2.0  # s
     max_integration_gap: float = 0.1  # s: a longer gap between 0x221 frames is integrated over this
     take_control: bool = True  # False: listen only (diagnostics); nothing is sent, motion is refused
+    # While open, lower the interpreter's GIL switch interval to this (s) so the stream thread gets the
+    # GIL within about this bound after its timer fires; Python's default 5 ms otherwise dominates the
+    # 50 Hz jitter when other threads are busy. Process-wide; restored on close. None leaves it alone.
+    gil_switch_interval: float | None = 0.0005
+    # SCHED_FIFO priority (1..99) for the stream thread, for a loaded robot computer; needs CAP_SYS_NICE
+    # (a failure is logged and the thread runs at normal priority). None: normal scheduling.
+    stream_priority: int | None = None
 
     def __post_init__(self) -> None:
         positive = (
@@ -96,6 +105,12 @@ class RangerConfig:
                 raise ValueError(f"{name} = {value!r}: expected a positive number")
         if not 1.0 <= self.stream_rate <= 500.0:
             raise ValueError(f"stream_rate = {self.stream_rate!r}: expected 1..500 Hz")
+        if self.gil_switch_interval is not None and not 0.0 < self.gil_switch_interval <= 0.005:
+            raise ValueError(
+                f"gil_switch_interval = {self.gil_switch_interval!r}: expected 0 < s <= 0.005 or none"
+            )
+        if self.stream_priority is not None and not 1 <= self.stream_priority <= 99:
+            raise ValueError(f"stream_priority = {self.stream_priority!r}: expected 1..99 or none")
         if self.send_retries < 0:
             raise ValueError(f"send_retries = {self.send_retries!r}: expected >= 0")
         if self.spin_speed_field not in ("angular", "lateral_rim_speed", "both"):
@@ -252,10 +267,14 @@ class RangerBase(MobileBase):
         self._rx_thread: threading.Thread | None = None
         self._tx_thread: threading.Thread | None = None
         self._period = 1.0 / config.stream_rate
+        self._saved_switch_interval: float | None = None
         self._reset_state()
 
     def _reset_state(self) -> None:
-        self._state = RangerState(link=LinkState.DOWN, link_error=None)
+        # The newest value of each RangerState field; a snapshot is built on demand (cheap per frame).
+        self._fields: dict[str, Any] = {"link": LinkState.DOWN, "link_error": None}
+        self._actuators: list[Stamped[rc.ActuatorHighSpeed] | None] = [None] * rc.NUM_ACTUATORS
+        self._drivers: list[Stamped[rc.ActuatorLowSpeed] | None] = [None] * rc.NUM_ACTUATORS
         self._stats: dict[str, int] = {f.name: 0 for f in dataclasses.fields(RangerStats)}
         self._target = ZERO_BODY_TWIST
         self._target_ns = 0
@@ -284,6 +303,10 @@ class RangerBase(MobileBase):
                 f"cannot open CAN {self.config.interface}:{self.config.channel}: {err}"
             ) from err
         self._update(link=LinkState.RECOVERING)
+        wanted_interval = self.config.gil_switch_interval
+        if wanted_interval is not None and sys.getswitchinterval() > wanted_interval:
+            self._saved_switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(wanted_interval)
         self._rx_thread = threading.Thread(target=self._rx_loop, name="owmm-ranger-rx", daemon=True)
         self._rx_thread.start()
         if not self.config.take_control:
@@ -306,7 +329,7 @@ class RangerBase(MobileBase):
             resend_at = self.clock.now_ns() + round(self.config.enable_resend_period * 1e9)
             with self._changed:
                 while True:
-                    state = self._state
+                    state = self._snapshot()
                     if self._in_can_control(state) and self._last_motion is not None:
                         return
                     now = self.clock.now_ns()
@@ -346,13 +369,25 @@ class RangerBase(MobileBase):
                     log.debug("bus shutdown raised", exc_info=True)
                 self._bus = None
         self._update(link=LinkState.DOWN)
+        if self._saved_switch_interval is not None:
+            sys.setswitchinterval(self._saved_switch_interval)
+            self._saved_switch_interval = None
 
     # --- public API beyond MobileBase ----------------------------------------------------------------
 
     def state(self) -> RangerState:
         """A snapshot of everything decoded so far, with the counters."""
         with self._lock:
-            return dataclasses.replace(self._state, stats=RangerStats(**self._stats))
+            return self._snapshot()
+
+    def _snapshot(self) -> RangerState:
+        """Called under the lock."""
+        return RangerState(
+            **self._fields,
+            actuators=tuple(self._actuators),
+            drivers=tuple(self._drivers),
+            stats=RangerStats(**self._stats),
+        )
 
     def system_state(self, max_age_s: float | None = None) -> Stamped[rc.SystemState]:
         return self._fresh(self.state().system, max_age_s, "0x211 system state")
@@ -364,7 +399,7 @@ class RangerBase(MobileBase):
         """The 0x311 odometers since `open()` (int32 wrap handled)."""
         self._require_open()
         with self._lock:
-            frame = self._state.odometers
+            frame = self._fields.get("odometers")
             origin = self._odometer_origin
         frame = self._fresh(frame, max_age_s, "0x311 odometry")
         assert origin is not None  # set with the first frame
@@ -383,7 +418,7 @@ class RangerBase(MobileBase):
         deadline = self.clock.now_ns() + round(timeout * 1e9)
         with self._changed:
             while True:
-                snapshot = dataclasses.replace(self._state, stats=RangerStats(**self._stats))
+                snapshot = self._snapshot()
                 if predicate(snapshot):
                     return snapshot
                 now = self.clock.now_ns()
@@ -477,7 +512,7 @@ class RangerBase(MobileBase):
             self._hold_expired = False
             if twist.vx != 0.0:
                 self._last_vx_sign = 1.0 if twist.vx > 0.0 else -1.0
-            wire = self._next_wire(twist, self._state)
+            wire = self._next_wire(twist, self._snapshot())
         return wire_to_twist(wire, spin_field=self.config.spin_speed_field)
 
     def _wheel_odometry(self, max_age_s: float | None) -> WheelOdometry:
@@ -554,18 +589,25 @@ class RangerBase(MobileBase):
         if not ready or current.mode is not wanted_mode:
             # Stop in the mode we are in, keeping the steering, before the wheels re-orient.
             wanted = current._replace(linear=0.0, angular=0.0, lateral=0.0)
+        if wanted.linear == 0.0 and wanted.angular == 0.0 and wanted.lateral == 0.0:
+            # Stopping is never ramped: zeros go out in the next frame and the firmware decelerates.
+            return current._replace(mode=wanted.mode, linear=0.0, angular=0.0, lateral=0.0)
         limits = self.limits
         dl, da = limits.max_linear_accel * self._period, limits.max_angular_accel * self._period
-        moving_target = wanted.linear != 0.0 or wanted.angular != 0.0 or wanted.lateral != 0.0
         return WireMotion(
             wanted.mode,
             _approach(current.linear, wanted.linear, dl),
             _approach(current.angular, wanted.angular, da),
             _approach(current.lateral, wanted.lateral, da * SPIN_RIM_RADIUS),
-            wanted.steering if moving_target else current.steering,
+            wanted.steering,
         )
 
     def _tx_loop(self) -> None:
+        if self.config.stream_priority is not None:
+            try:  # pid 0: the calling thread
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.config.stream_priority))
+            except (OSError, AttributeError) as err:
+                log.warning("cannot give the command stream real-time priority: %s", err)
         period_ns = round(self._period * 1e9)
         next_at = time.monotonic_ns()
         while not self._stop_event.is_set():
@@ -584,7 +626,7 @@ class RangerBase(MobileBase):
         now = self.clock.now_ns()
         frames: list[rc.CanFrame] = []
         with self._lock:
-            state = self._state
+            state = self._snapshot()
             if state.link is LinkState.DOWN:
                 self._commanded = self._commanded._replace(linear=0.0, angular=0.0, lateral=0.0)
                 return
@@ -618,9 +660,7 @@ class RangerBase(MobileBase):
             elif stopped and mode_state is not None and self._commanded.mode is not mode_state.mode:
                 wire = WireMotion(mode_state.mode, 0.0, 0.0, 0.0, 0.0)
             self._commanded = wire
-            self._state = dataclasses.replace(
-                state, sent_twist=wire_to_twist(wire, spin_field=self.config.spin_speed_field)
-            )
+            self._fields["sent_twist"] = wire_to_twist(wire, spin_field=self.config.spin_speed_field)
         try:
             frames.append(rc.encode_motion_command(wire.linear, wire.angular, wire.lateral, wire.steering))
         except rc.RangerCodecError:
@@ -729,12 +769,12 @@ class RangerBase(MobileBase):
         with self._lock:
             self._stats["bus_failures"] += 1
             self._target = ZERO_BODY_TWIST
-            self._state = dataclasses.replace(self._state, link=LinkState.DOWN, link_error=reason)
+            self._fields.update(link=LinkState.DOWN, link_error=reason)
             self._changed.notify_all()
 
     def _update(self, **changes: object) -> None:
         with self._lock:
-            self._state = dataclasses.replace(self._state, **changes)  # type: ignore[arg-type]
+            self._fields.update(changes)
             self._changed.notify_all()
 
     def _ingest(self, msg: can.Message, stamp_ns: int) -> bool:
@@ -765,51 +805,46 @@ class RangerBase(MobileBase):
 
     def _apply(self, decoded: rc.Feedback, stamp_ns: int) -> None:
         """Store one decoded frame (called under the lock)."""
-        s = self._state
-        changes: dict[str, object] = {}
-        if s.link is not LinkState.UP:
-            if s.link is LinkState.RECOVERING and s.link_error is not None:
-                log.info("CAN bus recovered")
-            changes["link"] = LinkState.UP
+        f = self._fields
+        if f["link"] is not LinkState.UP:
+            if f["link_error"] is not None:
+                log.info("CAN bus recovered after: %s", f["link_error"])
+            f["link"] = LinkState.UP
+            f["link_error"] = None
         stamped = Stamped(stamp_ns, decoded)
         match decoded:
             case rc.SystemState():
-                changes["system"] = stamped
+                f["system"] = stamped
             case rc.MotionState():
-                changes["motion"] = stamped
-                self._integrate(decoded, stamp_ns, s.motion_mode)
+                f["motion"] = stamped
+                self._integrate(decoded, stamp_ns, f.get("motion_mode"))
             case rc.MotionModeState():
-                changes["motion_mode"] = stamped
+                f["motion_mode"] = stamped
             case rc.LightState():
-                changes["lights"] = stamped
+                f["lights"] = stamped
             case rc.RcState():
-                changes["radio"] = stamped
+                f["radio"] = stamped
             case rc.SteeringAngles():
-                changes["steering"] = stamped
+                f["steering"] = stamped
             case rc.WheelSpeeds():
-                changes["wheels"] = stamped
+                f["wheels"] = stamped
             case rc.Odometers():
-                changes["odometers"] = stamped
+                f["odometers"] = stamped
                 if self._odometer_origin is None:
                     self._odometer_origin = decoded
             case rc.BmsBasic():
-                changes["bms"] = stamped
+                f["bms"] = stamped
             case rc.BmsExtended():
-                changes["bms_status"] = stamped
+                f["bms_status"] = stamped
             case rc.ActuatorHighSpeed():
-                actuators = list(s.actuators)
-                actuators[decoded.actuator - 1] = Stamped(stamp_ns, decoded)
-                changes["actuators"] = tuple(actuators)
+                self._actuators[decoded.actuator - 1] = Stamped(stamp_ns, decoded)
             case rc.ActuatorLowSpeed():
-                drivers = list(s.drivers)
-                drivers[decoded.actuator - 1] = Stamped(stamp_ns, decoded)
-                changes["drivers"] = tuple(drivers)
+                self._drivers[decoded.actuator - 1] = Stamped(stamp_ns, decoded)
             case rc.VersionInfo():
-                changes["version"] = stamped
+                f["version"] = stamped
             case rc.VersionTextChunk():
                 self._version_chunks.append(decoded)
-                changes["version_text"] = "".join(c.text for c in self._version_chunks)
-        self._state = dataclasses.replace(s, **changes)  # type: ignore[arg-type]
+                f["version_text"] = "".join(c.text for c in self._version_chunks)
 
     def _integrate(
         self, motion: rc.MotionState, stamp_ns: int, mode: Stamped[rc.MotionModeState] | None
