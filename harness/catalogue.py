@@ -23,7 +23,7 @@ def _training(category: str, index: int) -> ObjectSpec:
     spec = generate(category, seed, object_id=f"train-{category}{index + 1}")  # type: ignore[arg-type]
     if category in ("A", "B"):
         # Clockwise handles on right-hinged pull doors: the lever points towards the hinge.
-        spec = replace(spec, turn="cw", hinge_side="right", opens="pull")
+        spec = replace(spec, turn="cw", lever_points="right", hinge_side="right", opens="pull")
     if category == "C":
         spec = replace(spec, opens="pull")
     return finish(spec)
@@ -34,8 +34,15 @@ def _test(category: str, index: int) -> ObjectSpec:
     base = generate(category, 900 + 10 * ord(category) + index, object_id=oid)  # type: ignore[arg-type]
     grey = (0.35, 0.35, 0.38, 1.0)
     if category == "A":
-        if index == 0:  # the lever turns the other way (counter-clockwise), on a left-hinged door
-            spec = replace(base, turn="ccw", hinge_side="left", opens="pull", leaf_rgba=(0.2, 0.3, 0.6, 1.0))
+        if index == 0:  # the lever looks like the training ones but unlatches the other way (lifted)
+            spec = replace(
+                base,
+                turn="ccw",
+                lever_points="right",
+                hinge_side="right",
+                opens="pull",
+                leaf_rgba=(0.2, 0.3, 0.6, 1.0),
+            )
         else:  # a push door with a stiffer lever and a larger unlatch angle
             spec = replace(
                 base,

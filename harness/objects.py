@@ -46,6 +46,7 @@ class ObjectSpec:
     handle_length: float  # lever arm, bar length, or knob diameter
     handle_standoff: float  # from the leaf face to the grasp point, along -x
     turn: Literal["cw", "ccw", "none"]  # unlatch direction as seen from the robot
+    lever_points: Literal["left", "right"]  # where a lever's free end points, seen from the robot
     unlatch_angle: float  # handle angle past which the latch releases
     handle_travel: float  # the handle's mechanical range beyond rest in the unlatch direction
     handle_spring: float  # N m return torque of the lever or knob
@@ -86,9 +87,10 @@ class ObjectSpec:
     def lever_dir(self) -> float:
         """Lateral direction (+1 = +y, the robot's left) in which a lever's free end points.
 
-        Pressing a lever down turns it counter-clockwise seen from the robot when it points left.
+        Pressing a lever down turns it clockwise seen from the robot when it points right; a lever
+        that points right and unlatches counter-clockwise must be lifted.
         """
-        return 1.0 if self.turn == "ccw" else -1.0
+        return 1.0 if self.lever_points == "left" else -1.0
 
     def nominal_grasp_point(self) -> tuple[float, float, float]:
         """The handle's visual centre in the object frame (what a mask centre would give)."""
@@ -156,6 +158,7 @@ def generate(category: Category, seed: int, object_id: str | None = None) -> Obj
             handle_length=_u(rng, 0.10, 0.13) if category == "A" else _u(rng, 0.05, 0.065),
             handle_standoff=_u(rng, 0.05, 0.065),
             turn="cw",
+            lever_points="right",
             unlatch_angle=_u(rng, 0.35, 0.5) if category == "A" else _u(rng, 0.4, 0.6),
             handle_travel=1.3 if category == "A" else 1.5,
             handle_spring=_u(rng, 0.3, 0.8) if category == "A" else _u(rng, 0.1, 0.3),
@@ -182,6 +185,7 @@ def generate(category: Category, seed: int, object_id: str | None = None) -> Obj
             handle_length=_u(rng, 0.12, 0.25),
             handle_standoff=_u(rng, 0.035, 0.05),
             turn="none",
+            lever_points="right",
             unlatch_angle=0.0,
             handle_travel=0.0,
             handle_spring=0.0,
@@ -206,6 +210,7 @@ def generate(category: Category, seed: int, object_id: str | None = None) -> Obj
         handle_length=_u(rng, 0.1, 0.2),
         handle_standoff=_u(rng, 0.035, 0.05),
         turn="none",
+        lever_points="right",
         unlatch_angle=0.0,
         handle_travel=0.0,
         handle_spring=0.0,

@@ -24,7 +24,7 @@ class PrimitiveConfig:
     open_max_speed: float = 0.25  # m/s of the base along its heading
     open_duration_s: float = 2.0
     control_period_s: float = 0.05  # how often a held command is refreshed
-    grasp_offset_scale: tuple[float, float, float] = (0.03, 0.06, 0.04)
+    grasp_offset_scale: tuple[float, float, float] = (0.03, 0.08, 0.04)
     standoff: float = 0.65
     pregrasp_distance: float = 0.08  # m before the handle along the approach
     arm_mount: tuple[float, float, float, float] = (0.20, 0.0, 0.55, 0.0)

@@ -1,0 +1,89 @@
+"""Harness commands: `owmm sim show` (a picture of one trial) and `owmm demos --sim` (expert demos).
+
+Registered through the `owmm.commands` entry point (`harness.cli:register`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+from agent.errors import ConfigError
+from agent.primitives import PrimitiveConfig
+from harness.catalogue import CATALOGUE, TRAINING_OBJECTS, get_object
+from harness.demos import write_expert_demos
+from harness.pictures import render_trial
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: Any) -> None:
+    sim = sub.add_parser("sim", help="the simulated world: pictures of trials")
+    kinds = sim.add_subparsers(dest="sim_command", metavar="SIMCOMMAND", required=True)
+    show = kinds.add_parser("show", help="run one expert trial and save a picture of it (and a GIF)")
+    show.add_argument("--object", required=True, help=f"catalogue object, one of {sorted(CATALOGUE)}")
+    show.add_argument("--out", type=Path, required=True, help="PNG to write")
+    show.add_argument("--seed", type=int, default=0)
+    show.add_argument("--gif", action="store_true", help="also write a short animation beside the PNG")
+    show.add_argument(
+        "--params",
+        type=float,
+        nargs="+",
+        default=None,
+        help="override the expert's primitive parameters c_1..c_N (each in [-1, 1])",
+    )
+    show.set_defaults(func=_show)
+
+    demos = sub.add_parser("demos", help="write expert demonstrations {I_s, g, C, c} in the episode format")
+    demos.add_argument("--sim", action="store_true", required=True, help="from the simulated expert")
+    demos.add_argument("--out", type=Path, required=True, help="folder for the .episode.npz files")
+    demos.add_argument("--per-object", type=int, default=10)
+    demos.add_argument("--objects", nargs="+", default=list(TRAINING_OBJECTS))
+    demos.add_argument("--seed", type=int, default=0)
+    demos.add_argument("--keep-failures", action="store_true", help="also save unsuccessful demos")
+    demos.set_defaults(func=_demos)
+
+
+def _show(args: argparse.Namespace) -> int:
+    try:
+        get_object(args.object)
+    except KeyError as err:
+        raise ConfigError(str(err)) from err
+    if args.params is not None and not all(-1.0 <= c <= 1.0 for c in args.params):
+        raise ConfigError(f"--params {args.params}: every value must be in [-1, 1]")
+    start = time.perf_counter()
+    summary = render_trial(
+        args.object,
+        seed=args.seed,
+        png=args.out,
+        gif=args.out.with_suffix(".gif") if args.gif else None,
+        params=tuple(args.params) if args.params is not None else None,
+    )
+    log.info("%s (%.1f s)", summary, time.perf_counter() - start)
+    print(summary)
+    return 0
+
+
+def _demos(args: argparse.Namespace) -> int:
+    for object_id in args.objects:
+        try:
+            get_object(object_id)
+        except KeyError as err:
+            raise ConfigError(str(err)) from err
+    written = write_expert_demos(
+        args.out,
+        objects=tuple(args.objects),
+        per_object=args.per_object,
+        seed=args.seed,
+        keep_failures=args.keep_failures,
+        config=PrimitiveConfig(),
+        progress=lambda i, n, oid, ok: print(f"demo {i}/{n} {oid}: {'ok' if ok else 'failed'}", flush=True),
+    )
+    print(f"wrote {len(written)} episodes to {args.out}")
+    return 0 if written else 1
+
+
+__all__ = ["register"]
