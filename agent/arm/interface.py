@@ -57,13 +57,19 @@ class Arm(Lifecycle):
         """Command an end-effector twist in the arm base frame or the tool frame.
 
         The command stops by itself after `duration_s` (at most `limits.max_command_duration`).
-        Returns what was sent after limits; raises `SafetyTripError` while a trip is latched.
+        Returns what was sent after limits; raises `SafetyTripError` while a trip is latched, and
+        `ValueError` for a non-finite twist or duration: neither the clamp nor `min`/`max` can bound
+        NaN, and a NaN duration would turn the firmware's auto-stop off.
         """
         self._require_open()
         if self.safety.tripped:
             self._stop()
             self.safety.require_clear()
+        if not all(math.isfinite(v) for v in twist):
+            raise ValueError(f"non-finite twist {twist}: refused before the wire")
         hold = self.limits.max_command_duration if duration_s is None else duration_s
+        if math.isnan(hold):
+            raise ValueError("duration_s is NaN: refused before the wire")
         hold = min(max(hold, 0.0), self.limits.max_command_duration)
         return self._set_ee_twist(self.limits.clamp(twist), frame, hold)
 

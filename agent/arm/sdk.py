@@ -107,6 +107,22 @@ def guard_default_timeout() -> Iterator[None]:
             socket.setdefaulttimeout(before)
 
 
+def disconnect_quickly(api: Any) -> None:
+    """`api.disconnect()` without the SDK's 1-3 s wait for its own report thread; never raises.
+
+    Without marking the command stream closed first, the SDK's report thread sees its socket closed
+    while the command socket still looks up, sleeps 2 s in a report reconnect, and `disconnect()`
+    waits 1 s for it. This is the one place the agent touches SDK internals (guarded by getattr).
+    """
+    stream = getattr(getattr(api, "_arm", None), "_stream", None)
+    if stream is not None and hasattr(stream, "_connected"):
+        stream._connected = False
+    try:
+        api.disconnect()
+    except Exception:
+        log.debug("SDK disconnect raised", exc_info=True)
+
+
 def controller_error_words(code: int) -> str:
     """The SDK's English title for a controller error code (x_code.ControllerErrorCodeMap)."""
     from xarm.core.config.x_code import ControllerError  # noqa: PLC0415

@@ -27,6 +27,7 @@ from agent.arm.sdk import (
     api_code_words,
     controller_error_words,
     controller_warn_words,
+    disconnect_quickly,
     guard_default_timeout,
     xarm_api_class,
 )
@@ -168,7 +169,13 @@ class XArm(Arm):
         self._link_up = False
         self._report_ok = False
         self._stream_errors = 0  # consecutive; reset by any good reply
-        self.counters = {"malformed": 0, "reconnects": 0, "report_losses": 0, "watchdog_stops": 0}
+        self.counters = {
+            "malformed": 0,
+            "reconnects": 0,
+            "report_losses": 0,
+            "reports": 0,
+            "watchdog_stops": 0,
+        }
 
     # ------------------------------------------------------------------ lifecycle
     def _open(self) -> None:
@@ -177,7 +184,7 @@ class XArm(Arm):
         try:
             self._prepare(self._api)
         except BaseException:
-            self._disconnect(self._api)
+            disconnect_quickly(self._api)
             self._api = None
             raise
         self._link_up = True
@@ -193,7 +200,7 @@ class XArm(Arm):
             api, self._api = self._api, None
         if api is not None:
             self._send_zero(api)
-            self._disconnect(api)
+            disconnect_quickly(api)
         self._link_up = False
 
     def _connect(self) -> Any:
@@ -210,7 +217,7 @@ class XArm(Arm):
         except Exception as err:  # the SDK raises a bare Exception('connect socket failed')
             raise DeviceConnectionError(f"xArm at {self.config.ip}: {err}") from err
         if not api.connected:
-            self._disconnect(api)
+            disconnect_quickly(api)
             raise DeviceConnectionError(f"xArm at {self.config.ip}: command socket not connected")
         xarm_api_class()  # rebind prints of modules the SDK imported while connecting
         return api
@@ -276,18 +283,6 @@ class XArm(Arm):
                 f"xArm not ready after enable/mode 5/state 0: state {state}, {api_code_words(code)}", code
             )
 
-    @staticmethod
-    def _disconnect(api: Any) -> None:
-        # Without this the SDK's report thread, seeing its socket closed while the command socket still
-        # looks up, sleeps 2 s in a report reconnect and `disconnect()` waits 1 s for it (SDK internals).
-        stream = getattr(getattr(api, "_arm", None), "_stream", None)
-        if stream is not None and hasattr(stream, "_connected"):
-            stream._connected = False
-        try:
-            api.disconnect()
-        except Exception:
-            log.debug("SDK disconnect raised", exc_info=True)
-
     # ------------------------------------------------------------------ SDK calls, contained
     def _call(self, api: Any, name: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
         """Run one SDK call; any exception (e.g. a reply too short to decode) becomes `ProtocolError`."""
@@ -327,8 +322,6 @@ class XArm(Arm):
                 raise DeviceConnectionError("xArm command link is down (reconnecting)")
             if not self._report_ok:
                 raise StaleDataError("xArm report stream lost: motion refused until it returns")
-            if not all(math.isfinite(v) for v in twist):
-                raise ValueError(f"non-finite twist {twist}: refused (the clamp cannot bound NaN)")
             if duration_s <= 0.0:
                 return self._send_zero_checked(api)
             code = self._call(
@@ -508,6 +501,7 @@ class XArm(Arm):
             self.counters["malformed"] += 1
             return
         sample = JointCurrents(self._clock.now_ns(), amps)
+        self.counters["reports"] += 1
         self._latest = sample
         self._first_report.set()
         self._on_currents(sample)  # a trip calls self.stop() right here, in the report thread
@@ -544,19 +538,25 @@ class XArm(Arm):
                 self._send_zero(api)
             self._report_ok = fresh
             if self._moving and now >= self._hold_until_ns:
-                self.counters["watchdog_stops"] += 1
-                log.debug("hold time over without a new command: zeroing the arm")
-                self._send_zero(api)
+                self._stop_if_hold_over(api)
             if now >= next_error_poll_ns:
                 next_error_poll_ns = now + round(self.config.error_poll_period_s * 1e9)
                 with self._send_lock:
                     self._poll_errors(api)
 
+    def _stop_if_hold_over(self, api: Any) -> None:
+        # Checked again under the send lock: a command sent since the unlocked check renewed the hold.
+        with self._send_lock:
+            if self._moving and self._clock.now_ns() >= self._hold_until_ns:
+                self.counters["watchdog_stops"] += 1
+                log.debug("hold time over without a new command: zeroing the arm")
+                self._send_zero(api)
+
     def _reconnect(self) -> bool:
         """One attempt: a fresh `XArmAPI`, prepared as at open. True on success."""
         old = self._api
         if old is not None:
-            self._disconnect(old)
+            disconnect_quickly(old)
         try:
             api = self._connect()
         except DeviceConnectionError as err:
@@ -569,7 +569,7 @@ class XArm(Arm):
             self._prepare(api)
         except (DeviceError, SafetyTripError) as err:
             log.warning("xArm reconnected but not ready: %s", err)
-            self._disconnect(api)
+            disconnect_quickly(api)
             return False
         self.counters["reconnects"] += 1
         self._link_up = True

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Iterator
 
@@ -9,11 +10,25 @@ import pytest
 
 from agent.arm.xarm import XArm, XArmConfig
 from agent.errors import SafetyTripError
-from agent.safety import SafetyMonitor
+from agent.safety import SafetyEvent, SafetyMonitor
 from agent.types import Twist3D
 from tests.arm.fake_sdk import FakeXArmAPI
 
 pytestmark = pytest.mark.unit
+
+
+class _SignallingMonitor(SafetyMonitor):
+    """Signals each read of the latch, i.e. when a send path has passed the base class's unlocked check."""
+
+    def __init__(self) -> None:
+        super().__init__([5.0] * 6)
+        self.latch_read = threading.Event()
+
+    @property
+    def tripped(self) -> bool:
+        tripped = super().tripped
+        self.latch_read.set()
+        return tripped
 
 
 @pytest.fixture
@@ -24,7 +39,7 @@ def fake_arm() -> Iterator[tuple[XArm, FakeXArmAPI, SafetyMonitor]]:
         made.append(FakeXArmAPI(ip, **kw))
         return made[-1]
 
-    safety = SafetyMonitor([5.0] * 6)
+    safety = _SignallingMonitor()
     config = XArmConfig(ip="127.0.0.1", gripper=False, report_timeout_s=5.0)  # the fake reports on demand
     arm = XArm(config, safety=safety, api_factory=factory).open()
     yield arm, made[0], safety
@@ -36,6 +51,8 @@ def test_no_nonzero_command_follows_the_zero_sent_by_a_trip(
 ) -> None:
     arm, api, safety = fake_arm
     sent = threading.Event()
+    marks: list[int] = []  # commands recorded when the trip's stops are done (the arm's hook runs first)
+    safety.add_stop_hook(lambda: marks.append(len(api.velocity_calls)))
 
     def command_loop() -> None:
         while True:
@@ -55,8 +72,33 @@ def test_no_nonzero_command_follows_the_zero_sent_by_a_trip(
     assert not loop.is_alive()
     assert safety.event is not None
     calls = api.velocity_calls
-    first_zero = next(i for i, c in enumerate(calls) if not any(c) and i > 0)
-    assert all(not any(c) for c in calls[first_zero:])
+    trip_zero = marks[0] - 1  # the trip's zero, or a zero sent after it
+    assert any(any(c) for c in calls[:trip_zero]), "no commands streamed before the trip"
+    assert all(not any(c) for c in calls[trip_zero:]), calls[trip_zero:]
+
+
+def test_a_trip_after_the_latch_check_but_before_the_send_lock_still_refuses_the_command(
+    fake_arm: tuple[XArm, FakeXArmAPI, SafetyMonitor],
+) -> None:
+    arm, api, safety = fake_arm
+    assert isinstance(safety, _SignallingMonitor)
+    refused = threading.Event()
+
+    def command() -> None:
+        try:
+            arm.set_ee_twist(Twist3D(vx=0.05), duration_s=0.2)
+        except SafetyTripError:
+            refused.set()
+
+    thread = threading.Thread(target=command, name="owmm-test-command")
+    with arm._send_lock:  # white box: hold the command back between its latch check and the wire
+        safety.latch_read.clear()
+        thread.start()
+        assert safety.latch_read.wait(2.0)
+        safety.trip(SafetyEvent(1, "test trip"))  # the trip's zero goes out while the command waits
+    thread.join(2.0)
+    assert refused.is_set()
+    assert not any(api.velocity_calls[-1])
 
 
 def test_twist_goes_to_the_sdk_in_mm_s_and_rad_s(fake_arm: tuple[XArm, FakeXArmAPI, SafetyMonitor]) -> None:
@@ -69,3 +111,12 @@ def test_a_zero_duration_sends_a_stop(fake_arm: tuple[XArm, FakeXArmAPI, SafetyM
     arm, api, _ = fake_arm
     assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.0) == Twist3D()
     assert api.velocity_calls[-1] == [0.0] * 6
+
+
+def test_a_nan_duration_is_refused_before_the_wire(fake_arm: tuple[XArm, FakeXArmAPI, SafetyMonitor]) -> None:
+    # min/max cannot bound NaN, and the firmware reads a NaN duration as "hold until the next command".
+    arm, api, _ = fake_arm
+    before = len(api.velocity_calls)
+    with pytest.raises(ValueError, match="NaN"):
+        arm.set_ee_twist(Twist3D(vx=0.01), duration_s=math.nan)
+    assert len(api.velocity_calls) == before
