@@ -396,6 +396,7 @@ class Controller:
                 if last is None
                 else {"stamp_ns": last.stamp_ns, "speeds": list(last.speeds), "duration_s": last.duration_s},
                 "moving": bool(np.any(self.qd != 0.0)),
+                "counter": self.counter,  # physics ticks = real-time report frames sent
             }
 
     def command_log(self, since_ns: int) -> list[tuple[int, bool]]:

@@ -8,7 +8,8 @@ import os
 import select
 import subprocess
 import sys
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import pytest
@@ -27,6 +28,16 @@ class MockProcess:
     def status(self) -> dict[str, object]:
         result: dict[str, object] = self.control.call("status")
         return result
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float = 3.0) -> bool:
+    """Poll `predicate` until it holds (True) or `timeout_s` passes (False): awaiting another process."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return bool(predicate())
 
 
 def _free_ip() -> str:

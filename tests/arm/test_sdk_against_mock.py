@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
 
-from agent.arm.sdk import xarm_api_class
+from agent.arm.sdk import disconnect_quickly, xarm_api_class
 from firmware_shims.xarm.kinematics import XArm6Kinematics
-from tests.arm.conftest import MockProcess
+from tests.arm.conftest import MockProcess, wait_for
 
 pytestmark = pytest.mark.e2e
 
@@ -26,23 +25,14 @@ def _connect(mock: MockProcess, report_type: str) -> Any:
 def rich_api(mock: MockProcess) -> Iterator[Any]:
     api = _connect(mock, "rich")
     yield api
-    api.disconnect()
+    disconnect_quickly(api)  # the SDK's own disconnect() waits about 1 s for its report thread
 
 
 @pytest.fixture
 def real_api(mock: MockProcess) -> Iterator[Any]:
     api = _connect(mock, "real")
     yield api
-    api.disconnect()
-
-
-def _wait_for(predicate: Any, timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return False
+    disconnect_quickly(api)
 
 
 def test_every_spec_section_5_call_returns_0(rich_api: Any) -> None:
@@ -80,18 +70,18 @@ def test_cartesian_velocity_with_duration_moves_the_tcp_then_stops(rich_api: Any
     assert [api.motion_enable(True), api.set_mode(5), api.set_state(0)] == [0, 0, 0]
     x0 = api.get_position()[1][0]
     assert api.vc_set_cartesian_velocity([20, 0, 0, 0, 0, 0], duration=0.25) == 0
-    assert _wait_for(lambda: mock.status()["state"] == 2 and not mock.status()["moving"])
+    assert wait_for(lambda: mock.status()["state"] == 2 and not mock.status()["moving"])
     dx_mm = api.get_position()[1][0] - x0
     assert dx_mm == pytest.approx(5.0, abs=0.6)  # 20 mm/s for 0.25 s, integrated at 100 Hz
 
 
-def test_pose_read_back_is_the_fk_of_the_joint_read_back(rich_api: Any) -> None:
+def test_pose_read_back_is_the_fk_of_the_joint_read_back(rich_api: Any, mock: MockProcess) -> None:
     api = rich_api
     api.motion_enable(True)
     api.set_mode(5)
     api.set_state(0)
     api.vc_set_cartesian_velocity([0, 15, -10, 0, 0, 0.1], duration=0.2)
-    time.sleep(0.3)
+    assert wait_for(lambda: mock.status()["state"] == 2 and not mock.status()["moving"])  # both reads alike
     _, pose = api.get_position()
     _, angles = api.get_servo_angle()
     x, y, z, roll, pitch, yaw = XArm6Kinematics().pose(np.array(angles[:6]))
@@ -102,7 +92,7 @@ def test_pose_read_back_is_the_fk_of_the_joint_read_back(rich_api: Any) -> None:
 
 
 def test_rich_report_carries_the_mock_currents(rich_api: Any, mock: MockProcess) -> None:
-    assert _wait_for(lambda: any(rich_api.currents))
+    assert wait_for(lambda: any(rich_api.currents))
     expected = mock.status()["currents_a"]
     assert rich_api.currents[:6] == pytest.approx(expected, abs=1e-3)
 
@@ -113,7 +103,7 @@ def test_real_time_report_carries_currents_after_set_report_tau_or_i(
     assert real_api.set_report_tau_or_i(1) == 0
     assert real_api.get_report_tau_or_i() == (0, 1)
     mock.control.call("spike", joint=3, amps=7.0, duration_s=1.0)
-    assert _wait_for(lambda: real_api.joints_torque[3] > 7.0)
+    assert wait_for(lambda: real_api.joints_torque[3] > 7.0)
 
 
 def test_injected_error_makes_motion_calls_return_1_until_recovered(rich_api: Any, mock: MockProcess) -> None:

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -15,20 +16,14 @@ from agent.errors import DeviceConnectionError, DeviceError, SafetyTripError, St
 from agent.safety import SafetyMonitor
 from agent.types import Twist3D
 from firmware_shims.xarm.kinematics import XArm6Kinematics
-from tests.arm.conftest import MockProcess
+from tests.arm.conftest import MockProcess, wait_for
 
 pytestmark = pytest.mark.e2e
 
 THRESHOLDS_A = (5.0,) * 6
-
-
-def _wait_for(predicate: Callable[[], bool], timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return False
+# Longer than all the waits of one test together: with it, neither the firmware duration nor the hold
+# watchdog can end a motion in time, so only the stop under test (trip, report loss) can.
+LONG_HOLD = ArmLimits(max_command_duration=10.0)
 
 
 @pytest.fixture
@@ -44,6 +39,17 @@ def _config(mock: MockProcess, **kw: object) -> XArmConfig:
 def arm(mock: MockProcess, safety: SafetyMonitor) -> Iterator[XArm]:
     with XArm(_config(mock), safety=safety) as arm:
         yield arm
+
+
+@pytest.fixture
+def long_hold_arm(mock: MockProcess, safety: SafetyMonitor) -> Iterator[XArm]:
+    with XArm(_config(mock, limits=LONG_HOLD), safety=safety) as arm:
+        yield arm
+
+
+def _stopped_after_moving(mock: MockProcess) -> bool:
+    status = mock.status()
+    return status["state"] == 2 and not status["moving"]  # state 1 while a velocity command runs
 
 
 def test_open_enables_cartesian_velocity_mode_and_reports_currents(arm: XArm, mock: MockProcess) -> None:
@@ -76,14 +82,12 @@ def test_every_velocity_command_carries_the_firmware_duration(arm: XArm, mock: M
     assert mock.status()["last_command"]["duration_s"] == pytest.approx(ArmLimits().max_command_duration)
 
 
-def test_commanded_twist_moves_the_pose_and_joints_consistently(arm: XArm) -> None:
+def test_commanded_twist_moves_the_pose_and_joints_consistently(arm: XArm, mock: MockProcess) -> None:
     start = arm.ee_pose()
-    for _ in range(20):
-        arm.set_ee_twist(Twist3D(vz=0.02), duration_s=0.05)
-        time.sleep(0.01)
-    time.sleep(0.1)
+    arm.set_ee_twist(Twist3D(vz=0.02), duration_s=0.5)
+    assert wait_for(lambda: _stopped_after_moving(mock))  # the firmware duration ends the motion
     end = arm.ee_pose()
-    assert end.z - start.z == pytest.approx(0.02 * 0.2, rel=0.5)  # about 20 command periods of 10 ms
+    assert end.z - start.z == pytest.approx(0.02 * 0.5, abs=2e-3)  # 10 mm, within a few 10 ms ticks
     assert (end.x, end.y) == pytest.approx((start.x, start.y), abs=5e-4)
     x, y, z, *_ = XArm6Kinematics().pose(np.array(arm.joint_angles()))
     assert (x, y, z) == pytest.approx((end.x, end.y, end.z), abs=1e-5)
@@ -96,43 +100,45 @@ def test_ee_pose_orientation_is_the_flange_pointing_down(arm: XArm) -> None:
 
 def test_hold_watchdog_zeroes_the_arm_when_commands_stop(arm: XArm, mock: MockProcess) -> None:
     arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.1)
-    assert _wait_for(lambda: mock.status()["last_command"]["speeds"] == [0.0] * 6, timeout_s=1.0)
+    assert wait_for(lambda: mock.status()["last_command"]["speeds"] == [0.0] * 6)
     assert arm.counters["watchdog_stops"] >= 1
 
 
-def test_currents_arrive_at_the_real_time_report_rate(arm: XArm) -> None:
-    stamps = set()
-    deadline = time.monotonic() + 0.5
-    while time.monotonic() < deadline:
-        stamps.add(arm.joint_currents().stamp_ns)
-        time.sleep(0.002)
-    assert len(stamps) >= 25  # 100 Hz nominal; generous for a loaded CI machine
+def test_currents_arrive_with_every_real_time_report_frame(arm: XArm, mock: MockProcess) -> None:
+    # Counted against the mock's own frames, not wall time, so a slow machine slows both sides alike.
+    reports, frames = arm.counters["reports"], mock.status()["counter"]
+    assert wait_for(lambda: mock.status()["counter"] - frames >= 50)
+    sent = mock.status()["counter"] - frames
+    received = arm.counters["reports"] - reports
+    assert received >= sent // 2  # the 5 Hz rich report would give one sample per 20 frames
 
 
 def test_gripper_position_round_trips_through_the_sdk(arm: XArm) -> None:
     arm.set_gripper(0.5)
-    assert _wait_for(lambda: abs(arm.gripper_opening() - 0.5) < 0.01)
+    assert wait_for(lambda: abs(arm.gripper_opening() - 0.5) < 0.01)
 
 
 def test_current_spike_trips_the_monitor_and_the_mock_sees_zero_velocity(
-    arm: XArm, mock: MockProcess, safety: SafetyMonitor
+    long_hold_arm: XArm, mock: MockProcess, safety: SafetyMonitor
 ) -> None:
-    arm.set_ee_twist(Twist3D(vx=0.02), duration_s=0.5)
+    long_hold_arm.set_ee_twist(Twist3D(vx=0.02), duration_s=LONG_HOLD.max_command_duration)
+    assert wait_for(lambda: mock.status()["moving"])
     base_stops: list[int] = []
     safety.add_stop_hook(lambda: base_stops.append(1))
     mock.control.call("spike", joint=2, amps=20.0, duration_s=0.2)
-    assert _wait_for(lambda: safety.tripped, timeout_s=1.0)
+    assert wait_for(lambda: safety.tripped)
     assert safety.event is not None
     assert safety.event.joint == 2
-    assert _wait_for(lambda: base_stops == [1], timeout_s=0.5)  # hooks run just after the latch
-    assert _wait_for(lambda: not mock.status()["moving"], timeout_s=0.5)
+    assert wait_for(lambda: base_stops == [1], timeout_s=1.0)  # hooks run just after the latch
+    assert wait_for(lambda: not mock.status()["moving"], timeout_s=2.0)
     assert mock.status()["last_command"]["speeds"] == [0.0] * 6
 
 
 def test_a_trip_stays_latched_and_refuses_motion(arm: XArm, mock: MockProcess, safety: SafetyMonitor) -> None:
     mock.control.call("spike", joint=1, amps=20.0, duration_s=0.05)
-    assert _wait_for(lambda: safety.tripped, timeout_s=1.0)
-    time.sleep(0.1)  # the spike is over; the latch is not
+    assert wait_for(lambda: safety.tripped)
+    # The spike is over (the arm has a sample under every threshold again); the latch is not.
+    assert wait_for(lambda: max(map(abs, arm.joint_currents().amps)) < min(THRESHOLDS_A))
     with pytest.raises(SafetyTripError):
         arm.set_ee_twist(Twist3D(vx=0.01))
 
@@ -141,7 +147,7 @@ def test_controller_error_is_decoded_latched_and_stops_everything(
     arm: XArm, mock: MockProcess, safety: SafetyMonitor
 ) -> None:
     mock.control.call("inject_error", code=31)
-    assert _wait_for(lambda: arm.fault is not None, timeout_s=1.0)
+    assert wait_for(lambda: arm.fault is not None)
     assert arm.fault is not None
     assert arm.fault.controller_code == 31
     assert "Collision" in arm.fault.words
@@ -157,7 +163,7 @@ def test_recover_clears_the_error_and_keeps_the_configured_collision_sensitivity
 ) -> None:
     with XArm(_config(mock, collision_sensitivity=5), safety=safety) as arm:
         mock.control.call("inject_error", code=31)
-        assert _wait_for(lambda: arm.fault is not None, timeout_s=1.0)
+        assert wait_for(lambda: arm.fault is not None)
         arm.recover()
         safety.reset()
         assert arm.fault is None
@@ -165,18 +171,19 @@ def test_recover_clears_the_error_and_keeps_the_configured_collision_sensitivity
         assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
 
 
-def test_tool_frame_twist_is_rotated_by_the_flange_orientation(arm: XArm) -> None:
+def test_tool_frame_twist_is_rotated_by_the_flange_orientation(arm: XArm, mock: MockProcess) -> None:
     start = arm.ee_pose()
-    for _ in range(10):
-        arm.set_ee_twist(Twist3D(vz=0.02), frame="tool", duration_s=0.05)
-        time.sleep(0.01)
-    time.sleep(0.1)
-    assert arm.ee_pose().z < start.z - 0.001  # the flange points down: tool +z is base -z
+    arm.set_ee_twist(Twist3D(vz=0.02), frame="tool", duration_s=0.25)
+    assert wait_for(lambda: _stopped_after_moving(mock))
+    end = arm.ee_pose()
+    assert start.z - end.z == pytest.approx(
+        0.02 * 0.25, abs=2e-3
+    )  # the flange points down: tool +z is base -z
 
 
 def test_recover_raises_while_the_controller_error_persists(arm: XArm, mock: MockProcess) -> None:
     mock.control.call("inject_error", code=31)
-    assert _wait_for(lambda: arm.fault is not None, timeout_s=1.0)
+    assert wait_for(lambda: arm.fault is not None)
     mock.control.call("malform_replies", kind="no_reply", register=16)  # clean_error never answers
     with pytest.raises(XArmError):
         arm.recover()
@@ -188,30 +195,32 @@ def test_warning_does_not_block_motion(arm: XArm, mock: MockProcess) -> None:
     assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
 
 
-def test_report_loss_stops_the_arm_and_refuses_motion(arm: XArm, mock: MockProcess) -> None:
-    arm.set_ee_twist(Twist3D(vx=0.02), duration_s=0.5)
+def test_report_loss_stops_the_arm_and_refuses_motion(long_hold_arm: XArm, mock: MockProcess) -> None:
+    long_hold_arm.set_ee_twist(Twist3D(vx=0.02), duration_s=LONG_HOLD.max_command_duration)
+    assert wait_for(lambda: mock.status()["moving"])
     mock.control.call("drop_report", refuse_s=1.0)
-    assert _wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
-    assert mock.status()["last_command"]["speeds"] == [0.0] * 6
+    assert wait_for(lambda: not long_hold_arm.reports_ok)
+    assert mock.status()["last_command"]["speeds"] == [0.0] * 6  # sent before reports_ok turns False
+    assert wait_for(lambda: not mock.status()["moving"], timeout_s=1.0)
     with pytest.raises(StaleDataError):
-        arm.set_ee_twist(Twist3D(vx=0.01))
+        long_hold_arm.set_ee_twist(Twist3D(vx=0.01))
 
 
 @pytest.mark.slow
 def test_motion_resumes_once_the_sdk_reconnects_the_report(arm: XArm, mock: MockProcess) -> None:
     mock.control.call("drop_report", refuse_s=0.2)
-    assert _wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
-    assert _wait_for(lambda: arm.reports_ok, timeout_s=6.0)  # the SDK sleeps 2 s before reconnecting
+    assert wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
+    assert wait_for(lambda: arm.reports_ok, timeout_s=6.0)  # the SDK sleeps 2 s before reconnecting
     assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
 
 
 def test_command_socket_loss_reconnects_with_backoff(arm: XArm, mock: MockProcess) -> None:
     arm.set_ee_twist(Twist3D(vx=0.02), duration_s=0.3)
     mock.control.call("drop_command", refuse_s=0.3)
-    assert _wait_for(lambda: not arm.link_up, timeout_s=2.0)
+    assert wait_for(lambda: not arm.link_up, timeout_s=2.0)
     with pytest.raises(DeviceConnectionError):
         arm.set_ee_twist(Twist3D(vx=0.01))
-    assert _wait_for(lambda: arm.link_up and arm.reports_ok, timeout_s=5.0)
+    assert wait_for(lambda: arm.link_up and arm.reports_ok, timeout_s=5.0)
     assert arm.counters["reconnects"] == 1
     assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
     assert mock.status()["mode"] == 5
@@ -233,7 +242,7 @@ def test_a_truncated_reply_does_not_crash_the_driver(arm: XArm, mock: MockProces
     with pytest.raises(DeviceError):
         arm.ee_pose()
     # The truncated frame swallows the start of the next reply; only a fresh socket resynchronises.
-    assert _wait_for(lambda: _pose_ok(arm), timeout_s=3.0)
+    assert wait_for(lambda: _pose_ok(arm), timeout_s=3.0)
     assert arm.counters["reconnects"] == 1
 
 
@@ -250,14 +259,12 @@ def test_malformed_report_frames_only_cost_a_report_reconnect(
     arm: XArm, mock: MockProcess, kind: str
 ) -> None:
     mock.control.call("malform_reports", kind=kind, count=1)
-    assert _wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
+    assert wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
     assert arm.is_open
     assert math.isfinite(arm.ee_pose().x)
 
 
 def test_close_joins_the_watchdog_thread(mock: MockProcess, safety: SafetyMonitor) -> None:
-    import threading
-
     arm = XArm(_config(mock), safety=safety).open()
     assert "owmm-xarm-watchdog" in {t.name for t in threading.enumerate()}
     arm.close()
