@@ -89,7 +89,21 @@ class PolicyConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class TrainerConfig:
-    """Behaviour cloning and the online update; the defaults are the paper's plain objective."""
+    """Behaviour cloning and the online update; the objective by default is the paper's plain one.
+
+    The online step size was chosen on the synthetic bandit (tests/policy/bandit.py), mean success over
+    6 seeds (tiny net, 16 px) and 4 seeds (default net, 48 px), BC -> after 5 x 5 trials:
+
+    | lr, alpha                  | noisy demos 16 px | reversed sign 16 px | noisy 48 px | reversed 48 px |
+    |----------------------------|-------------------|---------------------|-------------|----------------|
+    | 1e-3, 1.0                  | 0.32 -> 0.56      | 0.07 -> 0.20        |             |                |
+    | 5e-3, 0.3                  | 0.27 -> 0.69      | 0.15 -> 0.54        | 0.09 -> 0.22| 0.15 -> 0.38   |
+    | 1e-2, 0.1 (default)        | 0.27 -> 0.75      | 0.15 -> 0.62        | 0.09 -> 0.46| 0.15 -> 0.60   |
+    | 1e-2, 0.1, batch_mean      |                   |                     | 0.09 -> 0.09| 0.15 -> 0.24   |
+
+    (the first row over 3 seeds). The per-object adaptation starts from BC for each object, so a weak
+    pull back to the demos (alpha 0.1) costs little; a reward baseline made it worse here.
+    """
 
     seed: int = 0
     # Behaviour cloning.
@@ -103,9 +117,9 @@ class TrainerConfig:
     bc_random_shift_px: int = 4  # random-translation augmentation of BC images (0 = off)
     # The online update after each iteration: L = L_online + alpha * L_offline.
     online_optimizer: Literal["adam", "sgd"] = "adam"
-    online_learning_rate: float = 5e-3
+    online_learning_rate: float = 1e-2
     online_gradient_steps: int = 10
-    alpha: float = 0.3
+    alpha: float = 0.1
     offline_batch_size: int | None = None  # None = as many offline demos as online trials (the paper)
     reward_baseline: RewardBaseline = "none"
     grad_clip_norm: float | None = None
