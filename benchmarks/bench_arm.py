@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import logging
-import select
 import statistics
-import subprocess
-import sys
 import threading
 import time
 
 from agent.arm.xarm import XArm, XArmConfig
 from agent.safety import SafetyMonitor
 from agent.types import Twist3D
+from firmware_shims.xarm.process import start_mock
 from firmware_shims.xarm.server import ControlClient
 
 MOCK_IP = "127.0.7.9"
@@ -24,19 +21,6 @@ REPORT_PERIOD_S = 0.01  # the real-time report (30003)
 def _percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
-
-
-def _spawn_mock() -> subprocess.Popen[str]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "firmware_shims.xarm", "--ip", MOCK_IP], stdout=subprocess.PIPE, text=True
-    )
-    assert proc.stdout is not None
-    ready, _, _ = select.select([proc.stdout], [], [], 20.0)
-    line = proc.stdout.readline() if ready else "{}"
-    if not json.loads(line or "{}").get("ready"):
-        proc.terminate()
-        raise RuntimeError(f"mock did not start: {line!r}")
-    return proc
 
 
 def _round_trips(arm: XArm, n: int) -> list[float]:
@@ -86,10 +70,11 @@ def _spike_trial(arm: XArm, safety: SafetyMonitor, control: ControlClient) -> tu
 
 def main() -> None:
     logging.getLogger("agent").setLevel(logging.ERROR)  # 20 deliberate trips would log 20 warnings
-    proc = _spawn_mock()
+    mock = start_mock(MOCK_IP)
     try:
         safety = SafetyMonitor([5.0] * 6)
-        with XArm(XArmConfig(ip=MOCK_IP), safety=safety) as arm, ControlClient(MOCK_IP) as control:
+        with XArm(XArmConfig(ip=MOCK_IP), safety=safety) as arm:
+            control = mock.control
             rtt = _round_trips(arm, 2000)
             print(
                 f"command round trip (set_ee_twist -> reg 82 -> reply), n={len(rtt)}: "
@@ -130,8 +115,7 @@ def main() -> None:
                 f"{sum(t <= budget_ms for t in first_zero_ms)}/{len(first_zero_ms)} trials"
             )
     finally:
-        proc.terminate()
-        proc.wait(5)
+        mock.stop()
 
 
 if __name__ == "__main__":

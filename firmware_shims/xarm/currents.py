@@ -59,6 +59,11 @@ class DefaultCurrentModel:
         with self._lock:
             self._spike = (joint, float(amps), start_ns + round(duration_s * 1e9))
 
+    def clear_spike(self) -> None:
+        """End an injected spike now (the control socket's `reset`: power-on has none)."""
+        with self._lock:
+            self._spike = None
+
     def currents(self, q: Sequence[float], qd: Sequence[float], stamp_ns: int) -> tuple[float, ...]:
         # Pitch joints carry the arm's weight: the load follows cos of the accumulated pitch angle.
         pitch2 = q[1]

@@ -23,7 +23,7 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -181,17 +181,22 @@ class MockServer:
             self._command_conns.add(conn)
         self._spawn("xarm-mock-command", lambda: self._command_loop(conn))
 
+    def _chunks(self, conn: socket.socket) -> Iterator[bytes]:
+        """Bytes from `conn` as they arrive, until the peer closes it or the server stops."""
+        conn.settimeout(0.2)  # wake up now and then to notice a stop
+        while not self._stop.is_set():
+            try:
+                chunk = conn.recv(4096)
+            except TimeoutError:
+                continue
+            if not chunk:
+                return
+            yield chunk
+
     def _command_loop(self, conn: socket.socket) -> None:
         buffer = b""
-        conn.settimeout(0.2)
         try:
-            while not self._stop.is_set():
-                try:
-                    chunk = conn.recv(4096)
-                except TimeoutError:
-                    continue
-                if not chunk:
-                    return
+            for chunk in self._chunks(conn):
                 requests, buffer = protocol.split_requests(buffer + chunk)
                 for request in requests:
                     if request.protocol_id == protocol.HEARTBEAT_PROTOCOL:
@@ -314,16 +319,9 @@ class MockServer:
         self._spawn("xarm-mock-control", lambda: self._control_loop(conn))
 
     def _control_loop(self, conn: socket.socket) -> None:
-        conn.settimeout(0.2)
         buffer = b""
         try:
-            while not self._stop.is_set():
-                try:
-                    chunk = conn.recv(4096)
-                except TimeoutError:
-                    continue
-                if not chunk:
-                    return
+            for chunk in self._chunks(conn):
                 buffer += chunk
                 while b"\n" in buffer:
                     line, buffer = buffer.split(b"\n", 1)
@@ -379,8 +377,10 @@ class MockServer:
                 model.set_torques([float(t) for t in req["torques_nm"]])
             elif op == "command_log":
                 result = self.controller.command_log(int(req.get("since_ns", 0)))
-            elif op == "reset":  # back to power-on: faults off, no error, initial pose, disabled
+            elif op == "reset":  # back to power-on: faults off, no spike, no error, initial pose, disabled
                 self.faults.clear()
+                if isinstance(self.controller.current_model, DefaultCurrentModel):
+                    self.controller.current_model.clear_spike()
                 self.controller.reset()
             elif op == "now":
                 result = _now_ns()

@@ -3,31 +3,17 @@
 from __future__ import annotations
 
 import itertools
-import json
 import os
-import select
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 
 import pytest
 
-from firmware_shims.xarm.server import ControlClient
+from firmware_shims.xarm.process import MockProcess, start_mock
+
+__all__ = ["MockProcess", "spawn_mock", "wait_for"]
 
 _counter = itertools.count()
-
-
-@dataclass
-class MockProcess:
-    ip: str
-    control: ControlClient
-    process: subprocess.Popen[str]
-
-    def status(self) -> dict[str, object]:
-        result: dict[str, object] = self.control.call("status")
-        return result
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float = 3.0) -> bool:
@@ -48,39 +34,20 @@ def _free_ip() -> str:
 
 
 def spawn_mock(extra: tuple[str, ...] = ()) -> MockProcess:
-    for _ in range(5):
-        ip = _free_ip()
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "firmware_shims.xarm", "--ip", ip, *extra],
-            stdout=subprocess.PIPE,
-            text=True,
-        )
-        assert proc.stdout is not None
-        ready, _, _ = select.select([proc.stdout], [], [], 20.0)
-        line = proc.stdout.readline() if ready else ""
-        info = json.loads(line) if line.startswith("{") else {"ready": False, "error": "no ready line"}
-        if info.get("ready"):
-            return MockProcess(ip, ControlClient(ip), proc)
-        proc.terminate()
-        proc.wait(5)
-    raise RuntimeError(f"the xArm mock did not start: {info}")
-
-
-def stop_mock(mock: MockProcess) -> None:
-    mock.control.close()
-    mock.process.terminate()
-    try:
-        mock.process.wait(5)
-    except subprocess.TimeoutExpired:
-        mock.process.kill()
-        mock.process.wait(5)
+    error: RuntimeError | None = None
+    for _ in range(5):  # another run may hold an address: try the next one
+        try:
+            return start_mock(_free_ip(), extra)
+        except RuntimeError as err:
+            error = err
+    raise RuntimeError(f"the xArm mock did not start in 5 tries: {error}")
 
 
 @pytest.fixture(scope="module")
 def mock_module() -> Iterator[MockProcess]:
     mock = spawn_mock()
     yield mock
-    stop_mock(mock)
+    mock.stop()
 
 
 @pytest.fixture
