@@ -500,6 +500,11 @@ class XArm(Arm):
         except Exception:
             self.counters["malformed"] += 1
             return
+        if len(amps) != 6 or not all(math.isfinite(a) for a in amps):
+            # NaN never exceeds a threshold: such a sample must not count as fresh, or the monitor would
+            # be blind while the report watchdog is satisfied. Dropped, it lets the watchdog stop the arm.
+            self.counters["malformed"] += 1
+            return
         sample = JointCurrents(self._clock.now_ns(), amps)
         self.counters["reports"] += 1
         self._latest = sample

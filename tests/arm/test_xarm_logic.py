@@ -120,3 +120,12 @@ def test_a_nan_duration_is_refused_before_the_wire(fake_arm: tuple[XArm, FakeXAr
     with pytest.raises(ValueError, match="NaN"):
         arm.set_ee_twist(Twist3D(vx=0.01), duration_s=math.nan)
     assert len(api.velocity_calls) == before
+
+
+def test_a_non_finite_current_sample_is_dropped_not_taken_as_fresh(
+    fake_arm: tuple[XArm, FakeXArmAPI, SafetyMonitor],
+) -> None:
+    arm, api, safety = fake_arm
+    before = arm.joint_currents()
+    api.push_report([0.1, math.nan, 0.1, 0.1, 0.1, 0.1])
+    assert (arm.joint_currents(), arm.counters["malformed"], safety.tripped) == (before, 1, False)
