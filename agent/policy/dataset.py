@@ -58,8 +58,8 @@ def preprocess_image(
 ) -> torch.Tensor:
     """H x W x 3 uint8 (and H x W depth in m, 0 = none) -> (C, S, S) float32 in [0, 1].
 
-    Resizing happens first, on the small integer image (area averaging when shrinking), so a camera
-    frame costs well under a millisecond; depth is area-averaged too (holes blend into their edges).
+    Resizing happens first, on the integer image (see `_resize`), so a camera frame costs well under a
+    millisecond; depth is resized the same way (holes blend into their edges; NaN cells read as 0).
     """
     if image_rgb.dtype != np.uint8 or image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
         raise DataError(f"image_rgb must be H x W x 3 uint8, got {image_rgb.dtype} {image_rgb.shape}")
@@ -72,17 +72,22 @@ def preprocess_image(
         else:
             if image_depth_m.shape != image_rgb.shape[:2]:
                 raise DataError(f"depth {image_depth_m.shape} does not match rgb {image_rgb.shape[:2]}")
-            depth_m = _resize(np.nan_to_num(image_depth_m.astype(np.float32), nan=0.0), size)
+            depth_m = _resize(image_depth_m.astype(np.float32, copy=False), size)
+            depth_m = np.where(np.isfinite(depth_m), depth_m, np.float32(0.0))  # NaN/inf: no depth
             depth = (torch.from_numpy(depth_m) / config.depth_max_m).clamp(0.0, 1.0).unsqueeze(0)  # d / d_max
         channels.append(depth)
     return torch.cat(channels, dim=0)
 
 
 def _resize(image: npt.NDArray[Any], size: int) -> npt.NDArray[Any]:
+    """Square resize; shrinking goes bilinear to twice the size, then 2 x 2 area averaging (close to a
+    full area filter, and about ten times cheaper for a 640 x 480 frame)."""
     height, width = image.shape[:2]
     if (height, width) == (size, size):
         return image
-    shrinking = height >= size and width >= size
+    if min(height, width) > 2 * size:
+        image = cv2.resize(image, (2 * size, 2 * size), interpolation=cv2.INTER_LINEAR)
+    shrinking = min(image.shape[:2]) >= size
     resized: npt.NDArray[Any] = cv2.resize(
         image, (size, size), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
     )
