@@ -6,11 +6,13 @@ naming the file and what is wrong; nothing is ever overwritten or silently repla
 
 from __future__ import annotations
 
+import hashlib
 import io
 import logging
 import pickle
 import re
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +30,17 @@ _NAME = re.compile(r"^policy-v(\d{5})\.pt$")
 # Settings that say how the network runs, not what it is: a checkpoint moves freely between them.
 _RUNTIME_KEYS = frozenset({"device", "num_threads", "pretrained_encoder_path"})
 _REQUIRED_KEYS = ("version", "kind", "policy_config", "model", "online_optimizer", "sampling_rng")
+
+
+def state_digest(state: Mapping[str, torch.Tensor]) -> str:
+    """SHA-256 over every tensor's name, dtype, shape and bytes: torch.load does not check the zip's
+    CRCs, so a flipped bit in the weights would otherwise load silently."""
+    digest = hashlib.sha256()
+    for name in sorted(state):
+        tensor = state[name].detach().cpu().contiguous()
+        digest.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(tensor.view(torch.uint8).numpy().tobytes() if tensor.numel() else b"")
+    return digest.hexdigest()
 
 
 def architecture_mapping(config: PolicyConfig) -> dict[str, Any]:
@@ -54,6 +67,9 @@ def read_checkpoint(path: Path, config: PolicyConfig) -> dict[str, Any]:
     missing = [k for k in _REQUIRED_KEYS if k not in payload]
     if missing:
         raise DataError(f"{path}: checkpoint lacks field(s) {missing}")
+    model = payload["model"]
+    if not isinstance(model, dict) or payload.get("model_sha256") != state_digest(model):
+        raise DataError(f"{path}: corrupt policy checkpoint (the weights do not match their checksum)")
     stored = payload["policy_config"]
     expected = architecture_mapping(config)
     if not isinstance(stored, dict):
@@ -71,10 +87,20 @@ def write_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Write `payload` atomically (temporary file, fsync, rename); refuses to overwrite an existing file."""
     if path.exists():
         raise DataError(f"{path}: checkpoint already exists; a version is never overwritten")
-    buffer = io.BytesIO()
-    torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, **payload}, buffer)
-    atomic_write_bytes(path, buffer.getvalue())
+    atomic_write_bytes(path, checkpoint_bytes(payload))
     log.info("wrote policy checkpoint %s", path)
+
+
+def checkpoint_bytes(payload: Mapping[str, Any]) -> bytes:
+    """The file content for `payload`: its format tag, the weights' checksum, and the payload."""
+    buffer = io.BytesIO()
+    header = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "model_sha256": state_digest(payload["model"]),
+    }
+    torch.save({**payload, **header}, buffer)
+    return buffer.getvalue()
 
 
 class CheckpointStore:

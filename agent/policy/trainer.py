@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import copy
 import csv
-import io
 import logging
 import math
 import time
@@ -24,10 +23,9 @@ import torch
 from agent.episodes import Episode
 from agent.errors import DataError
 from agent.policy.checkpoints import (
-    FORMAT,
-    FORMAT_VERSION,
     CheckpointStore,
     architecture_mapping,
+    checkpoint_bytes,
     read_checkpoint,
     write_checkpoint,
 )
@@ -347,9 +345,7 @@ class PolicyTrainer:
         file of the same version (the adaptation loop's contract), otherwise an existing file is an error."""
         payload = self._payload(kind=self._last_kind, extra=self._last_extra)
         if overwrite:
-            buffer = io.BytesIO()
-            torch.save({"format": FORMAT, "format_version": FORMAT_VERSION, **payload}, buffer)
-            atomic_write_bytes(path, buffer.getvalue())
+            atomic_write_bytes(path, checkpoint_bytes(payload))
         else:
             write_checkpoint(path, payload)
 

@@ -85,3 +85,17 @@ def test_bc_refuses_to_overwrite_an_existing_checkpoint(bc_run: Path) -> None:
     trainer = PolicyTrainer(tiny_policy_config(), FAST, bc_run)
     with pytest.raises(DataError, match="already has checkpoints"):
         trainer.train_bc(noisy_demos(np.random.default_rng(0), 3))
+
+
+def test_a_flipped_bit_in_the_weights_is_caught_by_the_checksum(bc_run: Path, tmp_path: Path) -> None:
+    source = bc_run / "checkpoints" / "policy-v00000.pt"
+    weights = PolicyTrainer(tiny_policy_config(), FAST, bc_run).policy.network.state_dict()
+    data = bytearray(source.read_bytes())
+    needle = weights["conditional.2.weight"].numpy().tobytes()
+    at = bytes(data).find(needle)
+    assert at >= 0
+    data[at + len(needle) // 2] ^= 0x01
+    damaged = tmp_path / "policy-v00000.pt"
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(DataError, match="do not match their checksum"):
+        read_checkpoint(damaged, tiny_policy_config())
