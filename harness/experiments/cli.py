@@ -52,7 +52,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
         eval_trials=args.eval_trials,
         greedy_eval=args.greedy_eval,
         fresh=args.fresh,
-        agent=load_config(args.config),
+        **({"agent": load_config(args.config)} if args.config is not None else {}),
         **{
             k: tuple(v) if isinstance(v, list) else v
             for k, v in (
