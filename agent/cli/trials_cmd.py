@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.errors import DataError
-from agent.trials import TrialStore
+from agent.trials import TrialStore, success_per_iteration
 
 
 def register(sub: Any) -> None:
@@ -39,20 +39,15 @@ def run_list(args: argparse.Namespace) -> int:
     )
     print(f"{'trial':>5} {'iter':>4} {'roll':>4} {'reward':>6} {'source':<9} {'trips':>5} {'policy':>6} "
           f"{'time_s':>7}  types")  # fmt: skip
-    per_iteration: dict[int, list[int]] = {}
-    for s in store.summaries():
+    summaries = list(store.summaries())
+    for s in summaries:
         reward = _reward_text(s.reward)
         print(
             f"{s.trial_index:>5} {s.iteration + 1:>4} {s.rollout + 1:>4} {reward:>6} {s.reward_source:<9} "
             f"{s.safety_trips:>5} {s.policy_version:>6} {s.duration_s:>7.1f}  {' '.join(s.types)}"
         )
-        if s.reward is not None:
-            per_iteration.setdefault(s.iteration, []).append(s.reward)
-    for iteration, rewards in sorted(per_iteration.items()):
-        wins = rewards.count(1)
-        print(
-            f"iteration {iteration + 1}: {wins}/{len(rewards)} opened ({100.0 * wins / len(rewards):.0f} %)"
-        )
+    for iteration, (wins, rewarded) in sorted(success_per_iteration(summaries).items()):
+        print(f"iteration {iteration + 1}: {wins}/{rewarded} opened ({100.0 * wins / rewarded:.0f} %)")
     return 0
 
 

@@ -25,7 +25,7 @@ from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, P
 from agent.rewards.interface import RewardRequest, RewardSource
 from agent.robot import Robot
 from agent.safety import SafetyEvent
-from agent.trials.record import PhaseTiming, ResetReport, TrialRecord
+from agent.trials.record import PhaseTiming, ResetReport, TrialRecord, success_per_iteration
 from agent.trials.store import RunManifest, RunState, TrialStore, UpdateRecord
 from agent.types import Pose2D
 
@@ -177,7 +177,9 @@ class AdaptationLoop:
             self._pending_notes.append(
                 f"trial {lost_trial} was lost in flight before this one; the robot was reset"
             )
-            self._guarded("release", lambda: self.executor.release(self.robot))
+            events: list[SafetyEvent] = []
+            self._guarded("release", lambda: self.executor.release(self.robot), events)
+            self._pending_notes.extend(f"safety trip while resuming: {e.reason}" for e in events)
             close = self.config.close_after_lost_trial
         elif state.trials_done > 0:
             close = self.config.close_on_success and store.summary(state.trials_done - 1).reward == 1
@@ -287,8 +289,6 @@ class AdaptationLoop:
             log.warning("trial may not start yet (localisation); returning to the start pose again")
             self._guarded("ready", lambda: self.resetter.return_to_start(start_pose), events)
         self._pending_notes.extend(f"safety trip while getting ready: {e.reason}" for e in events)
-        if self.resetter.trial_may_start():
-            return
         if not self.resetter.trial_may_start():
             raise LoopError(
                 f"the robot could not be made ready at {start_pose} in {self.config.reset_attempts} tries"
@@ -387,9 +387,8 @@ class AdaptationLoop:
     # ---- progress
 
     def _report(self, store: TrialStore, record: TrialRecord, state: RunState) -> None:
-        summaries = list(store.summaries())
-        rewarded = [s for s in summaries if s.reward is not None]
-        this_iteration = [s for s in rewarded if s.iteration == record.iteration]
+        counts = success_per_iteration(store.summaries())
+        iteration_successes, iteration_rewarded = counts.get(record.iteration, (0, 0))
         progress = LoopProgress(
             trial_number=record.trial_index + 1,
             total_trials=store.manifest.total_trials,
@@ -397,10 +396,10 @@ class AdaptationLoop:
             rollout=record.rollout,
             reward=record.reward,
             reward_source=record.reward_source,
-            successes=sum(s.reward == 1 for s in rewarded),
-            rewarded=len(rewarded),
-            iteration_successes=sum(s.reward == 1 for s in this_iteration),
-            iteration_rewarded=len(this_iteration),
+            successes=sum(wins for wins, _ in counts.values()),
+            rewarded=sum(rewarded for _, rewarded in counts.values()),
+            iteration_successes=iteration_successes,
+            iteration_rewarded=iteration_rewarded,
             policy_version=state.policy_version,
         )
         log.info(
@@ -419,15 +418,11 @@ class AdaptationLoop:
             self.on_progress(progress)
 
     def _summary(self, store: TrialStore, state: RunState, resumed: bool) -> RunSummary:
-        per_iteration = []
-        summaries = list(store.summaries())
-        for k in range(self.config.iterations):
-            rewarded = [s for s in summaries if s.iteration == k and s.reward is not None]
-            per_iteration.append((sum(s.reward == 1 for s in rewarded), len(rewarded)))
+        counts = success_per_iteration(store.summaries())
         return RunSummary(
             run_id=store.manifest.run_id,
             trials=state.trials_done,
-            per_iteration=tuple(per_iteration),
+            per_iteration=tuple(counts.get(k, (0, 0)) for k in range(self.config.iterations)),
             policy_version=state.policy_version,
             resumed=resumed,
         )

@@ -1,6 +1,13 @@
 """Adaptation trials: the frozen trial record and the durable, browseable run folder that holds them."""
 
-from agent.trials.record import PhaseTiming, ResetReport, SampledAction, TrialRecord, TrialSummary
+from agent.trials.record import (
+    PhaseTiming,
+    ResetReport,
+    SampledAction,
+    TrialRecord,
+    TrialSummary,
+    success_per_iteration,
+)
 from agent.trials.store import Recovery, RunManifest, RunState, TrialStore, UpdateRecord
 
 __all__ = [
@@ -14,4 +21,5 @@ __all__ = [
     "TrialStore",
     "TrialSummary",
     "UpdateRecord",
+    "success_per_iteration",
 ]

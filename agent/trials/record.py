@@ -4,6 +4,7 @@ the safety events, the reset's pose error, timings and the policy version (syste
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -155,3 +156,13 @@ class TrialSummary(NamedTuple):
     policy_version: int
     types: tuple[str, ...]
     duration_s: float
+
+
+def success_per_iteration(summaries: Iterable[TrialSummary]) -> dict[int, tuple[int, int]]:
+    """iteration -> (successes, rewarded trials). A trial without a reward counts as neither."""
+    counts: dict[int, tuple[int, int]] = {}
+    for s in summaries:
+        if s.reward is not None:
+            wins, rewarded = counts.get(s.iteration, (0, 0))
+            counts[s.iteration] = (wins + (s.reward == 1), rewarded + 1)
+    return counts

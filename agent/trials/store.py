@@ -122,6 +122,7 @@ class TrialStore:
             raise DataError(f"{run_dir}: a run already exists here; resume it or choose another folder")
         for sub in ("trials", "updates", "checkpoints"):
             (run_dir / sub).mkdir(parents=True, exist_ok=True)
+        fsync_dir(run_dir.parent)  # the run folder's own entry; state and manifest fsync run_dir itself
         store = cls(run_dir, manifest)
         store.write_state(
             RunState(

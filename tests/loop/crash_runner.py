@@ -10,40 +10,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from agent.loop import AdaptationLoop, LoopConfig
-from agent.rewards.oracle import SimOracleRewardSource
-from tests.loop.fakes import (
-    FakeExecutor,
-    FakePolicy,
-    FakeResetter,
-    FakeSim,
-    FixedGraspTargets,
-    World,
-    make_robot,
-)
+from tests.loop.fakes import Rig, World
 
 ITERATIONS = 3
 ROLLOUTS = 3
-
-
-def build_loop(run_dir: Path, world: World | None = None) -> tuple[AdaptationLoop, FakePolicy, FakeExecutor]:
-    world = world or World()
-    robot = make_robot(world)
-    policy = FakePolicy()
-    executor = FakeExecutor(world)
-    assert isinstance(robot.sim, FakeSim)
-    loop = AdaptationLoop(
-        robot=robot,
-        policy=policy,
-        executor=executor,
-        resetter=FakeResetter(world),
-        grasp_targets=FixedGraspTargets(),
-        reward_source=SimOracleRewardSource(robot.sim).open(),
-        run_dir=run_dir,
-        object_id="door-fake",
-        config=LoopConfig(iterations=ITERATIONS, rollouts_per_iteration=ROLLOUTS, seed=11),
-    )
-    return loop, policy, executor
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -57,13 +27,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     # The door outlives the process, as a real one outlives a crash of the agent.
     world = World(state_file=args.run_dir.parent / f"{args.run_dir.name}.door.json")
-    loop, policy, executor = build_loop(args.run_dir, world)
-    executor.block_on_call = args.block_execute
-    executor.block_on_close = args.block_close
-    policy.block_update = args.block_update
-    policy.block_after_save = args.block_after_save
-    summary = loop.run()
-    loop.robot.close()
+    rig = Rig(args.run_dir, iterations=ITERATIONS, rollouts=ROLLOUTS, seed=11, world=world)
+    rig.executor.block_on_call = args.block_execute
+    rig.executor.block_on_close = args.block_close
+    rig.policy.block_update = args.block_update
+    rig.policy.block_after_save = args.block_after_save
+    summary = rig.loop.run()
+    rig.robot.close()
     print("DONE " + json.dumps({"trials": summary.trials, "version": summary.policy_version}), flush=True)
     return 0
 

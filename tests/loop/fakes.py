@@ -9,6 +9,7 @@ or learned twice.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import math
 import sys
@@ -24,11 +25,13 @@ from agent.base.interface import BaseLimits, MobileBase, WheelOdometry
 from agent.camera.interface import Camera, CameraIntrinsics, RGBDFrame
 from agent.clock import ManualClock
 from agent.errors import DataError
-from agent.loop import ExecutionResult
+from agent.loop import AdaptationLoop, ExecutionResult, LoopConfig, LoopProgress
+from agent.rewards.oracle import SimOracleRewardSource
+from agent.rewards.terminal import TerminalConfig, TerminalRewardSource
 from agent.robot import Robot
 from agent.safety import JointCurrents, SafetyMonitor
 from agent.storage import atomic_write_bytes
-from agent.trials import ResetReport, SampledAction, TrialRecord
+from agent.trials import ResetReport, SampledAction, TrialRecord, TrialStore
 from agent.types import BodyTwist, GraspTarget, Pose2D, Pose3D, PrimitiveType, Twist3D
 
 THRESHOLDS_A = (5.0,) * 6
@@ -293,3 +296,48 @@ def _block(where: str) -> None:
     sys.stdout.flush()
     time.sleep(3600)
     raise SystemExit(f"not killed while blocked at {where}")
+
+
+class Rig:
+    """One loop on fakes, with handles on every fake."""
+
+    def __init__(
+        self,
+        run_dir: Path,
+        *,
+        iterations: int = 2,
+        rollouts: int = 3,
+        seed: int = 5,
+        reward: str = "sim",
+        world: World | None = None,
+    ) -> None:
+        self.world = world or World()
+        self.robot = make_robot(self.world)
+        assert isinstance(self.robot.sim, FakeSim)
+        self.sim = self.robot.sim
+        self.policy = FakePolicy()
+        self.executor = FakeExecutor(self.world)
+        self.resetter = FakeResetter(self.world)
+        self.progress: list[LoopProgress] = []
+        self.answers = io.StringIO()
+        source = (
+            SimOracleRewardSource(self.sim)
+            if reward == "sim"
+            else TerminalRewardSource(TerminalConfig(), answers=self.answers, prompts=io.StringIO())
+        )
+        self.loop = AdaptationLoop(
+            robot=self.robot,
+            policy=self.policy,
+            executor=self.executor,
+            resetter=self.resetter,
+            grasp_targets=FixedGraspTargets(),
+            reward_source=source.open(),
+            run_dir=run_dir,
+            object_id="door-fake",
+            config=LoopConfig(iterations=iterations, rollouts_per_iteration=rollouts, seed=seed),
+            on_progress=self.progress.append,
+        )
+
+    @property
+    def store(self) -> TrialStore:
+        return TrialStore.open_existing(self.loop.run_dir)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -19,6 +20,7 @@ pytestmark = [pytest.mark.unit, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[2]
 TOTAL = crash_runner.ITERATIONS * crash_runner.ROLLOUTS
+BLOCK_TIMEOUT_S = 120.0
 
 
 def _run(run_dir: Path, *flags: str) -> subprocess.Popen[str]:
@@ -34,7 +36,10 @@ def _run(run_dir: Path, *flags: str) -> subprocess.Popen[str]:
 def _kill_when_blocked(run_dir: Path, *flags: str) -> str:
     proc = _run(run_dir, *flags)
     assert proc.stdout is not None
-    line = proc.stdout.readline()  # waits for the child to reach the chosen point
+    # Wait for the child to reach the chosen point; a generous bound only so that a child that hangs
+    # elsewhere fails the test instead of hanging the suite.
+    ready, _, _ = select.select([proc.stdout], [], [], BLOCK_TIMEOUT_S)
+    line = proc.stdout.readline() if ready else f"no BLOCKED line within {BLOCK_TIMEOUT_S} s"
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert line.startswith("BLOCKED"), line

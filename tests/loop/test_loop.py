@@ -2,76 +2,19 @@
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from agent.errors import DataError, DeviceError
-from agent.loop import (
-    AdaptationLoop,
-    LoopConfig,
-    LoopError,
-    LoopProgress,
-    PerturbationConfig,
-    PrivilegedGraspTargets,
-    start_pose_for,
-)
-from agent.rewards.oracle import SimOracleRewardSource
-from agent.rewards.terminal import TerminalConfig, TerminalRewardSource
+from agent.loop import LoopError, PerturbationConfig, PrivilegedGraspTargets, start_pose_for
 from agent.safety import SafetyEvent
-from agent.trials import ResetReport, TrialStore
+from agent.trials import ResetReport
 from agent.types import Pose2D
-from tests.loop.fakes import (
-    FakeArm,
-    FakeBase,
-    FakeExecutor,
-    FakePolicy,
-    FakeResetter,
-    FakeSim,
-    FixedGraspTargets,
-    World,
-    make_robot,
-)
+from tests.loop.fakes import FakeArm, FakeBase, Rig, make_robot
 
 pytestmark = pytest.mark.unit
-
-
-class Rig:
-    """One loop on fakes, with handles on every fake."""
-
-    def __init__(self, run_dir: Path, *, iterations: int = 2, rollouts: int = 3, reward: str = "sim") -> None:
-        self.world = World()
-        self.robot = make_robot(self.world)
-        assert isinstance(self.robot.sim, FakeSim)
-        self.sim = self.robot.sim
-        self.policy = FakePolicy()
-        self.executor = FakeExecutor(self.world)
-        self.resetter = FakeResetter(self.world)
-        self.progress: list[LoopProgress] = []
-        self.answers = io.StringIO()
-        source = (
-            SimOracleRewardSource(self.sim)
-            if reward == "sim"
-            else TerminalRewardSource(TerminalConfig(), answers=self.answers, prompts=io.StringIO())
-        )
-        self.loop = AdaptationLoop(
-            robot=self.robot,
-            policy=self.policy,
-            executor=self.executor,
-            resetter=self.resetter,
-            grasp_targets=FixedGraspTargets(),
-            reward_source=source.open(),
-            run_dir=run_dir,
-            object_id="door-fake",
-            config=LoopConfig(iterations=iterations, rollouts_per_iteration=rollouts, seed=5),
-            on_progress=self.progress.append,
-        )
-
-    @property
-    def store(self) -> TrialStore:
-        return TrialStore.open_existing(self.loop.run_dir)
 
 
 @pytest.fixture
@@ -280,3 +223,29 @@ def test_privileged_grasp_targets_come_from_the_simulator_and_say_so() -> None:
     frame = robot.camera.read()
     target = PrivilegedGraspTargets().grasp_target(robot, frame)
     assert (target.source, target.p_base) == ("privileged", (0.7, 0.0, 0.95))
+
+
+def test_a_trip_while_resuming_after_a_lost_trial_is_noted_on_the_next_trial(rig: Rig) -> None:
+    execute = rig.executor.execute
+
+    def fails_second(robot, action, target):  # type: ignore[no-untyped-def]
+        if rig.executor.calls == 1:
+            raise DeviceError("arm link down")  # trial 1 is lost in flight
+        return execute(robot, action, target)
+
+    rig.executor.execute = fails_second  # type: ignore[method-assign]
+    with pytest.raises(DeviceError):
+        rig.loop.run()
+    again = Rig(rig.loop.run_dir)
+    release = again.executor.release
+
+    def tripping_release(robot):  # type: ignore[no-untyped-def]
+        if again.executor.releases == 0:  # the resume's release of the lost trial's grasp
+            robot.safety.trip(SafetyEvent(1, "gripper stall", None, None, None))
+        release(robot)
+
+    again.executor.release = tripping_release  # type: ignore[method-assign]
+    again.loop.run()
+    resumed = again.store.load_trial(1)
+    assert "safety trip while resuming: gripper stall" in resumed.notes
+    assert resumed.reward_source == "sim"  # noted, not punished: the trip was not this trial's
