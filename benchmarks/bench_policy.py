@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import resource
 import statistics
 import tempfile
@@ -119,6 +120,8 @@ def main() -> None:
         )
     print(f"peak RSS growth while building, sampling and updating: {_maxrss_mib() - rss_before:.0f} MiB")
     print(f"peak RSS of this process: {_maxrss_mib():.0f} MiB")
+    load1, load5, _ = os.getloadavg()
+    print(f"machine load while measuring: {load1:.1f} (1 min), {load5:.1f} (5 min) on {os.cpu_count()} CPUs")
 
 
 if __name__ == "__main__":
