@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 
 # Default per-joint current thresholds (A) of the simulated arm: above every current a correct
 # expert trial draws, below what a blocked turn or a push against a latch draws.
-DEFAULT_CURRENT_THRESHOLDS_A = (4.5, 4.5, 4.5, 4.5, 4.5, 10.0)
+DEFAULT_CURRENT_THRESHOLDS_A = (4.5, 4.5, 4.5, 4.5, 4.5, 7.0)
 
 
 class WheelError(Protocol):

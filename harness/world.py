@@ -38,10 +38,10 @@ BASE_SIZE = (0.74, 0.50, 0.35)  # Ranger Mini 2 footprint and body height, m
 class WorldConfig:
     """Physics and robot geometry of the simulated world (SI units)."""
 
-    physics_hz: float = 240.0
-    solver_iterations: int = 10
-    arm_control_every: int = 2  # physics steps per arm IK update
-    current_report_every: int = 2  # physics steps per joint-current sample (120 Hz)
+    physics_hz: float = 120.0
+    solver_iterations: int = 30
+    arm_control_every: int = 1  # physics steps per arm IK update
+    current_report_every: int = 1  # physics steps per joint-current sample (120 Hz)
     arm_mount: tuple[float, float, float] = (0.20, 0.0, 0.55)  # arm base in the mobile base frame
     tcp_offset: float = 0.172  # m along the flange z-axis to the hook
     camera_mount: tuple[float, float, float] = (0.05, 0.0, 1.35)  # D435 in the base frame
@@ -51,7 +51,7 @@ class WorldConfig:
     joint_kd: tuple[float, ...] = (20.0, 20.0, 10.0, 0.0, 0.0, 0.0)  # N m s/rad
     wrist_gain: float = 20.0  # 1/s: wrist joint velocity per rad of lag
     max_joint_lag: float = 0.15  # rad the target may run ahead of a blocked joint
-    grasp_force: float = 60.0  # N: bounded force of each of the hook's two anchor points
+    grasp_force: float = 80.0  # N: bound of each of the hook's two anchor points
     grasp_spacing: float = 0.05  # m: the anchors sit this far above and below the hook centre
     grasp_capture_radius: float = 0.03  # m: hook centre to handle axis for a grasp to form
     slip_distance: float = 0.02  # m: anchor separation at which the grasp is lost
