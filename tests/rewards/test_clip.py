@@ -75,13 +75,34 @@ def _request(**kw: Any) -> RewardRequest:
 def test_tiny_clip_reward_runs_end_to_end_and_gives_a_valid_reward(tiny_clip: Path) -> None:
     with ClipRewardSource(ClipConfig(model_path=tiny_clip)) as source:
         outcome = source.get_reward(_request())
+        sim_open, sim_closed = source.similarities(_request().final_rgb)
     assert (outcome.value in {-1, 0, 1}, outcome.source) == (True, "clip")
+    assert outcome.value == (1 if sim_open > sim_closed else 0)
 
 
-def test_tiny_clip_similarities_are_cosines(tiny_clip: Path) -> None:
-    with ClipRewardSource(ClipConfig(model_path=tiny_clip)) as source:
-        sims = source.similarities(_request().final_rgb)
-    assert all(-1.0 - 1e-6 <= s <= 1.0 + 1e-6 for s in sims)
+def test_tiny_clip_similarities_are_the_cosines_of_image_and_prompt_embeddings(tiny_clip: Path) -> None:
+    import torch
+    from transformers import CLIPModel, CLIPProcessor
+
+    config = ClipConfig(model_path=tiny_clip)
+    rgb = _request().final_rgb
+    with ClipRewardSource(config) as source:
+        sims = source.similarities(rgb)
+    # Computed here from the projection heads, without the normalisation the source relies on.
+    model = CLIPModel.from_pretrained(str(tiny_clip), local_files_only=True).eval()
+    processor = CLIPProcessor.from_pretrained(str(tiny_clip), local_files_only=True)
+    inputs = processor(
+        text=[config.open_prompt, config.closed_prompt], images=[rgb], return_tensors="pt", padding=True
+    )
+    with torch.inference_mode():
+        image = model.visual_projection(model.vision_model(pixel_values=inputs["pixel_values"]).pooler_output)
+        text = model.text_projection(
+            model.text_model(
+                input_ids=inputs["input_ids"], attention_mask=inputs["attention_mask"]
+            ).pooler_output
+        )
+        expected = torch.nn.functional.cosine_similarity(image, text)  # (1, d) against (2, d)
+    assert sims == pytest.approx(tuple(expected.tolist()), abs=1e-5)
 
 
 def test_tiny_clip_reward_is_minus_one_on_a_safety_trip(tiny_clip: Path) -> None:
