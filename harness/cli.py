@@ -15,6 +15,7 @@ from agent.errors import ConfigError
 from agent.primitives import PrimitiveConfig
 from harness.catalogue import CATALOGUE, TRAINING_OBJECTS, get_object
 from harness.demos import write_expert_demos
+from harness.expert import expert_outcome
 from harness.pictures import render_trial
 
 log = logging.getLogger(__name__)
@@ -36,6 +37,11 @@ def register(sub: Any) -> None:
         help="override the expert's primitive parameters c_1..c_N (each in [-1, 1])",
     )
     show.set_defaults(func=_show)
+
+    expert = kinds.add_parser("expert", help="the scripted expert's success rate per object")
+    expert.add_argument("--objects", nargs="+", default=list(TRAINING_OBJECTS))
+    expert.add_argument("--seeds", type=int, default=20)
+    expert.set_defaults(func=_expert)
 
     demos = sub.add_parser("demos", help="write expert demonstrations {I_s, g, C, c} in the episode format")
     demos.add_argument("--sim", action="store_true", required=True, help="from the simulated expert")
@@ -64,6 +70,22 @@ def _show(args: argparse.Namespace) -> int:
     )
     log.info("%s (%.1f s)", summary, time.perf_counter() - start)
     print(summary)
+    return 0
+
+
+def _expert(args: argparse.Namespace) -> int:
+    total = 0
+    for object_id in args.objects:
+        try:
+            get_object(object_id)
+        except KeyError as err:
+            raise ConfigError(str(err)) from err
+        outcomes = [expert_outcome(object_id, seed) for seed in range(args.seeds)]
+        wins = sum(o.success for o in outcomes)
+        trips = sum(o.safety_event is not None for o in outcomes)
+        total += wins
+        print(f"{object_id}: {wins}/{args.seeds} opened, {trips} safety trips", flush=True)
+    print(f"all: {total}/{args.seeds * len(args.objects)}")
     return 0
 
 

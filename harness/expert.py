@@ -18,7 +18,8 @@ from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import SampledAction
 from agent.types import GraspTarget, PrimitiveType
-from harness.backend import world_of
+from harness.backend import open_sim_robot, world_of
+from harness.catalogue import get_object
 from harness.objects import ObjectSpec
 
 EXPERT_TYPES = {
@@ -109,3 +110,11 @@ def run_trial(
         safety_event=result.safety_event,
         sim_time_s=robot.clock.now_s() - start,
     )
+
+
+def expert_outcome(object_id: str, seed: int, config: PrimitiveConfig | None = None) -> TrialOutcome:
+    """One expert trial on a fresh world for catalogue object `object_id`."""
+    cfg = config or PrimitiveConfig()
+    with open_sim_robot(object_id=object_id, seed=seed) as robot:
+        action = expert_action(get_object(object_id), cfg, np.random.default_rng(seed))
+        return run_trial(robot, action, executor=PrimitiveExecutor(cfg))

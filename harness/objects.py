@@ -298,7 +298,8 @@ def to_urdf(spec: ObjectSpec) -> str:
             )
         )
         frame_parts.append(_box("wall", (0.05, 2.4, 2.4), (t + depth + 0.05, 0.0, 1.2), spec.wall_rgba))
-    base = f'<link name="base">{"".join(frame_parts)}</link>'
+    fixed = '<inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>'
+    base = f'<link name="base">{fixed}{"".join(frame_parts)}</link>'
 
     leaf_parts = []
     if spec.prismatic:
