@@ -8,6 +8,7 @@ Trials). The first sample over its threshold latches a trip, calls every registe
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
@@ -38,8 +39,9 @@ class SafetyMonitor:
     """Per-joint |current| thresholds, latched; thread-safe (fed from a report thread)."""
 
     def __init__(self, thresholds_a: Sequence[float]) -> None:
-        if not thresholds_a or any(t <= 0.0 for t in thresholds_a):
-            raise ValueError(f"current thresholds must be positive, got {list(thresholds_a)}")
+        # NaN or inf would compare False for ever: a monitor that can never trip.
+        if not thresholds_a or not all(math.isfinite(t) and t > 0.0 for t in thresholds_a):
+            raise ValueError(f"current thresholds must be positive and finite, got {list(thresholds_a)}")
         self.thresholds_a = tuple(float(t) for t in thresholds_a)
         self._lock = threading.Lock()
         self._stop_hooks: list[Callable[[], None]] = []

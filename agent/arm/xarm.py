@@ -51,9 +51,8 @@ DURATION_FIRMWARE = (1, 8, 0)  # reg 82 carries the auto-stop `duration` from th
 NOT_READY_STATES = (4, 5)
 # SDK codes that mean the byte stream itself is bad: timeout, length, transaction id, protocol, register.
 STREAM_ERROR_CODES = frozenset({3, 4, 5, 6, 7})
-STREAM_ERRORS_BEFORE_RECONNECT = (
-    3  # a desynchronised stream (e.g. a truncated frame) only heals on a new socket
-)
+# A desynchronised stream (e.g. after a truncated frame) only heals on a new socket.
+STREAM_ERRORS_BEFORE_RECONNECT = 3
 
 
 class XArmError(DeviceError):

@@ -1,13 +1,12 @@
 """The pieces the adaptation loop drives, as small Protocols (the real ones live in other packages).
 
 - `Policy` (agent/policy): `version` (an int that grows with every update); `sample(rgb, depth, rng)`
-  draws from I_s (depth in m, or None)
-  the primitive types, grasp offset and parameters with their log-probabilities and the version that
-  drew them; `update(trials)` runs one update on the rewarded trials of one iteration (REINFORCE plus
-  the offline BC term) and returns the new version, which becomes `version`; `save(folder)` writes the
-  checkpoint of the current version atomically (overwriting one of the same version is allowed: an
-  update interrupted by a crash is redone); `load(folder, version)` restores exactly that version or
-  raises `DataError`.
+  draws, from I_s (depth in m, or None), the primitive types, grasp offset and parameters with their
+  log-probabilities and the version that drew them; `update(trials)` runs one update on the rewarded
+  trials of one iteration (REINFORCE plus the offline BC term) and returns the new version, which
+  becomes `version`; `save(folder)` writes the checkpoint of the current version atomically
+  (overwriting one of the same version is allowed: an update interrupted by a crash is redone);
+  `load(folder, version)` restores exactly that version or raises `DataError`.
 - `Executor` (agent/primitives): `execute(robot, action, target)` runs the grasp and the primitives
   open loop and reports a safety trip as the result's `safety_event` or by letting `SafetyTripError`
   out; `release(robot)` opens the gripper and backs off; `close_object(robot)` is the scripted close.

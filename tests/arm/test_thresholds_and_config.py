@@ -17,6 +17,7 @@ from agent.arm.thresholds import (
 )
 from agent.arm.xarm import XArmConfig, rpy_to_quaternion, twist_to_wire
 from agent.errors import ConfigError, DataError
+from agent.safety import SafetyMonitor
 from agent.types import Twist3D
 from calibration import currents
 
@@ -110,3 +111,9 @@ def test_rpy_to_quaternion_of_a_pure_yaw() -> None:
     assert rpy_to_quaternion(0.0, 0.0, math.pi / 2) == pytest.approx(
         (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5))
     )
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, 0.0])
+def test_a_safety_monitor_refuses_a_threshold_it_could_never_trip_on(bad: float) -> None:
+    with pytest.raises(ValueError, match="positive and finite"):
+        SafetyMonitor([1.0, bad, 1.0, 1.0, 1.0, 1.0])
