@@ -49,6 +49,7 @@ ReportType = Literal["real", "rich"]
 CARTESIAN_VELOCITY_MODE = 5
 DURATION_FIRMWARE = (1, 8, 0)  # reg 82 carries the auto-stop `duration` from this firmware on
 NOT_READY_STATES = (4, 5)
+REPORT_PERIOD_S = {"real": 0.01, "rich": 0.2}  # 30003 at 100 Hz, 30002 at 5 Hz (spec §1.1)
 # SDK codes that mean the byte stream itself is bad: timeout, length, transaction id, protocol, register.
 STREAM_ERROR_CODES = frozenset({3, 4, 5, 6, 7})
 # A desynchronised stream (e.g. after a truncated frame) only heals on a new socket.
@@ -111,6 +112,14 @@ class XArmConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} = {value!r}: expected a positive number of seconds")
+        if self.report_type not in REPORT_PERIOD_S:
+            raise ValueError(f"report_type = {self.report_type!r}: expected one of {sorted(REPORT_PERIOD_S)}")
+        period = REPORT_PERIOD_S[self.report_type]
+        if self.report_timeout_s < 2.0 * period:  # else every frame gap would read as a report loss
+            raise ValueError(
+                f"report_timeout_s = {self.report_timeout_s}: the {self.report_type!r} report comes every "
+                f"{period} s; expected at least {2.0 * period} s"
+            )
         if self.reconnect_max_s < self.reconnect_initial_s:
             raise ValueError("reconnect_max_s must be >= reconnect_initial_s")
         if not 1 <= self.collision_sensitivity <= 5:

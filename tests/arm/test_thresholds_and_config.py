@@ -117,3 +117,10 @@ def test_rpy_to_quaternion_of_a_pure_yaw() -> None:
 def test_a_safety_monitor_refuses_a_threshold_it_could_never_trip_on(bad: float) -> None:
     with pytest.raises(ValueError, match="positive and finite"):
         SafetyMonitor([1.0, bad, 1.0, 1.0, 1.0, 1.0])
+
+
+def test_config_rejects_a_report_timeout_shorter_than_the_report_period() -> None:
+    # The 5 Hz rich report with the 0.1 s default would read every gap between frames as a report loss.
+    with pytest.raises(ValueError, match="report_timeout_s"):
+        XArmConfig(report_type="rich")
+    assert XArmConfig(report_type="rich", report_timeout_s=0.5).report_timeout_s == 0.5
