@@ -104,7 +104,7 @@ def test_hold_watchdog_zeroes_the_arm_when_commands_stop(arm: XArm, mock: MockPr
     assert arm.counters["watchdog_stops"] >= 1
 
 
-def test_currents_arrive_with_every_real_time_report_frame(arm: XArm, mock: MockProcess) -> None:
+def test_currents_arrive_at_the_real_time_report_rate(arm: XArm, mock: MockProcess) -> None:
     # Counted against the mock's own frames, not wall time, so a slow machine slows both sides alike.
     reports, frames = arm.counters["reports"], mock.status()["counter"]
     assert wait_for(lambda: mock.status()["counter"] - frames >= 50)
