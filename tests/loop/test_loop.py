@@ -201,11 +201,12 @@ def test_a_device_failure_mid_trial_stops_everything_and_ends_the_run(rig: Rig) 
         raise DeviceError("arm link down")
 
     rig.executor.execute = broken  # type: ignore[method-assign]
-    base = rig.robot.base
+    arm, base = rig.robot.arm, rig.robot.base
+    assert isinstance(arm, FakeArm)
     assert isinstance(base, FakeBase)
     with pytest.raises(DeviceError, match="link down"):
         rig.loop.run()
-    assert base.sent[-1].is_zero()
+    assert (base.sent[-1].is_zero(), arm.stops >= 1) == (True, True)
 
 
 def test_start_poses_are_seeded_and_within_the_bounds() -> None:
