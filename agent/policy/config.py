@@ -19,13 +19,20 @@ class PolicyConfig:
 
     Exploration after BC: the learnable log-stds (of the pre-tanh Gaussian) are soft-bounded,
     `log_std = lo + (hi - lo) * sigmoid(raw)`, so they always keep a gradient and never fall below `lo`.
-    BC on consistent demos drives them towards `lo`. The floor for the primitive parameters (std 0.7
+    BC on consistent demos drives them towards `lo`. The floor for the primitive parameters (std 0.8
     before tanh) keeps samples of the opposite sign to a confident BC mean: for a mean of tanh(u) = 0.7
-    (u = 0.87) P(u < 0) = 11 %, about 3 of 25 trials, which is what lets 5 x 5 trials flip a wrong
-    direction (for a mean of 0.9, 2 %: demos far out at +-1 make a wrong sign hard to unlearn). The
+    (u = 0.87) P(u < 0) = 14 %, about 3 or 4 of 25 trials, which is what lets 5 x 5 trials flip a wrong
+    direction (for a mean of 0.9, 3 %: demos far out at +-1 make a wrong sign hard to unlearn). The
     grasp offset's floor is lower (0.3): it refines a point rather than choosing a direction.
-    Raising a floor widens exploration and lowers BC's success; `tests/policy/test_bandit.py` checks
-    that the defaults flip a reversed sign on the synthetic bandit.
+    Raising a floor widens exploration and lowers BC's success. On the synthetic bandit
+    (tests/policy/bandit.py, 6 seeds, mean success BC -> after 5 x 5 trials) the floor gave:
+
+    | param std floor (init) | noisy demos  | a sign every demo gets wrong   |
+    |------------------------|--------------|--------------------------------|
+    | 0.5 (0.7)              | 0.22 -> 0.70 | 0.10 -> 0.57 (worst seed 0.07) |
+    | 0.7 (0.9)              | 0.27 -> 0.75 | 0.15 -> 0.62 (worst 0.42)      |
+    | 0.8 (1.0), the default | 0.29 -> 0.75 | 0.15 -> 0.69 (worst 0.43)      |
+    | 0.9 (1.1)              | 0.30 -> 0.77 | 0.16 -> 0.69 (worst 0.47)      |
     """
 
     image_size_px: int = 96  # square policy input; camera images are resized to it
@@ -40,8 +47,8 @@ class PolicyConfig:
     grasp_log_std_init: float = math.log(0.5)
     grasp_log_std_min: float = math.log(0.3)
     grasp_log_std_max: float = math.log(1.0)
-    param_log_std_init: float = math.log(0.9)
-    param_log_std_min: float = math.log(0.7)
+    param_log_std_init: float = 0.0  # std 1
+    param_log_std_min: float = math.log(0.8)
     param_log_std_max: float = math.log(1.5)
     action_clip_eps: float = 1e-3  # stored actions of +-1 are read as +-(1 - eps) before atanh
     device: Device = "cpu"
@@ -101,8 +108,9 @@ class TrainerConfig:
     | 1e-2, 0.1 (default)        | 0.27 -> 0.75      | 0.15 -> 0.62        | 0.09 -> 0.46| 0.15 -> 0.60   |
     | 1e-2, 0.1, batch_mean      |                   |                     | 0.09 -> 0.09| 0.15 -> 0.24   |
 
-    (the first row over 3 seeds). The per-object adaptation starts from BC for each object, so a weak
-    pull back to the demos (alpha 0.1) costs little; a reward baseline made it worse here.
+    (the first row over 3 seeds; every row with the parameter std floor at 0.7). The per-object
+    adaptation starts from BC for each object, so a weak pull back to the demos (alpha 0.1) costs
+    little; a reward baseline made it worse here.
     """
 
     seed: int = 0
