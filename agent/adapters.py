@@ -29,11 +29,11 @@ from agent.odometry.fused import FusedOdometry
 from agent.odometry.fusion import OdometryFilter
 from agent.odometry.reset import ReturnToStart
 from agent.odometry.resetter import OdometryResetter
-from agent.perception.calibration_files import load_camera_calibration
-from agent.perception.depth_plane import DepthPlaneSegmenter
-from agent.perception.geometry import Transform
-from agent.perception.grasp import PerceptionConfig, perceive_grasp_target
+from agent.perception.calibration_files import CameraCalibration, load_camera_calibration
+from agent.perception.geometry import PerceptionError
+from agent.perception.grasp import perceive_grasp
 from agent.perception.segmentation import Segmenter
+from agent.perception.service import GraspPerceptionConfig, build_segmenter
 from agent.policy.loop_adapter import LoopPolicy
 from agent.policy.trainer import PolicyTrainer
 from agent.primitives.executor import PrimitiveExecutor
@@ -67,18 +67,29 @@ def resetter_for_robot(robot: Robot, config: OdometryConfig) -> OdometryResetter
 
 
 class PerceptionGraspTargets:
-    """`GraspTargetSource` from the start frame: segment door and handle, then fit the grasp geometry."""
+    """`GraspTargetSource` from the loop's start frame: segment door and handle, fit the grasp geometry
+    (`agent.perception`), with the calibration file's intrinsics when the config asks for them."""
 
-    def __init__(self, segmenter: Segmenter, T_base_cam: Transform, config: PerceptionConfig) -> None:
+    def __init__(
+        self, segmenter: Segmenter, calibration: CameraCalibration, config: GraspPerceptionConfig
+    ) -> None:
         self.segmenter = segmenter
-        self.T_base_cam = T_base_cam
+        self.calibration = calibration
         self.config = config
 
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         """`PerceptionError` (an `AgentError`) when the frame shows no door and handle: the loop stops
         with the robot still, and the run can be resumed once the view is fixed."""
+        K = self.calibration.intrinsics
+        if self.config.use_calibrated_intrinsics:
+            if (K.width, K.height) != (frame.intrinsics.width, frame.intrinsics.height):
+                raise PerceptionError(
+                    f"calibration is for {K.width} x {K.height}, the camera streams "
+                    f"{frame.intrinsics.width} x {frame.intrinsics.height}"
+                )
+            frame = frame._replace(intrinsics=K)
         masks = self.segmenter.segment(frame)
-        return perceive_grasp_target(frame, masks, self.T_base_cam, self.config)
+        return perceive_grasp(frame, masks, self.calibration.T_base_cam, self.config.geometry).target
 
 
 if TYPE_CHECKING:  # mypy checks that the real pieces conform to the loop's Protocols
@@ -94,8 +105,8 @@ if TYPE_CHECKING:  # mypy checks that the real pieces conform to the loop's Prot
 
 
 def make_grasp_targets(robot: Robot, config: AgentConfig) -> GraspTargetSource:
-    """The `[grasp]` choice: perception (model-free depth-plane segmentation with the calibration file's
-    extrinsic), or the simulator's privileged targets (simulation only)."""
+    """The `[grasp]` choice: perception (the `[perception]` segmenter chain with the calibration file),
+    or the simulator's privileged targets (simulation only)."""
     if config.grasp.source == "privileged":
         if robot.sim is None:
             raise ConfigError("grasp.source = 'privileged' needs the simulator: use 'perception'")
@@ -104,9 +115,9 @@ def make_grasp_targets(robot: Robot, config: AgentConfig) -> GraspTargetSource:
     if config.grasp.calibration_path is None:
         raise ConfigError("grasp.source = 'perception' needs grasp.calibration_path (a camera calibration)")
     calibration = load_camera_calibration(config.grasp.calibration_path)
-    segmenter = DepthPlaneSegmenter(calibration.T_base_cam)
-    segmenter.open()
-    return PerceptionGraspTargets(segmenter, calibration.T_base_cam, config.perception)
+    segmenter = build_segmenter(config.perception.segmentation, calibration)
+    segmenter.open()  # holds no thread; closed with the process (a model-server client is a socket)
+    return PerceptionGraspTargets(segmenter, calibration, config.perception)
 
 
 def open_loop_policy(

@@ -13,7 +13,7 @@ from typing import Literal
 from agent.config.loader import from_mapping, load_toml, to_mapping
 from agent.loop.config import LoopConfig
 from agent.odometry.config import OdometryConfig
-from agent.perception.grasp import PerceptionConfig
+from agent.perception.service import GraspPerceptionConfig
 from agent.policy.config import PolicyConfig, TrainerConfig
 from agent.primitives.config import PrimitiveConfig
 from agent.rewards.config import RewardConfig
@@ -33,7 +33,7 @@ class RobotConfig:
 class GraspConfig:
     """The `[grasp]` table: where grasp targets come from. `privileged` is the simulator's object
     geometry (simulation only; every trial records the source), `perception` the camera pipeline
-    (model-free depth-plane segmentation with the extrinsic of `calibration_path`)."""
+    (the `[perception]` segmenters, intrinsics and extrinsic from the file at `calibration_path`)."""
 
     source: Literal["perception", "privileged"] = "privileged"
     calibration_path: Path | None = None
@@ -56,7 +56,7 @@ class AgentConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     adapt: LoopConfig = field(default_factory=LoopConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
-    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    perception: GraspPerceptionConfig = field(default_factory=GraspPerceptionConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
 
 
