@@ -13,7 +13,7 @@ from dataclasses import replace
 
 from harness.objects import ObjectSpec, finish, generate
 
-CATALOGUE_VERSION = 1
+CATALOGUE_VERSION = 2
 
 _TRAIN_SEEDS = {"A": (11, 12, 13), "B": (21, 22, 23), "C": (31, 32, 33), "D": (41, 42, 43)}
 
@@ -84,13 +84,13 @@ def _test(category: str, index: int) -> ObjectSpec:
                 bottom=0.05,
                 handle_height=1.0,
                 closer_torque=8.0,
-                closer_zone=0.55,
+                closer_zone=0.7,
                 leaf_mass=12.0,
                 leaf_rgba=grey,
                 frame_rgba=grey,
             )
     elif index == 0:  # a soft-close drawer that pulls itself shut unless opened far
-        spec = replace(base, closer_torque=25.0, closer_zone=0.2, hinge_friction=6.0)
+        spec = replace(base, closer_torque=25.0, closer_zone=0.27, hinge_friction=6.0)
     else:  # a heavy file drawer, low and wide, in a new colour
         spec = replace(
             base,
@@ -100,7 +100,7 @@ def _test(category: str, index: int) -> ObjectSpec:
             leaf_mass=12.0,
             hinge_friction=10.0,
             closer_torque=15.0,
-            closer_zone=0.16,
+            closer_zone=0.25,
             leaf_rgba=(0.1, 0.4, 0.2, 1.0),
         )
     return finish(spec)

@@ -312,7 +312,7 @@ def to_urdf(spec: ObjectSpec) -> str:
         joint = (
             f'<joint name="slide" type="prismatic"><parent link="base"/><child link="leaf"/>'
             f'<origin xyz="{joint_origin}"/><axis xyz="-1 0 0"/>'
-            f'<limit lower="0" upper="0.35" effort="1000" velocity="5"/>'
+            f'<limit lower="0" upper="0.45" effort="1000" velocity="5"/>'
             f'<dynamics damping="{spec.hinge_damping}" friction="0"/></joint>'
         )
         inertial = _inertial(spec.leaf_mass, (0.4, w, h), (0.2, 0.0, spec.bottom + h / 2))
