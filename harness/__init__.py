@@ -1,0 +1,8 @@
+"""The pybullet harness: articulated objects, the simulated robot and its devices, the expert, pictures.
+
+- `objects` / `catalogue`: procedural objects (A lever door, B knob door, C hinged door, D drawer) and the
+  versioned 12 training + 8 test objects;
+- `world`: physics (120 Hz), the xArm 6 on a Ranger-Mini-2-sized kinematic base, the hook grasp;
+- `backend`: `open_sim_robot` (entry point `owmm.robots: sim`) with SimClock, SimBase, SimArm, SimCamera;
+- `render`: the D435 model; `expert` / `demos`: the scripted expert and its episodes; `pictures`, `cli`.
+"""
