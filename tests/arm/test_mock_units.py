@@ -168,3 +168,15 @@ def test_the_mock_refuses_a_non_loopback_address() -> None:
 
     with pytest.raises(ValueError, match="loopback"):
         MockServer("192.168.1.185")
+
+
+def test_control_reset_also_ends_an_injected_spike() -> None:
+    from firmware_shims.xarm.server import MockServer
+
+    server = MockServer("127.0.0.1")
+    server.controller.step(0)
+    calm = server.controller.currents_a
+    assert server.control('{"op": "spike", "joint": 1, "amps": 20.0, "duration_s": 60.0}')["ok"]
+    assert server.control('{"op": "reset"}')["ok"]
+    server.controller.step(0)
+    assert server.controller.currents_a == pytest.approx(calm)
