@@ -241,10 +241,12 @@ def open_sim_robot(
     seed: int,
     wheel_error: WheelError | None = None,
     options: SimRobotOptions | None = None,
-    **_unused: object,
 ) -> Robot:
     """Build the world for catalogue object `object_id` with the base at a seeded start pose in front
-    of it, and return the (unopened) `Robot` whose devices run on it."""
+    of it, and return the (unopened) `Robot` whose devices run on it.
+
+    Options are explicit keywords (no catch-all), so a misspelt one is a `TypeError`.
+    """
     opts = options or SimRobotOptions()
     spec = get_object(object_id)
     rng = np.random.default_rng([seed, 7])
