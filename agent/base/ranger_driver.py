@@ -19,7 +19,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Literal, TypeVar
 
 import can
 
@@ -75,7 +75,10 @@ class RangerConfig:
     send_retry_delay: float = 0.002  # s
     reconnect_backoff: float = 0.1  # s, first wait after the bus fails; doubles
     reconnect_backoff_max: float = 2.0  # s
-    max_integration_gap: float = 0.1  # s: a longer gap between 0x221 frames is integrated over this
+    max_integration_gap: float = 0.5  # s: a longer gap between 0x221 frames is integrated over this
+    # Odometry dt: "bus" = the interface's frame timestamps where it gives them (kernel receive time on
+    # SocketCAN), "receive" = this driver's receive stamps on its Clock.
+    integration_time: Literal["bus", "receive"] = "bus"
     take_control: bool = True  # False: listen only (diagnostics); nothing is sent, motion is refused
     # While open, lower the interpreter's GIL switch interval to this (s) so the stream thread gets the
     # GIL within about this bound after its timer fires; Python's default 5 ms otherwise dominates the
@@ -113,6 +116,8 @@ class RangerConfig:
             raise ValueError(f"stream_priority = {self.stream_priority!r}: expected 1..99 or none")
         if self.send_retries < 0:
             raise ValueError(f"send_retries = {self.send_retries!r}: expected >= 0")
+        if self.integration_time not in ("bus", "receive"):
+            raise ValueError(f"integration_time = {self.integration_time!r}: expected bus or receive")
         if self.spin_speed_field not in ("angular", "lateral_rim_speed", "both"):
             raise ValueError(f"spin_speed_field = {self.spin_speed_field!r}")
         if self.parallel_reverse not in ("negate", "geometric"):
@@ -285,7 +290,8 @@ class RangerBase(MobileBase):
         self._bus_failed: str | None = None
         self._consecutive_send_failures = 0
         self._pose = Pose2D(0.0, 0.0, 0.0)
-        self._last_motion: tuple[int, BodyTwist] | None = None
+        self._last_motion: tuple[int, BodyTwist] | None = None  # (receive stamp, measured twist)
+        self._last_motion_time_ns: int | None = None  # the time base the integration uses
         self._odometer_origin: rc.Odometers | None = None
         self._version_chunks: list[rc.VersionTextChunk] = []
         self._last_enable_ns = 0
@@ -799,11 +805,12 @@ class RangerBase(MobileBase):
                 self._stats["unknown_ids"] += 1
                 return False
             self._stats["frames_decoded"] += 1
-            self._apply(decoded, stamp_ns)
+            bus_ns = round(msg.timestamp * 1e9) if msg.timestamp > 0.0 else None
+            self._apply(decoded, stamp_ns, bus_ns)
             self._changed.notify_all()
             return True
 
-    def _apply(self, decoded: rc.Feedback, stamp_ns: int) -> None:
+    def _apply(self, decoded: rc.Feedback, stamp_ns: int, bus_ns: int | None) -> None:
         """Store one decoded frame (called under the lock)."""
         f = self._fields
         if f["link"] is not LinkState.UP:
@@ -817,7 +824,7 @@ class RangerBase(MobileBase):
                 f["system"] = stamped
             case rc.MotionState():
                 f["motion"] = stamped
-                self._integrate(decoded, stamp_ns, f.get("motion_mode"))
+                self._integrate(decoded, stamp_ns, bus_ns, f.get("motion_mode"))
             case rc.MotionModeState():
                 f["motion_mode"] = stamped
             case rc.LightState():
@@ -847,15 +854,25 @@ class RangerBase(MobileBase):
                 f["version_text"] = "".join(c.text for c in self._version_chunks)
 
     def _integrate(
-        self, motion: rc.MotionState, stamp_ns: int, mode: Stamped[rc.MotionModeState] | None
+        self,
+        motion: rc.MotionState,
+        stamp_ns: int,
+        bus_ns: int | None,
+        mode: Stamped[rc.MotionModeState] | None,
     ) -> None:
-        """Dead-reckon from 0x221 read in the 0x291 mode (§3): trapezoid of the twists over dt."""
+        """Dead-reckon from 0x221 read in the 0x291 mode (§3): trapezoid of the twists over dt.
+
+        dt comes from the bus timestamps where the interface gives them (SocketCAN: the kernel's
+        receive time), so a backlog in the socket while this process is busy does not stretch or
+        squeeze time; otherwise from the receive stamps.
+        """
         if mode is None:
             return
         twist = feedback_to_twist(motion, mode.value.mode)
-        if self._last_motion is not None:
-            last_ns, last_twist = self._last_motion
-            dt = (stamp_ns - last_ns) * 1e-9
+        time_ns = bus_ns if bus_ns is not None and self.config.integration_time == "bus" else stamp_ns
+        if self._last_motion is not None and self._last_motion_time_ns is not None:
+            last_twist = self._last_motion[1]
+            dt = (time_ns - self._last_motion_time_ns) * 1e-9
             if dt > self.config.max_integration_gap:
                 self._stats["integration_gaps"] += 1
                 dt = self.config.max_integration_gap
@@ -863,6 +880,7 @@ class RangerBase(MobileBase):
                 mean = BodyTwist(*((a + b) * 0.5 for a, b in zip(last_twist, twist, strict=True)))
                 self._pose = integrate_twist(self._pose, mean, dt)
         self._last_motion = (stamp_ns, twist)
+        self._last_motion_time_ns = time_ns
 
 
 def _no_fault(state: RangerState) -> bool:

@@ -380,7 +380,7 @@ class RangerEmulator:
 
     def _step(self, now: float) -> None:
         s = self._state
-        dt = min(0.05, max(0.0, now - self._last_step))
+        elapsed = max(0.0, now - self._last_step)
         self._last_step = now
         if now - s.last_command_at > self.config.watchdog and not s.watchdog_tripped:
             s.watchdog_tripped = True
@@ -395,10 +395,17 @@ class RangerEmulator:
             or now < s.mode_changing_until
         )
         command = CommandedMotion(s.mode, 0.0, 0.0, 0.0, 0.0) if blocked else s.command._replace(mode=s.mode)
-        if dt <= 0.0:
-            return
+        # A starved loop still integrates all of the elapsed time (in short steps, so the ramps hold):
+        # the reported speeds and the ground truth then agree over wall time.
+        while elapsed > 0.0:
+            dt = min(elapsed, 0.01)
+            elapsed -= dt
+            self._advance(command, dt)
+
+    def _advance(self, command: CommandedMotion, dt: float) -> None:
+        s = self._state
         s.achieved = achieved = self.model.step(command, dt)
-        # Pose: exact integration of a body twist held over dt.
+        # Pose: midpoint-heading integration of the body twist over dt.
         dth = achieved.wz * dt
         c, sn = math.cos(s.yaw + dth / 2.0), math.sin(s.yaw + dth / 2.0)
         s.x += (c * achieved.vx - sn * achieved.vy) * dt

@@ -98,9 +98,11 @@ class BackToBackScenarios:
             truth = settle(base, emulator, self.TIMEOUT)
             odometry = base.wheel_odometry()
             odometer = base.odometer()
-        assert truth["x"] == pytest.approx(1.0, abs=0.1)
-        assert odometry.pose.x == pytest.approx(truth["x"], rel=0.02)
-        assert odometer.distance == pytest.approx(truth["x"], rel=0.02)
+            stats = base.state().stats
+        seen = f"odometry {odometry.pose}, odometers {odometer}, truth {truth}, driver {stats}"
+        assert truth["x"] == pytest.approx(1.0, abs=0.1), seen
+        assert odometry.pose.x == pytest.approx(truth["x"], rel=0.02), seen
+        assert odometer.distance == pytest.approx(truth["x"], rel=0.02), seen
         assert abs(truth["y"]) < 0.01
 
     def test_lateral_move_goes_left_and_reads_back(
@@ -115,9 +117,11 @@ class BackToBackScenarios:
             )
             truth = settle(base, emulator, self.TIMEOUT)
             pose = base.wheel_odometry().pose
+            stats = base.state().stats
+        seen = f"odometry {pose}, truth {truth}, driver {stats}"
         assert truth["mode"] == int(MotionMode.PARALLEL)
-        assert truth["y"] > 0.25
-        assert pose.y == pytest.approx(truth["y"], rel=0.03)
+        assert truth["y"] > 0.25, seen
+        assert pose.y == pytest.approx(truth["y"], rel=0.03), seen
         assert abs(truth["x"]) < 0.01
 
     def test_spin_turns_in_place_and_reads_back(self, emulator: EmulatorHandle, make_base: MakeBase) -> None:
