@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
+import errno
 import itertools
-import queue
 from collections.abc import Iterator
 
 import can
 import pytest
+from can.interfaces.virtual import VirtualBus
 
 from agent.base import ranger_codec as rc
 from agent.base.interface import BaseLimits
-from agent.base.ranger_driver import RangerBase, RangerConfig, RangerEnableError
+from agent.base.ranger_driver import LinkState, RangerBase, RangerConfig, RangerEnableError
 from agent.clock import ManualClock
 from agent.config import from_mapping
 from agent.errors import ConfigError, SafetyTripError, StaleDataError
@@ -45,19 +46,20 @@ def config(channel: str) -> RangerConfig:
 
 
 class Sniffer:
-    """A second node on the virtual bus that keeps every 0x111 the driver sends."""
+    """A second node on the virtual bus; its queue fills synchronously with every frame sent."""
 
     def __init__(self, channel: str) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
-        self.frames: queue.Queue[can.Message] = queue.Queue()
-        self.notifier = can.Notifier(self.bus, [self._on_message], timeout=0.05)
 
-    def _on_message(self, msg: can.Message) -> None:
-        if msg.arbitration_id == rc.ID_MOTION_COMMAND:
-            self.frames.put(msg)
+    def motion_frames(self) -> list[can.Message]:
+        """Every 0x111 received so far (drains the queue)."""
+        frames = []
+        while (msg := self.bus.recv(timeout=0.0)) is not None:
+            if msg.arbitration_id == rc.ID_MOTION_COMMAND:
+                frames.append(msg)
+        return frames
 
     def close(self) -> None:
-        self.notifier.stop()
         self.bus.shutdown()
 
 
@@ -92,9 +94,7 @@ def test_stream_ramps_up_to_the_speed_limit(emulator: RangerEmulator, config: Ra
         assert base.state().sent_twist.vx == pytest.approx(config.limits.max_linear_speed)
 
 
-def test_hold_time_is_measured_on_the_injected_clock(
-    emulator: RangerEmulator, config: RangerConfig, sniffer: Sniffer
-) -> None:
+def test_hold_time_is_measured_on_the_injected_clock(emulator: RangerEmulator, config: RangerConfig) -> None:
     clock = ManualClock(start_ns=10**12)
     with RangerBase(config, clock=clock) as base:
         base.set_twist(BodyTwist(0.2, 0.0, 0.0))
@@ -121,9 +121,8 @@ def test_close_sends_a_final_zero_command(
         wait_until(lambda: base.state().sent_twist == BodyTwist(), TIMEOUT, "the stream")
         base.set_twist(BodyTwist(0.3, 0.0, 0.0))
         wait_until(lambda: base.state().sent_twist.vx > 0.0, TIMEOUT, "a non-zero frame")
-    frames = []
-    while not sniffer.frames.empty():
-        frames.append(sniffer.frames.get())
+    frames = sniffer.motion_frames()
+    assert any(_i16x4(f.data)[0] > 0 for f in frames)
     assert _i16x4(frames[-1].data) == [0, 0, 0, 0]
 
 
@@ -202,3 +201,45 @@ def test_config_rejects_a_non_positive_hold_time() -> None:
 def test_config_rejects_an_unknown_spin_field() -> None:
     with pytest.raises(ConfigError, match="spin_speed_field"):
         from_mapping(RangerConfig, {"spin_speed_field": "sideways"})
+
+
+class FlakyBus(VirtualBus):  # type: ignore[misc]
+    """A virtual bus whose sends fail with a given errno while `failures` > 0."""
+
+    failures = 0
+    error_code = errno.ENOBUFS
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if FlakyBus.failures > 0:
+            FlakyBus.failures -= 1
+            raise can.CanOperationError("Failed to transmit: injected", FlakyBus.error_code)
+        super().send(msg, timeout)
+
+
+@pytest.fixture
+def flaky(channel: str) -> Iterator[type[FlakyBus]]:
+    FlakyBus.failures, FlakyBus.error_code = 0, errno.ENOBUFS
+    yield FlakyBus
+    FlakyBus.failures = 0
+
+
+def test_enobufs_is_retried_within_the_bound(
+    emulator: RangerEmulator, config: RangerConfig, flaky: type[FlakyBus]
+) -> None:
+    with RangerBase(config, bus_factory=lambda: flaky(channel=config.channel)) as base:
+        flaky.failures = config.send_retries  # every try of one frame but the last fails
+        base.wait_for(lambda s: s.stats.send_retries >= config.send_retries, TIMEOUT, "the retries")
+        sent = base.state().stats.frames_sent
+        base.wait_for(lambda s: s.stats.frames_sent > sent, TIMEOUT, "the stream to go on")
+        assert base.state().stats.send_failures == 0
+
+
+def test_network_down_on_send_reopens_the_bus(
+    emulator: RangerEmulator, config: RangerConfig, flaky: type[FlakyBus]
+) -> None:
+    with RangerBase(config, bus_factory=lambda: flaky(channel=config.channel)) as base:
+        flaky.error_code = errno.ENETDOWN
+        flaky.failures = 1
+        base.wait_for(lambda s: s.stats.reconnects >= 1, TIMEOUT, "a reconnect")
+        base.wait_for(lambda s: s.link is LinkState.UP, TIMEOUT, "the link to come back")
+        assert base.state().stats.bus_failures == 1
