@@ -70,14 +70,16 @@ def serve_tcp(emulator: RangerEmulator, port: int, on_quit: Callable[[], None]) 
                 conn, _ = server.accept()
             except OSError:
                 return
-            stream = conn.makefile("rw", encoding="utf-8")
-            threading.Thread(
-                target=_serve_connection, args=(emulator, stream, conn), daemon=True, name="emu-control"
-            ).start()
+            threading.Thread(target=serve_connection, args=(conn,), daemon=True, name="emu-control").start()
 
-    def _serve_connection(emu: RangerEmulator, stream: IO[str], conn: socket.socket) -> None:
-        with conn, stream:
-            serve_lines(emu, stream, stream, on_quit=lambda: None)
+    def serve_connection(conn: socket.socket) -> None:
+        # Separate reader and writer: a read/write text file drops its read-ahead on every write.
+        with (
+            conn,
+            conn.makefile("r", encoding="utf-8") as reader,
+            conn.makefile("w", encoding="utf-8") as writer,
+        ):
+            serve_lines(emulator, reader, writer, on_quit=lambda: None)
 
     threading.Thread(target=accept_loop, daemon=True, name="emu-control-accept").start()
     return server, bound

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import json
+import socket
 import time
 from collections.abc import Iterator
 
@@ -10,6 +12,7 @@ import can
 import pytest
 
 from agent.base import ranger_codec as rc
+from firmware_shims.ranger.control import serve_tcp
 from firmware_shims.ranger.emulator import EmulatorConfig, RangerEmulator
 from firmware_shims.ranger.model import AchievedMotion, CommandedMotion
 from tests.base.rig import wait_until
@@ -162,3 +165,27 @@ def test_motion_model_hook_owns_the_reported_motion(channel: str, host: Host) ->
         (msg,) = host.collect(rc.ID_MOTION_STATE, 1)
     assert rc.decode_frame(msg.arbitration_id, msg.data) == pytest.approx((0.1, 0.0, 0.0, 0.0))
     assert model.calls
+
+
+def test_tcp_control_channel_sets_a_fault_and_reports_state(emulator: RangerEmulator) -> None:
+    server, port = serve_tcp(emulator, 0, on_quit=lambda: None)
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=TIMEOUT) as conn:
+            requests = [
+                json.dumps({"cmd": "fault", "name": "estop", "value": True}),
+                '{"cmd": "state"}',
+                "no",
+            ]
+            conn.sendall("".join(r + "\n" for r in requests).encode())
+            with conn.makefile("r", encoding="utf-8") as reader:
+                replies = [json.loads(reader.readline()) for _ in requests]
+    finally:
+        server.close()
+    assert replies[0] == {"ok": True}
+    assert replies[1]["state"]["vehicle_state"] == 1
+    assert replies[2]["ok"] is False
+
+
+def test_unknown_fault_name_is_refused(emulator: RangerEmulator) -> None:
+    with pytest.raises(ValueError, match="unknown fault"):
+        emulator.set_fault("flat_tyre", True)
