@@ -1,0 +1,172 @@
+"""The `hardware` robot backend: the real drivers (Ranger over CAN, xArm over TCP, cameras) in one `Robot`.
+
+The same code runs on the robot and in CI, where the firmware shims answer on vcan0 and loopback TCP.
+Registered as `hardware` in the `owmm.robots` entry-point group; `open_hardware_robot` is its factory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from agent.arm.thresholds import DEFAULT_PATH as DEFAULT_THRESHOLDS_PATH
+from agent.arm.thresholds import safety_monitor_from_file
+from agent.arm.xarm import XArm, XArmConfig
+from agent.base.ranger_driver import RangerBase, RangerConfig
+from agent.camera.interface import Camera
+from agent.camera.realsense import RealSenseCamera, RealSenseConfig
+from agent.camera.replay import ReplayCamera, ReplayConfig
+from agent.clock import Clock, WallClock
+from agent.config.loader import from_mapping, load_toml
+from agent.errors import ConfigError
+from agent.odometry.interface import PoseSource
+from agent.odometry.replay import ReplayPoseSource
+from agent.odometry.t265 import T265Config, T265PoseSource
+from agent.robot import Robot
+
+log = logging.getLogger(__name__)
+
+CameraBackend = Literal["realsense", "replay"]
+VisualOdometryBackend = Literal["t265", "replay", "none"]
+
+# Options the `sim` factory takes that mean nothing to real hardware; accepted so that one caller can
+# open either backend with the same keywords (`object_id`, `seed`), and ignored.
+_SIM_ONLY_OPTIONS = frozenset({"object_id", "seed"})
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraSelection:
+    """Which RGB-D camera: the D435 (`realsense`) or a recording (`replay`, which needs `[camera.replay]`)."""
+
+    backend: CameraBackend = "realsense"
+    realsense: RealSenseConfig = field(default_factory=RealSenseConfig)
+    replay: ReplayConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.backend == "replay" and self.replay is None:
+            raise ValueError("backend = 'replay' needs a [camera.replay] table with its path")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PoseReplayConfig:
+    """A recorded visual-odometry stream (JSON lines, see `agent.odometry.replay`)."""
+
+    path: Path
+
+
+@dataclass(frozen=True, kw_only=True)
+class VisualOdometrySelection:
+    """Which visual odometry: the T265, a recording (`replay`, needs `[visual_odometry.replay]`) or none."""
+
+    backend: VisualOdometryBackend = "t265"
+    t265: T265Config = field(default_factory=T265Config)
+    replay: PoseReplayConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.backend == "replay" and self.replay is None:
+            raise ValueError("backend = 'replay' needs a [visual_odometry.replay] table with its path")
+
+
+@dataclass(frozen=True, kw_only=True)
+class HardwareConfig:
+    """Everything `open_hardware_robot` needs; each table is the driver's own config dataclass.
+
+    Relative paths are taken as they are (relative to the working directory) unless the config came
+    through `load_hardware_config`, which resolves them against the config file's folder.
+    """
+
+    base: RangerConfig = field(default_factory=RangerConfig)
+    arm: XArmConfig = field(default_factory=XArmConfig)
+    camera: CameraSelection = field(default_factory=CameraSelection)
+    visual_odometry: VisualOdometrySelection = field(default_factory=VisualOdometrySelection)
+    current_thresholds: Path = DEFAULT_THRESHOLDS_PATH
+
+    def resolved(self, relative_to: Path) -> HardwareConfig:
+        """A copy whose relative paths (thresholds, replays) are taken relative to `relative_to`."""
+
+        def absolute(path: Path) -> Path:
+            return path if path.is_absolute() else (relative_to / path).resolve()
+
+        camera = self.camera
+        if camera.replay is not None:
+            camera = dataclasses.replace(
+                camera, replay=dataclasses.replace(camera.replay, path=absolute(camera.replay.path))
+            )
+        vo = self.visual_odometry
+        if vo.replay is not None:
+            vo = dataclasses.replace(vo, replay=PoseReplayConfig(path=absolute(vo.replay.path)))
+        return dataclasses.replace(
+            self, camera=camera, visual_odometry=vo, current_thresholds=absolute(self.current_thresholds)
+        )
+
+
+def load_hardware_config(path: Path) -> HardwareConfig:
+    """Read a hardware TOML file strictly (`ConfigError` names a wrong key); paths relative to its folder."""
+    return from_mapping(HardwareConfig, load_toml(path)).resolved(path.resolve().parent)
+
+
+def _camera(selection: CameraSelection, clock: Clock) -> Camera:
+    if selection.backend == "replay":
+        assert selection.replay is not None  # checked in CameraSelection.__post_init__
+        return ReplayCamera(selection.replay, clock=clock)
+    return RealSenseCamera(selection.realsense, clock=clock)
+
+
+def _visual_odometry(selection: VisualOdometrySelection, clock: Clock) -> PoseSource | None:
+    if selection.backend == "none":
+        return None
+    if selection.backend == "replay":
+        assert selection.replay is not None  # checked in VisualOdometrySelection.__post_init__
+        return ReplayPoseSource(selection.replay.path, clock)
+    return T265PoseSource(selection.t265, clock)
+
+
+def open_hardware_robot(config: HardwareConfig, *, clock: Clock | None = None, **options: object) -> Robot:
+    """The (unopened) real robot: one `SafetyMonitor` from the thresholds file shared by base and arm.
+
+    Both drivers register their `stop` with the monitor, so a current trip seen on the arm's report
+    thread stops the arm and makes the base stream zeros. `clock` defaults to the wall clock (the
+    drivers' threads run in real time; a simulated clock makes no sense against real firmware).
+
+    The `sim` factory's signature is `open_sim_robot(*, object_id, seed, **options)`; this one takes
+    the config first. `object_id` and `seed` are accepted and ignored (real hardware has one object:
+    the one in front of it); any other option is a `ConfigError`, so a misspelt option never passes.
+    """
+    unknown = sorted(set(options) - _SIM_ONLY_OPTIONS)
+    if unknown:
+        raise ConfigError(
+            f"open_hardware_robot: unknown option {unknown[0]!r}; "
+            f"it takes a HardwareConfig and optionally {sorted(_SIM_ONLY_OPTIONS)} (ignored)"
+        )
+    if not isinstance(config, HardwareConfig):
+        raise ConfigError(f"open_hardware_robot: expected a HardwareConfig, got {type(config).__name__}")
+    clock = clock or WallClock()
+    safety = safety_monitor_from_file(config.current_thresholds)
+    base = RangerBase(config.base, clock=clock, safety=safety)
+    arm = XArm(config.arm, safety=safety, clock=clock)
+    camera = _camera(config.camera, clock)
+    visual_odometry = _visual_odometry(config.visual_odometry, clock)
+    log.info(
+        "hardware robot: base on %s:%s, xArm at %s, camera %s, visual odometry %s",
+        config.base.interface,
+        config.base.channel,
+        config.arm.ip,
+        config.camera.backend,
+        config.visual_odometry.backend,
+    )
+    return Robot(
+        clock=clock, safety=safety, base=base, arm=arm, camera=camera, visual_odometry=visual_odometry
+    )
+
+
+__all__ = [
+    "CameraSelection",
+    "HardwareConfig",
+    "PoseReplayConfig",
+    "VisualOdometrySelection",
+    "load_hardware_config",
+    "open_hardware_robot",
+]
