@@ -1,0 +1,89 @@
+"""Fixtures of the end-to-end tier: both shims as separate processes, and the hardware robot opened on them.
+
+The shims start once per session (a start costs seconds inside User-Mode Linux) and are reset to
+power-on before each test; each test opens its own robot from `hardware_shims.toml`.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from agent.config.loader import from_mapping, load_toml
+from agent.hardware import HardwareConfig, open_hardware_robot
+from agent.robot import Robot
+from tests.e2e.shims import RangerEmulatorProcess, XArmMockProcess
+from tests.vcan.fixtures import VCAN_CHANNEL
+
+CONFIG_PATH = Path(__file__).resolve().parent / "hardware_shims.toml"
+# Inside User-Mode Linux syscalls are slow: the emulator publishes the per-wheel frames at low rates.
+UML_EMULATOR_RATES = ("--actuator-rate-hz", "10", "--driver-rate-hz", "2", "--bms-rate-hz", "1")
+
+
+def _loopback_is_up() -> bool:
+    return bool(int(Path("/sys/class/net/lo/flags").read_text(), 16) & 0x1)  # IFF_UP
+
+
+@pytest.fixture(scope="session")
+def loopback() -> None:
+    """Loopback TCP for the xArm mock; a freshly booted User-Mode Linux has `lo` down, so bring it up."""
+    if not _loopback_is_up():
+        done = subprocess.run(["ip", "link", "set", "lo", "up"], capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            pytest.fail(f"loopback is down and `ip link set lo up` failed: {done.stderr.strip()}")
+
+
+@pytest.fixture(scope="session")
+def ranger_process() -> Iterator[RangerEmulatorProcess]:
+    try:
+        socket.if_nametoindex(VCAN_CHANNEL)
+    except OSError:
+        pytest.fail(
+            f"no {VCAN_CHANNEL} on this kernel: run this tier with"
+            " `.venv/bin/python tests/vcan/run.py tests/e2e`"
+        )
+    emulator = RangerEmulatorProcess(VCAN_CHANNEL, UML_EMULATOR_RATES)
+    yield emulator
+    emulator.close()
+
+
+@pytest.fixture(scope="session")
+def xarm_process(loopback: None) -> Iterator[XArmMockProcess]:
+    mock = XArmMockProcess()
+    yield mock
+    mock.close()
+
+
+@pytest.fixture
+def ranger(ranger_process: RangerEmulatorProcess) -> RangerEmulatorProcess:
+    """The emulator at power-on (standby, pose and odometers zero, no fault)."""
+    ranger_process.reset()
+    return ranger_process
+
+
+@pytest.fixture
+def xarm(xarm_process: XArmMockProcess) -> XArmMockProcess:
+    """The mock at power-on (disabled, no error, initial pose, faults off, no current spike)."""
+    xarm_process.reset()
+    return xarm_process
+
+
+@pytest.fixture
+def hardware_config(xarm: XArmMockProcess) -> HardwareConfig:
+    """`hardware_shims.toml` through the strict loader, pointed at this session's mock address."""
+    data = load_toml(CONFIG_PATH)
+    data["arm"]["ip"] = xarm.ip
+    return from_mapping(HardwareConfig, data).resolved(CONFIG_PATH.parent)
+
+
+@pytest.fixture
+def robot(ranger: RangerEmulatorProcess, hardware_config: HardwareConfig) -> Iterator[Robot]:
+    """The whole hardware robot, opened against both shims; closed after the test."""
+    robot = open_hardware_robot(hardware_config)
+    robot.open()
+    yield robot
+    robot.close()

@@ -1,0 +1,206 @@
+"""The firmware shims as separate processes for the end-to-end tier, each awaited until it answers.
+
+The Ranger emulator runs on a kernel vcan0 (socketcan), driven over its JSON-lines control channel on
+stdin/stdout; the xArm mock binds a loopback address of its own (the SDK fixes the ports, 502 needs
+root: CI and User-Mode Linux run as root) with its JSON-lines control port. Every wait is bounded and
+generous: inside User-Mode Linux a Python start-up alone takes seconds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import select
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import IO, Any
+
+import can
+
+from firmware_shims.xarm.server import COMMAND_PORT, ControlClient
+
+START_TIMEOUT_S = 120.0  # a Python process importing numpy and python-can under UML
+ANSWER_TIMEOUT_S = 30.0
+CALL_TIMEOUT_S = 30.0
+XARM_CONTROL_PORT = 30010
+
+
+class ShimError(RuntimeError):
+    """A shim did not start or did not answer; the message says which and why."""
+
+
+def wait_until(condition: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.05) -> None:
+    """Poll `condition` (its state lives in another process) until it holds; AssertionError naming `what`."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(poll_s)
+
+
+def _read_line(stream: IO[str], timeout_s: float, what: str) -> str:
+    ready, _, _ = select.select([stream], [], [], timeout_s)
+    if not ready:
+        raise ShimError(f"{what}: no line within {timeout_s} s")
+    line = stream.readline()
+    if not line:
+        raise ShimError(f"{what}: the process closed its output")
+    return line
+
+
+def _stop(process: subprocess.Popen[str]) -> None:
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout=15.0)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout=15.0)
+
+
+class RangerEmulatorProcess:
+    """`python -m firmware_shims.ranger --interface socketcan --channel <vcan> --control stdin`."""
+
+    def __init__(self, channel: str, extra_args: Sequence[str] = ()) -> None:
+        self.channel = channel
+        self.process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "firmware_shims.ranger",
+                "--interface",
+                "socketcan",
+                "--channel",
+                channel,
+                "--control",
+                "stdin",
+                *extra_args,
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+        )
+        try:
+            ready = json.loads(_read_line(self._stdout, START_TIMEOUT_S, "Ranger emulator ready line"))
+            if ready.get("ready") is not True:
+                raise ShimError(f"Ranger emulator not ready: {ready}")
+            self.snapshot()  # the control channel answers
+            self._await_feedback()  # and the emulator publishes on the bus
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def _stdout(self) -> IO[str]:
+        assert self.process.stdout is not None
+        return self.process.stdout
+
+    def _await_feedback(self) -> None:
+        """Block until a 0x211 system-state frame from the emulator arrives on the bus."""
+        bus = can.Bus(
+            interface="socketcan", channel=self.channel, can_filters=[{"can_id": 0x211, "can_mask": 0x7FF}]
+        )
+        try:
+            deadline = time.monotonic() + ANSWER_TIMEOUT_S
+            while time.monotonic() < deadline:
+                msg = bus.recv(timeout=1.0)
+                if msg is not None and msg.arbitration_id == 0x211:
+                    return
+        finally:
+            bus.shutdown()
+        raise ShimError(f"Ranger emulator: no 0x211 frame on {self.channel} within {ANSWER_TIMEOUT_S} s")
+
+    def call(self, request: dict[str, Any]) -> dict[str, Any]:
+        assert self.process.stdin is not None
+        self.process.stdin.write(json.dumps(request) + "\n")
+        self.process.stdin.flush()
+        reply: dict[str, Any] = json.loads(_read_line(self._stdout, CALL_TIMEOUT_S, f"reply to {request}"))
+        if not reply.get("ok"):
+            raise ShimError(f"Ranger emulator refused {request}: {reply.get('error')}")
+        return reply
+
+    def snapshot(self) -> dict[str, Any]:
+        state: dict[str, Any] = self.call({"cmd": "state"})["state"]
+        return state
+
+    def reset(self) -> None:
+        self.call({"cmd": "reset"})
+
+    def close(self) -> None:
+        if self.process.poll() is None:
+            with contextlib.suppress(OSError, ValueError, ShimError):
+                self.call({"cmd": "quit"})
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.process.wait(timeout=15.0)
+        _stop(self.process)
+        for stream in (self.process.stdin, self.process.stdout):
+            if stream is not None:
+                stream.close()
+
+
+def _loopback_address(attempt: int) -> str:
+    # An address of its own per run (pid-spread), so a mock of another test run never answers ours.
+    return f"127.{30 + os.getpid() % 200}.{attempt % 250}.{2 + (os.getpid() // 200) % 250}"
+
+
+class XArmMockProcess:
+    """`python -m firmware_shims.xarm --ip <loopback>` and a client of its control port."""
+
+    def __init__(self, *, attempts: int = 3) -> None:
+        error = "never tried"
+        for attempt in range(attempts):
+            self.ip = _loopback_address(attempt)
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "firmware_shims.xarm", "--ip", self.ip],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            try:
+                assert self.process.stdout is not None
+                line = _read_line(self.process.stdout, START_TIMEOUT_S, "xArm mock ready line")
+                info = json.loads(line) if line.startswith("{") else {"ready": False, "error": line}
+                if not info.get("ready"):
+                    raise ShimError(f"xArm mock on {self.ip} not ready: {info.get('error')}")
+                self.control = ControlClient(self.ip, XARM_CONTROL_PORT, timeout_s=CALL_TIMEOUT_S)
+                self.status()  # the control port answers
+                # and the command port accepts the SDK's connection
+                socket.create_connection((self.ip, COMMAND_PORT), timeout=ANSWER_TIMEOUT_S).close()
+                return
+            except (ShimError, OSError) as err:
+                error = str(err)
+                _stop(self.process)
+                if self.process.stdout is not None:
+                    self.process.stdout.close()
+        raise ShimError(f"the xArm mock did not start after {attempts} tries: {error}")
+
+    _spike_end_ns = 0  # on the mock's monotonic clock
+
+    def status(self) -> dict[str, Any]:
+        result: dict[str, Any] = self.control.call("status")
+        return result
+
+    def spike(self, *, joint: int, amps: float, duration_s: float) -> None:
+        """Add `amps` to joint `joint`'s current (0-based) for `duration_s`, through the control port."""
+        start_ns = int(self.control.call("spike", joint=joint, amps=amps, duration_s=duration_s)["start_ns"])
+        self._spike_end_ns = max(self._spike_end_ns, start_ns + round(duration_s * 1e9))
+
+    def reset(self) -> None:
+        """Power-on state, after any injected spike has ended (the mock's `reset` keeps a spike running)."""
+        wait_until(
+            lambda: int(self.control.call("now")) > self._spike_end_ns,
+            ANSWER_TIMEOUT_S,
+            "the injected current spike to end",
+        )
+        self.control.call("reset")
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.control.close()
+        _stop(self.process)
+        if self.process.stdout is not None:
+            self.process.stdout.close()

@@ -1,0 +1,84 @@
+"""The committed sensor fixtures: small, playable by the replay backends, and what their tools make."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.camera.replay import ReplayCamera, ReplayConfig, load_bag_frames
+from agent.clock import ManualClock
+from agent.odometry.replay import ReplayPoseSource, read_samples
+from harness.fixtures import door_bag, t265_replay
+
+pytestmark = pytest.mark.unit
+
+FIXTURES = Path(door_bag.__file__).resolve().parent
+BAG = FIXTURES / "door_d435"
+VO = FIXTURES / "t265_standstill.jsonl"
+
+
+def _bag_frames(path: Path) -> list:  # type: ignore[type-arg]
+    return load_bag_frames(
+        path,
+        color_topic=door_bag.COLOR_TOPIC,
+        depth_topic=door_bag.DEPTH_TOPIC,
+        info_topic=door_bag.INFO_TOPIC,
+    )
+
+
+def test_the_committed_fixtures_stay_under_two_megabytes() -> None:
+    total = sum(p.stat().st_size for p in FIXTURES.rglob("*") if p.is_file() and "__pycache__" not in p.parts)
+    assert total < 2_000_000
+
+
+def test_the_committed_bag_holds_four_d435_like_frames_of_the_door() -> None:
+    frames = _bag_frames(BAG)
+    assert len(frames) == 4
+    for frame in frames:
+        assert frame.rgb.shape == (180, 320, 3)
+        assert frame.intrinsics.fx == pytest.approx(227.5)
+        assert 1.5 < float(np.median(frame.depth_m)) < 1.65
+        assert 0.0 < float(np.mean(frame.depth_m == 0.0)) < 0.05  # a few dropouts, like a real sensor
+
+
+def test_the_committed_bag_is_what_the_tool_makes(tmp_path: Path) -> None:
+    remade = _bag_frames(door_bag.write_bag(tmp_path / "bag"))
+    committed = _bag_frames(BAG)
+    assert len(remade) == len(committed)
+    for a, b in zip(remade, committed, strict=True):
+        assert a.stamp_ns == b.stamp_ns
+        assert np.array_equal(a.rgb, b.rgb)
+        assert np.array_equal(a.depth_m, b.depth_m)
+
+
+def test_the_handle_stands_off_the_door_in_depth() -> None:
+    scene = door_bag.DoorScene()
+    _, depth_mm = door_bag.render(scene, 0.0, np.random.default_rng(0))
+    # The handle's centre pixel: u = fx * x / z + cx, v = fy * y / z + cy, at z = wall - standoff.
+    z = scene.wall_z - scene.handle_standoff
+    u = round(scene.fx * np.mean(scene.handle_x) / z + scene.cx)
+    v = round(scene.fy * np.mean(scene.handle_y) / z + scene.cy)
+    assert abs(int(depth_mm[v, u]) - z * 1000) < 10 or depth_mm[v, u] == 0
+
+
+def test_the_replay_camera_plays_the_bag_in_a_loop() -> None:
+    with ReplayCamera(ReplayConfig(path=BAG, loop=True, rate=4.0)) as camera:
+        frames = [camera.async_read(timeout_s=5.0) for _ in range(6)]
+    assert [f.seq for f in frames] == sorted({f.seq for f in frames})
+
+
+def test_the_vo_fixture_replays_a_base_at_rest() -> None:
+    samples = read_samples(VO)
+    assert len(samples) == 600
+    clock = ManualClock(start_ns=5_000_000_000)
+    with ReplayPoseSource(VO, clock) as source:
+        clock.advance(10.0)
+        sample = source.latest(max_age_s=0.1)
+    assert sample.confidence == 3
+    assert abs(sample.pose.x) < 0.01
+
+
+def test_the_vo_fixture_is_what_the_tool_makes() -> None:
+    assert read_samples(VO) == t265_replay.standstill_samples()
