@@ -35,7 +35,9 @@ def _options(parser: argparse.ArgumentParser, *, out_default: Path) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=2, help="processes (one object each at a time)")
     parser.add_argument("--eval-trials", type=int, default=5, help="evaluation trials per policy (0: none)")
-    parser.add_argument("--greedy-eval", action="store_true", help="evaluate the mode, not samples")
+    parser.add_argument(
+        "--sampled-eval", action="store_true", help="evaluate with samples, not the mode of the policy"
+    )
     parser.add_argument(
         "--fresh", action="store_true", help="delete the output folder first (default: reuse and resume)"
     )
@@ -50,7 +52,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
         seed=args.seed,
         workers=args.workers,
         eval_trials=args.eval_trials,
-        greedy_eval=args.greedy_eval,
+        greedy_eval=not args.sampled_eval,
         fresh=args.fresh,
         **({"agent": load_config(args.config)} if args.config is not None else {}),
         **{

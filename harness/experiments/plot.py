@@ -23,7 +23,10 @@ def _rate(pairs: Sequence[tuple[int, int]]) -> float:
     return sum(p[0] for p in pairs) / max(1, sum(p[1] for p in pairs))
 
 
-def plot_curves(results: Sequence[ObjectResult], path: Path, *, iterations: int) -> Path:
+def plot_curves(
+    results: Sequence[ObjectResult], path: Path, *, iterations: int, eval_label: str = "eval"
+) -> Path:
+    """Rollout success per iteration per category and overall, the evaluations at the right."""
     xs = list(range(1, iterations + 1))
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
     for category in "ABCD":
@@ -36,8 +39,8 @@ def plot_curves(results: Sequence[ObjectResult], path: Path, *, iterations: int)
     ax.plot(xs, mean, marker="s", color="black", linewidth=2.5, label="all test objects")
     adapted = 100 * _rate([r.adapted_eval for r in results])
     bc = 100 * _rate([r.bc_eval for r in results])
-    ax.scatter([iterations + 1], [adapted], marker="*", s=160, color="black", label="eval after 5 updates")
-    ax.scatter([iterations + 1], [bc], marker="x", s=80, color="grey", label="eval of BC")
+    ax.scatter([iterations + 1], [adapted], marker="*", s=160, color="black", label=f"{eval_label} adapted")
+    ax.scatter([iterations + 1], [bc], marker="x", s=80, color="grey", label=f"{eval_label} BC")
     ax.axhline(100 * PAPER_BC, color="tab:red", linestyle=":", label="paper BC (50 %)")
     ax.axhline(100 * PAPER_ADAPTED, color="tab:green", linestyle=":", label="paper adapted (95 %)")
     ax.set_xticks([*xs, iterations + 1], [*(str(x) for x in xs), "eval"])

@@ -6,8 +6,9 @@ Measurement (two protocols, kept apart):
   rollouts are sampled from the BC policy (version 0), so it is the BC-0 figure; iteration k's come
   from the policy after k - 1 updates.
 - final evaluation: after the 5th update, `eval_trials` fresh trials of the adapted policy (version 5)
-  on a new world of the same object, from start poses drawn with another seed, with no learning; the
-  same protocol is run on the BC policy, so "BC" and "adapted" are compared under one protocol.
+  on a new world of the same object, from start poses drawn with another seed, with no learning, taking
+  the mode of each distribution (greedy; `greedy_eval=False` samples instead); the same protocol is run
+  on the BC policy (version 0), so "BC" and "adapted" are compared under one protocol.
 Every number is read back from the run folders (`runs/demo/adapt/<object>/`), which `owmm trials
 list` browses. Deterministic under `seed`: each object is seeded on its own, whatever the worker order.
 """
@@ -65,7 +66,9 @@ class ReproductionSettings:
     iterations: int = 5
     rollouts: int = 5
     eval_trials: int = 5
-    greedy_eval: bool = False  # sample like the rollouts (the paper's measure) unless asked
+    # The policy keeps a floor on its exploration noise, so sampled rollouts stay noisy after learning;
+    # the evaluation takes the mode of every distribution (what the policy has learned), unless asked.
+    greedy_eval: bool = True
     workers: int = 2
     fresh: bool = False  # delete out_dir first; otherwise finished steps are reused and runs resumed
     agent: AgentConfig = field(default_factory=reproduction_agent_config)
@@ -317,7 +320,10 @@ def reproduce(settings: ReproductionSettings) -> list[ObjectResult]:
     wall = time.monotonic() - began
     table = format_table(results, settings)
     _say(table)
-    plot = plot_curves(results, settings.out_dir / "success.png", iterations=settings.iterations)
+    label = "greedy eval" if settings.greedy_eval else "sampled eval"
+    plot = plot_curves(
+        results, settings.out_dir / "success.png", iterations=settings.iterations, eval_label=label
+    )
     body = {
         "settings": {
             "seed": settings.seed,
@@ -371,6 +377,7 @@ def format_table(results: Sequence[ObjectResult], settings: ReproductionSettings
         if group:
             lines.append(row(f"{category} {CATEGORY_NAMES[category]}", group))
     lines.append(row("all", results))
+    lines += [f"{r.object_id} stopped early (rerun to resume): {r.error}" for r in results if r.error]
     lines.append(
         f"paper (real robot, 8 objects): BC {100 * PAPER_BC:.0f}% -> adapted {100 * PAPER_ADAPTED:.0f}%"
     )
