@@ -11,7 +11,7 @@ from agent.arm.xarm import XArm
 from agent.base.ranger_driver import RangerBase
 from agent.camera.realsense import RealSenseCamera
 from agent.camera.replay import ReplayCamera
-from agent.config.loader import from_mapping, load_toml
+from agent.config.loader import from_mapping, load_toml, to_mapping
 from agent.errors import ClosedError, ConfigError
 from agent.hardware import HardwareConfig, load_hardware_config, open_hardware_robot
 from agent.odometry.replay import ReplayPoseSource
@@ -98,3 +98,8 @@ def test_an_unopened_robot_refuses_motion() -> None:
     robot = open_hardware_robot(HardwareConfig())
     with pytest.raises(ClosedError):
         robot.base.set_twist(BodyTwist(0.1, 0.0, 0.0))
+
+
+def test_the_config_round_trips_through_a_mapping() -> None:
+    config = load_hardware_config(E2E_CONFIG)
+    assert from_mapping(HardwareConfig, to_mapping(config)) == config
