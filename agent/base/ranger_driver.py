@@ -46,6 +46,7 @@ TRACE = 5  # per-frame logs sit below DEBUG
 T = TypeVar("T")
 _FATAL_SEND_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.EBADF, errno.ENXIO})
 _CONSECUTIVE_SEND_FAILURES_FOR_DOWN = 10
+_CAN_ERR_BUSOFF = 0x40  # error-frame class bit in the CAN ID (linux/can/error.h)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -648,13 +649,14 @@ class RangerBase(MobileBase):
                 state.link is not LinkState.UP
                 or system is None
                 or system.vehicle_state is not rc.VehicleState.NORMAL
+                or system.control_mode is not rc.ControlMode.CAN
             ):
-                target = ZERO_BODY_TWIST
-            if system is not None and system.control_mode is rc.ControlMode.STANDBY:
-                target = ZERO_BODY_TWIST
-                if now - self._last_enable_ns > round(self.config.enable_resend_period * 1e9):
-                    self._last_enable_ns = now
-                    frames.append(rc.encode_control_mode(rc.ControlMode.CAN))
+                # The base cannot or will not move: drop the command, so none resumes afterwards.
+                target = self._target = ZERO_BODY_TWIST
+            resend_due = now - self._last_enable_ns > round(self.config.enable_resend_period * 1e9)
+            if system is not None and system.control_mode is rc.ControlMode.STANDBY and resend_due:
+                self._last_enable_ns = now  # back to command position after RC: re-take control
+                frames.append(rc.encode_control_mode(rc.ControlMode.CAN))
             wanted_mode, _ = self._wanted(target, state)
             mode_state = state.motion_mode.value if state.motion_mode else None
             c = self._commanded
@@ -789,6 +791,8 @@ class RangerBase(MobileBase):
             self._stats["frames_received"] += 1
             if msg.is_error_frame:
                 self._stats["error_frames"] += 1
+                if msg.arbitration_id & _CAN_ERR_BUSOFF and self._bus_failed is None:
+                    self._bus_failed = "the controller reports bus-off"
                 return False
             try:
                 decoded = rc.decode_frame(

@@ -22,7 +22,9 @@ from tests.vcan.fixtures import VcanLink
 
 pytestmark = pytest.mark.vcan
 
-UML_RATES = ["--actuator-rate-hz", "10", "--driver-rate-hz", "2", "--bms-rate-hz", "1"]
+# About 250 frames/s instead of the full 890: under a loaded UML the driver's receive loop otherwise
+# falls behind, the socket backlog delays odometry by up to a second and the 1 m drive overshoots.
+UML_RATES = ["--main-rate-hz", "25", "--actuator-rate-hz", "5", "--driver-rate-hz", "1", "--bms-rate-hz", "1"]
 
 
 @pytest.fixture(scope="module")

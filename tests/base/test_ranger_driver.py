@@ -243,3 +243,39 @@ def test_network_down_on_send_reopens_the_bus(
         base.wait_for(lambda s: s.stats.reconnects >= 1, TIMEOUT, "a reconnect")
         base.wait_for(lambda s: s.link is LinkState.UP, TIMEOUT, "the link to come back")
         assert base.state().stats.bus_failures == 1
+
+
+def test_bus_off_error_frame_reopens_the_bus(emulator: RangerEmulator, config: RangerConfig) -> None:
+    other = can.Bus(interface="virtual", channel=config.channel)
+    try:
+        with RangerBase(config) as base:
+            other.send(can.Message(arbitration_id=0x40, is_error_frame=True, dlc=8, data=bytes(8)))
+            base.wait_for(lambda s: s.stats.reconnects >= 1, TIMEOUT, "a reconnect")
+            base.wait_for(lambda s: s.link is LinkState.UP, TIMEOUT, "the link to come back")
+            assert base.state().stats.error_frames == 1
+    finally:
+        other.shutdown()
+
+
+def test_command_given_before_an_estop_does_not_resume_after_it(
+    emulator: RangerEmulator, config: RangerConfig
+) -> None:
+    with RangerBase(config, clock=ManualClock(start_ns=10**12)) as base:  # the hold never expires here
+        base.set_twist(BodyTwist(0.2, 0.0, 0.0))
+        wait_until(lambda: base.state().sent_twist.vx > 0.0, TIMEOUT, "motion")
+        emulator.set_fault("estop", True)
+        base.wait_for(
+            lambda s: s.system is not None and s.system.value.vehicle_state is rc.VehicleState.ESTOP,
+            TIMEOUT,
+            "the e-stop",
+        )
+        emulator.set_fault("estop", False)
+        base.wait_for(
+            lambda s: s.system is not None and s.system.value.vehicle_state is rc.VehicleState.NORMAL,
+            TIMEOUT,
+            "the release",
+        )
+        released_at = emulator.stats.motion_commands
+        wait_until(lambda: emulator.stats.motion_commands > released_at + 10, TIMEOUT, "stream frames")
+        assert base.state().sent_twist == BodyTwist()
+        assert emulator.snapshot()["vx"] == 0.0
