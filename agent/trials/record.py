@@ -24,7 +24,9 @@ def _unit(v: float) -> bool:
 class SampledAction:
     """One draw from the policy given I_s, in its normalised space (every component in [-1, 1]).
 
-    `log_prob_types` is log pi_phi(C_1..N | I_s); `log_prob_params` is log pi_theta(g, c_1..N | C, I_s).
+    `log_prob_types` is log pi_phi(C_1..N | I_s), a log-probability (<= 0); `log_prob_params` is
+    log pi_theta(g, c_1..N | C, I_s), the log of a *density*, which is positive wherever the density
+    exceeds 1 (a confident Gaussian), so only finiteness is required of it.
     """
 
     types: tuple[PrimitiveType, ...]
@@ -43,10 +45,10 @@ class SampledAction:
             )
         if len(self.grasp_offset) != 3 or not all(_unit(v) for v in self.grasp_offset):
             raise DataError(f"action: grasp_offset must be 3 numbers in [-1, 1], got {self.grasp_offset!r}")
-        for name in ("log_prob_types", "log_prob_params"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value <= 1e-9):
-                raise DataError(f"action: {name} = {value!r} is not a log-probability")
+        if not (math.isfinite(self.log_prob_types) and self.log_prob_types <= 1e-9):
+            raise DataError(f"action: log_prob_types = {self.log_prob_types!r} is not a log-probability")
+        if not math.isfinite(self.log_prob_params):
+            raise DataError(f"action: log_prob_params = {self.log_prob_params!r} is not a finite log-density")
 
 
 @dataclass(frozen=True, kw_only=True)
