@@ -8,6 +8,7 @@ frames at lower rates and every wait is generous; these tests check behaviour, n
 from __future__ import annotations
 
 import dataclasses
+import socket
 from collections.abc import Iterator
 
 import pytest
@@ -18,7 +19,7 @@ from agent.base.ranger_driver import LinkState, RangerBase, RangerConfig, Ranger
 from agent.types import BodyTwist
 from tests.base.rig import ProcessEmulator, wait_until
 from tests.base.scenarios import BackToBackScenarios, MakeBase
-from tests.vcan.fixtures import VcanLink
+from tests.vcan.fixtures import VCAN_CHANNEL, VcanLink
 
 pytestmark = pytest.mark.vcan
 
@@ -29,8 +30,12 @@ UML_RATES = ["--main-rate-hz", "25", "--actuator-rate-hz", "5", "--driver-rate-h
 
 @pytest.fixture(scope="module")
 def emulator_process() -> Iterator[ProcessEmulator]:
-    # vcan_channel is function-scoped; the channel name is fixed, the fixture checks that it exists.
-    emu = ProcessEmulator(["--interface", "socketcan", "--channel", "vcan0", *UML_RATES])
+    # Module-scoped (one process for the class); `vcan_channel` is function-scoped, so check here too.
+    try:
+        socket.if_nametoindex(VCAN_CHANNEL)
+    except OSError:
+        pytest.fail(f"no {VCAN_CHANNEL} on this kernel: run the vcan tier with tests/vcan/run.py")
+    emu = ProcessEmulator(["--interface", "socketcan", "--channel", VCAN_CHANNEL, *UML_RATES])
     yield emu
     emu.close()
 
