@@ -28,7 +28,7 @@ def plot_curves(
 ) -> Path:
     """Rollout success per iteration per category and overall, the evaluations at the right."""
     xs = list(range(1, iterations + 1))
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    fig, ax = plt.subplots(figsize=(9, 4.5), dpi=120)
     for category in "ABCD":
         group = [r for r in results if r.category == category]
         if not group:
@@ -48,7 +48,7 @@ def plot_curves(
     ax.set_ylabel("success (%)")
     ax.set_ylim(-5, 105)
     ax.set_title("Adaptation on the 8 held-out simulated objects (sim oracle reward)")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
