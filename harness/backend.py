@@ -24,14 +24,20 @@ from agent.robot import Robot
 from agent.safety import JointCurrents, SafetyMonitor
 from agent.types import BodyTwist, GraspTarget, Pose2D, Pose3D, Twist3D
 from harness.catalogue import get_object
+from harness.objects import HANDLE_LINK, LEAF_LINK
+from harness.odometry_sim import SimulatedVisualOdometry, VisualOdometryErrorParams
 from harness.render import CameraModel, render_rgbd
 from harness.world import SimWorld, WorldConfig
 
 log = logging.getLogger(__name__)
 
 # Default per-joint current thresholds (A) of the simulated arm: above every current a correct
-# expert trial draws, below what a blocked turn or a push against a latch draws.
-DEFAULT_CURRENT_THRESHOLDS_A = (4.5, 4.5, 4.5, 4.5, 4.5, 7.0)
+# expert trial draws, below what a blocked turn or a push against a latch draws. j6 (the wrist roll
+# that turns levers and knobs): correct turns peak at 2.3-4.5 A (the stiff A2 lever at c = 1), a turn
+# against the latch, untripped, at 8.2-29 A (B1's knob lowest), so 6.0 A leaves >= 1.5 A either side
+# (catalogue v3, 4 seeds per A/B object; /tmp/ht/peaks.py in the tuning note). v2 used 7.0 A, which
+# caught wrong turns only 1.2 A below the weakest one's peak.
+DEFAULT_CURRENT_THRESHOLDS_A = (4.5, 4.5, 4.5, 4.5, 4.5, 6.0)
 
 
 class WheelError(Protocol):
@@ -49,6 +55,10 @@ class SimRobotOptions:
     current_thresholds_a: tuple[float, ...] = DEFAULT_CURRENT_THRESHOLDS_A
     image_size: int = 128
     depth_noise: bool = True
+    # A simulated T265 on the base (`harness.odometry_sim.SimulatedVisualOdometry` over the base's
+    # true pose and twist, errors seeded by (seed, 0x7265)), as `Robot.visual_odometry`.
+    visual_odometry: bool = True
+    visual_odometry_errors: VisualOdometryErrorParams = field(default_factory=VisualOdometryErrorParams)
     world: WorldConfig = field(default_factory=WorldConfig)
 
 
@@ -198,11 +208,31 @@ class SimCamera(Camera):
             return self._render()
         return last
 
+    def labels_for(self, frame: RGBDFrame) -> npt.NDArray[np.int32]:
+        """Ground-truth labels (`harness.render.LABELS`) of `frame`, which must be the newest frame
+        this camera rendered (labels are kept for that one only); `StaleDataError` otherwise."""
+        if self._last is None or self._last_seg is None:
+            raise DeviceTimeoutError("no frame rendered yet")
+        if frame.seq != self._last.seq or frame.stamp_ns != self._last.stamp_ns:
+            raise StaleDataError(f"labels are kept for frame {self._last.seq} only, not {frame.seq}")
+        return self._last_seg
+
     def segmentation(self) -> npt.NDArray[np.int32]:
-        """Ground-truth labels of the newest frame (tests only): see `harness.render.LABELS`."""
+        """Ground-truth labels of the newest frame: see `harness.render.LABELS` and `labels_for`."""
         if self._last_seg is None:
             raise DeviceTimeoutError("no frame rendered yet")
         return self._last_seg
+
+    @property
+    def body_ids(self) -> dict[str, int]:
+        """pybullet body ids behind the labels: the object (frame, leaf and handle links) and the robot."""
+        w = self.world
+        return {"object": w.obj, "arm": w.arm, "base": w.base_body}
+
+    @property
+    def link_ids(self) -> dict[str, int]:
+        """Link indices within the object body: the leaf (door or drawer front) and the handle."""
+        return {"leaf": LEAF_LINK, "handle": HANDLE_LINK}
 
 
 class SimAccess:
@@ -245,7 +275,8 @@ def open_sim_robot(
     """Build the world for catalogue object `object_id` with the base at a seeded start pose in front
     of it, and return the (unopened) `Robot` whose devices run on it.
 
-    Options are explicit keywords (no catch-all), so a misspelt one is a `TypeError`.
+    Options are explicit keywords (no catch-all), so a misspelt one is a `TypeError`. The robot
+    carries a simulated T265 as `visual_odometry` unless `options.visual_odometry` is False.
     """
     opts = options or SimRobotOptions()
     spec = get_object(object_id)
@@ -266,8 +297,23 @@ def open_sim_robot(
         safety=safety,
     )
     camera = SimCamera(world, size=opts.image_size, depth_noise=opts.depth_noise, seed=seed)
+    vo = None
+    if opts.visual_odometry:
+
+        def truth() -> tuple[int, Pose2D, BodyTwist]:
+            return world.now_ns(), base.true_pose(), base.true_twist()
+
+        vo = SimulatedVisualOdometry(
+            truth, opts.visual_odometry_errors, np.random.default_rng([seed, 0x7265])
+        )
     return Robot(
-        clock=SimClock(world), safety=safety, base=base, arm=arm, camera=camera, sim=SimAccess(world)
+        clock=SimClock(world),
+        safety=safety,
+        base=base,
+        arm=arm,
+        camera=camera,
+        visual_odometry=vo,
+        sim=SimAccess(world),
     )
 
 

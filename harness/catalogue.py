@@ -2,18 +2,36 @@
 
 Training objects come from `generate` with the training distribution pinned where it matters (levers
 and knobs turn clockwise, doors and drawers pull, short closer zones). Test objects step outside it
-the way the paper's did: a handle that turns the other way, a push door, a long hold-open or
-soft-close zone that needs a longer pull, and a different look. Change anything here only together
-with `CATALOGUE_VERSION`.
+the way the paper's did, each by one *small* change that sampling around a BC policy finds in a few
+trials, and each dressed in a moderate variation of a training object's look (same handle kind, a
+palette a step away), so the type is still recognisable.
+
+Each test object (look: a step from the training object named; change; what adaptation must change):
+- A1 (train-A1): the lever unlatches counter-clockwise (it is lifted), with a short 0.22 rad throw;
+  the sign of c_unlock (BC samples the other sign about 15-20 % of the time).
+- A2 (train-A3): a stiffer lever that unlatches at 0.68 rad (training 0.35-0.5); a larger c_unlock.
+- B1 (train-B1): the knob turns counter-clockwise, 0.3 rad; the sign of c_rotate.
+- B2 (train-B2): the knob unlatches at 0.85 rad (training 0.4-0.6) on a heavier spring-loaded door;
+  a larger c_rotate.
+- C1 (train-C2): a heavier cabinet door with a stronger closer (3 N m over 0.25 rad); little: BC's
+  pulls mostly open it.
+- C2 (train-C3): a fridge with a 0.4 rad hold-open zone (training <= 0.2) and a 5 N m closer;
+  slightly longer pulls.
+- D1 (train-D1): a 0.16 m soft-close zone (training <= 0.06) of 10 N; slightly longer pulls.
+- D2 (train-D3): a heavier, wider drawer with a 0.17 m soft-close zone; slightly longer pulls.
+Measured (BC sampled and greedy, 5 x 5 adaptation) in the harness tuning note of 13 Dec 2026.
+
+Change anything here only together with `CATALOGUE_VERSION`. v3 (this one) replaced v2's test
+objects, whose distances lay so far out that BC's samples almost never opened them.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 
-from harness.objects import ObjectSpec, finish, generate
+from harness.objects import ObjectSpec, Rgba, finish, generate
 
-CATALOGUE_VERSION = 2
+CATALOGUE_VERSION = 3
 
 _TRAIN_SEEDS = {"A": (11, 12, 13), "B": (21, 22, 23), "C": (31, 32, 33), "D": (41, 42, 43)}
 
@@ -29,80 +47,92 @@ def _training(category: str, index: int) -> ObjectSpec:
     return finish(spec)
 
 
+def _near(rgba: Rgba, shift: tuple[float, float, float]) -> Rgba:
+    """A colour a moderate step from `rgba`: still in its category's palette, not another's."""
+    r, g, b = (min(0.95, max(0.05, c + d)) for c, d in zip(rgba[:3], shift, strict=True))
+    return (r, g, b, 1.0)
+
+
+def _look_of(
+    spec: ObjectSpec, source: ObjectSpec, shift: tuple[float, float, float], stripes: int
+) -> ObjectSpec:
+    """`spec` in a moderate variation of training object `source`'s look: the same handle kind and
+    size class, leaf, frame and handle colours a step away, another wood grain."""
+    back = (-shift[0], -shift[1], -shift[2])
+    return replace(
+        spec,
+        kind=source.kind,
+        leaf_rgba=_near(source.leaf_rgba, shift),
+        frame_rgba=_near(source.frame_rgba, back),
+        handle_rgba=_near(source.handle_rgba, shift),
+        wall_rgba=_near(source.wall_rgba, (0.04, -0.04, 0.04)),
+        stripes=stripes,
+    )
+
+
 def _test(category: str, index: int) -> ObjectSpec:
     oid = f"{category}{index + 1}"
     base = generate(category, 900 + 10 * ord(category) + index, object_id=oid)  # type: ignore[arg-type]
-    grey = (0.35, 0.35, 0.38, 1.0)
+    door = {"lever_points": "right", "hinge_side": "right", "opens": "pull"}
     if category == "A":
-        if index == 0:  # the lever looks like the training ones but unlatches the other way (lifted)
-            spec = replace(
-                base,
-                turn="ccw",
-                lever_points="right",
-                hinge_side="right",
-                opens="pull",
-                leaf_rgba=(0.2, 0.3, 0.6, 1.0),
-            )
-        else:  # a push door with a stiffer lever and a larger unlatch angle
-            spec = replace(
-                base,
-                turn="cw",
-                hinge_side="right",
-                opens="push",
-                unlatch_angle=0.6,
-                handle_spring=0.9,
-                leaf_rgba=(0.85, 0.85, 0.8, 1.0),
-                stripes=0,
-            )
+        if index == 0:  # the lever unlatches the other way (it is lifted), with a short throw
+            spec = replace(base, turn="ccw", unlatch_angle=0.22, **door)  # type: ignore[arg-type]
+            spec = _look_of(spec, _training("A", 0), (-0.06, 0.05, 0.07), stripes=3)
+        else:  # a stiffer lever that must turn a bit further than any training lever
+            spec = replace(base, turn="cw", unlatch_angle=0.68, handle_spring=0.9, **door)  # type: ignore[arg-type]
+            spec = _look_of(spec, _training("A", 2), (0.07, 0.06, -0.04), stripes=1)
     elif category == "B":
         if index == 0:  # the knob turns counter-clockwise
-            spec = replace(
-                base, turn="ccw", hinge_side="right", opens="pull", leaf_rgba=(0.55, 0.1, 0.1, 1.0)
-            )
-        else:  # a heavy spring-loaded door whose knob needs a long turn, and which must be pulled far
+            spec = replace(base, turn="ccw", unlatch_angle=0.3, **door)  # type: ignore[arg-type]
+            spec = _look_of(spec, _training("B", 0), (0.05, -0.06, -0.05), stripes=5)
+        else:  # a knob that must turn a bit further, on a heavier spring-loaded door
             spec = replace(
                 base,
                 turn="cw",
-                hinge_side="left",
-                opens="pull",
-                unlatch_angle=0.8,
-                closer_torque=6.0,
-                closer_zone=0.45,
-                leaf_mass=25.0,
-                handle_rgba=(0.8, 0.7, 0.2, 1.0),
+                unlatch_angle=0.85,
+                closer_torque=4.0,
+                closer_zone=0.25,
+                leaf_mass=18.0,
+                **door,  # type: ignore[arg-type]
             )
+            spec = _look_of(spec, _training("B", 1), (0.06, 0.07, 0.05), stripes=2)
     elif category == "C":
-        if index == 0:  # a cabinet that opens by pushing (touch latch style)
-            spec = replace(base, kind="cabinet", opens="push", leaf_rgba=(0.9, 0.9, 0.9, 1.0), stripes=0)
-        else:  # a fridge with a strong closer and a long hold-open zone
+        if index == 0:  # a heavier cabinet door with a stronger closer
             spec = replace(
                 base,
-                kind="fridge",
-                width=0.65,
-                height=1.6,
+                width=0.5,
+                height=0.75,
+                thickness=0.025,
+                bottom=0.4,
+                handle_height=0.8,
+                opens="pull",
+                leaf_mass=4.0,
+                closer_torque=3.0,
+                closer_zone=0.25,
+            )
+            spec = _look_of(spec, _training("C", 1), (0.08, -0.06, 0.06), stripes=1)
+        else:  # a fridge with a hold-open zone just past the training ones
+            spec = replace(
+                base,
+                width=0.62,
+                height=1.55,
                 thickness=0.05,
                 bottom=0.05,
                 handle_height=1.0,
-                closer_torque=8.0,
-                closer_zone=0.7,
-                leaf_mass=12.0,
-                leaf_rgba=grey,
-                frame_rgba=grey,
+                opens="pull",
+                leaf_mass=7.0,
+                closer_torque=5.0,
+                closer_zone=0.4,
             )
-    elif index == 0:  # a soft-close drawer that pulls itself shut unless opened far
-        spec = replace(base, closer_torque=25.0, closer_zone=0.27, hinge_friction=6.0)
-    else:  # a heavy file drawer, low and wide, in a new colour
+            spec = _look_of(spec, _training("C", 2), (0.07, 0.07, 0.04), stripes=0)
+    elif index == 0:  # a soft-close drawer that pulls itself shut unless opened a bit further
+        spec = replace(base, closer_torque=10.0, closer_zone=0.16, hinge_friction=3.0)
+        spec = _look_of(spec, _training("D", 0), (0.06, 0.06, -0.06), stripes=1)
+    else:  # a heavier, wider drawer with a soft-close zone
         spec = replace(
-            base,
-            width=0.7,
-            height=0.3,
-            bottom=0.3,
-            leaf_mass=12.0,
-            hinge_friction=10.0,
-            closer_torque=15.0,
-            closer_zone=0.25,
-            leaf_rgba=(0.1, 0.4, 0.2, 1.0),
+            base, width=0.62, leaf_mass=4.0, hinge_friction=4.0, closer_torque=8.0, closer_zone=0.17
         )
+        spec = _look_of(spec, _training("D", 2), (-0.05, 0.06, 0.06), stripes=3)
     return finish(spec)
 
 

@@ -33,11 +33,14 @@ class CameraModel:
 
     @staticmethod
     def d435_like(size: int) -> CameraModel:
-        """A square crop of the D435 colour view: 69 deg horizontal field of view."""
+        """A square crop of the D435 colour view: 69 deg horizontal field of view.
+
+        The principal point is where TinyRenderer's symmetric frustum puts it, (W / 2, H / 2 - 1) in
+        OpenCV's convention (measured by the perception tests; calibration/sim/camera.toml agrees).
+        """
         f = (size / 2.0) / math.tan(math.radians(69.0) / 2.0)
-        return CameraModel(
-            intrinsics=CameraIntrinsics(width=size, height=size, fx=f, fy=f, cx=size / 2.0, cy=size / 2.0)
-        )
+        cx, cy = size / 2.0, size / 2.0 - 1.0
+        return CameraModel(intrinsics=CameraIntrinsics(width=size, height=size, fx=f, fy=f, cx=cx, cy=cy))
 
 
 def camera_pose_world(world: SimWorld) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:

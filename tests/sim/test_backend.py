@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from agent.errors import SafetyTripError
+from agent.errors import SafetyTripError, StaleDataError
 from agent.robot import Robot, load_robot_factory
 from agent.safety import JointCurrents
 from agent.types import BodyTwist, Twist3D
-from harness.backend import SimBase, SimCamera, open_sim_robot
+from harness.backend import SimBase, SimCamera, SimRobotOptions, open_sim_robot
+from harness.odometry_sim import SimulatedVisualOdometry
 from harness.render import LABELS
 
 pytestmark = pytest.mark.sim
@@ -110,6 +111,45 @@ def test_camera_gives_rgb_metric_depth_and_labels_with_d435_intrinsics(sim_robot
     assert isinstance(sim_robot.camera, SimCamera)
     labels = set(np.unique(sim_robot.camera.segmentation()).tolist())
     assert {LABELS["leaf"], LABELS["handle"]} <= labels
+
+
+def test_labels_for_gives_the_labels_of_the_newest_frame_only(sim_robot: Robot) -> None:
+    camera = sim_robot.camera
+    assert isinstance(camera, SimCamera)
+    older = camera.read()
+    newest = camera.read()
+    labels = camera.labels_for(newest)
+    assert labels.shape == newest.depth_m.shape
+    assert {LABELS["leaf"], LABELS["handle"]} <= set(np.unique(labels).tolist())
+    with pytest.raises(StaleDataError):
+        camera.labels_for(older)
+
+
+def test_camera_names_the_bodies_and_links_behind_the_labels(sim_robot: Robot) -> None:
+    camera = sim_robot.camera
+    assert isinstance(camera, SimCamera)
+    assert camera.body_ids["object"] == camera.world.obj
+    assert camera.link_ids == {"leaf": 0, "handle": 1}
+
+
+def test_the_sim_robot_carries_a_simulated_t265_following_the_base() -> None:
+    with open_sim_robot(object_id="train-D1", seed=0) as robot:
+        vo = robot.visual_odometry
+        assert isinstance(vo, SimulatedVisualOdometry)
+        first = vo.latest()
+        robot.base.set_twist(BodyTwist(vx=-0.2))
+        for _ in range(10):  # keep the command fresh past the base's watchdog
+            robot.clock.sleep(0.1)
+            robot.base.set_twist(BodyTwist(vx=-0.2))
+        moved = vo.latest()
+    assert moved.stamp_ns > first.stamp_ns
+    assert moved.pose.x - first.pose.x == pytest.approx(-0.2, abs=0.05)  # the VO frame starts at the base
+
+
+def test_the_simulated_t265_can_be_left_off() -> None:
+    options = SimRobotOptions(visual_odometry=False)
+    with open_sim_robot(object_id="train-D1", seed=0, options=options) as robot:
+        assert robot.visual_odometry is None
 
 
 def test_read_latest_reuses_a_fresh_frame_and_renders_a_stale_one(sim_robot: Robot) -> None:

@@ -36,11 +36,26 @@ def test_test_objects_step_outside_the_training_distribution() -> None:
     assert all(s.turn == "cw" for s in train if s.category in "AB")
     assert all(s.opens == "pull" for s in train)
     assert get_object("A1").turn == "ccw"  # the lever turns the other way
-    assert get_object("B1").turn == "ccw"
-    assert get_object("A2").opens == "push"
-    assert get_object("C1").opens == "push"
-    longest_training_zone = max(s.closer_zone for s in train if s.category == "C")
-    assert get_object("C2").closer_zone > 2 * longest_training_zone  # a long hold-open zone
+    assert get_object("B1").turn == "ccw"  # so does the knob
+
+    def widest(category: str, field: str) -> float:
+        return max(getattr(s, field) for s in train if s.category == category)
+
+    assert get_object("A2").unlatch_angle > widest("A", "unlatch_angle")  # the lever turns further
+    assert get_object("B2").unlatch_angle > widest("B", "unlatch_angle")
+    assert get_object("C2").closer_zone > widest("C", "closer_zone")  # a longer hold-open zone
+    for drawer in ("D1", "D2"):
+        assert get_object(drawer).closer_zone > widest("D", "closer_zone")  # soft-close zones
+
+
+def test_test_objects_keep_their_category_handle_and_a_nearby_palette() -> None:
+    train = [CATALOGUE[o] for o in TRAINING_OBJECTS]
+    for oid in TEST_OBJECTS:
+        spec = get_object(oid)
+        same = [s for s in train if s.category == spec.category]
+        nearest = min(max(abs(a - b) for a, b in zip(spec.leaf_rgba, s.leaf_rgba, strict=True)) for s in same)
+        assert nearest <= 0.1, oid  # a step from a training leaf of its own category
+        assert spec.kind in {s.kind for s in same}
 
 
 def test_unknown_object_names_the_choices() -> None:

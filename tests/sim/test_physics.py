@@ -9,8 +9,9 @@ import pybullet as p
 import pytest
 
 from agent.primitives import PrimitiveConfig
+from agent.trials.record import SampledAction
 from agent.types import PrimitiveType
-from harness.backend import DEFAULT_CURRENT_THRESHOLDS_A, open_sim_robot, world_of
+from harness.backend import DEFAULT_CURRENT_THRESHOLDS_A, SimRobotOptions, open_sim_robot, world_of
 from harness.catalogue import TEST_OBJECTS, TRAINING_OBJECTS, get_object
 from harness.expert import expert_action, run_trial
 from harness.objects import LEAF_LINK
@@ -95,13 +96,40 @@ def test_every_test_object_is_solvable_in_the_action_space(object_id: str) -> No
     assert expert_trial(object_id, seed=0).success
 
 
-def test_training_actions_fail_on_the_objects_that_turn_or_open_the_other_way() -> None:
-    """What the training distribution teaches (clockwise, pull) does not open A1 or C1."""
-    lever = dataclasses.replace(_action("A1"), params=(abs(_action("A1").params[0]), _action("A1").params[1]))
-    cabinet = dataclasses.replace(_action("C1"), params=tuple(-abs(c) for c in _action("C1").params))
-    for object_id, action in (("A1", lever), ("C1", cabinet)):
+def test_training_actions_fail_on_the_objects_that_turn_the_other_way() -> None:
+    """What the training distribution teaches (levers and knobs turn clockwise) opens neither A1 nor B1."""
+    for object_id in ("A1", "B1"):
+        action = _action(object_id)
+        clockwise = dataclasses.replace(action, params=(abs(action.params[0]), action.params[1]))
         with open_sim_robot(object_id=object_id, seed=0) as robot:
-            assert not run_trial(robot, action).success
+            assert not run_trial(robot, clockwise).success
+
+
+def _peak_wrist_current(object_id: str, action: SampledAction) -> float:
+    """The largest |j6 current| of a trial run with thresholds too high to trip."""
+    options = SimRobotOptions(current_thresholds_a=(100.0,) * 6)
+    with open_sim_robot(object_id=object_id, seed=0, options=options) as robot:
+        world = world_of(robot)
+        report = world.on_currents
+        assert report is not None
+        peak = [0.0]
+
+        def record(stamp_ns: int, amps: tuple[float, ...]) -> None:
+            peak[0] = max(peak[0], abs(amps[5]))
+            report(stamp_ns, amps)
+
+        world.on_currents = record
+        run_trial(robot, action)
+    return peak[0]
+
+
+@pytest.mark.parametrize("object_id", ["B1", "A2"])  # the weakest wrong turn; the stiffest right one
+def test_the_wrist_threshold_separates_right_and_wrong_turns_by_a_margin(object_id: str) -> None:
+    threshold = DEFAULT_CURRENT_THRESHOLDS_A[5]
+    right = _action(object_id)
+    wrong = dataclasses.replace(right, params=(-right.params[0], right.params[1]))
+    assert _peak_wrist_current(object_id, right) < threshold - 1.0
+    assert _peak_wrist_current(object_id, wrong) > threshold + 1.5
 
 
 @pytest.mark.slow
