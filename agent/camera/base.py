@@ -35,9 +35,18 @@ class StreamConfig:
     stall_timeout_s: float = 2.0  # no frame for this long is a stall: report and restart
     watchdog_period_s: float = 0.2
     retry_delay_s: float = 0.05  # after a failed grab, before the next one
+    # close() waits this long for each thread: a backend whose `_grab` or restart ignores its timeout
+    # (a wedged USB driver) must not hang the agent's shutdown; such a thread is reported, not waited for
+    join_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("grab_timeout_s", "stall_timeout_s", "watchdog_period_s", "retry_delay_s"):
+        for name in (
+            "grab_timeout_s",
+            "stall_timeout_s",
+            "watchdog_period_s",
+            "retry_delay_s",
+            "join_timeout_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} = {value!r}: expected a positive duration in s")
@@ -45,6 +54,11 @@ class StreamConfig:
             raise ValueError(
                 f"watchdog_period_s = {self.watchdog_period_s}: expected at most stall_timeout_s "
                 f"({self.stall_timeout_s}), or a stall is noticed late"
+            )
+        if self.join_timeout_s < self.grab_timeout_s:
+            raise ValueError(
+                f"join_timeout_s = {self.join_timeout_s}: expected at least grab_timeout_s "
+                f"({self.grab_timeout_s}), or close gives up on a capture thread that would have stopped"
             )
 
 
@@ -123,7 +137,14 @@ class StreamingCamera(Camera):
         with self._cond:
             self._cond.notify_all()
         for thread in self._threads:
-            thread.join()
+            thread.join(timeout=self.stream_config.join_timeout_s)
+            if thread.is_alive():
+                log.error(
+                    "%s: thread %s did not stop within %.1f s; left behind (daemon)",
+                    type(self).__name__,
+                    thread.name,
+                    self.stream_config.join_timeout_s,
+                )
         self._threads = []
 
     # --- reads ---------------------------------------------------------------------------------

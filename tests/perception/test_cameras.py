@@ -3,13 +3,14 @@ from a frame folder and from a ROS 2 bag written here with rosbags."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from agent.camera.base import CapturedFrame, StallEvent, StreamConfig
+from agent.camera.base import CapturedFrame, StallEvent, StreamConfig, StreamingCamera
 from agent.camera.interface import CameraIntrinsics, RGBDFrame
 from agent.camera.realsense import PyRealSenseDriver, RealSenseCamera, RealSenseConfig
 from agent.camera.replay import (
@@ -331,6 +332,46 @@ def test_a_failed_restart_is_reported_and_retried() -> None:
             second.wait(timeout=0.02)
     assert [e.restarted for e in events] == [False, True]
     assert "USB reset" in events[0].error
+
+
+class WedgedCamera(StreamingCamera):
+    """A backend whose `_grab` ignores its timeout and stop (a wedged driver) until `unwedge` is set."""
+
+    def __init__(self, stream: StreamConfig) -> None:
+        super().__init__(stream=stream, clock=ManualClock())
+        self.grabbing = threading.Event()
+        self.unwedge = threading.Event()
+
+    def _start_stream(self) -> None:
+        pass
+
+    def _stop_stream(self) -> None:
+        pass
+
+    def _grab(self, timeout_s: float) -> CapturedFrame:
+        self.grabbing.set()
+        self.unwedge.wait()
+        raise DeviceTimeoutError("wedged")
+
+
+def test_close_gives_up_on_a_wedged_capture_thread_after_its_bound(caplog: pytest.LogCaptureFixture) -> None:
+    camera = WedgedCamera(dataclasses.replace(FAST, join_timeout_s=0.05))
+    camera.open()
+    try:
+        assert camera.grabbing.wait(timeout=5.0)
+        camera.close()  # returns although the capture thread is still blocked in _grab
+        assert "owmm-camera-capture did not stop" in caplog.text
+        assert not camera.is_open
+    finally:
+        camera.unwedge.set()
+    for thread in threading.enumerate():
+        if thread.name.startswith("owmm-camera"):
+            thread.join(timeout=5.0)
+
+
+def test_stream_config_refuses_a_join_bound_shorter_than_a_grab() -> None:
+    with pytest.raises(ValueError, match="join_timeout_s"):
+        StreamConfig(grab_timeout_s=1.0, join_timeout_s=0.5)
 
 
 def test_backends_are_found_by_name() -> None:
