@@ -6,7 +6,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from agent.policy.losses import RewardBaseline
 
@@ -57,8 +57,8 @@ class PolicyConfig:
     def __post_init__(self) -> None:
         if self.image_size_px < 8:
             raise ValueError(f"image_size_px = {self.image_size_px}: expected >= 8")
-        if self.depth_max_m <= 0:
-            raise ValueError(f"depth_max_m = {self.depth_max_m}: expected > 0")
+        if not (math.isfinite(self.depth_max_m) and self.depth_max_m > 0):
+            raise ValueError(f"depth_max_m = {self.depth_max_m}: expected a positive distance in m")
         if self.num_primitives < 1:
             raise ValueError(f"num_primitives = {self.num_primitives}: expected >= 1")
         if not self.encoder_channels or any(c < 1 for c in self.encoder_channels):
@@ -81,6 +81,8 @@ class PolicyConfig:
                 )
         if not 0.0 < self.action_clip_eps < 0.5:
             raise ValueError(f"action_clip_eps = {self.action_clip_eps}: expected in (0, 0.5)")
+        if self.device not in get_args(Device):  # the TOML loader checks this; direct construction too
+            raise ValueError(f"device = {self.device!r}: expected one of {get_args(Device)}")
         if self.num_threads < 1:
             raise ValueError(f"num_threads = {self.num_threads}: expected >= 1")
 
@@ -133,24 +135,37 @@ class TrainerConfig:
     grad_clip_norm: float | None = None
 
     def __post_init__(self) -> None:
+        # NaN compares False with every bound, so each number is checked to be finite first
         for name in ("bc_learning_rate", "online_learning_rate"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} = {getattr(self, name)}: expected > 0")
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} = {value}: expected a finite number > 0")
         for name in ("bc_batch_size", "bc_max_epochs", "bc_patience_epochs", "online_gradient_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
         if not 0.0 < self.bc_holdout_fraction < 1.0:
             raise ValueError(f"bc_holdout_fraction = {self.bc_holdout_fraction}: expected in (0, 1)")
-        if self.bc_weight_decay < 0 or self.alpha < 0:
-            raise ValueError("bc_weight_decay and alpha must be >= 0")
+        for name in ("bc_weight_decay", "alpha"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} = {value}: expected a finite number >= 0")
         if not 0.0 <= self.bc_label_smoothing < 1.0:
             raise ValueError(f"bc_label_smoothing = {self.bc_label_smoothing}: expected in [0, 1)")
         if self.bc_random_shift_px < 0:
             raise ValueError(f"bc_random_shift_px = {self.bc_random_shift_px}: expected >= 0")
         if self.offline_batch_size is not None and self.offline_batch_size < 0:
             raise ValueError(f"offline_batch_size = {self.offline_batch_size}: expected >= 0 or unset")
-        if self.grad_clip_norm is not None and self.grad_clip_norm <= 0:
-            raise ValueError(f"grad_clip_norm = {self.grad_clip_norm}: expected > 0 or unset")
+        if self.grad_clip_norm is not None and not (
+            math.isfinite(self.grad_clip_norm) and self.grad_clip_norm > 0
+        ):
+            raise ValueError(f"grad_clip_norm = {self.grad_clip_norm}: expected a finite number > 0 or unset")
+        # A misspelt mode would otherwise fall through to Adam / batch_normalise without a word.
+        if self.online_optimizer not in ("adam", "sgd"):
+            raise ValueError(f"online_optimizer = {self.online_optimizer!r}: expected 'adam' or 'sgd'")
+        if self.reward_baseline not in get_args(RewardBaseline):
+            raise ValueError(
+                f"reward_baseline = {self.reward_baseline!r}: expected one of {get_args(RewardBaseline)}"
+            )
 
 
 def plain_mapping(config: PolicyConfig | TrainerConfig) -> dict[str, Any]:

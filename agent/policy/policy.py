@@ -29,8 +29,11 @@ class PolicySample:
     """One action `(C_1..N, g, c_1..N)` chosen from I_s, its log-probabilities and the policy version.
 
     Every action component lies in [-1, 1]. `log_prob_types` is `log pi_phi(C | I)` and
-    `log_prob_continuous` is `log pi_theta(g, c | C, I)`, the density of the squashed Gaussian
-    (with its log-det-Jacobian) at the exact pre-tanh sample.
+    `log_prob_continuous` is `log pi_theta(g, c | C, I)`, the density of the squashed Gaussian (with its
+    log-det-Jacobian) at the returned action, read as the update reads a stored action (clipped to
+    +-(1 - eps) before atanh). For |a| < 1 - eps that is the exact density of the drawn sample; a
+    saturated draw (a mean far outside [-3.8, 3.8]) would otherwise report the Jacobian of a pre-tanh
+    value the record cannot hold (+196 recorded vs -3482 in the update, for a mean of 60).
     """
 
     types: tuple[PrimitiveType, ...]
@@ -82,7 +85,9 @@ class Policy:
         logits = self.network.type_logits(features).cpu()
         types = categorical_sample(logits, generator)
         mean, log_std = self.network.action_distribution(features, types.to(self.device))
-        actions, log_prob_continuous = squashed_sample(mean.cpu(), log_std.cpu(), generator)
+        mean, log_std = mean.cpu(), log_std.cpu()
+        actions, _ = squashed_sample(mean, log_std, generator)
+        log_prob_continuous = squashed_log_prob(actions, mean, log_std, self.config.action_clip_eps)
         return self._result(types, actions, categorical_log_prob(logits, types), log_prob_continuous)
 
     @torch.no_grad()

@@ -56,3 +56,23 @@ def test_pretrained_weights_for_another_encoder_are_a_data_error(tmp_path: Path)
 def test_cuda_without_a_cuda_device_is_a_device_error() -> None:
     with pytest.raises(DeviceError, match="no CUDA device"):
         Policy(dataclasses.replace(tiny_policy_config(), device="cuda"))
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"online_optimizer": "SGD"},
+        {"reward_baseline": "mean"},
+        {"online_learning_rate": float("nan")},
+        {"alpha": float("nan")},
+    ],
+)
+def test_trainer_config_refuses_a_misspelt_mode_or_nan(changes: dict[str, object]) -> None:
+    # Without the check a misspelt optimiser ran Adam and an unknown baseline normalised rewards.
+    with pytest.raises(ValueError, match=next(iter(changes))):
+        TrainerConfig(**changes)  # type: ignore[arg-type]
+
+
+def test_policy_config_refuses_an_unknown_device_when_built_directly() -> None:
+    with pytest.raises(ValueError, match="device"):
+        PolicyConfig(device="tpu")  # type: ignore[arg-type]

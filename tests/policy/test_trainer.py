@@ -9,10 +9,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+import torch
 
 from agent.episodes import Episode
 from agent.errors import DataError
 from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig
+from agent.policy.dataset import trials_to_batch
 from agent.types import PrimitiveType
 from tests.policy.bandit import noisy_demos, render, tiny_policy_config
 
@@ -160,6 +162,35 @@ def test_sample_returns_actions_in_range_with_float_log_probs(tmp_path: Path, bc
     assert isinstance(sample.log_prob_continuous, float)
     assert sample.log_prob == sample.log_prob_types + sample.log_prob_continuous
     assert sample.policy_version == 0
+
+
+def test_sampled_log_density_is_what_the_update_computes_for_the_stored_action(tmp_path: Path) -> None:
+    # Means far outside atanh(1 - eps) = 3.8 saturate the actions to +-1: the recorded log-density must
+    # still be the one the update differentiates for that stored action, not the Jacobian of a pre-tanh
+    # value the record cannot hold.
+    trainer = PolicyTrainer(tiny_policy_config(), FAST, tmp_path)
+    head = trainer.policy.network.conditional[-1]
+    assert isinstance(head, torch.nn.Linear)
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.copy_(torch.tensor([60.0, -0.3, -40.0, 0.2, 25.0]))
+    image = render("knob", np.random.default_rng(0))
+    sample = trainer.sample(image, seed=4)
+    assert sample.grasp_offset[0] == 1.0
+    assert sample.grasp_offset[2] == -1.0
+    trial = OnlineTrial(
+        image_rgb=image,
+        image_depth_m=None,
+        types=sample.types,
+        grasp_offset=sample.grasp_offset,
+        params=sample.params,
+        reward=1.0,
+    )
+    batch, _ = trials_to_batch([trial], tiny_policy_config())
+    with torch.no_grad():
+        _, lp_types, lp_cont = trainer.policy.log_probs(batch)
+    assert sample.log_prob_continuous == pytest.approx(float(lp_cont[0]), rel=1e-4)
+    assert sample.log_prob_types == pytest.approx(float(lp_types[0]), rel=1e-5)
 
 
 def test_sample_accepts_camera_sized_rgbd_images(tmp_path: Path) -> None:
