@@ -26,8 +26,9 @@ class ValidationBounds:
             "max_handeye_translation_rms_m",
             "max_handeye_rotation_rms_rad",
         ):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} = {getattr(self, name)!r}: expected a positive bound")
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):  # an infinite bound would pass anything
+                raise ValueError(f"{name} = {value!r}: expected a finite positive bound")
 
 
 @dataclass(frozen=True)
@@ -71,9 +72,10 @@ def validate(
             if required:
                 failures.append(line)
         else:
-            verdict = "ok" if value <= bound else "OVER BOUND"
+            within = value <= bound  # False for NaN too: an unmeasurable residual is not a pass
+            verdict = "ok" if within else "OVER BOUND"
             line = f"{name}: {value * scale:.4f} {unit} (bound {bound * scale:.4f} {unit}) {verdict}"
-            if value > bound:
+            if not within:
                 failures.append(line)
         lines.append(line)
     return ValidationReport(lines=tuple(lines), failures=tuple(failures))

@@ -45,6 +45,21 @@ class DepthPlaneConfig:
     def __post_init__(self) -> None:
         if self.pixel_stride < 1 or self.max_planes < 1 or self.ransac_iterations < 3:
             raise ValueError("pixel_stride, max_planes and ransac_iterations must be positive")
+        for name in ("plane_threshold_m", "max_handle_extent_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} = {value!r}: expected a positive distance in m")
+        if not (math.isfinite(self.plane_threshold_per_m2) and self.plane_threshold_per_m2 >= 0.0):
+            raise ValueError(f"plane_threshold_per_m2 = {self.plane_threshold_per_m2!r}: expected >= 0")
+        if not math.isfinite(self.floor_clearance_m):
+            raise ValueError(f"floor_clearance_m = {self.floor_clearance_m!r}: expected a finite height")
+        if not 0.0 < self.max_tilt_rad < math.pi / 2:
+            raise ValueError(f"max_tilt_rad = {self.max_tilt_rad!r}: expected in (0, pi/2)")
+        for name in ("min_handle_px", "min_door_px"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} = {getattr(self, name)!r}: expected >= 1")
+        if self.hull_margin_px < 0:
+            raise ValueError(f"hull_margin_px = {self.hull_margin_px!r}: expected >= 0")
         if not 0.0 < self.min_protrusion_m < self.max_protrusion_m:
             raise ValueError(
                 f"protrusion band [{self.min_protrusion_m}, {self.max_protrusion_m}] m: "

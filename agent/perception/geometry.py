@@ -240,9 +240,10 @@ def standoff_base_pose(
 ) -> Pose2D:
     """Where the base should stand, in the current base frame, to face the door square-on.
 
-    The base origin goes `standoff_m` out from the handle along the door's horizontal normal and
-    `lateral_offset_m` to the robot's left of that line; its heading is against the normal, so the
-    robot's x axis points into the door.
+    The base origin goes `standoff_m` out from the handle along the door's horizontal normal; its
+    heading is against the normal, so the robot's x axis points into the door. `lateral_offset_m`
+    puts the handle that far to the robot's left: the base origin moves that far to its right of the
+    normal through the handle (for an arm mounted off the base's centre line).
     """
     n_xy = n_base[:2]
     norm = float(np.linalg.norm(n_xy))

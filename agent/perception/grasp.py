@@ -57,7 +57,7 @@ class PerceptionConfig:
     handle_front_tolerance_per_m2: float = 0.01
     handle_trim_fraction: float = 0.01
     standoff_m: float = 0.75  # base origin to handle, along the door normal
-    lateral_offset_m: float = 0.0  # to the robot's left of the normal through the handle
+    lateral_offset_m: float = 0.0  # the handle this far to the robot's left (the base stands to its right)
     wrist_roll_rad: float = 0.0
     seed: int = 0
 
@@ -92,6 +92,9 @@ class PerceptionConfig:
             raise ValueError(f"mask_erosion_px = {self.mask_erosion_px!r}: expected >= 0")
         if not (math.isfinite(self.standoff_m) and self.standoff_m > 0.0):
             raise ValueError(f"standoff_m = {self.standoff_m!r}: expected a positive distance")
+        for name in ("lateral_offset_m", "wrist_roll_rad"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} = {getattr(self, name)!r}: expected a finite number")
 
 
 class GraspPerception(NamedTuple):

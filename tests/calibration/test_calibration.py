@@ -119,6 +119,25 @@ def test_validation_refuses_to_save_a_calibration_over_its_bounds(tmp_path: Path
     assert not (tmp_path / "camera.toml").exists()
 
 
+def test_validation_refuses_to_save_a_nan_residual(tmp_path: Path) -> None:
+    # NaN compares False with every bound: a check written as `value > bound` would let it through.
+    calibration = CameraCalibration(
+        intrinsics=TRUE_K,
+        T_base_cam=T_BASE_CAM,
+        residuals=CalibrationResiduals(
+            reprojection_rms_px=0.2, handeye_translation_rms_m=math.nan, handeye_rotation_rms_rad=0.001
+        ),
+    )
+    with pytest.raises(CalibrationRejectedError, match="translation"):
+        save_if_valid(tmp_path / "camera.toml", calibration, ValidationBounds())
+    assert not (tmp_path / "camera.toml").exists()
+
+
+def test_validation_bounds_refuse_an_infinite_bound() -> None:
+    with pytest.raises(ValueError, match="max_reprojection_rms_px"):
+        ValidationBounds(max_reprojection_rms_px=math.inf)
+
+
 def test_validation_refuses_a_calibration_without_hand_eye_residuals(tmp_path: Path) -> None:
     calibration = CameraCalibration(intrinsics=TRUE_K, T_base_cam=T_BASE_CAM)
     with pytest.raises(CalibrationRejectedError, match="not measured"):

@@ -112,7 +112,7 @@ def test_standoff_pose_stands_on_the_normal_facing_the_door() -> None:
     assert pose.yaw == pytest.approx(0.0)
 
 
-def test_standoff_pose_applies_the_lateral_offset_to_the_left() -> None:
+def test_standoff_pose_lateral_offset_puts_the_handle_on_the_robots_left() -> None:
     pose = standoff_base_pose(
         np.array([2.0, 0.0, 1.0]), np.array([-1.0, 0.0, 0.0]), standoff_m=0.7, lateral_offset_m=0.2
     )
