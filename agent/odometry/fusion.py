@@ -21,7 +21,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
@@ -43,6 +43,10 @@ TWIST = slice(3, 6)  # vx, vy, wz
 ANCHOR = slice(6, 9)  # T_odom_vo
 YAW, AYAW = 2, 8
 ORIGIN = Pose2D(0.0, 0.0, 0.0)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -94,9 +98,10 @@ class FusionConfig:
     gate_probability: float = 0.999  # chi² quantile of the Mahalanobis gate (per update)
 
     def __post_init__(self) -> None:
-        for name, value in vars(self).items():
-            if isinstance(value, float) and not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a finite number >= 0")
+        for f in fields(self):  # every float field (an int given for one is checked too)
+            value = getattr(self, f.name)
+            if f.type == "float" and not (_is_number(value) and math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{f.name} = {value!r}: expected a finite number >= 0")
         for name in ("max_predict_step_s", "vo_timeout_s", "initial_xy_std", "initial_yaw_std"):
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected > 0")

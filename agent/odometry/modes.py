@@ -8,12 +8,10 @@ measurement; the decoded 0x221 feedback is read per mode as in §3.
 from __future__ import annotations
 
 import enum
-import math
 
+from agent.base import ranger_codec as rc
+from agent.base.ranger_kinematics import twist_to_wire
 from agent.types import BodyTwist
-
-# ranger-mini-2-can.md §4: the radius at the 0.6981 rad inner-angle limit; below it the driver spins.
-MIN_TURN_RADIUS_M = 0.4764
 
 
 class MotionMode(enum.Enum):
@@ -30,23 +28,24 @@ class MotionMode(enum.Enum):
     STOPPED = "stopped"  # zero command: all zero (the base holds still)
 
 
-def mode_for_twist(twist: BodyTwist, min_turn_radius_m: float = MIN_TURN_RADIUS_M) -> MotionMode:
-    """The mode the Ranger driver picks for `twist` (ranger-mini-2-can.md §4, steps 1-2)."""
+_FROM_WIRE = {
+    rc.MotionMode.DUAL_ACKERMANN: MotionMode.ACKERMANN,
+    rc.MotionMode.PARALLEL: MotionMode.PARALLEL,
+    rc.MotionMode.SPIN: MotionMode.SPIN,
+}
+
+
+def mode_for_twist(twist: BodyTwist) -> MotionMode:
+    """The mode the Ranger driver picks for `twist` (ranger-mini-2-can.md §4): its own rule, reused."""
     if twist.is_zero():
         return MotionMode.STOPPED
-    if twist.vy != 0.0:
-        return MotionMode.PARALLEL
-    if twist.wz == 0.0:
-        return MotionMode.ACKERMANN  # straight line: zero steering
-    turn_radius = abs(twist.vx) / abs(twist.wz)  # R = |vx| / |wz|
-    if turn_radius < min_turn_radius_m:
-        return MotionMode.SPIN
-    return MotionMode.ACKERMANN
+    # The driver picks only these three for a non-zero twist; the current mode matters only for zero.
+    return _FROM_WIRE[twist_to_wire(twist, current_mode=rc.MotionMode.DUAL_ACKERMANN).mode]
 
 
-def realisable_twist(twist: BodyTwist, min_turn_radius_m: float = MIN_TURN_RADIUS_M) -> BodyTwist:
+def realisable_twist(twist: BodyTwist) -> BodyTwist:
     """The part of `twist` the selected mode actually drives (parallel drops wz, spin drops vx, vy)."""
-    mode = mode_for_twist(twist, min_turn_radius_m)
+    mode = mode_for_twist(twist)
     if mode is MotionMode.PARALLEL:
         return BodyTwist(twist.vx, twist.vy, 0.0)
     if mode is MotionMode.SPIN:
@@ -54,13 +53,3 @@ def realisable_twist(twist: BodyTwist, min_turn_radius_m: float = MIN_TURN_RADIU
     if mode is MotionMode.ACKERMANN:
         return BodyTwist(twist.vx, 0.0, twist.wz)
     return BodyTwist()
-
-
-def ackermann_yaw_rate(vx: float, inner_steer_rad: float, wheelbase_m: float, track_m: float) -> float:
-    """Yaw rate of the dual-Ackermann model from the 0x221 feedback (ROS1 ranger_ros, §3).
-
-    θ̇ = sgn(φ)·2v / (L/|tan φ| + W), with φ the inner wheel angle; 0 for straight steering.
-    """
-    if inner_steer_rad == 0.0:
-        return 0.0
-    return math.copysign(2.0 * vx / (wheelbase_m / abs(math.tan(inner_steer_rad)) + track_m), inner_steer_rad)

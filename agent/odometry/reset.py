@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
@@ -54,9 +54,15 @@ class ResetConfig:
     vo_wait_s: float = 5.0
 
     def __post_init__(self) -> None:
-        for name, value in vars(self).items():
-            if isinstance(value, float) and not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a positive number")
+        for f in fields(self):  # every float field (an int given for one is checked too)
+            value = getattr(self, f.name)
+            if f.type == "float" and not (
+                isinstance(value, int | float)
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+                and value > 0.0
+            ):
+                raise ValueError(f"{f.name} = {value!r}: expected a positive number")
         if self.max_rounds < 1:
             raise ValueError(f"max_rounds = {self.max_rounds!r}: expected >= 1")
         if self.gate_retries < 0:

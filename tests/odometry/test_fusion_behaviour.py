@@ -155,3 +155,8 @@ def test_tracking_failure_marks_the_frame_for_a_check() -> None:
     outcomes = drive(ekf, 5, vo_frame=Pose2D(0.5, 0.5, 1.0), start_step=25)
     assert outcomes[0] is Outcome.ANCHORED
     assert ekf.estimate().vo_tracking
+
+
+def test_fusion_config_rejects_a_negative_std_given_as_an_int() -> None:
+    with pytest.raises(ValueError, match="accel_std_linear"):
+        FusionConfig(accel_std_linear=-1)

@@ -168,3 +168,8 @@ def test_resetter_turns_a_timeout_into_a_failed_report() -> None:
     assert not report.ok
     assert "ran past" in report.detail
     base.close()
+
+
+def test_reset_config_rejects_a_negative_time_limit_given_as_an_int() -> None:
+    with pytest.raises(ValueError, match="time_limit_s"):
+        ResetConfig(time_limit_s=-1)

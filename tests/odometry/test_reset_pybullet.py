@@ -12,11 +12,9 @@ from agent.odometry.fusion import FusionConfig, OdometryFilter
 from agent.odometry.modes import MotionMode
 from agent.odometry.reset import ResetConfig, ReturnToStart, TrialStartBounds, perturbed_goal
 from agent.types import BodyTwist, Pose2D
+from harness import backend, odometry_sim  # plain imports: pybullet is in the test extra, never skip
 
 pytestmark = pytest.mark.sim
-
-backend = pytest.importorskip("harness.backend")  # needs pybullet (the sim extra)
-odometry_sim = pytest.importorskip("harness.odometry_sim")
 
 
 def test_fused_reset_in_the_pybullet_world_returns_to_the_perturbed_start() -> None:
