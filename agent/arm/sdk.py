@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import queue
 import socket
 import sys
 import threading
@@ -107,20 +108,56 @@ def guard_default_timeout() -> Iterator[None]:
             socket.setdefaulttimeout(before)
 
 
-def disconnect_quickly(api: Any) -> None:
-    """`api.disconnect()` without the SDK's 1-3 s wait for its own report thread; never raises.
+DISCONNECT_THREAD_NAME = "owmm-xarm-disconnect"
+_REPORT_WAKEUPS = 4  # more than the SDK's report reader can take from the queue before it sees the close
 
-    Without marking the command stream closed first, the SDK's report thread sees its socket closed
-    while the command socket still looks up, sleeps 2 s in a report reconnect, and `disconnect()`
-    waits 1 s for it. This is the one place the agent touches SDK internals (guarded by getattr).
+
+def disconnect_quickly(api: Any, timeout_s: float = 2.0) -> bool:
+    """`api.disconnect()`, bounded by `timeout_s` and never raising; True if the SDK finished in time.
+
+    The SDK's `disconnect()` joins its socket threads without a time limit, and SDK 1.18.4's report
+    receiver can block for ever in `rx_que.get()` (its `qsize() > 1` check races the reader of the same
+    queue), so the call runs in a daemon thread (`owmm-xarm-disconnect`) joined for at most `timeout_s`;
+    past that it is abandoned (it cannot keep the process alive, and the command socket is closed first,
+    so nothing it does can command motion). Before it, three guarded touches of SDK internals:
+    the command stream is marked closed (else the report thread sleeps 2 s in a report reconnect and
+    `disconnect()` waits for it), the report socket is closed, and a few empty items are put on the
+    report queue, which wakes a receiver blocked in that `get()` so that it sees the close and ends.
     """
-    stream = getattr(getattr(api, "_arm", None), "_stream", None)
+    arm = getattr(api, "_arm", None)
+    stream = getattr(arm, "_stream", None)
     if stream is not None and hasattr(stream, "_connected"):
         stream._connected = False
+    report = getattr(arm, "_stream_report", None)
+    with contextlib.suppress(Exception):
+        if report is not None:
+            report.close()  # the SDK's own close: alive = False, shutdown, close
+    _wake_report_receiver(report)
+    helper = threading.Thread(target=_disconnect, args=(api,), name=DISCONNECT_THREAD_NAME, daemon=True)
+    helper.start()
+    helper.join(timeout_s)
+    if helper.is_alive():
+        log.warning("xArm SDK disconnect still blocked after %s s; abandoned (daemon thread)", timeout_s)
+        return False
+    return True
+
+
+def _disconnect(api: Any) -> None:
     try:
         api.disconnect()
     except Exception:
         log.debug("SDK disconnect raised", exc_info=True)
+
+
+def _wake_report_receiver(report: Any) -> None:
+    rx_que = getattr(report, "rx_que", None)
+    if not isinstance(rx_que, queue.Queue):
+        return
+    for _ in range(_REPORT_WAKEUPS):
+        try:
+            rx_que.put_nowait(b"")
+        except queue.Full:
+            return
 
 
 def controller_error_words(code: int) -> str:

@@ -6,7 +6,10 @@ What this driver owns that the SDK leaves out:
 - joint currents at 100 Hz from the real-time report (`report_type='real'` + `set_report_tau_or_i(1)`)
   into `Arm._on_currents` -> `SafetyMonitor`; a trip zeroes the arm from the report thread itself;
 - faults: command-socket loss (the SDK then returns -1 for ever and never reconnects) -> reconnect
-  with backoff from the watchdog thread; report loss -> stop and refuse motion until reports return;
+  with backoff from the watchdog thread; report loss -> stop and refuse motion; a report loss longer
+  than `report_link_timeout_s` is a link failure (the SDK's report thread may be dead or blocked for
+  ever, and the SDK never heals that itself) -> the SDK instance is dropped and a fresh one connected
+  by the same reconnect path; no SDK thread or call is ever waited on without a time limit;
   controller errors decoded to words, latched, cleared only by `recover()` (which never touches
   the collision sensitivity);
 - the SDK's process-wide side effects (see `agent.arm.sdk`).
@@ -14,6 +17,7 @@ What this driver owns that the SDK leaves out:
 
 from __future__ import annotations
 
+import functools
 import ipaddress
 import logging
 import math
@@ -83,6 +87,9 @@ class XArmConfig:
     command_timeout_s: float = 2.0  # the SDK's default reply timeout
     connect_report_timeout_s: float = 3.0  # wait this long for the first report at open
     report_timeout_s: float = 0.1  # no report this long -> stop and refuse motion (100 Hz: 10 periods)
+    report_link_timeout_s: float = 1.0  # no report this long -> link failure: a fresh SDK instance
+    sdk_disconnect_timeout_s: float = 2.0  # the SDK's disconnect() can block for ever; abandoned after
+    close_timeout_s: float = 5.0  # close() waits at most this long for the watchdog and the send lock
     watchdog_period_s: float = 0.01
     error_poll_period_s: float = 0.1  # reg 15; the real-time report carries no error code
     reconnect_initial_s: float = 0.2
@@ -104,6 +111,9 @@ class XArmConfig:
             "command_timeout_s",
             "connect_report_timeout_s",
             "report_timeout_s",
+            "report_link_timeout_s",
+            "sdk_disconnect_timeout_s",
+            "close_timeout_s",
             "watchdog_period_s",
             "error_poll_period_s",
             "reconnect_initial_s",
@@ -119,6 +129,11 @@ class XArmConfig:
             raise ValueError(
                 f"report_timeout_s = {self.report_timeout_s}: the {self.report_type!r} report comes every "
                 f"{period} s; expected at least {2.0 * period} s"
+            )
+        if self.report_link_timeout_s < self.report_timeout_s:
+            raise ValueError(
+                f"report_link_timeout_s = {self.report_link_timeout_s}: expected at least "
+                f"report_timeout_s = {self.report_timeout_s}"
             )
         if self.reconnect_max_s < self.reconnect_initial_s:
             raise ValueError("reconnect_max_s must be >= reconnect_initial_s")
@@ -166,6 +181,7 @@ class XArm(Arm):
         self._clock = clock or WallClock()
         self._api_factory = api_factory
         self._api: Any = None
+        self._reporting_api: Any = None  # the SDK instance whose reports count (old ones may linger)
         self._send_lock = threading.RLock()  # one command at a time; a stop never interleaves a send
         self._stop_event = threading.Event()
         self._watchdog: threading.Thread | None = None
@@ -178,8 +194,10 @@ class XArm(Arm):
         self._report_ok = False
         self._stream_errors = 0  # consecutive; reset by any good reply
         self.counters = {
+            "abandoned_sdk": 0,  # SDK instances whose disconnect() did not finish in time
             "malformed": 0,
             "reconnects": 0,
+            "report_link_failures": 0,
             "report_losses": 0,
             "reports": 0,
             "watchdog_stops": 0,
@@ -188,28 +206,41 @@ class XArm(Arm):
     # ------------------------------------------------------------------ lifecycle
     def _open(self) -> None:
         self._stop_event.clear()
-        self._api = self._connect()
+        api = self._connect()
         try:
-            self._prepare(self._api)
+            self._prepare(api)
         except BaseException:
-            disconnect_quickly(self._api)
-            self._api = None
+            self._reporting_api = None
+            self._disconnect(api)
             raise
+        self._api = api
         self._link_up = True
         self._watchdog = threading.Thread(target=self._watchdog_loop, name="owmm-xarm-watchdog", daemon=True)
         self._watchdog.start()
 
     def _close(self) -> None:
-        self._stop_event.set()
-        if self._watchdog is not None:
-            self._watchdog.join()
-            self._watchdog = None
-        with self._send_lock:
+        self._stop_event.set()  # also ends a reconnect's wait for the first report
+        watchdog, self._watchdog = self._watchdog, None
+        if watchdog is not None:
+            watchdog.join(self.config.close_timeout_s)
+            if watchdog.is_alive():  # inside an SDK call; it installs nothing once the stop is set
+                log.error("xArm watchdog busy after %s s; closing without it", self.config.close_timeout_s)
+        locked = self._send_lock.acquire(timeout=self.config.close_timeout_s)
+        try:
             api, self._api = self._api, None
+            self._reporting_api = None
+            self._link_up = False
+            if api is not None:
+                self._zero_now(api)  # the stop goes out even if a stuck call holds the send lock
+        finally:
+            if locked:
+                self._send_lock.release()
         if api is not None:
-            self._send_zero(api)
-            disconnect_quickly(api)
-        self._link_up = False
+            self._disconnect(api)
+
+    def _disconnect(self, api: Any) -> None:
+        if not disconnect_quickly(api, self.config.sdk_disconnect_timeout_s):
+            self.counters["abandoned_sdk"] += 1
 
     def _connect(self) -> Any:
         factory = self._api_factory or xarm_api_class()
@@ -225,7 +256,7 @@ class XArm(Arm):
         except Exception as err:  # the SDK raises a bare Exception('connect socket failed')
             raise DeviceConnectionError(f"xArm at {self.config.ip}: {err}") from err
         if not api.connected:
-            disconnect_quickly(api)
+            self._disconnect(api)
             raise DeviceConnectionError(f"xArm at {self.config.ip}: command socket not connected")
         xarm_api_class()  # rebind prints of modules the SDK imported while connecting
         return api
@@ -252,8 +283,9 @@ class XArm(Arm):
             self._check(api, "set_report_tau_or_i", api.set_report_tau_or_i, 1)
         if self._fault is None:
             self._configure_motion(api)
+        self._reporting_api = api
         api.register_report_callback(
-            self._on_report,
+            functools.partial(self._on_report, api),
             report_cartesian=False,
             report_joints=False,
             report_state=True,
@@ -263,12 +295,20 @@ class XArm(Arm):
             report_mtbrake=False,
             report_cmd_num=False,
         )
-        if not self._first_report.wait(self.config.connect_report_timeout_s):
+        if not self._wait_first_report():
             raise DeviceTimeoutError(
                 f"xArm at {self.config.ip}: no report stream ({self.config.report_type}) within "
                 f"{self.config.connect_report_timeout_s} s"
             )
         self._report_ok = True
+
+    def _wait_first_report(self) -> bool:
+        """Wait for the first report, at most `connect_report_timeout_s`; a close ends the wait early."""
+        deadline_ns = self._clock.now_ns() + round(self.config.connect_report_timeout_s * 1e9)
+        while not self._first_report.wait(min(0.05, self.config.connect_report_timeout_s)):
+            if self._stop_event.is_set() or self._clock.now_ns() >= deadline_ns:
+                return self._first_report.is_set()
+        return True
 
     def _configure_motion(self, api: Any) -> None:
         """Collision sensitivity as configured, enable, mode 5, state 0, and the gripper."""
@@ -293,7 +333,12 @@ class XArm(Arm):
 
     # ------------------------------------------------------------------ SDK calls, contained
     def _call(self, api: Any, name: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
-        """Run one SDK call; any exception (e.g. a reply too short to decode) becomes `ProtocolError`."""
+        """Run one SDK call; any exception (e.g. a reply too short to decode) becomes `ProtocolError`.
+
+        A close ends a reconnect between calls (each call is bounded by `command_timeout_s`).
+        """
+        if api is not self._api and self._stop_event.is_set():
+            raise DeviceConnectionError(f"xArm {name}: closing, the reconnect is abandoned")
         try:
             result = fn(*args, **kwargs)
         except Exception as err:
@@ -367,18 +412,22 @@ class XArm(Arm):
     def _send_zero(self, api: Any) -> int:
         """Zero the Cartesian velocity; returns the SDK code, never raises."""
         with self._send_lock:
-            self._moving = False
-            try:
-                code: int = api.vc_set_cartesian_velocity([0.0] * 6, is_radian=True, duration=0)
-                self._note_code(code)
-            except Exception:
-                self.counters["malformed"] += 1
-                self._stream_errors += 1
-                log.warning("xArm stop command failed on a malformed reply", exc_info=True)
-                return -3
-            if code not in (0, 1, 9):  # 1/9: the controller is already stopped (error or not ready)
-                log.warning("xArm stop command returned %s: %s", code, api_code_words(code))
-            return code
+            return self._zero_now(api)
+
+    def _zero_now(self, api: Any) -> int:
+        """`_send_zero` for a caller that holds the send lock (or must stop without it)."""
+        self._moving = False
+        try:
+            code: int = api.vc_set_cartesian_velocity([0.0] * 6, is_radian=True, duration=0)
+            self._note_code(code)
+        except Exception:
+            self.counters["malformed"] += 1
+            self._stream_errors += 1
+            log.warning("xArm stop command failed on a malformed reply", exc_info=True)
+            return -3
+        if code not in (0, 1, 9):  # 1/9: the controller is already stopped (error or not ready)
+            log.warning("xArm stop command returned %s: %s", code, api_code_words(code))
+        return code
 
     def _stop(self) -> None:
         api = self._api
@@ -497,10 +546,12 @@ class XArm(Arm):
         log.info("xArm recovered; collision sensitivity stays %s", self.config.collision_sensitivity)
 
     # ------------------------------------------------------------------ threads
-    def _on_report(self, _msg: dict[str, Any]) -> None:
-        """SDK report thread, once per frame (100 Hz on 'real'): currents into the safety monitor."""
-        api = self._api
-        if api is None:
+    def _on_report(self, api: Any, _msg: dict[str, Any]) -> None:
+        """SDK report thread, once per frame (100 Hz on 'real'): currents into the safety monitor.
+
+        Only the current SDK instance counts: the report thread of a dropped one may still be running.
+        """
+        if api is not self._reporting_api:
             return
         try:
             raw = api.joints_torque if self.config.report_type == "real" else api.currents
@@ -526,21 +577,14 @@ class XArm(Arm):
         while not self._stop_event.wait(self.config.watchdog_period_s):
             now = self._clock.now_ns()
             api = self._api
-            if api is None:
-                return
-            if self._stream_errors >= STREAM_ERRORS_BEFORE_RECONNECT and self._link_up:
-                log.warning("xArm command stream unreadable (%d bad replies in a row)", self._stream_errors)
-                self._link_up = False
-            if not self._link_up or not api.connected:
-                if self._link_up:
-                    log.warning("xArm command socket lost; reconnecting with backoff")
-                    self._link_up = False
-                    self._moving = False
+            if api is not None and self._link_up:
+                self._check_link(api, now)
+            if api is None or not self._link_up:
                 if now >= next_reconnect_ns:
                     if self._reconnect():
                         backoff = self.config.reconnect_initial_s
                     else:
-                        next_reconnect_ns = now + round(backoff * 1e9)
+                        next_reconnect_ns = self._clock.now_ns() + round(backoff * 1e9)
                         backoff = min(backoff * 2.0, self.config.reconnect_max_s)
                 continue
             sample = self._latest
@@ -557,6 +601,29 @@ class XArm(Arm):
                 with self._send_lock:
                     self._poll_errors(api)
 
+    def _check_link(self, api: Any, now_ns: int) -> None:
+        """Mark the link down on a closed socket, an unreadable stream, or reports gone too long."""
+        if self._stream_errors >= STREAM_ERRORS_BEFORE_RECONNECT:
+            log.warning("xArm command stream unreadable (%d bad replies in a row)", self._stream_errors)
+        elif not api.connected:
+            log.warning("xArm command socket lost; reconnecting with backoff")
+        else:
+            sample = self._latest
+            age_s = math.inf if sample is None else (now_ns - sample.stamp_ns) * 1e-9
+            if age_s <= self.config.report_link_timeout_s:
+                return
+            # The SDK's report thread may be blocked for ever (or dead); it never heals that itself.
+            log.warning(
+                "no xArm report for %.2f s (> %s s): stopping; the SDK instance is dropped for a fresh one",
+                age_s,
+                self.config.report_link_timeout_s,
+            )
+            self.counters["report_link_failures"] += 1
+            self._send_zero(api)  # the command socket still works: stop before dropping it
+        self._link_up = False
+        self._report_ok = False
+        self._moving = False
+
     def _stop_if_hold_over(self, api: Any) -> None:
         # Checked again under the send lock: a command sent since the unlocked check renewed the hold.
         with self._send_lock:
@@ -566,25 +633,42 @@ class XArm(Arm):
                 self._send_zero(api)
 
     def _reconnect(self) -> bool:
-        """One attempt: a fresh `XArmAPI`, prepared as at open. True on success."""
-        old = self._api
+        """One attempt: drop the SDK instance, connect a fresh `XArmAPI`, prepare it as at open.
+
+        True on success. Nothing is installed once a close has begun.
+        """
+        with self._send_lock:
+            old, self._api = self._api, None
+            self._reporting_api = None
         if old is not None:
-            disconnect_quickly(old)
+            self._disconnect(old)
+        if self._stop_event.is_set():
+            return False
         try:
             api = self._connect()
         except DeviceConnectionError as err:
             log.info("xArm reconnect failed: %s", err)
             return False
-        with self._send_lock:
-            self._api = api
-            self._stream_errors = 0
+        self._stream_errors = 0
         try:
             self._prepare(api)
         except (DeviceError, SafetyTripError) as err:
             log.warning("xArm reconnected but not ready: %s", err)
-            disconnect_quickly(api)
+            self._reporting_api = None
+            self._disconnect(api)
+            return False
+        with self._send_lock:
+            if self._stop_event.is_set():
+                self._reporting_api = None
+                installed = False
+            else:
+                self._api = api
+                self._stream_errors = 0
+                self._link_up = True
+                installed = True
+        if not installed:
+            self._disconnect(api)
             return False
         self.counters["reconnects"] += 1
-        self._link_up = True
         log.info("xArm reconnected")
         return True

@@ -8,7 +8,8 @@ deliberately NOT used: a stale file there captures every SDK session on the mach
 asks for. The mock warns at start-up if it finds such a file.
 
 Fault switches (also in-process via `MockServer.faults`): inject error/warn, drop (and refuse for a
-while) the report or command sockets, delay replies, malformed/truncated command replies and report
+while) the report or command sockets, stall the reports (sockets stay open, nothing is sent: what a
+client sees when its report reader blocks), delay replies, malformed/truncated command replies and report
 frames, current spikes. Control requests are one JSON object per line, e.g. `{"op": "status"}`.
 """
 
@@ -56,6 +57,7 @@ class Faults:
     malformed_reports: list[str] = field(default_factory=list)  # consumed one per real frame
     refuse_command_until_ns: int = 0
     refuse_report_until_ns: int = 0
+    stall_reports_until_ns: int = 0  # report sockets stay open and silent until then
 
     def next_malformed_reply(self, register: int) -> str | None:
         """The fault for this reply, consumed; None for a well-formed reply."""
@@ -73,6 +75,7 @@ class Faults:
             self.malformed_reports.clear()
             self.refuse_command_until_ns = 0
             self.refuse_report_until_ns = 0
+            self.stall_reports_until_ns = 0
 
     def next_malformed_report(self) -> str | None:
         with self.lock:
@@ -268,7 +271,7 @@ class MockServer:
         self, kind: str, state: protocol.ReportState, encode: Callable[[protocol.ReportState], bytes]
     ) -> None:
         conns = self._report_conns.get(kind)
-        if not conns:
+        if not conns or _now_ns() < self.faults.stall_reports_until_ns:
             return
         frame = encode(state)
         if kind == "real":
@@ -345,6 +348,8 @@ class MockServer:
                 self.controller.inject_warn(int(req["code"]))
             elif op == "drop_report":
                 self.drop_report(float(req.get("refuse_s", 0.0)))
+            elif op == "stall_reports":
+                self.faults.stall_reports_until_ns = _now_ns() + round(float(req["seconds"]) * 1e9)
             elif op == "drop_command":
                 self.drop_command(float(req.get("refuse_s", 0.0)))
             elif op == "delay_replies":

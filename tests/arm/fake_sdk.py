@@ -51,3 +51,20 @@ class FakeXArmAPI:
     def __getattr__(self, name: str) -> Callable[..., int]:
         # set_report_tau_or_i, set_collision_sensitivity, motion_enable, set_mode, set_state, gripper...
         return lambda *args, **kwargs: 0
+
+
+class BlockingDisconnectXArmAPI(FakeXArmAPI):
+    """SDK 1.18.4 after its report receiver blocked for ever: `disconnect()` joins it and never returns.
+
+    Here it returns once the test sets `release` (so the test's own thread ends too).
+    """
+
+    def __init__(self, ip: str, **kw: Any) -> None:
+        super().__init__(ip, **kw)
+        self.release = threading.Event()
+        self.disconnect_called = threading.Event()
+
+    def disconnect(self) -> None:
+        self.disconnect_called.set()
+        self.release.wait()
+        super().disconnect()

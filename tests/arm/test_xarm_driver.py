@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import queue
 import threading
 import time
 from collections.abc import Iterator
@@ -207,11 +208,84 @@ def test_report_loss_stops_the_arm_and_refuses_motion(long_hold_arm: XArm, mock:
 
 
 @pytest.mark.slow
-def test_motion_resumes_once_the_sdk_reconnects_the_report(arm: XArm, mock: MockProcess) -> None:
+def test_motion_resumes_once_the_report_returns(arm: XArm, mock: MockProcess) -> None:
     mock.control.call("drop_report", refuse_s=0.2)
     assert wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
-    assert wait_for(lambda: arm.reports_ok, timeout_s=6.0)  # the SDK sleeps 2 s before reconnecting
+    # Past `report_link_timeout_s` (1 s) the driver reconnects itself; the SDK alone would wait 2 s.
+    assert wait_for(lambda: arm.link_up and arm.reports_ok, timeout_s=6.0)
     assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+
+
+class _LostRaceQueue(queue.Queue[bytes]):
+    """The report queue as SDK 1.18.4's receiver sees it when it loses the race in its frame drop.
+
+    The receiver checks `qsize() > 1`, then calls `get()` with no timeout; when the SDK's reader took
+    the items in between, that `get()` blocks for ever (only the receiver itself puts). Here the check
+    always passes and the reader always wins, so the receiver blocks on its next frame.
+    """
+
+    def qsize(self) -> int:
+        return 2
+
+    def get(self, block: bool = True, timeout: float | None = None) -> bytes:
+        if block and timeout is None:  # the receiver's call; the reader always passes a timeout
+            with self.mutex:
+                self.queue.clear()
+        return super().get(block, timeout)
+
+
+@pytest.fixture
+def quick_link_arm(mock: MockProcess, safety: SafetyMonitor) -> Iterator[XArm]:
+    config = _config(mock, limits=LONG_HOLD, report_link_timeout_s=0.5, reconnect_initial_s=0.1)
+    with XArm(config, safety=safety) as arm:
+        yield arm
+
+
+def test_a_report_receiver_blocked_in_the_sdk_stops_the_arm_and_a_fresh_sdk_resumes(
+    quick_link_arm: XArm, mock: MockProcess
+) -> None:
+    arm = quick_link_arm
+    arm.set_ee_twist(Twist3D(vx=0.02), duration_s=LONG_HOLD.max_command_duration)
+    assert wait_for(lambda: mock.status()["moving"])
+    report_port = arm._api._arm._stream_report  # white box: the SDK's report socket thread
+    blocked = _LostRaceQueue()
+    report_port.rx_que = report_port.rx_parse.rx_que = blocked
+    assert wait_for(lambda: not arm.reports_ok)
+    assert wait_for(lambda: not mock.status()["moving"], timeout_s=1.0)
+    assert wait_for(lambda: arm.counters["report_link_failures"] == 1, timeout_s=3.0)
+    assert wait_for(lambda: arm.link_up and arm.reports_ok, timeout_s=10.0)
+    assert (arm.counters["reconnects"], arm.counters["abandoned_sdk"]) == (1, 0)  # the receiver was woken
+    assert not report_port.is_alive()
+    assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+
+
+def test_reports_stalled_on_an_open_socket_stop_the_arm_until_a_fresh_sdk_gets_them(
+    quick_link_arm: XArm, mock: MockProcess
+) -> None:
+    arm = quick_link_arm
+    arm.set_ee_twist(Twist3D(vx=0.02), duration_s=LONG_HOLD.max_command_duration)
+    assert wait_for(lambda: mock.status()["moving"])
+    mock.control.call("stall_reports", seconds=2.0)
+    assert wait_for(lambda: not arm.reports_ok)
+    assert mock.status()["last_command"]["speeds"] == [0.0] * 6
+    assert wait_for(lambda: not mock.status()["moving"], timeout_s=1.0)
+    assert wait_for(lambda: arm.counters["report_link_failures"] == 1, timeout_s=3.0)
+    with pytest.raises(DeviceError):
+        arm.set_ee_twist(Twist3D(vx=0.01))
+    assert wait_for(lambda: arm.link_up and arm.reports_ok, timeout_s=10.0)
+    assert arm.counters["reconnects"] >= 1
+    assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+
+
+def test_close_during_a_report_stall_returns_promptly(mock: MockProcess, safety: SafetyMonitor) -> None:
+    config = _config(mock, report_link_timeout_s=0.2, connect_report_timeout_s=30.0, close_timeout_s=5.0)
+    arm = XArm(config, safety=safety).open()
+    mock.control.call("stall_reports", seconds=30.0)
+    assert wait_for(lambda: arm.counters["report_link_failures"] == 1, timeout_s=3.0)
+    closer = threading.Thread(target=arm.close, name="owmm-test-close")
+    closer.start()
+    closer.join(10.0)  # far below the 30 s first-report wait of the reconnect under way
+    assert not closer.is_alive()
 
 
 def test_command_socket_loss_reconnects_with_backoff(arm: XArm, mock: MockProcess) -> None:
@@ -255,12 +329,13 @@ def _pose_ok(arm: XArm) -> bool:
 
 
 @pytest.mark.parametrize("kind", ["bad_size", "truncated"])
-def test_malformed_report_frames_only_cost_a_report_reconnect(
+def test_malformed_report_frames_cost_a_reconnect_not_a_crash(
     arm: XArm, mock: MockProcess, kind: str
 ) -> None:
     mock.control.call("malform_reports", kind=kind, count=1)
     assert wait_for(lambda: not arm.reports_ok, timeout_s=1.0)
     assert arm.is_open
+    assert wait_for(lambda: arm.link_up and arm.reports_ok, timeout_s=6.0)
     assert math.isfinite(arm.ee_pose().x)
 
 

@@ -12,7 +12,8 @@ from agent.arm.xarm import XArm, XArmConfig
 from agent.errors import SafetyTripError
 from agent.safety import SafetyEvent, SafetyMonitor
 from agent.types import Twist3D
-from tests.arm.fake_sdk import FakeXArmAPI
+from tests.arm.conftest import wait_for
+from tests.arm.fake_sdk import BlockingDisconnectXArmAPI, FakeXArmAPI
 
 pytestmark = pytest.mark.unit
 
@@ -40,7 +41,8 @@ def fake_arm() -> Iterator[tuple[XArm, FakeXArmAPI, SafetyMonitor]]:
         return made[-1]
 
     safety = _SignallingMonitor()
-    config = XArmConfig(ip="127.0.0.1", gripper=False, report_timeout_s=5.0)  # the fake reports on demand
+    # The fake reports on demand only: long report bounds, so that no test here sees a report loss.
+    config = XArmConfig(ip="127.0.0.1", gripper=False, report_timeout_s=5.0, report_link_timeout_s=5.0)
     arm = XArm(config, safety=safety, api_factory=factory).open()
     yield arm, made[0], safety
     arm.close()
@@ -129,3 +131,79 @@ def test_a_non_finite_current_sample_is_dropped_not_taken_as_fresh(
     before = arm.joint_currents()
     api.push_report([0.1, math.nan, 0.1, 0.1, 0.1, 0.1])
     assert (arm.joint_currents(), arm.counters["malformed"], safety.tripped) == (before, 1, False)
+
+
+# ---------------------------------------------------------------- an SDK whose report thread blocks
+# What SDK 1.18.4 did under load: its report receiver blocked for ever, so reports stopped on an open
+# socket, and its `disconnect()` (which joins that receiver) never returned.
+QUICK_LINK = {
+    "report_timeout_s": 0.05,
+    "report_link_timeout_s": 0.2,
+    "sdk_disconnect_timeout_s": 0.2,
+    "close_timeout_s": 2.0,
+    "reconnect_initial_s": 0.05,
+    "reconnect_max_s": 0.1,
+    "connect_report_timeout_s": 0.5,
+}
+
+
+@pytest.fixture
+def blocking_sdk() -> Iterator[tuple[XArm, list[BlockingDisconnectXArmAPI]]]:
+    made: list[BlockingDisconnectXArmAPI] = []
+
+    def factory(ip: str, **kw: object) -> BlockingDisconnectXArmAPI:
+        made.append(BlockingDisconnectXArmAPI(ip, **kw))
+        return made[-1]
+
+    config = XArmConfig(ip="127.0.0.1", gripper=False, **QUICK_LINK)  # type: ignore[arg-type]
+    arm = XArm(config, safety=SafetyMonitor([5.0] * 6), api_factory=factory).open()
+    yield arm, made
+    for api in made:
+        api.release.set()  # lets the abandoned disconnect helpers end before the thread-leak check
+    arm.close()
+
+
+def _close_within(arm: XArm, bound_s: float) -> bool:
+    closer = threading.Thread(target=arm.close, name="owmm-test-close")
+    closer.start()
+    closer.join(bound_s)
+    return not closer.is_alive()
+
+
+def test_reports_gone_past_the_link_bound_stop_the_arm_first(
+    blocking_sdk: tuple[XArm, list[BlockingDisconnectXArmAPI]],
+) -> None:
+    arm, made = blocking_sdk
+    arm.set_ee_twist(Twist3D(vx=0.05), duration_s=0.5)  # no report follows the first one
+    assert wait_for(lambda: arm.counters["report_link_failures"] == 1)
+    assert made[0].velocity_calls[-1] == [0.0] * 6
+    assert any(made[0].velocity_calls[0])
+
+
+def test_a_blocked_sdk_is_dropped_and_a_fresh_instance_connected(
+    blocking_sdk: tuple[XArm, list[BlockingDisconnectXArmAPI]],
+) -> None:
+    arm, made = blocking_sdk
+    # Each fresh fake reports once at registration, then goes silent: every instance is dropped in turn.
+    assert wait_for(lambda: arm.counters["reconnects"] >= 1 and len(made) >= 2)
+    assert made[0].disconnect_called.is_set()
+    assert arm.counters["abandoned_sdk"] >= 1  # its disconnect() never returned; the driver went on
+
+
+def test_reports_of_a_dropped_sdk_instance_are_ignored(
+    blocking_sdk: tuple[XArm, list[BlockingDisconnectXArmAPI]],
+) -> None:
+    arm, made = blocking_sdk
+    assert wait_for(lambda: len(made) >= 2)
+    before = arm.counters["reports"]
+    made[0].push_report([0.1] * 6)  # its report thread is still running
+    assert arm.counters["reports"] == before
+
+
+def test_close_returns_although_the_sdk_disconnect_blocks(
+    blocking_sdk: tuple[XArm, list[BlockingDisconnectXArmAPI]],
+) -> None:
+    arm, made = blocking_sdk
+    assert _close_within(arm, bound_s=5.0)
+    assert not arm.is_open
+    assert all(api.disconnect_called.is_set() for api in made)
