@@ -47,6 +47,7 @@ T = TypeVar("T")
 _FATAL_SEND_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.EBADF, errno.ENXIO})
 _CONSECUTIVE_SEND_FAILURES_FOR_DOWN = 10
 _CAN_ERR_BUSOFF = 0x40  # error-frame class bit in the CAN ID (linux/can/error.h)
+_THREAD_JOIN_TIMEOUT_S = 5.0  # each loop wakes at least every 0.1 s, so only a hung bus call is slower
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -153,6 +154,14 @@ class RangerEnableError(DeviceTimeoutError):
 
 class RangerLinkDownError(DeviceConnectionError):
     """The CAN bus is down (interface down, bus error); the driver is reconnecting."""
+
+
+class RangerCommandError(DeviceError, ValueError):
+    """A commanded twist is not finite; zero is commanded instead.
+
+    A NaN would pass the speed limits (every comparison with NaN is False): as vx it makes each ramp
+    step accelerate without bound, as wz `BaseLimits.clamp_speed` turns it into the full yaw rate.
+    """
 
 
 class LinkState(enum.Enum):
@@ -366,7 +375,9 @@ class RangerBase(MobileBase):
         self._stop_event.set()
         for thread in (self._tx_thread, self._rx_thread):
             if thread is not None:
-                thread.join(timeout=5.0)
+                thread.join(timeout=_THREAD_JOIN_TIMEOUT_S)
+                if thread.is_alive():
+                    log.error("%s did not stop within %s s", thread.name, _THREAD_JOIN_TIMEOUT_S)
         self._tx_thread = self._rx_thread = None
         with self._send_lock:
             if self._bus is not None:
@@ -460,13 +471,14 @@ class RangerBase(MobileBase):
         """Send 0x441 until 0x211 reports no fault (the cause must be gone: protective faults latch)."""
         self._require_open()
         frame = rc.encode_clear_errors(code)
-        deadline = time.monotonic() + timeout
+        deadline_ns = self.clock.now_ns() + round(timeout * 1e9)
         while True:
             self._send(frame)
+            left_s = max(0.0, (deadline_ns - self.clock.now_ns()) * 1e-9)
             try:
-                self.wait_for(_no_fault, min(0.2, max(0.0, deadline - time.monotonic())), "errors to clear")
+                self.wait_for(_no_fault, min(0.2, left_s), "errors to clear")
             except DeviceTimeoutError:
-                if time.monotonic() >= deadline:
+                if self.clock.now_ns() >= deadline_ns:
                     state = self.state()
                     raise DeviceTimeoutError(
                         f"errors did not clear within {timeout} s: {_describe_state(state)}"
@@ -502,6 +514,17 @@ class RangerBase(MobileBase):
         )
 
     # --- MobileBase hooks ------------------------------------------------------------------------
+
+    def set_twist(self, twist: BodyTwist) -> BodyTwist:
+        """`MobileBase.set_twist`, refusing a non-finite twist with `RangerCommandError` (zero is sent).
+
+        Checked before the limits: `BaseLimits.clamp_speed` turns a NaN yaw rate into the full limit.
+        """
+        self._require_open()
+        if not all(math.isfinite(v) for v in twist):
+            self._set_twist(ZERO_BODY_TWIST)
+            raise RangerCommandError(f"motion refused: {twist} is not finite; commanding zero")
+        return super().set_twist(twist)
 
     def _set_twist(self, twist: BodyTwist) -> BodyTwist:
         now = self.clock.now_ns()
@@ -900,6 +923,7 @@ __all__ = [
     "LinkState",
     "Odometer",
     "RangerBase",
+    "RangerCommandError",
     "RangerConfig",
     "RangerEStopError",
     "RangerEnableError",

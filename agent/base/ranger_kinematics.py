@@ -131,19 +131,6 @@ def integrate_twist(pose: Pose2D, twist: BodyTwist, dt: float) -> Pose2D:
     return pose.compose(Pose2D(dx, dy, dtheta))
 
 
-def step_towards(
-    current: BodyTwist, target: BodyTwist, *, linear_step: float, angular_step: float
-) -> BodyTwist:
-    """Move `current` towards `target` by at most `linear_step` in (vx, vy) norm and `angular_step` in wz."""
-    dvx, dvy = target.vx - current.vx, target.vy - current.vy
-    dist = math.hypot(dvx, dvy)
-    scale = min(1.0, linear_step / dist) if dist > 0.0 else 1.0
-    dwz = _clip(target.wz - current.wz, angular_step)
-    vx = target.vx if scale == 1.0 else current.vx + dvx * scale
-    vy = target.vy if scale == 1.0 else current.vy + dvy * scale
-    return BodyTwist(vx, vy, current.wz + dwz)
-
-
 __all__ = [
     "MAX_ACKERMANN_STEER",
     "MAX_PARALLEL_STEER",
@@ -158,7 +145,6 @@ __all__ = [
     "ackermann_yaw_rate",
     "feedback_to_twist",
     "integrate_twist",
-    "step_towards",
     "twist_to_wire",
     "wire_to_twist",
 ]

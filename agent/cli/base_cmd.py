@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 from typing import Any
 
 from agent.base import ranger_codec as rc
 from agent.base.interface import BaseLimits
 from agent.base.ranger_driver import RangerBase, RangerConfig, RangerState, Stamped
 from agent.clock import WallClock
+from agent.errors import DeviceTimeoutError
 from agent.types import BodyTwist
+
+_STOP_TIMEOUT_S = 5.0  # for the base to report standstill after the drive (it decelerates on its own)
 
 
 def register(sub: Any) -> None:
@@ -17,6 +21,12 @@ def register(sub: Any) -> None:
     actions = parser.add_subparsers(dest="base_action", metavar="ACTION", required=True)
     status = actions.add_parser("status", help="listen (sending nothing) and print the decoded state")
     status.add_argument("--listen", type=float, default=0.5, help="seconds to listen before printing")
+    status.add_argument(
+        "--wait",
+        type=float,
+        default=3.0,
+        help="seconds to wait beyond --listen for the first 0x211 and 0x291 (a slow or loaded bus)",
+    )
     drive = actions.add_parser("drive", help="take control and hold a body twist for some seconds")
     drive.add_argument("--vx", type=float, default=0.0, help="m/s forward")
     drive.add_argument("--vy", type=float, default=0.0, help="m/s left")
@@ -34,6 +44,12 @@ def run_status(args: argparse.Namespace) -> int:
     config = RangerConfig(interface=args.interface, channel=args.channel, take_control=False)
     with RangerBase(config) as base:
         base.clock.sleep(args.listen)
+        with contextlib.suppress(DeviceTimeoutError):  # the screen then says which frames never came
+            base.wait_for(
+                lambda s: s.system is not None and s.motion_mode is not None,
+                args.wait,
+                "0x211 and 0x291",
+            )
         print(format_state(base.state(), base.clock.now_ns()))
     return 0
 
@@ -52,7 +68,17 @@ def run_drive(args: argparse.Namespace) -> int:
             sent = base.set_twist(BodyTwist(args.vx, args.vy, args.wz))
             clock.sleep(0.05)
         base.set_twist(BodyTwist())
-        clock.sleep(0.5)
+        still = base.wait_for(
+            lambda s: s.motion is not None and s.motion.value[:3] == (0.0, 0.0, 0.0),
+            _STOP_TIMEOUT_S,
+            "0x221 to report standstill",
+        ).motion
+        assert still is not None
+        base.wait_for(
+            lambda s: s.odometers is not None and s.odometers.stamp_ns > still.stamp_ns,
+            _STOP_TIMEOUT_S,
+            "0x311 after standstill",
+        )
         pose = base.wheel_odometry().pose.relative_to(start)
         print(f"last sent twist: vx {sent.vx:+.3f} m/s  vy {sent.vy:+.3f} m/s  wz {sent.wz:+.3f} rad/s")
         print(f"odometry moved:  x {pose.x:+.3f} m  y {pose.y:+.3f} m  yaw {pose.yaw:+.3f} rad")

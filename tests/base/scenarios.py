@@ -56,13 +56,19 @@ def settle(base: RangerBase, emulator: EmulatorHandle, timeout: float) -> dict[s
             break
         assert time.monotonic() < deadline, "the emulated base did not stop"
         base.clock.sleep(COMMAND_PERIOD)
-    # Let the last non-zero 0x221 frames reach the driver's integration.
-    base.wait_for(
+    # Frames arrive in order: once 0x221 reports standstill, every moving one has been integrated.
+    still = base.wait_for(
         lambda s: s.motion is not None and s.motion.value == (0.0, 0.0, 0.0, s.motion.value.steering),
         timeout,
         "0x221 to report standstill",
+    ).motion
+    assert still is not None
+    # The 0x311 odometers come on their own schedule: wait for one sent after the standstill.
+    base.wait_for(
+        lambda s: s.odometers is not None and s.odometers.stamp_ns > still.stamp_ns,
+        timeout,
+        "0x311 after standstill",
     )
-    base.clock.sleep(0.1)
     return truth
 
 
@@ -145,7 +151,8 @@ class BackToBackScenarios:
         with make_base() as base:
             watchdog_before = emulator.snapshot()["stats"]["watchdog_expiries"]
             base.set_twist(BodyTwist(0.2, 0.0, 0.0))
-            wait_until(lambda: emulator.snapshot()["vx"] > 0.0, self.TIMEOUT, "the base to move")
+            # x, not vx: the base moves for only about the hold time, which a slow poll could miss
+            wait_until(lambda: emulator.snapshot()["x"] > 0.0, self.TIMEOUT, "the base to move")
             base.wait_for(lambda s: s.stats.hold_expiries >= 1, self.TIMEOUT, "the hold time to expire")
             wait_until(lambda: emulator.snapshot()["vx"] == 0.0, self.TIMEOUT, "the base to stop")
             assert base.state().sent_twist == BodyTwist()

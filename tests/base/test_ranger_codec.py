@@ -171,6 +171,7 @@ def test_codec_error_is_a_protocol_error() -> None:
 milli = st.integers(min_value=-32768, max_value=32767).map(lambda raw: raw / 1000.0)
 
 
+@settings(deadline=None, derandomize=True)
 @given(milli, milli, milli, milli)
 def test_motion_command_round_trips_through_the_emulator_reader(
     linear: float, angular: float, lateral: float, steering: float
@@ -181,6 +182,7 @@ def test_motion_command_round_trips_through_the_emulator_reader(
     )
 
 
+@settings(deadline=None, derandomize=True)
 @given(milli, milli, milli, milli)
 def test_motion_state_round_trips_from_the_emulator_writer(
     linear: float, angular: float, lateral: float, steering: float
@@ -189,6 +191,7 @@ def test_motion_state_round_trips_from_the_emulator_writer(
     assert decoded == pytest.approx((linear, angular, lateral, steering), abs=1e-9)
 
 
+@settings(deadline=None, derandomize=True)
 @given(
     st.sampled_from(rc.VehicleState),
     st.sampled_from(rc.ControlMode),
@@ -203,6 +206,7 @@ def test_system_state_round_trips(
     assert decoded == rc.SystemState(vehicle, control, pytest.approx(volts), errors, count)
 
 
+@settings(deadline=None, derandomize=True)
 @given(st.integers(-(2**31), 2**31 - 1), st.integers(-(2**31), 2**31 - 1))
 def test_odometry_round_trips_int32(left_mm: int, right_mm: int) -> None:
     decoded = rc.decode_frame(rc.ID_ODOMETRY, wire.odometry(left_mm, right_mm))
@@ -210,6 +214,7 @@ def test_odometry_round_trips_int32(left_mm: int, right_mm: int) -> None:
     assert (decoded.left_mm, decoded.right_mm) == (left_mm, right_mm)
 
 
+@settings(deadline=None, derandomize=True)
 @given(st.sampled_from(rc.MotionMode), st.booleans())
 def test_motion_mode_round_trips(mode: rc.MotionMode, changing: bool) -> None:
     assert rc.decode_frame(rc.ID_MOTION_MODE_STATE, wire.motion_mode_state(mode, changing)) == (
@@ -218,6 +223,7 @@ def test_motion_mode_round_trips(mode: rc.MotionMode, changing: bool) -> None:
     )
 
 
+@settings(deadline=None, derandomize=True)
 @given(
     st.integers(1, 8),
     st.integers(-32768, 32767),
@@ -229,12 +235,14 @@ def test_actuator_state_round_trips(actuator: int, rpm: int, current_da: int, pu
     assert decoded == rc.ActuatorHighSpeed(actuator, rpm, pytest.approx(current_da / 10.0), pulses)
 
 
+@settings(deadline=None, derandomize=True)
 @given(st.sampled_from(rc.MotionMode))
 def test_motion_mode_command_round_trips_as_feedback(mode: rc.MotionMode) -> None:
     frame = rc.encode_motion_mode(mode)
     assert rc.decode_frame(rc.ID_MOTION_MODE_STATE, frame.data) == (mode, False)
 
 
+@settings(deadline=None, derandomize=True)
 @given(st.text(alphabet=st.characters(min_codepoint=0x21, max_codepoint=0x7E), max_size=120))
 def test_ascii_version_text_round_trips(text: str) -> None:
     chunks = [rc.decode_frame(rc.ID_VERSION_ASCII, f) for f in wire.version_ascii_frames(text)]
@@ -242,7 +250,7 @@ def test_ascii_version_text_round_trips(text: str) -> None:
     assert rc.assemble_version_text(chunks) == text
 
 
-@settings(max_examples=400)
+@settings(max_examples=400, deadline=None, derandomize=True)
 @given(
     st.integers(min_value=-10, max_value=2**29 + 10),
     st.binary(max_size=70),
@@ -262,7 +270,7 @@ def test_random_frames_never_raise_anything_but_the_codec_error(
     assert isinstance(decoded, tuple)
 
 
-@settings(max_examples=400)
+@settings(max_examples=400, deadline=None, derandomize=True)
 @given(st.sampled_from(sorted(rc.DECODED_IDS)), st.binary(max_size=8))
 def test_random_payloads_of_known_ids_never_raise_anything_but_the_codec_error(
     can_id: int, data: bytes

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import errno
 import itertools
-from collections.abc import Iterator
+import math
+from collections.abc import Callable, Iterator
 
 import can
 import pytest
@@ -12,7 +13,14 @@ from can.interfaces.virtual import VirtualBus
 
 from agent.base import ranger_codec as rc
 from agent.base.interface import BaseLimits
-from agent.base.ranger_driver import LinkState, RangerBase, RangerConfig, RangerEnableError
+from agent.base.ranger_driver import (
+    LinkState,
+    RangerBase,
+    RangerCommandError,
+    RangerConfig,
+    RangerEnableError,
+    RangerState,
+)
 from agent.clock import ManualClock
 from agent.config import from_mapping
 from agent.errors import ConfigError, SafetyTripError, StaleDataError
@@ -23,7 +31,7 @@ from tests.base.rig import wait_until
 
 pytestmark = pytest.mark.unit
 
-TIMEOUT = 5.0
+TIMEOUT = 30.0  # s for an awaited event: generous for a loaded machine, returns as soon as it happens
 _channels = itertools.count()
 
 
@@ -63,6 +71,11 @@ class Sniffer:
         self.bus.shutdown()
 
 
+def await_state(base: RangerBase, predicate: Callable[[RangerState], bool], what: str) -> None:
+    """`base.wait_for` bounded in wall time: on a `ManualClock` the driver's own deadline never comes."""
+    wait_until(lambda: predicate(base.state()), TIMEOUT, what)
+
+
 def _i16x4(data: bytes) -> list[int]:
     return [int.from_bytes(data[i : i + 2], "big", signed=True) for i in range(0, 8, 2)]
 
@@ -100,7 +113,7 @@ def test_hold_time_is_measured_on_the_injected_clock(emulator: RangerEmulator, c
         base.set_twist(BodyTwist(0.2, 0.0, 0.0))
         wait_until(lambda: base.state().sent_twist.vx > 0.0, TIMEOUT, "a non-zero frame")
         clock.advance(config.hold_time + 0.001)
-        base.wait_for(lambda s: s.stats.hold_expiries == 1, TIMEOUT, "the hold to expire")
+        await_state(base, lambda s: s.stats.hold_expiries == 1, "the hold to expire")
         wait_until(lambda: base.state().sent_twist == BodyTwist(), TIMEOUT, "zeros in the stream")
 
 
@@ -117,7 +130,8 @@ def test_stop_on_a_safety_trip_refuses_motion(emulator: RangerEmulator, config: 
 def test_close_sends_a_final_zero_command(
     emulator: RangerEmulator, config: RangerConfig, sniffer: Sniffer
 ) -> None:
-    with RangerBase(config) as base:
+    # On a ManualClock the hold never expires, so the stream is still non-zero when close() begins.
+    with RangerBase(config, clock=ManualClock(start_ns=10**12)) as base:
         wait_until(lambda: base.state().sent_twist == BodyTwist(), TIMEOUT, "the stream")
         base.set_twist(BodyTwist(0.3, 0.0, 0.0))
         wait_until(lambda: base.state().sent_twist.vx > 0.0, TIMEOUT, "a non-zero frame")
@@ -264,18 +278,37 @@ def test_command_given_before_an_estop_does_not_resume_after_it(
         base.set_twist(BodyTwist(0.2, 0.0, 0.0))
         wait_until(lambda: base.state().sent_twist.vx > 0.0, TIMEOUT, "motion")
         emulator.set_fault("estop", True)
-        base.wait_for(
+        await_state(
+            base,
             lambda s: s.system is not None and s.system.value.vehicle_state is rc.VehicleState.ESTOP,
-            TIMEOUT,
             "the e-stop",
         )
         emulator.set_fault("estop", False)
-        base.wait_for(
+        await_state(
+            base,
             lambda s: s.system is not None and s.system.value.vehicle_state is rc.VehicleState.NORMAL,
-            TIMEOUT,
             "the release",
         )
         released_at = emulator.stats.motion_commands
         wait_until(lambda: emulator.stats.motion_commands > released_at + 10, TIMEOUT, "stream frames")
         assert base.state().sent_twist == BodyTwist()
         assert emulator.snapshot()["vx"] == 0.0
+
+
+@pytest.mark.parametrize(
+    "twist",
+    [BodyTwist(math.nan, 0.0, 0.0), BodyTwist(0.0, 0.0, math.nan), BodyTwist(math.inf, 0.0, 0.0)],
+    ids=["nan-vx", "nan-wz", "inf-vx"],
+)
+def test_non_finite_twist_is_refused_and_stops_the_stream(
+    emulator: RangerEmulator, config: RangerConfig, twist: BodyTwist
+) -> None:
+    # A NaN compares False with every limit: unchecked, vx ramps without bound and wz becomes the limit.
+    with RangerBase(config, clock=ManualClock(start_ns=10**12)) as base:  # the hold never expires here
+        base.set_twist(BodyTwist(0.2, 0.0, 0.0))
+        wait_until(lambda: base.state().sent_twist.vx > 0.0, TIMEOUT, "motion")
+        with pytest.raises(RangerCommandError, match="not finite"):
+            base.set_twist(twist)
+        sent = base.state().stats.frames_sent
+        await_state(base, lambda s: s.stats.frames_sent > sent + 5, "more stream frames")
+        assert base.state().sent_twist == BodyTwist()

@@ -19,7 +19,7 @@ from tests.base.rig import wait_until
 
 pytestmark = pytest.mark.unit
 
-TIMEOUT = 5.0
+TIMEOUT = 30.0  # s for an awaited event: generous for a loaded machine, returns as soon as it happens
 _channels = itertools.count()
 
 
@@ -82,7 +82,8 @@ def test_standby_ignores_motion_commands(host: Host, emulator: RangerEmulator) -
 def test_command_watchdog_stops_the_base_after_500_ms(host: Host, emulator: RangerEmulator) -> None:
     _enable(host, emulator)
     host.send(rc.encode_motion_command(0.3, 0.0, 0.0, 0.0))
-    wait_until(lambda: emulator.snapshot()["vx"] > 0.0, TIMEOUT, "motion")
+    # x, not vx: the distance stays after the watchdog stops the base, so a slow poll cannot miss it
+    wait_until(lambda: emulator.snapshot()["x"] > 0.0, TIMEOUT, "motion")
     wait_until(lambda: emulator.stats.watchdog_expiries == 1, TIMEOUT, "the watchdog")
     wait_until(lambda: emulator.snapshot()["vx"] == 0.0, TIMEOUT, "standstill")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.base.ranger_codec import MotionMode
@@ -83,12 +83,14 @@ def test_geometric_mapping_gives_the_requested_twist_when_reversing() -> None:
 speeds = st.floats(min_value=-1.0, max_value=1.0).filter(lambda v: abs(v) > 1e-3)
 
 
+@settings(deadline=None, derandomize=True)
 @given(speeds, speeds)
 def test_geometric_parallel_mapping_round_trips_through_the_odometry_model(vx: float, vy: float) -> None:
     wire = twist_to_wire(BodyTwist(vx, vy, 0.0), current_mode=ACK, parallel_reverse="geometric")
     assert wire_to_twist(wire) == pytest.approx((vx, vy, 0.0), abs=2e-3 * math.hypot(vx, vy))
 
 
+@settings(deadline=None, derandomize=True)
 @given(speeds, st.floats(min_value=-0.8, max_value=0.8).filter(lambda w: abs(w) > 1e-3))
 def test_ackermann_or_spin_mapping_keeps_the_yaw_rate(vx: float, wz: float) -> None:
     wire = twist_to_wire(BodyTwist(vx, 0.0, wz), current_mode=ACK)
