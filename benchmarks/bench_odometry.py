@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from agent.base.ranger_kinematics import integrate_twist
 from agent.odometry.fusion import FusionConfig, OdometryFilter
 from agent.odometry.interface import VisualOdometrySample
 from agent.odometry.modes import MotionMode
@@ -74,27 +75,37 @@ def reset_errors() -> None:
 def update_rate() -> None:
     rng = np.random.default_rng(0)
     n = 20_000
-    wheel = [BodyTwist(*(np.array([0.2, 0.0, 0.1]) + rng.normal(0, 0.01, 3))) for _ in range(n)]
-    vo = [
-        VisualOdometrySample(
-            (k + 1) * 20_000_000 + 10_000_000,
-            Pose2D(*rng.normal(0, 0.002, 3)),
-            BodyTwist(0.2, 0.0, 0.1),
-            3,
-        )
-        for k in range(n)
-    ]
+    dt_ns = 20_000_000
+    truth = BodyTwist(0.2, 0.0, 0.1)
+    wheel = [BodyTwist(*(np.array(truth) + rng.normal(0, 0.01, 3))) for _ in range(n)]
+    vo = []
+    pose = Pose2D(0.0, 0.0, 0.0)  # the base on its 2 m circle; VO sees it half a period later
+    for k in range(n):
+        pose = integrate_twist(pose, truth, dt_ns * 1e-9)
+        noisy = Pose2D(*(np.array(pose) + rng.normal(0, 0.002, 3)))
+        vo.append(VisualOdometrySample((k + 1) * dt_ns + dt_ns // 2, noisy, truth, 3))
     ekf = OdometryFilter(FusionConfig(gate_probability=0.999999))
-    # process time as well as wall time: the machine is shared, and wall time counts the others' load
-    wall, cpu = time.perf_counter(), time.process_time()
+    # Wheel and VO calls interleaved in time order, so each call predicts to its own stamp first.
+    # Process time as well as wall time: the machine is shared, and wall time counts the others' load.
+    wheel_s = wheel_cpu = vo_s = vo_cpu = 0.0
     for k in range(n):
-        ekf.update_wheel((k + 1) * 20_000_000, wheel[k], MotionMode.UNKNOWN)
-    wheel_s, wheel_cpu = time.perf_counter() - wall, time.process_time() - cpu
-    wall, cpu = time.perf_counter(), time.process_time()
-    for k in range(n):
+        wall, cpu = time.perf_counter(), time.process_time()
+        ekf.update_wheel((k + 1) * dt_ns, wheel[k], MotionMode.UNKNOWN)
+        mid_wall, mid_cpu = time.perf_counter(), time.process_time()
         ekf.update_vo(vo[k])
-    vo_s, vo_cpu = time.perf_counter() - wall, time.process_time() - cpu
+        end_wall, end_cpu = time.perf_counter(), time.process_time()
+        wheel_s += mid_wall - wall
+        wheel_cpu += mid_cpu - cpu
+        vo_s += end_wall - mid_wall
+        vo_cpu += end_cpu - mid_cpu
+    st = ekf.stats
+    rejected = st.wheel_rejected + st.vo_twist_rejected + st.vo_pose_rejected
     print("\nfilter rate on this CPU (9-state EKF; each call = predict + gated update(s)), wall | CPU time:")
+    print(
+        f"  ({st.predictions} predictions; fused: {st.wheel_fused} wheel, {st.vo_twist_fused} VO twist,"
+        f" {st.vo_pose_fused} VO pose; rejected: {rejected};"
+        f" late: {st.late_measurements})"
+    )
     print(
         f"  wheel twist calls:      {n / wheel_s:7.0f} /s | {n / wheel_cpu:7.0f} /s"
         f"  ({wheel_cpu / n * 1e6:.1f} us)"
