@@ -17,6 +17,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from agent.base.interface import BaseLimits, MobileBase, WheelOdometry
+from agent.base.ranger_kinematics import integrate_twist  # the driver's exact SE2 integrator
 from agent.clock import Clock
 from agent.errors import DeviceTimeoutError, StaleDataError
 from agent.odometry.fused import FusedOdometry
@@ -36,18 +37,6 @@ from agent.odometry.reset import (
 from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D, wrap_angle
 
 Truth = Callable[[], tuple[int, Pose2D, BodyTwist]]
-
-
-def integrate_twist(pose: Pose2D, twist: BodyTwist, dt_s: float) -> Pose2D:
-    """`pose ⊕ exp(twist·dt)`: exact SE2 motion under a constant body twist."""
-    dtheta = twist.wz * dt_s
-    if abs(dtheta) < 1e-9:
-        step = Pose2D(twist.vx * dt_s, twist.vy * dt_s, dtheta)
-    else:
-        a = math.sin(dtheta) / twist.wz  # ∫cos(wz t) dt
-        b = (1.0 - math.cos(dtheta)) / twist.wz  # ∫sin(wz t) dt
-        step = Pose2D(a * twist.vx - b * twist.vy, b * twist.vx + a * twist.vy, dtheta)
-    return pose.compose(step)
 
 
 class SteppedClock(Clock):

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from agent.types import BodyTwist, Pose2D
+from agent.types import BodyTwist
 from harness.odometry_sim import (
     KinematicBase,
     SimulatedVisualOdometry,
@@ -15,15 +15,9 @@ from harness.odometry_sim import (
     VisualOdometryErrorParams,
     WheelErrorModel,
     WheelErrorParams,
-    integrate_twist,
 )
 
 pytestmark = pytest.mark.unit
-
-
-def test_integrate_twist_follows_the_arc() -> None:
-    end = integrate_twist(Pose2D(0.0, 0.0, 0.0), BodyTwist(0.5 * math.pi, 0.0, 0.5 * math.pi), 1.0)
-    assert tuple(end) == pytest.approx((1.0, 1.0, math.pi / 2))  # a quarter circle of radius 1
 
 
 def test_wheel_model_reads_zero_at_rest() -> None:
