@@ -51,6 +51,8 @@ class ModelServerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} = {value!r}: expected a positive duration in s")
+        if not math.isfinite(self.min_score):
+            raise ValueError(f"min_score = {self.min_score!r}: expected a finite number")
 
 
 def encode_png_b64(image: np.ndarray[Any, Any]) -> str:
@@ -146,9 +148,9 @@ class ModelServerSegmenter(Segmenter):
         masks: dict[str, Mask] = {}
         for label in ("door", "handle"):
             score = scores.get(label, 1.0)
-            if label not in reply["masks"] or (
-                isinstance(score, int | float) and score < self.config.min_score
-            ):
+            if isinstance(score, bool) or not isinstance(score, int | float) or not math.isfinite(score):
+                raise ProtocolError(f"model server score of {label!r} is {score!r}, not a number")
+            if label not in reply["masks"] or score < self.config.min_score:
                 raise PerceptionError(f"the model server found no {label} ({self.config.url})")
             masks[label] = decode_mask_b64(reply["masks"][label], shape, label)
         log.log(

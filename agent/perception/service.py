@@ -52,6 +52,18 @@ class GraspPerceptionConfig:
                 raise ValueError(f"{name} = {value!r}: expected a positive duration in s")
 
 
+def with_calibrated_intrinsics(frame: RGBDFrame, calibration: CameraCalibration) -> RGBDFrame:
+    """`frame` carrying the calibration file's intrinsics instead of the camera's own (a calibrated K
+    and distortion beat the factory values); `PerceptionError` when the file is for another image size."""
+    K = calibration.intrinsics
+    if (K.width, K.height) != (frame.intrinsics.width, frame.intrinsics.height):
+        raise PerceptionError(
+            f"calibration is for {K.width} x {K.height}, the camera streams "
+            f"{frame.intrinsics.width} x {frame.intrinsics.height}"
+        )
+    return frame._replace(intrinsics=K)
+
+
 class FallbackSegmenter(Segmenter):
     """Tries each segmenter in turn; a device error or an empty result moves on to the next.
 
@@ -119,14 +131,8 @@ class GraspPerceiver:
             frame = self.camera.read_latest(self.config.max_frame_age_s)
         except DeviceError:
             frame = self.camera.async_read(self.config.frame_timeout_s)
-        K = self.calibration.intrinsics
         if self.config.use_calibrated_intrinsics:
-            if (K.width, K.height) != (frame.intrinsics.width, frame.intrinsics.height):
-                raise PerceptionError(
-                    f"calibration is for {K.width} x {K.height}, the camera streams "
-                    f"{frame.intrinsics.width} x {frame.intrinsics.height}"
-                )
-            frame = frame._replace(intrinsics=K)
+            return with_calibrated_intrinsics(frame, self.calibration)
         return frame
 
     def perceive(self) -> GraspPerception:

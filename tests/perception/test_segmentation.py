@@ -141,6 +141,27 @@ def test_model_server_without_a_handle_is_a_perception_error(
         segmenter.segment(FRAME)
 
 
+def test_model_server_score_below_the_minimum_is_not_found(
+    server: tuple[ThreadingHTTPServer, list[Reply], threading.Event],
+) -> None:
+    mask = _png_b64(np.ones((12, 16), bool))
+    reply = {"masks": {"door": mask, "handle": mask}, "scores": {"door": 0.9, "handle": 0.2}}
+    server[1][0] = lambda request: (200, json.dumps(reply).encode())
+    with _client(server[0], min_score=0.5) as segmenter, pytest.raises(PerceptionError, match="no handle"):
+        segmenter.segment(FRAME)
+
+
+def test_model_server_score_that_is_not_a_number_is_a_protocol_error(
+    server: tuple[ThreadingHTTPServer, list[Reply], threading.Event],
+) -> None:
+    # A string score used to skip the min_score check and pass as found.
+    mask = _png_b64(np.ones((12, 16), bool))
+    reply = {"masks": {"door": mask, "handle": mask}, "scores": {"door": 0.9, "handle": "low"}}
+    server[1][0] = lambda request: (200, json.dumps(reply).encode())
+    with _client(server[0], min_score=0.5) as segmenter, pytest.raises(ProtocolError, match="handle"):
+        segmenter.segment(FRAME)
+
+
 def test_ground_truth_segmenter_maps_labels_to_masks() -> None:
     labels = np.zeros((12, 16), np.int32)
     labels[:, 8:] = 3

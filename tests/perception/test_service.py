@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from agent.camera.base import StreamConfig
+from agent.camera.interface import CameraIntrinsics, RGBDFrame
 from agent.camera.replay import ReplayCamera, ReplayConfig, write_frame_folder
 from agent.perception.calibration_files import CameraCalibration
 from agent.perception.geometry import PerceptionError, angle_between
@@ -21,6 +22,7 @@ from agent.perception.service import (
     GraspPerceptionConfig,
     SegmentationConfig,
     build_segmenter,
+    with_calibrated_intrinsics,
 )
 from tests.perception.scenes import render_scene
 
@@ -85,3 +87,31 @@ def test_perception_config_names_a_bad_key() -> None:
 
     with pytest.raises(ConfigError, match="standoff_m"):
         from_mapping(GraspPerceptionConfig, {"geometry": {"standoff_m": -1.0}}, key="perception")
+
+
+def _frame_with(intrinsics: CameraIntrinsics) -> RGBDFrame:
+    size = (intrinsics.height, intrinsics.width)
+    return RGBDFrame(
+        stamp_ns=1,
+        seq=1,
+        rgb=np.zeros((*size, 3), np.uint8),
+        depth_m=np.ones(size, np.float32),
+        intrinsics=intrinsics,
+    )
+
+
+@pytest.mark.unit
+def test_calibrated_intrinsics_replace_the_cameras_own() -> None:
+    factory = CameraIntrinsics(width=128, height=128, fx=93.1, fy=93.1, cx=64.0, cy=64.0)
+    calibrated = CameraIntrinsics(width=128, height=128, fx=93.1, fy=93.1, cx=64.0, cy=63.0)
+    calibration = CameraCalibration(intrinsics=calibrated, T_base_cam=np.eye(4))
+    assert with_calibrated_intrinsics(_frame_with(factory), calibration).intrinsics == calibrated
+
+
+@pytest.mark.unit
+def test_calibration_for_another_image_size_is_refused() -> None:
+    camera = CameraIntrinsics(width=640, height=480, fx=600.0, fy=600.0, cx=320.0, cy=240.0)
+    other = CameraIntrinsics(width=128, height=128, fx=93.1, fy=93.1, cx=64.0, cy=63.0)
+    calibration = CameraCalibration(intrinsics=other, T_base_cam=np.eye(4))
+    with pytest.raises(PerceptionError, match="calibration is for 128 x 128"):
+        with_calibrated_intrinsics(_frame_with(camera), calibration)
