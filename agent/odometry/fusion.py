@@ -140,6 +140,11 @@ class FusionStats:
     vo_recoveries: int = 0
     odometry_increments: int = 0  # gaps bridged with the base's integrated pose
     late_measurements: int = 0  # stamped before the filter time; applied at the filter time
+    vo_non_finite: int = 0  # VO samples with a NaN or infinite value, dropped
+
+
+def _finite(values: tuple[float, ...]) -> bool:
+    return all(math.isfinite(v) for v in values)
 
 
 class PoseEstimate(NamedTuple):
@@ -332,7 +337,7 @@ class OdometryFilter:
         S = H @ PHT + R  # S = H P Hᵀ + R
         SI = np.linalg.inv(S)
         d2 = float(y @ SI @ y)  # Mahalanobis distance², χ²(3) when the model holds
-        if d2 > self._gate_d2:
+        if not d2 <= self._gate_d2:  # written so that a NaN measurement fails the gate too
             return False
         K = PHT @ SI  # K = P Hᵀ S⁻¹
         x += K @ y  # x = x + K y
@@ -402,6 +407,10 @@ class OdometryFilter:
         """Fuse one T265 sample (pose in its own frame, base body twist); the outcome of the pose part."""
         if self._last_vo_stamp_ns is not None and sample.stamp_ns <= self._last_vo_stamp_ns:
             return Outcome.DUPLICATE
+        if not _finite(sample.pose) or (sample.twist is not None and not _finite(sample.twist)):
+            # dropped before anything can anchor on it: one NaN in P spreads through every update
+            self.stats.vo_non_finite += 1
+            return Outcome.REJECTED
         self._catch_up(sample.stamp_ns)
         self._last_vo_stamp_ns = sample.stamp_ns
         cfg = self.config

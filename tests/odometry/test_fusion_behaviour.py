@@ -160,3 +160,28 @@ def test_tracking_failure_marks_the_frame_for_a_check() -> None:
 def test_fusion_config_rejects_a_negative_std_given_as_an_int() -> None:
     with pytest.raises(ValueError, match="accel_std_linear"):
         FusionConfig(accel_std_linear=-1)
+
+
+def test_non_finite_vo_and_wheel_samples_are_rejected_and_leave_the_state_finite() -> None:
+    ekf = OdometryFilter(FusionConfig())
+    drive(ekf, 20)
+    nan = math.nan
+    stamp = 21 * DT_NS
+    outcome = ekf.update_vo(VisualOdometrySample(stamp, Pose2D(nan, 0.0, 0.0), BodyTwist(nan, 0, 0), 3))
+    assert outcome is Outcome.REJECTED
+    assert ekf.update_wheel(stamp + 1, BodyTwist(nan, 0.0, 0.0), MotionMode.UNKNOWN) is Outcome.REJECTED
+    assert np.isfinite(ekf.x).all()
+    assert np.isfinite(ekf.P).all()
+
+
+def test_non_finite_vo_samples_are_dropped_even_when_they_would_anchor_the_frame() -> None:
+    ekf = OdometryFilter(FusionConfig(vo_reanchor_after_s=0.1))
+    nan_pose = Pose2D(math.nan, 0.0, 0.0)
+    assert ekf.update_vo(VisualOdometrySample(DT_NS, nan_pose, None, 3)) is Outcome.REJECTED  # first
+    for k in range(2, 30):  # long enough for a re-anchor, had they counted as jumps
+        ekf.update_vo(VisualOdometrySample(k * DT_NS, nan_pose, None, 3))
+    assert ekf.stats.vo_non_finite == 29
+    assert ekf.stats.vo_anchors == 0
+    drive(ekf, 20, start_step=30)
+    assert np.isfinite(ekf.P).all()
+    assert ekf.estimate().vo_tracking
