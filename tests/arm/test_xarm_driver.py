@@ -282,7 +282,7 @@ def test_close_during_a_report_stall_returns_promptly(mock: MockProcess, safety:
     arm = XArm(config, safety=safety).open()
     mock.control.call("stall_reports", seconds=30.0)
     assert wait_for(lambda: arm.counters["report_link_failures"] == 1, timeout_s=3.0)
-    closer = threading.Thread(target=arm.close, name="owmm-test-close")
+    closer = threading.Thread(target=arm.close, name="owmm-test-close", daemon=True)
     closer.start()
     closer.join(10.0)  # far below the 30 s first-report wait of the reconnect under way
     assert not closer.is_alive()

@@ -53,25 +53,29 @@ def test_no_nonzero_command_follows_the_zero_sent_by_a_trip(
 ) -> None:
     arm, api, safety = fake_arm
     sent = threading.Event()
+    give_up = threading.Event()  # a loop the trip never ends must not outlive the test
     marks: list[int] = []  # commands recorded when the trip's stops are done (the arm's hook runs first)
     safety.add_stop_hook(lambda: marks.append(len(api.velocity_calls)))
 
     def command_loop() -> None:
-        while True:
+        while not give_up.is_set():
             try:
                 arm.set_ee_twist(Twist3D(vx=0.05), duration_s=0.2)
             except SafetyTripError:
                 return
             sent.set()
 
-    loop = threading.Thread(target=command_loop, name="owmm-test-commands")
+    loop = threading.Thread(target=command_loop, name="owmm-test-commands", daemon=True)
     loop.start()
-    assert sent.wait(2.0)
-    for _ in range(50):  # normal reports while commands stream
-        api.push_report([0.1] * 6)
-    api.push_report([0.1, 9.0, 0.1, 0.1, 0.1, 0.1])  # the report thread trips the monitor
-    loop.join(2.0)
-    assert not loop.is_alive()
+    try:
+        assert sent.wait(2.0)
+        for _ in range(50):  # normal reports while commands stream
+            api.push_report([0.1] * 6)
+        api.push_report([0.1, 9.0, 0.1, 0.1, 0.1, 0.1])  # the report thread trips the monitor
+        loop.join(2.0)
+        assert not loop.is_alive()
+    finally:
+        give_up.set()
     assert safety.event is not None
     calls = api.velocity_calls
     trip_zero = marks[0] - 1  # the trip's zero, or a zero sent after it
@@ -92,7 +96,7 @@ def test_a_trip_after_the_latch_check_but_before_the_send_lock_still_refuses_the
         except SafetyTripError:
             refused.set()
 
-    thread = threading.Thread(target=command, name="owmm-test-command")
+    thread = threading.Thread(target=command, name="owmm-test-command", daemon=True)
     with arm._send_lock:  # white box: hold the command back between its latch check and the wire
         safety.latch_read.clear()
         thread.start()
@@ -164,7 +168,7 @@ def blocking_sdk() -> Iterator[tuple[XArm, list[BlockingDisconnectXArmAPI]]]:
 
 
 def _close_within(arm: XArm, bound_s: float) -> bool:
-    closer = threading.Thread(target=arm.close, name="owmm-test-close")
+    closer = threading.Thread(target=arm.close, name="owmm-test-close", daemon=True)
     closer.start()
     closer.join(bound_s)
     return not closer.is_alive()
