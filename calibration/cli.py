@@ -174,7 +174,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     print(f"reprojection RMS: {result.reprojection_rms_px:.4f} px (bound {bound} px)")
     worst = int(np.argmax(result.per_view_rms_px))
     print(f"worst view: {paths[result.used_views[worst]].name} at {result.per_view_rms_px[worst]:.4f} px")
-    if result.reprojection_rms_px > bound:
+    if not result.reprojection_rms_px <= bound:  # NaN is not within any bound
         print(f"NOT SAVED: reprojection RMS over {bound} px")
         return 1
     text = (

@@ -132,18 +132,30 @@ class StreamingCamera(Camera):
 
     def _close(self) -> None:
         self._stop.set()
-        with self._stream_lock:
-            self._stop_stream()
+        bound_s = self.stream_config.join_timeout_s
+        # The watchdog holds this lock while it restarts the stream; a restart that hangs must not
+        # hang close as well.
+        if self._stream_lock.acquire(timeout=bound_s):
+            try:
+                self._stop_stream()
+            finally:
+                self._stream_lock.release()
+        else:
+            log.error(
+                "%s: a stream restart still runs after %.1f s; closing without stopping it",
+                type(self).__name__,
+                bound_s,
+            )
         with self._cond:
             self._cond.notify_all()
         for thread in self._threads:
-            thread.join(timeout=self.stream_config.join_timeout_s)
+            thread.join(timeout=bound_s)
             if thread.is_alive():
                 log.error(
                     "%s: thread %s did not stop within %.1f s; left behind (daemon)",
                     type(self).__name__,
                     thread.name,
-                    self.stream_config.join_timeout_s,
+                    bound_s,
                 )
         self._threads = []
 

@@ -369,6 +369,45 @@ def test_close_gives_up_on_a_wedged_capture_thread_after_its_bound(caplog: pytes
             thread.join(timeout=5.0)
 
 
+class HangingRestartCamera(StreamingCamera):
+    """A backend that never delivers, and whose restart after a stall hangs until `unhang` is set."""
+
+    def __init__(self, stream: StreamConfig, clock: ManualClock) -> None:
+        super().__init__(stream=stream, clock=clock)
+        self.starts = 0
+        self.restarting = threading.Event()
+        self.unhang = threading.Event()
+
+    def _start_stream(self) -> None:
+        self.starts += 1
+        if self.starts > 1:
+            self.restarting.set()
+            self.unhang.wait()
+
+    def _stop_stream(self) -> None:
+        pass
+
+    def _grab(self, timeout_s: float) -> CapturedFrame:
+        self._stop.wait(timeout_s)
+        raise DeviceTimeoutError("no frame")
+
+
+def test_close_does_not_wait_for_ever_on_a_hanging_restart(caplog: pytest.LogCaptureFixture) -> None:
+    clock = ManualClock()
+    camera = HangingRestartCamera(dataclasses.replace(FAST, join_timeout_s=0.05), clock)
+    camera.open()
+    try:
+        clock.advance(1.5)  # a stall: the watchdog restarts the stream, and the restart hangs
+        assert camera.restarting.wait(timeout=5.0)
+        camera.close()
+        assert "restart still runs" in caplog.text
+    finally:
+        camera.unhang.set()
+    for thread in threading.enumerate():
+        if thread.name.startswith("owmm-camera"):
+            thread.join(timeout=5.0)
+
+
 def test_stream_config_refuses_a_join_bound_shorter_than_a_grab() -> None:
     with pytest.raises(ValueError, match="join_timeout_s"):
         StreamConfig(grab_timeout_s=1.0, join_timeout_s=0.5)
