@@ -116,8 +116,11 @@ def make_demos(settings: ReproductionSettings) -> Path:
     began = time.monotonic()
     n = len(settings.train_objects)
 
+    kept: list[int] = []
+
     def report(r: DemoReport) -> None:
-        done = len(list(folder.glob("*.episode.npz")))
+        kept.append(r.kept)
+        done = sum(kept)
         _say(f"demos: {r.object_id}: {r.kept} successful expert demos ({done} in all, {n} objects)")
 
     reports = generate_demos(
