@@ -9,9 +9,7 @@ from __future__ import annotations
 import hashlib
 import io
 import logging
-import pickle
 import re
-import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -56,7 +54,7 @@ def read_checkpoint(path: Path, config: PolicyConfig) -> dict[str, Any]:
         raise DataError(f"{path}: cannot read policy checkpoint: {err}") from err
     try:
         payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, ValueError, pickle.UnpicklingError, zipfile.BadZipFile) as err:
+    except Exception as err:  # damaged bytes raise whatever the unpickler trips on (a KeyError seen)
         raise DataError(f"{path}: corrupt or truncated policy checkpoint ({len(data)} bytes): {err}") from err
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise DataError(f"{path}: not an owmm policy checkpoint (field 'format' is not {FORMAT!r})")

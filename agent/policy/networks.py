@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import math
-import pickle
 from pathlib import Path
 
 import torch
@@ -116,7 +115,7 @@ def load_pretrained_encoder(encoder: ImageEncoder, path: Path) -> None:
     """Load encoder weights from a local state_dict file (plain, or under the key "encoder")."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as err:
+    except Exception as err:  # damaged bytes raise whatever the unpickler trips on
         raise DataError(f"{path}: unreadable pretrained encoder weights: {err}") from err
     if isinstance(state, dict) and isinstance(state.get("encoder"), dict):
         state = state["encoder"]

@@ -99,3 +99,15 @@ def test_a_flipped_bit_in_the_weights_is_caught_by_the_checksum(bc_run: Path, tm
     damaged.write_bytes(bytes(data))
     with pytest.raises(DataError, match="do not match their checksum"):
         read_checkpoint(damaged, tiny_policy_config())
+
+
+def test_any_unpickling_failure_is_a_data_error_naming_the_file(
+    bc_run: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Seen while flipping random bytes of a checkpoint: torch.load raised a bare KeyError.
+    def damaged_load(*args: object, **kwargs: object) -> object:
+        raise KeyError(202)
+
+    monkeypatch.setattr(torch, "load", damaged_load)
+    with pytest.raises(DataError, match=r"policy-v00000\.pt: corrupt or truncated"):
+        read_checkpoint(bc_run / "checkpoints" / "policy-v00000.pt", tiny_policy_config())
