@@ -30,6 +30,8 @@ from agent.base.ranger_kinematics import (
     ParallelReverse,
     SpinField,
     WireMotion,
+    ackermann_steering,
+    ackermann_yaw_rate,
     feedback_to_twist,
     integrate_twist,
     twist_to_wire,
@@ -624,6 +626,16 @@ class RangerBase(MobileBase):
             return current._replace(mode=wanted.mode, linear=0.0, angular=0.0, lateral=0.0)
         limits = self.limits
         dl, da = limits.max_linear_accel * self._period, limits.max_angular_accel * self._period
+        if wanted.mode is rc.MotionMode.DUAL_ACKERMANN:
+            # The yaw rate lives in the steering angle here: ramp it as a yaw rate, then steer for it,
+            # or a change of curvature at speed would step wz within one frame.
+            linear = _approach(current.linear, wanted.linear, dl)
+            yaw_rate = _approach(
+                ackermann_yaw_rate(current.linear, current.steering),
+                ackermann_yaw_rate(linear, wanted.steering),
+                da,
+            )
+            return WireMotion(wanted.mode, linear, 0.0, 0.0, ackermann_steering(linear, yaw_rate))
         return WireMotion(
             wanted.mode,
             _approach(current.linear, wanted.linear, dl),

@@ -81,8 +81,21 @@ def twist_to_wire(
         angular = rate if spin_field in ("angular", "both") else 0.0
         lateral = rate * SPIN_RIM_RADIUS if spin_field in ("lateral_rim_speed", "both") else 0.0
         return WireMotion(MotionMode.SPIN, 0.0, angular, lateral, 0.0)
-    inner = _sign(vx * wz) * math.atan((WHEELBASE / 2.0) / (radius - TRACK / 2.0))  # φi = atan((L/2)/(R−W/2))
-    return WireMotion(MotionMode.DUAL_ACKERMANN, vx, 0.0, 0.0, _clip(inner, MAX_ACKERMANN_STEER))
+    return WireMotion(MotionMode.DUAL_ACKERMANN, vx, 0.0, 0.0, ackermann_steering(vx, wz))
+
+
+def ackermann_steering(linear: float, yaw_rate: float) -> float:
+    """The inner wheel angle that turns at `yaw_rate` at speed `linear`; the inverse of the one below.
+
+    Turns tighter than `MIN_TURN_RADIUS` are held at it (the steering limit), never switched to spin.
+    """
+    if linear == 0.0 or yaw_rate == 0.0:
+        return 0.0
+    radius = max(abs(linear) / abs(yaw_rate), MIN_TURN_RADIUS)  # R = |v|/|wz|
+    inner = _sign(linear * yaw_rate) * math.atan(
+        (WHEELBASE / 2.0) / (radius - TRACK / 2.0)
+    )  # φi = atan((L/2)/(R−W/2))
+    return _clip(inner, MAX_ACKERMANN_STEER)
 
 
 def ackermann_yaw_rate(linear: float, inner_steering: float) -> float:
@@ -142,6 +155,7 @@ __all__ = [
     "ParallelReverse",
     "SpinField",
     "WireMotion",
+    "ackermann_steering",
     "ackermann_yaw_rate",
     "feedback_to_twist",
     "integrate_twist",

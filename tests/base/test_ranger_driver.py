@@ -312,3 +312,19 @@ def test_non_finite_twist_is_refused_and_stops_the_stream(
         sent = base.state().stats.frames_sent
         await_state(base, lambda s: s.stats.frames_sent > sent + 5, "more stream frames")
         assert base.state().sent_twist == BodyTwist()
+
+
+def test_a_curve_at_speed_ramps_the_yaw_rate_under_the_angular_acceleration_limit(
+    emulator: RangerEmulator, config: RangerConfig
+) -> None:
+    # In Ackermann mode the yaw rate is set by the steering angle, which alone would step in a frame.
+    with RangerBase(config, clock=ManualClock(start_ns=10**12)) as base:  # the hold never expires here
+
+        def at_speed() -> bool:
+            return base.set_twist(BodyTwist(0.3, 0.0, 0.0)).vx == pytest.approx(0.3)
+
+        wait_until(at_speed, TIMEOUT, "straight at 0.3 m/s")
+        sent = base.set_twist(BodyTwist(0.3, 0.0, 0.6))  # R = 0.5 m: Ackermann, not spin
+    step = config.limits.max_angular_accel / config.stream_rate
+    assert sent.vx == pytest.approx(0.3)
+    assert sent.wz == pytest.approx(step)

@@ -14,6 +14,7 @@ from agent.base.ranger_kinematics import (
     MIN_TURN_RADIUS,
     SPIN_RIM_RADIUS,
     WireMotion,
+    ackermann_steering,
     ackermann_yaw_rate,
     integrate_twist,
     twist_to_wire,
@@ -107,3 +108,15 @@ def test_integrating_a_turn_follows_the_arc() -> None:
 def test_integrating_a_lateral_twist_moves_in_y() -> None:
     pose = integrate_twist(Pose2D(1.0, 0.0, math.pi / 2), BodyTwist(0.0, 0.5, 0.0), 2.0)
     assert pose == pytest.approx((0.0, 0.0, math.pi / 2), abs=1e-9)
+
+
+@settings(deadline=None, derandomize=True)
+@given(speeds, st.floats(min_value=-1.0, max_value=1.0))
+def test_ackermann_steering_inverts_the_yaw_rate_down_to_the_minimum_radius(v: float, wz: float) -> None:
+    steering = ackermann_steering(v, wz)
+    assert abs(steering) <= MAX_ACKERMANN_STEER
+    reachable = v != 0.0 and abs(v) / max(abs(wz), 1e-12) >= MIN_TURN_RADIUS
+    if reachable:
+        assert ackermann_yaw_rate(v, steering) == pytest.approx(wz, abs=1e-9)
+    else:  # tighter than the base can steer: held at the limit, never the other way
+        assert abs(ackermann_yaw_rate(v, steering)) <= abs(wz) + 1e-9
