@@ -21,8 +21,10 @@ Each test object (look: a step from the training object named; change; what adap
 - D2 (train-D3): a heavier, wider drawer with a 0.17 m soft-close zone; slightly longer pulls.
 Measured (BC sampled and greedy, 5 x 5 adaptation) in the harness tuning note of 13 Dec 2026.
 
-Change anything here only together with `CATALOGUE_VERSION`. v3 (this one) replaced v2's test
-objects, whose distances lay so far out that BC's samples almost never opened them.
+Change anything here, or what the expert demonstrates on these objects, only together with
+`CATALOGUE_VERSION` (demo sets are keyed by it). v3 replaced v2's test objects, whose distances lay so
+far out that BC's samples almost never opened them; v4 (this one) has v3's objects, and the expert
+opens C and D wide in its first OPEN (`harness.expert.aimed_open`), so the demos differ.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from dataclasses import replace
 
 from harness.objects import ObjectSpec, Rgba, finish, generate
 
-CATALOGUE_VERSION = 3
+CATALOGUE_VERSION = 4
 
 _TRAIN_SEEDS = {"A": (11, 12, 13), "B": (21, 22, 23), "C": (31, 32, 33), "D": (41, 42, 43)}
 

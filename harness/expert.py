@@ -34,9 +34,25 @@ def _clip(v: float) -> float:
     return max(-1.0, min(1.0, v))
 
 
+# How wide the expert opens a handle-less door or a drawer (rad or m), as a person does: wide open,
+# not just past the success threshold. Its pulls are then large, so a policy cloned from it samples
+# the pull's sign right most of the time (its exploration noise is wide around small means).
+WIDE_OPEN_RAD = 0.9
+WIDE_OPEN_M = 0.3
+# The second OPEN of C and D: a short follow-through pull (parameter magnitude) after the wide pull.
+FOLLOW_THROUGH = 0.15
+
+
 def required_open(spec: ObjectSpec) -> float:
-    """Opening (rad or m) the expert aims for: past the success threshold and any closer zone."""
+    """Opening (rad or m) the expert needs: past the success threshold and any closer zone."""
     return max(spec.success_threshold, spec.closer_zone) + (0.04 if spec.prismatic else 0.15)
+
+
+def aimed_open(spec: ObjectSpec) -> float:
+    """Opening the expert aims for: wide open for C and D, just what is needed behind a latch (A, B)."""
+    if spec.category in ("C", "D"):
+        return max(required_open(spec), WIDE_OPEN_M if spec.prismatic else WIDE_OPEN_RAD)
+    return required_open(spec)
 
 
 def expert_action(
@@ -58,12 +74,14 @@ def expert_action(
             need = (spec.unlatch_angle + 0.12) / (rate * hold)
             magnitude = min(1.0, need + abs(rng.normal(0.0, 0.06 * noise)) + 0.05)
             params.append(magnitude if spec.turn == "cw" else -magnitude)
-        else:
-            opens = types.count(PrimitiveType.OPEN)
+        elif params and types[0] is PrimitiveType.OPEN:  # C, D: the wide pull is done; follow through
+            magnitude = FOLLOW_THROUGH + abs(rng.normal(0.0, 0.05 * noise))
+            params.append(-magnitude if spec.opens == "pull" else magnitude)
+        else:  # the one pull (A, B after the handle; C, D first) that opens the object
             radius = 1.0 if spec.prismatic else abs(spec.handle_y - spec.hinge_y)
-            target = required_open(spec)
+            target = aimed_open(spec)
             distance = target if spec.prismatic else radius * math.sin(min(target, 1.2))
-            need = distance / (config.open_max_speed * config.open_duration_s * opens)
+            need = distance / (config.open_max_speed * config.open_duration_s)
             magnitude = min(1.0, need * 1.15 + abs(rng.normal(0.0, 0.05 * noise)))
             params.append(-magnitude if spec.opens == "pull" else magnitude)
     return SampledAction(
