@@ -73,8 +73,9 @@ def settle(base: RangerBase, emulator: EmulatorHandle, timeout: float) -> dict[s
 
 
 class BackToBackScenarios:
-    TIMEOUT = 5.0  # s for any awaited event
+    TIMEOUT = 30.0  # s for any awaited event (returns as soon as it happens)
     REFUSED_ENABLE_TIMEOUT = 1.0  # s the driver tries to take control when the test expects a refusal
+    DRIVE_TIMEOUT = 120.0  # s for a drive of about 4 s nominal, under pytest's 300 s limit
 
     def test_open_takes_can_control(self, emulator: EmulatorHandle, make_base: MakeBase) -> None:
         with make_base() as base:
@@ -99,7 +100,7 @@ class BackToBackScenarios:
                 base,
                 BodyTwist(0.25, 0.0, 0.0),
                 lambda: base.wheel_odometry().pose.x >= 1.0,
-                timeout=12 * self.TIMEOUT,
+                timeout=self.DRIVE_TIMEOUT,
             )
             truth = settle(base, emulator, self.TIMEOUT)
             odometry = base.wheel_odometry()
@@ -119,7 +120,7 @@ class BackToBackScenarios:
                 base,
                 BodyTwist(0.0, 0.15, 0.0),
                 lambda: base.wheel_odometry().pose.y >= 0.3,
-                timeout=12 * self.TIMEOUT,
+                timeout=self.DRIVE_TIMEOUT,
             )
             truth = settle(base, emulator, self.TIMEOUT)
             pose = base.wheel_odometry().pose
@@ -136,7 +137,7 @@ class BackToBackScenarios:
                 base,
                 BodyTwist(0.0, 0.0, 0.6),
                 lambda: base.wheel_odometry().pose.yaw >= 1.0,
-                timeout=12 * self.TIMEOUT,
+                timeout=self.DRIVE_TIMEOUT,
             )
             truth = settle(base, emulator, self.TIMEOUT)
             pose = base.wheel_odometry().pose

@@ -37,10 +37,11 @@ def make_base(channel: str) -> MakeBase:
         interface="virtual",
         channel=channel,
         limits=BaseLimits(max_linear_speed=0.5, max_angular_speed=1.0),
+        state_max_age=2.0,  # a loaded machine can stall the receive thread past the 0.5 s default
     )
     return lambda **overrides: RangerBase(dataclasses.replace(config, **overrides))
 
 
 class TestVirtualBus(BackToBackScenarios):
-    REFUSED_ENABLE_TIMEOUT = 0.5
-    TIMEOUT = 5.0
+    REFUSED_ENABLE_TIMEOUT = 2.0  # the refusal waits all of it; the reason needs one 0x211 within it
+    TIMEOUT = 30.0

@@ -50,7 +50,11 @@ def emulator(channel: str) -> Iterator[RangerEmulator]:
 
 @pytest.fixture
 def config(channel: str) -> RangerConfig:
-    return RangerConfig(interface="virtual", channel=channel, limits=BaseLimits(max_linear_speed=0.5))
+    # state_max_age 2 s: a loaded machine can stall the receive thread past the 0.5 s default, which
+    # would refuse motion as stale in tests about something else (the silent-base test checks staleness).
+    return RangerConfig(
+        interface="virtual", channel=channel, limits=BaseLimits(max_linear_speed=0.5), state_max_age=2.0
+    )
 
 
 class Sniffer:
@@ -143,8 +147,11 @@ def test_close_sends_a_final_zero_command(
 def test_corrupted_frames_are_counted_and_dropped(emulator: RangerEmulator, config: RangerConfig) -> None:
     emulator.set_fault("corrupt_probability", 0.3)
     with RangerBase(config) as base:
-        base.wait_for(lambda s: s.stats.codec_errors >= 20, TIMEOUT, "corrupted frames")
-        assert base.system_state(max_age_s=1.0).value.control_mode is rc.ControlMode.CAN
+        decoded = base.wait_for(lambda s: s.stats.codec_errors >= 20, TIMEOUT, "corrupted frames").stats
+        base.wait_for(
+            lambda s: s.stats.frames_decoded > decoded.frames_decoded + 20, TIMEOUT, "good frames after them"
+        )
+        assert base.system_state().value.control_mode is rc.ControlMode.CAN
 
 
 def test_dropped_frames_do_not_stop_the_driver(emulator: RangerEmulator, config: RangerConfig) -> None:
