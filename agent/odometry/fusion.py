@@ -100,7 +100,8 @@ class FusionConfig:
     def __post_init__(self) -> None:
         for f in fields(self):  # every float field (an int given for one is checked too)
             value = getattr(self, f.name)
-            if f.type == "float" and not (_is_number(value) and math.isfinite(value) and value >= 0.0):
+            is_float_field = f.type in ("float", float)
+            if is_float_field and not (_is_number(value) and math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{f.name} = {value!r}: expected a finite number >= 0")
         for name in ("max_predict_step_s", "vo_timeout_s", "initial_xy_std", "initial_yaw_std"):
             if getattr(self, name) <= 0.0:

@@ -56,7 +56,7 @@ class ResetConfig:
     def __post_init__(self) -> None:
         for f in fields(self):  # every float field (an int given for one is checked too)
             value = getattr(self, f.name)
-            if f.type == "float" and not (
+            if f.type in ("float", float) and not (
                 isinstance(value, int | float)
                 and not isinstance(value, bool)
                 and math.isfinite(value)

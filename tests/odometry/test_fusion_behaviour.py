@@ -185,3 +185,18 @@ def test_non_finite_vo_samples_are_dropped_even_when_they_would_anchor_the_frame
     drive(ekf, 20, start_step=30)
     assert np.isfinite(ekf.P).all()
     assert ekf.estimate().vo_tracking
+
+
+def _correction_by_one_offset_sample(confidence: int) -> float:
+    ekf = OdometryFilter(FusionConfig())
+    drive(ekf, 50)
+    before = ekf.estimate().pose.y
+    stamp = 51 * DT_NS
+    seen = Pose2D(0.2 * stamp * 1e-9, 0.01, 0.0)  # 1 cm to the left: inside the gate at either confidence
+    assert ekf.update_vo(VisualOdometrySample(stamp, seen, None, confidence)) is Outcome.FUSED
+    return ekf.estimate().pose.y - before
+
+
+def test_medium_confidence_samples_are_fused_with_inflated_noise() -> None:
+    medium, high = _correction_by_one_offset_sample(2), _correction_by_one_offset_sample(3)
+    assert 0.0 < medium < high
