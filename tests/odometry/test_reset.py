@@ -79,8 +79,18 @@ def test_fused_reset_with_the_error_models_ends_near_the_perturbed_start(seed: i
     assert outcome.yaw_error < math.radians(3.0)
 
 
-def test_reset_waits_for_the_t265_after_a_dropout_and_drives_again() -> None:
+def test_reset_waits_for_the_t265_after_a_dropout_and_drives_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    drives: list[Pose2D] = []
+    drive_to = ReturnToStart.drive_to
+
+    def counting_drive_to(self: ReturnToStart, goal: Pose2D) -> ResetResult:
+        drives.append(goal)
+        return drive_to(self, goal)
+
+    monkeypatch.setattr(ReturnToStart, "drive_to", counting_drive_to)
     outcome = run_reset_trial(76, "fused")  # seed 76: T265 tracking fails during the final spin
+    assert len(drives) == 3  # the episode's approach, the reset, and the reset again after the wait
+    assert drives[1] == drives[2]
     assert outcome.fusion_stats.vo_frames_kept >= 1  # it came back in its old frame
     assert outcome.failure is None
     assert outcome.yaw_error < math.radians(1.0)
