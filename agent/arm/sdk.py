@@ -13,6 +13,11 @@ What the SDK does to the whole process, and what this module does about it:
   their handlers are replaced by one that forwards to `agent.arm.sdk` at DEBUG, and propagation is off;
   its deprecated `logger.warn` (a DeprecationWarning per velocity command) is aliased to `warning`.
 - it creates `~/.UFACTORY/log/xarm/sdk` at import (nothing is written there by the calls we use).
+- a deadlock of SDK 1.18.4 (seen under load): its report receiver drops a stale frame with
+  `if rx_que.qsize() > 1: rx_que.get()`, racing the SDK's reader of the same queue; when the reader
+  empties it in between, that `get()` blocks for ever and the reports stop on an open socket. Every
+  report socket the SDK opens gets a queue whose blocking `get()` without a timeout cannot block.
+  The driver also survives the deadlock itself (a report loss past a bound drops the SDK instance).
 """
 
 from __future__ import annotations
@@ -62,6 +67,39 @@ class _SocketWithoutGlobalTimeout:
         log.debug("SDK asked for socket.setdefaulttimeout(%s); not applied to the process", timeout)
 
 
+class _ReportQueue(queue.Queue[Any]):
+    """The report socket's queue: a blocking `get()` without a timeout takes an item only if one is there.
+
+    Only the SDK's report receiver calls it so (to drop a stale frame; it ignores the value); the
+    SDK's reader always passes a timeout, which keeps its meaning.
+    """
+
+    def get(self, block: bool = True, timeout: float | None = None) -> Any:
+        if block and timeout is None:
+            try:
+                return super().get(block=False)
+            except queue.Empty:
+                return b""
+        return super().get(block, timeout)
+
+
+def _report_safe_socket_port(socket_port_class: Any) -> Any:
+    """A subclass of the SDK's `SocketPort` whose report sockets get a `_ReportQueue`."""
+    if getattr(socket_port_class, "_owmm_report_safe", False):
+        return socket_port_class
+
+    class ReportSafeSocketPort(socket_port_class):  # type: ignore[misc]
+        _owmm_report_safe = True
+
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            if self.port_type == "report-socket" and type(self.rx_que) is queue.Queue:
+                # In place (no new attributes), so the receiver thread started above sees it at once.
+                self.rx_que.__class__ = _ReportQueue
+
+    return ReportSafeSocketPort
+
+
 def _rebind_prints() -> None:
     for name, module in list(sys.modules.items()):
         if module is not None and (name == "xarm" or name.startswith("xarm.")):
@@ -80,6 +118,7 @@ def xarm_api_class() -> Any:
             from xarm.core.comm import socket_port  # noqa: PLC0415
             from xarm.core.utils import log as sdk_log  # noqa: PLC0415
             from xarm.wrapper import XArmAPI  # noqa: PLC0415
+            from xarm.x3 import base as x3_base  # noqa: PLC0415
         for line in captured.getvalue().splitlines():
             log.debug("%s", line)
         forward = _ForwardToAgentLog()
@@ -91,6 +130,7 @@ def xarm_api_class() -> Any:
         # `logger.warn(...)` would raise a DeprecationWarning in the agent on every mode reminder.
         sdk_log.logger.warn = sdk_log.logger.warning
         socket_port.socket = _SocketWithoutGlobalTimeout()
+        x3_base.SocketPort = _report_safe_socket_port(x3_base.SocketPort)
         _rebind_prints()
         _api_class = XArmAPI
         return _api_class

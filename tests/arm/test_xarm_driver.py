@@ -234,6 +234,21 @@ class _LostRaceQueue(queue.Queue[bytes]):
         return super().get(block, timeout)
 
 
+def test_the_sdk_report_receiver_cannot_block_on_its_empty_queue(arm: XArm) -> None:
+    # White box: the class of SDK 1.18.4's report queue, as the driver's containment leaves it. The
+    # receiver itself is the only producer, so its drop `get()` on an empty queue must return.
+    empty = type(arm._api._arm._stream_report.rx_que)()
+    returned = threading.Event()
+
+    def drop_like_the_receiver() -> None:
+        empty.get()  # the receiver's `if qsize() > 1: get()` after the reader won the race: no timeout
+        returned.set()
+
+    threading.Thread(target=drop_like_the_receiver, name="owmm-test-receiver", daemon=True).start()
+    assert returned.wait(2.0)
+    assert arm.reports_ok
+
+
 @pytest.fixture
 def quick_link_arm(mock: MockProcess, safety: SafetyMonitor) -> Iterator[XArm]:
     config = _config(mock, limits=LONG_HOLD, report_link_timeout_s=0.5, reconnect_initial_s=0.1)
