@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -9,7 +10,7 @@ import pytest
 from agent.cli import main
 from agent.trials import TrialStore
 
-pytestmark = [pytest.mark.sim, pytest.mark.slow]
+pytestmark = pytest.mark.sim
 
 
 def test_adapt_runs_one_iteration_on_a_simulated_drawer_and_records_every_trial(
@@ -48,3 +49,18 @@ def test_adapt_refuses_to_overwrite_a_run_without_resume(
     assert main(args) == 2  # DataError: pass --resume
     assert main([*args, "--resume"]) == 0  # the finished run is read back, nothing is added
     assert TrialStore.open_existing(run_dir).read_state().trials_done == 1
+
+
+def test_eval_runs_a_fixed_policy_and_writes_every_trial(
+    tiny: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    config, _, checkpoint = tiny
+    out = tmp_path / "eval.json"
+    status = main(
+        ["--config", str(config), "eval", "--object", "D1", "--checkpoint", str(checkpoint), "--trials", "2",
+         "--greedy", "--reward", "sim", "--out", str(out)]
+    )  # fmt: skip
+    assert status == 0
+    body = json.loads(out.read_text())
+    assert [t["index"] for t in body["trials"]] == [0, 1]
+    assert all(t["policy_version"] == 0 and t["reward"] in (-1, 0, 1) for t in body["trials"])

@@ -24,7 +24,7 @@ from harness.catalogue import get_object
 from harness.experiments.simrobot import open_practice_robot
 from harness.expert import expert_action
 
-pytestmark = [pytest.mark.sim, pytest.mark.slow]
+pytestmark = pytest.mark.sim
 
 
 class ScriptedPolicy:
