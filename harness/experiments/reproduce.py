@@ -44,18 +44,6 @@ from harness.experiments.simrobot import open_practice_robot
 log = logging.getLogger(__name__)
 
 
-def reproduction_agent_config() -> AgentConfig:
-    """The embedded default, except the trial gate's bound on the odometry's position std.
-
-    The fused estimate's std grows with every metre driven (VO drift has no absolute fix), about
-    3 mm per trial here, so the default 0.03 m refuses trial ~8 of 25; 0.10 m lets a 25-trial run
-    finish (requested from the odometry owner: /tmp/notes/requests.md). The error bounds are unchanged.
-    """
-    default = AgentConfig()
-    gate = replace(default.odometry.trial_gate, max_position_std=0.10)
-    return replace(default, odometry=replace(default.odometry, trial_gate=gate))
-
-
 @dataclass(frozen=True, kw_only=True)
 class ReproductionSettings:
     out_dir: Path = Path("runs/demo")
@@ -71,7 +59,7 @@ class ReproductionSettings:
     greedy_eval: bool = True
     workers: int = 2
     fresh: bool = False  # delete out_dir first; otherwise finished steps are reused and runs resumed
-    agent: AgentConfig = field(default_factory=reproduction_agent_config)
+    agent: AgentConfig = field(default_factory=AgentConfig)  # the embedded default, as `make demo` runs
 
 
 @dataclass(frozen=True, kw_only=True)
