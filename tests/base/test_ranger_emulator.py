@@ -113,15 +113,18 @@ def test_manual_version_query_gets_0x41a(host: Host, emulator: RangerEmulator) -
 
 
 def test_every_feedback_frame_is_published_with_dlc_8(host: Host, emulator: RangerEmulator) -> None:
-    seen: dict[int, int] = {}
+    dlcs: dict[int, set[int]] = {}  # every DLC seen per ID, not only the last one
     expected = {0x211, 0x221, 0x231, 0x241, 0x271, 0x281, 0x291, 0x311, 0x361, 0x362}
     expected |= set(range(0x251, 0x259)) | set(range(0x261, 0x269))
-    while not expected <= set(seen):
+    deadline = time.monotonic() + TIMEOUT
+    while not expected <= set(dlcs):
+        missing = sorted(hex(i) for i in expected - set(dlcs))
+        assert time.monotonic() < deadline, f"never published: {missing}"
         msg = host.bus.recv(timeout=TIMEOUT)
         assert msg is not None
-        seen[msg.arbitration_id] = msg.dlc
-    assert set(seen.values()) == {8}
-    assert 0x151 not in seen  # never the V1 marker
+        dlcs.setdefault(msg.arbitration_id, set()).add(msg.dlc)
+    assert {can_id: seen for can_id, seen in dlcs.items() if seen != {8}} == {}
+    assert 0x151 not in dlcs  # never the V1 marker
 
 
 def test_schedule_never_leaves_the_bus_quiet_for_10_ms(channel: str) -> None:
