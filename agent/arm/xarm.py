@@ -85,6 +85,7 @@ class XArmConfig:
     limits: ArmLimits = field(default_factory=ArmLimits)
     report_type: ReportType = "real"  # 'real' = 30003 at 100 Hz; 'rich' = 30002 at 5 Hz (currents at 355)
     command_timeout_s: float = 2.0  # the SDK's default reply timeout
+    connect_timeout_s: float = 10.0  # the SDK's constructor retries get_version up to 100 times
     connect_report_timeout_s: float = 3.0  # wait this long for the first report at open
     report_timeout_s: float = 0.1  # no report this long -> stop and refuse motion (100 Hz: 10 periods)
     report_link_timeout_s: float = 1.0  # no report this long -> link failure: a fresh SDK instance
@@ -109,6 +110,7 @@ class XArmConfig:
                 raise ValueError(f"ip = {self.ip!r}: expected a dotted IPv4 address or 'localhost'") from err
         for name in (
             "command_timeout_s",
+            "connect_timeout_s",
             "connect_report_timeout_s",
             "report_timeout_s",
             "report_link_timeout_s",
@@ -243,23 +245,54 @@ class XArm(Arm):
             self.counters["abandoned_sdk"] += 1
 
     def _connect(self) -> Any:
+        """A connected `XArmAPI`, within `connect_timeout_s`; `DeviceConnectionError` says why not.
+
+        The constructor runs in a daemon thread (`owmm-xarm-connect`): a controller that accepts the
+        socket but never answers keeps it in the SDK's version retries for minutes. An instance that
+        arrives after the caller gave up is disconnected by that thread.
+        """
         factory = self._api_factory or xarm_api_class()
-        try:
-            with guard_default_timeout():
-                api = factory(
-                    self.config.ip,
-                    is_radian=True,
-                    report_type=self.config.report_type,
-                    forbid_uds=self.config.forbid_uds,
-                    check_joint_limit=False,
+        outcome: list[Any] = []
+        given_up = threading.Event()
+        lock = threading.Lock()
+
+        def construct() -> None:
+            try:
+                with guard_default_timeout():
+                    api = factory(
+                        self.config.ip,
+                        is_radian=True,
+                        report_type=self.config.report_type,
+                        forbid_uds=self.config.forbid_uds,
+                        check_joint_limit=False,
+                    )
+            except Exception as err:  # the SDK raises a bare Exception('connect socket failed')
+                outcome.append(err)
+                return
+            with lock:
+                late = given_up.is_set()
+                if not late:
+                    outcome.append(api)
+            if late:
+                self._disconnect(api)
+
+        helper = threading.Thread(target=construct, name="owmm-xarm-connect", daemon=True)
+        helper.start()
+        helper.join(self.config.connect_timeout_s)
+        with lock:
+            if not outcome:
+                given_up.set()
+                raise DeviceConnectionError(
+                    f"xArm at {self.config.ip}: no connection within {self.config.connect_timeout_s} s"
                 )
-        except Exception as err:  # the SDK raises a bare Exception('connect socket failed')
-            raise DeviceConnectionError(f"xArm at {self.config.ip}: {err}") from err
-        if not api.connected:
-            self._disconnect(api)
+        result = outcome[0]
+        if isinstance(result, Exception):
+            raise DeviceConnectionError(f"xArm at {self.config.ip}: {result}") from result
+        if not result.connected:
+            self._disconnect(result)
             raise DeviceConnectionError(f"xArm at {self.config.ip}: command socket not connected")
         xarm_api_class()  # rebind prints of modules the SDK imported while connecting
-        return api
+        return result
 
     def _prepare(self, api: Any) -> None:
         """Report currents, collision sensitivity, enable, mode 5, state 0; wait for the first report.

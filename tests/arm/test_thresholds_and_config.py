@@ -124,3 +124,9 @@ def test_config_rejects_a_report_timeout_shorter_than_the_report_period() -> Non
     with pytest.raises(ValueError, match="report_timeout_s"):
         XArmConfig(report_type="rich")
     assert XArmConfig(report_type="rich", report_timeout_s=0.5).report_timeout_s == 0.5
+
+
+def test_config_rejects_a_link_timeout_shorter_than_the_report_timeout() -> None:
+    # Reports gone past the link bound drop the SDK instance; that must never come before the stop.
+    with pytest.raises(ValueError, match="report_link_timeout_s"):
+        XArmConfig(report_timeout_s=0.5, report_link_timeout_s=0.2)

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import pytest
 
 from agent.arm.xarm import XArm, XArmConfig
-from agent.errors import SafetyTripError
+from agent.errors import DeviceConnectionError, SafetyTripError
 from agent.safety import SafetyEvent, SafetyMonitor
 from agent.types import Twist3D
 from tests.arm.conftest import wait_for
@@ -211,3 +211,20 @@ def test_close_returns_although_the_sdk_disconnect_blocks(
     assert _close_within(arm, bound_s=5.0)
     assert not arm.is_open
     assert all(api.disconnect_called.is_set() for api in made)
+
+
+def test_a_controller_that_never_answers_fails_the_open_and_its_late_sdk_is_disconnected() -> None:
+    answer = threading.Event()
+    made: list[FakeXArmAPI] = []
+
+    def factory(ip: str, **kw: object) -> FakeXArmAPI:
+        answer.wait(10.0)  # the SDK in its get_version retries
+        made.append(FakeXArmAPI(ip, **kw))
+        return made[-1]
+
+    config = XArmConfig(ip="127.0.0.1", gripper=False, connect_timeout_s=0.2)
+    arm = XArm(config, safety=SafetyMonitor([5.0] * 6), api_factory=factory)
+    with pytest.raises(DeviceConnectionError, match="no connection within"):
+        arm.open()
+    answer.set()
+    assert wait_for(lambda: bool(made) and not made[0].connected)
