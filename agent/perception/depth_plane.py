@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from agent.camera.interface import RGBDFrame
 from agent.perception.geometry import (
@@ -27,6 +28,28 @@ from agent.perception.segmentation import SegmentationMasks, Segmenter
 
 @dataclass(frozen=True, kw_only=True)
 class DepthPlaneConfig:
+    """Settings of the fallback. The defaults are for D435 frames at 640 x 480; `low_resolution()` is
+    the documented setting for about 128 x 128 frames (the harness's simulated camera), where a door
+    has a few hundred to a few thousand pixels and a handle 15-60, a lever bar 2-3 px tall:
+
+        [perception.segmentation.depth_plane]
+        min_door_px = 200
+        min_handle_px = 8
+        hull_margin_px = 4
+        door_refits = 1
+        handle_open_px = 0
+
+    Measured on the harness's objects A1-D2 (seeds 0 and 1 of `open_practice_robot`, 16 frames at
+    harness commit 5cff242, rendered without noise, then D435 noise sigma_z = 0.0042 z² added): the
+    handle was found in 15 of 16 frames (IoU 0.48-0.98 against the labels; C1 at seed 1, a 15 px knob,
+    was missed), handle point error against the privileged target 6-13 mm, as with the true masks;
+    with the defaults, 1 of 16. Caution: the harness's own depth noise is 0.0171 z² at 128 px (its
+    stereo model takes the 128 px focal length; a D435 computes depth at 640 x 480 or more, 0.0042 z²).
+    Under that noise this setting refuses all 16 frames (`PerceptionError`: the on-plane mask is
+    speckle); widening `plane_threshold_per_m2` to 0.03 found 8 of 16 but returned a wrong blob,
+    0.4-1.2 m off, in the others, so do not. Test: tests/perception/test_depth_plane_low_resolution.py.
+    """
+
     pixel_stride: int = 4  # plane search on every n-th pixel in each direction
     floor_clearance_m: float = 0.05  # points lower than this in the base frame are floor
     max_tilt_rad: float = math.radians(20.0)  # an upright plane's normal is this close to horizontal
@@ -40,7 +63,18 @@ class DepthPlaneConfig:
     min_handle_px: int = 30
     hull_margin_px: int = 15
     min_door_px: int = 500
+    # Refits of the plane on the door region alone: RANSAC over the whole view can tilt its plane to
+    # take in part of a parallel wall or frame a few cm behind the leaf, and then misses part of the leaf
+    door_refits: int = 0
+    # The protrusion mask is opened with a (2 r + 1)² square against speckle; at low resolution a
+    # lever bar is 2-3 px tall and the opening erases it (0 = no opening)
+    handle_open_px: int = 1
     seed: int = 0
+
+    @classmethod
+    def low_resolution(cls) -> DepthPlaneConfig:
+        """The setting documented above for frames of about 128 x 128 px."""
+        return cls(min_door_px=200, min_handle_px=8, hull_margin_px=4, door_refits=1, handle_open_px=0)
 
     def __post_init__(self) -> None:
         if self.pixel_stride < 1 or self.max_planes < 1 or self.ransac_iterations < 3:
@@ -58,6 +92,8 @@ class DepthPlaneConfig:
         for name in ("min_handle_px", "min_door_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected >= 1")
+        if self.door_refits < 0 or self.handle_open_px < 0:
+            raise ValueError("door_refits and handle_open_px must be >= 0")
         if self.hull_margin_px < 0:
             raise ValueError(f"hull_margin_px = {self.hull_margin_px!r}: expected >= 0")
         if not 0.0 < self.min_protrusion_m < self.max_protrusion_m:
@@ -145,15 +181,22 @@ class DepthPlaneSegmenter(Segmenter):
         R, t = self.T_base_cam[:3, :3], self.T_base_cam[:3, 3]
         z_base = R[2, 0] * x_cam + R[2, 1] * y_cam + R[2, 2] * z + t[2]
         valid = (z > 0.0) & (z_base > cfg.floor_clearance_m)  # the floor is neither door nor handle
-        h = plane.n[0] * x_cam + plane.n[1] * y_cam + plane.n[2] * z + plane.d
         tol = cfg.plane_threshold_m + cfg.plane_threshold_per_m2 * z**2
-        on_plane = valid & (np.abs(h) < tol)
-        kernel = np.ones((5, 5), np.uint8)
-        door = _largest_component(
-            cv2.morphologyEx(on_plane.astype(np.uint8), cv2.MORPH_OPEN, kernel) > 0, cfg.min_door_px
-        )
-        if door is None:
-            raise PerceptionError("the upright plane has no connected region large enough for a door")
+        rng = np.random.default_rng(cfg.seed)
+        h, door = self._door_region(plane, x_cam=x_cam, y_cam=y_cam, z=z, valid=valid, tol=tol)
+        for _ in range(cfg.door_refits):
+            points = np.stack([x_cam[door], y_cam[door], z[door]], axis=1)
+            plane = orient_towards(
+                fit_plane(
+                    points,
+                    rng=rng,
+                    iterations=cfg.ransac_iterations,
+                    threshold_m=cfg.plane_threshold_m,
+                    threshold_per_m2=cfg.plane_threshold_per_m2,
+                ),
+                np.zeros(3),
+            )
+            h, door = self._door_region(plane, x_cam=x_cam, y_cam=y_cam, z=z, valid=valid, tol=tol)
         # The handle hides part of the door and, seen obliquely, may overhang its edge: look inside the
         # door region's convex hull, grown by a margin.
         hull = cv2.convexHull(cv2.findNonZero(door.astype(np.uint8)))
@@ -162,7 +205,11 @@ class DepthPlaneSegmenter(Segmenter):
         margin = cfg.hull_margin_px
         outline = cv2.dilate(filled, np.ones((2 * margin + 1, 2 * margin + 1), np.uint8)) > 0
         bump = valid & outline & (h > cfg.min_protrusion_m) & (h < cfg.max_protrusion_m)
-        bump = cv2.morphologyEx(bump.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+        if cfg.handle_open_px > 0:
+            side = 2 * cfg.handle_open_px + 1
+            bump = (
+                cv2.morphologyEx(bump.astype(np.uint8), cv2.MORPH_OPEN, np.ones((side, side), np.uint8)) > 0
+            )
         handle = self._handle_blob(frame, bump)
         if handle is None:
             raise PerceptionError("nothing stands out of the door plane like a handle")
@@ -173,6 +220,27 @@ class DepthPlaneSegmenter(Segmenter):
         return SegmentationMasks(
             door=door & ~handle, handle=handle, source="depth_plane", stamp_ns=frame.stamp_ns
         )
+
+    def _door_region(
+        self,
+        plane: Plane,
+        *,
+        x_cam: npt.NDArray[np.float64],
+        y_cam: npt.NDArray[np.float64],
+        z: npt.NDArray[np.float64],
+        valid: Mask,
+        tol: npt.NDArray[np.float64],
+    ) -> tuple[npt.NDArray[np.float64], Mask]:
+        """Each pixel's height over `plane` and the largest connected region on it (speckle opened away)."""
+        h: npt.NDArray[np.float64] = plane.n[0] * x_cam + plane.n[1] * y_cam + plane.n[2] * z + plane.d
+        on_plane = valid & (np.abs(h) < tol)
+        kernel = np.ones((5, 5), np.uint8)
+        door = _largest_component(
+            cv2.morphologyEx(on_plane.astype(np.uint8), cv2.MORPH_OPEN, kernel) > 0, self.config.min_door_px
+        )
+        if door is None:
+            raise PerceptionError("the upright plane has no connected region large enough for a door")
+        return h, door
 
     def _handle_blob(self, frame: RGBDFrame, bump: Mask) -> Mask | None:
         """The biggest blob no wider than a handle can be."""
