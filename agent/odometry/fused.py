@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 
 from agent.base.interface import MobileBase, WheelOdometry
+from agent.base.ranger_kinematics import integrate_twist
 from agent.clock import Clock
 from agent.errors import DeviceTimeoutError, StaleDataError
 from agent.odometry.fusion import OdometryFilter, PoseEstimate
@@ -59,7 +60,7 @@ class FusedOdometry:
                 if last is None or odom.stamp_ns > last.stamp_ns:
                     self._last_wheel = odom
                     if last is not None and (odom.stamp_ns - last.stamp_ns) * 1e-9 > self.max_wheel_gap_s:
-                        self.filter.apply_odometry_increment(odom.stamp_ns, odom.pose.relative_to(last.pose))
+                        self._bridge(last, odom)
                     self.filter.update_wheel(odom.stamp_ns, odom.twist, mode)
         if self.vo is not None:
             try:
@@ -71,3 +72,13 @@ class FusedOdometry:
             self.filter.check_vo_timeout(now_ns)
         self.filter.predict_to(now_ns)
         return self.filter.estimate()
+
+    def _bridge(self, last: WheelOdometry, odom: WheelOdometry) -> None:
+        """Move the filter over a gap by the base's own odometry from where the filter already is.
+
+        The last poll predicted past `last` up to the filter's time with the estimated twist; the
+        increment starts there, or that stretch would be counted twice.
+        """
+        predicted_s = max(0.0, (self.filter.stamp_ns - last.stamp_ns) * 1e-9)
+        already = integrate_twist(last.pose, self.filter.estimate().twist, predicted_s)
+        self.filter.apply_odometry_increment(odom.stamp_ns, odom.pose.relative_to(already))

@@ -205,3 +205,29 @@ def test_resetter_turns_a_timeout_into_a_failed_report() -> None:
 def test_reset_config_rejects_a_negative_time_limit_given_as_an_int() -> None:
     with pytest.raises(ValueError, match="time_limit_s"):
         ResetConfig(time_limit_s=-1)
+
+
+def test_a_gap_after_polled_motion_is_bridged_once_and_the_stopped_twist_is_accepted() -> None:
+    clock = SteppedClock(0.005)
+    base = KinematicBase(clock).open()  # no wheel error: its odometry is the truth
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None)
+    clock.sleep(0.015)  # each poll comes 15 ms after a wheel sample, as on the robot
+    for _ in range(100):  # polled driving: the filter predicts those 15 ms past each sample
+        base.set_twist(BodyTwist(0.3, 0.0, 0.0))
+        clock.sleep(0.02)
+        odometry.poll()
+    error_before = odometry.poll().pose.x - base.true_pose().x
+    for _ in range(100):  # a primitive drives on for 2 s and stops; nobody polls
+        base.set_twist(BodyTwist(0.3, 0.0, 0.0))
+        clock.sleep(0.02)
+    base.stop()
+    clock.sleep(0.5)
+    after_gap = odometry.poll()
+    assert odometry.filter.stats.odometry_increments == 1
+    assert odometry.filter.stats.wheel_rejected == 0  # the stopped base's zero twist was not gated out
+    assert after_gap.pose.x - base.true_pose().x == pytest.approx(error_before, abs=5e-4)
+    for _ in range(50):
+        clock.sleep(0.02)
+        odometry.poll()
+    assert odometry.poll().pose.x - base.true_pose().x == pytest.approx(error_before, abs=5e-4)
+    base.close()
