@@ -16,7 +16,7 @@ import pytest
 from agent.config.loader import from_mapping, load_toml
 from agent.hardware import HardwareConfig, open_hardware_robot
 from agent.robot import Robot
-from tests.e2e.shims import RangerEmulatorProcess, XArmMockProcess
+from tests.e2e.shims import RangerEmulatorProcess, XArmMockProcess, close_within
 from tests.vcan.fixtures import VCAN_CHANNEL
 
 CONFIG_PATH = Path(__file__).resolve().parent / "hardware_shims.toml"
@@ -86,4 +86,4 @@ def robot(ranger: RangerEmulatorProcess, hardware_config: HardwareConfig) -> Ite
     robot = open_hardware_robot(hardware_config)
     robot.open()
     yield robot
-    robot.close()
+    close_within(robot, "the hardware robot")

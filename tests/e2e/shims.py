@@ -15,9 +15,11 @@ import select
 import socket
 import subprocess
 import sys
+import threading
 import time
+import traceback
 from collections.abc import Callable, Sequence
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 import can
 
@@ -26,6 +28,7 @@ from firmware_shims.xarm.server import COMMAND_PORT, ControlClient
 START_TIMEOUT_S = 120.0  # a Python process importing numpy and python-can under UML
 ANSWER_TIMEOUT_S = 30.0
 CALL_TIMEOUT_S = 30.0
+CLOSE_TIMEOUT_S = 60.0  # a robot closes in about 1 s even under UML; past this it is hung
 XARM_CONTROL_PORT = 30010
 
 
@@ -40,6 +43,42 @@ def wait_until(condition: Callable[[], bool], timeout_s: float, what: str, poll_
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
         time.sleep(poll_s)
+
+
+class _Closeable(Protocol):
+    def close(self) -> None: ...
+
+
+def close_within(closeable: _Closeable, what: str, timeout_s: float = CLOSE_TIMEOUT_S) -> None:
+    """`closeable.close()`, failing with every thread's stack if it is still running after `timeout_s`.
+
+    A hung close (a driver waiting on a vendor thread) then fails its own test quickly and says where,
+    instead of eating the tier's time limit. The helper thread is a daemon: it cannot keep pytest alive.
+    """
+    errors: list[BaseException] = []
+
+    def close() -> None:
+        try:
+            closeable.close()
+        except BaseException as err:  # re-raised in the test's thread
+            errors.append(err)
+
+    closer = threading.Thread(target=close, name=f"e2e-close-{what}", daemon=True)
+    closer.start()
+    closer.join(timeout_s)
+    if closer.is_alive():
+        raise AssertionError(f"{what} did not close within {timeout_s} s; threads:\n{thread_stacks()}")
+    if errors:
+        raise errors[0]
+
+
+def thread_stacks() -> str:
+    """Every live thread's name and stack, for a failure message."""
+    names = {t.ident: t.name for t in threading.enumerate()}
+    return "\n".join(
+        f"--- {names.get(ident, ident)}\n{''.join(traceback.format_stack(frame))}"
+        for ident, frame in sys._current_frames().items()
+    )
 
 
 def _read_line(stream: IO[str], timeout_s: float, what: str) -> str:

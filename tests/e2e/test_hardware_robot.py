@@ -19,7 +19,7 @@ from agent.errors import SafetyTripError
 from agent.robot import Robot
 from agent.types import BodyTwist, Twist3D
 from firmware_shims.ranger.wire import HostMotion, read_motion_command
-from tests.e2e.shims import RangerEmulatorProcess, XArmMockProcess, wait_until
+from tests.e2e.shims import RangerEmulatorProcess, XArmMockProcess, close_within, wait_until
 
 # A hang must end in a traceback long before the vcan runner's own per-test limit.
 pytestmark = [pytest.mark.vcan, pytest.mark.e2e, pytest.mark.timeout(240)]
@@ -58,7 +58,7 @@ def _drive_until(
 
 def _base_still(ranger: RangerEmulatorProcess) -> bool:
     state = ranger.snapshot()
-    return abs(state["vx"]) < 1e-3 and abs(state["vy"]) < 1e-3 and abs(state["wz"]) < 1e-3
+    return bool(abs(state["vx"]) < 1e-3 and abs(state["vy"]) < 1e-3 and abs(state["wz"]) < 1e-3)
 
 
 def _arm_still(xarm: XArmMockProcess) -> bool:
@@ -91,8 +91,9 @@ class MotionRecorder:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join()
+        self._thread.join(WAIT_S)  # it polls every 0.2 s
         self._bus.shutdown()
+        assert not self._thread.is_alive(), "the CAN listener did not stop"
 
 
 @pytest.fixture
@@ -229,7 +230,7 @@ def test_close_while_moving_leaves_nothing_moving(
     _drive_until(robot, lambda: ranger.snapshot()["vx"] > 0.1, "the base to move", base=base_cmd, arm=arm_cmd)
     robot.base.set_twist(base_cmd)
     robot.arm.set_ee_twist(arm_cmd, duration_s=1.0)
-    robot.close()
+    close_within(robot, "the moving robot")
     assert not [t.name for t in threading.enumerate() if t.name.startswith("owmm")]
     wait_until(lambda: _base_still(ranger), WAIT_S, "the emulated base to stop after close")
     wait_until(lambda: _arm_still(xarm), WAIT_S, "the mock arm to stop after close")
