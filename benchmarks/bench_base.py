@@ -82,15 +82,20 @@ def bench_lost_frames(seconds: float = 4.0) -> None:
     ):
         with _rig(config) as (emulator, base, _):
             time.sleep(0.5)
+            # Both counts taken with the bus quiet and the driver's queue drained, so no frame in
+            # flight is counted on one side only (that would hide as many lost frames).
+            emulator.set_fault("silent", True)
+            time.sleep(0.3)
             sent0, received0 = emulator.stats.frames_sent, base.state().stats.frames_received
+            emulator.set_fault("silent", False)
             time.sleep(seconds)
-            emulator.set_fault("silent", True)  # stop publishing; let the driver drain its queue
+            emulator.set_fault("silent", True)
             time.sleep(0.3)
             sent = emulator.stats.frames_sent - sent0
             received = base.state().stats.frames_received - received0
             stats = base.state().stats
-        # Frames sent by the emulator in the window that the driver never counted.
-        lost = max(0, sent - received)
+        # Frames the emulator sent in the window that the driver never counted (negative: a miscount).
+        lost = sent - received
         print(
             f"lost frames, {label}: {lost} of {sent:,} ({sent / seconds:,.0f} frames/s); "
             f"malformed {stats.codec_errors}, unknown {stats.unknown_ids}"
