@@ -3,7 +3,8 @@
 The expert reads the object's true geometry and mechanics (turn direction, unlatch angle, opening
 direction, closer zone) and picks primitive-space actions with noise; the primitives then execute
 them through the device interfaces like any policy's. Types per category (N = 2):
-A: (UNLOCK, OPEN), B: (ROTATE, OPEN), C and D: (OPEN, OPEN).
+A: (UNLOCK, OPEN), B: (ROTATE, OPEN), C and D: (OPEN, OPEN), where C and D's first OPEN opens the
+object wide and the second is a short follow-through pull.
 """
 
 from __future__ import annotations
