@@ -294,7 +294,9 @@ def test_bag_without_the_depth_topic_is_a_data_error(tmp_path: Path) -> None:
 def test_replay_camera_plays_a_bag(tmp_path: Path) -> None:
     bag = tmp_path / "fixture"
     _write_bag(bag, 2)
-    camera = ReplayCamera(ReplayConfig(path=bag, stream=FAST, keep_stamps=True))
+    # A manual clock: on the wall clock a 1 s hiccup of a loaded machine let the watchdog rewind the
+    # replay, and the repeated frame broke the order check.
+    camera = ReplayCamera(ReplayConfig(path=bag, stream=FAST, keep_stamps=True), clock=ManualClock())
     stamps: list[int] = []
     with camera:
         while not stamps or stamps[-1] < 10**9 + 33_000_000:
