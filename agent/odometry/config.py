@@ -11,22 +11,25 @@ from agent.odometry.t265 import T265Config
 
 @dataclass(frozen=True, kw_only=True)
 class RunTrialStartBounds(TrialStartBounds):
-    """`TrialStartBounds` with a position-std bound that lets a 25-trial run (5 x 5) finish.
+    """`TrialStartBounds` with std bounds that let a 25-trial run (5 x 5) finish.
 
-    The fused estimate has no absolute fix: its xy std only grows, with every metre driven, at the
-    filter's modelled VO drift (`FusionConfig.vo_drift_xy_per_sqrt_m` 0.01, 0.04 when slow, as a
-    reset's approach is). Measured on the pybullet robot with its simulated T265 (catalogue v3, 5 x 5
-    on A1 and B1): 0.008-0.009 m after the first reset, growing about 2.3e-4 m² of variance per trial,
-    0.060-0.075 m after the 25th. The bound 0.03 m of `TrialStartBounds` refuses trial 6-8; 0.10 m is
-    the 25-trial figure with 30 % headroom. What stays as strict: the estimate's distance from the
-    reset goal (3 cm, 2 deg) and the yaw std (2 deg). What is weaker: a start is no longer refused for a
-    slow, *modelled* accumulation of up to 10 cm (1 sigma) over the run; the sim T265 actually drifts
-    0.005 m/sqrt(m), 2-8 times less than the filter assumes. A gate on the std growth since the run's
-    anchor (the stricter design) needs the gate itself to change (`agent/odometry/reset.py`).
-    A config file's `[odometry.trial_gate]` table starts from these defaults.
+    The fused estimate has no absolute fix: its std only grows, with every metre driven and radian
+    turned, at the filter's modelled VO drift (`FusionConfig.vo_drift_xy_per_sqrt_m` 0.01, 0.04 when
+    slow, as a reset's approach is; yaw 0.005 rad/sqrt(rad)). Measured on the pybullet robot with its
+    simulated T265 (catalogue v3-v4, 5 x 5 runs on A1, A2, B1): xy std 0.008-0.009 m after the first
+    reset, growing about 2.3e-4 m² of variance per trial, 0.060-0.075 m after the 25th; yaw std
+    0.036 rad by trial 17 on A2 (so about 0.044 rad by the 25th). `TrialStartBounds`' 0.03 m and
+    0.035 rad refuse trials 6-8 and 17; 0.10 m and 0.06 rad are the 25-trial figures with about 30 %
+    headroom. What stays as strict: the estimate's distance from the reset goal (3 cm, 2 deg). What is
+    weaker: a start is no longer refused for a slow, *modelled* accumulation of up to 10 cm and 3.4 deg
+    (1 sigma) over a run; the sim T265 actually drifts 0.005 m/sqrt(m), 2-8 times less than the filter
+    assumes. A gate on the std growth since the run's anchor (the stricter design) needs the gate itself
+    to change (`agent/odometry/reset.py`). A config file's `[odometry.trial_gate]` table starts from
+    these defaults.
     """
 
     max_position_std: float = 0.10  # m, worst horizontal axis, over a 25-trial run (see above)
+    max_yaw_std: float = 0.06  # rad, over a 25-trial run (see above)
 
 
 @dataclass(frozen=True, kw_only=True)

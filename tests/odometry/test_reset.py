@@ -131,8 +131,9 @@ def test_trial_refused_when_the_reset_error_is_above_bound() -> None:
 
 
 def test_the_configured_gate_admits_the_std_of_a_25_trial_run() -> None:
-    gate = OdometryConfig().trial_gate  # measured: 0.075 m after the 25th reset of a 5 x 5 run
-    decision = trial_may_start(_result(Pose2D(0.005, 0.0, 0.005), np.diag([0.075**2, 0.075**2, 1e-4])), gate)
+    gate = OdometryConfig().trial_gate  # measured: 0.075 m after the 25th reset; yaw extrapolated
+    covariance = np.diag([0.075**2, 0.075**2, 0.044**2])
+    decision = trial_may_start(_result(Pose2D(0.005, 0.0, 0.005), covariance), gate)
     assert decision.allowed
 
 
@@ -141,14 +142,18 @@ def test_the_configured_gate_still_refuses_an_uncertain_or_missed_start() -> Non
     lost = trial_may_start(_result(Pose2D(0.0, 0.0, 0.0), np.diag([0.12**2, 1e-4, 1e-4])), gate)
     assert not lost.allowed
     assert "position std" in lost.reasons[0]
+    turned = trial_may_start(_result(Pose2D(0.0, 0.0, 0.0), np.diag([1e-4, 1e-4, 0.08**2])), gate)
+    assert not turned.allowed
+    assert "yaw std" in turned.reasons[0]
     missed = trial_may_start(_result(Pose2D(0.04, 0.0, 0.0), np.diag([1e-4] * 3)), gate)
     assert not missed.allowed
     assert "position error" in missed.reasons[0]
 
 
 def test_a_partial_trial_gate_table_keeps_the_run_length_default() -> None:
-    config = from_mapping(OdometryConfig, {"trial_gate": {"max_yaw_std": 0.05}})
+    config = from_mapping(OdometryConfig, {"trial_gate": {"max_position_error": 0.02}})
     assert config.trial_gate.max_position_std == OdometryConfig().trial_gate.max_position_std
+    assert config.trial_gate.max_yaw_std == OdometryConfig().trial_gate.max_yaw_std
 
 
 def test_reset_config_rejects_an_approach_faster_than_the_maximum() -> None:
