@@ -14,7 +14,9 @@ import torch
 from agent.episodes import Episode
 from agent.errors import DataError
 from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig
-from agent.policy.dataset import trials_to_batch
+from agent.policy.dataset import episodes_to_batch, trials_to_batch
+from agent.policy.distributions import categorical_log_prob
+from agent.policy.losses import bc_loss, reinforce_loss
 from agent.types import PrimitiveType
 from tests.policy.bandit import noisy_demos, render, tiny_policy_config
 
@@ -208,3 +210,30 @@ def test_same_seed_same_bc_policy(tmp_path: Path, demos: list[Episode]) -> None:
     b.train_bc(demos)
     image = render("lever", np.random.default_rng(5))
     assert a.sample(image, seed=2) == b.sample(image, seed=2)
+
+
+def test_the_update_steps_on_online_plus_alpha_times_offline_loss(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    # One plain SGD step, so the new weights are w - lr * grad L and the test sees which loss was
+    # stepped on (the reported loss value alone would not show a wrong backward).
+    offline = demos[:5]  # as many as the online trials: the draw is all of them, whose mean is order-free
+    changes = {"online_optimizer": "sgd", "online_learning_rate": 0.05, "online_gradient_steps": 1}
+    trainer = _trainer(tmp_path / "run", bc_checkpoint, alpha=0.3, **changes)
+    trials = _trials(trainer, 5)
+    reference = _trainer(tmp_path / "reference", bc_checkpoint)
+    net = reference.policy.network
+    net.train()
+    online, rewards = trials_to_batch(trials, tiny_policy_config())
+    _, lp_types, lp_cont = reference.policy.log_probs(online)
+    logits, _, lp_cont_off = reference.policy.log_probs(episodes_to_batch(offline, tiny_policy_config()))
+    offline_types = episodes_to_batch(offline, tiny_policy_config()).types
+    loss = reinforce_loss(lp_types, lp_cont, rewards) + 0.3 * bc_loss(
+        categorical_log_prob(logits, offline_types), lp_cont_off
+    )
+    loss.backward()  # type: ignore[no-untyped-call]
+    expected = {name: p.detach() - 0.05 * p.grad for name, p in net.named_parameters() if p.grad is not None}
+
+    trainer.online_update(trials, offline)
+    for name, p in trainer.policy.network.named_parameters():
+        torch.testing.assert_close(p.detach(), expected[name], rtol=1e-4, atol=1e-6, msg=name)
