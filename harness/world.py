@@ -53,7 +53,10 @@ class WorldConfig:
     max_joint_lag: float = 0.15  # rad the target may run ahead of a blocked joint
     grasp_force: float = 80.0  # N: bound of each of the hook's two anchor points
     grasp_spacing: float = 0.05  # m: the anchors sit this far above and below the hook centre
-    grasp_capture_radius: float = 0.03  # m: hook centre to handle axis for a grasp to form
+    # m: hook centre to handle axis for a grasp to form. The xArm gripper opens 86 mm, so closing it
+    # encloses a bar up to about 4 cm either side of the jaw centre (v3 used 3 cm: a quarter of BC's
+    # sampled grasps, 0.3 std x 8 cm offset scale, then missed even a plain handle).
+    grasp_capture_radius: float = 0.04
     slip_distance: float = 0.02  # m: anchor separation at which the grasp is lost
     hook_follow: float = 0.8  # fraction of the hook-to-handle offset taken up per arm control step
     joint_max_accel: float = 6.0  # rad/s² on the commanded joint velocities
