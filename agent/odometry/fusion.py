@@ -69,9 +69,6 @@ class FusionConfig:
     vo_slow_speed: float = 0.1  # m/s: below this the VO drift uses the slow value
     vo_slow_drift_xy_per_sqrt_m: float = 0.04
     max_predict_step_s: float = 0.05  # longer gaps are integrated in steps of at most this
-    # The twist after a gap bridged with the base's odometry pose is unknown (the base may have stopped
-    # or sped up): this std lets the next wheel twist through the gate instead of a stale one persisting.
-    gap_twist_std: float = 1.0  # m/s and rad/s
 
     initial_xy_std: float = 0.001
     initial_yaw_std: float = 0.001
@@ -298,7 +295,8 @@ class OdometryFilter:
         For gaps in which nobody polled (a primitive drove the base): the base driver's integrated
         pose moved by `delta`, which replaces the constant-twist prediction over the gap. Motion model
         x_pose = x_pose ⊕ delta, with F = ∂/∂x_pose and the drift random walks of that distance and
-        rotation as Q; the twist becomes uncertain (the next twist update sets it).
+        rotation as Q. The twist random-walks over the gap as in `predict` (σ = accel std × gap), so
+        after seconds the next twist update sets it, instead of being gated out against a stale one.
         """
         cfg, kf = self.config, self.kf
         x, P, F, Q = kf.x, kf.P, kf.F, kf.Q
@@ -314,7 +312,9 @@ class OdometryFilter:
         Q[:] = 0.0
         Q[0, 0] = Q[1, 1] = cfg.wheel_drift_xy_per_sqrt_m**2 * distance
         Q[2, 2] = cfg.wheel_drift_yaw_per_sqrt_rad**2 * rotation
-        Q[3, 3] = Q[4, 4] = Q[5, 5] = cfg.gap_twist_std**2
+        gap_s = max(0.0, (stamp_ns - self.stamp_ns) * 1e-9)
+        Q[3, 3] = Q[4, 4] = (cfg.accel_std_linear * gap_s) ** 2  # var of v after gap_s of white accel
+        Q[5, 5] = (cfg.accel_std_angular * gap_s) ** 2
         Q[6, 6] = Q[7, 7] = cfg.vo_slow_drift_xy_per_sqrt_m**2 * distance  # speed unknown: the slow value
         Q[8, 8] = cfg.vo_drift_yaw_per_sqrt_rad**2 * rotation
         np.matmul(F, P, out=self._tmp)
