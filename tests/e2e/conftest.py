@@ -1,6 +1,6 @@
 """Fixtures of the end-to-end tier: both shims as separate processes, and the hardware robot opened on them.
 
-The shims start once per session (a start costs seconds inside User-Mode Linux) and are reset to
+The shims start once for this folder (a start costs seconds inside User-Mode Linux) and are reset to
 power-on before each test; each test opens its own robot from `hardware_shims.toml`.
 """
 
@@ -37,7 +37,9 @@ def loopback() -> None:
             pytest.fail(f"loopback is down and `ip link set lo up` failed: {done.stderr.strip()}")
 
 
-@pytest.fixture(scope="session")
+# Package scope, not session: in the whole vcan tier the emulator must stop publishing on vcan0
+# before the tests of other folders (tests/vcan reads every frame on the bus) run.
+@pytest.fixture(scope="package")
 def ranger_process() -> Iterator[RangerEmulatorProcess]:
     try:
         socket.if_nametoindex(VCAN_CHANNEL)
@@ -51,7 +53,7 @@ def ranger_process() -> Iterator[RangerEmulatorProcess]:
     emulator.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def xarm_process(loopback: None) -> Iterator[XArmMockProcess]:
     mock = XArmMockProcess()
     yield mock
