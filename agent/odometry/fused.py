@@ -7,7 +7,7 @@ import logging
 from agent.base.interface import MobileBase, WheelOdometry
 from agent.base.ranger_kinematics import integrate_twist
 from agent.clock import Clock
-from agent.errors import DeviceTimeoutError, StaleDataError
+from agent.errors import ClosedError, DeviceTimeoutError, StaleDataError
 from agent.odometry.fusion import OdometryFilter, PoseEstimate
 from agent.odometry.interface import PoseSource
 from agent.odometry.modes import MotionMode
@@ -46,6 +46,15 @@ class FusedOdometry:
         self.vo = vo
         self.max_wheel_gap_s = max_wheel_gap_s
         self._last_wheel: WheelOdometry | None = None
+        if base is not None:
+            # The base's odometry now is where the odom frame starts: a first poll long after this is
+            # then bridged with the base's own increment, not predicted blind (the pose covariance of an
+            # unobserved constant-twist model grows with the cube of the time, and wheels alone never
+            # shrink the yaw part again).
+            try:
+                self._last_wheel = base.wheel_odometry()
+            except (DeviceTimeoutError, StaleDataError, ClosedError):
+                log.debug("no wheel odometry yet: the first poll starts the odometry")
 
     def poll(self, mode: MotionMode = MotionMode.UNKNOWN) -> PoseEstimate:
         """Fuse what arrived since the last poll and return the estimate at the clock's now."""

@@ -236,3 +236,17 @@ def test_a_gap_after_polled_motion_is_bridged_once_and_the_stopped_twist_is_acce
         odometry.poll()
     assert odometry.poll().pose.x - base.true_pose().x == pytest.approx(error_before, abs=5e-4)
     base.close()
+
+
+def test_a_first_poll_long_after_construction_keeps_the_start_covariance() -> None:
+    clock = SteppedClock(0.01)
+    base = KinematicBase(clock).open()
+    clock.sleep(0.05)  # the base reports odometry before the odometry is made, as on the robot
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None)
+    start_std = odometry.filter.estimate().yaw_std
+    clock.sleep(3.0)  # nobody polls (robot opened, loop not started): the base stands still
+    estimate = odometry.poll()
+    # bridged with the base's own (zero) increment, not 3 s of blind prediction (yaw std ~0.7 rad)
+    assert estimate.yaw_std == pytest.approx(start_std, abs=1e-3)
+    assert estimate.xy_std < 0.005
+    base.close()
