@@ -489,7 +489,10 @@ class SimWorld:
         rel = tcp - centre
         along = float(rel @ direction)
         radial = float(np.linalg.norm(rel - along * direction))
-        if radial > self.config.grasp_capture_radius or abs(along) > half + 0.01:
+        reach = half + 0.01
+        if self.spec.category == "A" and along * -self.spec.lever_dir > 0.0:
+            reach = half + 0.03  # past a lever's root the hook still closes round its neck and rosette
+        if radial > self.config.grasp_capture_radius or abs(along) > reach:
             log.debug("hook closed on nothing (radial %.3f m, along %.3f m of %.3f)", radial, along, half)
             return
         miss = float(np.linalg.norm(tcp - self.best_grasp_world()))
