@@ -50,7 +50,9 @@ def generate_demos(
     reports: list[DemoReport] = []
     if workers > 1:
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context, initializer=quiet_worker) as pool:
+        with ProcessPoolExecutor(
+            workers, mp_context=context, initializer=quiet_worker, max_tasks_per_child=1
+        ) as pool:
             for report in pool.map(_one, jobs):
                 reports.append(report)
                 if on_object is not None:

@@ -304,7 +304,9 @@ def reproduce(settings: ReproductionSettings) -> list[ObjectResult]:
     ]
     if settings.workers > 1:
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(settings.workers, mp_context=context, initializer=quiet_worker) as pool:
+        with ProcessPoolExecutor(
+            settings.workers, mp_context=context, initializer=quiet_worker, max_tasks_per_child=1
+        ) as pool:
             results = list(pool.map(adapt_object, jobs))
     else:
         results = [adapt_object(job) for job in jobs]
