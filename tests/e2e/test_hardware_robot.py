@@ -171,7 +171,10 @@ def _trip_while_moving(robot: Robot, ranger: RangerEmulatorProcess, xarm: XArmMo
     """
     base_cmd, arm_cmd = BodyTwist(BASE_SPEED, 0.0, 0.0), Twist3D(vx=ARM_SPEED)
     _drive_until(robot, lambda: ranger.snapshot()["vx"] > 0.1, "the base to move", base=base_cmd, arm=arm_cmd)
-    assert xarm.status()["moving"]
+    # A fresh, longer command: under a loaded UML the emulator's answer can outlast the 0.3 s duration.
+    robot.base.set_twist(base_cmd)
+    robot.arm.set_ee_twist(arm_cmd, duration_s=1.0)
+    wait_until(lambda: xarm.status()["moving"], WAIT_S, "the mock arm to move")
     xarm.spike(joint=0, amps=SPIKE_A, duration_s=SPIKE_S)
     deadline = time.monotonic() + WAIT_S
     while not robot.safety.tripped:
