@@ -60,9 +60,13 @@ class MobileBase(Lifecycle):
     def set_twist(self, twist: BodyTwist) -> BodyTwist:
         """Command `twist` until refreshed; returns what the backend will actually send after limits.
 
-        Raises `SafetyTripError` while a safety trip is latched (and commands zero).
+        Raises `SafetyTripError` while a safety trip is latched, and `ValueError` for a non-finite
+        twist (NaN passes every comparison of the speed clamp); both command zero first.
         """
         self._require_open()
+        if not all(math.isfinite(v) for v in twist):
+            self._set_twist(ZERO_BODY_TWIST)
+            raise ValueError(f"non-finite twist {twist}: refused before the wire; commanding zero")
         if self.safety is not None and self.safety.tripped:
             self._set_twist(ZERO_BODY_TWIST)
             self.safety.require_clear()

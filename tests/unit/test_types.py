@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from agent.arm.interface import ArmLimits
-from agent.base.interface import BaseLimits
+from agent.base.interface import BaseLimits, MobileBase, WheelOdometry
 from agent.types import BodyTwist, Pose2D, Twist3D, wrap_angle
 
 pytestmark = pytest.mark.unit
@@ -62,3 +62,23 @@ def test_limits_reject_non_positive_values() -> None:
         BaseLimits(max_linear_speed=0.0)
     with pytest.raises(ValueError, match="max_command_duration"):
         ArmLimits(max_command_duration=float("nan"))
+
+
+class _RecordingBase(MobileBase):
+    def __init__(self) -> None:
+        super().__init__(limits=BaseLimits())
+        self.sent: list[BodyTwist] = []
+
+    def _set_twist(self, twist: BodyTwist) -> BodyTwist:
+        self.sent.append(twist)
+        return twist
+
+    def _wheel_odometry(self, max_age_s: float | None) -> WheelOdometry:
+        raise NotImplementedError
+
+
+def test_non_finite_base_twist_is_refused_and_zero_is_commanded() -> None:
+    with _RecordingBase() as base:
+        with pytest.raises(ValueError, match="non-finite twist"):
+            base.set_twist(BodyTwist(float("nan"), 0.0, 0.0))
+        assert base.sent == [BodyTwist()]
