@@ -208,8 +208,9 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
     final_version = summary.policy_version
     evals = {}
     for name, version in (("bc", 0), ("adapted", final_version)):
-        evals[name] = _evaluate(job, config, run_dir, version=version, seed=seed)
-        _say(f"[{oid}] eval of {name} (version {version}): {evals[name][0]}/{evals[name][1]} opened")
+        evals[name] = _evaluate(job, config, run_dir, version=version, seed=seed) if s.eval_trials else (0, 0)
+        if s.eval_trials:
+            _say(f"[{oid}] eval of {name} (version {version}): {evals[name][0]}/{evals[name][1]} opened")
     store = TrialStore.open_existing(run_dir)
     trips = sum(t.safety_trips for t in store.summaries())
     return ObjectResult(
