@@ -1,6 +1,7 @@
 """Harness commands: `owmm sim show` (a picture of one trial) and `owmm demos --sim` (expert demos).
 
-Registered through the `owmm.commands` entry point (`harness.cli:register`).
+Registered through the `owmm.commands` entry point (`harness.cli:register`). The simulator is imported
+only when a command runs, so `owmm --help` stays quick and quiet (pybullet prints on import).
 """
 
 from __future__ import annotations
@@ -14,9 +15,6 @@ from typing import Any
 from agent.errors import ConfigError
 from agent.primitives import PrimitiveConfig
 from harness.catalogue import CATALOGUE, TRAINING_OBJECTS, get_object
-from harness.demos import write_expert_demos
-from harness.expert import expert_outcome
-from harness.pictures import render_trial
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +59,8 @@ def _show(args: argparse.Namespace) -> int:
     if args.params is not None and not all(-1.0 <= c <= 1.0 for c in args.params):
         raise ConfigError(f"--params {args.params}: every value must be in [-1, 1]")
     start = time.perf_counter()
+    from harness.pictures import render_trial  # noqa: PLC0415 (lazy: pybullet)
+
     summary = render_trial(
         args.object,
         seed=args.seed,
@@ -74,6 +74,8 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def _expert(args: argparse.Namespace) -> int:
+    from harness.expert import expert_outcome  # noqa: PLC0415 (lazy: pybullet)
+
     total = 0
     for object_id in args.objects:
         try:
@@ -95,6 +97,8 @@ def _demos(args: argparse.Namespace) -> int:
             get_object(object_id)
         except KeyError as err:
             raise ConfigError(str(err)) from err
+    from harness.demos import write_expert_demos  # noqa: PLC0415 (lazy: pybullet)
+
     written = write_expert_demos(
         args.out,
         objects=tuple(args.objects),
