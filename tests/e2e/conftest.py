@@ -20,8 +20,21 @@ from tests.e2e.shims import RangerEmulatorProcess, XArmMockProcess, close_within
 from tests.vcan.fixtures import VCAN_CHANNEL
 
 CONFIG_PATH = Path(__file__).resolve().parent / "hardware_shims.toml"
-# Inside User-Mode Linux syscalls are slow: the emulator publishes the per-wheel frames at low rates.
-UML_EMULATOR_RATES = ("--actuator-rate-hz", "10", "--driver-rate-hz", "2", "--bms-rate-hz", "1")
+# Inside User-Mode Linux syscalls are slow: the emulator publishes at low rates. At 50 Hz main frames
+# (about 490 frames/s in all) the driver read only about 320/s in the whole vcan tier: its socket
+# backlog grew to seconds, so each 0x221 it read carried the base's motion of seconds before while its
+# receive stamp said fresh, and the reset drove on that (truth 0.4 m past the goal). 20 Hz main frames
+# and 2 Hz per-wheel frames make about 180 frames/s.
+UML_EMULATOR_RATES = (
+    "--main-rate-hz",
+    "20",
+    "--actuator-rate-hz",
+    "2",
+    "--driver-rate-hz",
+    "1",
+    "--bms-rate-hz",
+    "1",
+)
 
 
 def _loopback_is_up() -> bool:
