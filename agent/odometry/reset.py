@@ -236,9 +236,14 @@ class ReturnToStart:
                 self._round = rounds
                 self._translate(goal, deadline_ns)
                 self._rotate(goal, deadline_ns)
-                estimate = self._settle(deadline_ns)
+                estimate, at_rest = self._settle(deadline_ns)
                 result = self._result(goal, estimate, start_ns, rounds)
-                if result.position_error <= cfg.position_tolerance and result.yaw_error <= cfg.yaw_tolerance:
+                within = (
+                    result.position_error <= cfg.position_tolerance and result.yaw_error <= cfg.yaw_tolerance
+                )
+                # Only an estimate at rest says where the base stopped: one that still moves after the
+                # settle time (late wheel frames still arriving) says where it was, so drive another round.
+                if within and at_rest:
                     log.info(
                         "reset reached goal in %.1f s, %d round(s): error %.4f m, %.4f rad",
                         result.duration_s,
@@ -247,8 +252,10 @@ class ReturnToStart:
                         result.yaw_error,
                     )
                     return result
+                if within:
+                    log.info("reset: within tolerance but the estimate still moves; another round")
             raise ResetNotConvergedError(
-                f"reset not within tolerance after {cfg.max_rounds} rounds: "
+                f"reset not within tolerance at rest after {cfg.max_rounds} rounds: "
                 f"{result.position_error:.3f} m, {result.yaw_error:.4f} rad",
                 result,
             )
@@ -313,8 +320,11 @@ class ReturnToStart:
             estimate = self._tick(BodyTwist(0.0, 0.0, math.copysign(rate, error)), deadline_ns)
         self._settle(deadline_ns)
 
-    def _settle(self, deadline_ns: int) -> PoseEstimate:
-        """Hold zero until the estimate is at rest (or `settle_timeout_s`), so the next phase starts still."""
+    def _settle(self, deadline_ns: int) -> tuple[PoseEstimate, bool]:
+        """Hold zero until the estimate is at rest (or `settle_timeout_s`), so the next phase starts still.
+
+        Returns the last estimate and whether it was at rest.
+        """
         cfg = self.config
         until_ns = self.clock.now_ns() + round(cfg.settle_timeout_s * 1e9)
         while True:
@@ -324,7 +334,7 @@ class ReturnToStart:
                 math.hypot(t.vx, t.vy) < cfg.settle_linear_speed and abs(t.wz) < cfg.settle_angular_speed
             )
             if at_rest or self.clock.now_ns() >= until_ns:
-                return estimate
+                return estimate, at_rest
 
 
 class _DeadlineReachedError(Exception):
