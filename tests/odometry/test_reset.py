@@ -14,6 +14,7 @@ from agent.odometry.fused import FusedOdometry
 from agent.odometry.fusion import FusionConfig, OdometryFilter, PoseEstimate
 from agent.odometry.reset import (
     ResetConfig,
+    ResetNotConvergedError,
     ResetResult,
     ResetTimeoutError,
     ReturnToStart,
@@ -249,4 +250,67 @@ def test_a_first_poll_long_after_construction_keeps_the_start_covariance() -> No
     # bridged with the base's own (zero) increment, not 3 s of blind prediction (yaw std ~0.7 rad)
     assert estimate.yaw_std == pytest.approx(start_std, abs=1e-3)
     assert estimate.xy_std < 0.005
+    base.close()
+
+
+class _StillMovingOdometry:
+    """An estimate inside the goal's tolerance whose twist never comes to rest: wheel frames still
+    arriving late, as a driver draining a receive backlog reads them (seen in User-Mode Linux)."""
+
+    vo = None
+
+    def __init__(self, clock: SteppedClock) -> None:
+        self.clock = clock
+
+    def poll(self, mode: object = None) -> PoseEstimate:
+        return PoseEstimate(
+            self.clock.now_ns(), Pose2D(0.0, 0.0, 0.0), BodyTwist(0.03, 0.0, 0.0), np.eye(3) * 1e-6, False
+        )
+
+
+def test_a_reset_is_not_reported_reached_while_the_estimate_still_moves() -> None:
+    clock = SteppedClock(0.01)
+    base = KinematicBase(clock).open()
+    controller = ReturnToStart(base, _StillMovingOdometry(clock), clock, ResetConfig())  # type: ignore[arg-type]
+    with pytest.raises(ResetNotConvergedError) as caught:
+        controller.drive_to(Pose2D(0.0, 0.0, 0.0))
+    assert caught.value.result.position_error == 0.0  # in tolerance, but never at rest
+    assert base.true_twist() == BodyTwist()
+    base.close()
+
+
+class _StallingBase:
+    """A base whose wheel frames stop arriving while `stalled` (the driver's newest 0x221 stays put)."""
+
+    def __init__(self, base: KinematicBase) -> None:
+        self.base = base
+        self.stalled = False
+        self._held = base.wheel_odometry()
+
+    def wheel_odometry(self) -> object:
+        if not self.stalled:
+            self._held = self.base.wheel_odometry()
+        return self._held
+
+
+def test_polls_through_a_stall_of_wheel_frames_do_not_inflate_the_yaw_std() -> None:
+    clock = SteppedClock(0.01)
+    base = KinematicBase(clock).open()
+    clock.sleep(0.05)
+    stalling = _StallingBase(base)
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=stalling, vo=None)  # type: ignore[arg-type]
+    for _ in range(10):
+        clock.sleep(0.02)
+        odometry.poll()
+    yaw_std_before = odometry.poll().yaw_std
+    stalling.stalled = True  # the control loop goes on polling for 0.6 s with no new wheel frame
+    for _ in range(30):
+        clock.sleep(0.02)
+        odometry.poll()
+    stalling.stalled = False
+    clock.sleep(0.02)
+    estimate = odometry.poll()
+    # bridged with the base's own (zero) increment; 0.6 s of blind prediction gave 0.039 rad
+    assert estimate.yaw_std == pytest.approx(yaw_std_before, abs=2e-3)
+    assert odometry.filter.stats.odometry_increments == 1
     base.close()
