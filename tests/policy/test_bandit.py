@@ -20,6 +20,12 @@ from tests.policy.bandit import (
 
 pytestmark = [pytest.mark.unit, pytest.mark.slow]
 
+
+def BANDIT_TRAINER(*, seed: int) -> TrainerConfig:  # noqa: N802 (reads as the config it names)
+    """The online step these thresholds were measured with (the bandit row of TrainerConfig's table)."""
+    return TrainerConfig(seed=seed, bc_random_shift_px=1, online_learning_rate=1e-2, grad_clip_norm=None)
+
+
 # A held-out knob: bigger and darker than the training knobs.
 KNOB = HeldOutObject("knob", patch_px=8, brightness=0.8, types=(ROTATE, OPEN), signs=(-1, -1))
 # The same look, but its knob turns the other way from every demonstration.
@@ -29,7 +35,7 @@ REVERSED_KNOB = HeldOutObject("knob", patch_px=8, brightness=0.8, types=(ROTATE,
 def _bc_then_adapt(tmp_path: Path, obj: HeldOutObject, seed: int, noise: float) -> tuple[float, float]:
     rng = np.random.default_rng(seed)
     demos = noisy_demos(rng, noise=noise)
-    trainer = PolicyTrainer(tiny_policy_config(), TrainerConfig(seed=seed, bc_random_shift_px=1), tmp_path)
+    trainer = PolicyTrainer(tiny_policy_config(), BANDIT_TRAINER(seed=seed), tmp_path)
     trainer.train_bc(demos)
     bc = success_rate(trainer, obj, np.random.default_rng(1000 + seed), 300)
     adapt(trainer, obj, demos, rng, iterations=5, rollouts=5)

@@ -218,7 +218,12 @@ def test_the_update_steps_on_online_plus_alpha_times_offline_loss(
     # One plain SGD step, so the new weights are w - lr * grad L and the test sees which loss was
     # stepped on (the reported loss value alone would not show a wrong backward).
     offline = demos[:5]  # as many as the online trials: the draw is all of them, whose mean is order-free
-    changes = {"online_optimizer": "sgd", "online_learning_rate": 0.05, "online_gradient_steps": 1}
+    changes = {
+        "online_optimizer": "sgd",
+        "online_learning_rate": 0.05,
+        "online_gradient_steps": 1,
+        "grad_clip_norm": None,  # the unclipped step; clipping has its own test below
+    }
     trainer = _trainer(tmp_path / "run", bc_checkpoint, alpha=0.3, **changes)
     trials = _trials(trainer, 5)
     reference = _trainer(tmp_path / "reference", bc_checkpoint)
@@ -237,3 +242,21 @@ def test_the_update_steps_on_online_plus_alpha_times_offline_loss(
     trainer.online_update(trials, offline)
     for name, p in trainer.policy.network.named_parameters():
         torch.testing.assert_close(p.detach(), expected[name], rtol=1e-4, atol=1e-6, msg=name)
+
+
+def test_gradient_clipping_bounds_the_size_of_an_online_step(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    # One plain SGD step moves the weights by lr * g; clipped, |g| <= grad_clip_norm.
+    clip, lr = 1e-3, 0.05
+    changes = {"online_optimizer": "sgd", "online_learning_rate": lr, "online_gradient_steps": 1}
+    trainer = _trainer(tmp_path / "run", bc_checkpoint, grad_clip_norm=clip, **changes)
+    before = [p.detach().clone() for p in trainer.policy.network.parameters()]
+    trainer.online_update(_trials(trainer, 5), demos[:5])
+    step = torch.sqrt(
+        sum(
+            ((p.detach() - b) ** 2).sum()
+            for p, b in zip(trainer.policy.network.parameters(), before, strict=True)
+        )
+    )
+    assert 0.0 < float(step) <= lr * clip * (1 + 1e-4)
