@@ -1,0 +1,126 @@
+"""One full trial of the adaptation loop on the hardware robot against both shims (vcan0, loopback TCP).
+
+The real wiring (`agent.adapters.build_adaptation_loop`: primitives executor, odometry reset, trial
+store) over the real drivers. What a CI machine cannot supply is replaced, visibly: a scripted policy
+(one OPEN primitive), a fixed grasp target in front of the arm (no door to perceive), a fixed reward.
+Without visual odometry: the recorded T265 stream shows a robot at rest, which the reset would rightly
+read as a disagreement with the wheels.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+
+from agent.adapters import build_adaptation_loop
+from agent.camera.interface import RGBDFrame
+from agent.config import AgentConfig
+from agent.errors import DataError
+from agent.hardware import HardwareConfig, VisualOdometrySelection, open_hardware_robot
+from agent.loop import LoopConfig
+from agent.rewards.interface import RewardOutcome, RewardRequest, RewardSource
+from agent.robot import Robot
+from agent.trials import TrialStore
+from agent.trials.record import SampledAction, TrialRecord
+from agent.types import GraspTarget, PrimitiveType
+from tests.e2e.shims import RangerEmulatorProcess, XArmMockProcess, close_within
+
+# One trial takes about 20 s inside User-Mode Linux; a hang must end in a traceback well before the
+# runner's own per-test limit.
+pytestmark = [pytest.mark.vcan, pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(240)]
+
+# 6 cm ahead of the mock arm's power-on tool point (0.39, 0, 0.41 m in the arm frame), through the
+# default arm mount (0.20, 0, 0.55 m): the base is already aligned and the reach is short.
+GRASP = GraspTarget(p_base=(0.65, 0.0, 0.956), n_base=(-1.0, 0.0, 0.0), source="fixed-test-target")
+OPEN_FORWARD = SampledAction(
+    types=(PrimitiveType.OPEN,),
+    grasp_offset=(0.0, 0.0, 0.0),
+    params=(0.3,),  # 0.3 x 0.25 m/s for 2 s: 0.15 m forward, then the reset drives back
+    log_prob_types=0.0,
+    log_prob_params=0.0,
+    policy_version=0,
+)
+
+
+class ScriptedPolicy:
+    """The loop's `Policy` protocol, playing one fixed action; an update only counts versions."""
+
+    def __init__(self, action: SampledAction) -> None:
+        self.action = action
+        self._version = 0
+
+    @property
+    def version(self) -> int:
+        return self._version
+
+    def sample(
+        self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None, rng: object
+    ) -> SampledAction:
+        return dataclasses.replace(self.action, policy_version=self._version)
+
+    def update(self, trials: Sequence[TrialRecord]) -> int:
+        self._version += 1
+        return self._version
+
+    def save(self, folder: Path) -> None:
+        (folder / f"scripted-v{self._version}.json").write_text(json.dumps({"version": self._version}))
+
+    def load(self, folder: Path, version: int) -> None:
+        if not (folder / f"scripted-v{version}.json").exists():
+            raise DataError(f"no scripted policy version {version} in {folder}")
+        self._version = version
+
+
+class FixedGraspTarget:
+    def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
+        return GRASP
+
+
+class FixedReward(RewardSource):
+    name = "fixed-test-reward"
+
+    def _get_reward(self, request: RewardRequest) -> RewardOutcome:
+        return RewardOutcome(value=0, source=self.name, reason="the e2e test's fixed reward")
+
+
+def test_one_full_trial_runs_on_the_shims_and_is_recorded(
+    tmp_path: Path,
+    ranger: RangerEmulatorProcess,
+    xarm: XArmMockProcess,
+    hardware_config: HardwareConfig,
+) -> None:
+    config = dataclasses.replace(hardware_config, visual_odometry=VisualOdometrySelection(backend="none"))
+    agent_config = AgentConfig(adapt=LoopConfig(iterations=1, rollouts_per_iteration=1, seed=0))
+    robot = open_hardware_robot(config).open()
+    try:
+        with FixedReward() as reward:
+            loop = build_adaptation_loop(
+                robot,
+                config=agent_config,
+                object_id="shim-door",
+                run_dir=tmp_path / "run",
+                policy=ScriptedPolicy(OPEN_FORWARD),  # type: ignore[arg-type]
+                reward_source=reward,
+                grasp_targets=FixedGraspTarget(),
+            )
+            summary = loop.run()
+        wheel = robot.base.wheel_odometry()  # for the failure messages: what the driver read last
+    finally:
+        close_within(robot, "the hardware robot")
+    assert summary.trials == 1
+    assert summary.policy_version == 1
+    record = TrialStore.open_existing(tmp_path / "run").load_trial(0)
+    assert (record.reward, record.reward_source) == (0, "fixed-test-reward")
+    assert not record.safety_events
+    assert record.reset is not None
+    assert record.reset.ok, record.reset
+    truth = ranger.snapshot()
+    # the reset brought the base back, as the emulator's own ground truth says (not the odometry)
+    assert truth["x"] == pytest.approx(0.0, abs=0.05), (truth, wheel, record.reset)
+    assert not xarm.status()["moving"]
