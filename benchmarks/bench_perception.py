@@ -12,21 +12,18 @@ import time
 
 import numpy as np
 
-from agent.camera.interface import CameraIntrinsics
 from agent.perception.depth_plane import DepthPlaneSegmenter
 from agent.perception.geometry import (
     PerceptionError,
     angle_between,
     invert_transform,
-    make_transform,
     rotation_angle,
 )
 from agent.perception.grasp import PerceptionConfig, perceive_grasp
 from agent.perception.segmentation import SegmentationMasks
-from calibration.board import Checkerboard
 from calibration.handeye import HandEyeView, board_pose, calibrate_eye_to_hand
 from calibration.intrinsics import calibrate_intrinsics
-from calibration.synthetic import handeye_arm_poses, perturb, random_board_pose, render_board
+from calibration.synthetic import handeye_arm_poses, perturb, random_board_pose, render_board, standard_rig
 from tests.perception.scenes import CATEGORIES, render_scene
 
 DISTANCES_M = (0.6, 0.8, 1.0, 1.25, 1.5)
@@ -141,25 +138,7 @@ def harness_resolution() -> None:
 
 
 def calibration_recovery(seeds: int = 3) -> None:
-    true_k = CameraIntrinsics(
-        width=640,
-        height=480,
-        fx=612.3,
-        fy=611.1,
-        cx=321.7,
-        cy=238.2,
-        distortion=(0.06, -0.12, 0.0005, -0.0003, 0.0),
-    )
-    board = Checkerboard(cols=9, rows=6, square_m=0.03)
-    T_base_arm = make_transform(np.eye(3), np.array([0.1, 0.0, 0.45]))
-    from agent.perception.geometry import quaternion_to_rotation  # noqa: PLC0415
-
-    T_base_cam = make_transform(
-        quaternion_to_rotation((-0.5963678, 0.5963678, -0.3799282, 0.3799282)), np.array([0.25, 0.0, 1.2])
-    )
-    T_gripper_board = make_transform(
-        quaternion_to_rotation((0.0, 0.0, 0.1, 0.995)), np.array([0.0, -0.05, 0.08])
-    )
+    true_k, board, T_base_arm, T_base_cam, T_gripper_board = standard_rig()
     focal_pct, cx_px, t_mm, r_deg = [], [], [], []
     for seed in range(seeds):
         rng = np.random.default_rng(100 + seed)

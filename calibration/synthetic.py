@@ -7,18 +7,53 @@ supersampled canvas, then averaged down, so corner positions are exact to well u
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
 from agent.camera.interface import CameraIntrinsics
-from agent.perception.geometry import Transform, invert_transform, make_transform
+from agent.perception.geometry import Transform, invert_transform, make_transform, quaternion_to_rotation
 from calibration.board import Checkerboard
 
 BACKGROUND = 90
 WHITE = 235
 BLACK = 25
+
+
+class SyntheticRig(NamedTuple):
+    """A camera with known intrinsics watching a board held by the arm: the ground truth of a synthetic
+    calibration (the camera looks down and forward from 1.2 m over the base, eye-to-hand)."""
+
+    intrinsics: CameraIntrinsics
+    board: Checkerboard
+    T_base_arm: Transform
+    T_base_cam: Transform
+    T_gripper_board: Transform
+
+
+def standard_rig() -> SyntheticRig:
+    """The D435-like rig the calibration tests and the perception benchmark both recover."""
+    return SyntheticRig(
+        intrinsics=CameraIntrinsics(
+            width=640,
+            height=480,
+            fx=612.3,
+            fy=611.1,
+            cx=321.7,
+            cy=238.2,
+            distortion=(0.06, -0.12, 0.0005, -0.0003, 0.0),
+        ),
+        board=Checkerboard(cols=9, rows=6, square_m=0.03),
+        T_base_arm=make_transform(np.eye(3), np.array([0.1, 0.0, 0.45])),
+        T_base_cam=make_transform(
+            quaternion_to_rotation((-0.5963678, 0.5963678, -0.3799282, 0.3799282)), np.array([0.25, 0.0, 1.2])
+        ),
+        T_gripper_board=make_transform(
+            quaternion_to_rotation((0.0, 0.0, 0.1, 0.995)), np.array([0.0, -0.05, 0.08])
+        ),
+    )
 
 
 def _project(

@@ -19,34 +19,18 @@ from agent.perception.calibration_files import (
 )
 from agent.perception.geometry import (
     invert_transform,
-    make_transform,
-    quaternion_to_rotation,
     rotation_angle,
     rotation_to_quaternion,
 )
-from calibration.board import Checkerboard, detect_corners
+from calibration.board import detect_corners
 from calibration.handeye import HandEyeView, board_pose, calibrate_eye_to_hand
 from calibration.intrinsics import calibrate_intrinsics
-from calibration.synthetic import handeye_arm_poses, perturb, random_board_pose, render_board
+from calibration.synthetic import handeye_arm_poses, perturb, random_board_pose, render_board, standard_rig
 from calibration.validate import CalibrationRejectedError, ValidationBounds, save_if_valid
 
 pytestmark = pytest.mark.unit
 
-TRUE_K = CameraIntrinsics(
-    width=640,
-    height=480,
-    fx=612.3,
-    fy=611.1,
-    cx=321.7,
-    cy=238.2,
-    distortion=(0.06, -0.12, 0.0005, -0.0003, 0.0),
-)
-BOARD = Checkerboard(cols=9, rows=6, square_m=0.03)
-T_BASE_ARM = make_transform(np.eye(3), np.array([0.1, 0.0, 0.45]))
-T_BASE_CAM = make_transform(
-    quaternion_to_rotation((-0.5963678, 0.5963678, -0.3799282, 0.3799282)), np.array([0.25, 0.0, 1.2])
-)
-T_GRIPPER_BOARD = make_transform(quaternion_to_rotation((0.0, 0.0, 0.1, 0.995)), np.array([0.0, -0.05, 0.08]))
+TRUE_K, BOARD, T_BASE_ARM, T_BASE_CAM, T_GRIPPER_BOARD = standard_rig()
 
 
 @pytest.fixture(scope="module")
