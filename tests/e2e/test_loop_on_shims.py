@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -121,6 +122,9 @@ def test_one_full_trial_runs_on_the_shims_and_is_recorded(
     assert record.reset is not None
     assert record.reset.ok, record.reset
     truth = ranger.snapshot()
-    # the reset brought the base back, as the emulator's own ground truth says (not the odometry)
-    assert truth["x"] == pytest.approx(0.0, abs=0.05), (truth, wheel, record.reset)
+    # The reset brought the base back, as the emulator's own ground truth says (not the odometry):
+    # within the trial gate's own error bounds (3 cm, 2 deg), the start being the emulator's origin.
+    bounds = agent_config.odometry.trial_gate
+    assert math.hypot(truth["x"], truth["y"]) <= bounds.max_position_error, (truth, wheel, record.reset)
+    assert abs(truth["yaw"]) <= bounds.max_yaw_error, (truth, wheel, record.reset)
     assert not xarm.status()["moving"]
