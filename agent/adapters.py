@@ -30,10 +30,9 @@ from agent.odometry.fusion import OdometryFilter
 from agent.odometry.reset import ReturnToStart
 from agent.odometry.resetter import OdometryResetter
 from agent.perception.calibration_files import CameraCalibration, load_camera_calibration
-from agent.perception.geometry import PerceptionError
 from agent.perception.grasp import perceive_grasp
 from agent.perception.segmentation import Segmenter
-from agent.perception.service import GraspPerceptionConfig, build_segmenter
+from agent.perception.service import GraspPerceptionConfig, build_segmenter, with_calibrated_intrinsics
 from agent.policy.loop_adapter import LoopPolicy
 from agent.policy.trainer import PolicyTrainer
 from agent.primitives.executor import PrimitiveExecutor
@@ -80,14 +79,8 @@ class PerceptionGraspTargets:
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         """`PerceptionError` (an `AgentError`) when the frame shows no door and handle: the loop stops
         with the robot still, and the run can be resumed once the view is fixed."""
-        K = self.calibration.intrinsics
         if self.config.use_calibrated_intrinsics:
-            if (K.width, K.height) != (frame.intrinsics.width, frame.intrinsics.height):
-                raise PerceptionError(
-                    f"calibration is for {K.width} x {K.height}, the camera streams "
-                    f"{frame.intrinsics.width} x {frame.intrinsics.height}"
-                )
-            frame = frame._replace(intrinsics=K)
+            frame = with_calibrated_intrinsics(frame, self.calibration)
         masks = self.segmenter.segment(frame)
         return perceive_grasp(frame, masks, self.calibration.T_base_cam, self.config.geometry).target
 
