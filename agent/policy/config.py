@@ -147,6 +147,9 @@ class TrainerConfig:
     offline_batch_size: int | None = None  # None = as many offline demos as online trials (the paper)
     reward_baseline: RewardBaseline = "none"
     grad_clip_norm: float | None = 1.0  # None = unclipped
+    # Trust region of one online update: after each gradient step KL(pi_before || pi) is measured on the
+    # online batch; a step that leaves the region is shrunk back into it and ends the update. None = off.
+    online_max_kl: float | None = None
 
     def __post_init__(self) -> None:
         # NaN compares False with every bound, so each number is checked to be finite first
@@ -169,10 +172,10 @@ class TrainerConfig:
             raise ValueError(f"bc_random_shift_px = {self.bc_random_shift_px}: expected >= 0")
         if self.offline_batch_size is not None and self.offline_batch_size < 0:
             raise ValueError(f"offline_batch_size = {self.offline_batch_size}: expected >= 0 or unset")
-        if self.grad_clip_norm is not None and not (
-            math.isfinite(self.grad_clip_norm) and self.grad_clip_norm > 0
-        ):
-            raise ValueError(f"grad_clip_norm = {self.grad_clip_norm}: expected a finite number > 0 or unset")
+        for name in ("grad_clip_norm", "online_max_kl"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} = {value}: expected a finite number > 0 or unset")
         # A misspelt mode would otherwise fall through to Adam / batch_normalise without a word.
         if self.online_optimizer not in ("adam", "sgd"):
             raise ValueError(f"online_optimizer = {self.online_optimizer!r}: expected 'adam' or 'sgd'")

@@ -136,5 +136,12 @@ class Policy:
         lp_cont = squashed_log_prob(batch.actions.to(self.device), mean, log_std, self.config.action_clip_eps)
         return logits, categorical_log_prob(logits, types), lp_cont
 
+    def distribution(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`(type logits (B, N, K), pre-tanh mean (B, D), log-std (B, D))` of pi on the batch's images,
+        the Gaussian conditioned on the batch's types."""
+        features = self.network.features(batch.images.to(self.device))
+        mean, log_std = self.network.action_distribution(features, batch.types.to(self.device))
+        return self.network.type_logits(features), mean, log_std
+
     def parameter_count(self) -> int:
         return sum(p.numel() for p in self.network.parameters())

@@ -31,7 +31,7 @@ from agent.policy.checkpoints import (
 )
 from agent.policy.config import PolicyConfig, TrainerConfig, plain_mapping
 from agent.policy.dataset import Batch, OnlineTrial, episodes_to_batch, random_shift, trials_to_batch
-from agent.policy.distributions import categorical_entropy
+from agent.policy.distributions import categorical_entropy, categorical_kl, gaussian_kl
 from agent.policy.losses import (
     bc_loss,
     finetune_loss,
@@ -43,6 +43,8 @@ from agent.policy.policy import Policy, PolicySample
 from agent.storage import atomic_write_bytes
 
 log = logging.getLogger(__name__)
+
+_BACKTRACK_HALVINGS = 10  # 2^-10 of a step: below that the step is undone
 
 METRICS_COLUMNS = (
     "time_ns",
@@ -57,6 +59,7 @@ METRICS_COLUMNS = (
     "type_entropy",
     "grasp_std",
     "param_std",
+    "kl",
 )
 
 
@@ -98,6 +101,7 @@ class UpdateStep:
     loss_offline: float
     online_batch_size: int
     offline_batch_size: int
+    kl: float | None = None  # KL(pi_before_update || pi) on the online batch after this step, if measured
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -257,6 +261,7 @@ class PolicyTrainer:
         cache: dict[int, Batch] = {}
         optimizer = self._optimizer()
         net = self.policy.network
+        reference = self._distribution(online) if cfg.online_max_kl is not None else None
         net.train()
         steps = []
         for step in range(cfg.online_gradient_steps):
@@ -272,7 +277,14 @@ class PolicyTrainer:
             optimizer.zero_grad()
             loss.backward()  # type: ignore[no-untyped-call]
             self._clip_gradients()
+            before = [p.detach().clone() for p in net.parameters()] if reference is not None else []
             optimizer.step()
+            kl, overshot = None, False
+            if reference is not None and cfg.online_max_kl is not None:
+                kl = self._kl_from(reference, online)
+                overshot = kl > cfg.online_max_kl
+                if overshot:
+                    kl = self._backtrack(before, reference, online, cfg.online_max_kl)
             steps.append(
                 UpdateStep(
                     loss=loss.item(),
@@ -280,6 +292,7 @@ class PolicyTrainer:
                     loss_offline=loss_offline.item(),
                     online_batch_size=len(online),
                     offline_batch_size=n_offline,
+                    kl=kl,
                 )
             )
             self.metrics.write(
@@ -290,8 +303,11 @@ class PolicyTrainer:
                 loss_online=loss_online.item(),
                 loss_offline=loss_offline.item(),
                 mean_reward=float(rewards.mean()),
+                kl=kl,
                 **self._exploration_stats(online),
             )
+            if overshot:  # the trust region is full: the rest of this update's steps would leave it
+                break
         net.eval()
         self.policy.version += 1
         extra: dict[str, float | int | str] = {"mean_reward": float(rewards.mean())}
@@ -300,6 +316,42 @@ class PolicyTrainer:
         return UpdateResult(
             version=self.version, checkpoint=path, mean_reward=float(rewards.mean()), steps=tuple(steps)
         )
+
+    @torch.no_grad()
+    def _distribution(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.policy.distribution(batch)
+
+    def _kl_from(self, reference: tuple[torch.Tensor, torch.Tensor, torch.Tensor], batch: Batch) -> float:
+        """Mean over the batch of `KL(pi_ref || pi) = KL_types(I) + KL_theta(I, C)` at the batch's types C
+        (sampled from pi_ref, so this estimates the KL of the joint distribution over (C, g, c))."""
+        ref_logits, ref_mean, ref_log_std = reference
+        logits, mean, log_std = self._distribution(batch)
+        kl = categorical_kl(ref_logits, logits) + gaussian_kl(ref_mean, ref_log_std, mean, log_std)
+        return float(kl.mean())
+
+    def _backtrack(
+        self,
+        before: Sequence[torch.Tensor],
+        reference: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        batch: Batch,
+        max_kl: float,
+    ) -> float:
+        """Shrink the last step, `theta = theta_0 + 2^-k (theta_1 - theta_0)` for k = 1..10, to the first
+        point inside the trust region (TRPO's line search without its improvement test); failing that,
+        undo the step. Returns the KL where the parameters are left."""
+        params = list(self.policy.network.parameters())
+        after = [p.detach().clone() for p in params]
+        for k in range(1, _BACKTRACK_HALVINGS + 1):
+            with torch.no_grad():
+                for p, p0, p1 in zip(params, before, after, strict=True):
+                    p.copy_(p0 + 0.5**k * (p1 - p0))
+            kl = self._kl_from(reference, batch)
+            if kl <= max_kl:
+                return kl
+        with torch.no_grad():
+            for p, p0 in zip(params, before, strict=True):
+                p.copy_(p0)
+        return self._kl_from(reference, batch)
 
     def _demo_batch(self, cache: dict[int, Batch], demos: Sequence[Episode], i: int) -> Batch:
         if i not in cache:

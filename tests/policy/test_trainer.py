@@ -15,7 +15,7 @@ from agent.episodes import Episode
 from agent.errors import DataError
 from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig
 from agent.policy.dataset import episodes_to_batch, trials_to_batch
-from agent.policy.distributions import categorical_log_prob
+from agent.policy.distributions import categorical_kl, categorical_log_prob, gaussian_kl
 from agent.policy.losses import bc_loss, reinforce_loss
 from agent.types import PrimitiveType
 from tests.policy.bandit import noisy_demos, render, tiny_policy_config
@@ -260,3 +260,61 @@ def test_gradient_clipping_bounds_the_size_of_an_online_step(
         )
     )
     assert 0.0 < float(step) <= lr * clip * (1 + 1e-4)
+
+
+def _policy_kl(
+    trainer: PolicyTrainer, reference: tuple[torch.Tensor, ...], trials: list[OnlineTrial]
+) -> float:
+    batch, _ = trials_to_batch(trials, trainer.policy_config)
+    with torch.no_grad():
+        logits, mean, log_std = trainer.policy.distribution(batch)
+    ref_logits, ref_mean, ref_log_std = reference
+    kl = categorical_kl(ref_logits, logits) + gaussian_kl(ref_mean, ref_log_std, mean, log_std)
+    return float(kl.mean())
+
+
+def test_the_trust_region_bounds_the_kl_of_an_update_and_ends_it_early(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    # A large step (SGD at lr 1, unclipped) leaves any small trust region after its first step; the
+    # step is shrunk back inside and the update ends there.
+    max_kl = 0.01
+    changes = {"online_optimizer": "sgd", "online_learning_rate": 1.0, "grad_clip_norm": None}
+    free = _trainer(tmp_path / "free", bc_checkpoint, online_gradient_steps=3, **changes)
+    trials = _trials(free, 6)
+    batch, _ = trials_to_batch(trials, free.policy_config)
+    with torch.no_grad():
+        reference = free.policy.distribution(batch)
+    free.online_update(trials, demos[:6])
+    assert _policy_kl(free, reference, trials) > max_kl  # without the region the update leaves it
+
+    bounded = _trainer(
+        tmp_path / "bounded", bc_checkpoint, online_gradient_steps=3, online_max_kl=max_kl, **changes
+    )
+    result = bounded.online_update(trials, demos[:6])
+    assert len(result.steps) == 1
+    measured = _policy_kl(bounded, reference, trials)
+    assert result.steps[0].kl == pytest.approx(measured, rel=1e-4, abs=1e-9)
+    assert 0.0 < measured <= max_kl
+    assert result.version == 1
+
+
+def test_a_small_update_inside_the_trust_region_runs_all_its_steps(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    trainer = _trainer(tmp_path / "run", bc_checkpoint, online_gradient_steps=3, online_max_kl=1e3)
+    result = trainer.online_update(_trials(trainer, 5), demos[:5])
+    assert len(result.steps) == 3
+    kls = [s.kl for s in result.steps]
+    assert all(kl is not None and 0.0 < kl < 1e3 for kl in kls)
+    with (tmp_path / "run" / "metrics.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r["phase"] == "online"]
+    assert [float(r["kl"]) for r in rows] == pytest.approx(kls)
+
+
+def test_without_a_trust_region_no_kl_is_measured(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    trainer = _trainer(tmp_path / "run", bc_checkpoint)
+    result = trainer.online_update(_trials(trainer, 5), demos[:5])
+    assert [s.kl for s in result.steps] == [None, None, None]
