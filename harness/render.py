@@ -1,7 +1,8 @@
 """The simulated D435: a pinhole camera on the mast, RGB, metric depth with D435-like noise, labels.
 
 Depth noise follows the stereo error model sigma_z = z^2 * subpixel / (f * baseline) with the
-D435's 50 mm baseline, plus dropouts inside the minimum range and at random (about 1 %).
+D435's 50 mm baseline and the focal length of its depth imager (not of the rendered image), plus
+dropouts inside the minimum range and at random (about 1 %).
 """
 
 from __future__ import annotations
@@ -21,8 +22,24 @@ from harness.world import SimWorld
 LABELS = {"background": 0, "robot": 1, "frame": 2, "leaf": 3, "handle": 4}
 
 
+# The D435 depth imager at 640 x 480 with its nominal 87 deg horizontal field of view:
+# f = (640 / 2) / tan(87 deg / 2) = 337.2 px, so sigma_z = 0.08 z^2 / (337.2 * 0.05) = 0.0047 z^2.
+# (A factory-calibrated unit reports fx of about 383 px at 640 x 480, 0.0042 z^2: the nominal field of
+# view errs on the noisy side.)
+D435_DEPTH_WIDTH_PX = 640
+D435_DEPTH_HFOV_RAD = math.radians(87.0)
+D435_DEPTH_FOCAL_PX = (D435_DEPTH_WIDTH_PX / 2.0) / math.tan(D435_DEPTH_HFOV_RAD / 2.0)
+
+
 @dataclass(frozen=True, kw_only=True)
 class CameraModel:
+    """The rendered view (`intrinsics`) and the depth noise of the sensor behind it.
+
+    The D435 matches stereo on its own imagers at 640 x 480 or more and is then resampled to the
+    stream: the noise takes `depth_focal_px` (the depth computation's focal length), never the render's
+    fx, which at 128 px would make the noise about 3.6 x too large.
+    """
+
     intrinsics: CameraIntrinsics
     near: float = 0.1
     far: float = 10.0
@@ -30,6 +47,16 @@ class CameraModel:
     subpixel: float = 0.08  # px, D435 subpixel RMS
     min_range: float = 0.28  # m, minimum depth at the default resolution
     dropout: float = 0.01
+    depth_focal_px: float = D435_DEPTH_FOCAL_PX  # px, focal length of the stereo depth computation
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.depth_focal_px) and self.depth_focal_px > 0.0):
+            raise ValueError(f"depth_focal_px = {self.depth_focal_px!r}: expected a positive focal length")
+
+    @property
+    def depth_noise_per_m2(self) -> float:
+        """k in sigma_z = k z^2: subpixel / (f baseline), in 1/m."""
+        return self.subpixel / (self.depth_focal_px * self.baseline)
 
     @staticmethod
     def d435_like(size: int) -> CameraModel:
@@ -77,8 +104,7 @@ def render_rgbd(
     # Linearise the OpenGL depth buffer: z = f n / (f - (f - n) d).
     depth = model.far * model.near / (model.far - (model.far - model.near) * zb)
     if rng is not None:
-        f_px = k.fx
-        sigma = depth**2 * model.subpixel / (f_px * model.baseline)
+        sigma = depth**2 * model.depth_noise_per_m2  # sigma_z = z^2 subpixel / (f_depth baseline)
         depth = depth + rng.standard_normal(depth.shape) * sigma
         depth[rng.random(depth.shape) < model.dropout] = 0.0
     depth[(depth < model.min_range) | (depth > model.far * 0.99)] = 0.0

@@ -43,11 +43,16 @@ class DepthPlaneConfig:
     harness commit 5cff242, rendered without noise, then D435 noise sigma_z = 0.0042 z² added): the
     handle was found in 15 of 16 frames (IoU 0.48-0.98 against the labels; C1 at seed 1, a 15 px knob,
     was missed), handle point error against the privileged target 6-13 mm, as with the true masks;
-    with the defaults, 1 of 16. Caution: the harness's own depth noise is 0.0171 z² at 128 px (its
-    stereo model takes the 128 px focal length; a D435 computes depth at 640 x 480 or more, 0.0042 z²).
-    Under that noise this setting refuses all 16 frames (`PerceptionError`: the on-plane mask is
-    speckle); widening `plane_threshold_per_m2` to 0.03 found 8 of 16 but returned a wrong blob,
-    0.4-1.2 m off, in the others, so do not. Test: tests/perception/test_depth_plane_low_resolution.py.
+    with the defaults, 1 of 16. The harness's noise was 0.0171 z² until its stereo model took the
+    depth imager's focal length instead of the 128 px render's (`harness.render.CameraModel.
+    depth_focal_px`, 337 px: 0.0047 z²); under 0.0171 z² this setting refuses all 48 start frames
+    (`PerceptionError`: the on-plane mask is speckle), and widening `plane_threshold_per_m2` to 0.03
+    found 8 of 16 but a wrong blob, 0.4-1.2 m off, in the others, so do not. On the harness's own
+    frames now (`benchmarks/bench_sim_grasp.py`: A1-D2 x seeds 0-5, harness/experiments/perception.toml)
+    42 of 48 targets lie within 5 cm of the privileged one (handle point 7-15 mm, as with the true
+    masks; normal within 2.8 deg); the other 6 are another blob, returned without an error: C1's
+    carcass edge outgrows its 15-31 px knob (3), or the arm beside the handle joins the handle mask
+    (3, 70-280 mm off). Tests: tests/perception/test_depth_plane_low_resolution.py, tests/sim/.
     """
 
     pixel_stride: int = 4  # plane search on every n-th pixel in each direction
