@@ -1,0 +1,173 @@
+"""Perception grasp targets on the harness: how often `harness/experiments/perception.toml`'s pipeline
+gives a target at the test objects' start poses, and its error against the simulator's geometry.
+
+Run: `.venv/bin/python -m benchmarks sim_grasp`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from agent.adapters import PerceptionGraspTargets, make_grasp_targets
+from agent.config import AgentConfig, load_config
+from agent.perception.geometry import PerceptionError, angle_between
+from agent.perception.grasp import perceive_grasp
+from agent.perception.segmentation import SegmentationMasks
+from agent.perception.service import with_calibrated_intrinsics
+from harness.backend import SimCamera
+from harness.catalogue import TEST_OBJECTS
+from harness.experiments.simrobot import open_practice_robot
+from harness.render import LABELS, CameraModel
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "harness" / "experiments" / "perception.toml"
+SEEDS = tuple(range(6))
+# A target this far from the handle's centre is another blob (a frame edge, the arm), not a handle error.
+WRONG_BLOB_M = 0.05
+
+Outcome = Literal["found", "wrong", "refused"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class FrameResult:
+    object_id: str
+    seed: int
+    outcome: Outcome
+    handle_mm: float = math.nan
+    normal_deg: float = math.nan
+    true_masks_handle_mm: float = math.nan  # the geometry on the labelled masks: its own error
+    wrong_blob_labels: tuple[str, ...] = ()  # what the mask covered when it was another blob
+    reason: str = ""
+
+
+def perception_config(path: Path = CONFIG) -> AgentConfig:
+    """The config file with its calibration path taken from the repository root, wherever we run."""
+    config = load_config(path)
+    calibration = config.grasp.calibration_path
+    if calibration is not None and not calibration.is_absolute():
+        config = dataclasses.replace(
+            config, grasp=dataclasses.replace(config.grasp, calibration_path=REPO / calibration)
+        )
+    return config
+
+
+def measure_frame(
+    object_id: str, seed: int, config: AgentConfig, *, depth_focal_px: float | None = None
+) -> FrameResult:
+    """One start frame of `open_practice_robot(object_id, seed)` through the configured grasp targets."""
+    with open_practice_robot(object_id, seed) as robot:
+        camera = robot.camera
+        assert isinstance(camera, SimCamera)
+        assert robot.sim is not None
+        if depth_focal_px is not None:
+            camera.model = dataclasses.replace(camera.model, depth_focal_px=depth_focal_px)
+        targets = make_grasp_targets(robot, config)
+        assert isinstance(targets, PerceptionGraspTargets)
+        frame = camera.async_read(config.adapt.frame_timeout_s)
+        labels = camera.labels_for(frame)
+        truth = robot.sim.privileged_grasp_target()
+        p_true = np.asarray(truth.p_base)
+        calibrated = with_calibrated_intrinsics(frame, targets.calibration)
+        reference = perceive_grasp(
+            calibrated,
+            SegmentationMasks(
+                door=labels == LABELS["leaf"], handle=labels == LABELS["handle"], source="labels"
+            ),
+            targets.calibration.T_base_cam,
+            config.perception.geometry,
+        )
+        true_masks_mm = float(np.linalg.norm(reference.p_base - p_true)) * 1e3
+        try:
+            target = targets.grasp_target(robot, frame)
+        except PerceptionError as err:
+            return FrameResult(
+                object_id=object_id,
+                seed=seed,
+                outcome="refused",
+                true_masks_handle_mm=true_masks_mm,
+                reason=str(err),
+            )
+        handle_m = float(np.linalg.norm(np.asarray(target.p_base) - p_true))
+        normal_deg = math.degrees(angle_between(np.asarray(target.n_base), np.asarray(truth.n_base)))
+        if handle_m <= WRONG_BLOB_M:
+            outcome: Outcome = "found"
+            covered: tuple[str, ...] = ()
+        else:
+            outcome = "wrong"
+            mask = targets.segmenter.segment(frame).handle  # deterministic: the mask behind that target
+            names = {v: k for k, v in LABELS.items()}
+            covered = tuple(sorted({names[int(v)] for v in np.unique(labels[mask])}))
+        return FrameResult(
+            object_id=object_id,
+            seed=seed,
+            outcome=outcome,
+            handle_mm=handle_m * 1e3,
+            normal_deg=normal_deg,
+            true_masks_handle_mm=true_masks_mm,
+            wrong_blob_labels=covered,
+        )
+
+
+def _stats(values: list[float]) -> str:
+    if not values:
+        return "(none)"
+    a = np.asarray(values)
+    return f"median {np.median(a):6.2f}  p95 {np.percentile(a, 95):6.2f}  max {a.max():6.2f}  (n={a.size})"
+
+
+def _summary(results: list[FrameResult]) -> None:
+    counts = Counter(r.outcome for r in results)
+    n = len(results)
+    print(
+        f"  target within {WRONG_BLOB_M * 100:.0f} cm of the handle: {counts['found']} of {n};"
+        f" another blob (farther): {counts['wrong']}; refused (PerceptionError): {counts['refused']}"
+    )
+    found = [r for r in results if r.outcome == "found"]
+    print(f"  handle point error (mm), found: {_stats([r.handle_mm for r in found])}")
+    print(f"  door normal error (deg), found: {_stats([r.normal_deg for r in found])}")
+    for r in results:
+        if r.outcome == "wrong":
+            print(
+                f"    {r.object_id} seed {r.seed}: target {r.handle_mm:.0f} mm off, mask on"
+                f" {'+'.join(r.wrong_blob_labels)}"
+            )
+    refusals = Counter(r.reason for r in results if r.outcome == "refused")
+    for reason, count in refusals.most_common():
+        print(f"    refused {count} x: {reason}")
+
+
+def main() -> None:
+    config = perception_config()
+    model = CameraModel.d435_like(128)
+    print(f"config: {CONFIG.relative_to(REPO)} (depth-plane segmenter, low-resolution setting)")
+    print(f"test objects {', '.join(TEST_OBJECTS)} x seeds {SEEDS[0]}-{SEEDS[-1]} of open_practice_robot")
+    print("(one frame each, at the start pose), against robot.sim.privileged_grasp_target()")
+    runs = (
+        ("harness noise", None, model.depth_noise_per_m2, model.depth_focal_px),
+        (
+            "old noise (render fx)",
+            model.intrinsics.fx,
+            model.subpixel / (model.intrinsics.fx * model.baseline),
+            model.intrinsics.fx,
+        ),
+    )
+    for name, focal, k, f_px in runs:
+        print(f"{name}: sigma_z = {k:.4f} z^2 (depth focal length {f_px:.1f} px)")
+        results = [
+            measure_frame(oid, seed, config, depth_focal_px=focal) for oid in TEST_OBJECTS for seed in SEEDS
+        ]
+        _summary(results)
+        if focal is None:
+            reference = [r.true_masks_handle_mm for r in results]
+            print(f"  same geometry on the labelled masks, handle point error (mm): {_stats(reference)}")
+
+
+if __name__ == "__main__":
+    main()
