@@ -148,8 +148,10 @@ class TrainerConfig:
     reward_baseline: RewardBaseline = "none"
     grad_clip_norm: float | None = 1.0  # None = unclipped
     # Trust region of one online update: after each gradient step KL(pi_before || pi) is measured on the
-    # online batch; a step that leaves the region is shrunk back into it and ends the update. None = off.
+    # online batch; a step that leaves the region is shrunk back into it and ends the update. The bound
+    # is on the joint policy, on pi_phi (the type classifier) alone, or both. None = off.
     online_max_kl: float | None = None
+    online_max_type_kl: float | None = None
 
     def __post_init__(self) -> None:
         # NaN compares False with every bound, so each number is checked to be finite first
@@ -172,7 +174,7 @@ class TrainerConfig:
             raise ValueError(f"bc_random_shift_px = {self.bc_random_shift_px}: expected >= 0")
         if self.offline_batch_size is not None and self.offline_batch_size < 0:
             raise ValueError(f"offline_batch_size = {self.offline_batch_size}: expected >= 0 or unset")
-        for name in ("grad_clip_norm", "online_max_kl"):
+        for name in ("grad_clip_norm", "online_max_kl", "online_max_type_kl"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value}: expected a finite number > 0 or unset")

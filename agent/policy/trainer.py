@@ -60,6 +60,7 @@ METRICS_COLUMNS = (
     "grasp_std",
     "param_std",
     "kl",
+    "type_kl",
 )
 
 
@@ -101,7 +102,22 @@ class UpdateStep:
     loss_offline: float
     online_batch_size: int
     offline_batch_size: int
-    kl: float | None = None  # KL(pi_before_update || pi) on the online batch after this step, if measured
+    # KL(pi_before_update || pi) on the online batch after this step (joint, and of pi_phi alone), when a
+    # trust region is set
+    kl: float | None = None
+    type_kl: float | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicyKL:
+    """`KL(pi_ref || pi)` split into pi_phi's part and pi_theta's, each a mean over a batch."""
+
+    types: float
+    actions: float
+
+    @property
+    def total(self) -> float:
+        return self.types + self.actions  # KL of the joint = KL_phi + E_C[KL_theta]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -261,7 +277,8 @@ class PolicyTrainer:
         cache: dict[int, Batch] = {}
         optimizer = self._optimizer()
         net = self.policy.network
-        reference = self._distribution(online) if cfg.online_max_kl is not None else None
+        trust_region = cfg.online_max_kl is not None or cfg.online_max_type_kl is not None
+        reference = self._distribution(online) if trust_region else None
         net.train()
         steps = []
         for step in range(cfg.online_gradient_steps):
@@ -280,11 +297,11 @@ class PolicyTrainer:
             before = [p.detach().clone() for p in net.parameters()] if reference is not None else []
             optimizer.step()
             kl, overshot = None, False
-            if reference is not None and cfg.online_max_kl is not None:
+            if reference is not None:
                 kl = self._kl_from(reference, online)
-                overshot = kl > cfg.online_max_kl
+                overshot = not self._inside_trust_region(kl)
                 if overshot:
-                    kl = self._backtrack(before, reference, online, cfg.online_max_kl)
+                    kl = self._backtrack(before, reference, online)
             steps.append(
                 UpdateStep(
                     loss=loss.item(),
@@ -292,7 +309,8 @@ class PolicyTrainer:
                     loss_offline=loss_offline.item(),
                     online_batch_size=len(online),
                     offline_batch_size=n_offline,
-                    kl=kl,
+                    kl=None if kl is None else kl.total,
+                    type_kl=None if kl is None else kl.types,
                 )
             )
             self.metrics.write(
@@ -303,7 +321,8 @@ class PolicyTrainer:
                 loss_online=loss_online.item(),
                 loss_offline=loss_offline.item(),
                 mean_reward=float(rewards.mean()),
-                kl=kl,
+                kl=None if kl is None else kl.total,
+                type_kl=None if kl is None else kl.types,
                 **self._exploration_stats(online),
             )
             if overshot:  # the trust region is full: the rest of this update's steps would leave it
@@ -321,21 +340,27 @@ class PolicyTrainer:
     def _distribution(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.policy.distribution(batch)
 
-    def _kl_from(self, reference: tuple[torch.Tensor, torch.Tensor, torch.Tensor], batch: Batch) -> float:
-        """Mean over the batch of `KL(pi_ref || pi) = KL_types(I) + KL_theta(I, C)` at the batch's types C
-        (sampled from pi_ref, so this estimates the KL of the joint distribution over (C, g, c))."""
+    def _kl_from(self, reference: tuple[torch.Tensor, torch.Tensor, torch.Tensor], batch: Batch) -> PolicyKL:
+        """Batch means of `KL_phi(I)` and `KL_theta(I, C)` at the batch's types C (sampled from pi_ref, so
+        their sum estimates the KL of the joint distribution over (C, g, c))."""
         ref_logits, ref_mean, ref_log_std = reference
         logits, mean, log_std = self._distribution(batch)
-        kl = categorical_kl(ref_logits, logits) + gaussian_kl(ref_mean, ref_log_std, mean, log_std)
-        return float(kl.mean())
+        return PolicyKL(
+            types=float(categorical_kl(ref_logits, logits).mean()),
+            actions=float(gaussian_kl(ref_mean, ref_log_std, mean, log_std).mean()),
+        )
+
+    def _inside_trust_region(self, kl: PolicyKL) -> bool:
+        cfg = self.config
+        joint_ok = cfg.online_max_kl is None or kl.total <= cfg.online_max_kl
+        return joint_ok and (cfg.online_max_type_kl is None or kl.types <= cfg.online_max_type_kl)
 
     def _backtrack(
         self,
         before: Sequence[torch.Tensor],
         reference: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
         batch: Batch,
-        max_kl: float,
-    ) -> float:
+    ) -> PolicyKL:
         """Shrink the last step, `theta = theta_0 + 2^-k (theta_1 - theta_0)` for k = 1..10, to the first
         point inside the trust region (TRPO's line search without its improvement test); failing that,
         undo the step. Returns the KL where the parameters are left."""
@@ -346,7 +371,7 @@ class PolicyTrainer:
                 for p, p0, p1 in zip(params, before, after, strict=True):
                     p.copy_(p0 + 0.5**k * (p1 - p0))
             kl = self._kl_from(reference, batch)
-            if kl <= max_kl:
+            if self._inside_trust_region(kl):
                 return kl
         with torch.no_grad():
             for p, p0 in zip(params, before, strict=True):

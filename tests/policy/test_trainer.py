@@ -318,3 +318,22 @@ def test_without_a_trust_region_no_kl_is_measured(
     trainer = _trainer(tmp_path / "run", bc_checkpoint)
     result = trainer.online_update(_trials(trainer, 5), demos[:5])
     assert [s.kl for s in result.steps] == [None, None, None]
+
+
+def test_a_trust_region_on_the_type_classifier_alone_bounds_its_kl(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    max_type_kl = 1e-3
+    changes = {"online_optimizer": "sgd", "online_learning_rate": 1.0, "grad_clip_norm": None}
+    trainer = _trainer(tmp_path / "run", bc_checkpoint, online_max_type_kl=max_type_kl, **changes)
+    trials = _trials(trainer, 6)
+    batch, _ = trials_to_batch(trials, trainer.policy_config)
+    with torch.no_grad():
+        ref_logits = trainer.policy.distribution(batch)[0]
+    result = trainer.online_update(trials, demos[:6])
+    with torch.no_grad():
+        logits = trainer.policy.distribution(batch)[0]
+    type_kl = float(categorical_kl(ref_logits, logits).mean())
+    assert len(result.steps) == 1
+    assert result.steps[0].type_kl == pytest.approx(type_kl, rel=1e-4, abs=1e-9)
+    assert 0.0 < type_kl <= max_type_kl
