@@ -26,14 +26,15 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from agent.adapters import build_adaptation_loop, evaluate_policy, open_loop_policy
+from agent.adapters import build_adaptation_loop, evaluate_policy, make_grasp_targets, open_loop_policy
 from agent.config import AgentConfig
 from agent.episodes import load_episodes
 from agent.errors import AgentError, DataError
-from agent.loop import LoopProgress, PrivilegedGraspTargets
+from agent.loop import GraspTargetSource, LoopProgress, PrivilegedGraspTargets
 from agent.policy.loop_adapter import LoopPolicy
 from agent.policy.trainer import PolicyTrainer
 from agent.rewards.oracle import SimOracleRewardSource
+from agent.robot import Robot
 from agent.storage import atomic_write_bytes
 from agent.trials import TrialStore
 from harness.catalogue import CATALOGUE_VERSION, TEST_OBJECTS, TRAINING_OBJECTS, get_object
@@ -197,7 +198,7 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
                 run_dir=run_dir,
                 policy=policy,
                 reward_source=reward,
-                grasp_targets=PrivilegedGraspTargets(),
+                grasp_targets=_grasp_targets(robot, config),
                 on_progress=progress,
             )
             try:
@@ -208,7 +209,13 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
     final_version = summary.policy_version
     evals = {}
     for name, version in (("bc", 0), ("adapted", final_version)):
-        evals[name] = _evaluate(job, config, run_dir, version=version, seed=seed) if s.eval_trials else (0, 0)
+        try:
+            evals[name] = (
+                _evaluate(job, config, run_dir, version=version, seed=seed) if s.eval_trials else (0, 0)
+            )
+        except AgentError as err:  # e.g. no grasp target in an evaluation frame: this object only
+            _say(f"[{oid}] eval of {name} stopped: {err}")
+            return _partial(oid, run_dir, s.iterations, f"eval of {name}: {type(err).__name__}: {err}", began)
         if s.eval_trials:
             _say(f"[{oid}] eval of {name} (version {version}): {evals[name][0]}/{evals[name][1]} opened")
     store = TrialStore.open_existing(run_dir)
@@ -222,6 +229,13 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
         safety_trips=trips,
         wall_s=time.monotonic() - began,
     )
+
+
+def _grasp_targets(robot: Robot, config: AgentConfig) -> GraspTargetSource:
+    """The config's `[grasp] source`: the simulator's geometry (the default) or the camera pipeline."""
+    if config.grasp.source == "privileged":
+        return PrivilegedGraspTargets()
+    return make_grasp_targets(robot, config)
 
 
 def _partial(oid: str, run_dir: Path, iterations: int, error: str, began: float) -> ObjectResult:
@@ -267,7 +281,7 @@ def _evaluate(
                 trials=s.eval_trials,
                 seed=eval_seed,
                 greedy=s.greedy_eval,
-                grasp_targets=PrivilegedGraspTargets(),
+                grasp_targets=_grasp_targets(robot, config),
             )
     rewarded = [t for t in trials if t.reward is not None]
     successes = sum(t.reward == 1 for t in rewarded)
