@@ -3,7 +3,8 @@
 `sim128_frames.npz` holds noise-free depth (1 mm steps) and labels of one object per category, as
 `harness.experiments.simrobot.open_practice_robot(<id>, 0)` rendered them at harness commit 5cff242
 with `camera.depth_noise = False`; the tests add the D435's noise, sigma_z = 0.0042 z². (The harness's
-own noise model is about 4 x that at 128 px; see DepthPlaneConfig.)
+own noise was about 4 x that until it took the depth imager's focal length, 0.0047 z² now; the stored
+frames hold no noise, so that change does not touch them. See DepthPlaneConfig.)
 """
 
 from __future__ import annotations
