@@ -341,6 +341,7 @@ def reproduce(settings: ReproductionSettings) -> list[ObjectResult]:
             "greedy_eval": settings.greedy_eval,
             "demos_per_object": settings.demos_per_object,
             "catalogue_version": CATALOGUE_VERSION,
+            "grasp_source": settings.agent.grasp.source,
         },
         "objects": [asdict(r) for r in results],
         "wall_s": wall,
