@@ -218,10 +218,10 @@ class DepthPlaneSegmenter(Segmenter):
         handle = self._handle_blob(frame, bump)
         if handle is None:
             raise PerceptionError("nothing stands out of the door plane like a handle")
-        # The handle's rim sits between the band's floor and the door; grow it back by a pixel.
-        handle = (
-            cv2.dilate(handle.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & valid & (h > 0.005)
-        )
+        # The handle's rim sits between the band's floor and the door; grow it back by a pixel, but not
+        # onto whatever stands further out than a handle can (the arm beside it: 70-280 mm errors)
+        grown = cv2.dilate(handle.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        handle = grown & valid & (h > 0.005) & (h < cfg.max_protrusion_m)
         return SegmentationMasks(
             door=door & ~handle, handle=handle, source="depth_plane", stamp_ns=frame.stamp_ns
         )
