@@ -36,6 +36,8 @@ class LoopConfig:
     seed: int = 0
     perturbation: PerturbationConfig = field(default_factory=PerturbationConfig)
     frame_timeout_s: float = 2.0
+    # Start frames tried for a grasp target before the run stops (each refusal is noted in the trial).
+    grasp_target_attempts: int = 3
     reset_attempts: int = 3
     close_on_success: bool = True
     close_after_lost_trial: bool = True  # a trial cut off by a crash may have left the object open
@@ -45,8 +47,9 @@ class LoopConfig:
             raise ValueError("iterations and rollouts_per_iteration must be >= 1")
         if not (math.isfinite(self.frame_timeout_s) and self.frame_timeout_s > 0.0):
             raise ValueError(f"frame_timeout_s = {self.frame_timeout_s!r}: expected > 0")
-        if self.reset_attempts < 1:
-            raise ValueError(f"reset_attempts = {self.reset_attempts}: expected >= 1")
+        for name in ("reset_attempts", "grasp_target_attempts"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
 
 
 def start_pose_for(trial_index: int, nominal: Pose2D, seed: int, bounds: PerturbationConfig) -> Pose2D:

@@ -19,15 +19,17 @@ from typing import TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from agent.camera.interface import RGBDFrame
 from agent.errors import AgentError, DataError, SafetyTripError
 from agent.loop.config import LoopConfig, policy_rng, start_pose_for
 from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, Policy, Resetter
+from agent.perception.geometry import PerceptionError
 from agent.rewards.interface import RewardRequest, RewardSource
 from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import PhaseTiming, ResetReport, TrialRecord, success_per_iteration
 from agent.trials.store import RunManifest, RunState, TrialStore, UpdateRecord
-from agent.types import Pose2D
+from agent.types import GraspTarget, Pose2D
 
 log = logging.getLogger(__name__)
 
@@ -200,10 +202,8 @@ class AdaptationLoop:
             with _timed(timings, "ready", clock.now_ns):
                 self._ready_at(start_pose)
             notes, self._pending_notes = list(self._pending_notes), []
-            with _timed(timings, "capture_start", clock.now_ns):
-                frame = self.robot.camera.async_read(self.config.frame_timeout_s)
-            with _timed(timings, "grasp_target", clock.now_ns):
-                target = self.grasp_targets.grasp_target(self.robot, frame)
+            with _timed(timings, "perceive", clock.now_ns):
+                frame, target = self._start_frame_and_target(notes)
             with _timed(timings, "sample", clock.now_ns):
                 action = self.policy.sample(frame.rgb, frame.depth_m, policy_rng(self.config.seed, index))
             if action.policy_version != state.policy_version:
@@ -278,6 +278,20 @@ class AdaptationLoop:
             self.config.close_on_success and outcome.value == 1, None if last else next_start
         )
         return state
+
+    def _start_frame_and_target(self, notes: list[str]) -> tuple[RGBDFrame, GraspTarget]:
+        """I_s and its grasp target. A refusal (a bad view, speckle) is retried on a fresh frame; after
+        `grasp_target_attempts` refusals the last error stops the run before anything has moved."""
+        attempts = self.config.grasp_target_attempts
+        for attempt in range(1, attempts):
+            frame = self.robot.camera.async_read(self.config.frame_timeout_s)
+            try:
+                return frame, self.grasp_targets.grasp_target(self.robot, frame)
+            except PerceptionError as err:
+                log.warning("no grasp target in start frame %d of %d: %s", attempt, attempts, err)
+                notes.append(f"no grasp target in start frame {attempt}: {err}")
+        frame = self.robot.camera.async_read(self.config.frame_timeout_s)
+        return frame, self.grasp_targets.grasp_target(self.robot, frame)  # a refusal now stops the run
 
     def _ready_at(self, start_pose: Pose2D) -> None:
         """Make sure a trial may start: localised, and no trip latched."""

@@ -15,30 +15,51 @@ from tests.loop.fakes import FakeArm, FakeBase, FixedGraspTargets, Rig
 pytestmark = pytest.mark.unit
 
 
-class FailingOnTrial:
-    """Grasp targets that refuse the `fail_at`-th request (0-based), as perception does on a bad view."""
+class RefusingRequests:
+    """Grasp targets that refuse the requests numbered in `refuse` (0-based), as perception does on a
+    bad view, and serve a fixed target otherwise."""
 
-    def __init__(self, fail_at: int) -> None:
-        self.fail_at = fail_at
+    def __init__(self, refuse: set[int]) -> None:
+        self.refuse = refuse
         self.requests = 0
 
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         self.requests += 1
-        if self.requests - 1 == self.fail_at:
+        if self.requests - 1 in self.refuse:
             raise PerceptionError("nothing stands out of the door plane like a handle")
         return FixedGraspTargets().grasp_target(robot, frame)
 
 
-def test_no_grasp_target_stops_the_run_with_the_perception_error(tmp_path: Path) -> None:
+def _refusing_trial_2(rig: Rig) -> RefusingRequests:
+    # Trials 0 and 1 take one request each; trial 2 is refused on every attempt.
+    attempts = rig.loop.config.grasp_target_attempts
+    source = RefusingRequests(set(range(2, 2 + attempts)))
+    rig.loop.grasp_targets = source
+    return source
+
+
+def test_a_refused_start_frame_is_retried_on_a_fresh_frame_and_noted(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    rig.loop.grasp_targets = FailingOnTrial(2)
+    rig.loop.grasp_targets = RefusingRequests({1})  # trial 1's first frame
+    summary = rig.loop.run()
+    notes = rig.store.load_trial(1).notes
+    assert summary.trials == 6
+    assert [n for n in notes if "grasp target" in n] == [
+        "no grasp target in start frame 1: nothing stands out of the door plane like a handle"
+    ]
+
+
+def test_refusals_on_every_attempt_stop_the_run_with_the_perception_error(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run")
+    source = _refusing_trial_2(rig)
     with pytest.raises(PerceptionError, match="handle"):
         rig.loop.run()
+    assert source.requests == 2 + rig.loop.config.grasp_target_attempts
 
 
 def test_no_grasp_target_leaves_the_robot_stopped(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    rig.loop.grasp_targets = FailingOnTrial(2)
+    _refusing_trial_2(rig)
     arm, base = rig.robot.arm, rig.robot.base
     assert isinstance(arm, FakeArm)
     assert isinstance(base, FakeBase)
@@ -49,7 +70,7 @@ def test_no_grasp_target_leaves_the_robot_stopped(tmp_path: Path) -> None:
 
 def test_no_grasp_target_keeps_the_trials_before_and_records_none_in_flight(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    rig.loop.grasp_targets = FailingOnTrial(2)
+    _refusing_trial_2(rig)
     with pytest.raises(PerceptionError):
         rig.loop.run()
     assert (rig.store.trial_indices(), rig.store.read_state().in_flight_trial) == ([0, 1], None)
@@ -57,7 +78,7 @@ def test_no_grasp_target_keeps_the_trials_before_and_records_none_in_flight(tmp_
 
 def test_a_run_stopped_for_no_grasp_target_resumes_at_that_trial(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    rig.loop.grasp_targets = FailingOnTrial(2)
+    _refusing_trial_2(rig)
     with pytest.raises(PerceptionError):
         rig.loop.run()
     again = Rig(rig.loop.run_dir)
