@@ -23,6 +23,7 @@ from agent.episodes import Episode
 from agent.errors import ConfigError, DataError, SafetyTripError
 from agent.loop import AdaptationLoop, LoopProgress, PrivilegedGraspTargets
 from agent.loop.config import policy_rng, start_pose_for
+from agent.loop.grasp import perceive_start
 from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource
 from agent.odometry.config import OdometryConfig
 from agent.odometry.fused import FusedOdometry
@@ -197,8 +198,13 @@ def evaluate_policy(
         if k > 0:
             _guarded(robot, partial(resetter.return_to_start, start), [])
         events: list[SafetyEvent] = []
-        frame = robot.camera.async_read(config.adapt.frame_timeout_s)
-        target = targets.grasp_target(robot, frame)
+        frame, target = perceive_start(
+            robot,
+            targets,
+            attempts=config.adapt.grasp_target_attempts,
+            frame_timeout_s=config.adapt.frame_timeout_s,
+            notes=[],
+        )
         if greedy:
             s = policy.trainer.policy.act_deterministic(frame.rgb, frame.depth_m)
             action = SampledAction(

@@ -1,11 +1,33 @@
-"""The simulator's privileged grasp target, used until perception lands; marked "privileged"."""
+"""A trial's start frame and grasp target, and the simulator's privileged target (marked "privileged")."""
 
 from __future__ import annotations
 
+import logging
+
 from agent.camera.interface import RGBDFrame
 from agent.errors import ConfigError
+from agent.loop.protocols import GraspTargetSource
+from agent.perception.geometry import PerceptionError
 from agent.robot import Robot
 from agent.types import GraspTarget
+
+log = logging.getLogger(__name__)
+
+
+def perceive_start(
+    robot: Robot, targets: GraspTargetSource, *, attempts: int, frame_timeout_s: float, notes: list[str]
+) -> tuple[RGBDFrame, GraspTarget]:
+    """I_s and its grasp target. A refusal (a bad view, speckle) is retried on a fresh frame and noted in
+    `notes`; the refusal of the last of `attempts` frames is raised (nothing has moved yet)."""
+    for attempt in range(1, attempts):
+        frame = robot.camera.async_read(frame_timeout_s)
+        try:
+            return frame, targets.grasp_target(robot, frame)
+        except PerceptionError as err:
+            log.warning("no grasp target in start frame %d of %d: %s", attempt, attempts, err)
+            notes.append(f"no grasp target in start frame {attempt}: {err}")
+    frame = robot.camera.async_read(frame_timeout_s)
+    return frame, targets.grasp_target(robot, frame)
 
 
 class PrivilegedGraspTargets:

@@ -19,17 +19,16 @@ from typing import TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from agent.camera.interface import RGBDFrame
 from agent.errors import AgentError, DataError, SafetyTripError
 from agent.loop.config import LoopConfig, policy_rng, start_pose_for
+from agent.loop.grasp import perceive_start
 from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, Policy, Resetter
-from agent.perception.geometry import PerceptionError
 from agent.rewards.interface import RewardRequest, RewardSource
 from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import PhaseTiming, ResetReport, TrialRecord, success_per_iteration
 from agent.trials.store import RunManifest, RunState, TrialStore, UpdateRecord
-from agent.types import GraspTarget, Pose2D
+from agent.types import Pose2D
 
 log = logging.getLogger(__name__)
 
@@ -203,7 +202,13 @@ class AdaptationLoop:
                 self._ready_at(start_pose)
             notes, self._pending_notes = list(self._pending_notes), []
             with _timed(timings, "perceive", clock.now_ns):
-                frame, target = self._start_frame_and_target(notes)
+                frame, target = perceive_start(
+                    self.robot,
+                    self.grasp_targets,
+                    attempts=self.config.grasp_target_attempts,
+                    frame_timeout_s=self.config.frame_timeout_s,
+                    notes=notes,
+                )
             with _timed(timings, "sample", clock.now_ns):
                 action = self.policy.sample(frame.rgb, frame.depth_m, policy_rng(self.config.seed, index))
             if action.policy_version != state.policy_version:
@@ -278,20 +283,6 @@ class AdaptationLoop:
             self.config.close_on_success and outcome.value == 1, None if last else next_start
         )
         return state
-
-    def _start_frame_and_target(self, notes: list[str]) -> tuple[RGBDFrame, GraspTarget]:
-        """I_s and its grasp target. A refusal (a bad view, speckle) is retried on a fresh frame; after
-        `grasp_target_attempts` refusals the last error stops the run before anything has moved."""
-        attempts = self.config.grasp_target_attempts
-        for attempt in range(1, attempts):
-            frame = self.robot.camera.async_read(self.config.frame_timeout_s)
-            try:
-                return frame, self.grasp_targets.grasp_target(self.robot, frame)
-            except PerceptionError as err:
-                log.warning("no grasp target in start frame %d of %d: %s", attempt, attempts, err)
-                notes.append(f"no grasp target in start frame {attempt}: {err}")
-        frame = self.robot.camera.async_read(self.config.frame_timeout_s)
-        return frame, self.grasp_targets.grasp_target(self.robot, frame)  # a refusal now stops the run
 
     def _ready_at(self, start_pose: Pose2D) -> None:
         """Make sure a trial may start: localised, and no trip latched."""

@@ -30,11 +30,10 @@ from agent.adapters import build_adaptation_loop, evaluate_policy, make_grasp_ta
 from agent.config import AgentConfig
 from agent.episodes import load_episodes
 from agent.errors import AgentError, DataError
-from agent.loop import GraspTargetSource, LoopProgress, PrivilegedGraspTargets
+from agent.loop import LoopProgress
 from agent.policy.loop_adapter import LoopPolicy
 from agent.policy.trainer import PolicyTrainer
 from agent.rewards.oracle import SimOracleRewardSource
-from agent.robot import Robot
 from agent.storage import atomic_write_bytes
 from agent.trials import TrialStore
 from harness.catalogue import CATALOGUE_VERSION, TEST_OBJECTS, TRAINING_OBJECTS, get_object
@@ -198,7 +197,7 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
                 run_dir=run_dir,
                 policy=policy,
                 reward_source=reward,
-                grasp_targets=_grasp_targets(robot, config),
+                grasp_targets=make_grasp_targets(robot, config),
                 on_progress=progress,
             )
             try:
@@ -229,13 +228,6 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
         safety_trips=trips,
         wall_s=time.monotonic() - began,
     )
-
-
-def _grasp_targets(robot: Robot, config: AgentConfig) -> GraspTargetSource:
-    """The config's `[grasp] source`: the simulator's geometry (the default) or the camera pipeline."""
-    if config.grasp.source == "privileged":
-        return PrivilegedGraspTargets()
-    return make_grasp_targets(robot, config)
 
 
 def _partial(oid: str, run_dir: Path, iterations: int, error: str, began: float) -> ObjectResult:
@@ -281,7 +273,7 @@ def _evaluate(
                 trials=s.eval_trials,
                 seed=eval_seed,
                 greedy=s.greedy_eval,
-                grasp_targets=_grasp_targets(robot, config),
+                grasp_targets=make_grasp_targets(robot, config),
             )
     rewarded = [t for t in trials if t.reward is not None]
     successes = sum(t.reward == 1 for t in rewarded)

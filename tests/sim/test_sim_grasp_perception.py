@@ -16,7 +16,6 @@ from agent.cli import config_cmd
 from agent.config import AgentConfig, load_config
 from agent.loop import PrivilegedGraspTargets
 from agent.perception.geometry import angle_between
-from harness.experiments.reproduce import _grasp_targets
 from harness.experiments.simrobot import open_practice_robot
 from harness.render import CameraModel
 
@@ -47,12 +46,12 @@ def test_the_perception_config_file_passes_config_check(monkeypatch: pytest.Monk
 
 def test_the_perception_config_selects_perception_targets() -> None:
     with open_practice_robot("A1", 0) as robot:
-        assert isinstance(_grasp_targets(robot, _config()), PerceptionGraspTargets)
+        assert isinstance(make_grasp_targets(robot, _config()), PerceptionGraspTargets)
 
 
-def test_the_default_config_keeps_privileged_targets_in_the_reproduction() -> None:
+def test_the_default_config_keeps_privileged_targets() -> None:
     with open_practice_robot("A1", 0) as robot:
-        assert isinstance(_grasp_targets(robot, AgentConfig()), PrivilegedGraspTargets)
+        assert isinstance(make_grasp_targets(robot, AgentConfig()), PrivilegedGraspTargets)
 
 
 # One object per category at a start pose where bench_sim_grasp finds the handle: measured there at
