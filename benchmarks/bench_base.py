@@ -80,7 +80,8 @@ def bench_lost_frames(seconds: float = 4.0) -> None:
             ),
         ),
     ):
-        with _rig(config) as (emulator, base, _):
+        # Unfiltered: every frame the emulator sends is one the driver must read.
+        with _rig(config, receive_filter=False) as (emulator, base, _):
             time.sleep(0.5)
             # Both counts taken with the bus quiet and the driver's queue drained, so no frame in
             # flight is counted on one side only (that would hide as many lost frames).

@@ -550,6 +550,12 @@ for _n in range(NUM_ACTUATORS):
     )
 
 DECODED_IDS: frozenset[int] = frozenset(_DECODERS)
+# Per-motor feedback (0x251-0x258 speed, current, pulses; 0x261-0x268 driver state): diagnostics only.
+ACTUATOR_IDS: frozenset[int] = frozenset(
+    first + n
+    for first in (ID_ACTUATOR_HIGH_SPEED_FIRST, ID_ACTUATOR_LOW_SPEED_FIRST)
+    for n in range(NUM_ACTUATORS)
+)
 
 
 def decode_frame(

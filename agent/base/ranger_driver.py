@@ -84,6 +84,11 @@ class RangerConfig:
     # SocketCAN), "receive" = this driver's receive stamps on its Clock.
     integration_time: Literal["bus", "receive"] = "bus"
     take_control: bool = True  # False: listen only (diagnostics); nothing is sent, motion is refused
+    # Receive filter (python-can `can_filters`; in the kernel on SocketCAN): True = only the feedback IDs
+    # the driver acts on (`RECEIVED_IDS`; no lights, steering, wheel speed or per-actuator frames, no
+    # foreign IDs); False = every frame (all feedback, unknown-ID counts); None = False when listening
+    # only (diagnostics), True otherwise.
+    receive_filter: bool | None = None
     # While open, lower the interpreter's GIL switch interval to this (s) so the stream thread gets the
     # GIL within about this bound after its timer fires; Python's default 5 ms otherwise dominates the
     # 50 Hz jitter when other threads are busy. Process-wide; restored on close. None leaves it alone.
@@ -236,6 +241,41 @@ class RangerState:
 _ZERO_WIRE = WireMotion(rc.MotionMode.DUAL_ACKERMANN, 0.0, 0.0, 0.0, 0.0)
 
 
+# The IDs a filtered driver receives: what its control and refusal logic reads (0x211 system state,
+# 0x221 motion, 0x241 RC for the override reason, 0x291 mode, 0x311 odometers), the BMS and the version
+# replies. Lights, steering angles, wheel speeds and per-actuator feedback serve diagnostics only
+# (`owmm base status` listens unfiltered); at 50 Hz they are over half of the bus's frames.
+RECEIVED_IDS: frozenset[int] = frozenset(
+    {
+        rc.ID_SYSTEM_STATE,
+        rc.ID_MOTION_STATE,
+        rc.ID_RC_STATE,
+        rc.ID_MOTION_MODE_STATE,
+        rc.ID_ODOMETRY,
+        rc.ID_BMS_BASIC,
+        rc.ID_BMS_EXTENDED,
+        rc.ID_VERSION_RESPONSE,
+        rc.ID_VERSION_ASCII,
+    }
+)
+
+
+def receive_filters(config: RangerConfig) -> list[can.typechecking.CanFilter] | None:
+    """python-can `can_filters` for `config.receive_filter`: one exact 11-bit ID each, or None (all).
+
+    On SocketCAN the kernel applies them (error frames pass by their own error mask, so bus-off is
+    still seen); an interface without hardware filtering applies them in python-can, where error
+    frames match no ID and are dropped.
+    """
+    filtered = config.receive_filter if config.receive_filter is not None else config.take_control
+    if not filtered:
+        return None
+    return [
+        {"can_id": can_id, "can_mask": rc.MAX_STANDARD_ID, "extended": False}
+        for can_id in sorted(RECEIVED_IDS)
+    ]
+
+
 def _approach(current: float, target: float, max_step: float) -> float:
     return current + max(-max_step, min(max_step, target - current))
 
@@ -260,7 +300,11 @@ def _describe_state(state: RangerState) -> str:
 
 
 class RangerBase(MobileBase):
-    """The Ranger Mini 2 on a python-can bus. `open()` takes control; `close()` stops and releases it."""
+    """The Ranger Mini 2 on a python-can bus. `open()` takes control; `close()` stops and releases it.
+
+    `bus_factory` replaces `can.Bus(interface, channel, can_filters=receive_filters(config))` (tests);
+    it owns the receive filter of the bus it makes.
+    """
 
     def __init__(
         self,
@@ -274,7 +318,9 @@ class RangerBase(MobileBase):
         self.config = config
         self.clock = clock or WallClock()
         self._bus_factory = bus_factory or (
-            lambda: can.Bus(interface=config.interface, channel=config.channel)
+            lambda: can.Bus(
+                interface=config.interface, channel=config.channel, can_filters=receive_filters(config)
+            )
         )
         self._bus: can.BusABC | None = None
         self._lock = threading.Lock()
@@ -932,6 +978,7 @@ def _no_fault(state: RangerState) -> bool:
 
 
 __all__ = [
+    "RECEIVED_IDS",
     "LinkState",
     "Odometer",
     "RangerBase",
@@ -946,4 +993,5 @@ __all__ = [
     "RangerState",
     "RangerStats",
     "Stamped",
+    "receive_filters",
 ]

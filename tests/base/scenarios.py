@@ -10,10 +10,13 @@ import math
 import time
 from collections.abc import Callable
 
+import can
 import pytest
 
+from agent.base import ranger_codec as rc
 from agent.base.ranger_codec import ControlMode, MotionMode, VehicleState
 from agent.base.ranger_driver import (
+    RECEIVED_IDS,
     RangerBase,
     RangerEnableError,
     RangerEStopError,
@@ -76,6 +79,39 @@ class BackToBackScenarios:
     TIMEOUT = 30.0  # s for any awaited event (returns as soon as it happens)
     REFUSED_ENABLE_TIMEOUT = 1.0  # s the driver tries to take control when the test expects a refusal
     DRIVE_TIMEOUT = 120.0  # s for a drive of about 4 s nominal, under pytest's 300 s limit
+
+    def test_actuator_frames_on_the_bus_never_reach_the_decoder_of_a_driver_in_control(
+        self, emulator: EmulatorHandle, make_base: MakeBase, monkeypatch: pytest.MonkeyPatch
+    ) -> None:
+        decoded: list[tuple[int, bytes]] = []
+        decode = rc.decode_frame
+
+        def recording(can_id: int, data: bytes | bytearray, **flags: bool) -> rc.Feedback:
+            decoded.append((can_id, bytes(data)))
+            return decode(can_id, data, **flags)
+
+        monkeypatch.setattr(rc, "decode_frame", recording)
+        with make_base() as base:
+            sniffer = can.Bus(interface=base.config.interface, channel=base.config.channel)  # unfiltered
+            try:
+                # A 0x211 after an actuator frame on the bus: once the driver has decoded that very
+                # frame, it has been handed every frame before it (one socket keeps the bus order).
+                seen_actuator, marker = False, None
+                deadline = time.monotonic() + self.TIMEOUT
+                while marker is None:
+                    assert time.monotonic() < deadline, "no actuator frame, then 0x211, on the bus"
+                    msg = sniffer.recv(timeout=1.0)
+                    if msg is None:
+                        continue
+                    seen_actuator = seen_actuator or msg.arbitration_id in rc.ACTUATOR_IDS
+                    if seen_actuator and msg.arbitration_id == rc.ID_SYSTEM_STATE:
+                        marker = (msg.arbitration_id, bytes(msg.data))
+            finally:
+                sniffer.shutdown()
+            wait_until(lambda: marker in decoded, self.TIMEOUT, "the driver to decode the marker 0x211")
+            state = base.state()
+        assert {can_id for can_id, _ in decoded} <= RECEIVED_IDS
+        assert all(a is None for a in state.actuators + state.drivers)
 
     def test_open_takes_can_control(self, emulator: EmulatorHandle, make_base: MakeBase) -> None:
         with make_base() as base:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import itertools
 import math
+import time
 from collections.abc import Callable, Iterator
 
 import can
@@ -14,18 +16,21 @@ from can.interfaces.virtual import VirtualBus
 from agent.base import ranger_codec as rc
 from agent.base.interface import BaseLimits
 from agent.base.ranger_driver import (
+    RECEIVED_IDS,
     LinkState,
     RangerBase,
     RangerCommandError,
     RangerConfig,
     RangerEnableError,
     RangerState,
+    receive_filters,
 )
 from agent.clock import ManualClock
 from agent.config import from_mapping
 from agent.errors import ConfigError, SafetyTripError, StaleDataError
 from agent.safety import SafetyEvent, SafetyMonitor
 from agent.types import BodyTwist
+from firmware_shims.ranger import wire
 from firmware_shims.ranger.emulator import EmulatorConfig, RangerEmulator
 from tests.base.rig import wait_until
 
@@ -180,10 +185,12 @@ def test_open_against_a_silent_bus_says_no_system_state(channel: str) -> None:
         RangerBase(RangerConfig(interface="virtual", channel=channel, enable_timeout=0.3)).open()
 
 
-def test_unknown_and_extended_frames_are_counted(emulator: RangerEmulator, config: RangerConfig) -> None:
+def test_unknown_and_extended_frames_are_counted_when_unfiltered(
+    emulator: RangerEmulator, config: RangerConfig
+) -> None:
     other = can.Bus(interface="virtual", channel=config.channel)
     try:
-        with RangerBase(config) as base:
+        with RangerBase(dataclasses.replace(config, receive_filter=False)) as base:
             other.send(can.Message(arbitration_id=0x321, data=bytes(8), is_extended_id=False))
             other.send(can.Message(arbitration_id=0x18FF0001, data=bytes(8), is_extended_id=True))
             base.wait_for(
@@ -266,10 +273,21 @@ def test_network_down_on_send_reopens_the_bus(
         assert base.state().stats.bus_failures == 1
 
 
+class KernelFilteringBus(VirtualBus):  # type: ignore[misc]
+    """A virtual bus whose receive filter passes error frames, as SocketCAN's separate error mask does."""
+
+    def _matches_filters(self, msg: can.Message) -> bool:
+        return bool(msg.is_error_frame) or bool(super()._matches_filters(msg))
+
+
 def test_bus_off_error_frame_reopens_the_bus(emulator: RangerEmulator, config: RangerConfig) -> None:
     other = can.Bus(interface="virtual", channel=config.channel)
+
+    def kernel_like() -> can.BusABC:
+        return KernelFilteringBus(channel=config.channel, can_filters=receive_filters(config))
+
     try:
-        with RangerBase(config) as base:
+        with RangerBase(config, bus_factory=kernel_like) as base:
             other.send(can.Message(arbitration_id=0x40, is_error_frame=True, dlc=8, data=bytes(8)))
             base.wait_for(lambda s: s.stats.reconnects >= 1, TIMEOUT, "a reconnect")
             base.wait_for(lambda s: s.link is LinkState.UP, TIMEOUT, "the link to come back")
@@ -335,3 +353,87 @@ def test_a_curve_at_speed_ramps_the_yaw_rate_under_the_angular_acceleration_limi
     step = config.limits.max_angular_accel / config.stream_rate
     assert sent.vx == pytest.approx(0.3)
     assert sent.wz == pytest.approx(step)
+
+
+class StampedSender:
+    """A node on the virtual bus whose frames keep the timestamp given (as a kernel's receive stamp)."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+
+    def system_state(self, *, age_s: float, battery_v: float) -> None:
+        """A 0x211 (normal, CAN control) stamped `age_s` before now; `battery_v` tells it apart."""
+        data = wire.system_state(0, 1, battery_v, 0, 0)
+        msg = can.Message(
+            arbitration_id=rc.ID_SYSTEM_STATE, data=data, is_extended_id=False, timestamp=time.time() - age_s
+        )
+        self.bus.send(msg)
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def stamped_sender(channel: str) -> Iterator[StampedSender]:
+    s = StampedSender(channel)
+    yield s
+    s.close()
+
+
+def _listener(channel: str, **options: object) -> RangerConfig:
+    return RangerConfig(interface="virtual", channel=channel, take_control=False, **options)  # type: ignore[arg-type]
+
+
+def _await_battery(base: RangerBase, battery_v: float) -> rc.SystemState:
+    await_state(
+        base,
+        lambda s: s.system is not None and s.system.value.battery_voltage == pytest.approx(battery_v),
+        f"the 0x211 with {battery_v} V",
+    )
+    return base.system_state().value
+
+
+# --- receive filter: only the feedback IDs the driver acts on ---------------------------------------
+
+
+def test_a_driver_in_control_filters_to_exactly_the_ids_it_acts_on(channel: str) -> None:
+    filters = receive_filters(RangerConfig(interface="virtual", channel=channel))
+    assert filters is not None
+    assert {f["can_id"] for f in filters} == RECEIVED_IDS
+    assert all(f["can_mask"] == 0x7FF and f.get("extended") is False for f in filters)
+
+
+def test_every_received_id_is_decoded_and_none_is_per_actuator() -> None:
+    assert RECEIVED_IDS <= rc.DECODED_IDS
+    assert not RECEIVED_IDS & rc.ACTUATOR_IDS
+
+
+def test_a_listen_only_driver_receives_every_id_by_default(channel: str) -> None:
+    assert receive_filters(_listener(channel)) is None
+
+
+def test_an_explicit_receive_filter_overrides_the_listen_only_default(channel: str) -> None:
+    assert receive_filters(_listener(channel, receive_filter=True)) is not None
+
+
+def test_filtered_ids_sent_on_the_virtual_bus_never_reach_the_decoder(
+    channel: str, stamped_sender: StampedSender, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    decoded: list[int] = []
+    decode = rc.decode_frame
+
+    def recording(can_id: int, data: bytes | bytearray, **flags: bool) -> rc.Feedback:
+        decoded.append(can_id)
+        return decode(can_id, data, **flags)
+
+    monkeypatch.setattr(rc, "decode_frame", recording)
+    with RangerBase(_listener(channel, receive_filter=True)) as base:
+        for can_id, extended in ((0x251, False), (0x281, False), (0x321, False), (0x18FF0211, True)):
+            stamped_sender.bus.send(
+                can.Message(arbitration_id=can_id, data=bytes(8), is_extended_id=extended)
+            )
+        stamped_sender.system_state(age_s=0.0, battery_v=24.6)  # after them in the bus order
+        _await_battery(base, 24.6)
+        stats = base.state().stats
+    assert decoded == [rc.ID_SYSTEM_STATE]
+    assert (stats.frames_received, stats.unknown_ids, stats.codec_errors) == (1, 0, 0)
