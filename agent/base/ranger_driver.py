@@ -24,6 +24,7 @@ from typing import Any, Generic, Literal, TypeVar
 import can
 
 from agent.base import ranger_codec as rc
+from agent.base.frame_time import StampVerdict, frame_time
 from agent.base.interface import BaseLimits, MobileBase, WheelOdometry
 from agent.base.ranger_kinematics import (
     SPIN_RIM_RADIUS,
@@ -83,6 +84,14 @@ class RangerConfig:
     # Odometry dt: "bus" = the interface's frame timestamps where it gives them (kernel receive time on
     # SocketCAN), "receive" = this driver's receive stamps on its Clock.
     integration_time: Literal["bus", "receive"] = "bus"
+    # Each frame's stamp (its age for state_max_age): "bus" = the interface's stamp (wall clock, as
+    # SocketCAN and python-can's virtual bus give it) mapped onto the Clock, so a socket backlog ages
+    # the frame; "receive" = the Clock when this driver read it (for an interface whose stamps are not
+    # on the wall clock, e.g. a hardware timer).
+    stamp_time: Literal["bus", "receive"] = "bus"
+    # s: a bus stamp older than this when read is implausible (counted, logged once; it keeps its age,
+    # so it only ever looks stale). Must not be below state_max_age.
+    max_bus_stamp_age: float = 5.0
     take_control: bool = True  # False: listen only (diagnostics); nothing is sent, motion is refused
     # Receive filter (python-can `can_filters`; in the kernel on SocketCAN): True = only the feedback IDs
     # the driver acts on (`RECEIVED_IDS`; no lights, steering, wheel speed or per-actuator frames, no
@@ -110,6 +119,7 @@ class RangerConfig:
             "reconnect_backoff",
             "reconnect_backoff_max",
             "max_integration_gap",
+            "max_bus_stamp_age",
         )
         for name in positive:
             value = getattr(self, name)
@@ -127,6 +137,13 @@ class RangerConfig:
             raise ValueError(f"send_retries = {self.send_retries!r}: expected >= 0")
         if self.integration_time not in ("bus", "receive"):
             raise ValueError(f"integration_time = {self.integration_time!r}: expected bus or receive")
+        if self.stamp_time not in ("bus", "receive"):
+            raise ValueError(f"stamp_time = {self.stamp_time!r}: expected bus or receive")
+        if self.max_bus_stamp_age < self.state_max_age:
+            raise ValueError(
+                f"max_bus_stamp_age = {self.max_bus_stamp_age!r}: expected >= state_max_age "
+                f"({self.state_max_age!r})"
+            )
         if self.spin_speed_field not in ("angular", "lateral_rim_speed", "both"):
             raise ValueError(f"spin_speed_field = {self.spin_speed_field!r}")
         if self.parallel_reverse not in ("negate", "geometric"):
@@ -179,7 +196,7 @@ class LinkState(enum.Enum):
 
 @dataclass(frozen=True)
 class Stamped(Generic[T]):
-    """A decoded frame with its receive time (`Clock.now_ns`)."""
+    """A decoded frame with its receive time on the driver's Clock (`RangerConfig.stamp_time`)."""
 
     stamp_ns: int
     value: T
@@ -212,6 +229,8 @@ class RangerStats:
     bus_failures: int = 0
     reconnects: int = 0
     integration_gaps: int = 0
+    future_stamps: int = 0  # bus stamps after the frame was read: stamped with the read time instead
+    old_stamps: int = 0  # bus stamps older than max_bus_stamp_age when read: kept, so they look stale
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -239,7 +258,6 @@ class RangerState:
 
 
 _ZERO_WIRE = WireMotion(rc.MotionMode.DUAL_ACKERMANN, 0.0, 0.0, 0.0, 0.0)
-
 
 # The IDs a filtered driver receives: what its control and refusal logic reads (0x211 system state,
 # 0x221 motion, 0x241 RC for the override reason, 0x291 mode, 0x311 odometers), the BMS and the version
@@ -348,7 +366,7 @@ class RangerBase(MobileBase):
         self._bus_failed: str | None = None
         self._consecutive_send_failures = 0
         self._pose = Pose2D(0.0, 0.0, 0.0)
-        self._last_motion: tuple[int, BodyTwist] | None = None  # (receive stamp, measured twist)
+        self._last_motion: tuple[int, BodyTwist] | None = None  # (frame stamp, measured twist)
         self._last_motion_time_ns: int | None = None  # the time base the integration uses
         self._odometer_origin: rc.Odometers | None = None
         self._version_chunks: list[rc.VersionTextChunk] = []
@@ -843,7 +861,8 @@ class RangerBase(MobileBase):
                 continue
             if msg is None:
                 continue
-            if self._ingest(msg, self.clock.now_ns()):
+            read_ns = self.clock.now_ns()  # the Clock first: a preemption before the wall read ages it
+            if self._ingest(msg, read_ns, time.time_ns()):
                 backoff = self.config.reconnect_backoff
 
     def _on_bus_failure(self, reason: str) -> None:
@@ -866,8 +885,13 @@ class RangerBase(MobileBase):
             self._fields.update(changes)
             self._changed.notify_all()
 
-    def _ingest(self, msg: can.Message, stamp_ns: int) -> bool:
-        """Decode one received frame into the state; True when it was a Ranger feedback frame."""
+    def _ingest(self, msg: can.Message, read_ns: int, read_wall_ns: int | None = None) -> bool:
+        """Decode one frame read at `read_ns` (Clock) / `read_wall_ns` (`time.time_ns`, default now).
+
+        True when it was a Ranger feedback frame.
+        """
+        if read_wall_ns is None:
+            read_wall_ns = time.time_ns()
         with self._lock:
             self._stats["frames_received"] += 1
             if msg.is_error_frame:
@@ -890,13 +914,42 @@ class RangerBase(MobileBase):
                 self._stats["unknown_ids"] += 1
                 return False
             self._stats["frames_decoded"] += 1
-            bus_ns = round(msg.timestamp * 1e9) if msg.timestamp > 0.0 else None
-            self._apply(decoded, stamp_ns, bus_ns)
+            when = frame_time(
+                msg.timestamp,
+                read_clock_ns=read_ns,
+                read_wall_ns=read_wall_ns,
+                max_age_ns=round(self.config.max_bus_stamp_age * 1e9),
+            )
+            if when.verdict is StampVerdict.FUTURE or when.verdict is StampVerdict.TOO_OLD:
+                self._count_implausible_stamp(msg, when.verdict, when.bus_ns, read_wall_ns)
+            stamp_ns = when.stamp_ns if self.config.stamp_time == "bus" else read_ns
+            # Odometry dt from the interface's own stamps where it gives them: their differences hold
+            # whatever their time base; otherwise from the read times.
+            integration_ns = read_ns
+            if when.bus_ns is not None and self.config.integration_time == "bus":
+                integration_ns = when.bus_ns
+            self._apply(decoded, stamp_ns, integration_ns)
             self._changed.notify_all()
             return True
 
-    def _apply(self, decoded: rc.Feedback, stamp_ns: int, bus_ns: int | None) -> None:
-        """Store one decoded frame (called under the lock)."""
+    def _count_implausible_stamp(
+        self, msg: can.Message, verdict: StampVerdict, bus_ns: int | None, read_wall_ns: int
+    ) -> None:
+        """Count a bus stamp in the future or too old (called under the lock); log the first of each."""
+        name = "future_stamps" if verdict is StampVerdict.FUTURE else "old_stamps"
+        self._stats[name] += 1
+        if self._stats[name] == 1 and bus_ns is not None:
+            log.warning(
+                "0x%03X bus stamp is %.3f s %s its read time (%s); if the interface's stamps are not "
+                'on the wall clock, set stamp_time = "receive"',
+                msg.arbitration_id,
+                abs(read_wall_ns - bus_ns) * 1e-9,
+                "after" if verdict is StampVerdict.FUTURE else "before",
+                "stamped with the read time" if verdict is StampVerdict.FUTURE else "it looks stale",
+            )
+
+    def _apply(self, decoded: rc.Feedback, stamp_ns: int, integration_ns: int) -> None:
+        """Store one decoded frame (called under the lock); `integration_ns` times the odometry."""
         f = self._fields
         if f["link"] is not LinkState.UP:
             if f["link_error"] is not None:
@@ -909,7 +962,7 @@ class RangerBase(MobileBase):
                 f["system"] = stamped
             case rc.MotionState():
                 f["motion"] = stamped
-                self._integrate(decoded, stamp_ns, bus_ns, f.get("motion_mode"))
+                self._integrate(decoded, stamp_ns, integration_ns, f.get("motion_mode"))
             case rc.MotionModeState():
                 f["motion_mode"] = stamped
             case rc.LightState():
@@ -942,19 +995,18 @@ class RangerBase(MobileBase):
         self,
         motion: rc.MotionState,
         stamp_ns: int,
-        bus_ns: int | None,
+        time_ns: int,
         mode: Stamped[rc.MotionModeState] | None,
     ) -> None:
         """Dead-reckon from 0x221 read in the 0x291 mode (§3): trapezoid of the twists over dt.
 
-        dt comes from the bus timestamps where the interface gives them (SocketCAN: the kernel's
-        receive time), so a backlog in the socket while this process is busy does not stretch or
-        squeeze time; otherwise from the receive stamps.
+        dt comes from `time_ns`: the bus timestamps where the interface gives them (SocketCAN: the
+        kernel's receive time), so a backlog in the socket while this process is busy does not stretch
+        or squeeze time; otherwise the read times.
         """
         if mode is None:
             return
         twist = feedback_to_twist(motion, mode.value.mode)
-        time_ns = bus_ns if bus_ns is not None and self.config.integration_time == "bus" else stamp_ns
         if self._last_motion is not None and self._last_motion_time_ns is not None:
             last_twist = self._last_motion[1]
             dt = (time_ns - self._last_motion_time_ns) * 1e-9

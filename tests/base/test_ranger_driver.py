@@ -355,6 +355,9 @@ def test_a_curve_at_speed_ramps_the_yaw_rate_under_the_angular_acceleration_limi
     assert sent.wz == pytest.approx(step)
 
 
+# --- frame stamps: the interface's receive time, so a socket backlog ages a frame -------------------
+
+
 class StampedSender:
     """A node on the virtual bus whose frames keep the timestamp given (as a kernel's receive stamp)."""
 
@@ -391,6 +394,63 @@ def _await_battery(base: RangerBase, battery_v: float) -> rc.SystemState:
         f"the 0x211 with {battery_v} V",
     )
     return base.system_state().value
+
+
+def test_a_frame_that_waited_in_the_socket_is_stamped_with_its_bus_time(
+    channel: str, stamped_sender: StampedSender
+) -> None:
+    clock = ManualClock(start_ns=10**12)  # does not move: every age seen is the frame's wait
+    with RangerBase(_listener(channel), clock=clock) as base:
+        stamped_sender.system_state(age_s=3.0, battery_v=24.1)
+        _await_battery(base, 24.1)
+        age_s = (clock.now_ns() - base.system_state().stamp_ns) * 1e-9
+    assert 3.0 <= age_s < 3.0 + TIMEOUT
+
+
+def test_a_backlogged_system_state_is_stale_however_recently_it_was_read(
+    channel: str, stamped_sender: StampedSender
+) -> None:
+    config = _listener(channel, state_max_age=0.5)
+    with RangerBase(config) as base:
+        stamped_sender.system_state(age_s=1.0, battery_v=24.2)
+        _await_battery(base, 24.2)
+        with pytest.raises(StaleDataError, match="0x211"):
+            base.system_state(max_age_s=config.state_max_age)
+
+
+def test_receive_stamp_time_ignores_the_bus_stamp(channel: str, stamped_sender: StampedSender) -> None:
+    clock = ManualClock(start_ns=10**12)
+    with RangerBase(_listener(channel, stamp_time="receive"), clock=clock) as base:
+        stamped_sender.system_state(age_s=3.0, battery_v=24.3)
+        _await_battery(base, 24.3)
+        assert base.system_state().stamp_ns == clock.now_ns()
+
+
+def test_a_bus_stamp_in_the_future_is_counted_and_stamped_with_the_read_time(
+    channel: str, stamped_sender: StampedSender
+) -> None:
+    clock = ManualClock(start_ns=10**12)
+    with RangerBase(_listener(channel), clock=clock) as base:
+        stamped_sender.system_state(age_s=-60.0, battery_v=24.4)
+        _await_battery(base, 24.4)
+        assert base.system_state().stamp_ns == clock.now_ns()
+        assert base.state().stats.future_stamps == 1
+
+
+def test_an_absurdly_old_bus_stamp_is_counted_and_only_looks_stale(
+    channel: str, stamped_sender: StampedSender
+) -> None:
+    with RangerBase(_listener(channel)) as base:
+        stamped_sender.system_state(age_s=3600.0, battery_v=24.5)
+        _await_battery(base, 24.5)
+        assert base.state().stats.old_stamps == 1
+        with pytest.raises(StaleDataError, match="0x211"):
+            base.system_state(max_age_s=base.config.max_bus_stamp_age)
+
+
+def test_config_rejects_a_bus_stamp_bound_below_the_state_age() -> None:
+    with pytest.raises(ConfigError, match="max_bus_stamp_age"):
+        from_mapping(RangerConfig, {"state_max_age": 2.0, "max_bus_stamp_age": 1.0})
 
 
 # --- receive filter: only the feedback IDs the driver acts on ---------------------------------------
