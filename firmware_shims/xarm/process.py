@@ -37,8 +37,13 @@ class MockProcess:
             self.process.stdout.close()
 
 
-def start_mock(ip: str, extra: Sequence[str] = (), ready_timeout_s: float = 20.0) -> MockProcess:
-    """Start the mock on `ip` and wait for its ready line; `RuntimeError` with its reason if it fails."""
+def start_mock(
+    ip: str, extra: Sequence[str] = (), ready_timeout_s: float = 20.0, control_timeout_s: float = 5.0
+) -> MockProcess:
+    """Start the mock on `ip`, await its ready line (sent once every port listens), connect its control port.
+
+    `control_timeout_s` bounds each control call; `RuntimeError` with the reason if any step fails.
+    """
     proc = subprocess.Popen(
         [sys.executable, "-m", "firmware_shims.xarm", "--ip", ip, *extra], stdout=subprocess.PIPE, text=True
     )
@@ -47,7 +52,10 @@ def start_mock(ip: str, extra: Sequence[str] = (), ready_timeout_s: float = 20.0
     line = proc.stdout.readline() if ready else ""
     info = json.loads(line) if line.startswith("{") else {"ready": False, "error": "no ready line"}
     if info.get("ready"):
-        return MockProcess(ip, ControlClient(ip), proc)
+        try:
+            return MockProcess(ip, ControlClient(ip, timeout_s=control_timeout_s), proc)
+        except OSError as err:
+            info = {"error": f"control port: {err}"}
     proc.terminate()
     proc.wait(5)
     proc.stdout.close()

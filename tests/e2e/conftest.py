@@ -16,7 +16,8 @@ import pytest
 from agent.config.loader import from_mapping, load_toml
 from agent.hardware import HardwareConfig, open_hardware_robot
 from agent.robot import Robot
-from tests.e2e.shims import RangerEmulatorProcess, XArmMockProcess, close_within
+from firmware_shims.xarm.process import MockProcess
+from tests.e2e.shims import RangerEmulatorProcess, close_within, start_xarm_mock
 from tests.vcan.fixtures import VCAN_CHANNEL
 
 CONFIG_PATH = Path(__file__).resolve().parent / "hardware_shims.toml"
@@ -67,10 +68,10 @@ def ranger_process() -> Iterator[RangerEmulatorProcess]:
 
 
 @pytest.fixture(scope="package")
-def xarm_process(loopback: None) -> Iterator[XArmMockProcess]:
-    mock = XArmMockProcess()
+def xarm_process(loopback: None) -> Iterator[MockProcess]:
+    mock = start_xarm_mock()
     yield mock
-    mock.close()
+    mock.stop()
 
 
 @pytest.fixture
@@ -81,14 +82,14 @@ def ranger(ranger_process: RangerEmulatorProcess) -> RangerEmulatorProcess:
 
 
 @pytest.fixture
-def xarm(xarm_process: XArmMockProcess) -> XArmMockProcess:
+def xarm(xarm_process: MockProcess) -> MockProcess:
     """The mock at power-on (disabled, no error, initial pose, faults off, no current spike)."""
-    xarm_process.reset()
+    xarm_process.control.call("reset")  # the control op ends an injected spike too
     return xarm_process
 
 
 @pytest.fixture
-def hardware_config(xarm: XArmMockProcess) -> HardwareConfig:
+def hardware_config(xarm: MockProcess) -> HardwareConfig:
     """`hardware_shims.toml` through the strict loader, pointed at this session's mock address."""
     data = load_toml(CONFIG_PATH)
     data["arm"]["ip"] = xarm.ip

@@ -1,9 +1,9 @@
 """The firmware shims as separate processes for the end-to-end tier, each awaited until it answers.
 
 The Ranger emulator runs on a kernel vcan0 (socketcan), driven over its JSON-lines control channel on
-stdin/stdout; the xArm mock binds a loopback address of its own (the SDK fixes the ports, 502 needs
-root: CI and User-Mode Linux run as root) with its JSON-lines control port. Every wait is bounded and
-generous: inside User-Mode Linux a Python start-up alone takes seconds.
+stdin/stdout; the xArm mock (the shim's own `start_mock`) binds a loopback address of its own (the SDK
+fixes the ports, 502 needs root: CI and User-Mode Linux run as root) with its JSON-lines control port.
+Every wait is bounded and generous: inside User-Mode Linux a Python start-up alone takes seconds.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ import contextlib
 import json
 import os
 import select
-import socket
 import subprocess
 import sys
 import threading
@@ -23,13 +22,12 @@ from typing import IO, Any, Protocol
 
 import can
 
-from firmware_shims.xarm.server import COMMAND_PORT, ControlClient
+from firmware_shims.xarm.process import MockProcess, start_mock
 
 START_TIMEOUT_S = 120.0  # a Python process importing numpy and python-can under UML
 ANSWER_TIMEOUT_S = 30.0
 CALL_TIMEOUT_S = 30.0
 CLOSE_TIMEOUT_S = 60.0  # a robot closes in about 1 s even under UML; past this it is hung
-XARM_CONTROL_PORT = 30010
 
 
 class ShimError(RuntimeError):
@@ -187,59 +185,14 @@ def _loopback_address(attempt: int) -> str:
     return f"127.{30 + os.getpid() % 200}.{attempt % 250}.{2 + (os.getpid() // 200) % 250}"
 
 
-class XArmMockProcess:
-    """`python -m firmware_shims.xarm --ip <loopback>` and a client of its control port."""
-
-    def __init__(self, *, attempts: int = 3) -> None:
-        error = "never tried"
-        for attempt in range(attempts):
-            self.ip = _loopback_address(attempt)
-            self.process = subprocess.Popen(
-                [sys.executable, "-m", "firmware_shims.xarm", "--ip", self.ip],
-                stdout=subprocess.PIPE,
-                text=True,
+def start_xarm_mock(attempts: int = 3) -> MockProcess:
+    """The shim's own `start_mock` on a loopback address of this run; the next address if one is taken."""
+    errors = []
+    for attempt in range(attempts):
+        try:
+            return start_mock(
+                _loopback_address(attempt), ready_timeout_s=START_TIMEOUT_S, control_timeout_s=CALL_TIMEOUT_S
             )
-            try:
-                assert self.process.stdout is not None
-                line = _read_line(self.process.stdout, START_TIMEOUT_S, "xArm mock ready line")
-                info = json.loads(line) if line.startswith("{") else {"ready": False, "error": line}
-                if not info.get("ready"):
-                    raise ShimError(f"xArm mock on {self.ip} not ready: {info.get('error')}")
-                self.control = ControlClient(self.ip, XARM_CONTROL_PORT, timeout_s=CALL_TIMEOUT_S)
-                self.status()  # the control port answers
-                # and the command port accepts the SDK's connection
-                socket.create_connection((self.ip, COMMAND_PORT), timeout=ANSWER_TIMEOUT_S).close()
-                return
-            except (ShimError, OSError) as err:
-                error = str(err)
-                _stop(self.process)
-                if self.process.stdout is not None:
-                    self.process.stdout.close()
-        raise ShimError(f"the xArm mock did not start after {attempts} tries: {error}")
-
-    _spike_end_ns = 0  # on the mock's monotonic clock
-
-    def status(self) -> dict[str, Any]:
-        result: dict[str, Any] = self.control.call("status")
-        return result
-
-    def spike(self, *, joint: int, amps: float, duration_s: float) -> None:
-        """Add `amps` to joint `joint`'s current (0-based) for `duration_s`, through the control port."""
-        start_ns = int(self.control.call("spike", joint=joint, amps=amps, duration_s=duration_s)["start_ns"])
-        self._spike_end_ns = max(self._spike_end_ns, start_ns + round(duration_s * 1e9))
-
-    def reset(self) -> None:
-        """Power-on state, after any injected spike has ended (the mock's `reset` keeps a spike running)."""
-        wait_until(
-            lambda: int(self.control.call("now")) > self._spike_end_ns,
-            ANSWER_TIMEOUT_S,
-            "the injected current spike to end",
-        )
-        self.control.call("reset")
-
-    def close(self) -> None:
-        with contextlib.suppress(OSError):
-            self.control.close()
-        _stop(self.process)
-        if self.process.stdout is not None:
-            self.process.stdout.close()
+        except RuntimeError as err:
+            errors.append(str(err))
+    raise ShimError(f"the xArm mock did not start after {attempts} tries: {'; '.join(errors)}")

@@ -19,7 +19,8 @@ from agent.errors import SafetyTripError
 from agent.robot import Robot
 from agent.types import BodyTwist, Twist3D
 from firmware_shims.ranger.wire import HostMotion, read_motion_command
-from tests.e2e.shims import RangerEmulatorProcess, XArmMockProcess, close_within, wait_until
+from firmware_shims.xarm.process import MockProcess
+from tests.e2e.shims import RangerEmulatorProcess, close_within, wait_until
 
 # A hang must end in a traceback long before the vcan runner's own per-test limit.
 pytestmark = [pytest.mark.vcan, pytest.mark.e2e, pytest.mark.timeout(240)]
@@ -61,7 +62,7 @@ def _base_still(ranger: RangerEmulatorProcess) -> bool:
     return bool(abs(state["vx"]) < 1e-3 and abs(state["vy"]) < 1e-3 and abs(state["wz"]) < 1e-3)
 
 
-def _arm_still(xarm: XArmMockProcess) -> bool:
+def _arm_still(xarm: MockProcess) -> bool:
     return not xarm.status()["moving"]
 
 
@@ -125,7 +126,7 @@ def test_base_drive_is_read_back_from_wheel_odometry(robot: Robot, ranger: Range
     assert abs(odometry.pose.y) < 0.02
 
 
-def test_arm_ee_twist_is_read_back_as_pose(robot: Robot, xarm: XArmMockProcess) -> None:
+def test_arm_ee_twist_is_read_back_as_pose(robot: Robot, xarm: MockProcess) -> None:
     before = robot.arm.ee_pose()
     _drive(robot, 1.0, arm=Twist3D(vx=ARM_SPEED))
     robot.arm.stop()
@@ -164,7 +165,7 @@ def test_visual_odometry_plays_the_recorded_stream(robot: Robot) -> None:
 # --- a current trip stops arm and base -------------------------------------------------------------
 
 
-def _trip_while_moving(robot: Robot, ranger: RangerEmulatorProcess, xarm: XArmMockProcess) -> float:
+def _trip_while_moving(robot: Robot, ranger: RangerEmulatorProcess, xarm: MockProcess) -> float:
     """Drive base and arm, inject a current spike in the mock, keep commanding until the trip latches.
 
     Returns the monotonic time at which the trip was seen.
@@ -175,7 +176,7 @@ def _trip_while_moving(robot: Robot, ranger: RangerEmulatorProcess, xarm: XArmMo
     robot.base.set_twist(base_cmd)
     robot.arm.set_ee_twist(arm_cmd, duration_s=1.0)
     wait_until(lambda: xarm.status()["moving"], WAIT_S, "the mock arm to move")
-    xarm.spike(joint=0, amps=SPIKE_A, duration_s=SPIKE_S)
+    xarm.control.call("spike", joint=0, amps=SPIKE_A, duration_s=SPIKE_S)
     deadline = time.monotonic() + WAIT_S
     while not robot.safety.tripped:
         if time.monotonic() > deadline:
@@ -188,7 +189,7 @@ def _trip_while_moving(robot: Robot, ranger: RangerEmulatorProcess, xarm: XArmMo
 
 
 def test_current_spike_trips_the_shared_safety_monitor(
-    robot: Robot, ranger: RangerEmulatorProcess, xarm: XArmMockProcess
+    robot: Robot, ranger: RangerEmulatorProcess, xarm: MockProcess
 ) -> None:
     _trip_while_moving(robot, ranger, xarm)
     event = robot.safety.event
@@ -198,9 +199,7 @@ def test_current_spike_trips_the_shared_safety_monitor(
     assert event.value_a > 2.0
 
 
-def test_current_trip_stops_the_arm(
-    robot: Robot, ranger: RangerEmulatorProcess, xarm: XArmMockProcess
-) -> None:
+def test_current_trip_stops_the_arm(robot: Robot, ranger: RangerEmulatorProcess, xarm: MockProcess) -> None:
     _trip_while_moving(robot, ranger, xarm)
     wait_until(lambda: _arm_still(xarm), WAIT_S, "the mock arm to stop after the trip")
     with pytest.raises(SafetyTripError):
@@ -208,7 +207,7 @@ def test_current_trip_stops_the_arm(
 
 
 def test_current_trip_makes_the_base_stream_zeros(
-    robot: Robot, ranger: RangerEmulatorProcess, xarm: XArmMockProcess, motion_frames: MotionRecorder
+    robot: Robot, ranger: RangerEmulatorProcess, xarm: MockProcess, motion_frames: MotionRecorder
 ) -> None:
     _trip_while_moving(robot, ranger, xarm)
     wait_until(lambda: _base_still(ranger), WAIT_S, "the emulated base to stop after the trip")
@@ -227,7 +226,7 @@ def test_current_trip_makes_the_base_stream_zeros(
 
 
 def test_close_while_moving_leaves_nothing_moving(
-    robot: Robot, ranger: RangerEmulatorProcess, xarm: XArmMockProcess, motion_frames: MotionRecorder
+    robot: Robot, ranger: RangerEmulatorProcess, xarm: MockProcess, motion_frames: MotionRecorder
 ) -> None:
     base_cmd, arm_cmd = BodyTwist(BASE_SPEED, 0.0, 0.0), Twist3D(vx=ARM_SPEED)
     _drive_until(robot, lambda: ranger.snapshot()["vx"] > 0.1, "the base to move", base=base_cmd, arm=arm_cmd)

@@ -30,7 +30,8 @@ from agent.robot import Robot
 from agent.trials import TrialStore
 from agent.trials.record import SampledAction, TrialRecord
 from agent.types import GraspTarget, PrimitiveType
-from tests.e2e.shims import RangerEmulatorProcess, XArmMockProcess, close_within
+from firmware_shims.xarm.process import MockProcess
+from tests.e2e.shims import RangerEmulatorProcess, close_within
 
 # One trial takes about 20 s inside User-Mode Linux; a hang must end in a traceback well before the
 # runner's own per-test limit.
@@ -93,7 +94,7 @@ class FixedReward(RewardSource):
 def test_one_full_trial_runs_on_the_shims_and_is_recorded(
     tmp_path: Path,
     ranger: RangerEmulatorProcess,
-    xarm: XArmMockProcess,
+    xarm: MockProcess,
     hardware_config: HardwareConfig,
 ) -> None:
     config = dataclasses.replace(hardware_config, visual_odometry=VisualOdometrySelection(backend="none"))
