@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from agent.policy.losses import RewardBaseline
+from agent.policy.objective_names import RewardBaseline
 
 Device = Literal["cpu", "cuda"]
 

@@ -6,12 +6,10 @@ the batch size; `finetune_loss` adds them with the weight alpha.
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
 from torch.nn import functional as F  # noqa: N812 (the usual torch alias)
 
-RewardBaseline = Literal["none", "batch_mean", "batch_normalise"]
+from agent.policy.objective_names import RewardBaseline as RewardBaseline  # noqa: PLC0414 (re-export)
 
 
 def smoothed_type_log_likelihood(logits: torch.Tensor, types: torch.Tensor, smoothing: float) -> torch.Tensor:

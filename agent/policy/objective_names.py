@@ -1,0 +1,9 @@
+"""Names of the online objective's options, free of torch so that a config can be read without it."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+RewardBaseline = Literal["none", "batch_mean", "batch_normalise"]
+
+__all__ = ["RewardBaseline"]
