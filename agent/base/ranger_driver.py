@@ -348,6 +348,7 @@ class RangerBase(MobileBase):
         self._rx_thread: threading.Thread | None = None
         self._tx_thread: threading.Thread | None = None
         self._period = 1.0 / config.stream_rate
+        self._max_bus_stamp_age_ns = round(config.max_bus_stamp_age * 1e9)
         self._saved_switch_interval: float | None = None
         self._reset_state()
 
@@ -918,7 +919,7 @@ class RangerBase(MobileBase):
                 msg.timestamp,
                 read_clock_ns=read_ns,
                 read_wall_ns=read_wall_ns,
-                max_age_ns=round(self.config.max_bus_stamp_age * 1e9),
+                max_age_ns=self._max_bus_stamp_age_ns,
             )
             if when.verdict is StampVerdict.FUTURE or when.verdict is StampVerdict.TOO_OLD:
                 self._count_implausible_stamp(msg, when.verdict, when.bus_ns, read_wall_ns)
