@@ -28,6 +28,7 @@ from pathlib import Path
 
 from agent.adapters import build_adaptation_loop, evaluate_policy, make_grasp_targets, open_loop_policy
 from agent.config import AgentConfig
+from agent.config.loader import to_mapping
 from agent.episodes import load_episodes
 from agent.errors import AgentError, DataError
 from agent.loop import LoopProgress
@@ -293,11 +294,62 @@ def _evaluate(
 # ---- the whole experiment ------------------------------------------------------------------------------
 
 
+def settings_record(settings: ReproductionSettings) -> dict[str, object]:
+    """What the results depend on (not the worker count), as plain JSON values: one key per setting and
+    per table of the agent config, so a change can be named."""
+    record: dict[str, object] = {
+        "catalogue_version": CATALOGUE_VERSION,
+        **{
+            name: getattr(settings, name)
+            for name in (
+                "seed",
+                "train_objects",
+                "test_objects",
+                "demos_per_object",
+                "iterations",
+                "rollouts",
+                "eval_trials",
+                "greedy_eval",
+            )
+        },
+        **{f"agent.{table}": values for table, values in to_mapping(settings.agent).items()},
+    }
+    # BC depends on the policy and on the trainer's bc_* settings only; the online ones are apart.
+    trainer = record.pop("agent.trainer")
+    assert isinstance(trainer, dict)
+    record["agent.trainer.bc"] = {k: v for k, v in trainer.items() if k.startswith("bc_")}
+    record["agent.trainer.online"] = {k: v for k, v in trainer.items() if not k.startswith("bc_")}
+    return json.loads(json.dumps(record))  # tuples as lists, as they read back
+
+
+def start_over_if_settings_changed(settings: ReproductionSettings) -> None:
+    """Reuse finished steps only under the settings that made them. A folder made under other settings
+    (or before they were recorded) keeps its demos (they carry their own marker) and loses the rest:
+    BC when the policy or the trainer's BC settings changed, the adaptation runs and results always."""
+    out = settings.out_dir
+    marker = out / "settings.json"
+    wanted = settings_record(settings)
+    had = json.loads(marker.read_text()) if marker.exists() else None
+    if had != wanted and any((out / name).exists() for name in ("bc", "adapt", "results.json")):
+        if had is None:
+            changed = ["(not recorded)"]
+        else:
+            changed = sorted(k for k in wanted.keys() | had.keys() if had.get(k) != wanted.get(k))
+        _say(f"{out} was made with other settings ({', '.join(changed)}): starting its runs over")
+        if had is None or any(k in changed for k in ("agent.policy", "agent.trainer.bc", "seed")):
+            shutil.rmtree(out / "bc", ignore_errors=True)
+        shutil.rmtree(out / "adapt", ignore_errors=True)
+        for name in ("results.json", "results.txt", "success.png"):
+            (out / name).unlink(missing_ok=True)
+    atomic_write_bytes(marker, json.dumps(wanted, indent=2).encode())
+
+
 def reproduce(settings: ReproductionSettings) -> list[ObjectResult]:
     """Demos, BC, adaptation on every test object, the table and the plot; returns per-object results."""
     if settings.fresh:
         shutil.rmtree(settings.out_dir, ignore_errors=True)
     settings.out_dir.mkdir(parents=True, exist_ok=True)
+    start_over_if_settings_changed(settings)
     began = time.monotonic()
     demos_dir = make_demos(settings)
     _say(f"[{time.monotonic() - began:.0f} s] demos ready")

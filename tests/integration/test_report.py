@@ -1,13 +1,21 @@
-"""The reproduction's table and plot from per-object results (no simulation)."""
+"""The reproduction's table and plot from per-object results, and its reuse of finished steps (no
+simulation)."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
 
+from agent.config import AgentConfig
 from harness.experiments.plot import plot_curves
-from harness.experiments.reproduce import ObjectResult, ReproductionSettings, format_table
+from harness.experiments.reproduce import (
+    ObjectResult,
+    ReproductionSettings,
+    format_table,
+    start_over_if_settings_changed,
+)
 
 pytestmark = pytest.mark.unit
 
@@ -43,3 +51,59 @@ def test_the_table_pools_each_category_and_shows_the_paper_beside_it() -> None:
 def test_the_plot_is_written_as_a_png(tmp_path: Path) -> None:
     path = plot_curves(RESULTS, tmp_path / "curves.png", iterations=5)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _finished_folder(out: Path) -> None:
+    for name in ("demos", "bc", "adapt/A1/run"):
+        (out / name).mkdir(parents=True)
+    (out / "results.json").write_text("{}")
+
+
+def test_a_folder_made_under_the_same_settings_is_reused(tmp_path: Path) -> None:
+    settings = ReproductionSettings(out_dir=tmp_path)
+    start_over_if_settings_changed(settings)
+    _finished_folder(tmp_path)
+    start_over_if_settings_changed(dataclasses.replace(settings, workers=1))  # workers change nothing
+    assert all((tmp_path / name).exists() for name in ("demos", "bc", "adapt", "results.json"))
+
+
+def test_another_grasp_source_starts_the_adaptation_over_and_keeps_bc(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    settings = ReproductionSettings(out_dir=tmp_path)
+    start_over_if_settings_changed(settings)
+    _finished_folder(tmp_path)
+    agent = AgentConfig()
+    perception = dataclasses.replace(agent, grasp=dataclasses.replace(agent.grasp, source="perception"))
+    start_over_if_settings_changed(dataclasses.replace(settings, agent=perception))
+    assert [(tmp_path / n).exists() for n in ("demos", "bc", "adapt", "results.json")] == [
+        True,
+        True,
+        False,
+        False,
+    ]
+    assert "(agent.grasp)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("change", "bc_kept"), [({"online_max_type_kl": 0.05}, True), ({"bc_learning_rate": 3e-4}, False)]
+)
+def test_a_trainer_change_retrains_bc_only_if_it_is_a_bc_setting(
+    tmp_path: Path, change: dict[str, float], bc_kept: bool
+) -> None:
+    settings = ReproductionSettings(out_dir=tmp_path)
+    start_over_if_settings_changed(settings)
+    _finished_folder(tmp_path)
+    agent = AgentConfig()
+    trainer = dataclasses.replace(agent.trainer, **change)
+    start_over_if_settings_changed(
+        dataclasses.replace(settings, agent=dataclasses.replace(agent, trainer=trainer))
+    )
+    assert [(tmp_path / n).exists() for n in ("demos", "bc", "adapt")] == [True, bc_kept, False]
+
+
+def test_a_folder_from_before_settings_were_recorded_is_started_over(tmp_path: Path) -> None:
+    _finished_folder(tmp_path)
+    start_over_if_settings_changed(ReproductionSettings(out_dir=tmp_path))
+    assert [(tmp_path / n).exists() for n in ("demos", "bc", "adapt")] == [True, False, False]
+    assert (tmp_path / "settings.json").exists()
