@@ -19,8 +19,9 @@ $(STAMP): pyproject.toml | $(PY)
 
 install: $(STAMP)
 
+# Grasp targets from the camera pipeline (harness/experiments/perception.toml), not the simulator's geometry.
 demo: $(STAMP)
-	$(VENV)/bin/owmm demo
+	$(VENV)/bin/owmm --config harness/experiments/perception.toml demo
 
 test: $(STAMP)
 	$(MAKE) --no-print-directory lint
