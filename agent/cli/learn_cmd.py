@@ -16,19 +16,19 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from agent.adapters import build_adaptation_loop, evaluate_policy, open_loop_policy
 from agent.config import AgentConfig, load_config
 from agent.episodes import Episode, load_episodes
 from agent.errors import ConfigError, DataError
 from agent.loop import LoopProgress
-from agent.policy.loop_adapter import LoopPolicy
-from agent.policy.trainer import PolicyTrainer
 from agent.rewards.config import make_reward_source
 from agent.robot import Robot, load_robot_factory
 from agent.storage import atomic_write_bytes
 from agent.trials import TrialStore
 
 log = logging.getLogger(__name__)
+
+# The learning pieces (torch) are imported by the commands that use them, not by `register`, which
+# every `owmm` invocation runs (`owmm --help` in 1 s instead of 2).
 
 REWARD_KINDS = ("button", "clip", "sim", "terminal")
 
@@ -110,6 +110,8 @@ def _demos(folder: Path | None, config: AgentConfig) -> list[Episode]:
 
 
 def run_train_bc(args: argparse.Namespace) -> int:
+    from agent.policy.trainer import PolicyTrainer  # noqa: PLC0415
+
     config = load_config(args.config)
     episodes = load_episodes(args.demos)
     print(f"behaviour cloning on {len(episodes)} demonstrations from {args.demos}", flush=True)
@@ -124,6 +126,8 @@ def run_train_bc(args: argparse.Namespace) -> int:
 
 
 def run_adapt(args: argparse.Namespace) -> int:
+    from agent.adapters import build_adaptation_loop, open_loop_policy  # noqa: PLC0415
+
     config = _with_overrides(load_config(args.config), args)
     run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
     exists = TrialStore.exists(run_dir)
@@ -169,6 +173,10 @@ def run_adapt(args: argparse.Namespace) -> int:
 
 
 def run_eval(args: argparse.Namespace) -> int:
+    from agent.adapters import evaluate_policy  # noqa: PLC0415
+    from agent.policy.loop_adapter import LoopPolicy  # noqa: PLC0415
+    from agent.policy.trainer import PolicyTrainer  # noqa: PLC0415
+
     config = _with_overrides(load_config(args.config), args)
     with tempfile.TemporaryDirectory(prefix="owmm-eval-") as scratch:  # the trainer writes nothing there
         trainer = PolicyTrainer(config.policy, config.trainer, Path(scratch))

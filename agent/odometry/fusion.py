@@ -26,8 +26,6 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.kalman import ExtendedKalmanFilter
-from scipy.stats import chi2
 
 from agent.odometry.interface import VisualOdometrySample
 from agent.odometry.modes import MotionMode
@@ -175,6 +173,11 @@ class OdometryFilter:
 
     def __init__(self, config: FusionConfig, *, pose: Pose2D = ORIGIN, stamp_ns: int = 0):
         self.config = config
+        # Imported here: filterpy and scipy take ~0.8 s to import, and reading the config (which holds
+        # FusionConfig: `owmm --help`, `owmm config check`) needs neither.
+        from filterpy.kalman import ExtendedKalmanFilter  # noqa: PLC0415
+        from scipy.stats import chi2  # noqa: PLC0415
+
         self.kf = ExtendedKalmanFilter(dim_x=DIM_X, dim_z=3)
         self._gate_d2 = float(chi2.ppf(config.gate_probability, df=3))
         self._I = np.eye(DIM_X)
