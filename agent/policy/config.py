@@ -43,10 +43,6 @@ class PolicyConfig:
     encoder_pool_cells: int = 3  # the last feature map is average-pooled to a cells x cells grid
     feature_dim: int = 128
     hidden_dim: int = 128
-    # True: one image encoder feeds both heads, so phi and theta share its weights. False: each has its
-    # own (the paper's notation, phi and theta apart); only then can a trust region on pi_phi's KL
-    # (TrainerConfig.online_max_type_kl) hold pi_phi back while pi_theta takes its whole step.
-    shared_encoder: bool = True
     pretrained_encoder_path: Path | None = None  # a local encoder state_dict; nothing is downloaded
     grasp_log_std_init: float = math.log(0.5)
     grasp_log_std_min: float = math.log(0.3)

@@ -1,11 +1,10 @@
-"""The networks: pi_phi (types) and pi_theta (grasp offset, params), each on a compact image encoder."""
+"""The networks: a compact image encoder shared by pi_phi (types) and pi_theta (grasp offset, params)."""
 
 from __future__ import annotations
 
 import logging
 import math
 from pathlib import Path
-from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -42,13 +41,6 @@ class ImageEncoder(nn.Module):
         return F.relu(self.norm(self.project(x)))
 
 
-class Features(NamedTuple):
-    """Image features for each head: the same tensor twice when the encoder is shared."""
-
-    types: torch.Tensor  # (B, feature_dim), read by pi_phi
-    actions: torch.Tensor  # (B, feature_dim), read by pi_theta
-
-
 def _soft_bound_raw(init: float, lo: float, hi: float) -> float:
     """The raw value whose `lo + (hi - lo) * sigmoid(raw)` is `init`."""
     frac = (init - lo) / (hi - lo)
@@ -60,8 +52,7 @@ class PolicyNetwork(nn.Module):
     tanh-squashed Gaussian whose mean sees the image features and the one-hot types).
 
     The log-stds are learnable and state-independent: 3 for the grasp offset, one per (step, type)
-    for the parameters, each soft-bounded (see `PolicyConfig`). `encoder` feeds pi_phi and
-    `action_encoder` pi_theta; with `PolicyConfig.shared_encoder` there is only `encoder`, for both.
+    for the parameters, each soft-bounded (see `PolicyConfig`).
     """
 
     def __init__(self, config: PolicyConfig) -> None:
@@ -69,7 +60,6 @@ class PolicyNetwork(nn.Module):
         self.config = config
         n, h = config.num_primitives, config.hidden_dim
         self.encoder = ImageEncoder(config)
-        self.action_encoder = None if config.shared_encoder else ImageEncoder(config)
         self.classifier = nn.Sequential(
             nn.Linear(config.feature_dim, h), nn.ReLU(), nn.Linear(h, n * NUM_TYPES)
         )
@@ -91,26 +81,12 @@ class PolicyNetwork(nn.Module):
             )
         )
 
-    def type_parameters(self) -> list[nn.Parameter]:
-        """phi: what pi_phi's output depends on (with a shared encoder, that encoder is theta's too)."""
-        return [*self.encoder.parameters(), *self.classifier.parameters()]
+    def features(self, images: torch.Tensor) -> torch.Tensor:
+        return self.encoder(images)  # type: ignore[no-any-return]
 
-    def action_parameters(self) -> list[nn.Parameter]:
-        """theta's own parameters: everything not in `type_parameters()`."""
-        phi = {id(p) for p in self.type_parameters()}
-        return [p for p in self.parameters() if id(p) not in phi]
-
-    def encoders(self) -> tuple[ImageEncoder, ...]:
-        return (self.encoder,) if self.action_encoder is None else (self.encoder, self.action_encoder)
-
-    def features(self, images: torch.Tensor) -> Features:
-        for_types = self.encoder(images)
-        for_actions = for_types if self.action_encoder is None else self.action_encoder(images)
-        return Features(types=for_types, actions=for_actions)
-
-    def type_logits(self, features: Features) -> torch.Tensor:
-        """(B, N, K) logits of pi_phi."""
-        return self.classifier(features.types).view(-1, self.config.num_primitives, NUM_TYPES)  # type: ignore[no-any-return]
+    def type_logits(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, F) -> (B, N, K) logits of pi_phi."""
+        return self.classifier(features).view(-1, self.config.num_primitives, NUM_TYPES)  # type: ignore[no-any-return]
 
     def grasp_log_std(self) -> torch.Tensor:
         c = self.config
@@ -124,11 +100,11 @@ class PolicyNetwork(nn.Module):
         return lo + (hi - lo) * torch.sigmoid(self.param_log_std_raw)
 
     def action_distribution(
-        self, features: Features, types: torch.Tensor
+        self, features: torch.Tensor, types: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-std of the pre-tanh Gaussian over (g, c_1..N), each (B, 3 + N), given types (B, N)."""
-        one_hot = F.one_hot(types, NUM_TYPES).to(features.actions.dtype).flatten(1)
-        mean = self.conditional(torch.cat([features.actions, one_hot], dim=1))
+        one_hot = F.one_hot(types, NUM_TYPES).to(features.dtype).flatten(1)
+        mean = self.conditional(torch.cat([features, one_hot], dim=1))
         steps = torch.arange(self.config.num_primitives, device=types.device)
         param_log_std = self.param_log_std()[steps.unsqueeze(0), types]  # (B, N)
         grasp_log_std = self.grasp_log_std().expand(types.shape[0], 3)

@@ -18,7 +18,7 @@ from agent.policy.distributions import (
     squashed_log_prob,
     squashed_sample,
 )
-from agent.policy.networks import Features, PolicyNetwork, load_pretrained_encoder
+from agent.policy.networks import PolicyNetwork, load_pretrained_encoder
 from agent.types import PrimitiveType
 
 log = logging.getLogger(__name__)
@@ -63,8 +63,7 @@ class Policy:
         torch.manual_seed(seed)
         self.network = PolicyNetwork(config)
         if load_pretrained and config.pretrained_encoder_path is not None:
-            for encoder in self.network.encoders():
-                load_pretrained_encoder(encoder, config.pretrained_encoder_path)
+            load_pretrained_encoder(self.network.encoder, config.pretrained_encoder_path)
         self.network.to(self.device).eval()
         self.version = -1  # -1: not trained yet; 0: the BC checkpoint; k: after k online updates
         self._generator = torch.Generator().manual_seed(seed)
@@ -107,7 +106,7 @@ class Policy:
 
     def _features(
         self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None
-    ) -> Features:
+    ) -> torch.Tensor:
         self.network.eval()
         image = preprocess_image(image_rgb, image_depth_m, self.config).unsqueeze(0).to(self.device)
         return self.network.features(image)

@@ -279,7 +279,6 @@ class PolicyTrainer:
         net = self.policy.network
         trust_region = cfg.online_max_kl is not None or cfg.online_max_type_kl is not None
         reference = self._distribution(online) if trust_region else None
-        held: list[torch.nn.Parameter] = []
         net.train()
         steps = []
         for step in range(cfg.online_gradient_steps):
@@ -294,25 +293,15 @@ class PolicyTrainer:
             loss = finetune_loss(loss_online, loss_offline, cfg.alpha)
             optimizer.zero_grad()
             loss.backward()  # type: ignore[no-untyped-call]
-            for p in held:  # pi_phi is at its trust region's edge: only theta steps on
-                p.grad = None  # (Adam and SGD skip a parameter without a gradient)
             self._clip_gradients()
-            before = [(p, p.detach().clone()) for p in net.parameters()] if reference is not None else []
+            before = [p.detach().clone() for p in net.parameters()] if reference is not None else []
             optimizer.step()
             kl, overshot = None, False
             if reference is not None:
                 kl = self._kl_from(reference, online)
-                if not self._inside_trust_region(kl, types=False):
-                    overshot = True
+                overshot = not self._inside_trust_region(kl)
+                if overshot:
                     kl = self._backtrack(before, reference, online)
-                elif not self._inside_trust_region(kl, types=True):
-                    if net.action_encoder is None:  # phi and theta share the encoder: hold both
-                        overshot = True
-                        kl = self._backtrack(before, reference, online)
-                    else:
-                        phi = {id(p) for p in net.type_parameters()}
-                        kl = self._backtrack([b for b in before if id(b[0]) in phi], reference, online)
-                        held = net.type_parameters()
             steps.append(
                 UpdateStep(
                     loss=loss.item(),
@@ -361,33 +350,31 @@ class PolicyTrainer:
             actions=float(gaussian_kl(ref_mean, ref_log_std, mean, log_std).mean()),
         )
 
-    def _inside_trust_region(self, kl: PolicyKL, *, types: bool | None = None) -> bool:
-        """Inside the joint bound (`types=False`), pi_phi's (`types=True`) or both (None)."""
+    def _inside_trust_region(self, kl: PolicyKL) -> bool:
         cfg = self.config
         joint_ok = cfg.online_max_kl is None or kl.total <= cfg.online_max_kl
-        types_ok = cfg.online_max_type_kl is None or kl.types <= cfg.online_max_type_kl
-        return {False: joint_ok, True: types_ok, None: joint_ok and types_ok}[types]
+        return joint_ok and (cfg.online_max_type_kl is None or kl.types <= cfg.online_max_type_kl)
 
     def _backtrack(
         self,
-        before: Sequence[tuple[torch.nn.Parameter, torch.Tensor]],
+        before: Sequence[torch.Tensor],
         reference: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
         batch: Batch,
     ) -> PolicyKL:
-        """Shrink the last step of the parameters in `before` (pairs of a parameter and its value before
-        the step), `theta = theta_0 + 2^-k (theta_1 - theta_0)` for k = 1..10, to the first point inside
-        the trust region (TRPO's line search without its improvement test); failing that, undo their
-        step. Returns the KL where the parameters are left."""
-        after = [p.detach().clone() for p, _ in before]
+        """Shrink the last step, `theta = theta_0 + 2^-k (theta_1 - theta_0)` for k = 1..10, to the first
+        point inside the trust region (TRPO's line search without its improvement test); failing that,
+        undo the step. Returns the KL where the parameters are left."""
+        params = list(self.policy.network.parameters())
+        after = [p.detach().clone() for p in params]
         for k in range(1, _BACKTRACK_HALVINGS + 1):
             with torch.no_grad():
-                for (p, p0), p1 in zip(before, after, strict=True):
+                for p, p0, p1 in zip(params, before, after, strict=True):
                     p.copy_(p0 + 0.5**k * (p1 - p0))
             kl = self._kl_from(reference, batch)
             if self._inside_trust_region(kl):
                 return kl
         with torch.no_grad():
-            for p, p0 in before:
+            for p, p0 in zip(params, before, strict=True):
                 p.copy_(p0)
         return self._kl_from(reference, batch)
 

@@ -35,19 +35,14 @@ def test_reward_baseline_must_be_a_known_mode() -> None:
         from_mapping(TrainerConfig, {"reward_baseline": "ema"})
 
 
-@pytest.mark.parametrize("shared_encoder", [True, False])
-def test_pretrained_encoder_weights_load_from_a_local_file_into_every_encoder(
-    tmp_path: Path, shared_encoder: bool
-) -> None:
-    config = dataclasses.replace(tiny_policy_config(), shared_encoder=shared_encoder)
+def test_pretrained_encoder_weights_load_from_a_local_file(tmp_path: Path) -> None:
+    config = tiny_policy_config()
     source = ImageEncoder(config)
     path = tmp_path / "encoder.pt"
     torch.save({"encoder": source.state_dict()}, path)
     policy = Policy(dataclasses.replace(config, pretrained_encoder_path=path))
-    assert len(policy.network.encoders()) == (1 if shared_encoder else 2)
-    for encoder in policy.network.encoders():
-        for name, value in source.state_dict().items():
-            assert torch.equal(encoder.state_dict()[name], value), name
+    for name, value in source.state_dict().items():
+        assert torch.equal(policy.network.encoder.state_dict()[name], value), name
 
 
 def test_pretrained_weights_for_another_encoder_are_a_data_error(tmp_path: Path) -> None:

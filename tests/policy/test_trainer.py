@@ -337,28 +337,3 @@ def test_a_trust_region_on_the_type_classifier_alone_bounds_its_kl(
     assert len(result.steps) == 1
     assert result.steps[0].type_kl == pytest.approx(type_kl, rel=1e-4, abs=1e-9)
     assert 0.0 < type_kl <= max_type_kl
-
-
-def test_with_separate_encoders_the_type_trust_region_holds_phi_and_theta_steps_on(
-    tmp_path: Path, demos: list[Episode]
-) -> None:
-    config = dataclasses.replace(tiny_policy_config(), shared_encoder=False)
-    bc = PolicyTrainer(config, FAST, tmp_path / "bc").train_bc(demos).checkpoint
-    changes = {"online_optimizer": "sgd", "online_learning_rate": 1.0, "grad_clip_norm": None}
-    trainer = PolicyTrainer(
-        config,
-        dataclasses.replace(FAST, online_gradient_steps=3, online_max_type_kl=1e-3, **changes),
-        tmp_path / "run",
-        init_checkpoint=bc,
-    )
-    trials = _trials(trainer, 6)
-    net = trainer.policy.network
-    theta_before = [p.detach().clone() for p in net.action_parameters()]
-    result = trainer.online_update(trials, demos[:6])
-    assert len(result.steps) == 3  # not ended by pi_phi's bound
-    assert all(s.type_kl is not None and s.type_kl <= 1e-3 for s in result.steps)
-    assert result.steps[1].type_kl == result.steps[2].type_kl  # phi held since step 1
-    moved = sum(
-        float((p.detach() - b).norm()) for p, b in zip(net.action_parameters(), theta_before, strict=True)
-    )
-    assert moved > 0.0
