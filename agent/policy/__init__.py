@@ -31,7 +31,20 @@ _HOMES = {
     "UpdateStep": "trainer",
 }
 
-__all__ = ["PolicyConfig", "TrainerConfig", *_HOMES]
+__all__ = [
+    "BCResult",
+    "CheckpointStore",
+    "OnlineTrial",
+    "Policy",
+    "PolicyConfig",
+    "PolicySample",
+    "PolicyTrainer",
+    "TrainerConfig",
+    "UpdateResult",
+    "UpdateStep",
+    "load_demonstrations",
+    "read_checkpoint",
+]
 
 
 def __getattr__(name: str) -> Any:

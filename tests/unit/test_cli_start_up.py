@@ -22,3 +22,9 @@ def test_the_help_imports_no_learning_or_filter_library() -> None:
     # A fresh interpreter: this test process has imported them already.
     out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "[]"
+
+
+def test_every_name_agent_policy_exports_resolves() -> None:
+    import agent.policy  # noqa: PLC0415 (the point is what importing it does)
+
+    assert all(getattr(agent.policy, name) is not None for name in agent.policy.__all__)
