@@ -7,6 +7,8 @@ import sys
 
 import pytest
 
+import agent.policy
+
 pytestmark = pytest.mark.unit
 
 PROBE = """
@@ -25,6 +27,4 @@ def test_the_help_imports_no_learning_or_filter_library() -> None:
 
 
 def test_every_name_agent_policy_exports_resolves() -> None:
-    import agent.policy  # noqa: PLC0415 (the point is what importing it does)
-
     assert all(getattr(agent.policy, name) is not None for name in agent.policy.__all__)
