@@ -152,9 +152,6 @@ class TrainerConfig:
     # is on the joint policy, on pi_phi (the type classifier) alone, or both. None = off.
     online_max_kl: float | None = None
     online_max_type_kl: float | None = None
-    # An entropy bonus on pi_phi in the online loss (not in the paper; 0 = off): it keeps the type
-    # classifier from collapsing onto one wrong choice after an iteration of -1 trips.
-    online_type_entropy_coef: float = 0.0
 
     def __post_init__(self) -> None:
         # NaN compares False with every bound, so each number is checked to be finite first
@@ -167,7 +164,7 @@ class TrainerConfig:
                 raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
         if not 0.0 < self.bc_holdout_fraction < 1.0:
             raise ValueError(f"bc_holdout_fraction = {self.bc_holdout_fraction}: expected in (0, 1)")
-        for name in ("bc_weight_decay", "alpha", "online_type_entropy_coef"):
+        for name in ("bc_weight_decay", "alpha"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} = {value}: expected a finite number >= 0")

@@ -282,10 +282,8 @@ class PolicyTrainer:
         net.train()
         steps = []
         for step in range(cfg.online_gradient_steps):
-            logits, lp_types, lp_cont = self.policy.log_probs(online)
+            _, lp_types, lp_cont = self.policy.log_probs(online)
             loss_online = reinforce_loss(lp_types, lp_cont, advantage)
-            if cfg.online_type_entropy_coef > 0:  # L_online - beta * mean_j H(pi_phi(. | I^j))
-                loss_online = loss_online - cfg.online_type_entropy_coef * categorical_entropy(logits).mean()
             if n_offline > 0:
                 picks = rng.choice(len(offline_demos), n_offline, replace=n_offline > len(offline_demos))
                 offline = _stack([self._demo_batch(cache, offline_demos, int(i)) for i in picks])

@@ -15,7 +15,7 @@ from agent.episodes import Episode
 from agent.errors import DataError
 from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig
 from agent.policy.dataset import episodes_to_batch, trials_to_batch
-from agent.policy.distributions import categorical_entropy, categorical_kl, categorical_log_prob, gaussian_kl
+from agent.policy.distributions import categorical_kl, categorical_log_prob, gaussian_kl
 from agent.policy.losses import bc_loss, reinforce_loss
 from agent.types import PrimitiveType
 from tests.policy.bandit import noisy_demos, render, tiny_policy_config
@@ -337,18 +337,3 @@ def test_a_trust_region_on_the_type_classifier_alone_bounds_its_kl(
     assert len(result.steps) == 1
     assert result.steps[0].type_kl == pytest.approx(type_kl, rel=1e-4, abs=1e-9)
     assert 0.0 < type_kl <= max_type_kl
-
-
-def test_the_type_entropy_bonus_raises_pi_phis_entropy_when_rewards_say_nothing(
-    tmp_path: Path, bc_checkpoint: Path
-) -> None:
-    # All rewards 0 and alpha 0: the only gradient is the bonus's.
-    trainer = _trainer(tmp_path / "run", bc_checkpoint, alpha=0.0, online_type_entropy_coef=1.0)
-    trials = [dataclasses.replace(t, reward=0.0) for t in _trials(trainer, 5)]
-    batch, _ = trials_to_batch(trials, trainer.policy_config)
-    with torch.no_grad():
-        before = float(categorical_entropy(trainer.policy.distribution(batch)[0]).mean())
-    trainer.online_update(trials, [])
-    with torch.no_grad():
-        after = float(categorical_entropy(trainer.policy.distribution(batch)[0]).mean())
-    assert after > before
