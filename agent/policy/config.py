@@ -100,9 +100,27 @@ class PolicyConfig:
 class TrainerConfig:
     """Behaviour cloning and the online update; the objective by default is the paper's plain one.
 
-    The online step was chosen on the pybullet harness's 8 held-out objects (`owmm experiment reproduce`,
-    seed 0, the same demos and BC checkpoint, 5 x 5 trials each; success of greedy evaluation trials,
-    BC -> adapted, and of the sampled rollouts, iteration 1 -> 5):
+    Measured on the harness as `make demo` runs it (D435-level depth noise, perception grasp targets:
+    `owmm --config harness/experiments/perception.toml experiment reproduce --seed S`; 8 held-out
+    objects, 5 x 5 trials each; fresh demos and BC per seed; greedy evaluation, BC -> adapted):
+
+    | online update                               | seed 0     | seed 1     | seed 2     | mean       |
+    |---------------------------------------------|------------|------------|------------|------------|
+    | default (below)                             | 45 -> 82 % | 45 -> 72 % | 57 -> 72 % | 49 -> 75 % |
+    | online_max_kl = 0.3 (trust region)          | 45 -> 70 % | 45 -> 80 % |            |            |
+    | online_max_type_kl = 0.05                   | 45 -> 50 % | 45 -> 80 % | 57 -> 70 % | 49 -> 67 % |
+    | + an entropy bonus 0.1 on pi_phi (removed)  | 45 -> 48 % | 45 -> 62 % | 57 -> 68 % | 49 -> 59 % |
+    | phi, theta on separate encoders, type KL .05 (removed) | 48 -> 68 % | 42 -> 57 % |  |       |
+
+    What fails in the default: the objects that turn the other way (A1, B1). Every BC sample trips
+    (-1) in iteration 1; REINFORCE then lowers log pi_phi of the right primitive type (one update took
+    p(ROTATE, OPEN) on B1 from 1.000 to 0.000, with Adam or SGD at 1e-3), and pi_theta's mean has no
+    direction to go when all samples trip alike. The trust region bounds that move but also slows what
+    does learn.
+
+    The step itself was chosen earlier on the harness with 4x a D435's depth noise and privileged grasp
+    targets (seed 0, the same demos and BC checkpoint; greedy eval BC -> adapted, sampled rollouts
+    iteration 1 -> 5):
 
     | online lr, grad clip, alpha | greedy eval | rollouts  |
     |-----------------------------|-------------|-----------|
@@ -149,7 +167,8 @@ class TrainerConfig:
     grad_clip_norm: float | None = 1.0  # None = unclipped
     # Trust region of one online update: after each gradient step KL(pi_before || pi) is measured on the
     # online batch; a step that leaves the region is shrunk back into it and ends the update. The bound
-    # is on the joint policy, on pi_phi (the type classifier) alone, or both. None = off.
+    # is on the joint policy, on pi_phi (the type classifier) alone, or both. None = off (no better on
+    # the harness, see the table above; a guard against one wild update on a real robot).
     online_max_kl: float | None = None
     online_max_type_kl: float | None = None
 
