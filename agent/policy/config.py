@@ -109,6 +109,7 @@ class TrainerConfig:
     | default (below)                             | 45 -> 82 % | 45 -> 72 % | 57 -> 72 % | 49 -> 75 % |
     | online_max_kl = 0.3 (trust region)          | 45 -> 70 % | 45 -> 80 % |            |            |
     | online_max_type_kl = 0.05                   | 45 -> 50 % | 45 -> 80 % | 57 -> 70 % | 49 -> 67 % |
+    | online_train_encoder = false                | 45 -> 68 % | 45 -> 90 % | 57 -> 65 % | 49 -> 74 % |
     | + an entropy bonus 0.1 on pi_phi (removed)  | 45 -> 48 % | 45 -> 62 % | 57 -> 68 % | 49 -> 59 % |
     | phi, theta on separate encoders, type KL .05 (removed) | 48 -> 68 % | 42 -> 57 % |  |       |
 
@@ -171,6 +172,11 @@ class TrainerConfig:
     # the harness, see the table above; a guard against one wild update on a real robot).
     online_max_kl: float | None = None
     online_max_type_kl: float | None = None
+    # False: online updates leave the image encoder as BC trained it and fit only the heads. On B1 (seed
+    # 0) the last update, after two +1 trials of ROTATE, took p(ROTATE) from 0.99 to 0.00 through the
+    # shared encoder; with it frozen p stayed 0.99. Over three seeds no better (table above), 10 safety
+    # trips per seed against 12-18.
+    online_train_encoder: bool = True
 
     def __post_init__(self) -> None:
         # NaN compares False with every bound, so each number is checked to be finite first

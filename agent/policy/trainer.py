@@ -293,6 +293,9 @@ class PolicyTrainer:
             loss = finetune_loss(loss_online, loss_offline, cfg.alpha)
             optimizer.zero_grad()
             loss.backward()  # type: ignore[no-untyped-call]
+            if not cfg.online_train_encoder:
+                for p in net.encoder.parameters():
+                    p.grad = None  # Adam and SGD leave a parameter without a gradient as it is
             self._clip_gradients()
             before = [p.detach().clone() for p in net.parameters()] if reference is not None else []
             optimizer.step()

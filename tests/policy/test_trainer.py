@@ -337,3 +337,17 @@ def test_a_trust_region_on_the_type_classifier_alone_bounds_its_kl(
     assert len(result.steps) == 1
     assert result.steps[0].type_kl == pytest.approx(type_kl, rel=1e-4, abs=1e-9)
     assert 0.0 < type_kl <= max_type_kl
+
+
+def test_an_update_without_the_encoder_leaves_it_as_bc_trained_it_and_fits_the_heads(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    trainer = _trainer(tmp_path / "run", bc_checkpoint, online_train_encoder=False)
+    net = trainer.policy.network
+    encoder_before = {k: v.clone() for k, v in net.encoder.state_dict().items()}
+    heads_before = [p.detach().clone() for p in net.classifier.parameters()]
+    trainer.online_update(_trials(trainer, 5), demos[:5])
+    assert all(torch.equal(net.encoder.state_dict()[k], v) for k, v in encoder_before.items())
+    assert any(
+        not torch.equal(p.detach(), b) for p, b in zip(net.classifier.parameters(), heads_before, strict=True)
+    )
