@@ -104,20 +104,27 @@ class TrainerConfig:
     `owmm --config harness/experiments/perception.toml experiment reproduce --seed S`; 8 held-out
     objects, 5 x 5 trials each; fresh demos and BC per seed; greedy evaluation, BC -> adapted):
 
-    | online update                               | seed 0     | seed 1     | seed 2     | mean       |
-    |---------------------------------------------|------------|------------|------------|------------|
-    | default (below)                             | 45 -> 82 % | 45 -> 72 % | 57 -> 72 % | 49 -> 75 % |
-    | online_max_kl = 0.3 (trust region)          | 45 -> 70 % | 45 -> 80 % |            |            |
-    | online_max_type_kl = 0.05                   | 45 -> 50 % | 45 -> 80 % | 57 -> 70 % | 49 -> 67 % |
-    | online_train_encoder = false                | 45 -> 68 % | 45 -> 90 % | 57 -> 65 % | 49 -> 74 % |
-    | + an entropy bonus 0.1 on pi_phi (removed)  | 45 -> 48 % | 45 -> 62 % | 57 -> 68 % | 49 -> 59 % |
-    | phi, theta on separate encoders, type KL .05 (removed) | 48 -> 68 % | 42 -> 57 % |  |       |
+    | online update                             | seed 0     | seed 1     | seed 2     | seed 3     |
+    |-------------------------------------------|------------|------------|------------|------------|
+    | default (below)                           | 45 -> 82 % | 45 -> 72 % | 57 -> 72 % | 50 -> 65 % |
+    | online_max_kl = 0.3 (trust region)        | 45 -> 70 % | 45 -> 80 % |            |            |
+    | online_max_type_kl = 0.05                 | 45 -> 50 % | 45 -> 80 % | 57 -> 70 % |            |
+    | online_train_encoder = false              | 45 -> 68 % | 45 -> 90 % | 57 -> 65 % |            |
+    | the same, online lr 3e-3                  | 45 -> 88 % | 45 -> 72 % | 57 -> 82 % | 50 -> 50 % |
+    | the same, online lr 1e-2                  | 45 -> 68 % | 45 -> 50 % | 57 -> 75 % |            |
+    | entropy bonus 0.1 on pi_phi (removed)     | 45 -> 48 % | 45 -> 62 % | 57 -> 68 % |            |
+    | separate encoders, type KL 0.05 (removed) | 48 -> 68 % | 42 -> 57 % |            |            |
+
+    Seed 3 was held out to check the best row of seeds 0-2 (frozen encoder, lr 3e-3): it did not hold.
+    One seed's figure moves by 10-20 points between settings that are no better on average.
 
     What fails in the default: the objects that turn the other way (A1, B1). Every BC sample trips
     (-1) in iteration 1; REINFORCE then lowers log pi_phi of the right primitive type (one update took
     p(ROTATE, OPEN) on B1 from 1.000 to 0.000, with Adam or SGD at 1e-3), and pi_theta's mean has no
-    direction to go when all samples trip alike. The trust region bounds that move but also slows what
-    does learn.
+    direction to go when all samples trip alike. A +1 update can do the same through the shared
+    encoder (B1, seed 0: the last update took p(ROTATE) from 0.99 to 0.00 after two successes of
+    ROTATE, so the greedy evaluation chose OPEN). The trust region bounds such moves but also slows
+    what does learn.
 
     The step itself was chosen earlier on the harness with 4x a D435's depth noise and privileged grasp
     targets (seed 0, the same demos and BC checkpoint; greedy eval BC -> adapted, sampled rollouts
