@@ -10,28 +10,24 @@ read as a disagreement with the wheels.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-import numpy.typing as npt
 import pytest
 
 from agent.adapters import build_adaptation_loop
 from agent.camera.interface import RGBDFrame
 from agent.config import AgentConfig
-from agent.errors import DataError
 from agent.hardware import HardwareConfig, VisualOdometrySelection, open_hardware_robot
 from agent.loop import LoopConfig
 from agent.rewards.interface import RewardOutcome, RewardRequest, RewardSource
 from agent.robot import Robot
 from agent.trials import TrialStore
-from agent.trials.record import SampledAction, TrialRecord
+from agent.trials.record import SampledAction
 from agent.types import GraspTarget, PrimitiveType
 from firmware_shims.xarm.process import MockProcess
 from tests.e2e.shims import RangerEmulatorProcess, close_within
+from tests.loop.fakes import ScriptedPolicy
 
 # One trial takes about 20 s inside User-Mode Linux; a hang must end in a traceback well before the
 # runner's own per-test limit.
@@ -48,35 +44,6 @@ OPEN_FORWARD = SampledAction(
     log_prob_params=0.0,
     policy_version=0,
 )
-
-
-class ScriptedPolicy:
-    """The loop's `Policy` protocol, playing one fixed action; an update only counts versions."""
-
-    def __init__(self, action: SampledAction) -> None:
-        self.action = action
-        self._version = 0
-
-    @property
-    def version(self) -> int:
-        return self._version
-
-    def sample(
-        self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None, rng: object
-    ) -> SampledAction:
-        return dataclasses.replace(self.action, policy_version=self._version)
-
-    def update(self, trials: Sequence[TrialRecord]) -> int:
-        self._version += 1
-        return self._version
-
-    def save(self, folder: Path) -> None:
-        (folder / f"scripted-v{self._version}.json").write_text(json.dumps({"version": self._version}))
-
-    def load(self, folder: Path, version: int) -> None:
-        if not (folder / f"scripted-v{version}.json").exists():
-            raise DataError(f"no scripted policy version {version} in {folder}")
-        self._version = version
 
 
 class FixedGraspTarget:
@@ -107,7 +74,7 @@ def test_one_full_trial_runs_on_the_shims_and_is_recorded(
                 config=agent_config,
                 object_id="shim-door",
                 run_dir=tmp_path / "run",
-                policy=ScriptedPolicy(OPEN_FORWARD),  # type: ignore[arg-type]
+                policy=ScriptedPolicy([OPEN_FORWARD]),  # type: ignore[arg-type]
                 reward_source=reward,
                 grasp_targets=FixedGraspTarget(),
             )

@@ -4,63 +4,23 @@ and the loop goes on to the next trial."""
 from __future__ import annotations
 
 import dataclasses
-import json
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 import pytest
 
 from agent.adapters import build_adaptation_loop
 from agent.config import AgentConfig
-from agent.errors import DataError
 from agent.loop import LoopConfig, PrivilegedGraspTargets
 from agent.primitives import PrimitiveConfig
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.trials import TrialStore
-from agent.trials.record import SampledAction, TrialRecord
 from harness.catalogue import get_object
 from harness.experiments.simrobot import open_practice_robot
 from harness.expert import expert_action
+from tests.loop.fakes import ScriptedPolicy
 
 pytestmark = pytest.mark.sim
-
-
-class ScriptedPolicy:
-    """Plays the given actions in order (the loop's `Policy` protocol); updates only count versions."""
-
-    def __init__(self, actions: Sequence[SampledAction]) -> None:
-        self.actions = list(actions)
-        self._version = 0
-        self.samples = 0
-
-    @property
-    def version(self) -> int:
-        return self._version
-
-    def sample(
-        self,
-        image_rgb: npt.NDArray[np.uint8],
-        image_depth_m: npt.NDArray[np.float32] | None,
-        rng: np.random.Generator,
-    ) -> SampledAction:
-        action = self.actions[self.samples % len(self.actions)]
-        self.samples += 1
-        return dataclasses.replace(action, policy_version=self._version)
-
-    def update(self, trials: Sequence[TrialRecord]) -> int:
-        self._version += 1
-        return self._version
-
-    def save(self, folder: Path) -> None:
-        (folder / f"scripted-v{self._version}.json").write_text(json.dumps({"version": self._version}))
-
-    def load(self, folder: Path, version: int) -> None:
-        path = folder / f"scripted-v{version}.json"
-        if not path.exists():
-            raise DataError(f"{path} missing")
-        self._version = version
 
 
 def test_a_wrong_turn_trips_gets_minus_one_stops_everything_resets_and_the_loop_goes_on(

@@ -8,6 +8,7 @@ or learned twice.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -160,6 +161,42 @@ def make_robot(world: World | None = None) -> Robot:
         sim=FakeSim(world),
     )
     return robot.open()
+
+
+class ScriptedPolicy:
+    """Plays the given actions in order (the loop's `Policy` protocol); updates only count versions."""
+
+    def __init__(self, actions: Sequence[SampledAction]) -> None:
+        self.actions = list(actions)
+        self._version = 0
+        self.samples = 0
+
+    @property
+    def version(self) -> int:
+        return self._version
+
+    def sample(
+        self,
+        image_rgb: npt.NDArray[np.uint8],
+        image_depth_m: npt.NDArray[np.float32] | None,
+        rng: np.random.Generator,
+    ) -> SampledAction:
+        action = self.actions[self.samples % len(self.actions)]
+        self.samples += 1
+        return dataclasses.replace(action, policy_version=self._version)
+
+    def update(self, trials: Sequence[TrialRecord]) -> int:
+        self._version += 1
+        return self._version
+
+    def save(self, folder: Path) -> None:
+        (folder / f"scripted-v{self._version}.json").write_text(json.dumps({"version": self._version}))
+
+    def load(self, folder: Path, version: int) -> None:
+        path = folder / f"scripted-v{version}.json"
+        if not path.exists():
+            raise DataError(f"{path} missing")
+        self._version = version
 
 
 class FakePolicy:
