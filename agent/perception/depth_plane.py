@@ -1,6 +1,7 @@
-"""The model-free fallback segmenter: the door is the largest upright plane in the depth image, the
-handle the largest blob standing out of it towards the camera. Needs the camera's extrinsic to tell
-upright from floor; no learned model, so the agent still works when the model server is down."""
+"""The model-free fallback segmenter: the door is the nearest upright plane in the depth image that faces
+the camera and has a handle, the handle the largest blob standing out of it towards the camera. Needs the
+camera's extrinsic to tell upright from floor; no learned model, so the agent still works when the model
+server is down."""
 
 from __future__ import annotations
 
@@ -49,15 +50,23 @@ class DepthPlaneConfig:
     (`PerceptionError`: the on-plane mask is speckle), and widening `plane_threshold_per_m2` to 0.03
     found 8 of 16 but a wrong blob, 0.4-1.2 m off, in the others, so do not. On the harness's own
     frames now (`benchmarks/bench_sim_grasp.py`: A1-D2 x seeds 0-5, harness/experiments/perception.toml)
-    42 of 48 targets lie within 5 cm of the privileged one (handle point 7-15 mm, as with the true
-    masks; normal within 2.8 deg); the other 6 are another blob, returned without an error: C1's
-    carcass edge outgrows its 15-31 px knob (3), or the arm beside the handle joins the handle mask
-    (3, 70-280 mm off). Tests: tests/perception/test_depth_plane_low_resolution.py, tests/sim/.
+    48 of 48 targets lie within 5 cm of the privileged one (handle point median 10 mm, max 15 mm, as
+    with the true masks; normal within 2.8 deg). Before the door was the nearest facing plane, 3 were
+    another blob returned without an error: C1's wall, the best supported plane, with the cabinet's
+    top edge on it taken for the handle; and of 400 start frames recorded in two reproductions (seeds
+    0, 1: every trial's perturbed pose) 35 were (C1, B1, D1, D2). (Before the handle mask's regrowth
+    was bounded, the arm beside the handle joined it, 70-280 mm off, in 3 more.)
+    Tests: tests/perception/test_depth_plane_low_resolution.py, tests/sim/.
     """
 
     pixel_stride: int = 4  # plane search on every n-th pixel in each direction
     floor_clearance_m: float = 0.05  # points lower than this in the base frame are floor
     max_tilt_rad: float = math.radians(20.0)  # an upright plane's normal is this close to horizontal
+    # A door faces the camera that looks at it: an upright plane whose normal is further than this from
+    # the optical axis (about the vertical) is a side wall seen obliquely, not a door. On the harness's
+    # start frames doors lie within 17 deg, such side planes at 45-58 deg; tests/perception view a door
+    # from 37 deg.
+    max_door_yaw_rad: float = math.radians(40.0)
     max_planes: int = 3  # planes tried before giving up
     ransac_iterations: int = 200
     plane_threshold_m: float = 0.01
@@ -92,8 +101,10 @@ class DepthPlaneConfig:
             raise ValueError(f"plane_threshold_per_m2 = {self.plane_threshold_per_m2!r}: expected >= 0")
         if not math.isfinite(self.floor_clearance_m):
             raise ValueError(f"floor_clearance_m = {self.floor_clearance_m!r}: expected a finite height")
-        if not 0.0 < self.max_tilt_rad < math.pi / 2:
-            raise ValueError(f"max_tilt_rad = {self.max_tilt_rad!r}: expected in (0, pi/2)")
+        for name in ("max_tilt_rad", "max_door_yaw_rad"):
+            value = getattr(self, name)
+            if not 0.0 < value < math.pi / 2:
+                raise ValueError(f"{name} = {value!r}: expected in (0, pi/2)")
         for name in ("min_handle_px", "min_door_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)!r}: expected >= 1")
@@ -155,7 +166,8 @@ def find_upright_planes(
 
 
 class DepthPlaneSegmenter(Segmenter):
-    """Door = the largest upright plane's biggest connected region; handle = the biggest blob in front
+    """Door = the biggest connected region of the nearest upright plane that faces the camera and has a
+    handle (of the `max_planes` best supported); handle = the biggest blob in front
     of it within the protrusion band, inside the door region's outline."""
 
     def __init__(self, T_base_cam: Transform, config: DepthPlaneConfig | None = None) -> None:
@@ -167,14 +179,34 @@ class DepthPlaneSegmenter(Segmenter):
             frame, self.T_base_cam, self.config, np.random.default_rng(self.config.seed)
         )
         failures = []
-        for plane in planes:  # the best supported plane with a handle on it is the door
+        found: list[tuple[float, SegmentationMasks]] = []
+        for plane in planes:
+            yaw = self._door_yaw_rad(plane)
+            if yaw > self.config.max_door_yaw_rad:
+                failures.append(f"a plane {math.degrees(yaw):.0f} deg off facing the camera is no door")
+                continue
             try:
-                return self._door_and_handle(frame, plane)
+                found.append((plane.d, self._door_and_handle(frame, plane)))
             except PerceptionError as err:
                 failures.append(str(err))
+        if found:
+            # The nearest upright plane with a handle on it is the door: a leaf stands in front of the wall
+            # or carcass it is set in, and the wall (often the best supported plane) has edges of its own
+            # that pass for a handle: a cabinet's top edge on the wall behind it, 0.4-0.6 m off.
+            return min(found, key=lambda item: item[0])[1]  # d = the plane's distance from the camera
         raise PerceptionError(
             f"no door with a handle among {len(planes)} upright planes: {'; '.join(failures)}"
         )
+
+    def _door_yaw_rad(self, plane: Plane) -> float:
+        """The angle about the base's z axis between the camera's optical axis and the plane's normal
+        (turned away from the camera): 0 for a plane seen face-on."""
+        n_base = transform_direction(self.T_base_cam, plane.n)
+        axis = self.T_base_cam[:3, 2]  # the optical axis (camera z) in the base frame
+        # cos of the angle between the horizontal parts of -n and the axis, from their dot and cross products
+        dot = -float(n_base[0] * axis[0] + n_base[1] * axis[1])
+        cross = float(n_base[0] * axis[1] - n_base[1] * axis[0])
+        return abs(math.atan2(cross, dot))  # in [0, pi]
 
     def _door_and_handle(self, frame: RGBDFrame, plane: Plane) -> SegmentationMasks:
         cfg = self.config

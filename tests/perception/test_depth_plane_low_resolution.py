@@ -5,10 +5,16 @@
 with `camera.depth_noise = False`; the tests add the D435's noise, sigma_z = 0.0042 z². (The harness's
 own noise was about 4 x that until it took the depth imager's focal length, 0.0047 z² now; the stored
 frames hold no noise, so that change does not touch them. See DepthPlaneConfig.)
+
+`sim128_side_planes.npz` holds two more start frames, made the same way at commit e12fd43, where an
+upright plane other than the door's carries a blob that passes for a handle: C1 at seed 1 (the wall
+behind the cabinet, with the cabinet's top edge 0.6 m from the knob, was the best supported plane) and
+C2 at seed 0 (a side wall seen at 57 deg, nearer to the camera than the fridge door).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -17,13 +23,14 @@ import pytest
 
 from agent.camera.interface import CameraIntrinsics, RGBDFrame
 from agent.perception.depth_plane import DepthPlaneConfig, DepthPlaneSegmenter
-from agent.perception.geometry import angle_between, make_transform, quaternion_to_rotation
+from agent.perception.geometry import PerceptionError, angle_between, make_transform, quaternion_to_rotation
 from agent.perception.grasp import PerceptionConfig, perceive_grasp
 from agent.perception.segmentation import SegmentationMasks
 
 pytestmark = pytest.mark.unit
 
 FRAMES = Path(__file__).with_name("sim128_frames.npz")
+SIDE_PLANE_FRAMES = Path(__file__).with_name("sim128_side_planes.npz")
 # calibration/sim/camera.toml, written out so that a change there does not move this fixture
 K = CameraIntrinsics(width=128, height=128, fx=93.12057783503649, fy=93.12057783503649, cx=64.0, cy=63.0)
 T_BASE_CAM = make_transform(
@@ -35,8 +42,8 @@ T_BASE_CAM = make_transform(
 LEAF, HANDLE = 3, 4  # harness.render.LABELS
 
 
-def _frame(object_id: str, seed: int) -> tuple[RGBDFrame, np.ndarray]:
-    with np.load(FRAMES) as data:
+def _frame(object_id: str, seed: int, path: Path = FRAMES) -> tuple[RGBDFrame, np.ndarray]:
+    with np.load(path) as data:
         depth = data[f"{object_id}_depth_mm"].astype(np.float64) * 1e-3
         labels = data[f"{object_id}_labels"]
     rng = np.random.default_rng(seed)
@@ -52,9 +59,21 @@ def _frame(object_id: str, seed: int) -> tuple[RGBDFrame, np.ndarray]:
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-@pytest.mark.parametrize("object_id", ["A1", "B1", "C2", "D1"])
-def test_low_resolution_setting_finds_the_handle_on_harness_frames(object_id: str, seed: int) -> None:
-    frame, labels = _frame(object_id, seed)
+@pytest.mark.parametrize(
+    ("object_id", "path"),
+    [
+        ("A1", FRAMES),
+        ("B1", FRAMES),
+        ("C2", FRAMES),
+        ("D1", FRAMES),
+        ("C1_seed1", SIDE_PLANE_FRAMES),  # the wall behind is the best supported plane: the nearest wins
+        ("C2_seed0", SIDE_PLANE_FRAMES),  # a side wall is nearer: it does not face the robot
+    ],
+)
+def test_low_resolution_setting_finds_the_handle_on_harness_frames(
+    object_id: str, path: Path, seed: int
+) -> None:
+    frame, labels = _frame(object_id, seed, path)
     truth = labels == HANDLE
     with DepthPlaneSegmenter(T_BASE_CAM, DepthPlaneConfig.low_resolution()) as segmenter:
         masks = segmenter.segment(frame)
@@ -80,3 +99,18 @@ def test_low_resolution_setting_keeps_the_default_bands() -> None:
         default.plane_threshold_m,
         default.plane_threshold_per_m2,
     )
+
+
+def test_a_plane_that_does_not_face_the_camera_is_not_a_door() -> None:
+    frame, _ = _frame("C2_seed0", 0, SIDE_PLANE_FRAMES)  # the fridge door faces the camera within 4 deg
+    strict = dataclasses.replace(DepthPlaneConfig.low_resolution(), max_door_yaw_rad=math.radians(0.5))
+    with (
+        DepthPlaneSegmenter(T_BASE_CAM, strict) as segmenter,
+        pytest.raises(PerceptionError, match="deg off facing the camera is no door"),
+    ):
+        segmenter.segment(frame)
+
+
+def test_door_yaw_bound_is_validated() -> None:
+    with pytest.raises(ValueError, match="max_door_yaw_rad"):
+        DepthPlaneConfig(max_door_yaw_rad=0.0)
