@@ -184,6 +184,8 @@ class TrainerConfig:
     # shared encoder; with it frozen p stayed 0.99. Over three seeds no better (table above), 10 safety
     # trips per seed against 12-18.
     online_train_encoder: bool = True
+    # PPO's clipped surrogate in place of the plain REINFORCE term: epsilon of the ratio clip, None = off.
+    online_clip_ratio: float | None = None
 
     def __post_init__(self) -> None:
         # NaN compares False with every bound, so each number is checked to be finite first
@@ -206,7 +208,7 @@ class TrainerConfig:
             raise ValueError(f"bc_random_shift_px = {self.bc_random_shift_px}: expected >= 0")
         if self.offline_batch_size is not None and self.offline_batch_size < 0:
             raise ValueError(f"offline_batch_size = {self.offline_batch_size}: expected >= 0 or unset")
-        for name in ("grad_clip_norm", "online_max_kl", "online_max_type_kl"):
+        for name in ("grad_clip_norm", "online_max_kl", "online_max_type_kl", "online_clip_ratio"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value}: expected a finite number > 0 or unset")

@@ -40,6 +40,21 @@ def reinforce_loss(
     return -((type_log_prob + continuous_log_prob) * advantage.detach()).mean()
 
 
+def clipped_surrogate_loss(
+    log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantage: torch.Tensor, clip: float
+) -> torch.Tensor:
+    """PPO's clipped surrogate, `L = -mean_j min(r_j A_j, clip(r_j, 1 - eps, 1 + eps) A_j)`, with
+    `r_j = pi(a_j | I_j) / pi_old(a_j | I_j)` of the joint action (types, grasp offset, parameters).
+
+    At r = 1 its gradient is REINFORCE's (`reinforce_loss`); a sample stops pulling once its ratio has
+    left `[1 - eps, 1 + eps]` on the side its advantage pushes, so an all-negative batch (every sample
+    tripped) lowers each sample's probability by at most a factor 1 - eps instead of without bound.
+    """
+    ratio = torch.exp(log_prob - old_log_prob.detach())  # r = pi / pi_old
+    adv = advantage.detach()
+    return -torch.minimum(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv).mean()
+
+
 def finetune_loss(online_loss: torch.Tensor, offline_loss: torch.Tensor, alpha: float) -> torch.Tensor:
     """`L = L_online + alpha * L_offline` (online by REINFORCE, offline by BC)."""
     return online_loss + alpha * offline_loss

@@ -34,6 +34,7 @@ from agent.policy.dataset import Batch, OnlineTrial, episodes_to_batch, random_s
 from agent.policy.distributions import categorical_entropy, categorical_kl, gaussian_kl
 from agent.policy.losses import (
     bc_loss,
+    clipped_surrogate_loss,
     finetune_loss,
     reinforce_loss,
     reward_advantage,
@@ -279,11 +280,17 @@ class PolicyTrainer:
         net = self.policy.network
         trust_region = cfg.online_max_kl is not None or cfg.online_max_type_kl is not None
         reference = self._distribution(online) if trust_region else None
+        old_log_prob = self._joint_log_prob(online) if cfg.online_clip_ratio is not None else None
         net.train()
         steps = []
         for step in range(cfg.online_gradient_steps):
             _, lp_types, lp_cont = self.policy.log_probs(online)
-            loss_online = reinforce_loss(lp_types, lp_cont, advantage)
+            if old_log_prob is None or cfg.online_clip_ratio is None:
+                loss_online = reinforce_loss(lp_types, lp_cont, advantage)
+            else:
+                loss_online = clipped_surrogate_loss(
+                    lp_types + lp_cont, old_log_prob, advantage, cfg.online_clip_ratio
+                )
             if n_offline > 0:
                 picks = rng.choice(len(offline_demos), n_offline, replace=n_offline > len(offline_demos))
                 offline = _stack([self._demo_batch(cache, offline_demos, int(i)) for i in picks])
@@ -338,6 +345,13 @@ class PolicyTrainer:
         return UpdateResult(
             version=self.version, checkpoint=path, mean_reward=float(rewards.mean()), steps=tuple(steps)
         )
+
+    @torch.no_grad()
+    def _joint_log_prob(self, batch: Batch) -> torch.Tensor:
+        """`log pi_old(C, g, c | I)` of each sample under the policy as the update starts."""
+        self.policy.network.eval()
+        _, lp_types, lp_cont = self.policy.log_probs(batch)
+        return lp_types + lp_cont
 
     @torch.no_grad()
     def _distribution(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

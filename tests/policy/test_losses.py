@@ -10,6 +10,7 @@ import torch
 from agent.policy.distributions import categorical_log_prob, squashed_log_prob
 from agent.policy.losses import (
     bc_loss,
+    clipped_surrogate_loss,
     finetune_loss,
     reinforce_loss,
     reward_advantage,
@@ -62,6 +63,41 @@ def test_zero_reward_gives_no_gradient() -> None:
     reinforce_loss(x * 2, x * 3, torch.tensor([0.0])).backward()  # type: ignore[no-untyped-call]
     assert x.grad is not None
     assert x.grad.item() == 0.0
+
+
+def test_clipped_surrogate_at_ratio_one_has_the_reinforce_gradient() -> None:
+    log_prob = torch.tensor([-1.0, 0.5, -2.0], requires_grad=True)
+    reward = torch.tensor([1.0, -1.0, 0.0])
+    clipped_surrogate_loss(log_prob, log_prob.detach(), reward, clip=0.2).backward()  # type: ignore[no-untyped-call]
+    reference = log_prob.detach().clone().requires_grad_(True)
+    reinforce_loss(reference, torch.zeros(3), reward).backward()  # type: ignore[no-untyped-call]
+    assert log_prob.grad is not None
+    assert reference.grad is not None
+    torch.testing.assert_close(log_prob.grad, reference.grad)  # d/dlp (r A) = r A = A at r = 1
+
+
+@pytest.mark.parametrize(
+    ("log_ratio", "advantage", "pulls"),
+    [
+        (math.log(0.7), -1.0, False),  # already lowered past 1 - eps: a trip stops pushing
+        (math.log(0.9), -1.0, True),  # inside the clip range: still pushed down
+        (math.log(1.3), 1.0, False),  # raised past 1 + eps: a success stops pulling
+        (math.log(1.3), -1.0, True),  # a bad sample made more likely is always pushed back
+        (math.log(0.7), 1.0, True),  # a good sample made less likely is always pulled back
+    ],
+)
+def test_clipped_surrogate_stops_a_sample_once_its_ratio_leaves_the_range(
+    log_ratio: float, advantage: float, pulls: bool
+) -> None:
+    log_prob = torch.tensor([log_ratio], requires_grad=True)
+    loss = clipped_surrogate_loss(log_prob, torch.zeros(1), torch.tensor([advantage]), clip=0.2)
+    loss.backward()  # type: ignore[no-untyped-call]
+    assert log_prob.grad is not None
+    expected = -advantage * math.exp(log_ratio) if pulls else 0.0  # d/dlp of -r A is -r A
+    assert log_prob.grad.item() == pytest.approx(expected)
+    # the value is -min(r A, clip(r) A)
+    r = math.exp(log_ratio)
+    assert loss.item() == pytest.approx(-min(r * advantage, min(max(r, 0.8), 1.2) * advantage))
 
 
 def test_bc_loss_is_minus_the_mean_of_both_log_likelihood_terms() -> None:

@@ -351,3 +351,43 @@ def test_an_update_without_the_encoder_leaves_it_as_bc_trained_it_and_fits_the_h
     assert any(
         not torch.equal(p.detach(), b) for p, b in zip(net.classifier.parameters(), heads_before, strict=True)
     )
+
+
+def _joint_log_prob(trainer: PolicyTrainer, trials: list[OnlineTrial]) -> torch.Tensor:
+    batch, _ = trials_to_batch(trials, trainer.policy_config)
+    with torch.no_grad():
+        _, lp_types, lp_cont = trainer.policy.log_probs(batch)
+    return lp_types + lp_cont
+
+
+@pytest.mark.parametrize("clip", [None, 0.2])
+def test_the_ratio_clip_stops_an_all_tripped_batch_from_pushing_its_samples_away_without_bound(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode], clip: float | None
+) -> None:
+    # Every trial tripped (R = -1): plain REINFORCE lowers each sample's probability for as long as it
+    # steps (60 clipped SGD steps: to 0.1 % - 5 %); the clipped surrogate stops a sample once
+    # pi / pi_old < 1 - eps (0.72-0.79: the other samples' pushes on shared weights go on a little).
+    trainer = _trainer(
+        tmp_path / "run",
+        bc_checkpoint,
+        online_optimizer="sgd",
+        online_learning_rate=0.01,
+        online_gradient_steps=60,
+        alpha=0.0,
+        online_clip_ratio=clip,
+    )
+    trials = [dataclasses.replace(t, reward=-1.0) for t in _trials(trainer, 5)]
+    before = _joint_log_prob(trainer, trials)
+    trainer.online_update(trials, demos)
+    ratio = torch.exp(_joint_log_prob(trainer, trials) - before)
+    if clip is None:
+        assert float(ratio.max()) < 0.2  # pushed far down
+    else:
+        assert float(ratio.max()) < 1.0  # every sample was made less likely...
+        assert float(ratio.min()) > 0.65  # ...and none much beyond the clip's 0.8
+
+
+def test_the_ratio_clip_is_off_by_default_and_validated() -> None:
+    assert TrainerConfig().online_clip_ratio is None
+    with pytest.raises(ValueError, match="online_clip_ratio"):
+        TrainerConfig(online_clip_ratio=0.0)
