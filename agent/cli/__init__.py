@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
@@ -78,10 +79,10 @@ def configure_logging(level: str) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    configure_logging(args.log_level or "INFO")
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        configure_logging(args.log_level or "INFO")
         status: int = args.func(args)
     except AgentError as err:
         log.error("%s", err)
@@ -89,4 +90,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         log.warning("interrupted")
         return 130
+    except BrokenPipeError:
+        # The reader went away (`owmm trials list ... | head`): stop quietly. Pointing stdout at
+        # /dev/null keeps the interpreter's own flush at exit from raising again (Python docs, SIGPIPE).
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     return status
