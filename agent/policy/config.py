@@ -186,6 +186,9 @@ class TrainerConfig:
     online_train_encoder: bool = True
     # PPO's clipped surrogate in place of the plain REINFORCE term: epsilon of the ratio clip, None = off.
     online_clip_ratio: float | None = None
+    # Weight beta of a penalty beta * KL(pi_phi_before || pi_phi) on the online images: keeps the type
+    # classifier where the update found it unless the rewards pull harder (0 = off).
+    online_type_kl_weight: float = 0.0
 
     def __post_init__(self) -> None:
         # NaN compares False with every bound, so each number is checked to be finite first
@@ -198,7 +201,7 @@ class TrainerConfig:
                 raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
         if not 0.0 < self.bc_holdout_fraction < 1.0:
             raise ValueError(f"bc_holdout_fraction = {self.bc_holdout_fraction}: expected in (0, 1)")
-        for name in ("bc_weight_decay", "alpha"):
+        for name in ("bc_weight_decay", "alpha", "online_type_kl_weight"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} = {value}: expected a finite number >= 0")

@@ -279,7 +279,8 @@ class PolicyTrainer:
         optimizer = self._optimizer()
         net = self.policy.network
         trust_region = cfg.online_max_kl is not None or cfg.online_max_type_kl is not None
-        reference = self._distribution(online) if trust_region else None
+        anchored = cfg.online_type_kl_weight > 0
+        reference = self._distribution(online) if trust_region or anchored else None
         old_log_prob = self._joint_log_prob(online) if cfg.online_clip_ratio is not None else None
         net.train()
         steps = []
@@ -298,16 +299,20 @@ class PolicyTrainer:
             else:
                 loss_offline = torch.zeros((), device=self.policy.device)
             loss = finetune_loss(loss_online, loss_offline, cfg.alpha)
+            if anchored and reference is not None:
+                logits = self.policy.network.type_logits(self.policy.network.features(online.images))
+                type_kl = categorical_kl(reference[0], logits).mean()  # KL(pi_phi_before || pi_phi)
+                loss = loss + cfg.online_type_kl_weight * type_kl
             optimizer.zero_grad()
             loss.backward()  # type: ignore[no-untyped-call]
             if not cfg.online_train_encoder:
                 for p in net.encoder.parameters():
                     p.grad = None  # Adam and SGD leave a parameter without a gradient as it is
             self._clip_gradients()
-            before = [p.detach().clone() for p in net.parameters()] if reference is not None else []
+            before = [p.detach().clone() for p in net.parameters()] if trust_region else []
             optimizer.step()
             kl, overshot = None, False
-            if reference is not None:
+            if trust_region and reference is not None:
                 kl = self._kl_from(reference, online)
                 overshot = not self._inside_trust_region(kl)
                 if overshot:

@@ -391,3 +391,39 @@ def test_the_ratio_clip_is_off_by_default_and_validated() -> None:
     assert TrainerConfig().online_clip_ratio is None
     with pytest.raises(ValueError, match="online_clip_ratio"):
         TrainerConfig(online_clip_ratio=0.0)
+
+
+def _type_probabilities(trainer: PolicyTrainer, trials: list[OnlineTrial]) -> torch.Tensor:
+    batch, _ = trials_to_batch(trials, trainer.policy_config)
+    with torch.no_grad():
+        logits, _, _ = trainer.policy.distribution(batch)
+    return torch.softmax(logits, -1).gather(-1, batch.types.unsqueeze(-1)).squeeze(-1)
+
+
+def test_the_type_kl_penalty_keeps_the_classifier_through_a_batch_of_trips(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    # Every trial tripped: plain REINFORCE lowers log pi_phi(C) of the sampled types along with the
+    # parameters' density; beta * KL(pi_phi_before || pi_phi) pulls the classifier back as it drifts.
+    drops = {}
+    for weight in (0.0, 3.0):
+        trainer = _trainer(
+            tmp_path / f"run-{weight}",
+            bc_checkpoint,
+            online_gradient_steps=30,
+            online_learning_rate=1e-2,
+            alpha=0.0,
+            online_type_kl_weight=weight,
+        )
+        trials = [dataclasses.replace(t, reward=-1.0) for t in _trials(trainer, 5)]
+        before = _type_probabilities(trainer, trials)
+        trainer.online_update(trials, demos)
+        drops[weight] = float((before - _type_probabilities(trainer, trials)).max())
+    assert drops[0.0] > 0.3  # the plain update pushes the sampled types down (0.45 on this net)
+    assert drops[3.0] < 0.6 * drops[0.0]  # the penalty halves that (0.22)
+
+
+def test_the_type_kl_penalty_is_off_by_default_and_validated() -> None:
+    assert TrainerConfig().online_type_kl_weight == 0.0
+    with pytest.raises(ValueError, match="online_type_kl_weight"):
+        TrainerConfig(online_type_kl_weight=-1.0)
