@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import io
 import logging
 import math
 import time
@@ -66,16 +67,24 @@ METRICS_COLUMNS = (
 
 
 class MetricsLog:
-    """Append-only CSV of training metrics, one row per BC epoch or online gradient step, flushed per row."""
+    """Append-only CSV of training metrics, one row per BC epoch or online gradient step, flushed per row.
+
+    A file written by an older version with fewer columns is rewritten once under today's header (its
+    rows keep their values, the new columns stay empty), so a resumed run's rows line up with it.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self._header_checked = False
 
     def write(self, **values: float | int | str | None) -> None:
         unknown = set(values) - set(METRICS_COLUMNS)
         if unknown:
             raise ValueError(f"unknown metrics columns {sorted(unknown)}")
         new = not self.path.exists() or self.path.stat().st_size == 0
+        if not new and not self._header_checked:
+            self._upgrade_header()
+        self._header_checked = True
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self.path.open("a", newline="") as f:
             writer = csv.writer(f)
@@ -83,6 +92,23 @@ class MetricsLog:
                 writer.writerow(METRICS_COLUMNS)
             row = {"time_ns": time.time_ns(), **values}
             writer.writerow(["" if row.get(c) is None else row[c] for c in METRICS_COLUMNS])
+
+    def _upgrade_header(self) -> None:
+        with self.path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            header = tuple(reader.fieldnames or ())
+            if header == METRICS_COLUMNS:
+                return
+            rows = list(reader)
+        dropped = set(header) - set(METRICS_COLUMNS)
+        if dropped:  # a newer version's file, or not ours: never drop its data
+            raise DataError(f"{self.path}: columns {sorted(dropped)} are not this version's metrics")
+        out = io.StringIO()
+        writer = csv.DictWriter(out, fieldnames=METRICS_COLUMNS, restval="", lineterminator="\r\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write_bytes(self.path, out.getvalue().encode())
+        log.info("%s: rewritten under the current metrics header (%d rows)", self.path, len(rows))
 
 
 @dataclass(frozen=True, kw_only=True)

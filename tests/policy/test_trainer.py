@@ -17,6 +17,7 @@ from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig
 from agent.policy.dataset import episodes_to_batch, trials_to_batch
 from agent.policy.distributions import categorical_kl, categorical_log_prob, gaussian_kl
 from agent.policy.losses import bc_loss, reinforce_loss
+from agent.policy.trainer import METRICS_COLUMNS, MetricsLog
 from agent.types import PrimitiveType
 from tests.policy.bandit import noisy_demos, render, tiny_policy_config
 
@@ -427,3 +428,26 @@ def test_the_type_kl_penalty_is_off_by_default_and_validated() -> None:
     assert TrainerConfig().online_type_kl_weight == 0.0
     with pytest.raises(ValueError, match="online_type_kl_weight"):
         TrainerConfig(online_type_kl_weight=-1.0)
+
+
+def test_a_metrics_file_of_an_older_version_is_rewritten_under_the_current_header(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.csv"
+    old_columns = [c for c in METRICS_COLUMNS if c not in ("kl", "type_kl")]
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(old_columns)
+        writer.writerow(["1" if c == "time_ns" else "bc" if c == "phase" else "0.5" for c in old_columns])
+    MetricsLog(path).write(phase="online", version=1, step=0, kl=0.25)
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == METRICS_COLUMNS
+    assert (rows[0]["phase"], rows[0]["loss"], rows[0]["kl"]) == ("bc", "0.5", "")  # kept; new column empty
+    assert (rows[1]["phase"], rows[1]["kl"]) == ("online", "0.25")
+
+
+def test_a_metrics_file_with_columns_this_version_lacks_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.csv"
+    path.write_text("time_ns,phase,future_column\n1,bc,3\n")
+    with pytest.raises(DataError, match="future_column"):
+        MetricsLog(path).write(phase="bc", version=0, step=1)
+    assert path.read_text() == "time_ns,phase,future_column\n1,bc,3\n"  # untouched
