@@ -184,8 +184,11 @@ class TrainerConfig:
     # shared encoder; with it frozen p stayed 0.99. Over three seeds no better (table above), 10 safety
     # trips per seed against 12-18.
     online_train_encoder: bool = True
-    # PPO's clipped surrogate in place of the plain REINFORCE term: epsilon of the ratio clip, None = off.
-    online_clip_ratio: float | None = None
+    # PPO's clipped surrogate in place of the plain REINFORCE term: a sample with a negative advantage
+    # stops pushing once pi / pi_old < 1 - online_clip_low, one with a positive advantage stops pulling
+    # once pi / pi_old > 1 + online_clip_high; None leaves that side unclipped (both None: plain REINFORCE).
+    online_clip_low: float | None = None
+    online_clip_high: float | None = None
     # Weight beta of a penalty beta * KL(pi_phi_before || pi_phi) on the online images: keeps the type
     # classifier where the update found it unless the rewards pull harder (0 = off).
     online_type_kl_weight: float = 0.0
@@ -211,10 +214,12 @@ class TrainerConfig:
             raise ValueError(f"bc_random_shift_px = {self.bc_random_shift_px}: expected >= 0")
         if self.offline_batch_size is not None and self.offline_batch_size < 0:
             raise ValueError(f"offline_batch_size = {self.offline_batch_size}: expected >= 0 or unset")
-        for name in ("grad_clip_norm", "online_max_kl", "online_max_type_kl", "online_clip_ratio"):
+        for name in ("grad_clip_norm", "online_max_kl", "online_max_type_kl", "online_clip_high"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value}: expected a finite number > 0 or unset")
+        if self.online_clip_low is not None and not 0.0 < self.online_clip_low < 1.0:
+            raise ValueError(f"online_clip_low = {self.online_clip_low}: expected in (0, 1) or unset")
         # A misspelt mode would otherwise fall through to Adam / batch_normalise without a word.
         if self.online_optimizer not in ("adam", "sgd"):
             raise ValueError(f"online_optimizer = {self.online_optimizer!r}: expected 'adam' or 'sgd'")

@@ -41,18 +41,26 @@ def reinforce_loss(
 
 
 def clipped_surrogate_loss(
-    log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantage: torch.Tensor, clip: float
+    log_prob: torch.Tensor,
+    old_log_prob: torch.Tensor,
+    advantage: torch.Tensor,
+    *,
+    clip_low: float | None,
+    clip_high: float | None,
 ) -> torch.Tensor:
-    """PPO's clipped surrogate, `L = -mean_j min(r_j A_j, clip(r_j, 1 - eps, 1 + eps) A_j)`, with
-    `r_j = pi(a_j | I_j) / pi_old(a_j | I_j)` of the joint action (types, grasp offset, parameters).
+    """PPO's clipped surrogate, `L = -mean_j min(r_j A_j, clip(r_j, 1 - eps_lo, 1 + eps_hi) A_j)`, with
+    `r_j = pi(a_j | I_j) / pi_old(a_j | I_j)` of the joint action (types, grasp offset, parameters); a
+    side given as None is not clipped (`clip_high=None`: a success pulls as in plain REINFORCE).
 
-    At r = 1 its gradient is REINFORCE's (`reinforce_loss`); a sample stops pulling once its ratio has
-    left `[1 - eps, 1 + eps]` on the side its advantage pushes, so an all-negative batch (every sample
-    tripped) lowers each sample's probability by at most a factor 1 - eps instead of without bound.
+    At r = 1 its gradient is REINFORCE's (`reinforce_loss`). A sample with A < 0 stops pushing once
+    r < 1 - eps_lo, so a batch of safety trips lowers each sample's probability by about that factor
+    instead of without bound; one with A > 0 stops pulling once r > 1 + eps_hi.
     """
     ratio = torch.exp(log_prob - old_log_prob.detach())  # r = pi / pi_old
+    low = None if clip_low is None else 1.0 - clip_low
+    high = None if clip_high is None else 1.0 + clip_high
     adv = advantage.detach()
-    return -torch.minimum(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv).mean()
+    return -torch.minimum(ratio * adv, ratio.clamp(low, high) * adv).mean()
 
 
 def finetune_loss(online_loss: torch.Tensor, offline_loss: torch.Tensor, alpha: float) -> torch.Tensor:

@@ -307,16 +307,21 @@ class PolicyTrainer:
         trust_region = cfg.online_max_kl is not None or cfg.online_max_type_kl is not None
         anchored = cfg.online_type_kl_weight > 0
         reference = self._distribution(online) if trust_region or anchored else None
-        old_log_prob = self._joint_log_prob(online) if cfg.online_clip_ratio is not None else None
+        clipped = cfg.online_clip_low is not None or cfg.online_clip_high is not None
+        old_log_prob = self._joint_log_prob(online) if clipped else None
         net.train()
         steps = []
         for step in range(cfg.online_gradient_steps):
             _, lp_types, lp_cont = self.policy.log_probs(online)
-            if old_log_prob is None or cfg.online_clip_ratio is None:
+            if old_log_prob is None:
                 loss_online = reinforce_loss(lp_types, lp_cont, advantage)
             else:
                 loss_online = clipped_surrogate_loss(
-                    lp_types + lp_cont, old_log_prob, advantage, cfg.online_clip_ratio
+                    lp_types + lp_cont,
+                    old_log_prob,
+                    advantage,
+                    clip_low=cfg.online_clip_low,
+                    clip_high=cfg.online_clip_high,
                 )
             if n_offline > 0:
                 picks = rng.choice(len(offline_demos), n_offline, replace=n_offline > len(offline_demos))

@@ -68,7 +68,7 @@ def test_zero_reward_gives_no_gradient() -> None:
 def test_clipped_surrogate_at_ratio_one_has_the_reinforce_gradient() -> None:
     log_prob = torch.tensor([-1.0, 0.5, -2.0], requires_grad=True)
     reward = torch.tensor([1.0, -1.0, 0.0])
-    clipped_surrogate_loss(log_prob, log_prob.detach(), reward, clip=0.2).backward()  # type: ignore[no-untyped-call]
+    clipped_surrogate_loss(log_prob, log_prob.detach(), reward, clip_low=0.2, clip_high=0.2).backward()  # type: ignore[no-untyped-call]
     reference = log_prob.detach().clone().requires_grad_(True)
     reinforce_loss(reference, torch.zeros(3), reward).backward()  # type: ignore[no-untyped-call]
     assert log_prob.grad is not None
@@ -90,7 +90,9 @@ def test_clipped_surrogate_stops_a_sample_once_its_ratio_leaves_the_range(
     log_ratio: float, advantage: float, pulls: bool
 ) -> None:
     log_prob = torch.tensor([log_ratio], requires_grad=True)
-    loss = clipped_surrogate_loss(log_prob, torch.zeros(1), torch.tensor([advantage]), clip=0.2)
+    loss = clipped_surrogate_loss(
+        log_prob, torch.zeros(1), torch.tensor([advantage]), clip_low=0.2, clip_high=0.2
+    )
     loss.backward()  # type: ignore[no-untyped-call]
     assert log_prob.grad is not None
     expected = -advantage * math.exp(log_ratio) if pulls else 0.0  # d/dlp of -r A is -r A
@@ -98,6 +100,15 @@ def test_clipped_surrogate_stops_a_sample_once_its_ratio_leaves_the_range(
     # the value is -min(r A, clip(r) A)
     r = math.exp(log_ratio)
     assert loss.item() == pytest.approx(-min(r * advantage, min(max(r, 0.8), 1.2) * advantage))
+
+
+def test_an_unclipped_side_pulls_as_plain_reinforce_does() -> None:
+    log_prob = torch.tensor([math.log(3.0), math.log(0.1)], requires_grad=True)
+    advantage = torch.tensor([1.0, -1.0])
+    clipped_surrogate_loss(log_prob, torch.zeros(2), advantage, clip_low=0.5, clip_high=None).backward()  # type: ignore[no-untyped-call]
+    assert log_prob.grad is not None
+    # r = 3 with A = +1 still pulls (-r A / 2); r = 0.1 < 1 - 0.5 with A = -1 has stopped
+    torch.testing.assert_close(log_prob.grad, torch.tensor([-1.5, 0.0]))
 
 
 def test_bc_loss_is_minus_the_mean_of_both_log_likelihood_terms() -> None:

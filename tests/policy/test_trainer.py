@@ -375,7 +375,7 @@ def test_the_ratio_clip_stops_an_all_tripped_batch_from_pushing_its_samples_away
         online_learning_rate=0.01,
         online_gradient_steps=60,
         alpha=0.0,
-        online_clip_ratio=clip,
+        online_clip_low=clip,
     )
     trials = [dataclasses.replace(t, reward=-1.0) for t in _trials(trainer, 5)]
     before = _joint_log_prob(trainer, trials)
@@ -389,9 +389,11 @@ def test_the_ratio_clip_stops_an_all_tripped_batch_from_pushing_its_samples_away
 
 
 def test_the_ratio_clip_is_off_by_default_and_validated() -> None:
-    assert TrainerConfig().online_clip_ratio is None
-    with pytest.raises(ValueError, match="online_clip_ratio"):
-        TrainerConfig(online_clip_ratio=0.0)
+    assert (TrainerConfig().online_clip_low, TrainerConfig().online_clip_high) == (None, None)
+    with pytest.raises(ValueError, match="online_clip_low"):
+        TrainerConfig(online_clip_low=1.0)
+    with pytest.raises(ValueError, match="online_clip_high"):
+        TrainerConfig(online_clip_high=0.0)
 
 
 def _type_probabilities(trainer: PolicyTrainer, trials: list[OnlineTrial]) -> torch.Tensor:
