@@ -40,6 +40,9 @@ class LoopConfig:
     grasp_target_attempts: int = 3
     reset_attempts: int = 3
     close_on_success: bool = True
+    # A trip can come mid-open and leave the object part open: the harness's fridge (C2) stayed wide open
+    # in its hold-open zone, and the next start frames showed no closed door to grasp.
+    close_after_trip: bool = True
     close_after_lost_trial: bool = True  # a trial cut off by a crash may have left the object open
 
     def __post_init__(self) -> None:

@@ -2,8 +2,9 @@
 
 Per trial: capture I_s; sample C, g, c; execute (ended early by a safety trip); release; return to the
 start pose; capture I_f; get the reward (-1 on any trip); commit the record; then, between trials,
-close the object if the reward was +1 and drive to the next, perturbed, start pose. After each
-iteration's rollouts: one policy update, committed as checkpoint, update record, state.
+close the object if the reward was +1 or a trip cut the trial short, and drive to the next, perturbed,
+start pose. After each iteration's rollouts: one policy update, committed as checkpoint, update
+record, state.
 """
 
 from __future__ import annotations
@@ -183,8 +184,14 @@ class AdaptationLoop:
             self._pending_notes.extend(f"safety trip while resuming: {e.reason}" for e in events)
             close = self.config.close_after_lost_trial
         elif state.trials_done > 0:
-            close = self.config.close_on_success and store.summary(state.trials_done - 1).reward == 1
+            last = store.summary(state.trials_done - 1)
+            close = self._should_close(last.reward, tripped=last.safety_trips > 0)
         self._between_trials(close, state.next_start_pose)
+
+    def _should_close(self, reward: int | None, *, tripped: bool) -> bool:
+        """Whether the object may be open after a trial: it opened (+1), or a trip cut the trial short."""
+        cfg = self.config
+        return (cfg.close_on_success and reward == 1) or (cfg.close_after_trip and tripped)
 
     # ---- one trial
 
@@ -280,7 +287,7 @@ class AdaptationLoop:
         self._report(store, record, state)
         last = state.trials_done == store.manifest.total_trials
         self._between_trials(
-            self.config.close_on_success and outcome.value == 1, None if last else next_start
+            self._should_close(outcome.value, tripped=bool(events)), None if last else next_start
         )
         return state
 
@@ -313,7 +320,8 @@ class AdaptationLoop:
         return report
 
     def _between_trials(self, close: bool, next_start: Pose2D | None) -> None:
-        """Close the object after a success, then drive to the next (perturbed) start pose, if any."""
+        """Close the object if asked (after a success or a trip), then drive to the next (perturbed) start
+        pose, if any."""
         events: list[SafetyEvent] = []
         if close:
             self._guarded("close_object", lambda: self.executor.close_object(self.robot), events)

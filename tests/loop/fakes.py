@@ -347,6 +347,7 @@ class Rig:
         seed: int = 5,
         reward: str = "sim",
         world: World | None = None,
+        close_after_trip: bool = True,
     ) -> None:
         self.world = world or World()
         self.robot = make_robot(self.world)
@@ -371,7 +372,12 @@ class Rig:
             reward_source=source.open(),
             run_dir=run_dir,
             object_id="door-fake",
-            config=LoopConfig(iterations=iterations, rollouts_per_iteration=rollouts, seed=seed),
+            config=LoopConfig(
+                iterations=iterations,
+                rollouts_per_iteration=rollouts,
+                seed=seed,
+                close_after_trip=close_after_trip,
+            ),
             on_progress=self.progress.append,
         )
 

@@ -62,6 +62,19 @@ def test_the_close_routine_runs_after_each_success_only(rig: Rig) -> None:
     assert (successes > 0, rig.executor.closes) == (True, successes)
 
 
+@pytest.mark.parametrize("close_after_trip", [True, False])
+def test_the_close_routine_also_runs_after_a_trip_unless_configured_off(
+    tmp_path: Path, close_after_trip: bool
+) -> None:
+    # A trip mid-open can leave the object open (R = -1 all the same): close it before the next start.
+    rig = Rig(tmp_path / "run", close_after_trip=close_after_trip)
+    rig.executor.trip_on_calls = {1}
+    rig.loop.run()
+    successes = [s.reward for s in rig.store.summaries()].count(1)
+    assert rig.store.load_trial(1).reward == -1
+    assert rig.executor.closes == successes + (1 if close_after_trip else 0)
+
+
 def test_each_trial_starts_at_its_seeded_perturbed_pose(rig: Rig) -> None:
     rig.loop.run()
     nominal = rig.store.manifest.nominal_start_pose
