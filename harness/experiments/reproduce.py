@@ -201,11 +201,20 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
                 grasp_targets=make_grasp_targets(robot, config),
                 on_progress=progress,
             )
+            stopped = ""  # why the run stopped early, if it did
             try:
                 summary = loop.run()
             except AgentError as err:  # reported beside the others; rerunning resumes this run
                 _say(f"[{oid}] run stopped: {err}")
-                return _partial(oid, run_dir, s.iterations, f"{type(err).__name__}: {err}", began)
+                stopped = f"{type(err).__name__}: {err}"
+    if stopped:  # BC is still evaluated, so that BC and adapted cover the same objects
+        bc = (0, 0)
+        if s.eval_trials:
+            try:
+                bc = _evaluate(job, config, run_dir, version=0, seed=seed)
+            except AgentError as err:
+                _say(f"[{oid}] eval of bc stopped: {err}")
+        return _partial(oid, run_dir, s.iterations, stopped, began, bc_eval=bc)
     final_version = summary.policy_version
     evals = {}
     for name, version in (("bc", 0), ("adapted", final_version)):
@@ -231,7 +240,15 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
     )
 
 
-def _partial(oid: str, run_dir: Path, iterations: int, error: str, began: float) -> ObjectResult:
+def _partial(
+    oid: str,
+    run_dir: Path,
+    iterations: int,
+    error: str,
+    began: float,
+    *,
+    bc_eval: tuple[int, int] = (0, 0),
+) -> ObjectResult:
     summaries = list(TrialStore.open_existing(run_dir).summaries())
     per_iteration = []
     for k in range(iterations):
@@ -241,7 +258,7 @@ def _partial(oid: str, run_dir: Path, iterations: int, error: str, began: float)
         object_id=oid,
         category=get_object(oid).category,
         per_iteration=tuple(per_iteration),
-        bc_eval=(0, 0),
+        bc_eval=bc_eval,
         adapted_eval=(0, 0),
         safety_trips=sum(t.safety_trips for t in summaries),
         wall_s=time.monotonic() - began,
@@ -412,15 +429,20 @@ def format_table(results: Sequence[ObjectResult], settings: ReproductionSettings
         head,
     ]
 
+    def adapted(r: ObjectResult) -> tuple[int, int]:
+        # A run that stopped early has no adapted policy to evaluate: it fails all its evaluation trials
+        return (0, settings.eval_trials) if r.error else r.adapted_eval
+
     def row(name: str, group: Sequence[ObjectResult]) -> str:
         cells = []
         for k in range(iters):
             pairs = [r.per_iteration[k] for r in group]
             cells.append(f"{100 * sum(p[0] for p in pairs) / max(1, sum(p[1] for p in pairs)):>6.0f}%")
         bc = sum(r.bc_eval[0] for r in group) / max(1, sum(r.bc_eval[1] for r in group))
-        ad = sum(r.adapted_eval[0] for r in group) / max(1, sum(r.adapted_eval[1] for r in group))
+        ad = sum(adapted(r)[0] for r in group) / max(1, sum(adapted(r)[1] for r in group))
         trips = sum(r.safety_trips for r in group)
-        return f"{name:<10}" + "".join(cells) + f"{100 * bc:>8.0f}%{100 * ad:>13.0f}%{trips:>7}"
+        mark = "*" if any(r.error for r in group) else " "
+        return f"{name:<10}" + "".join(cells) + f"{100 * bc:>8.0f}%{100 * ad:>13.0f}%{mark}{trips:>6}"
 
     for r in results:
         lines.append(row(r.object_id, [r]))
@@ -430,7 +452,11 @@ def format_table(results: Sequence[ObjectResult], settings: ReproductionSettings
         if group:
             lines.append(row(f"{category} {CATEGORY_NAMES[category]}", group))
     lines.append(row("all", results))
-    lines += [f"{r.object_id} stopped early (rerun to resume): {r.error}" for r in results if r.error]
+    lines += [
+        f"* {r.object_id} stopped early, counted as failing its evaluation (rerun to resume): {r.error}"
+        for r in results
+        if r.error
+    ]
     lines.append(
         f"paper (real robot, 8 objects): BC {100 * PAPER_BC:.0f}% -> adapted {100 * PAPER_ADAPTED:.0f}%"
     )

@@ -48,6 +48,16 @@ def test_the_table_pools_each_category_and_shows_the_paper_beside_it() -> None:
     assert "BC 50% -> adapted 95%" in lines[-1]
 
 
+def test_an_object_whose_run_stopped_counts_as_failing_its_evaluation() -> None:
+    stopped = dataclasses.replace(
+        _result("A2", "A", (1, 1, 0, 0, 0)), adapted_eval=(0, 0), error="LoopError: could not be made ready"
+    )
+    table = format_table([RESULTS[0], stopped], ReproductionSettings())
+    category_a = next(line for line in table.splitlines() if line.startswith("A lever"))
+    assert category_a.split()[-2:] == ["50%*", "2"]  # A1 5 of 5, A2 0 of 5 (not left out of the pool)
+    assert "* A2 stopped early, counted as failing its evaluation" in table
+
+
 def test_the_plot_is_written_as_a_png(tmp_path: Path) -> None:
     path = plot_curves(RESULTS, tmp_path / "curves.png", iterations=5)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
