@@ -98,61 +98,45 @@ class PolicyConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class TrainerConfig:
-    """Behaviour cloning and the online update; the objective by default is the paper's plain one.
+    """Behaviour cloning and the online update.
 
-    Measured on the harness as `make demo` runs it (D435-level depth noise, perception grasp targets:
-    `owmm --config harness/experiments/perception.toml experiment reproduce --seed S`; 8 held-out
-    objects, 5 x 5 trials each; fresh demos and BC per seed; greedy evaluation, BC -> adapted):
+    The online term is the paper's REINFORCE with PPO's ratio clip on both sides (`online_clip_low`
+    0.5, `online_clip_high` 1.0): one update lowers a sample with a negative advantage to at most half
+    its probability and raises one with a positive advantage to at most twice. Without it a batch of
+    safety trips (R = -1) lowers log pi without bound: a replay of recorded first updates showed one
+    update take p(type) from 1.00 to 0.00 and push the grasp offset's mean to the edge of its range;
+    the iterations after sampled the wrong type or missed the handle and earned only zeros. A success
+    pulled without bound overshot the same way (C2, seed 4: BC's 100 % -> 0 %, the grasp mean pulled
+    to -0.8 of its range).
 
-    | online update                             | seed 0     | seed 1     | seed 2     | seed 3     |
-    |-------------------------------------------|------------|------------|------------|------------|
-    | default (below)                           | 45 -> 82 % | 45 -> 72 % | 57 -> 72 % | 50 -> 65 % |
-    | online_max_kl = 0.3 (trust region)        | 45 -> 70 % | 45 -> 80 % |            |            |
-    | online_max_type_kl = 0.05                 | 45 -> 50 % | 45 -> 80 % | 57 -> 70 % |            |
-    | online_train_encoder = false              | 45 -> 68 % | 45 -> 90 % | 57 -> 65 % |            |
-    | the same, online lr 3e-3                  | 45 -> 88 % | 45 -> 72 % | 57 -> 82 % | 50 -> 50 % |
-    | the same, online lr 1e-2                  | 45 -> 68 % | 45 -> 50 % | 57 -> 75 % |            |
-    | entropy bonus 0.1 on pi_phi (removed)     | 45 -> 48 % | 45 -> 62 % | 57 -> 68 % |            |
-    | separate encoders, type KL 0.05 (removed) | 48 -> 68 % | 42 -> 57 % |            |            |
+    Measured on the harness as `make demo` runs it (perception grasp targets with the nearest facing
+    plane as the door, the object closed after trips: `owmm --config harness/experiments/perception.toml
+    experiment reproduce --seed S`; 8 held-out objects, 5 x 5 trials; fresh demos and BC per seed;
+    greedy evaluation, 5 trials per object; adapted success, BC in the last column):
 
-    Seed 3 was held out to check the best row of seeds 0-2 (frozen encoder, lr 3e-3): it did not hold.
-    One seed's figure moves by 10-20 points between settings that are no better on average.
+    | online update                        | s0   | s1  | s2  | s3    | s4  | s5   | mean |
+    |--------------------------------------|------|-----|-----|-------|-----|------|------|
+    | plain REINFORCE (the paper) (a)      | 100  | 68  | 75  | 75    | 62  | 100  | 80   |
+    | clip low 0.5 only                    | 100  | 98  | 75  | 88*   | 72  | 100  | 89   |
+    | clip low 0.5 + type KL penalty 3     | 98   | 95  | 78  | 82    | 85  | 85   | 87   |
+    | clip low 0.5, high 1.0 (default)     | 98   | 88  | 88  | 88    | 100 | 88   | 92   |
+    | BC (greedy)                          | 52   | 57  | 62  | 65    | 65  | 70   | 62   |
 
-    What fails in the default: the objects that turn the other way (A1, B1). Every BC sample trips
-    (-1) in iteration 1; REINFORCE then lowers log pi_phi of the right primitive type (one update took
-    p(ROTATE, OPEN) on B1 from 1.000 to 0.000, with Adam or SGD at 1e-3), and pi_theta's mean has no
-    direction to go when all samples trip alike. A +1 update can do the same through the shared
-    encoder (B1, seed 0: the last update took p(ROTATE) from 0.99 to 0.00 after two successes of
-    ROTATE, so the greedy evaluation chose OPEN). The trust region bounds such moves but also slows
-    what does learn.
+    (a) seeds 0-3 before the loop closed the object after a trip; * a run that stopped (an arm jammed
+    against the door after a trip in the grasp) counts as failing. The symmetric clip 0.2 gave 78 % at
+    seed 0 (B2 learnt too slowly) and the type penalty alone 80 / 82 / 75 / 60 % at seeds 0-3. The
+    default was chosen on these six seeds. What it still fails: one object per seed, A1 or B1, whose
+    lever or knob turns the other way from every demonstration (B1 at seed 2 also has BC's type wrong,
+    OPEN for ROTATE, and zero rewards cannot correct a type no sample tries).
 
-    The step itself was chosen earlier on the harness with 4x a D435's depth noise and privileged grasp
-    targets (seed 0, the same demos and BC checkpoint; greedy eval BC -> adapted, sampled rollouts
-    iteration 1 -> 5):
-
-    | online lr, grad clip, alpha | greedy eval | rollouts  |
-    |-----------------------------|-------------|-----------|
-    | 1e-2, none, 0.1             | 50 -> 50 %  | 32 -> 28 %|
-    | 3e-3, 1.0, 0.1              | 50 -> 50 %  | 32 -> 40 %|
-    | 1e-3, none, 0.1             | 50 -> 68 %  | 32 -> 62 %|
-    | 1e-3, 1.0, 0.5              | 50 -> 75 %  | 32 -> 60 %|
-    | 1e-3, 1.0, 0.1 (default)    | 50 -> 80 %  | 32 -> 58 %|
-
-    With R = -1 on a safety trip, REINFORCE lowers log pi of the tripped sample without bound: at lr
-    1e-2 one update drove the squashed Gaussian to saturation (every later sample at +-1) and collapsed
-    the type classifier. Gradient-norm clipping and the smaller step keep each update a small move from
-    BC. On the synthetic bandit (tests/policy/bandit.py) the larger step adapted faster, mean success
-    over 6 seeds (tiny net, 16 px) and 4 seeds (default net, 48 px), BC -> after 5 x 5 trials:
-
-    | lr, alpha                  | noisy demos 16 px | reversed sign 16 px | noisy 48 px | reversed 48 px |
-    |----------------------------|-------------------|---------------------|-------------|----------------|
-    | 1e-3, 1.0                  | 0.32 -> 0.56      | 0.07 -> 0.20        |             |                |
-    | 5e-3, 0.3                  | 0.27 -> 0.69      | 0.15 -> 0.54        | 0.09 -> 0.22| 0.15 -> 0.38   |
-    | 1e-2, 0.1, no clip         | 0.27 -> 0.75      | 0.15 -> 0.62        | 0.09 -> 0.46| 0.15 -> 0.60   |
-    | 1e-2, 0.1, batch_mean      |                   |                     | 0.09 -> 0.09| 0.15 -> 0.24   |
-
-    (the first row over 3 seeds; every row with the parameter std floor at 0.7); the bandit tests pin
-    that setting. A reward baseline made both worse.
+    Before the segmenter's fix (commit 5d6379b: 9 % of start frames had a wrong target), over seeds
+    0-3, plain REINFORCE gave 49 -> 73 %; a KL trust region on the joint policy (0.3) or on pi_phi
+    (0.05), a frozen encoder (also at lr 3e-3, 1e-2), an entropy bonus and separate encoders were no
+    better on average (the first four stay as options, off). The step (Adam 1e-3, gradient norm clip
+    1.0, alpha 0.1) was chosen on an older harness (seed 0, privileged targets, 4 x the noise): lr 1e-2
+    or 3e-3 gave 50 -> 50 %, 1e-3 without the norm clip 68 %, alpha 0.5 75 %, this 80 %. On the
+    synthetic bandit (tests/policy/bandit.py), lr 1e-2 with alpha 0.1 adapted fastest, and a reward
+    baseline made it worse; the bandit tests pin that setting.
     """
 
     seed: int = 0
@@ -176,21 +160,22 @@ class TrainerConfig:
     # Trust region of one online update: after each gradient step KL(pi_before || pi) is measured on the
     # online batch; a step that leaves the region is shrunk back into it and ends the update. The bound
     # is on the joint policy, on pi_phi (the type classifier) alone, or both. None = off (no better on
-    # the harness, see the table above; a guard against one wild update on a real robot).
+    # the harness before the segmenter's fix, see above; the ratio clip bounds each update instead).
     online_max_kl: float | None = None
     online_max_type_kl: float | None = None
     # False: online updates leave the image encoder as BC trained it and fit only the heads. On B1 (seed
     # 0) the last update, after two +1 trials of ROTATE, took p(ROTATE) from 0.99 to 0.00 through the
-    # shared encoder; with it frozen p stayed 0.99. Over three seeds no better (table above), 10 safety
-    # trips per seed against 12-18.
+    # shared encoder; with it frozen p stayed 0.99. Over three seeds no better (before the segmenter's
+    # fix), 10 safety trips per seed against 12-18.
     online_train_encoder: bool = True
-    # PPO's clipped surrogate in place of the plain REINFORCE term: a sample with a negative advantage
-    # stops pushing once pi / pi_old < 1 - online_clip_low, one with a positive advantage stops pulling
-    # once pi / pi_old > 1 + online_clip_high; None leaves that side unclipped (both None: plain REINFORCE).
-    online_clip_low: float | None = None
-    online_clip_high: float | None = None
+    # PPO's clipped surrogate in place of the plain REINFORCE term (measured above): a sample with a
+    # negative advantage stops pushing once pi / pi_old < 1 - online_clip_low, one with a positive
+    # advantage stops pulling once pi / pi_old > 1 + online_clip_high; None leaves that side unclipped
+    # (both None: the paper's plain REINFORCE).
+    online_clip_low: float | None = 0.5
+    online_clip_high: float | None = 1.0
     # Weight beta of a penalty beta * KL(pi_phi_before || pi_phi) on the online images: keeps the type
-    # classifier where the update found it unless the rewards pull harder (0 = off).
+    # classifier where the update found it unless the rewards pull harder (0 = off; no better above).
     online_type_kl_weight: float = 0.0
 
     def __post_init__(self) -> None:

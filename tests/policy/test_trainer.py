@@ -23,7 +23,11 @@ from tests.policy.bandit import noisy_demos, render, tiny_policy_config
 
 pytestmark = pytest.mark.unit
 
-FAST = TrainerConfig(bc_max_epochs=3, online_gradient_steps=3)
+# The paper's plain objective (no ratio clip, no type penalty): the tests below check its terms exactly;
+# the clip (on by default) and the penalty have tests of their own at the end.
+FAST = TrainerConfig(
+    bc_max_epochs=3, online_gradient_steps=3, online_clip_low=None, online_type_kl_weight=0.0
+)
 
 
 @pytest.fixture(scope="module")
@@ -388,8 +392,8 @@ def test_the_ratio_clip_stops_an_all_tripped_batch_from_pushing_its_samples_away
         assert float(ratio.min()) > 0.65  # ...and none much beyond the clip's 0.8
 
 
-def test_the_ratio_clip_is_off_by_default_and_validated() -> None:
-    assert (TrainerConfig().online_clip_low, TrainerConfig().online_clip_high) == (None, None)
+def test_the_ratio_clip_is_on_by_default_and_validated() -> None:
+    assert (TrainerConfig().online_clip_low, TrainerConfig().online_clip_high) == (0.5, 1.0)
     with pytest.raises(ValueError, match="online_clip_low"):
         TrainerConfig(online_clip_low=1.0)
     with pytest.raises(ValueError, match="online_clip_high"):
