@@ -6,6 +6,7 @@ import argparse
 from typing import Any
 
 from agent.config import load_config, to_mapping
+from agent.config.loader import UNSET
 
 
 def register(sub: Any) -> None:
@@ -24,12 +25,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _to_toml(data: dict[str, Any], prefix: str = "") -> str:
-    # TOML has no null: an unset optional value is shown as a comment, and reads back as its default.
-    scalars = [
-        f"# {k} is unset" if v is None else f"{k} = {_value(v)}"
-        for k, v in data.items()
-        if not isinstance(v, dict)
-    ]
+    # TOML has no null: an unset optional value is written as the loader's "unset", so it reads back.
+    scalars = [f"{k} = {_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
     tables = [_to_toml(v, f"{prefix}{k}.") for k, v in data.items() if isinstance(v, dict)]
     head = f"[{prefix[:-1]}]\n" if prefix and scalars else ""
     return "\n".join(filter(None, [head + "\n".join(scalars), *tables]))
@@ -43,5 +40,5 @@ def _value(v: Any) -> str:
     if isinstance(v, list):
         return "[" + ", ".join(_value(x) for x in v) + "]"
     if v is None:
-        return '""'
+        return f'"{UNSET}"'
     return repr(v)

@@ -2,6 +2,8 @@
 
 Unknown keys, missing required keys and values of the wrong type are `ConfigError`s that name the
 dotted key, the value and what was expected. Range checks live in each dataclass's `__post_init__`.
+TOML has no null: an optional setting (`X | None`) is switched off with the string "unset", e.g.
+`grad_clip_norm = "unset"` (`owmm config show` prints unset values that way, so its output reads back).
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 from agent.errors import ConfigError
+
+UNSET = "unset"  # the TOML spelling of None for an optional setting
 
 T = TypeVar("T")
 
@@ -71,7 +75,7 @@ def _convert(hint: Any, value: Any, key: str) -> Any:
         return value
     if origin in (typing.Union, types.UnionType):
         args = get_args(hint)
-        if value is None and type(None) in args:
+        if type(None) in args and (value is None or value == UNSET):
             return None
         for arg in args:
             if arg is type(None):

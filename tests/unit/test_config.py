@@ -79,3 +79,29 @@ def test_invalid_toml_is_a_config_error(tmp_path: Path) -> None:
     path.write_text("[robot\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(path)
+
+
+def test_unset_switches_off_an_optional_setting_whose_default_is_on(tmp_path: Path) -> None:
+    path = tmp_path / "agent.toml"
+    path.write_text('[trainer]\ngrad_clip_norm = "unset"\nonline_clip_low = "unset"\n')
+    config = load_config(path)
+    assert (config.trainer.grad_clip_norm, config.trainer.online_clip_low) == (None, None)
+    assert AgentConfig().trainer.grad_clip_norm == 1.0  # the default it switched off
+
+
+def test_unset_is_refused_where_a_value_is_required() -> None:
+    with pytest.raises(ConfigError, match=r"inner\.rate_hz = 'unset': expected a number"):
+        from_mapping(_Outer, {"inner": {"rate_hz": "unset"}})
+
+
+def test_config_show_reads_back_as_the_same_config(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from agent.cli import main
+
+    path = tmp_path / "agent.toml"
+    path.write_text('[trainer]\nonline_clip_high = "unset"\n')
+    assert main(["--config", str(path), "config", "show"]) == 0
+    shown = tmp_path / "shown.toml"
+    shown.write_text(capsys.readouterr().out)
+    assert load_config(shown) == load_config(path)  # None values included, defaults or not
