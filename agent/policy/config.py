@@ -114,18 +114,19 @@ class TrainerConfig:
     experiment reproduce --seed S`; 8 held-out objects, 5 x 5 trials; fresh demos and BC per seed;
     greedy evaluation, 5 trials per object; adapted success, BC in the last column):
 
-    | online update                        | s0   | s1  | s2  | s3    | s4  | s5   | mean |
-    |--------------------------------------|------|-----|-----|-------|-----|------|------|
-    | plain REINFORCE (the paper) (a)      | 100  | 68  | 75  | 75    | 62  | 100  | 80   |
-    | clip low 0.5 only                    | 100  | 98  | 75  | 88*   | 72  | 100  | 89   |
-    | clip low 0.5 + type KL penalty 3     | 98   | 95  | 78  | 82    | 85  | 85   | 87   |
-    | clip low 0.5, high 1.0 (default)     | 98   | 88  | 88  | 88    | 100 | 88   | 92   |
-    | BC (greedy)                          | 52   | 57  | 62  | 65    | 65  | 70   | 62   |
+    | online update                    | s0  | s1 | s2 | s3  | s4  | s5  | 0-5 | s6 | s7 | s8 | s9 | 6-9 |
+    |----------------------------------|-----|----|----|-----|-----|-----|-----|----|----|----|----|-----|
+    | plain REINFORCE (the paper) (a)  | 100 | 68 | 75 | 75  | 62  | 100 | 80  | 62 | 80 | 72 | 62 | 69  |
+    | clip low 0.5 only                | 100 | 98 | 75 | 88* | 72  | 100 | 89  |    |    |    |    |     |
+    | clip low 0.5 + type KL penalty 3 | 98  | 95 | 78 | 82  | 85  | 85  | 87  |    |    |    |    |     |
+    | clip low 0.5, high 1.0 (default) | 98  | 88 | 88 | 88  | 100 | 88  | 92  | 80 | 75 | 88 | 98 | 85  |
+    | BC (greedy)                      | 52  | 57 | 62 | 65  | 65  | 70  | 62  | 62 | 72 | 62 | 75 | 68  |
 
     (a) seeds 0-3 before the loop closed the object after a trip; * a run that stopped (an arm jammed
     against the door after a trip in the grasp) counts as failing. The symmetric clip 0.2 gave 78 % at
     seed 0 (B2 learnt too slowly) and the type penalty alone 80 / 82 / 75 / 60 % at seeds 0-3. The
-    default was chosen on these six seeds. What it still fails: one object per seed, A1 or B1, whose
+    default was chosen on seeds 0-5; seeds 6-9 were held out (85 % against plain REINFORCE's 69 %; over
+    all ten 89 % against 76 %). What it still fails: one object per seed, A1 or B1, whose
     lever or knob turns the other way from every demonstration (B1 at seed 2 also has BC's type wrong,
     OPEN for ROTATE, and zero rewards cannot correct a type no sample tries).
 
