@@ -312,7 +312,7 @@ class PolicyTrainer:
         net.train()
         steps = []
         for step in range(cfg.online_gradient_steps):
-            _, lp_types, lp_cont = self.policy.log_probs(online)
+            logits, lp_types, lp_cont = self.policy.log_probs(online)
             if old_log_prob is None:
                 loss_online = reinforce_loss(lp_types, lp_cont, advantage)
             else:
@@ -331,7 +331,6 @@ class PolicyTrainer:
                 loss_offline = torch.zeros((), device=self.policy.device)
             loss = finetune_loss(loss_online, loss_offline, cfg.alpha)
             if anchored and reference is not None:
-                logits = self.policy.network.type_logits(self.policy.network.features(online.images))
                 type_kl = categorical_kl(reference[0], logits).mean()  # KL(pi_phi_before || pi_phi)
                 loss = loss + cfg.online_type_kl_weight * type_kl
             optimizer.zero_grad()
