@@ -203,7 +203,7 @@ class DepthPlaneSegmenter(Segmenter):
         (turned away from the camera): 0 for a plane seen face-on."""
         n_base = transform_direction(self.T_base_cam, plane.n)
         axis = self.T_base_cam[:3, 2]  # the optical axis (camera z) in the base frame
-        # cos of the angle between the horizontal parts of -n and the axis, from their dot and cross products
+        # the angle between the horizontal parts of -n and the axis, from their dot and cross products
         dot = -float(n_base[0] * axis[0] + n_base[1] * axis[1])
         cross = float(n_base[0] * axis[1] - n_base[1] * axis[0])
         return abs(math.atan2(cross, dot))  # in [0, pi]
