@@ -536,13 +536,13 @@ class XArm(Arm):
     def _latch_fault(self, code: int) -> None:
         if self._fault is not None and self._fault.controller_code == code:
             return
-        self._fault = XArmControllerError(code)
-        log.error("%s", self._fault)
+        fault = XArmControllerError(code)
+        log.error("%s", fault)
         self._moving = False
-        # A controller error is a safety event for the trial (reward -1) and stops the base too.
-        self.safety.trip(
-            SafetyEvent(self._clock.now_ns(), f"xArm controller error {code}: {self._fault.words}")
-        )
+        # A controller error is a safety event for the trial (reward -1) and stops the base too. The
+        # trip is latched before the fault is published, so whoever sees `fault` also sees the trip.
+        self.safety.trip(SafetyEvent(self._clock.now_ns(), f"xArm controller error {code}: {fault.words}"))
+        self._fault = fault
 
     def _poll_errors(self, api: Any) -> None:
         try:
