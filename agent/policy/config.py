@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from agent.policy.objective_names import RewardBaseline
+from agent.policy.objective_names import RewardBaseline, TripCredit
 
 Device = Literal["cpu", "cuda"]
 
@@ -153,6 +153,10 @@ class TrainerConfig:
     # The online update after each iteration: L = L_online + alpha * L_offline.
     online_optimizer: Literal["adam", "sgd"] = "adam"
     online_learning_rate: float = 1e-3
+    # The step size of the learnable exploration (the log-std parameters of g and c) in the online
+    # update; None = online_learning_rate. At 1e-3, 50 Adam steps move sigma by about 0.1 %: exploration
+    # stays where BC left it, so a batch of trips can move the mean but never widen the search.
+    online_std_learning_rate: float | None = None
     online_gradient_steps: int = 10
     alpha: float = 0.1
     offline_batch_size: int | None = None  # None = as many offline demos as online trials (the paper)
@@ -178,6 +182,10 @@ class TrainerConfig:
     # Weight beta of a penalty beta * KL(pi_phi_before || pi_phi) on the online images: keeps the type
     # classifier where the update found it unless the rewards pull harder (0 = off; no better above).
     online_type_kl_weight: float = 0.0
+    # What the R = -1 of a trial that a safety trip cut short is credited to: "joint", the whole
+    # sampled action (the paper); "tripped_step", only the continuous choice of the step that tripped
+    # (g in the grasp, c_i in primitive i), never the types (dataset.trip_credit_masks).
+    online_trip_credit: TripCredit = "joint"
 
     def __post_init__(self) -> None:
         # NaN compares False with every bound, so each number is checked to be finite first
@@ -200,7 +208,13 @@ class TrainerConfig:
             raise ValueError(f"bc_random_shift_px = {self.bc_random_shift_px}: expected >= 0")
         if self.offline_batch_size is not None and self.offline_batch_size < 0:
             raise ValueError(f"offline_batch_size = {self.offline_batch_size}: expected >= 0 or unset")
-        for name in ("grad_clip_norm", "online_max_kl", "online_max_type_kl", "online_clip_high"):
+        for name in (
+            "grad_clip_norm",
+            "online_max_kl",
+            "online_max_type_kl",
+            "online_clip_high",
+            "online_std_learning_rate",
+        ):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value}: expected a finite number > 0 or unset")
@@ -212,6 +226,10 @@ class TrainerConfig:
         if self.reward_baseline not in get_args(RewardBaseline):
             raise ValueError(
                 f"reward_baseline = {self.reward_baseline!r}: expected one of {get_args(RewardBaseline)}"
+            )
+        if self.online_trip_credit not in get_args(TripCredit):
+            raise ValueError(
+                f"online_trip_credit = {self.online_trip_credit!r}: expected one of {get_args(TripCredit)}"
             )
 
 

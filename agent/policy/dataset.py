@@ -17,6 +17,7 @@ from torch.nn import functional as F  # noqa: N812 (the usual torch alias)
 from agent.episodes import Episode, iter_episodes, load_episode
 from agent.errors import DataError
 from agent.policy.config import PolicyConfig
+from agent.policy.objective_names import TripCredit
 from agent.types import PrimitiveType
 
 
@@ -30,10 +31,18 @@ class OnlineTrial:
     grasp_offset: tuple[float, float, float]
     params: tuple[float, ...]
     reward: float
+    # The step a safety trip cut short (0 the grasp, i the i-th primitive); None: no trip, or a trip
+    # after every step had finished.
+    tripped_step: int | None = None
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.reward):
             raise DataError(f"online trial: reward {self.reward!r} is not finite")
+        if self.tripped_step is not None and not 0 <= self.tripped_step <= len(self.types):
+            raise DataError(
+                f"online trial: tripped_step {self.tripped_step} is not a step "
+                f"(0 the grasp, 1..{len(self.types)} a primitive)"
+            )
         if len(self.params) != len(self.types) or len(self.grasp_offset) != 3:
             raise DataError(
                 f"online trial: {len(self.types)} types, {len(self.params)} params and "
@@ -130,6 +139,35 @@ def trials_to_batch(trials: Sequence[OnlineTrial], config: PolicyConfig) -> tupl
         actions=torch.tensor([[*t.grasp_offset, *t.params] for t in trials], dtype=torch.float32),
     )
     return batch, torch.tensor([t.reward for t in trials], dtype=torch.float32)
+
+
+def trip_credit_masks(
+    trials: Sequence[OnlineTrial], credit: TripCredit, num_primitives: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Which log-probability terms of each online sample its reward is credited to: a type mask (B, N)
+    and an action mask (B, 3 + N) over (g_x, g_y, g_z, c_1..c_N), 1.0 = credited.
+
+    "joint" (the paper) credits every term. "tripped_step" credits a trial a safety trip cut short to
+    the one continuous choice of the step that tripped, never to the types: the grasp offset g when the
+    trip came in the grasp, c_i when it came in primitive i. A primitive that never ran had no part in
+    the trip, and a trip is a joint pushing against a constraint, which says the motion's direction or
+    size was wrong more than its type.
+    """
+    types = torch.ones((len(trials), num_primitives), dtype=torch.float32)
+    actions = torch.ones((len(trials), 3 + num_primitives), dtype=torch.float32)
+    if credit == "joint":
+        return types, actions
+    for j, trial in enumerate(trials):
+        step = trial.tripped_step
+        if step is None:
+            continue
+        types[j] = 0.0
+        actions[j] = 0.0
+        if step == 0:
+            actions[j, :3] = 1.0  # the grasp G(g)
+        else:
+            actions[j, 2 + step] = 1.0  # c_i of primitive i (1-based), after the 3 grasp components
+    return types, actions
 
 
 def load_demonstrations(folder: Path, config: PolicyConfig) -> list[Episode]:

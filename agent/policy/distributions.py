@@ -13,10 +13,15 @@ LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 LOG_2 = math.log(2.0)
 
 
+def categorical_log_prob_terms(logits: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """`log softmax(logits_i)[C_i]` per step; logits (B, N, K), index (B, N) -> (B, N)."""
+    log_p = F.log_softmax(logits, dim=-1)  # log p_ik = l_ik - log sum_j exp l_ij
+    return log_p.gather(-1, index.unsqueeze(-1)).squeeze(-1)
+
+
 def categorical_log_prob(logits: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """`log pi_phi(C_1..N | I) = sum_i log softmax(logits_i)[C_i]`; logits (B, N, K), index (B, N) -> (B,)."""
-    log_p = F.log_softmax(logits, dim=-1)  # log p_ik = l_ik - log sum_j exp l_ij
-    return log_p.gather(-1, index.unsqueeze(-1)).squeeze(-1).sum(dim=-1)
+    return categorical_log_prob_terms(logits, index).sum(dim=-1)
 
 
 def categorical_sample(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
@@ -63,6 +68,14 @@ def clipped_atanh(a: torch.Tensor, eps: float) -> torch.Tensor:
 def squashed_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor, eps: float) -> torch.Tensor:
     """Log-density of actions `a` in [-1, 1]^D (B, D) under the tanh-squashed Gaussian; -> (B,)."""
     return squashed_log_prob_from_pre_tanh(clipped_atanh(a, eps), mean, log_std)
+
+
+def squashed_log_prob_terms(
+    a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor, eps: float
+) -> torch.Tensor:
+    """`squashed_log_prob` per component (the Gaussian is diagonal, so they sum to it); -> (B, D)."""
+    u = clipped_atanh(a, eps)
+    return gaussian_log_prob(u, mean, log_std) - tanh_log_abs_det_jacobian(u)
 
 
 def squashed_sample(

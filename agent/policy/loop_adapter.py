@@ -58,6 +58,7 @@ class LoopPolicy:
                 grasp_offset=t.action.grasp_offset,
                 params=t.action.params,
                 reward=float(t.reward),
+                tripped_step=t.tripped_step,
             )
             for t in trials
             if t.reward is not None

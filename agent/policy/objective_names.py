@@ -5,5 +5,7 @@ from __future__ import annotations
 from typing import Literal
 
 RewardBaseline = Literal["none", "batch_mean", "batch_normalise"]
+# Which of a safety-tripped trial's sampled actions its R = -1 is credited to (TrainerConfig).
+TripCredit = Literal["joint", "tripped_step"]
 
-__all__ = ["RewardBaseline"]
+__all__ = ["RewardBaseline", "TripCredit"]

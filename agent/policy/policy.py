@@ -14,8 +14,10 @@ from agent.policy.config import PolicyConfig
 from agent.policy.dataset import Batch, preprocess_image
 from agent.policy.distributions import (
     categorical_log_prob,
+    categorical_log_prob_terms,
     categorical_sample,
     squashed_log_prob,
+    squashed_log_prob_terms,
     squashed_sample,
 )
 from agent.policy.networks import PolicyNetwork, load_pretrained_encoder
@@ -128,13 +130,21 @@ class Policy:
 
     def log_probs(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """`(type logits (B, N, K), log pi_phi(C | I) (B,), log pi_theta(g, c | C, I) (B,))`."""
+        logits, lp_steps, lp_dims = self.log_prob_terms(batch)
+        return logits, lp_steps.sum(dim=-1), lp_dims.sum(dim=-1)
+
+    def log_prob_terms(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`log_probs` before the sums: type logits (B, N, K), `log p(C_i | I)` per step (B, N), and the
+        squashed Gaussian's log-density per action component (B, 3 + N)."""
         images = batch.images.to(self.device)
         types = batch.types.to(self.device)
         features = self.network.features(images)
         logits = self.network.type_logits(features)
         mean, log_std = self.network.action_distribution(features, types)
-        lp_cont = squashed_log_prob(batch.actions.to(self.device), mean, log_std, self.config.action_clip_eps)
-        return logits, categorical_log_prob(logits, types), lp_cont
+        lp_dims = squashed_log_prob_terms(
+            batch.actions.to(self.device), mean, log_std, self.config.action_clip_eps
+        )
+        return logits, categorical_log_prob_terms(logits, types), lp_dims
 
     def distribution(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """`(type logits (B, N, K), pre-tanh mean (B, D), log-std (B, D))` of pi on the batch's images,

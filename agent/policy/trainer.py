@@ -31,7 +31,14 @@ from agent.policy.checkpoints import (
     write_checkpoint,
 )
 from agent.policy.config import PolicyConfig, TrainerConfig, plain_mapping
-from agent.policy.dataset import Batch, OnlineTrial, episodes_to_batch, random_shift, trials_to_batch
+from agent.policy.dataset import (
+    Batch,
+    OnlineTrial,
+    episodes_to_batch,
+    random_shift,
+    trials_to_batch,
+    trip_credit_masks,
+)
 from agent.policy.distributions import categorical_entropy, categorical_kl, gaussian_kl
 from agent.policy.losses import (
     bc_loss,
@@ -296,6 +303,12 @@ class PolicyTrainer:
         cfg = self.config
         online, rewards = trials_to_batch(online_trials, self.policy_config)
         rewards = rewards.to(self.policy.device)
+        credit = tuple(
+            m.to(self.policy.device)
+            for m in trip_credit_masks(
+                online_trials, cfg.online_trip_credit, self.policy_config.num_primitives
+            )
+        )
         advantage = reward_advantage(rewards, cfg.reward_baseline)
         n_offline = self.offline_batch_size(len(online)) if cfg.alpha > 0 else 0
         if n_offline > 0 and not offline_demos:
@@ -308,11 +321,11 @@ class PolicyTrainer:
         anchored = cfg.online_type_kl_weight > 0
         reference = self._distribution(online) if trust_region or anchored else None
         clipped = cfg.online_clip_low is not None or cfg.online_clip_high is not None
-        old_log_prob = self._joint_log_prob(online) if clipped else None
+        old_log_prob = self._joint_log_prob(online, credit) if clipped else None
         net.train()
         steps = []
         for step in range(cfg.online_gradient_steps):
-            logits, lp_types, lp_cont = self.policy.log_probs(online)
+            logits, lp_types, lp_cont = self._credited_log_probs(online, credit)
             if old_log_prob is None:
                 loss_online = reinforce_loss(lp_types, lp_cont, advantage)
             else:
@@ -381,11 +394,20 @@ class PolicyTrainer:
             version=self.version, checkpoint=path, mean_reward=float(rewards.mean()), steps=tuple(steps)
         )
 
+    def _credited_log_probs(
+        self, batch: Batch, credit: Sequence[torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`(logits, log pi_phi, log pi_theta)` summed over the terms each sample's reward is credited to
+        (`trip_credit_masks`; every term under "joint")."""
+        type_mask, action_mask = credit
+        logits, lp_steps, lp_dims = self.policy.log_prob_terms(batch)
+        return logits, (lp_steps * type_mask).sum(dim=-1), (lp_dims * action_mask).sum(dim=-1)
+
     @torch.no_grad()
-    def _joint_log_prob(self, batch: Batch) -> torch.Tensor:
-        """`log pi_old(C, g, c | I)` of each sample under the policy as the update starts."""
+    def _joint_log_prob(self, batch: Batch, credit: Sequence[torch.Tensor]) -> torch.Tensor:
+        """`log pi_old(C, g, c | I)` of each sample (its credited terms) as the update starts."""
         self.policy.network.eval()
-        _, lp_types, lp_cont = self.policy.log_probs(batch)
+        _, lp_types, lp_cont = self._credited_log_probs(batch, credit)
         return lp_types + lp_cont
 
     @torch.no_grad()
@@ -437,12 +459,18 @@ class PolicyTrainer:
 
     def _optimizer(self) -> torch.optim.Optimizer:
         if self._online_optimizer is None:
-            params = self.policy.network.parameters()
+            net = self.policy.network
             lr = self.config.online_learning_rate
+            std_lr = self.config.online_std_learning_rate
+            groups: list[dict[str, Any]] = [{"params": list(net.parameters())}]
+            if std_lr is not None:  # one group unless asked: the saved optimizer state keeps its layout
+                stds = [net.grasp_log_std_raw, net.param_log_std_raw]
+                others = [p for p in net.parameters() if all(p is not s for s in stds)]
+                groups = [{"params": others}, {"params": stds, "lr": std_lr}]
             if self.config.online_optimizer == "sgd":
-                self._online_optimizer = torch.optim.SGD(params, lr=lr)
+                self._online_optimizer = torch.optim.SGD(groups, lr=lr)
             else:
-                self._online_optimizer = torch.optim.Adam(params, lr=lr)
+                self._online_optimizer = torch.optim.Adam(groups, lr=lr)
         return self._online_optimizer
 
     @torch.no_grad()

@@ -19,7 +19,7 @@ from agent.primitives.config import PrimitiveConfig
 from agent.primitives.control import ControlVector, control_vector, duration_s
 from agent.primitives.geometry import approach_frame, quat_to_matrix, rotation_vector
 from agent.robot import Robot
-from agent.trials.record import PhaseTiming, SampledAction
+from agent.trials.record import GRASP_PHASE, PhaseTiming, SampledAction, step_phase
 from agent.types import BodyTwist, GraspTarget, Pose2D, PrimitiveType, Twist3D
 
 log = logging.getLogger(__name__)
@@ -42,13 +42,13 @@ class PrimitiveExecutor:
         try:
             start = robot.clock.now_s()
             grasped = self.grasp(robot, target, action.grasp_offset)
-            timings.append(PhaseTiming("grasp", robot.clock.now_s() - start))
+            timings.append(PhaseTiming(GRASP_PHASE, robot.clock.now_s() - start))
             if not grasped:
                 notes.append("grasp did not converge")
             for kind, c in zip(action.types, action.params, strict=True):
                 start = robot.clock.now_s()
                 self.run_primitive(robot, kind, c)
-                timings.append(PhaseTiming(kind.name.lower(), robot.clock.now_s() - start))
+                timings.append(PhaseTiming(step_phase(kind), robot.clock.now_s() - start))
         except SafetyTripError:
             robot.stop_all()
             log.info("execution cut short by a safety trip")

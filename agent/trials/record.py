@@ -81,6 +81,14 @@ class PhaseTiming(NamedTuple):
     duration_s: float
 
 
+GRASP_PHASE = "grasp"  # the executor's timing of G(g); each primitive's is `step_phase(C)`
+
+
+def step_phase(kind: PrimitiveType) -> str:
+    """The timing name of one executed primitive M(C, c), e.g. "unlock"."""
+    return kind.name.lower()
+
+
 @dataclass(frozen=True, kw_only=True)
 class TrialRecord:
     """One trial. `reward` is None when the reward source gave none (the reason says why); such a trial
@@ -143,6 +151,19 @@ class TrialRecord:
     @property
     def success(self) -> bool:
         return self.reward == 1
+
+    @property
+    def tripped_step(self) -> int | None:
+        """Which step of the action a safety trip cut short: 0 the grasp, i the i-th primitive.
+
+        Read from the executor's timings (a step is timed only when it finished). None without a trip,
+        or when every step had finished (a trip in the release or the reset).
+        """
+        if not self.safety_events:
+            return None
+        names = {GRASP_PHASE, *(step_phase(kind) for kind in PrimitiveType)}
+        finished = sum(1 for t in self.timings if t.phase in names)
+        return finished if finished <= len(self.action.types) else None
 
 
 class TrialSummary(NamedTuple):

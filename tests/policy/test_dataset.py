@@ -11,7 +11,7 @@ import pytest
 from agent.episodes import Episode, save_episode
 from agent.errors import DataError
 from agent.policy import OnlineTrial, load_demonstrations
-from agent.policy.dataset import preprocess_image
+from agent.policy.dataset import preprocess_image, trip_credit_masks
 from agent.types import PrimitiveType
 from tests.policy.bandit import noisy_demos, tiny_policy_config
 
@@ -72,3 +72,40 @@ def test_online_trial_rejects_a_non_finite_reward() -> None:
             params=(0.1,),
             reward=float("nan"),
         )
+
+
+def _online(tripped_step: int | None, reward: float = -1.0) -> OnlineTrial:
+    return OnlineTrial(
+        image_rgb=np.zeros((8, 8, 3), np.uint8),
+        image_depth_m=None,
+        types=(PrimitiveType.UNLOCK, PrimitiveType.OPEN),
+        grasp_offset=(0.0, 0.0, 0.0),
+        params=(0.5, -0.5),
+        reward=reward,
+        tripped_step=tripped_step,
+    )
+
+
+def test_joint_credit_credits_every_term_of_every_sample() -> None:
+    types, actions = trip_credit_masks([_online(0), _online(2), _online(None, 1.0)], "joint", 2)
+    assert types.tolist() == [[1.0, 1.0]] * 3
+    assert actions.tolist() == [[1.0] * 5] * 3
+
+
+def test_tripped_step_credit_blames_only_the_continuous_choice_of_the_step_that_tripped() -> None:
+    types, actions = trip_credit_masks(
+        [_online(0), _online(1), _online(2), _online(None, 1.0)], "tripped_step", 2
+    )
+    assert types.tolist() == [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [1.0, 1.0]]
+    assert actions.tolist() == [
+        [1.0, 1.0, 1.0, 0.0, 0.0],  # the grasp: g
+        [0.0, 0.0, 0.0, 1.0, 0.0],  # primitive 1: c_1
+        [0.0, 0.0, 0.0, 0.0, 1.0],  # primitive 2: c_2
+        [1.0] * 5,  # no trip
+    ]
+
+
+@pytest.mark.parametrize("step", [-1, 3])
+def test_an_online_trial_refuses_a_tripped_step_outside_its_steps(step: int) -> None:
+    with pytest.raises(DataError, match="tripped_step"):
+        _online(step)

@@ -11,10 +11,12 @@ import torch
 from agent.policy.distributions import (
     categorical_kl,
     categorical_log_prob,
+    categorical_log_prob_terms,
     clipped_atanh,
     gaussian_kl,
     gaussian_log_prob,
     squashed_log_prob,
+    squashed_log_prob_terms,
     squashed_sample,
     tanh_log_abs_det_jacobian,
 )
@@ -112,3 +114,20 @@ def test_gaussian_kl_matches_a_monte_carlo_estimate() -> None:
     expected = float(log_ratio.sum(-1).mean())
     assert gaussian_kl(mean_p, log_std_p, mean_q, log_std_q).item() == pytest.approx(expected, rel=1e-2)
     assert gaussian_kl(mean_p, log_std_p, mean_p, log_std_p).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_the_per_term_log_probabilities_sum_to_the_totals() -> None:
+    gen = torch.Generator().manual_seed(0)
+    logits = torch.randn((4, 2, 3), generator=gen)
+    index = torch.randint(0, 3, (4, 2), generator=gen)
+    terms = categorical_log_prob_terms(logits, index)
+    assert terms.shape == (4, 2)
+    assert torch.allclose(terms.sum(dim=-1), categorical_log_prob(logits, index))
+    assert torch.allclose(
+        terms[:, 1], torch.log_softmax(logits[:, 1], -1).gather(-1, index[:, 1:]).squeeze(-1)
+    )
+    a = torch.rand((4, 5), generator=gen) * 2 - 1
+    mean, log_std = torch.randn((4, 5), generator=gen), torch.randn((4, 5), generator=gen) * 0.3
+    dims = squashed_log_prob_terms(a, mean, log_std, 1e-3)
+    assert dims.shape == (4, 5)
+    assert torch.allclose(dims.sum(dim=-1), squashed_log_prob(a, mean, log_std, 1e-3))

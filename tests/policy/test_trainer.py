@@ -436,6 +436,53 @@ def test_the_type_kl_penalty_is_off_by_default_and_validated() -> None:
         TrainerConfig(online_type_kl_weight=-1.0)
 
 
+def test_tripped_step_credit_leaves_the_types_and_the_untripped_choices_alone(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    # Every trial tripped in its first primitive: only c_1's density is pushed down. With the encoder
+    # fixed and no BC term, the type classifier and the grasp offset's spread get no gradient at all.
+    trainer = _trainer(
+        tmp_path / "run",
+        bc_checkpoint,
+        online_trip_credit="tripped_step",
+        online_train_encoder=False,
+        online_learning_rate=1e-2,
+        online_std_learning_rate=0.1,
+        alpha=0.0,
+    )
+    net = trainer.policy.network
+    trials = [dataclasses.replace(t, reward=-1.0, tripped_step=1) for t in _trials(trainer, 5)]
+    types_before = _type_probabilities(trainer, trials)
+    grasp_std_before = net.grasp_log_std().detach().clone()
+    param_std_before = net.param_log_std().detach().clone()
+    trainer.online_update(trials, demos)
+    assert torch.equal(_type_probabilities(trainer, trials), types_before)
+    assert torch.equal(net.grasp_log_std().detach(), grasp_std_before)
+    assert not torch.equal(net.param_log_std().detach(), param_std_before)
+
+
+def test_the_std_learning_rate_lets_an_update_move_the_exploration(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    moved = {}
+    for std_lr in (None, 0.1):
+        trainer = _trainer(tmp_path / f"run-{std_lr}", bc_checkpoint, online_std_learning_rate=std_lr)
+        net = trainer.policy.network
+        before = net.param_log_std().detach().clone()
+        trials = [dataclasses.replace(t, reward=-1.0) for t in _trials(trainer, 5)]
+        trainer.online_update(trials, demos)
+        moved[std_lr] = float((net.param_log_std().detach() - before).abs().max())
+    assert moved[0.1] > 20 * moved[None]  # 3 Adam steps at 0.1 against 1e-3
+    with pytest.raises(ValueError, match="online_std_learning_rate"):
+        TrainerConfig(online_std_learning_rate=0.0)
+
+
+def test_trip_credit_is_the_papers_by_default_and_validated() -> None:
+    assert TrainerConfig().online_trip_credit == "joint"
+    with pytest.raises(ValueError, match="online_trip_credit"):
+        TrainerConfig(online_trip_credit="types")  # type: ignore[arg-type]
+
+
 def test_a_metrics_file_of_an_older_version_is_rewritten_under_the_current_header(tmp_path: Path) -> None:
     path = tmp_path / "metrics.csv"
     old_columns = [c for c in METRICS_COLUMNS if c not in ("kl", "type_kl")]
