@@ -183,8 +183,9 @@ class TrainerConfig:
     # classifier where the update found it unless the rewards pull harder (0 = off; no better above).
     online_type_kl_weight: float = 0.0
     # What the R = -1 of a trial that a safety trip cut short is credited to: "joint", the whole
-    # sampled action (the paper); "tripped_step", only the continuous choice of the step that tripped
-    # (g in the grasp, c_i in primitive i), never the types (dataset.trip_credit_masks).
+    # sampled action (the paper); "executed", the steps that ran; "tripped_step", only the continuous
+    # choice of the step that tripped (g in the grasp, c_i in primitive i), never the types
+    # (dataset.trip_credit_masks).
     online_trip_credit: TripCredit = "joint"
 
     def __post_init__(self) -> None:

@@ -147,11 +147,13 @@ def trip_credit_masks(
     """Which log-probability terms of each online sample its reward is credited to: a type mask (B, N)
     and an action mask (B, 3 + N) over (g_x, g_y, g_z, c_1..c_N), 1.0 = credited.
 
-    "joint" (the paper) credits every term. "tripped_step" credits a trial a safety trip cut short to
-    the one continuous choice of the step that tripped, never to the types: the grasp offset g when the
-    trip came in the grasp, c_i when it came in primitive i. A primitive that never ran had no part in
-    the trip, and a trip is a joint pushing against a constraint, which says the motion's direction or
-    size was wrong more than its type.
+    "joint" (the paper) credits every term. "executed" credits a trial a safety trip cut short to the
+    steps that ran: g when the trip came in the grasp (the grasp does not depend on the types), g and
+    C_1..C_i, c_1..c_i when it came in primitive i. A primitive that never ran had no part in the
+    reward, so its terms only add noise (REINFORCE's causality: unbiased). "tripped_step" credits it to
+    the one continuous choice of the step that tripped, never to the types: g in the grasp, c_i in
+    primitive i. That is a bias by design: a trip is a joint pushing against a constraint, which says
+    the motion's direction or size was wrong more than its type or where it was grasped.
     """
     types = torch.ones((len(trials), num_primitives), dtype=torch.float32)
     actions = torch.ones((len(trials), 3 + num_primitives), dtype=torch.float32)
@@ -163,7 +165,10 @@ def trip_credit_masks(
             continue
         types[j] = 0.0
         actions[j] = 0.0
-        if step == 0:
+        if credit == "executed":
+            types[j, :step] = 1.0  # C_1..C_i (none for a trip in the grasp)
+            actions[j, : 3 + step] = 1.0  # g, c_1..c_i
+        elif step == 0:
             actions[j, :3] = 1.0  # the grasp G(g)
         else:
             actions[j, 2 + step] = 1.0  # c_i of primitive i (1-based), after the 3 grasp components

@@ -6,6 +6,6 @@ from typing import Literal
 
 RewardBaseline = Literal["none", "batch_mean", "batch_normalise"]
 # Which of a safety-tripped trial's sampled actions its R = -1 is credited to (TrainerConfig).
-TripCredit = Literal["joint", "tripped_step"]
+TripCredit = Literal["joint", "executed", "tripped_step"]
 
 __all__ = ["RewardBaseline", "TripCredit"]

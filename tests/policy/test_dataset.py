@@ -105,6 +105,12 @@ def test_tripped_step_credit_blames_only_the_continuous_choice_of_the_step_that_
     ]
 
 
+def test_executed_credit_drops_the_primitives_that_never_ran() -> None:
+    types, actions = trip_credit_masks([_online(0), _online(1), _online(2)], "executed", 2)
+    assert types.tolist() == [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]
+    assert actions.tolist() == [[1.0, 1.0, 1.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0, 0.0], [1.0] * 5]
+
+
 @pytest.mark.parametrize("step", [-1, 3])
 def test_an_online_trial_refuses_a_tripped_step_outside_its_steps(step: int) -> None:
     with pytest.raises(DataError, match="tripped_step"):
