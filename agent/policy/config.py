@@ -112,23 +112,38 @@ class TrainerConfig:
     Measured on the harness as `make demo` runs it (perception grasp targets with the nearest facing
     plane as the door, the object closed after trips: `owmm --config harness/experiments/perception.toml
     experiment reproduce --seed S`; 8 held-out objects, 5 x 5 trials; fresh demos and BC per seed;
-    greedy evaluation, 5 trials per object; adapted success, BC in the last column):
+    greedy evaluation, 5 trials per object; mean adapted success over the seeds named, BC last):
 
-    | online update                    | s0  | s1 | s2 | s3  | s4  | s5  | 0-5 | s6 | s7 | s8 | s9 | 6-9 |
-    |----------------------------------|-----|----|----|-----|-----|-----|-----|----|----|----|----|-----|
-    | plain REINFORCE (the paper) (a)  | 100 | 68 | 75 | 75  | 62  | 100 | 80  | 62 | 80 | 72 | 62 | 69  |
-    | clip low 0.5 only                | 100 | 98 | 75 | 88* | 72  | 100 | 89  |    |    |    |    |     |
-    | clip low 0.5 + type KL penalty 3 | 98  | 95 | 78 | 82  | 85  | 85  | 87  |    |    |    |    |     |
-    | clip low 0.5, high 1.0 (default) | 98  | 88 | 88 | 88  | 100 | 88  | 92  | 80 | 75 | 88 | 98 | 85  |
-    | BC (greedy)                      | 52  | 57 | 62 | 65  | 65  | 70  | 62  | 62 | 72 | 62 | 75 | 68  |
+    | online update                                  | 0-5  | 6-9 | 10-13 | 0-13 | worst seed |
+    |------------------------------------------------|------|-----|-------|------|------------|
+    | plain REINFORCE (the paper) (a)                | 80   | 69  |       |      | 62         |
+    | clip low 0.5 only                              | 89   |     |       |      | 72         |
+    | clip low 0.5 + type KL penalty 3               | 87   |     |       |      | 78         |
+    | clip low 0.5, high 1.0 (default)               | 92   | 85  | 88    | 89   | 75         |
+    | default + online_trip_credit = "tripped_step"  | 96   | 90  | 82    | 90   | 75         |
+    | default + online_trip_credit = "executed"      | 91   | 84  | 82    | 86   | 75         |
+    | default + online_std_learning_rate 0.05 (b)    |      |     |       |      | 72         |
+    | BC (greedy)                                    | 62   | 68  | 66    | 65   | 52         |
 
-    (a) seeds 0-3 before the loop closed the object after a trip; * a run that stopped (an arm jammed
-    against the door after a trip in the grasp) counts as failing. The symmetric clip 0.2 gave 78 % at
-    seed 0 (B2 learnt too slowly) and the type penalty alone 80 / 82 / 75 / 60 % at seeds 0-3. The
-    default was chosen on seeds 0-5; seeds 6-9 were held out (85 % against plain REINFORCE's 69 %; over
-    all ten 89 % against 76 %). What it still fails: one object per seed, A1 or B1, whose
-    lever or knob turns the other way from every demonstration (B1 at seed 2 also has BC's type wrong,
-    OPEN for ROTATE, and zero rewards cannot correct a type no sample tries).
+    Per seed, the default: 98 88 88 88 100 88 | 80 75 88 98 | 100 100 75 75. (a) seeds 0-3 before the
+    loop closed the object after a trip; a run that stopped (an arm jammed against the door after a
+    trip in the grasp) counts as failing. (b) seeds 2, 6, 7, 12: 80 % against the default's 80 %; its
+    metrics show sigma falling, not rising (a trip far from the mean pushes sigma down, and the BC term
+    pulls it to the demos' spread), so a batch of trips still does not widen the search. The symmetric
+    clip 0.2 gave 78 % at seed 0 (B2 learnt too slowly) and the type penalty alone 80 / 82 / 75 / 60 %
+    at seeds 0-3. The default was chosen on seeds 0-5, seeds 6-9 held out; the trip credits were
+    built from the failures of seeds 0-9 and checked on 10-13, where "tripped_step" did worse (82 %
+    against 88 %), so both stay off. Differences of a few points are noise here: an object's five
+    greedy trials mostly all pass or all fail, so one object moves a seed by 12.5 points.
+
+    What the default still fails: 12 of its 112 object runs open none of their five evaluation trials
+    (4 more open 3 or 4): A1 (4 seeds) and B1 (6), whose lever or knob turns the other way from every
+    demonstration, and B2 (seeds 12, 13), whose knob BC takes for a lever (UNLOCK, p = 0.9997). With
+    R = -1 on every sample REINFORCE has no direction (E[R grad log pi] = 0 for a constant R), so the
+    mean wanders and sigma stays put; the sign is found only when BC's own spread samples it and one
+    of those trials succeeds. Zero rewards cannot correct a type that no
+    sample tries, and the type classifier's probability on a test image can swing between types in one
+    update (B1, seeds 6 and 7: ROTATE 0.99 -> OPEN, where every trial earns 0).
 
     Before the segmenter's fix (commit 5d6379b: 9 % of start frames had a wrong target), over seeds
     0-3, plain REINFORCE gave 49 -> 73 %; a KL trust region on the joint policy (0.3) or on pi_phi
@@ -155,7 +170,7 @@ class TrainerConfig:
     online_learning_rate: float = 1e-3
     # The step size of the learnable exploration (the log-std parameters of g and c) in the online
     # update; None = online_learning_rate. At 1e-3, 50 Adam steps move sigma by about 0.1 %: exploration
-    # stays where BC left it, so a batch of trips can move the mean but never widen the search.
+    # stays where BC left it. At 0.05 it moved, but down, not up (the table above, note b).
     online_std_learning_rate: float | None = None
     online_gradient_steps: int = 10
     alpha: float = 0.1
