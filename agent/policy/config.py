@@ -24,8 +24,10 @@ class PolicyConfig:
     (u = 0.87) P(u < 0) = 14 %, about 3 or 4 of 25 trials, which is what lets 5 x 5 trials flip a wrong
     direction (for a mean of 0.9, 3 %: demos far out at +-1 make a wrong sign hard to unlearn). The
     grasp offset's floor is lower (0.3): it refines a point rather than choosing a direction.
-    Raising a floor widens exploration and lowers BC's success. On the synthetic bandit
-    (tests/policy/bandit.py, 6 seeds, mean success BC -> after 5 x 5 trials) the floor gave:
+    Raising a floor widens exploration and lowers BC's success. On the harness (14 seeds, the table
+    in TrainerConfig) a floor of 1.0 gave 87 % adapted from BC's 62 %, against 89 % from 65 %. On
+    the synthetic bandit (tests/policy/bandit.py, 6 seeds, mean success BC -> after 5 x 5 trials) the
+    floor gave:
 
     | param std floor (init) | noisy demos  | a sign every demo gets wrong   |
     |------------------------|--------------|--------------------------------|
@@ -123,13 +125,17 @@ class TrainerConfig:
     | default + online_trip_credit = "tripped_step"  | 96   | 90  | 82    | 90   | 75         |
     | default + online_trip_credit = "executed"      | 91   | 84  | 82    | 86   | 75         |
     | default + online_std_learning_rate 0.05 (b)    |      |     |       |      | 72         |
+    | default + PolicyConfig param std floor 1.0 (c) | 87   | 88  | 86    | 87   | 75         |
     | BC (greedy)                                    | 62   | 68  | 66    | 65   | 52         |
 
     Per seed, the default: 98 88 88 88 100 88 | 80 75 88 98 | 100 100 75 75. (a) seeds 0-3 before the
     loop closed the object after a trip; a run that stopped (an arm jammed against the door after a
     trip in the grasp) counts as failing. (b) seeds 2, 6, 7, 12: 80 % against the default's 80 %; its
     metrics show sigma falling, not rising (a trip far from the mean pushes sigma down, and the BC term
-    pulls it to the demos' spread), so a batch of trips still does not widen the search. The symmetric
+    pulls it to the demos' spread), so a batch of trips still does not widen the search. (c)
+    `param_log_std_min` 0 (std 1) and `param_log_std_init` log 1.2, so BC is retrained: BC 62 % over
+    0-13; it gained most on the default's worst seeds (2, 6, 7, 12, 13: 88 % against 79 %) and lost on
+    others (3, 4, 10, 11). The symmetric
     clip 0.2 gave 78 % at seed 0 (B2 learnt too slowly) and the type penalty alone 80 / 82 / 75 / 60 %
     at seeds 0-3. The default was chosen on seeds 0-5, seeds 6-9 held out; the trip credits were
     built from the failures of seeds 0-9 and checked on 10-13, where "tripped_step" did worse (82 %
