@@ -129,27 +129,26 @@ class TrainerConfig:
     | BC (greedy)                                    | 62   | 68  | 66    | 65   | 52         |
 
     Per seed, the default: 98 88 88 88 100 88 | 80 75 88 98 | 100 100 75 75. (a) seeds 0-3 before the
-    loop closed the object after a trip; a run that stopped (an arm jammed against the door after a
-    trip in the grasp) counts as failing. (b) seeds 2, 6, 7, 12: 80 % against the default's 80 %; its
-    metrics show sigma falling, not rising (a trip far from the mean pushes sigma down, and the BC term
-    pulls it to the demos' spread), so a batch of trips still does not widen the search. (c)
-    `param_log_std_min` 0 (std 1) and `param_log_std_init` log 1.2, so BC is retrained: BC 62 % over
-    0-13; it gained most on the default's worst seeds (2, 6, 7, 12, 13: 88 % against 79 %) and lost on
-    others (3, 4, 10, 11). The symmetric
-    clip 0.2 gave 78 % at seed 0 (B2 learnt too slowly) and the type penalty alone 80 / 82 / 75 / 60 %
-    at seeds 0-3. The default was chosen on seeds 0-5, seeds 6-9 held out; the trip credits were
-    built from the failures of seeds 0-9 and checked on 10-13, where "tripped_step" did worse (82 %
-    against 88 %), so both stay off. Differences of a few points are noise here: an object's five
-    greedy trials mostly all pass or all fail, so one object moves a seed by 12.5 points.
+    loop closed the object after a trip; a run that stopped (an arm jammed against the door after a trip
+    in the grasp) counts as failing. (b) seeds 2, 6, 7, 12: 80 % against the default's 80 %; its metrics
+    show sigma falling, not rising (a trip far from the mean pushes sigma down, and the BC term pulls it
+    to the demos' spread), so a batch of trips still does not widen the search. (c) `param_log_std_min`
+    0 (std 1) and `param_log_std_init` log 1.2, so BC is retrained: BC 62 % over 0-13; it gained most on
+    the default's worst seeds (2, 6, 7, 12, 13: 88 % against 79 %) and lost on others (3, 4, 10, 11).
+    The symmetric clip 0.2 gave 78 % at seed 0 (B2 learnt too slowly) and the type penalty alone
+    80 / 82 / 75 / 60 % at seeds 0-3. The default was chosen on seeds 0-5, seeds 6-9 held out; the trip
+    credits were built from the failures of seeds 0-9 and checked on 10-13, where "tripped_step" did
+    worse (82 % against 88 %), so both stay off. Differences of a few points are noise here: an object's
+    five greedy trials mostly all pass or all fail, so one object moves a seed by 12.5 points.
 
     What the default still fails: 12 of its 112 object runs open none of their five evaluation trials
     (4 more open 3 or 4): A1 (4 seeds) and B1 (6), whose lever or knob turns the other way from every
     demonstration, and B2 (seeds 12, 13), whose knob BC takes for a lever (UNLOCK, p = 0.9997). With
     R = -1 on every sample REINFORCE has no direction (E[R grad log pi] = 0 for a constant R), so the
-    mean wanders and sigma stays put; the sign is found only when BC's own spread samples it and one
-    of those trials succeeds. Zero rewards cannot correct a type that no
-    sample tries, and the type classifier's probability on a test image can swing between types in one
-    update (B1, seeds 6 and 7: ROTATE 0.99 -> OPEN, where every trial earns 0).
+    mean wanders and sigma stays put; the sign is found only when BC's own spread samples it and one of
+    those trials succeeds. Zero rewards cannot correct a type that no sample tries, and the type
+    classifier's probability on a test image can swing between types in one update (B1, seeds 6 and 7:
+    ROTATE 0.99 -> OPEN, where every trial earns 0).
 
     Before the segmenter's fix (commit 5d6379b: 9 % of start frames had a wrong target), over seeds
     0-3, plain REINFORCE gave 49 -> 73 %; a KL trust region on the joint policy (0.3) or on pi_phi
