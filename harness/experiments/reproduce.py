@@ -21,7 +21,7 @@ import multiprocessing
 import shutil
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -207,26 +207,17 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
             except AgentError as err:  # reported beside the others; rerunning resumes this run
                 _say(f"[{oid}] run stopped: {err}")
                 stopped = f"{type(err).__name__}: {err}"
-    if stopped:  # BC is still evaluated, so that BC and adapted cover the same objects
-        bc = (0, 0)
-        if s.eval_trials:
-            try:
-                bc = _evaluate(job, config, run_dir, version=0, seed=seed)
-            except AgentError as err:
-                _say(f"[{oid}] eval of bc stopped: {err}")
-        return _partial(oid, run_dir, s.iterations, stopped, began, bc_eval=bc)
-    final_version = summary.policy_version
-    evals = {}
-    for name, version in (("bc", 0), ("adapted", final_version)):
-        try:
-            evals[name] = (
-                _evaluate(job, config, run_dir, version=version, seed=seed) if s.eval_trials else (0, 0)
-            )
-        except AgentError as err:  # e.g. no grasp target in an evaluation frame: this object only
-            _say(f"[{oid}] eval of {name} stopped: {err}")
-            return _partial(oid, run_dir, s.iterations, f"eval of {name}: {type(err).__name__}: {err}", began)
-        if s.eval_trials:
-            _say(f"[{oid}] eval of {name} (version {version}): {evals[name][0]}/{evals[name][1]} opened")
+    # BC is evaluated even after a run that stopped, so that BC and adapted cover the same objects
+    versions = [("bc", 0)] if stopped else [("bc", 0), ("adapted", summary.policy_version)]
+    if s.eval_trials:
+        evals, eval_error = evaluate_in_turn(
+            lambda version: _evaluate(job, config, run_dir, version=version, seed=seed), versions, oid
+        )
+    else:
+        evals, eval_error = {name: (0, 0) for name, _ in versions}, ""
+    stopped = stopped or eval_error
+    if stopped:
+        return _partial(oid, run_dir, s.iterations, stopped, began, bc_eval=evals.get("bc", (0, 0)))
     store = TrialStore.open_existing(run_dir)
     trips = sum(t.safety_trips for t in store.summaries())
     return ObjectResult(
@@ -238,6 +229,23 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
         safety_trips=trips,
         wall_s=time.monotonic() - began,
     )
+
+
+def evaluate_in_turn(
+    evaluate: Callable[[int], tuple[int, int]], versions: Sequence[tuple[str, int]], oid: str
+) -> tuple[dict[str, tuple[int, int]], str]:
+    """`evaluate(version)` for each named version in order, stopping at the first `AgentError` (e.g. no
+    grasp target in an evaluation frame: this object only). Returns the (successes, trials) of those
+    that finished, and why the rest did not ("" when all did)."""
+    evals: dict[str, tuple[int, int]] = {}
+    for name, version in versions:
+        try:
+            evals[name] = evaluate(version)
+        except AgentError as err:
+            _say(f"[{oid}] eval of {name} stopped: {err}")
+            return evals, f"eval of {name}: {type(err).__name__}: {err}"
+        _say(f"[{oid}] eval of {name} (version {version}): {evals[name][0]}/{evals[name][1]} opened")
+    return evals, ""
 
 
 def _partial(

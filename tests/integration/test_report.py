@@ -9,10 +9,12 @@ from pathlib import Path
 import pytest
 
 from agent.config import AgentConfig
+from agent.perception.geometry import PerceptionError
 from harness.experiments.plot import plot_curves
 from harness.experiments.reproduce import (
     ObjectResult,
     ReproductionSettings,
+    evaluate_in_turn,
     format_table,
     start_over_if_settings_changed,
 )
@@ -56,6 +58,18 @@ def test_an_object_whose_run_stopped_counts_as_failing_its_evaluation() -> None:
     category_a = next(line for line in table.splitlines() if line.startswith("A lever"))
     assert category_a.split()[-2:] == ["50%*", "2"]  # A1 5 of 5, A2 0 of 5 (not left out of the pool)
     assert "* A2 stopped early, counted as failing its evaluation" in table
+
+
+def test_an_evaluation_that_stops_keeps_the_ones_before_it() -> None:
+    def evaluate(version: int) -> tuple[int, int]:
+        if version == 5:
+            raise PerceptionError("no door in the frame")
+        return (2, 5)
+
+    evals, error = evaluate_in_turn(evaluate, [("bc", 0), ("adapted", 5)], "A1")
+    assert evals == {"bc": (2, 5)}  # BC's result survives the adapted policy's failure
+    assert error == "eval of adapted: PerceptionError: no door in the frame"
+    assert evaluate_in_turn(evaluate, [("bc", 0)], "A1") == ({"bc": (2, 5)}, "")
 
 
 def test_the_plot_is_written_as_a_png(tmp_path: Path) -> None:
