@@ -66,6 +66,7 @@ def run_show(args: argparse.Namespace) -> int:
         f"params          {', '.join(f'{p:+.3f}' for p in a.params)}",
         f"grasp offset    {', '.join(f'{g:+.3f}' for g in a.grasp_offset)}",
         f"log-probs       types {a.log_prob_types:.4f}, params {a.log_prob_params:.4f}",
+        f"exploration     scale {a.exploration_scale:.2f} (1: sampled from the policy itself)",
         f"grasp target    p {r.grasp_target.p_base} n {r.grasp_target.n_base} ({r.grasp_target.source})",
         f"reward          {_reward_text(r.reward)} from {r.reward_source} ({r.reward_reason})",
         f"safety events   {len(r.safety_events)}",

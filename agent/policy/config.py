@@ -207,6 +207,20 @@ class TrainerConfig:
     # choice of the step that tripped (g in the grasp, c_i in primitive i), never the types
     # (dataset.trip_credit_masks).
     online_trip_credit: TripCredit = "joint"
+    # True: an update whose online advantages are all zero (every R = 0, or with a reward baseline every
+    # R equal) takes no gradient step and writes version k + 1 with the weights of k. Without it such an
+    # update is the BC term alone, which Adam (scale-free) applies at its full step whatever alpha is:
+    # on B1 (seed 3) one iteration of zeros took the knob's turn from -0.68, where 8 trials had opened
+    # it, back to BC's +0.29.
+    online_skip_without_signal: bool = False
+    # Exploration that widens while an object keeps failing: after k consecutive online updates whose
+    # batch held no success (no R > 0), trials are drawn with the type logits divided by s_k and the
+    # primitive parameters' std multiplied by s_k, s_k = min(explore_max_scale, explore_growth^k); a
+    # success sets k back to 0 (`Policy.sample`). 1.0 = off (the paper). It lets a sign that BC's
+    # spread samples in 1 trial of 10 (A1: the lever turns the other way from every demo) be tried more
+    # often; with R = -1 on every trial REINFORCE cannot widen the search by itself.
+    explore_growth: float = 1.0
+    explore_max_scale: float = 2.0
 
     def __post_init__(self) -> None:
         # NaN compares False with every bound, so each number is checked to be finite first
@@ -239,6 +253,10 @@ class TrainerConfig:
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value}: expected a finite number > 0 or unset")
+        for name in ("explore_growth", "explore_max_scale"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 1.0):
+                raise ValueError(f"{name} = {value}: expected a finite number >= 1")
         if self.online_clip_low is not None and not 0.0 < self.online_clip_low < 1.0:
             raise ValueError(f"online_clip_low = {self.online_clip_low}: expected in (0, 1) or unset")
         # A misspelt mode would otherwise fall through to Adam / batch_normalise without a word.

@@ -187,6 +187,7 @@ class PolicyTrainer:
         resuming = latest is not None or init_checkpoint is not None
         self.policy = Policy(policy_config, seed=trainer_config.seed, load_pretrained=not resuming)
         self._online_optimizer: torch.optim.Optimizer | None = None
+        self._failing_updates = 0  # consecutive online updates whose batch held no success
         self._last_kind = "init"
         self._last_extra: dict[str, float | int | str] = {}
         if latest is not None:
@@ -202,6 +203,13 @@ class PolicyTrainer:
     def version(self) -> int:
         return self.policy.version
 
+    @property
+    def exploration_scale(self) -> float:
+        """`s_k = min(explore_max_scale, explore_growth^k)` after k consecutive online updates without
+        a success (1 before any, after a success, and with the growth off)."""
+        cfg = self.config
+        return min(cfg.explore_max_scale, cfg.explore_growth**self._failing_updates)
+
     def sample(
         self,
         image_rgb: npt.NDArray[np.uint8],
@@ -209,8 +217,10 @@ class PolicyTrainer:
         *,
         seed: int | None = None,
     ) -> PolicySample:
-        """See `Policy.sample`; the result carries the current policy version."""
-        return self.policy.sample(image_rgb, image_depth_m, seed=seed)
+        """See `Policy.sample`, at this version's `exploration_scale`; the result carries the version."""
+        return self.policy.sample(
+            image_rgb, image_depth_m, seed=seed, exploration_scale=self.exploration_scale
+        )
 
     # --- behaviour cloning --------------------------------------------------------------------------------
 
@@ -303,6 +313,7 @@ class PolicyTrainer:
         cfg = self.config
         online, rewards = trials_to_batch(online_trials, self.policy_config)
         rewards = rewards.to(self.policy.device)
+        failing = 0 if bool((rewards > 0).any()) else self._failing_updates + 1  # set with the version
         credit = tuple(
             m.to(self.policy.device)
             for m in trip_credit_masks(
@@ -310,6 +321,8 @@ class PolicyTrainer:
             )
         )
         advantage = reward_advantage(rewards, cfg.reward_baseline)
+        if cfg.online_skip_without_signal and not bool(advantage.any()):
+            return self._skip_update(float(rewards.mean()), failing, save=save)
         n_offline = self.offline_batch_size(len(online)) if cfg.alpha > 0 else 0
         if n_offline > 0 and not offline_demos:
             raise DataError("online_update: alpha > 0 needs offline demonstrations")
@@ -387,12 +400,25 @@ class PolicyTrainer:
                 break
         net.eval()
         self.policy.version += 1
+        self._failing_updates = failing
         extra: dict[str, float | int | str] = {"mean_reward": float(rewards.mean())}
         path = self._save(kind="online", extra=extra) if save else None
         self._last_kind, self._last_extra = "online", extra
         return UpdateResult(
             version=self.version, checkpoint=path, mean_reward=float(rewards.mean()), steps=tuple(steps)
         )
+
+    def _skip_update(self, mean_reward: float, failing: int, *, save: bool) -> UpdateResult:
+        """Version k + 1 with the weights of k: the online batch carries no signal (every advantage is
+        zero), and the BC term alone would pull the policy back to the demos at Adam's full step."""
+        log.info("online update %d: every advantage is zero, no gradient step", self.version + 1)
+        self.metrics.write(phase="online_skipped", version=self.version + 1, step=0, mean_reward=mean_reward)
+        self.policy.version += 1
+        self._failing_updates = failing
+        extra: dict[str, float | int | str] = {"mean_reward": mean_reward, "skipped": 1}
+        path = self._save(kind="online", extra=extra) if save else None
+        self._last_kind, self._last_extra = "online", extra
+        return UpdateResult(version=self.version, checkpoint=path, mean_reward=mean_reward, steps=())
 
     def _credited_log_probs(
         self, batch: Batch, credit: Sequence[torch.Tensor]
@@ -521,6 +547,7 @@ class PolicyTrainer:
             "model": {k: v.detach().cpu() for k, v in self.policy.network.state_dict().items()},
             "online_optimizer": optimizer,
             "sampling_rng": self.policy._generator.get_state(),
+            "failing_updates": self._failing_updates,
             "metadata": dict(extra),
         }
 
@@ -533,10 +560,12 @@ class PolicyTrainer:
                 optimizer = self._optimizer()
                 optimizer.load_state_dict(payload["online_optimizer"])
             self.policy._generator.set_state(payload["sampling_rng"])
+            failing = int(payload.get("failing_updates", 0))  # absent before exploration grew
         except (RuntimeError, KeyError, TypeError, ValueError) as err:
             raise DataError(f"checkpoint does not fit this policy: {err}") from err
         self.policy.network.eval()
         self.policy.version = version
+        self._failing_updates = failing
         self._last_kind = str(payload["kind"])
         metadata = payload.get("metadata")
         self._last_extra = dict(metadata) if isinstance(metadata, dict) else {}

@@ -493,6 +493,7 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
             "log_prob_types": a.log_prob_types,
             "log_prob_params": a.log_prob_params,
             "policy_version": a.policy_version,
+            "exploration_scale": a.exploration_scale,
         },
         "grasp_target": {
             "p_base": list(r.grasp_target.p_base),
@@ -553,6 +554,7 @@ def _record_from_json(
             log_prob_types=float(a["log_prob_types"]),
             log_prob_params=float(a["log_prob_params"]),
             policy_version=int(a["policy_version"]),
+            exploration_scale=float(a.get("exploration_scale", 1.0)),  # absent before it existed
         ),
         grasp_target=GraspTarget(
             tuple(float(v) for v in g["p_base"]),  # type: ignore[arg-type]

@@ -483,6 +483,53 @@ def test_trip_credit_is_the_papers_by_default_and_validated() -> None:
         TrainerConfig(online_trip_credit="types")  # type: ignore[arg-type]
 
 
+def _weights(trainer: PolicyTrainer) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in trainer.policy.network.parameters()]
+
+
+@pytest.mark.parametrize(
+    ("baseline", "reward"), [("none", 0.0), ("batch_mean", -1.0), ("batch_normalise", 1.0)]
+)
+def test_an_update_without_signal_is_skipped_when_asked(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode], baseline: str, reward: float
+) -> None:
+    trainer = _trainer(
+        tmp_path / "run", bc_checkpoint, online_skip_without_signal=True, reward_baseline=baseline
+    )
+    trials = [dataclasses.replace(t, reward=reward) for t in _trials(trainer, 4)]
+    before = _weights(trainer)
+    result = trainer.online_update(trials, demos)
+    assert result.steps == ()
+    assert result.version == 1
+    assert trainer.version == 1
+    assert all(torch.equal(a, b) for a, b in zip(_weights(trainer), before, strict=True))
+    assert result.checkpoint is not None
+    assert result.checkpoint.exists()
+    with (tmp_path / "run" / "metrics.csv").open() as f:
+        assert [r["phase"] for r in csv.DictReader(f)] == ["online_skipped"]
+
+
+def test_by_default_an_update_without_signal_is_the_bc_term_alone(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    trainer = _trainer(tmp_path / "run", bc_checkpoint)
+    assert not TrainerConfig().online_skip_without_signal
+    trials = [dataclasses.replace(t, reward=0.0) for t in _trials(trainer, 4)]
+    before = _weights(trainer)
+    result = trainer.online_update(trials, demos)
+    assert len(result.steps) == 3
+    assert {s.loss_online for s in result.steps} == {0.0}
+    assert not all(torch.equal(a, b) for a, b in zip(_weights(trainer), before, strict=True))
+
+
+def test_one_informative_sample_is_enough_to_update(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    trainer = _trainer(tmp_path / "run", bc_checkpoint, online_skip_without_signal=True)
+    trials = [dataclasses.replace(t, reward=float(i == 2)) for i, t in enumerate(_trials(trainer, 4))]
+    assert len(trainer.online_update(trials, demos).steps) == 3
+
+
 def test_a_metrics_file_of_an_older_version_is_rewritten_under_the_current_header(tmp_path: Path) -> None:
     path = tmp_path / "metrics.csv"
     old_columns = [c for c in METRICS_COLUMNS if c not in ("kl", "type_kl")]
