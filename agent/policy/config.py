@@ -116,30 +116,42 @@ class TrainerConfig:
     experiment reproduce --seed S`; 8 held-out objects, 5 x 5 trials; fresh demos and BC per seed;
     greedy evaluation, 5 trials per object; mean adapted success over the seeds named, BC last):
 
-    | online update                                  | 0-5  | 6-9 | 10-13 | 0-13 | worst seed |
-    |------------------------------------------------|------|-----|-------|------|------------|
-    | plain REINFORCE (the paper) (a)                | 80   | 69  |       |      | 62         |
-    | clip low 0.5 only                              | 89   |     |       |      | 72         |
-    | clip low 0.5 + type KL penalty 3               | 87   |     |       |      | 78         |
-    | clip low 0.5, high 1.0 (default)               | 92   | 85  | 88    | 89   | 75         |
-    | default + online_trip_credit = "tripped_step"  | 96   | 90  | 82    | 90   | 75         |
-    | default + online_trip_credit = "executed"      | 91   | 84  | 82    | 86   | 75         |
-    | default + online_std_learning_rate 0.05 (b)    |      |     |       |      | 72         |
-    | default + PolicyConfig param std floor 1.0 (c) | 87   | 88  | 86    | 87   | 75         |
-    | BC (greedy)                                    | 62   | 68  | 66    | 65   | 52         |
+    | online update                                  | 0-5 | 6-9 | 10-13 | 0-13 | 14-19 | worst seed |
+    |------------------------------------------------|-----|-----|-------|------|-------|------------|
+    | plain REINFORCE (the paper) (a)                | 80  | 69  |       |      |       | 62         |
+    | clip low 0.5 only                              | 89  |     |       |      |       | 72         |
+    | clip low 0.5 + type KL penalty 3               | 87  |     |       |      |       | 78         |
+    | clip low 0.5, high 1.0 (default)               | 92  | 85  | 88    | 89   | 88    | 75         |
+    | default + online_trip_credit = "tripped_step"  | 96  | 90  | 82    | 90   |       | 75         |
+    | default + online_trip_credit = "executed"      | 91  | 84  | 82    | 86   |       | 75         |
+    | default + online_std_learning_rate 0.05 (b)    |     |     |       |      |       | 72         |
+    | default + PolicyConfig param std floor 1.0 (c) | 87  | 88  | 86    | 87   |       | 75         |
+    | default + batch-mean baseline + skip (d)       | 88  |     |       |      |       | 75         |
+    | default + skip + explore_growth 1.5 (d)        | 90  | 93  | 88    | 91   | 84    | 75         |
+    | default + explore_growth 1.5 (e)               | 92  | 91  | 82    | 89   | 87    | 75         |
+    | BC (greedy)                                    | 62  | 68  | 66    | 65   | 59    | 50         |
 
-    Per seed, the default: 98 88 88 88 100 88 | 80 75 88 98 | 100 100 75 75. (a) seeds 0-3 before the
-    loop closed the object after a trip; a run that stopped (an arm jammed against the door after a trip
-    in the grasp) counts as failing. (b) seeds 2, 6, 7, 12: 80 % against the default's 80 %; its metrics
-    show sigma falling, not rising (a trip far from the mean pushes sigma down, and the BC term pulls it
-    to the demos' spread), so a batch of trips still does not widen the search. (c) `param_log_std_min`
-    0 (std 1) and `param_log_std_init` log 1.2, so BC is retrained: BC 62 % over 0-13; it gained most on
-    the default's worst seeds (2, 6, 7, 12, 13: 88 % against 79 %) and lost on others (3, 4, 10, 11).
-    The symmetric clip 0.2 gave 78 % at seed 0 (B2 learnt too slowly) and the type penalty alone
-    80 / 82 / 75 / 60 % at seeds 0-3. The default was chosen on seeds 0-5, seeds 6-9 held out; the trip
-    credits were built from the failures of seeds 0-9 and checked on 10-13, where "tripped_step" did
-    worse (82 % against 88 %), so both stay off. Differences of a few points are noise here: an object's
-    five greedy trials mostly all pass or all fail, so one object moves a seed by 12.5 points.
+    Per seed, the default: 98 88 88 88 100 88 | 80 75 88 98 | 100 100 75 75 | 92 100 88 88 82 75. (a) seeds
+    0-3 before the loop closed the object after a trip; a run that stopped (an arm jammed against the door
+    after a trip in the grasp) counts as failing. (b) seeds 2, 6, 7, 12: 80 % against the default's 80 %; its
+    metrics show sigma falling, not rising (a trip far from the mean pushes sigma down, and the BC term pulls
+    it to the demos' spread), so a batch of trips still does not widen the search. (c) `param_log_std_min` 0
+    (std 1) and `param_log_std_init` log 1.2, so BC is retrained: BC 62 % over 0-13; it gained most on the
+    default's worst seeds (2, 6, 7, 12, 13: 88 % against 79 %) and lost on others (3, 4, 10, 11). The
+    symmetric clip 0.2 gave 78 % at seed 0 (B2 learnt too slowly) and the type penalty alone 80 / 82 / 75 / 60
+    % at seeds 0-3. The default was chosen on seeds 0-5, seeds 6-9 held out; the trip credits were built from
+    the failures of seeds 0-9 and checked on 10-13, where "tripped_step" did worse (82 % against 88 %), so
+    both stay off. (d) `online_skip_without_signal`; with the batch-mean baseline, stopped after seeds 0-8
+    (86.5 % against the default's 88.1 %): pushing away from each zero-reward trial moved B2's grasp offset
+    off its handle (seeds 4-6, 100/60/60 % -> 0 %). With exploration it fixed 7 of the default's 12 failed
+    object runs, from which it was built (all four A1s), but lost on held-out seeds 14 and 15, the only two it
+    ran (88, 80 against 92, 100): the BC-only update it skips also repairs a drifted policy (A2, seed 15: 100
+    % against 40 %). (e) With `explore_max_scale` 2: 88.2 % over 0-19 against the default's 88.3 %. It did
+    what it was built for: A1, whose sign BC samples in about 1 trial of 10, failed at 1 seed of 20 against 4,
+    and safety trips fell from 389 to 358. But B1 and B2 failed in 15 object runs against 13, so the mean did
+    not move, and it stays off. Seeds 14-19 have fresh demos and BC and were held out from every row they
+    fill. Differences of a few points are noise here: an object's five greedy trials mostly all pass or all
+    fail, so one object moves a seed by 12.5 points.
 
     What the default still fails: 12 of its 112 object runs open none of their five evaluation trials
     (4 more open 3 or 4): A1 (4 seeds) and B1 (6), whose lever or knob turns the other way from every
@@ -211,14 +223,17 @@ class TrainerConfig:
     # R equal) takes no gradient step and writes version k + 1 with the weights of k. Without it such an
     # update is the BC term alone, which Adam (scale-free) applies at its full step whatever alpha is:
     # on B1 (seed 3) one iteration of zeros took the knob's turn from -0.68, where 8 trials had opened
-    # it, back to BC's +0.29.
+    # it, back to BC's +0.29. Off, because that pull back to the demos helps as often: it repaired a
+    # policy that had drifted (A2, seed 15: 100 % against 40 % skipped) and moved a wrong type (B1) as
+    # often as a right one (the table above, note d).
     online_skip_without_signal: bool = False
     # Exploration that widens while an object keeps failing: after k consecutive online updates whose
     # batch held no success (no R > 0), trials are drawn with the type logits divided by s_k and the
     # primitive parameters' std multiplied by s_k, s_k = min(explore_max_scale, explore_growth^k); a
     # success sets k back to 0 (`Policy.sample`). 1.0 = off (the paper). It lets a sign that BC's
     # spread samples in 1 trial of 10 (A1: the lever turns the other way from every demo) be tried more
-    # often; with R = -1 on every trial REINFORCE cannot widen the search by itself.
+    # often; with R = -1 on every trial REINFORCE cannot widen the search by itself. Off: 1.5 (max 2)
+    # fixed A1 (failed at 1 seed of 20 against 4) but not the mean (the table above, note e).
     explore_growth: float = 1.0
     explore_max_scale: float = 2.0
 
