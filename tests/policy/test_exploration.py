@@ -14,7 +14,7 @@ from agent.episodes import Episode
 from agent.policy import OnlineTrial, Policy, PolicyTrainer, TrainerConfig
 from agent.policy.dataset import Batch, preprocess_image
 from agent.types import PrimitiveType
-from tests.policy.bandit import noisy_demos, render, tiny_policy_config
+from tests.policy.bandit import render, tiny_policy_config
 
 pytestmark = pytest.mark.unit
 
@@ -56,16 +56,6 @@ def test_the_recorded_log_probability_is_that_of_the_tempered_types() -> None:
     assert sample.log_prob_types == pytest.approx(expected, abs=1e-5)
     with pytest.raises(ValueError, match="exploration_scale"):
         policy.sample(image, exploration_scale=0.5)
-
-
-@pytest.fixture(scope="module")
-def demos() -> list[Episode]:
-    return noisy_demos(np.random.default_rng(0), 3)
-
-
-@pytest.fixture(scope="module")
-def bc_checkpoint(tmp_path_factory: pytest.TempPathFactory, demos: list[Episode]) -> Path:
-    return PolicyTrainer(tiny_policy_config(), FAST, tmp_path_factory.mktemp("bc")).train_bc(demos).checkpoint
 
 
 def _batch(reward: float) -> list[OnlineTrial]:

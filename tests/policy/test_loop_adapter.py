@@ -13,22 +13,12 @@ from agent.errors import DataError
 from agent.policy import PolicyTrainer, TrainerConfig
 from agent.policy.loop_adapter import LoopPolicy
 from agent.trials import TrialRecord
-from tests.policy.bandit import noisy_demos, render, tiny_policy_config
+from tests.policy.bandit import render, tiny_policy_config
 from tests.trials.factory import make_record
 
 pytestmark = pytest.mark.unit
 
 FAST = TrainerConfig(bc_max_epochs=3, online_gradient_steps=2)
-
-
-@pytest.fixture(scope="module")
-def demos() -> list[Episode]:
-    return noisy_demos(np.random.default_rng(0), 3)
-
-
-@pytest.fixture(scope="module")
-def bc_checkpoint(tmp_path_factory: pytest.TempPathFactory, demos: list[Episode]) -> Path:
-    return PolicyTrainer(tiny_policy_config(), FAST, tmp_path_factory.mktemp("bc")).train_bc(demos).checkpoint
 
 
 def _policy(tmp_path: Path, bc: Path, demos: list[Episode]) -> LoopPolicy:
