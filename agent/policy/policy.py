@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -106,8 +105,8 @@ class Policy:
         log_std = log_std + widen
         actions, _ = squashed_sample(mean, log_std, generator)
         log_prob_continuous = squashed_log_prob(actions, mean, log_std, self.config.action_clip_eps)
-        sample = self._result(types, actions, categorical_log_prob(logits, types), log_prob_continuous)
-        return dataclasses.replace(sample, exploration_scale=exploration_scale)
+        log_prob_types = categorical_log_prob(logits, types)
+        return self._result(types, actions, log_prob_types, log_prob_continuous, exploration_scale)
 
     @torch.no_grad()
     def act_deterministic(
@@ -131,7 +130,12 @@ class Policy:
         return self.network.features(image)
 
     def _result(
-        self, types: torch.Tensor, actions: torch.Tensor, lp_types: torch.Tensor, lp_cont: torch.Tensor
+        self,
+        types: torch.Tensor,
+        actions: torch.Tensor,
+        lp_types: torch.Tensor,
+        lp_cont: torch.Tensor,
+        exploration_scale: float = 1.0,
     ) -> PolicySample:
         a = [float(v) for v in actions[0].tolist()]
         return PolicySample(
@@ -141,6 +145,7 @@ class Policy:
             log_prob_types=float(lp_types[0]),
             log_prob_continuous=float(lp_cont[0]),
             policy_version=self.version,
+            exploration_scale=exploration_scale,
         )
 
     # --- learning ---------------------------------------------------------------------------------------
