@@ -26,15 +26,18 @@ class PolicyConfig:
     grasp offset's floor is lower (0.3): it refines a point rather than choosing a direction.
     Raising a floor widens exploration and lowers BC's success. On the harness (14 seeds, the table
     in TrainerConfig) a floor of 1.0 gave 87 % adapted from BC's 62 %, against 89 % from 65 %. On
-    the synthetic bandit (tests/policy/bandit.py, 6 seeds, mean success BC -> after 5 x 5 trials) the
-    floor gave:
+    the synthetic bandit (tests/policy/bandit.py, test_bandit's online step with the default ratio clip,
+    6 seeds, mean success BC -> after 5 x 5 trials; re-measured 2026-12-14, the earlier figures no
+    longer reproduced) the floor gave:
 
-    | param std floor (init) | noisy demos  | a sign every demo gets wrong   |
-    |------------------------|--------------|--------------------------------|
-    | 0.5 (0.7)              | 0.22 -> 0.70 | 0.10 -> 0.57 (worst seed 0.07) |
-    | 0.7 (0.9)              | 0.27 -> 0.75 | 0.15 -> 0.62 (worst 0.42)      |
-    | 0.8 (1.0), the default | 0.29 -> 0.75 | 0.15 -> 0.69 (worst 0.43)      |
-    | 0.9 (1.1)              | 0.30 -> 0.77 | 0.16 -> 0.69 (worst 0.47)      |
+    | param std floor (init) | noisy demos                 | a sign every demo gets wrong |
+    |------------------------|-----------------------------|------------------------------|
+    | 0.5 (0.7)              | 0.22 -> 0.54 (worst 0.15)   | 0.09 -> 0.37 (worst 0.05)    |
+    | 0.7 (0.9)              | 0.27 -> 0.59 (worst 0.40)   | 0.13 -> 0.67 (worst 0.56)    |
+    | 0.8 (1.0), the default | 0.30 -> 0.53 (worst 0.27)   | 0.14 -> 0.68 (worst 0.54)    |
+    | 0.9 (1.1)              | 0.29 -> 0.53 (worst 0.39)   | 0.16 -> 0.74 (worst 0.57)    |
+
+    Plain REINFORCE (no ratio clip) at the default floor gives 0.63 and 0.77 there.
     """
 
     image_size_px: int = 96  # square policy input; camera images are resized to it

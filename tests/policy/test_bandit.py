@@ -44,7 +44,7 @@ def _bc_then_adapt(tmp_path: Path, obj: HeldOutObject, seed: int, noise: float) 
 
 
 def test_bc_from_noisy_demos_plus_25_trials_raises_success(tmp_path: Path) -> None:
-    # Seeds 0 and 2 measured: BC 0.38 and 0.24, adapted 0.84 and 0.49 (mean gain 0.36; asserted 0.2).
+    # Seeds 0 and 2 measured: BC 0.38 and 0.24, adapted 0.81 and 0.48 (mean gain 0.34; asserted 0.2).
     results = [_bc_then_adapt(tmp_path / str(seed), KNOB, seed, noise=0.15) for seed in (0, 2)]
     bc = np.mean([r[0] for r in results])
     adapted = np.mean([r[1] for r in results])
@@ -52,7 +52,7 @@ def test_bc_from_noisy_demos_plus_25_trials_raises_success(tmp_path: Path) -> No
 
 
 def test_25_trials_flip_a_parameter_sign_every_demo_gets_wrong(tmp_path: Path) -> None:
-    # Seeds 0 and 1 measured: BC 0.15 and 0.13, adapted 0.86 and 0.95.
+    # Seeds 0 and 1 measured: BC 0.15 and 0.13, adapted 0.77 and 0.64 (asserted 0.5).
     results = [_bc_then_adapt(tmp_path / str(seed), REVERSED_KNOB, seed, noise=0.03) for seed in (0, 1)]
     bc = np.mean([r[0] for r in results])
     adapted = np.mean([r[1] for r in results])
