@@ -399,26 +399,34 @@ class PolicyTrainer:
             if overshot:  # the trust region is full: the rest of this update's steps would leave it
                 break
         net.eval()
-        self.policy.version += 1
-        self._failing_updates = failing
-        extra: dict[str, float | int | str] = {"mean_reward": float(rewards.mean())}
-        path = self._save(kind="online", extra=extra) if save else None
-        self._last_kind, self._last_extra = "online", extra
-        return UpdateResult(
-            version=self.version, checkpoint=path, mean_reward=float(rewards.mean()), steps=tuple(steps)
-        )
+        return self._finish_update(tuple(steps), float(rewards.mean()), failing, save=save)
 
     def _skip_update(self, mean_reward: float, failing: int, *, save: bool) -> UpdateResult:
         """Version k + 1 with the weights of k: the online batch carries no signal (every advantage is
         zero), and the BC term alone would pull the policy back to the demos at Adam's full step."""
         log.info("online update %d: every advantage is zero, no gradient step", self.version + 1)
         self.metrics.write(phase="online_skipped", version=self.version + 1, step=0, mean_reward=mean_reward)
+        return self._finish_update((), mean_reward, failing, save=save, skipped=True)
+
+    def _finish_update(
+        self,
+        steps: tuple[UpdateStep, ...],
+        mean_reward: float,
+        failing: int,
+        *,
+        save: bool,
+        skipped: bool = False,
+    ) -> UpdateResult:
+        """Advance to version k + 1 with its count of failing updates, and write it unless `save` is
+        False."""
         self.policy.version += 1
         self._failing_updates = failing
-        extra: dict[str, float | int | str] = {"mean_reward": mean_reward, "skipped": 1}
+        extra: dict[str, float | int | str] = {"mean_reward": mean_reward}
+        if skipped:
+            extra["skipped"] = 1
         path = self._save(kind="online", extra=extra) if save else None
         self._last_kind, self._last_extra = "online", extra
-        return UpdateResult(version=self.version, checkpoint=path, mean_reward=mean_reward, steps=())
+        return UpdateResult(version=self.version, checkpoint=path, mean_reward=mean_reward, steps=steps)
 
     def _credited_log_probs(
         self, batch: Batch, credit: Sequence[torch.Tensor]
