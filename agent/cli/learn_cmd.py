@@ -127,6 +127,7 @@ def run_train_bc(args: argparse.Namespace) -> int:
 
 def run_adapt(args: argparse.Namespace) -> int:
     from agent.adapters import build_adaptation_loop, open_loop_policy  # noqa: PLC0415
+    from agent.policy.checkpoints import CheckpointStore  # noqa: PLC0415
 
     config = _with_overrides(load_config(args.config), args)
     run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
@@ -169,6 +170,9 @@ def run_adapt(args: argparse.Namespace) -> int:
         rate = 100 * wins / rewarded if rewarded else 0.0
         print(f"iteration {k + 1}: {wins}/{rewarded} opened ({rate:.0f} %)")
     print(f"policy version {summary.policy_version}; trials in {run_dir} (owmm trials list {run_dir})")
+    version = summary.deployed_version
+    checkpoint = CheckpointStore(TrialStore.open_existing(run_dir).checkpoint_dir).path(version)
+    print(f"handed on ([adapt] deploy = {config.adapt.deploy!r}): version {version}, {checkpoint}")
     return 0
 
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import get_args
 
 import numpy as np
 
+from agent.loop.deploy import DeployRule
 from agent.types import Pose2D
 
 
@@ -44,6 +46,8 @@ class LoopConfig:
     # in its hold-open zone, and the next start frames showed no closed door to grasp.
     close_after_trip: bool = True
     close_after_lost_trial: bool = True  # a trial cut off by a crash may have left the object open
+    # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
+    deploy: DeployRule = "final"
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.rollouts_per_iteration < 1:
@@ -53,6 +57,8 @@ class LoopConfig:
         for name in ("reset_attempts", "grasp_target_attempts"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
+        if self.deploy not in get_args(DeployRule):
+            raise ValueError(f"deploy = {self.deploy!r}: expected one of {get_args(DeployRule)}")
 
 
 def start_pose_for(trial_index: int, nominal: Pose2D, seed: int, bounds: PerturbationConfig) -> Pose2D:

@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from agent.errors import AgentError, DataError, SafetyTripError
 from agent.loop.config import LoopConfig, policy_rng, start_pose_for
+from agent.loop.deploy import deployed_version
 from agent.loop.grasp import perceive_start
 from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, Policy, Resetter
 from agent.rewards.interface import RewardRequest, RewardSource
@@ -64,12 +65,14 @@ class LoopProgress:
 
 @dataclass(frozen=True, kw_only=True)
 class RunSummary:
-    """Success per iteration (successes, rewarded trials) and the policy version at the end."""
+    """Success per iteration (successes, rewarded trials), the policy version at the end and the one
+    the run hands on (`LoopConfig.deploy`)."""
 
     run_id: str
     trials: int
     per_iteration: tuple[tuple[int, int], ...]
     policy_version: int
+    deployed_version: int
     resumed: bool
 
 
@@ -431,12 +434,14 @@ class AdaptationLoop:
             self.on_progress(progress)
 
     def _summary(self, store: TrialStore, state: RunState, resumed: bool) -> RunSummary:
-        counts = success_per_iteration(store.summaries())
+        summaries = list(store.summaries())
+        counts = success_per_iteration(summaries)
         return RunSummary(
             run_id=store.manifest.run_id,
             trials=state.trials_done,
             per_iteration=tuple(counts.get(k, (0, 0)) for k in range(self.config.iterations)),
             policy_version=state.policy_version,
+            deployed_version=deployed_version(summaries, state.policy_version, self.config.deploy),
             resumed=resumed,
         )
 

@@ -73,6 +73,7 @@ class ObjectResult:
     safety_trips: int
     wall_s: float
     error: str | None = None  # why the run stopped early (it can be resumed), if it did
+    adapted_version: int | None = None  # the version the run handed on (`[adapt] deploy`), evaluated
 
 
 def _rate(pair: tuple[int, int]) -> float:
@@ -208,7 +209,7 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
                 _say(f"[{oid}] run stopped: {err}")
                 stopped = f"{type(err).__name__}: {err}"
     # BC is evaluated even after a run that stopped, so that BC and adapted cover the same objects
-    versions = [("bc", 0)] if stopped else [("bc", 0), ("adapted", summary.policy_version)]
+    versions = [("bc", 0)] if stopped else [("bc", 0), ("adapted", summary.deployed_version)]
     if s.eval_trials:
         evals, eval_error = evaluate_in_turn(
             lambda version: _evaluate(job, config, run_dir, version=version, seed=seed), versions, oid
@@ -228,6 +229,7 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
         adapted_eval=evals["adapted"],
         safety_trips=trips,
         wall_s=time.monotonic() - began,
+        adapted_version=summary.deployed_version,
     )
 
 
@@ -460,6 +462,8 @@ def format_table(results: Sequence[ObjectResult], settings: ReproductionSettings
         if group:
             lines.append(row(f"{category} {CATEGORY_NAMES[category]}", group))
     lines.append(row("all", results))
+    handed_on = ", ".join(f"{r.object_id} v{r.adapted_version}" for r in results if not r.error)
+    lines.append(f"adapted = the version each run handed on ([adapt] deploy): {handed_on}")
     lines += [
         f"* {r.object_id} stopped early, counted as failing its evaluation (rerun to resume): {r.error}"
         for r in results

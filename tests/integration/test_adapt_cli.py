@@ -26,6 +26,8 @@ def test_adapt_runs_one_iteration_on_a_simulated_drawer_and_records_every_trial(
     out = capsys.readouterr().out
     assert status == 0
     assert "trial 2 of 2 (iteration 1, rollout 2)" in out
+    handed_on = run_dir / "checkpoints" / "policy-v00001.pt"  # the default rule: the final version
+    assert f"handed on ([adapt] deploy = 'final'): version 1, {handed_on}" in out
     store = TrialStore.open_existing(run_dir)
     state = store.read_state()
     assert (state.trials_done, state.updates_done, state.policy_version) == (2, 1, 1)

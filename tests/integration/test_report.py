@@ -31,6 +31,7 @@ def _result(object_id: str, category: str, wins: tuple[int, ...]) -> ObjectResul
         adapted_eval=(wins[-1], 5),
         safety_trips=1,
         wall_s=1.0,
+        adapted_version=5,
     )
 
 
@@ -48,6 +49,7 @@ def test_the_table_pools_each_category_and_shows_the_paper_beside_it() -> None:
     assert category_a.split()[2:7] == ["10%", "20%", "50%", "70%", "90%"]  # (0+1)/10, (1+1)/10, ...
     assert any(line.startswith("all") for line in lines)
     assert "BC 50% -> adapted 95%" in lines[-1]
+    assert "handed on ([adapt] deploy): A1 v5, A2 v5, D1 v5" in table
 
 
 def test_an_object_whose_run_stopped_counts_as_failing_its_evaluation() -> None:

@@ -27,6 +27,7 @@ from agent.camera.interface import Camera, CameraIntrinsics, RGBDFrame
 from agent.clock import ManualClock
 from agent.errors import DataError
 from agent.loop import AdaptationLoop, ExecutionResult, LoopConfig, LoopProgress
+from agent.loop.deploy import DeployRule
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.rewards.terminal import TerminalConfig, TerminalRewardSource
 from agent.robot import Robot
@@ -348,6 +349,7 @@ class Rig:
         reward: str = "sim",
         world: World | None = None,
         close_after_trip: bool = True,
+        deploy: DeployRule = "final",
     ) -> None:
         self.world = world or World()
         self.robot = make_robot(self.world)
@@ -377,6 +379,7 @@ class Rig:
                 rollouts_per_iteration=rollouts,
                 seed=seed,
                 close_after_trip=close_after_trip,
+                deploy=deploy,
             ),
             on_progress=self.progress.append,
         )
