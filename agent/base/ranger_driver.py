@@ -14,6 +14,7 @@ import errno
 import logging
 import math
 import os
+import socket
 import sys
 import threading
 import time
@@ -48,6 +49,7 @@ TRACE = 5  # per-frame logs sit below DEBUG
 
 T = TypeVar("T")
 _FATAL_SEND_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.EBADF, errno.ENXIO})
+_NOTHING_TO_READ_ERRNOS = frozenset({errno.EAGAIN, errno.EWOULDBLOCK})
 _CONSECUTIVE_SEND_FAILURES_FOR_DOWN = 10
 _CAN_ERR_BUSOFF = 0x40  # error-frame class bit in the CAN ID (linux/can/error.h)
 _THREAD_JOIN_TIMEOUT_S = 5.0  # each loop wakes at least every 0.1 s, so only a hung bus call is slower
@@ -294,6 +296,28 @@ def receive_filters(config: RangerConfig) -> list[can.typechecking.CanFilter] | 
     ]
 
 
+def _error_code(err: BaseException) -> int | None:
+    """The errno of a python-can error (`error_code`) or of an OSError (`errno`)."""
+    code: int | None = getattr(err, "error_code", None) or getattr(err, "errno", None)
+    return code
+
+
+def _never_block_on_read(bus: can.BusABC) -> can.BusABC:
+    """Make the socket of a bus that reads one (python-can's SocketcanBus) non-blocking; returns `bus`.
+
+    SocketcanBus.recv is select() then a blocking recvmsg(). At link down the kernel leaves one ENETDOWN
+    pending on the socket, which a send takes as well as a recvmsg: when the stream thread sends between
+    the receive thread's select and its recvmsg, that recvmsg waits for a frame, none comes on a down
+    link, and the one thread that marks the link down is stuck (5 of 200 bus-down runs on vcan0 in UML).
+    Non-blocking, that recvmsg fails with EAGAIN and the loop goes on to the failure the send flagged;
+    a send on a full queue then fails with EAGAIN, retried like ENOBUFS, where it could have blocked.
+    """
+    sock = getattr(bus, "socket", None)
+    if isinstance(sock, socket.socket):
+        sock.setblocking(False)
+    return bus
+
+
 def _approach(current: float, target: float, max_step: float) -> float:
     return current + max(-max_step, min(max_step, target - current))
 
@@ -380,7 +404,7 @@ class RangerBase(MobileBase):
         self._reset_state()
         self._stop_event.clear()
         try:
-            self._bus = self._bus_factory()
+            self._bus = _never_block_on_read(self._bus_factory())
         except (can.CanError, OSError, ValueError) as err:
             raise DeviceConnectionError(
                 f"cannot open CAN {self.config.interface}:{self.config.channel}: {err}"
@@ -790,8 +814,7 @@ class RangerBase(MobileBase):
                 try:
                     bus.send(msg, timeout=self.config.send_timeout)
                 except (can.CanError, OSError) as err:
-                    code = getattr(err, "error_code", None) or getattr(err, "errno", None)
-                    if code in _FATAL_SEND_ERRNOS or (
+                    if _error_code(err) in _FATAL_SEND_ERRNOS or (
                         isinstance(err, can.CanOperationError) and "closed" in str(err)
                     ):
                         self._flag_bus_failure(f"send failed: {err}")
@@ -841,7 +864,7 @@ class RangerBase(MobileBase):
                     self._stop_event.wait(min(wait, 0.1))
                     continue
                 try:
-                    new_bus = self._bus_factory()
+                    new_bus = _never_block_on_read(self._bus_factory())
                 except (can.CanError, OSError, ValueError) as err:
                     log.debug("CAN bus still unavailable: %s", err)
                     reopen_at = time.monotonic() + backoff
@@ -856,6 +879,8 @@ class RangerBase(MobileBase):
             try:
                 msg = bus.recv(timeout=0.05)
             except (can.CanError, OSError) as err:
+                if _error_code(err) in _NOTHING_TO_READ_ERRNOS:
+                    continue  # select woke for the pending link error and a send took it (and flagged it)
                 self._on_bus_failure(f"receive failed: {err}")
                 reopen_at = time.monotonic() + backoff
                 backoff = min(backoff * 2.0, self.config.reconnect_backoff_max)

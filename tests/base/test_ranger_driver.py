@@ -6,6 +6,9 @@ import dataclasses
 import errno
 import itertools
 import math
+import select
+import socket
+import threading
 import time
 from collections.abc import Callable, Iterator
 
@@ -271,6 +274,72 @@ def test_network_down_on_send_reopens_the_bus(
         base.wait_for(lambda s: s.stats.reconnects >= 1, TIMEOUT, "a reconnect")
         base.wait_for(lambda s: s.link is LinkState.UP, TIMEOUT, "the link to come back")
         assert base.state().stats.bus_failures == 1
+
+
+class PendingErrorBus(VirtualBus):
+    """A virtual bus that goes down as a SocketCAN socket does, its one pending error taken by a send.
+
+    At link down the kernel leaves one ENETDOWN pending on each bound socket: select() reports it as
+    readable, and the next recvmsg() or send takes it (sendmsg clears it too). python-can's SocketcanBus
+    receives with select() on its `socket`, then recvmsg(). Here `socket` is one end of a socketpair and
+    one queued byte is the pending error; the send waits until the receive thread's select has seen it,
+    which is the order that left the driver's receive thread blocked in recvmsg on vcan0.
+    """
+
+    def __init__(self, channel: str) -> None:
+        super().__init__(channel=channel)
+        self.socket, self._peer = socket.socketpair()
+        self._down = threading.Event()
+        self._selected = threading.Event()
+        self._taken = threading.Event()
+
+    def go_down(self) -> None:
+        self._peer.send(b"E")
+        self._down.set()
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if not self._down.is_set():
+            return super()._recv_internal(timeout)
+        ready, _, _ = select.select([self.socket], [], [], timeout)
+        if not ready:
+            return None, False
+        self._selected.set()
+        self._taken.wait(TIMEOUT)
+        try:
+            self.socket.recv(1)  # recvmsg: nothing is left, so a blocking socket waits for a frame
+        except OSError as err:
+            raise can.CanOperationError(f"Error receiving: {err.strerror}", err.errno) from err
+        raise can.CanOperationError("Error receiving: Network is down", errno.ENETDOWN)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._down.is_set():
+            super().send(msg, timeout)
+            return
+        if self._selected.wait(TIMEOUT) and not self._taken.is_set():
+            self.socket.recv(1, socket.MSG_DONTWAIT)  # sendmsg takes the pending error (sock_error)
+            self._taken.set()
+        raise can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN)
+
+    def shutdown(self) -> None:
+        self._peer.close()  # a read still blocked on `socket` ends with end of file
+        self.socket.close()
+        super().shutdown()
+
+
+def test_link_down_is_seen_when_a_send_takes_the_pending_error_after_the_receive_select(
+    emulator: RangerEmulator, config: RangerConfig
+) -> None:
+    buses: list[PendingErrorBus] = []
+
+    def factory() -> can.BusABC:
+        buses.append(PendingErrorBus(config.channel))
+        return buses[-1]
+
+    with RangerBase(config, bus_factory=factory) as base:
+        buses[0].go_down()
+        state = base.wait_for(lambda s: s.link is not LinkState.UP, TIMEOUT, "the driver to see the bus down")
+    assert state.link_error is not None
+    assert state.link_error.startswith("send failed")
 
 
 class KernelFilteringBus(VirtualBus):  # type: ignore[misc]
