@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.errors import DataError
+from agent.loop.deploy import deployed_version, practice_scores
 from agent.trials import TrialStore, success_per_iteration
 
 
@@ -48,6 +49,13 @@ def run_list(args: argparse.Namespace) -> int:
         )
     for iteration, (wins, rewarded) in sorted(success_per_iteration(summaries).items()):
         print(f"iteration {iteration + 1}: {wins}/{rewarded} opened ({100.0 * wins / rewarded:.0f} %)")
+    scores = practice_scores(summaries)
+    if scores:
+        per_version = ", ".join(f"v{v} {wins}/{rewarded}" for v, (wins, rewarded) in sorted(scores.items()))
+        final = deployed_version(summaries, state.policy_version, "final")
+        best = deployed_version(summaries, state.policy_version, "best_practised")
+        print(f"opened per sampling policy version: {per_version}")
+        print(f"hands on ([adapt] deploy): 'final' version {final}, 'best_practised' version {best}")
     return 0
 
 

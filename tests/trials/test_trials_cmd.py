@@ -38,6 +38,8 @@ def test_list_shows_each_trial_and_success_per_iteration(
     out = capsys.readouterr().out
     assert "safety" in out
     assert "iteration 1: 1/2 opened (50 %)" in out
+    assert "opened per sampling policy version: v0 1/2" in out
+    assert "hands on ([adapt] deploy): 'final' version 0, 'best_practised' version 0" in out
 
 
 def test_show_prints_the_reward_source_and_the_reset_error(
