@@ -3,6 +3,10 @@
 Subcommands are found lazily, so `owmm --help` imports no driver: the table below maps a name to a
 `module:register` function, and the harness adds its own through the `owmm.commands` entry points.
 `register(subparsers)` adds one parser whose `func(args) -> int` runs the command.
+
+Exit status: 0 done; 2 the input is wrong (a usage error, `ConfigError`, `DataError`), which running
+again will not mend; 3 any other `AgentError` (a device, a safety trip, a robot that could not be made
+ready), which a restart may get past; 130 interrupted. systemd/owmm-agent.service restarts on 3, not 2.
 """
 
 from __future__ import annotations
@@ -17,11 +21,13 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
-from agent.errors import AgentError
+from agent.errors import AgentError, ConfigError, DataError
 
 log = logging.getLogger("owmm")
 
 COMMANDS_GROUP = "owmm.commands"
+EXIT_BAD_INPUT = 2  # argparse's own status for a usage error
+EXIT_FAILED = 3
 
 # name -> "module:register". One line per command family; keep them sorted.
 COMMANDS: dict[str, str] = {
@@ -84,9 +90,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
         configure_logging(args.log_level or "INFO")
         status: int = args.func(args)
+    except (ConfigError, DataError) as err:
+        log.error("%s", err)
+        return EXIT_BAD_INPUT
     except AgentError as err:
         log.error("%s", err)
-        return 2
+        return EXIT_FAILED
     except KeyboardInterrupt:
         log.warning("interrupted")
         return 130

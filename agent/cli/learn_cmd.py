@@ -48,7 +48,11 @@ def register(sub: Any) -> None:
     adapt.add_argument("--rollouts", type=int, help="rollouts per iteration (default: [adapt])")
     adapt.add_argument("--reward", choices=REWARD_KINDS, help="reward source (default: [reward] kind)")
     adapt.add_argument("--seed", type=int, help="seed of the robot and the run (default: config)")
-    adapt.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    adapt.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --run-dir; with --checkpoint, start it if there is none (the service)",
+    )
     adapt.add_argument("--hardware-config", type=Path, help="the hardware backend's TOML file")
     adapt.set_defaults(func=run_adapt)
 
@@ -134,8 +138,8 @@ def run_adapt(args: argparse.Namespace) -> int:
     exists = TrialStore.exists(run_dir)
     if exists and not args.resume:
         raise DataError(f"{run_dir} already holds a run: pass --resume to continue it, or another --run-dir")
-    if args.resume and not exists:
-        raise DataError(f"{run_dir}: no run to resume")
+    if args.resume and not exists and args.checkpoint is None:
+        raise DataError(f"{run_dir}: no run to resume (with --checkpoint, --resume starts one)")
     if not exists and args.checkpoint is None:
         raise ConfigError("a new run needs --checkpoint (the BC checkpoint to start from)")
     demos = _demos(args.demos, config)

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from agent.cli import main
+from agent.cli import EXIT_BAD_INPUT, main
 from agent.trials import TrialStore
+from tests.service_unit import exec_start_argv
 
 pytestmark = pytest.mark.sim
 
@@ -66,3 +67,28 @@ def test_eval_runs_a_fixed_policy_and_writes_every_trial(
     body = json.loads(out.read_text())
     assert [t["index"] for t in body["trials"]] == [0, 1]
     assert all(t["policy_version"] == 0 and t["reward"] in (-1, 0, 1) for t in body["trials"])
+
+
+def test_the_service_command_line_starts_the_run_once_and_resumes_it_after(
+    tiny: tuple[Path, Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # systemd/owmm-agent.service's ExecStart, with the simulator's tiny config in place of
+    # /etc/owmm/agent.toml and the run folder under tmp_path: every start runs the same command.
+    config, demos, checkpoint = tiny
+    env = {"OWMM_OBJECT": "D1", "OWMM_CHECKPOINT": str(checkpoint), "OWMM_DEMOS": str(demos)}
+    argv = [
+        word.replace("/etc/owmm/agent.toml", str(config)).replace("/var/lib/owmm", str(tmp_path))
+        for word in exec_start_argv(env)[1:]
+    ]
+    budget = ["--iterations", "1", "--rollouts", "1"]
+    assert main([*argv, *budget]) == 0  # the first start: no run yet, begun from the checkpoint
+    run_dir = tmp_path / "runs" / "D1"
+    assert TrialStore.open_existing(run_dir).read_state().trials_done == 1
+    assert main([*argv, *budget]) == 0  # a restart: the finished run is read back, nothing added
+    assert TrialStore.open_existing(run_dir).trial_indices() == [0]
+    assert "run D1 (resumed): 1 trials" in capsys.readouterr().out
+
+
+def test_resume_without_a_run_or_a_checkpoint_is_a_data_error(tmp_path: Path) -> None:
+    args = ["adapt", "--object", "D1", "--run-dir", str(tmp_path / "none"), "--resume"]
+    assert main(args) == EXIT_BAD_INPUT

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from agent.cli import main
+from agent import cli
+from agent.cli import EXIT_BAD_INPUT, EXIT_FAILED, main
+from agent.errors import ConfigError, DataError, DeviceConnectionError, SafetyTripError
 
 pytestmark = pytest.mark.unit
 
@@ -33,3 +37,26 @@ def test_config_show_round_trips_through_the_loader(
     path = tmp_path / "shown.toml"
     path.write_text(shown)
     assert main(["--config", str(path), "config", "check"]) == 0
+
+
+@pytest.mark.parametrize(
+    ("error", "status"),
+    [
+        (ConfigError("wrong value"), EXIT_BAD_INPUT),
+        (DataError("damaged file"), EXIT_BAD_INPUT),
+        (DeviceConnectionError("no CAN"), EXIT_FAILED),
+        (SafetyTripError("current over threshold"), EXIT_FAILED),
+    ],
+)
+def test_the_exit_status_says_whether_running_again_can_help(
+    monkeypatch: pytest.MonkeyPatch, error: Exception, status: int
+) -> None:
+    # systemd restarts the agent on EXIT_FAILED and not on EXIT_BAD_INPUT (RestartPreventExitStatus).
+    def register(sub: Any) -> None:
+        def fail(args: argparse.Namespace) -> int:
+            raise error
+
+        sub.add_parser("fail").set_defaults(func=fail)
+
+    monkeypatch.setattr(cli, "_registrars", lambda: [register])
+    assert main(["fail"]) == status
