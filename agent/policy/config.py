@@ -157,9 +157,11 @@ class TrainerConfig:
     % against 40 %). (e) With `explore_max_scale` 2: 88.2 % over 0-19 against the default's 88.3 %. It did
     what it was built for: A1, whose sign BC samples in about 1 trial of 10, failed at 1 seed of 20 against 4,
     and safety trips fell from 389 to 358. But B1 and B2 failed in 15 object runs against 13, so the mean did
-    not move, and it stays off. Seeds 14-19 have fresh demos and BC and were held out from every row they
-    fill. Differences of a few points are noise here: an object's five greedy trials mostly all pass or all
-    fail, so one object moves a seed by 12.5 points.
+    not move, and it stays off. On seeds 20-27, run after that choice, it gave 90.0 % against the default's
+    87.5 % (4 object runs at 0 % against 7); over 0-27 (unrounded) 88.6 % against 87.9 %: a paired gain of
+    0.6 points with a standard error of 1.8. Seeds 14-19 have fresh demos and BC and were held out from every
+    row they fill. Differences of a few points are noise here: an object's five greedy trials mostly all
+    pass or all fail, so one object moves a seed by 12.5 points.
 
     What the default still fails: 12 of its 112 object runs open none of their five evaluation trials
     (4 more open 3 or 4): A1 (4 seeds) and B1 (6), whose lever or knob turns the other way from every
