@@ -137,7 +137,7 @@ class TrainerConfig:
     Per seed, the default: 98 88 88 88 100 88 | 80 75 88 98 | 100 100 75 75 | 92 100 88 88 82 75, as
     results.txt rounds them; the table's means are of these and run up to 0.2 points high (unrounded, the
     default's 0-19 is 88.1 %). On seeds 20-27 (fresh demos and BC, run after every row was settled) the
-    default gives 87.5 % (88 88 75 80 98 100 85 88) from BC's 61.5 %; 87.9 % over 0-27. BC label smoothing
+    default gives 87.5 % (88 88 75 80 98 100 85 88) from BC's 61.6 %; 87.9 % over 0-27. BC label smoothing
     0.1 (`bc_label_smoothing`, BC retrained) gave 75 % at seeds 2, 7, 11 against the default's 88 % and was
     stopped there; the version a run hands on is `[adapt] deploy` (agent/loop/deploy.py). (a) seeds
     0-3 before the loop closed the object after a trip; a run that stopped (an arm jammed against the door
