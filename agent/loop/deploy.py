@@ -27,19 +27,14 @@ from collections.abc import Iterable
 from fractions import Fraction
 from typing import Literal
 
-from agent.trials.record import TrialSummary
+from agent.trials.record import TrialSummary, success_by
 
 DeployRule = Literal["final", "best_practised"]
 
 
 def practice_scores(summaries: Iterable[TrialSummary]) -> dict[int, tuple[int, int]]:
     """policy version -> (successes, rewarded trials) over the trials that version sampled."""
-    scores: dict[int, tuple[int, int]] = {}
-    for s in summaries:
-        if s.reward is not None:
-            wins, rewarded = scores.get(s.policy_version, (0, 0))
-            scores[s.policy_version] = (wins + (s.reward == 1), rewarded + 1)
-    return scores
+    return success_by(summaries, lambda s: s.policy_version)
 
 
 def deployed_version(summaries: Iterable[TrialSummary], final_version: int, rule: DeployRule) -> int:

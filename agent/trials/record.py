@@ -4,7 +4,7 @@ the safety events, the reset's pose error, timings and the policy version (syste
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -186,11 +186,18 @@ class TrialSummary(NamedTuple):
     duration_s: float
 
 
-def success_per_iteration(summaries: Iterable[TrialSummary]) -> dict[int, tuple[int, int]]:
-    """iteration -> (successes, rewarded trials). A trial without a reward counts as neither."""
+def success_by(
+    summaries: Iterable[TrialSummary], key: Callable[[TrialSummary], int]
+) -> dict[int, tuple[int, int]]:
+    """key(trial) -> (successes, rewarded trials). A trial without a reward counts as neither."""
     counts: dict[int, tuple[int, int]] = {}
     for s in summaries:
         if s.reward is not None:
-            wins, rewarded = counts.get(s.iteration, (0, 0))
-            counts[s.iteration] = (wins + (s.reward == 1), rewarded + 1)
+            wins, rewarded = counts.get(key(s), (0, 0))
+            counts[key(s)] = (wins + (s.reward == 1), rewarded + 1)
     return counts
+
+
+def success_per_iteration(summaries: Iterable[TrialSummary]) -> dict[int, tuple[int, int]]:
+    """iteration -> (successes, rewarded trials)."""
+    return success_by(summaries, lambda s: s.iteration)
