@@ -494,18 +494,24 @@ class PolicyTrainer:
     def _optimizer(self) -> torch.optim.Optimizer:
         if self._online_optimizer is None:
             net = self.policy.network
-            lr = self.config.online_learning_rate
-            std_lr = self.config.online_std_learning_rate
             groups: list[dict[str, Any]] = [{"params": list(net.parameters())}]
-            if std_lr is not None:  # one group unless asked: the saved optimizer state keeps its layout
-                stds = [net.grasp_log_std_raw, net.param_log_std_raw]
+            if self.config.online_std_learning_rate is not None:  # one group unless asked: the saved
+                stds = [net.grasp_log_std_raw, net.param_log_std_raw]  # optimizer state keeps its layout
                 others = [p for p in net.parameters() if all(p is not s for s in stds)]
-                groups = [{"params": others}, {"params": stds, "lr": std_lr}]
+                groups = [{"params": others}, {"params": stds}]
+            for group, lr in zip(groups, self._learning_rates(), strict=True):
+                group["lr"] = lr
             if self.config.online_optimizer == "sgd":
-                self._online_optimizer = torch.optim.SGD(groups, lr=lr)
+                self._online_optimizer = torch.optim.SGD(groups)
             else:
-                self._online_optimizer = torch.optim.Adam(groups, lr=lr)
+                self._online_optimizer = torch.optim.Adam(groups)
         return self._online_optimizer
+
+    def _learning_rates(self) -> tuple[float, ...]:
+        """The online step size of each parameter group of `_optimizer`, as the config gives them."""
+        std_lr = self.config.online_std_learning_rate
+        lr = self.config.online_learning_rate
+        return (lr,) if std_lr is None else (lr, std_lr)
 
     @torch.no_grad()
     def _exploration_stats(self, batch: Batch) -> dict[str, float]:
@@ -567,6 +573,10 @@ class PolicyTrainer:
             if payload["online_optimizer"] is not None:
                 optimizer = self._optimizer()
                 optimizer.load_state_dict(payload["online_optimizer"])
+                # the saved state carries the step sizes it ran with; a run resumed under another
+                # config would otherwise go on with them, whatever the config says
+                for group, lr in zip(optimizer.param_groups, self._learning_rates(), strict=True):
+                    group["lr"] = lr
             self.policy._generator.set_state(payload["sampling_rng"])
             failing = int(payload.get("failing_updates", 0))  # absent before exploration grew
         except (RuntimeError, KeyError, TypeError, ValueError) as err:
