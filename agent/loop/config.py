@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import get_args
+from typing import Literal, get_args
 
 import numpy as np
 
 from agent.loop.deploy import DeployRule
 from agent.types import Pose2D
+
+# Which trials an update learns from: "iteration", the rollouts of the iteration just ended (the paper);
+# "run", every trial of the run so far.
+UpdateBatch = Literal["iteration", "run"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -48,6 +52,15 @@ class LoopConfig:
     close_after_lost_trial: bool = True  # a trial cut off by a crash may have left the object open
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
+    # The online batch of each update (`UpdateBatch`). With "run", a success of an earlier iteration still
+    # pulls in every later update, so an iteration of zeros (the BC term alone, at Adam's full step) no
+    # longer drags a learnt direction back to the demos': on B1 (seed 7) the last update, after 5 zeros,
+    # took the knob's greedy turn from -0.74 (7 of the 20 trials before had opened the knob) to -0.06;
+    # replayed on the run's 25 trials it stays at -0.68. Earlier trials are not samples of the current
+    # policy, so this REINFORCE estimate is off-policy and biased; the ratio clip bounds how far each
+    # update moves on them. With `explore_growth` the count of failing updates then stops at the run's
+    # first success (every later batch holds it).
+    update_batch: UpdateBatch = "iteration"
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.rollouts_per_iteration < 1:
@@ -59,6 +72,8 @@ class LoopConfig:
                 raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
         if self.deploy not in get_args(DeployRule):
             raise ValueError(f"deploy = {self.deploy!r}: expected one of {get_args(DeployRule)}")
+        if self.update_batch not in get_args(UpdateBatch):
+            raise ValueError(f"update_batch = {self.update_batch!r}: expected one of {get_args(UpdateBatch)}")
 
 
 def start_pose_for(trial_index: int, nominal: Pose2D, seed: int, bounds: PerturbationConfig) -> Pose2D:

@@ -371,7 +371,8 @@ class AdaptationLoop:
     def _update(self, store: TrialStore, state: RunState) -> RunState:
         per = self.config.rollouts_per_iteration
         iteration = state.updates_done
-        indices = tuple(range(iteration * per, (iteration + 1) * per))
+        first = 0 if self.config.update_batch == "run" else iteration * per
+        indices = tuple(range(first, (iteration + 1) * per))
         trials = store.load_trials(indices)
         rewarded = [t for t in trials if t.reward is not None]
         from_version = self.policy.version

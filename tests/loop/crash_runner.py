@@ -23,11 +23,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--block-update", type=int, default=None, help="hang updating from this version")
     parser.add_argument("--block-after-save", type=int, default=None, help="hang after saving this version")
     parser.add_argument("--block-close", type=int, default=None, help="hang in this process's Nth close")
+    parser.add_argument("--update-batch", choices=("iteration", "run"), default="iteration")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     # The door outlives the process, as a real one outlives a crash of the agent.
     world = World(state_file=args.run_dir.parent / f"{args.run_dir.name}.door.json")
-    rig = Rig(args.run_dir, iterations=ITERATIONS, rollouts=ROLLOUTS, seed=11, world=world)
+    rig = Rig(
+        args.run_dir,
+        iterations=ITERATIONS,
+        rollouts=ROLLOUTS,
+        seed=11,
+        world=world,
+        update_batch=args.update_batch,
+    )
     rig.executor.block_on_call = args.block_execute
     rig.executor.block_on_close = args.block_close
     rig.policy.block_update = args.block_update

@@ -27,6 +27,7 @@ from agent.camera.interface import Camera, CameraIntrinsics, RGBDFrame
 from agent.clock import ManualClock
 from agent.errors import DataError
 from agent.loop import AdaptationLoop, ExecutionResult, LoopConfig, LoopProgress
+from agent.loop.config import UpdateBatch
 from agent.loop.deploy import DeployRule
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.rewards.terminal import TerminalConfig, TerminalRewardSource
@@ -350,6 +351,7 @@ class Rig:
         world: World | None = None,
         close_after_trip: bool = True,
         deploy: DeployRule = "final",
+        update_batch: UpdateBatch = "iteration",
     ) -> None:
         self.world = world or World()
         self.robot = make_robot(self.world)
@@ -380,6 +382,7 @@ class Rig:
                 seed=seed,
                 close_after_trip=close_after_trip,
                 deploy=deploy,
+                update_batch=update_batch,
             ),
             on_progress=self.progress.append,
         )

@@ -46,8 +46,8 @@ def _kill_when_blocked(run_dir: Path, *flags: str) -> str:
     return line.strip()
 
 
-def _finish(run_dir: Path) -> dict[str, int]:
-    proc = _run(run_dir)
+def _finish(run_dir: Path, *flags: str) -> dict[str, int]:
+    proc = _run(run_dir, *flags)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0, out
     result: dict[str, int] = json.loads(out.strip().splitlines()[-1].removeprefix("DONE "))
@@ -94,6 +94,17 @@ def test_kill_in_the_middle_of_an_update_redoes_it_once(
     assert (len(store.trial_indices()), len(store.updates()), store.read_state().policy_version) == (6, 1, 1)
     _finish(run_dir)
     assert _outcome(run_dir) == reference
+
+
+def test_kill_in_an_update_on_the_whole_run_redoes_it_on_the_same_trials(tmp_path: Path) -> None:
+    reference_dir = tmp_path / "reference"
+    _finish(reference_dir, "--update-batch", "run")
+    run_dir = tmp_path / "run"
+    assert _kill_when_blocked(run_dir, "--update-batch", "run", "--block-update", "2") == "BLOCKED update 2"
+    _finish(run_dir, "--update-batch", "run")
+    outcome = _outcome(run_dir)
+    assert outcome == _outcome(reference_dir)
+    assert outcome[1][2] == (2, 2, 3, tuple(range(TOTAL)))  # the last update learnt from every trial
 
 
 def test_kill_after_the_checkpoint_but_before_the_update_record(

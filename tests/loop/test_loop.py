@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agent.errors import DataError, DeviceError
-from agent.loop import LoopError, PerturbationConfig, PrivilegedGraspTargets, start_pose_for
+from agent.loop import LoopConfig, LoopError, PerturbationConfig, PrivilegedGraspTargets, start_pose_for
 from agent.safety import SafetyEvent
 from agent.trials import ResetReport
 from agent.types import Pose2D
@@ -27,6 +27,18 @@ def test_a_run_on_fakes_records_every_trial_and_one_update_per_iteration(rig: Ri
     store = rig.store
     assert (summary.trials, summary.policy_version, store.trial_indices()) == (6, 2, list(range(6)))
     assert [u.trial_indices for u in store.updates()] == [(0, 1, 2), (3, 4, 5)]
+
+
+def test_with_the_run_batch_each_update_learns_from_every_trial_so_far(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run", update_batch="run")
+    rig.loop.run()
+    assert rig.policy.updates == [(0, 1, 2), (0, 1, 2, 3, 4, 5)]
+    assert [u.trial_indices for u in rig.store.updates()] == rig.policy.updates
+
+
+def test_the_update_batch_is_validated_on_construction() -> None:
+    with pytest.raises(ValueError, match="update_batch"):
+        LoopConfig(update_batch="all")  # type: ignore[arg-type]
 
 
 def test_each_trial_is_sampled_by_the_policy_version_of_its_iteration(rig: Rig) -> None:
