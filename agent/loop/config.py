@@ -59,7 +59,14 @@ class LoopConfig:
     # replayed on the run's 25 trials it stays at -0.68. Earlier trials are not samples of the current
     # policy, so this REINFORCE estimate is off-policy and biased; the ratio clip bounds how far each
     # update moves on them. With `explore_growth` the count of failing updates then stops at the run's
-    # first success (every later batch holds it).
+    # first success (every later batch holds it). Measured (`owmm --config harness/experiments/
+    # perception.toml experiment reproduce --seed S`, seeds 0-3, 7, 20-27, each against the default on its
+    # own demos and BC, 2026-12-18): 89.4 % against 86.5 % (paired +2.9 points, standard error 3.6), 219
+    # safety trips against 264, BC 60.4 %. Off: the rule set before the runs asked for 90 % over them.
+    # What it costs: an early trip stays in every batch and keeps pushing its types down (B2, seed 24: the
+    # first update flipped ROTATE to UNLOCK; the default's zero-reward updates pulled it back, here it
+    # stayed, and the seed gave 87.5 % against the default's 97.5 %); B1 at seed 3 stopped its run (the
+    # robot could not be made ready).
     update_batch: UpdateBatch = "iteration"
 
     def __post_init__(self) -> None:
