@@ -499,19 +499,19 @@ class PolicyTrainer:
                 stds = [net.grasp_log_std_raw, net.param_log_std_raw]  # optimizer state keeps its layout
                 others = [p for p in net.parameters() if all(p is not s for s in stds)]
                 groups = [{"params": others}, {"params": stds}]
-            for group, lr in zip(groups, self._learning_rates(), strict=True):
-                group["lr"] = lr
+            self._set_learning_rates(groups)
             if self.config.online_optimizer == "sgd":
                 self._online_optimizer = torch.optim.SGD(groups)
             else:
                 self._online_optimizer = torch.optim.Adam(groups)
         return self._online_optimizer
 
-    def _learning_rates(self) -> tuple[float, ...]:
-        """The online step size of each parameter group of `_optimizer`, as the config gives them."""
+    def _set_learning_rates(self, groups: Sequence[dict[str, Any]]) -> None:
+        """Give each parameter group of `_optimizer` its online step size from the config."""
         std_lr = self.config.online_std_learning_rate
         lr = self.config.online_learning_rate
-        return (lr,) if std_lr is None else (lr, std_lr)
+        for group, group_lr in zip(groups, (lr,) if std_lr is None else (lr, std_lr), strict=True):
+            group["lr"] = group_lr
 
     @torch.no_grad()
     def _exploration_stats(self, batch: Batch) -> dict[str, float]:
@@ -575,8 +575,7 @@ class PolicyTrainer:
                 optimizer.load_state_dict(payload["online_optimizer"])
                 # the saved state carries the step sizes it ran with; a run resumed under another
                 # config would otherwise go on with them, whatever the config says
-                for group, lr in zip(optimizer.param_groups, self._learning_rates(), strict=True):
-                    group["lr"] = lr
+                self._set_learning_rates(optimizer.param_groups)
             self.policy._generator.set_state(payload["sampling_rng"])
             failing = int(payload.get("failing_updates", 0))  # absent before exploration grew
         except (RuntimeError, KeyError, TypeError, ValueError) as err:
