@@ -117,7 +117,9 @@ class TrainerConfig:
     Measured on the harness as `make demo` runs it (perception grasp targets with the nearest facing
     plane as the door, the object closed after trips: `owmm --config harness/experiments/perception.toml
     experiment reproduce --seed S`; 8 held-out objects, 5 x 5 trials; fresh demos and BC per seed;
-    greedy evaluation, 5 trials per object; mean adapted success over the seeds named, BC last):
+    greedy evaluation, 5 trials per object; mean adapted success over the seeds named, BC last). The
+    table's figures come from installs before constraints.txt; in the install it pins (2026-12-18) the
+    default gives 86.5 % from BC's 60.4 % over seeds 0-3, 7, 20-27 (agent/loop/config.py, update_batch):
 
     | online update                                  | 0-5 | 6-9 | 10-13 | 0-13 | 14-19 | worst seed |
     |------------------------------------------------|-----|-----|-------|------|-------|------------|
