@@ -494,9 +494,10 @@ class PolicyTrainer:
     def _optimizer(self) -> torch.optim.Optimizer:
         if self._online_optimizer is None:
             net = self.policy.network
+            # one group unless asked: the saved optimizer state keeps its layout
             groups: list[dict[str, Any]] = [{"params": list(net.parameters())}]
-            if self.config.online_std_learning_rate is not None:  # one group unless asked: the saved
-                stds = [net.grasp_log_std_raw, net.param_log_std_raw]  # optimizer state keeps its layout
+            if self.config.online_std_learning_rate is not None:
+                stds = [net.grasp_log_std_raw, net.param_log_std_raw]
                 others = [p for p in net.parameters() if all(p is not s for s in stds)]
                 groups = [{"params": others}, {"params": stds}]
             self._set_learning_rates(groups)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from agent.errors import DataError
-from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig, read_checkpoint
+from agent.policy import PolicyTrainer, TrainerConfig, read_checkpoint
 from tests.policy.bandit import noisy_demos, render, tiny_policy_config
 
 pytestmark = pytest.mark.unit
@@ -40,30 +40,6 @@ def test_round_trip_gives_the_same_samples(bc_run: Path) -> None:
     a = PolicyTrainer(tiny_policy_config(), FAST, bc_run).sample(image, seed=7)
     b = PolicyTrainer(tiny_policy_config(), FAST, bc_run).sample(image, seed=7)
     assert a == b
-
-
-def test_a_resumed_run_steps_at_the_configured_rate_not_the_saved_one(bc_run: Path, tmp_path: Path) -> None:
-    rng = np.random.default_rng(4)
-    first = PolicyTrainer(
-        tiny_policy_config(), FAST, tmp_path, init_checkpoint=bc_run / "checkpoints" / "policy-v00000.pt"
-    )
-    demos = noisy_demos(rng, 2)
-    trials = [
-        OnlineTrial(
-            image_rgb=d.image_rgb,
-            image_depth_m=None,
-            types=d.types,
-            grasp_offset=d.grasp_offset,
-            params=d.params,
-            reward=1.0,
-        )
-        for d in demos[:3]
-    ]
-    first.online_update(trials, demos)
-    slower = dataclasses.replace(FAST, online_learning_rate=1e-5, online_std_learning_rate=None)
-    resumed = PolicyTrainer(tiny_policy_config(), slower, tmp_path)
-    assert resumed.version == 1
-    assert [g["lr"] for g in resumed._optimizer().param_groups] == [1e-5]
 
 
 def test_truncated_checkpoint_is_a_clear_error(bc_run: Path, tmp_path: Path) -> None:

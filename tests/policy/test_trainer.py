@@ -66,6 +66,17 @@ def _trainer(tmp_path: Path, bc: Path, **changes: Any) -> PolicyTrainer:
     )
 
 
+def test_a_resumed_run_steps_at_the_configured_rate_not_the_saved_one(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
+) -> None:
+    first = _trainer(tmp_path, bc_checkpoint)
+    first.online_update(_trials(first, 3), demos)
+    slower = dataclasses.replace(FAST, online_learning_rate=1e-5)
+    resumed = PolicyTrainer(tiny_policy_config(), slower, tmp_path)
+    assert resumed.version == 1
+    assert [g["lr"] for g in resumed._optimizer().param_groups] == [1e-5]
+
+
 def test_offline_batch_is_as_large_as_the_online_batch_by_default(
     tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
 ) -> None:
