@@ -12,8 +12,9 @@ from agent.loop.deploy import DeployRule
 from agent.types import Pose2D
 
 # Which trials an update learns from: "iteration", the rollouts of the iteration just ended (the paper);
-# "run", every trial of the run so far.
-UpdateBatch = Literal["iteration", "run"]
+# "run", every trial of the run so far; "successes", the iteration's rollouts and every earlier trial of
+# the run that earned R > 0.
+UpdateBatch = Literal["iteration", "run", "successes"]
 
 
 @dataclass(frozen=True, kw_only=True)

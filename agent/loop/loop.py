@@ -369,10 +369,8 @@ class AdaptationLoop:
     # ---- one update
 
     def _update(self, store: TrialStore, state: RunState) -> RunState:
-        per = self.config.rollouts_per_iteration
         iteration = state.updates_done
-        first = 0 if self.config.update_batch == "run" else iteration * per
-        indices = tuple(range(first, (iteration + 1) * per))
+        indices = self._update_batch(store, iteration)
         trials = store.load_trials(indices)
         rewarded = [t for t in trials if t.reward is not None]
         from_version = self.policy.version
@@ -400,6 +398,19 @@ class AdaptationLoop:
         state = replace(state, updates_done=iteration + 1, policy_version=to_version)
         store.write_state(state)
         return state
+
+    def _update_batch(self, store: TrialStore, iteration: int) -> tuple[int, ...]:
+        """The trial indices the update after `iteration` learns from (`LoopConfig.update_batch`)."""
+        per = self.config.rollouts_per_iteration
+        first = iteration * per
+        this_iteration = tuple(range(first, first + per))
+        if self.config.update_batch == "iteration":
+            return this_iteration
+        if self.config.update_batch == "run":
+            return tuple(range(first)) + this_iteration
+        # "successes": read from the durable records, so a resumed run rebuilds the same batch
+        earlier_successes = tuple(i for i in range(first) if (store.summary(i).reward or 0) > 0)
+        return earlier_successes + this_iteration
 
     # ---- progress
 

@@ -23,7 +23,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--block-update", type=int, default=None, help="hang updating from this version")
     parser.add_argument("--block-after-save", type=int, default=None, help="hang after saving this version")
     parser.add_argument("--block-close", type=int, default=None, help="hang in this process's Nth close")
-    parser.add_argument("--update-batch", choices=("iteration", "run"), default="iteration")
+    parser.add_argument("--update-batch", choices=("iteration", "run", "successes"), default="iteration")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     # The door outlives the process, as a real one outlives a crash of the agent.

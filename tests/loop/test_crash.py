@@ -107,6 +107,23 @@ def test_kill_in_an_update_on_the_whole_run_redoes_it_on_the_same_trials(tmp_pat
     assert outcome[1][2] == (2, 2, 3, tuple(range(TOTAL)))  # the last update learnt from every trial
 
 
+def test_kill_in_an_update_on_the_earlier_successes_redoes_it_on_the_same_trials(tmp_path: Path) -> None:
+    reference_dir = tmp_path / "reference"
+    _finish(reference_dir, "--update-batch", "successes")
+    run_dir = tmp_path / "run"
+    flags = ("--update-batch", "successes")
+    assert _kill_when_blocked(run_dir, *flags, "--block-update", "2") == "BLOCKED update 2"
+    _finish(run_dir, *flags)
+    outcome = _outcome(run_dir)
+    assert outcome == _outcome(reference_dir)
+    trials = outcome[0]
+    assert isinstance(trials, list)
+    last = 2 * crash_runner.ROLLOUTS  # the first trial of the last iteration
+    earlier_successes = tuple(t[0] for t in trials[:last] if t[4] == 1)
+    assert earlier_successes  # the fake door opens early, so the batch really carries old trials
+    assert outcome[1][2] == (2, 2, 3, earlier_successes + tuple(range(last, TOTAL)))
+
+
 def test_kill_after_the_checkpoint_but_before_the_update_record(
     tmp_path: Path, reference: tuple[object, ...]
 ) -> None:

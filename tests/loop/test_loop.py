@@ -36,6 +36,17 @@ def test_with_the_run_batch_each_update_learns_from_every_trial_so_far(tmp_path:
     assert [u.trial_indices for u in rig.store.updates()] == rig.policy.updates
 
 
+def test_with_the_successes_batch_each_update_adds_every_earlier_success(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run", iterations=3, rollouts=2, reward="terminal", update_batch="successes")
+    rig.answers.write("1\n-1\n0\n0\n1\n0\n")
+    rig.answers.seek(0)
+    rig.loop.run()
+    assert [s.reward for s in rig.store.summaries()] == [1, -1, 0, 0, 1, 0]
+    # the trip (1) and the zeros of iteration 1 (2, 3) stay in their own iteration's update only
+    assert rig.policy.updates == [(0, 1), (0, 2, 3), (0, 4, 5)]
+    assert [u.trial_indices for u in rig.store.updates()] == rig.policy.updates
+
+
 def test_the_update_batch_is_validated_on_construction() -> None:
     with pytest.raises(ValueError, match="update_batch"):
         LoopConfig(update_batch="all")  # type: ignore[arg-type]
