@@ -67,7 +67,10 @@ class LoopConfig:
     # What it costs: an early trip stays in every batch and keeps pushing its types down (B2, seed 24: the
     # first update flipped ROTATE to UNLOCK; the default's zero-reward updates pulled it back, here it
     # stayed, and the seed gave 87.5 % against the default's 97.5 %); B1 at seed 3 stopped its run (the
-    # robot could not be made ready).
+    # robot could not be made ready). With "successes" (old trips and zeros leave the batch) the same 13
+    # seeds gave 91.4 % against 86.5 % (paired +4.8, standard error 3.0), 262 safety trips against 264;
+    # off, because the rule set before the runs sent only the better of it and the frozen encoder with
+    # step-credited trips (TrainerConfig.online_train_encoder) to held-out seeds, and this was not it.
     update_batch: UpdateBatch = "iteration"
 
     def __post_init__(self) -> None:

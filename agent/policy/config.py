@@ -119,7 +119,8 @@ class TrainerConfig:
     experiment reproduce --seed S`; 8 held-out objects, 5 x 5 trials; fresh demos and BC per seed;
     greedy evaluation, 5 trials per object; mean adapted success over the seeds named, BC last). The
     table's figures come from installs before constraints.txt; in the install it pins (2026-12-18) the
-    default gives 86.5 % from BC's 60.4 % over seeds 0-3, 7, 20-27 (agent/loop/config.py, update_batch):
+    default gives 86.5 % from BC's 60.4 % over seeds 0-3, 7, 20-27 (agent/loop/config.py, update_batch)
+    and 92.5 % from BC's 70.0 % over fresh seeds 28-31 (see `online_train_encoder`):
 
     | online update                                  | 0-5 | 6-9 | 10-13 | 0-13 | 14-19 | worst seed |
     |------------------------------------------------|-----|-----|-------|------|-------|------------|
@@ -215,7 +216,11 @@ class TrainerConfig:
     # False: online updates leave the image encoder as BC trained it and fit only the heads. On B1 (seed
     # 0) the last update, after two +1 trials of ROTATE, took p(ROTATE) from 0.99 to 0.00 through the
     # shared encoder; with it frozen p stayed 0.99. Over three seeds no better (before the segmenter's
-    # fix), 10 safety trips per seed against 12-18.
+    # fix), 10 safety trips per seed against 12-18. Frozen, with `online_trip_credit = "tripped_step"`
+    # (pinned install, 2026-12-18): 92.5 % against the default's 86.5 % over seeds 0-3, 7, 20-27 on the
+    # same BCs (paired +6.0 points, standard error 3.0; 194 safety trips against 264; B1 opened none of
+    # its evaluation trials at 4 seeds against 7), but 91.2 % against 92.5 % on fresh seeds 28-31
+    # (paired -1.2, standard error 4.8). Off: the rule set before the runs asked for no loss there.
     online_train_encoder: bool = True
     # PPO's clipped surrogate in place of the plain REINFORCE term (measured above): a sample with a
     # negative advantage stops pushing once pi / pi_old < 1 - online_clip_low, one with a positive
