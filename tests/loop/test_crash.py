@@ -108,10 +108,10 @@ def test_kill_in_an_update_on_the_whole_run_redoes_it_on_the_same_trials(tmp_pat
 
 
 def test_kill_in_an_update_on_the_earlier_successes_redoes_it_on_the_same_trials(tmp_path: Path) -> None:
-    reference_dir = tmp_path / "reference"
-    _finish(reference_dir, "--update-batch", "successes")
-    run_dir = tmp_path / "run"
     flags = ("--update-batch", "successes")
+    reference_dir = tmp_path / "reference"
+    _finish(reference_dir, *flags)
+    run_dir = tmp_path / "run"
     assert _kill_when_blocked(run_dir, *flags, "--block-update", "2") == "BLOCKED update 2"
     _finish(run_dir, *flags)
     outcome = _outcome(run_dir)
