@@ -69,11 +69,13 @@ def twist_to_wire(
             speed *= _sign(vx)
             if parallel_reverse == "negate" and vx < 0.0:
                 heading = -heading
+        elif parallel_reverse == "negate":
+            # §4 at vx = 0: the speed takes vy's sign, the heading the last non-zero vx's sign, so
+            # speed·(cosφ, sinφ) = (0, vy) after forward driving and (0, -vy) after reversing.
+            heading = math.copysign(math.pi / 2.0, last_nonzero_vx_sign)
+            speed = vy
         else:
-            heading = math.copysign(math.pi / 2.0, vy)
-            speed *= _sign(vy)
-            if parallel_reverse == "negate" and last_nonzero_vx_sign < 0.0:
-                heading = -heading
+            heading = math.copysign(math.pi / 2.0, vy)  # the limit of atan(vy/vx) as vx -> +0
         return WireMotion(MotionMode.PARALLEL, speed, 0.0, 0.0, _clip(heading, MAX_PARALLEL_STEER))
     radius = abs(vx) / abs(wz) if wz != 0.0 else math.inf  # R = |vx|/|wz|
     if radius < MIN_TURN_RADIUS:

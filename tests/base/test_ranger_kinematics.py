@@ -70,6 +70,30 @@ def test_pure_lateral_is_parallel_at_the_heading_limit() -> None:
     assert wire.steering == pytest.approx(1.570)
 
 
+@pytest.mark.parametrize("parallel_reverse", ["negate", "geometric"])
+@pytest.mark.parametrize("vy", [0.2, -0.2])
+def test_pure_lateral_after_forward_driving_moves_the_way_asked(vy: float, parallel_reverse: str) -> None:
+    wire = twist_to_wire(
+        BodyTwist(0.0, vy, 0.0),
+        current_mode=ACK,
+        last_nonzero_vx_sign=1.0,
+        parallel_reverse=parallel_reverse,  # type: ignore[arg-type]
+    )
+    assert wire.mode is MotionMode.PARALLEL
+    assert wire_to_twist(wire) == pytest.approx((0.0, vy, 0.0), abs=2e-3 * abs(vy))
+
+
+def test_ros_mapping_after_reversing_takes_the_headings_sign_from_the_last_vx() -> None:
+    # ranger_ros2's choice (UNCONFIRMED on the firmware, docs/unconfirmed.md): the heading follows the
+    # last non-zero vx, the speed keeps vy's sign, so under the §3 model the base slides the other way.
+    wire = twist_to_wire(BodyTwist(0.0, 0.2, 0.0), current_mode=ACK, last_nonzero_vx_sign=-1.0)
+    assert (wire.linear, wire.steering) == pytest.approx((0.2, -1.570))
+    geometric = twist_to_wire(
+        BodyTwist(0.0, 0.2, 0.0), current_mode=ACK, last_nonzero_vx_sign=-1.0, parallel_reverse="geometric"
+    )
+    assert wire_to_twist(geometric) == pytest.approx((0.0, 0.2, 0.0), abs=1e-3)
+
+
 def test_ros_mapping_negates_the_heading_when_reversing() -> None:
     wire = twist_to_wire(BodyTwist(-0.2, 0.2, 0.0), current_mode=ACK, parallel_reverse="negate")
     assert wire.linear < 0.0
