@@ -20,6 +20,7 @@ from agent.base.interface import BaseLimits, MobileBase, WheelOdometry
 from agent.camera.interface import Camera, CameraIntrinsics, RGBDFrame
 from agent.clock import Clock
 from agent.errors import DeviceTimeoutError, StaleDataError
+from agent.odometry.modes import realisable_twist
 from agent.robot import Robot
 from agent.safety import JointCurrents, SafetyMonitor
 from agent.types import BodyTwist, GraspTarget, Pose2D, Pose3D, Twist3D
@@ -79,7 +80,11 @@ class SimClock(Clock):
 
 class SimBase(MobileBase):
     """The Ranger-Mini-2-sized base: a kinematic body that follows the commanded body twist under
-    acceleration limits, stopping on its own `base_watchdog_s` after the last command."""
+    acceleration limits, stopping on its own `base_watchdog_s` after the last command.
+
+    Like the Ranger it drives one motion mode per command: only the part of a twist that the mode the
+    driver would pick can drive (`realisable_twist`: crab drops the yaw rate, spin the translation).
+    """
 
     def __init__(
         self,
@@ -126,8 +131,9 @@ class SimBase(MobileBase):
         self.world.close()
 
     def _set_twist(self, twist: BodyTwist) -> BodyTwist:
-        self.world.command_base(twist)
-        return twist
+        realised = realisable_twist(twist)
+        self.world.command_base(realised)
+        return realised
 
     def _wheel_odometry(self, max_age_s: float | None) -> WheelOdometry:
         if max_age_s is not None and (self.world.now_ns() - self._odom_ns) * 1e-9 > max_age_s:

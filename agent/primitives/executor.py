@@ -125,20 +125,27 @@ class PrimitiveExecutor:
         return aligned and reached
 
     def _drive_to(self, robot: Robot, goal_odom: Pose2D) -> bool:
-        """Proportional servo of the base to `goal_odom` on its own wheel odometry."""
+        """Proportional servo of the base to `goal_odom` on its own wheel odometry.
+
+        It translates and turns in turn, never both in one command: the Ranger drives one motion mode
+        at a time, and crab mode drops the yaw rate (ranger-mini-2-can.md §4), so a combined command
+        would never square the base to the door. Turning in place leaves the position where it is.
+        """
         cfg = self.config
         deadline = robot.clock.now_s() + cfg.base_timeout_s
         try:
             while robot.clock.now_s() < deadline:
                 err = goal_odom.relative_to(robot.base.wheel_odometry().pose)
-                if math.hypot(err.x, err.y) < cfg.base_tolerance and abs(err.yaw) < cfg.base_tolerance:
+                distance = math.hypot(err.x, err.y)
+                if distance < cfg.base_tolerance and abs(err.yaw) < cfg.base_tolerance:
                     return True
-                vx, vy = cfg.base_gain * err.x, cfg.base_gain * err.y
-                speed = math.hypot(vx, vy)
-                if speed > cfg.base_speed:
-                    vx, vy = vx * cfg.base_speed / speed, vy * cfg.base_speed / speed
-                wz = max(-cfg.base_turn_rate, min(cfg.base_turn_rate, cfg.base_gain * err.yaw))
-                robot.base.set_twist(BodyTwist(vx, vy, wz))
+                if distance >= cfg.base_tolerance:
+                    speed = min(cfg.base_speed, cfg.base_gain * distance)  # v = min(v_max, k·d)
+                    command = BodyTwist(speed * err.x / distance, speed * err.y / distance, 0.0)
+                else:
+                    wz = max(-cfg.base_turn_rate, min(cfg.base_turn_rate, cfg.base_gain * err.yaw))
+                    command = BodyTwist(0.0, 0.0, wz)
+                robot.base.set_twist(command)
                 robot.clock.sleep(cfg.control_period_s)
             log.debug("base alignment timed out")
             return False

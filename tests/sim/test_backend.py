@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from agent.errors import SafetyTripError, StaleDataError
+from agent.primitives.executor import PrimitiveExecutor
 from agent.robot import Robot, load_robot_factory
 from agent.safety import JointCurrents
 from agent.types import BodyTwist, Twist3D
@@ -47,6 +48,35 @@ def test_base_stops_by_itself_when_the_command_is_not_refreshed(sim_robot: Robot
     sim_robot.clock.sleep(1.5)
     assert isinstance(sim_robot.base, SimBase)
     assert sim_robot.base.true_twist().is_zero()
+
+
+def test_base_drives_one_motion_mode_per_command_like_the_ranger(sim_robot: Robot) -> None:
+    base = sim_robot.base
+    assert isinstance(base, SimBase)
+    sent = BodyTwist()
+    for _ in range(20):
+        sent = base.set_twist(BodyTwist(0.1, 0.1, 0.5))  # crab mode: the yaw rate is dropped
+        sim_robot.clock.sleep(0.05)
+    assert sent == BodyTwist(0.1, 0.1, 0.0)
+    assert base.true_twist().wz == 0.0
+    assert base.true_twist().vy == pytest.approx(0.1, abs=1e-6)
+
+
+def test_the_grasp_squares_a_turned_base_to_the_door(sim_robot: Robot) -> None:
+    assert sim_robot.sim is not None
+    assert isinstance(sim_robot.base, SimBase)
+    for _ in range(10):  # turn 0.2 rad away from the door and step aside
+        sim_robot.base.set_twist(BodyTwist(0.0, 0.0, 0.4))
+        sim_robot.clock.sleep(0.05)
+    for _ in range(10):
+        sim_robot.base.set_twist(BodyTwist(0.0, 0.1, 0.0))
+        sim_robot.clock.sleep(0.05)
+    target = sim_robot.sim.privileged_grasp_target()
+    executor = PrimitiveExecutor()
+    assert executor.grasp(sim_robot, target, (0.0, 0.0, 0.0))
+    after = sim_robot.sim.privileged_grasp_target()
+    assert after.n_base[0] < -0.999  # the door's normal points straight back at the base
+    assert abs(after.n_base[1]) < 0.02
 
 
 class _ScaleError:
