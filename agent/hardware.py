@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Literal
 
 from agent.arm.thresholds import DEFAULT_PATH as DEFAULT_THRESHOLDS_PATH
-from agent.arm.thresholds import safety_monitor_from_file
+from agent.arm.thresholds import load_thresholds
 from agent.arm.xarm import XArm, XArmConfig
 from agent.base.ranger_driver import RangerBase, RangerConfig
 from agent.camera.interface import Camera
@@ -26,6 +26,7 @@ from agent.odometry.interface import PoseSource
 from agent.odometry.replay import ReplayPoseSource
 from agent.odometry.t265 import T265Config, T265PoseSource
 from agent.robot import Robot
+from agent.safety import SafetyMonitor
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +128,9 @@ def _visual_odometry(selection: VisualOdometrySelection, clock: Clock) -> PoseSo
 def open_hardware_robot(config: HardwareConfig, *, clock: Clock | None = None, **options: object) -> Robot:
     """The (unopened) real robot: one `SafetyMonitor` from the thresholds file shared by base and arm.
 
+    A thresholds file whose source says PLACEHOLDER (the repository's, derived from the xArm mock) is a
+    `ConfigError`: the service does not start on limits that were never measured on the arm.
+
     Both drivers register their `stop` with the monitor, so a current trip seen on the arm's report
     thread stops the arm and makes the base stream zeros. `clock` defaults to the wall clock (the
     drivers' threads run in real time; a simulated clock makes no sense against real firmware).
@@ -143,8 +147,16 @@ def open_hardware_robot(config: HardwareConfig, *, clock: Clock | None = None, *
         )
     if not isinstance(config, HardwareConfig):
         raise ConfigError(f"open_hardware_robot: expected a HardwareConfig, got {type(config).__name__}")
+    thresholds = load_thresholds(config.current_thresholds)
+    if thresholds.is_placeholder:
+        # Limits from the mock's current model would trip every real motion, or, worse, none.
+        raise ConfigError(
+            f"{config.current_thresholds}: placeholder current thresholds ({thresholds.source!r}); "
+            "record the arm's own with `owmm arm record-currents`, derive them with "
+            "`python -m calibration.currents`, and name the file as current_thresholds in the hardware config"
+        )
     clock = clock or WallClock()
-    safety = safety_monitor_from_file(config.current_thresholds)
+    safety = SafetyMonitor(thresholds.thresholds_a)
     base = RangerBase(config.base, clock=clock, safety=safety)
     arm = XArm(config.arm, safety=safety, clock=clock)
     camera = _camera(config.camera, clock)

@@ -12,7 +12,6 @@ from pathlib import Path
 
 from agent.config.loader import from_mapping, load_toml
 from agent.errors import ConfigError
-from agent.safety import SafetyMonitor
 
 SCHEMA_VERSION = 1
 DEFAULT_PATH = Path(__file__).resolve().parents[2] / "calibration" / "current_thresholds.toml"
@@ -44,6 +43,11 @@ class CurrentThresholds:
         if not (math.isfinite(self.margin) and self.margin >= 1.0):
             raise ValueError(f"margin = {self.margin!r}: expected a number >= 1")
 
+    @property
+    def is_placeholder(self) -> bool:
+        """True for thresholds not measured on a real arm (their `source` says "PLACEHOLDER")."""
+        return self.source.strip().upper().startswith("PLACEHOLDER")
+
 
 def load_thresholds(path: Path = DEFAULT_PATH) -> CurrentThresholds:
     """Read and validate a thresholds file; `ConfigError` naming the key on any problem."""
@@ -67,8 +71,3 @@ def thresholds_toml(thresholds: CurrentThresholds, comment: str = "") -> str:
         f'recorded = "{thresholds.recorded}"',
     ]
     return "\n".join(lines) + "\n"
-
-
-def safety_monitor_from_file(path: Path = DEFAULT_PATH) -> SafetyMonitor:
-    """A `SafetyMonitor` with the stored per-joint thresholds."""
-    return SafetyMonitor(load_thresholds(path).thresholds_a)

@@ -12,7 +12,6 @@ from agent.arm.thresholds import (
     SCHEMA_VERSION,
     CurrentThresholds,
     load_thresholds,
-    safety_monitor_from_file,
     thresholds_toml,
 )
 from agent.arm.xarm import XArmConfig, rpy_to_quaternion, twist_to_wire
@@ -31,8 +30,10 @@ def test_the_stored_thresholds_file_loads_with_six_positive_values() -> None:
     assert all(t > 0 for t in stored.thresholds_a)
 
 
-def test_safety_monitor_from_file_uses_the_stored_thresholds() -> None:
-    assert safety_monitor_from_file().thresholds_a == load_thresholds().thresholds_a
+def test_the_stored_thresholds_say_they_are_placeholders_and_measured_ones_do_not() -> None:
+    assert load_thresholds(DEFAULT_PATH).is_placeholder
+    measured = load_thresholds(Path(__file__).resolve().parents[1] / "e2e" / "current_thresholds.toml")
+    assert not measured.is_placeholder
 
 
 def _write(tmp_path: Path, text: str) -> Path:

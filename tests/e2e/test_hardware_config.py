@@ -22,6 +22,8 @@ pytestmark = pytest.mark.unit
 
 E2E_CONFIG = Path(__file__).resolve().parent / "hardware_shims.toml"
 REPO = Path(__file__).resolve().parents[2]
+# The real robot's defaults with measured-looking thresholds (the repository's own are placeholders).
+MEASURED = HardwareConfig(current_thresholds=E2E_CONFIG.parent / "current_thresholds.toml")
 
 
 def test_the_e2e_config_file_loads_and_resolves_paths_against_its_folder() -> None:
@@ -53,15 +55,19 @@ def test_an_unknown_camera_backend_names_the_choices() -> None:
 
 
 def test_defaults_describe_the_real_robot() -> None:
-    robot = open_hardware_robot(HardwareConfig())
+    robot = open_hardware_robot(MEASURED)
     assert isinstance(robot.base, RangerBase)
     assert robot.base.config.interface == "socketcan"
     assert isinstance(robot.arm, XArm)
     assert isinstance(robot.camera, RealSenseCamera)
     assert isinstance(robot.visual_odometry, T265PoseSource)
-    assert robot.safety.thresholds_a == pytest.approx(
-        load_toml(REPO / "calibration" / "current_thresholds.toml")["thresholds_a"]
-    )
+    assert robot.safety.thresholds_a == (2.0, 3.0, 2.5, 2.0, 2.0, 2.0)
+
+
+def test_the_repositorys_placeholder_thresholds_keep_the_real_robot_from_starting() -> None:
+    assert "PLACEHOLDER" in load_toml(REPO / "calibration" / "current_thresholds.toml")["source"]
+    with pytest.raises(ConfigError, match=r"current_thresholds\.toml: placeholder current thresholds"):
+        open_hardware_robot(HardwareConfig())
 
 
 def test_base_and_arm_share_one_safety_monitor_from_the_thresholds_file() -> None:
@@ -81,11 +87,11 @@ def test_both_drivers_hand_their_stop_to_the_shared_monitor() -> None:
 
 def test_a_misspelt_factory_option_is_refused() -> None:
     with pytest.raises(ConfigError, match="objct_id"):
-        open_hardware_robot(HardwareConfig(), objct_id="door")
+        open_hardware_robot(MEASURED, objct_id="door")
 
 
 def test_sim_only_options_are_accepted_and_ignored() -> None:
-    robot = open_hardware_robot(HardwareConfig(), object_id="door_0", seed=3)
+    robot = open_hardware_robot(MEASURED, object_id="door_0", seed=3)
     assert robot.sim is None
 
 
@@ -95,7 +101,7 @@ def test_the_entry_point_line_resolves_to_the_factory() -> None:
 
 
 def test_an_unopened_robot_refuses_motion() -> None:
-    robot = open_hardware_robot(HardwareConfig())
+    robot = open_hardware_robot(MEASURED)
     with pytest.raises(ClosedError):
         robot.base.set_twist(BodyTwist(0.1, 0.0, 0.0))
 
