@@ -2,7 +2,7 @@
 
 Two threads: `owmm-ranger-rx` decodes feedback and owns the bus (reopening it with backoff when it
 fails); `owmm-ranger-tx` streams the current command at `stream_rate`, ramped by the acceleration
-limits, switching motion mode only from standstill, and streams zeros once the agent has not
+limits, switching motion mode only once 0x221 reports standstill, and streams zeros once the agent has not
 refreshed its command for `hold_time` (the base's own 500 ms timeout is the second line of defence).
 """
 
@@ -75,6 +75,9 @@ class RangerConfig:
     enable_resend_period: float = 0.1  # s between 0x421 frames while waiting
     mode_timeout: float = 5.0  # s for 0x291 to confirm a motion mode
     state_max_age: float = 0.5  # s: motion is refused when 0x211 is older than this
+    # m/s and rad/s: a motion-mode change (0x141) goes out only once the newest 0x221 is below this in
+    # every field, so the wheels never re-orient while the base still rolls after its zero command.
+    standstill_speed: float = 0.02
     spin_speed_field: SpinField = "angular"
     parallel_reverse: ParallelReverse = "negate"
     send_timeout: float = 0.005  # s a send may wait for the transmit queue
@@ -116,6 +119,7 @@ class RangerConfig:
             "enable_resend_period",
             "mode_timeout",
             "state_max_age",
+            "standstill_speed",
             "send_timeout",
             "send_retry_delay",
             "reconnect_backoff",
@@ -628,6 +632,12 @@ class RangerBase(MobileBase):
                     self._target_ns = now
                 raise
         with self._lock:
+            if not twist.is_zero() and self.safety is not None and self.safety.tripped:
+                # Re-checked under the lock: a trip that landed after `set_twist`'s check has had its
+                # stop hook store zero here, and this command must not replace it.
+                self._target = ZERO_BODY_TWIST
+                self._target_ns = now
+                self.safety.require_clear()
             self._target = twist
             self._target_ns = now
             self._hold_expired = False
@@ -733,6 +743,13 @@ class RangerBase(MobileBase):
             wanted.steering,
         )
 
+    def _at_rest(self, state: RangerState) -> bool:
+        """Whether the newest 0x221 says the base stands still (commanded zero is not enough)."""
+        if state.motion is None:
+            return False
+        m, eps = state.motion.value, self.config.standstill_speed
+        return abs(m.linear) < eps and abs(m.angular) < eps and abs(m.lateral) < eps
+
     def _tx_loop(self) -> None:
         if self.config.stream_priority is not None:
             try:  # pid 0: the calling thread
@@ -786,7 +803,12 @@ class RangerBase(MobileBase):
             c = self._commanded
             stopped = c.linear == 0.0 and c.angular == 0.0 and c.lateral == 0.0
             wire = self._next_wire(target, state)
-            if mode_state is not None and mode_state.mode is not wanted_mode and stopped:
+            if (
+                mode_state is not None
+                and mode_state.mode is not wanted_mode
+                and stopped
+                and self._at_rest(state)
+            ):
                 frames.append(rc.encode_motion_mode(wanted_mode))
                 wire = WireMotion(wanted_mode, 0.0, 0.0, 0.0, 0.0)
             elif stopped and mode_state is not None and self._commanded.mode is not mode_state.mode:

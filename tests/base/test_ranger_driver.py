@@ -139,6 +139,69 @@ def test_stop_on_a_safety_trip_refuses_motion(emulator: RangerEmulator, config: 
         wait_until(lambda: base.state().sent_twist == BodyTwist(), TIMEOUT, "zeros after the trip")
 
 
+class _TripBetweenCheckAndSend(SafetyMonitor):
+    """Answers its first `tripped` read with "clear", but only after another thread (the arm's report
+    thread, in life) has tripped it and run the stop hooks: a trip landing inside `set_twist`."""
+
+    def __init__(self) -> None:
+        super().__init__([5.0])
+        self.reads = 0
+
+    @property
+    def tripped(self) -> bool:
+        self.reads += 1
+        if self.reads > 1:
+            return super().tripped
+        reporter = threading.Thread(target=self.trip, args=(SafetyEvent(0, "trip inside set_twist"),))
+        reporter.start()
+        reporter.join(TIMEOUT)
+        return False
+
+
+def test_a_trip_between_the_check_and_the_send_keeps_the_stop(
+    emulator: RangerEmulator, config: RangerConfig
+) -> None:
+    safety = _TripBetweenCheckAndSend()
+    with RangerBase(config, safety=safety) as base:
+        with pytest.raises(SafetyTripError):
+            base.set_twist(BodyTwist(0.2, 0.0, 0.0))
+        assert safety.reads >= 2  # the driver looked again under its lock
+        wait_until(lambda: base.state().sent_twist == BodyTwist(), TIMEOUT, "zeros after the trip")
+        time.sleep(0.1)  # a stored non-zero target would be back in the stream by now (50 Hz)
+        assert base.state().sent_twist == BodyTwist()
+
+
+def test_the_motion_mode_changes_only_once_the_base_reports_standstill(
+    emulator: RangerEmulator, config: RangerConfig, sniffer: Sniffer
+) -> None:
+    with RangerBase(config) as base:
+
+        def rolling() -> bool:
+            base.set_twist(BodyTwist(0.4, 0.0, 0.0))
+            return bool(emulator.snapshot()["vx"] > 0.3)
+
+        wait_until(rolling, TIMEOUT, "the base to roll forward")
+
+        def in_crab_mode() -> bool:
+            base.set_twist(BodyTwist(0.0, 0.1, 0.0))  # crab: the wheels must turn 90 degrees
+            mode = base.state().motion_mode
+            return mode is not None and mode.value.mode is rc.MotionMode.PARALLEL
+
+        wait_until(in_crab_mode, TIMEOUT, "the switch to crab mode")
+    frames = []
+    while (msg := sniffer.bus.recv(timeout=0.0)) is not None:
+        frames.append(msg)
+    switch = next(
+        i
+        for i, f in enumerate(frames)
+        if f.arbitration_id == rc.ID_MOTION_MODE_COMMAND and f.data[0] == rc.MotionMode.PARALLEL.value
+    )
+    reported = [rc.decode_frame(f.arbitration_id, f.data) for f in frames[:switch]]
+    speeds = [m for m in reported if isinstance(m, rc.MotionState)]
+    assert max(m.linear for m in speeds) > 0.3  # it did roll before
+    assert abs(speeds[-1].linear) < config.standstill_speed  # and stood still when the wheels turned
+
+
 def test_close_sends_a_final_zero_command(
     emulator: RangerEmulator, config: RangerConfig, sniffer: Sniffer
 ) -> None:
