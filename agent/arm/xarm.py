@@ -203,6 +203,7 @@ class XArm(Arm):
             "report_losses": 0,
             "reports": 0,
             "watchdog_stops": 0,
+            "watchdog_errors": 0,  # unexpected exceptions in the watchdog thread (link dropped for them)
         }
 
     # ------------------------------------------------------------------ lifecycle
@@ -604,6 +605,23 @@ class XArm(Arm):
         self._on_currents(sample)  # a trip calls self.stop() right here, in the report thread
 
     def _watchdog_loop(self) -> None:
+        # Everything that stops the arm on a lost report stream or an expired hold runs here: an
+        # unexpected error must not end the thread, so it is counted, the link is dropped (motion is
+        # refused until a fresh SDK instance is up) and the loop goes on.
+        while not self._stop_event.is_set():
+            try:
+                self._watchdog_run()
+            except Exception:
+                self.counters["watchdog_errors"] += 1
+                log.exception("xArm watchdog: unexpected error; dropping the link and reconnecting")
+                api = self._api
+                if api is not None:
+                    self._zero_now(api)  # never raises; without the lock, as a stop must not wait
+                self._link_up = False
+                self._report_ok = False
+                self._stop_event.wait(self.config.watchdog_period_s)
+
+    def _watchdog_run(self) -> None:
         backoff = self.config.reconnect_initial_s
         next_error_poll_ns = 0
         next_reconnect_ns = 0

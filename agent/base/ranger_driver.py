@@ -237,6 +237,7 @@ class RangerStats:
     integration_gaps: int = 0
     future_stamps: int = 0  # bus stamps after the frame was read: stamped with the read time instead
     old_stamps: int = 0  # bus stamps older than max_bus_stamp_age when read: kept, so they look stale
+    thread_errors: int = 0  # unexpected exceptions in the stream or receive thread (logged, survived)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -759,7 +760,15 @@ class RangerBase(MobileBase):
         period_ns = round(self._period * 1e9)
         next_at = time.monotonic_ns()
         while not self._stop_event.is_set():
-            self._tx_once()
+            try:
+                self._tx_once()
+            except Exception:  # the stream must outlive a bug: count it, send zero, keep streaming
+                self._count("thread_errors")
+                log.exception("Ranger command stream: unexpected error; sending zero")
+                with self._lock:
+                    self._target = ZERO_BODY_TWIST
+                    self._commanded = self._commanded._replace(linear=0.0, angular=0.0, lateral=0.0)
+                self._send(rc.encode_motion_command(0.0, 0.0, 0.0, 0.0))
             next_at += period_ns
             delay = next_at - time.monotonic_ns()
             if delay < -period_ns:  # fell behind (stalled machine): restart the schedule, do not burst
@@ -910,8 +919,12 @@ class RangerBase(MobileBase):
             if msg is None:
                 continue
             read_ns = self.clock.now_ns()  # the Clock first: a preemption before the wall read ages it
-            if self._ingest(msg, read_ns, time.time_ns()):
-                backoff = self.config.reconnect_backoff
+            try:
+                if self._ingest(msg, read_ns, time.time_ns()):
+                    backoff = self.config.reconnect_backoff
+            except Exception:  # one frame that breaks the decoder's caller must not end reception
+                self._count("thread_errors")
+                log.exception("Ranger receive: unexpected error on frame 0x%03X; dropped", msg.arbitration_id)
 
     def _on_bus_failure(self, reason: str) -> None:
         log.warning("CAN bus failed (%s): command stream stopped, reconnecting", reason)

@@ -205,6 +205,13 @@ class StreamingCamera(Camera):
                 log.debug("%s: grab failed: %s", type(self).__name__, err)
                 self._stop.wait(self.stream_config.retry_delay_s)
                 continue
+            except Exception:  # a backend bug must not end capture for good: count it, keep going
+                if self._stop.is_set():
+                    break
+                self.dropped_count += 1
+                log.exception("%s: unexpected error in a grab; dropped", type(self).__name__)
+                self._stop.wait(self.stream_config.retry_delay_s)
+                continue
             self._publish(captured)
 
     def _publish(self, captured: CapturedFrame) -> None:

@@ -119,12 +119,16 @@ class PyRealSenseDriver:
             frames = pipeline.wait_for_frames(max(1, round(timeout_s * 1000)))
         except RuntimeError as err:  # "Frame didn't arrive within N" is the SDK's timeout
             raise DeviceTimeoutError(f"RealSense: no frame within {timeout_s} s: {err}") from err
-        aligned = self._align.process(frames)
-        colour, depth = aligned.get_color_frame(), aligned.get_depth_frame()
-        if not colour or not depth:
-            raise DeviceError("RealSense frameset without colour or depth")
-        rgb = np.asanyarray(colour.get_data()).copy()
-        depth_m = (np.asanyarray(depth.get_data()).astype(np.float32) * self._depth_scale).astype(np.float32)
+        try:  # the SDK raises RuntimeError here too, e.g. while the stall watchdog restarts the stream
+            aligned = self._align.process(frames)
+            colour, depth = aligned.get_color_frame(), aligned.get_depth_frame()
+            if not colour or not depth:
+                raise DeviceError("RealSense frameset without colour or depth")
+            rgb = np.asanyarray(colour.get_data()).copy()
+            depth_raw = np.asanyarray(depth.get_data())
+        except RuntimeError as err:
+            raise DeviceError(f"RealSense: frameset unreadable: {err}") from err
+        depth_m = (depth_raw.astype(np.float32) * self._depth_scale).astype(np.float32)
         return CapturedFrame(rgb=rgb, depth_m=depth_m, intrinsics=intrinsics)
 
 

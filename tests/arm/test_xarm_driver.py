@@ -354,6 +354,28 @@ def test_malformed_report_frames_cost_a_reconnect_not_a_crash(
     assert math.isfinite(arm.ee_pose().x)
 
 
+def test_an_unexpected_error_in_the_watchdog_stops_the_arm_and_the_watchdog_goes_on(
+    long_hold_arm: XArm, mock: MockProcess, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    arm = long_hold_arm
+    arm.set_ee_twist(Twist3D(vx=0.02), duration_s=5.0)
+    assert wait_for(lambda: mock.status()["moving"], timeout_s=2.0)
+    real_check_link = arm._check_link
+    failures = iter([RuntimeError("a bug in the watchdog")])
+
+    def check_link_failing_once(api: object, now_ns: int) -> None:
+        error = next(failures, None)
+        if error is not None:
+            raise error
+        real_check_link(api, now_ns)
+
+    monkeypatch.setattr(arm, "_check_link", check_link_failing_once)
+    assert wait_for(lambda: arm.counters["watchdog_errors"] == 1, timeout_s=2.0)
+    assert wait_for(lambda: not mock.status()["moving"], timeout_s=2.0)  # stopped, not left to the hold
+    assert wait_for(lambda: arm.link_up and arm.reports_ok, timeout_s=6.0)  # the watchdog reconnected
+    assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+
+
 def test_close_joins_the_watchdog_thread(mock: MockProcess, safety: SafetyMonitor) -> None:
     arm = XArm(_config(mock), safety=safety).open()
     assert "owmm-xarm-watchdog" in {t.name for t in threading.enumerate()}

@@ -202,6 +202,30 @@ def test_the_motion_mode_changes_only_once_the_base_reports_standstill(
     assert abs(speeds[-1].linear) < config.standstill_speed  # and stood still when the wheels turned
 
 
+def test_an_unexpected_error_in_the_command_stream_is_counted_and_the_stream_goes_on(
+    emulator: RangerEmulator, config: RangerConfig
+) -> None:
+    base = RangerBase(config)
+    real_tx_once = base._tx_once
+    failures = iter([RuntimeError("a bug in one period")])
+
+    def tx_once_failing_once() -> None:
+        error = next(failures, None)
+        if error is not None:
+            raise error
+        real_tx_once()
+
+    base._tx_once = tx_once_failing_once  # type: ignore[method-assign]
+    with base:
+        wait_until(lambda: base.state().stats.thread_errors == 1, TIMEOUT, "the error to be counted")
+
+        def moving() -> bool:
+            base.set_twist(BodyTwist(0.2, 0.0, 0.0))
+            return base.state().sent_twist.vx > 0.0
+
+        wait_until(moving, TIMEOUT, "the stream to carry a command after the error")
+
+
 def test_close_sends_a_final_zero_command(
     emulator: RangerEmulator, config: RangerConfig, sniffer: Sniffer
 ) -> None:

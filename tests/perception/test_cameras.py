@@ -88,6 +88,28 @@ def test_read_returns_a_frame_produced_after_the_call() -> None:
     assert isinstance(first, RGBDFrame)
 
 
+def test_an_unexpected_error_in_a_grab_is_counted_and_capture_goes_on(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    camera, driver = _camera(ManualClock())
+    real_wait = driver.wait
+    calls = iter([RuntimeError("backend bug")])
+
+    def wait_failing_once(timeout_s: float) -> CapturedFrame:
+        error = next(calls, None)
+        if error is not None:
+            raise error
+        return real_wait(timeout_s)
+
+    driver.wait = wait_failing_once  # type: ignore[method-assign]
+    with camera:
+        driver.release.release()
+        frame = camera.read(timeout_s=5.0)
+    assert frame.seq == 1
+    assert camera.dropped_count == 1
+    assert "unexpected error in a grab" in caplog.text
+
+
 def test_async_read_times_out_when_no_fresh_frame_arrives() -> None:
     camera, driver = _camera(ManualClock())
     with camera:
