@@ -91,6 +91,9 @@ class XArmConfig:
     report_link_timeout_s: float = 1.0  # no report this long -> link failure: a fresh SDK instance
     sdk_disconnect_timeout_s: float = 2.0  # the SDK's disconnect() can block for ever; abandoned after
     close_timeout_s: float = 5.0  # close() waits at most this long for the watchdog and the send lock
+    # stop() (a safety trip's hook) waits at most this long for a call holding the send lock (up to
+    # command_timeout_s on a slow controller), then sends its zero without the lock.
+    stop_lock_wait_s: float = 0.05
     watchdog_period_s: float = 0.01
     error_poll_period_s: float = 0.1  # reg 15; the real-time report carries no error code
     reconnect_initial_s: float = 0.2
@@ -116,6 +119,7 @@ class XArmConfig:
             "report_link_timeout_s",
             "sdk_disconnect_timeout_s",
             "close_timeout_s",
+            "stop_lock_wait_s",
             "watchdog_period_s",
             "error_poll_period_s",
             "reconnect_initial_s",
@@ -204,6 +208,7 @@ class XArm(Arm):
             "reports": 0,
             "watchdog_stops": 0,
             "watchdog_errors": 0,  # unexpected exceptions in the watchdog thread (link dropped for them)
+            "unlocked_stops": 0,  # stops sent without the send lock, which a slow call held too long
         }
 
     # ------------------------------------------------------------------ lifecycle
@@ -465,8 +470,16 @@ class XArm(Arm):
 
     def _stop(self) -> None:
         api = self._api
-        if api is not None:
-            self._send_zero(api)
+        if api is None:
+            return
+        locked = self._send_lock.acquire(timeout=self.config.stop_lock_wait_s)
+        try:
+            if not locked:
+                self.counters["unlocked_stops"] += 1
+            self._zero_now(api)  # never raises
+        finally:
+            if locked:
+                self._send_lock.release()
 
     def _ee_pose(self) -> Pose3D:
         api = self._require_api()

@@ -376,6 +376,34 @@ def test_an_unexpected_error_in_the_watchdog_stops_the_arm_and_the_watchdog_goes
     assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
 
 
+def test_a_stop_does_not_wait_for_a_slow_call_holding_the_send_lock(
+    long_hold_arm: XArm, mock: MockProcess
+) -> None:
+    arm = long_hold_arm
+    arm.set_ee_twist(Twist3D(vx=0.02), duration_s=5.0)
+    assert wait_for(lambda: mock.status()["moving"], timeout_s=2.0)
+    held, release = threading.Event(), threading.Event()
+
+    def slow_call() -> None:  # a controller reply that takes its full command timeout
+        with arm._send_lock:
+            held.set()
+            release.wait(10.0)
+
+    caller = threading.Thread(target=slow_call, name="owmm-test-slow-call", daemon=True)
+    caller.start()
+    try:
+        assert held.wait(2.0)
+        stopper = threading.Thread(target=arm.stop, name="owmm-test-stop", daemon=True)
+        stopper.start()
+        stopper.join(2.0)
+        assert not stopper.is_alive()  # it did not wait for the slow call to end
+        assert arm.counters["unlocked_stops"] == 1
+        assert wait_for(lambda: not mock.status()["moving"], timeout_s=2.0)
+    finally:
+        release.set()
+        caller.join(5.0)
+
+
 def test_close_joins_the_watchdog_thread(mock: MockProcess, safety: SafetyMonitor) -> None:
     arm = XArm(_config(mock), safety=safety).open()
     assert "owmm-xarm-watchdog" in {t.name for t in threading.enumerate()}
