@@ -53,24 +53,12 @@ class LoopConfig:
     close_after_lost_trial: bool = True  # a trial cut off by a crash may have left the object open
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
-    # The online batch of each update (`UpdateBatch`). With "run", a success of an earlier iteration still
-    # pulls in every later update, so an iteration of zeros (the BC term alone, at Adam's full step) no
-    # longer drags a learnt direction back to the demos': on B1 (seed 7) the last update, after 5 zeros,
-    # took the knob's greedy turn from -0.74 (7 of the 20 trials before had opened the knob) to -0.06;
-    # replayed on the run's 25 trials it stays at -0.68. Earlier trials are not samples of the current
-    # policy, so this REINFORCE estimate is off-policy and biased; the ratio clip bounds how far each
-    # update moves on them. With `explore_growth` the count of failing updates then stops at the run's
-    # first success (every later batch holds it). Measured (`owmm --config harness/experiments/
-    # perception.toml experiment reproduce --seed S`, seeds 0-3, 7, 20-27, each against the default on its
-    # own demos and BC, 2026-12-18): 89.4 % against 86.5 % (paired +2.9 points, standard error 3.6), 219
-    # safety trips against 264, BC 60.4 %. Off: the rule set before the runs asked for 90 % over them.
-    # What it costs: an early trip stays in every batch and keeps pushing its types down (B2, seed 24: the
-    # first update flipped ROTATE to UNLOCK; the default's zero-reward updates pulled it back, here it
-    # stayed, and the seed gave 87.5 % against the default's 97.5 %); B1 at seed 3 stopped its run (the
-    # robot could not be made ready). With "successes" (old trips and zeros leave the batch) the same 13
-    # seeds gave 91.4 % against 86.5 % (paired +4.8, standard error 3.0), 262 safety trips against 264;
-    # off, because the rule set before the runs sent only the better of it and the frozen encoder with
-    # step-credited trips (TrainerConfig.online_train_encoder) to held-out seeds, and this was not it.
+    # The online batch of each update (`UpdateBatch`). Earlier trials keep a learnt direction's pull
+    # through an iteration of zeros, whose update is otherwise the BC term alone (B1, seed 7: 5 zeros took
+    # the knob's greedy turn from -0.74 back to -0.06). They are not samples of the current policy, so the
+    # estimate is off-policy and biased; the ratio clip bounds how far each update moves on them. With
+    # "run" an early trip stays in every batch and keeps pushing its types down; "successes" keeps only
+    # the earlier R > 0. Measured in docs/experiments.md.
     update_batch: UpdateBatch = "iteration"
 
     def __post_init__(self) -> None:

@@ -5,20 +5,8 @@ iteration of zeros it is the BC term alone, at Adam's full step, and it can undo
 iterations learnt (B1 at seed 3 on the harness: 4 of 5 rollouts opened in iteration 3, none in
 iteration 5, and the final version opened none of its evaluation trials).
 
-Measured on the harness (`owmm --config harness/experiments/perception.toml experiment reproduce
---seed S`, the default online update; each run's handed-on version evaluated greedily, 5 trials per
-object, mean over the 8 test objects), `"best_practised"` against `"final"`:
-
-| seeds                                         | best_practised | final  | objects better / worse |
-|-----------------------------------------------|----------------|--------|------------------------|
-| 0-19 (the rule was made after reading them)   | 90.8 %         | 88.1 % | 9 / 4 of 76 changed    |
-| 20-27 (fresh demos and BC, held out)          | 86.2 %         | 87.5 % | 3 / 3 of 28 changed    |
-
-The rule for a new default, fixed before seeds 20-27 were run, asked for at least the final
-version's mean there; it fell short, so `"final"` stays the default. Rollouts sample while the
-evaluation is greedy, and 5 rollouts say little about a version's mean: B1's version 2 at seed 3
-opened 4 of 5 rollouts and 0 of 5 greedy trials (its mean turn was +0.2; the samples that opened
-turned the other way).
+Measured in docs/experiments.md: "best_practised" gained on the seeds the rule was made from and
+lost on held-out ones, so `"final"` stays the default.
 """
 
 from __future__ import annotations

@@ -107,82 +107,9 @@ class TrainerConfig:
 
     The online term is the paper's REINFORCE with PPO's ratio clip on both sides (`online_clip_low`
     0.5, `online_clip_high` 1.0): one update lowers a sample with a negative advantage to at most half
-    its probability and raises one with a positive advantage to at most twice. Without it a batch of
-    safety trips (R = -1) lowers log pi without bound: a replay of recorded first updates showed one
-    update take p(type) from 1.00 to 0.00 and push the grasp offset's mean to the edge of its range;
-    the iterations after sampled the wrong type or missed the handle and earned only zeros. A success
-    pulled without bound overshot the same way (C2, seed 4: BC's 100 % -> 0 %, the grasp mean pulled
-    to -0.8 of its range).
-
-    Measured on the harness as `make demo` runs it (perception grasp targets with the nearest facing
-    plane as the door, the object closed after trips: `owmm --config harness/experiments/perception.toml
-    experiment reproduce --seed S`; 8 held-out objects, 5 x 5 trials; fresh demos and BC per seed;
-    greedy evaluation, 5 trials per object; mean adapted success over the seeds named, BC last). The
-    table's figures come from installs before constraints.txt; in the install it pins (2026-12-18) the
-    default gives 86.5 % from BC's 60.4 % over seeds 0-3, 7, 20-27 (agent/loop/config.py, update_batch)
-    and 92.5 % from BC's 70.0 % over fresh seeds 28-31 (see `online_train_encoder`):
-
-    | online update                                  | 0-5 | 6-9 | 10-13 | 0-13 | 14-19 | worst seed |
-    |------------------------------------------------|-----|-----|-------|------|-------|------------|
-    | plain REINFORCE (the paper) (a)                | 80  | 69  |       |      |       | 62         |
-    | clip low 0.5 only                              | 89  |     |       |      |       | 72         |
-    | clip low 0.5 + type KL penalty 3               | 87  |     |       |      |       | 78         |
-    | clip low 0.5, high 1.0 (default)               | 92  | 85  | 88    | 89   | 88    | 75         |
-    | default + online_trip_credit = "tripped_step"  | 96  | 90  | 82    | 90   |       | 75         |
-    | default + online_trip_credit = "executed"      | 91  | 84  | 82    | 86   |       | 75         |
-    | default + online_std_learning_rate 0.05 (b)    |     |     |       |      |       | 72         |
-    | default + PolicyConfig param std floor 1.0 (c) | 87  | 88  | 86    | 87   |       | 75         |
-    | default + batch-mean baseline + skip (d)       | 88  |     |       |      |       | 75         |
-    | default + skip + explore_growth 1.5 (d)        | 90  | 93  | 88    | 91   | 84    | 75         |
-    | default + explore_growth 1.5 (e)               | 92  | 91  | 82    | 89   | 87    | 75         |
-    | BC (greedy)                                    | 62  | 68  | 66    | 65   | 59    | 50         |
-
-    Per seed, the default: 98 88 88 88 100 88 | 80 75 88 98 | 100 100 75 75 | 92 100 88 88 82 75, as
-    results.txt rounds them; the table's means are of these and run up to 0.2 points high (unrounded, the
-    default's 0-19 is 88.1 %). On seeds 20-27 (fresh demos and BC, run after every row was settled) the
-    default gives 87.5 % (88 88 75 80 98 100 85 88) from BC's 61.6 %; 87.9 % over 0-27. BC label smoothing
-    0.1 (`bc_label_smoothing`, BC retrained) gave 75 % at seeds 2, 7, 11 against the default's 88 % and was
-    stopped there; the version a run hands on is `[adapt] deploy` (agent/loop/deploy.py). (a) seeds
-    0-3 before the loop closed the object after a trip; a run that stopped (an arm jammed against the door
-    after a trip in the grasp) counts as failing. (b) seeds 2, 6, 7, 12: 80 % against the default's 80 %; its
-    metrics show sigma falling, not rising (a trip far from the mean pushes sigma down, and the BC term pulls
-    it to the demos' spread), so a batch of trips still does not widen the search. (c) `param_log_std_min` 0
-    (std 1) and `param_log_std_init` log 1.2, so BC is retrained: BC 62 % over 0-13; it gained most on the
-    default's worst seeds (2, 6, 7, 12, 13: 88 % against 79 %) and lost on others (3, 4, 10, 11). The
-    symmetric clip 0.2 gave 78 % at seed 0 (B2 learnt too slowly) and the type penalty alone 80 / 82 / 75 / 60
-    % at seeds 0-3. The default was chosen on seeds 0-5, seeds 6-9 held out; the trip credits were built from
-    the failures of seeds 0-9 and checked on 10-13, where "tripped_step" did worse (82 % against 88 %), so
-    both stay off. (d) `online_skip_without_signal`; with the batch-mean baseline, stopped after seeds 0-8
-    (86.5 % against the default's 88.1 %): pushing away from each zero-reward trial moved B2's grasp offset
-    off its handle (seeds 4-6, 100/60/60 % -> 0 %). With exploration it fixed 7 of the default's 12 failed
-    object runs, from which it was built (all four A1s), but lost on held-out seeds 14 and 15, the only two it
-    ran (88, 80 against 92, 100): the BC-only update it skips also repairs a drifted policy (A2, seed 15: 100
-    % against 40 %). (e) With `explore_max_scale` 2: 88.2 % over 0-19 against the default's 88.3 %. It did
-    what it was built for: A1, whose sign BC samples in about 1 trial of 10, failed at 1 seed of 20 against 4,
-    and safety trips fell from 389 to 358. But B1 and B2 failed in 15 object runs against 13, so the mean did
-    not move, and it stays off. On seeds 20-27, run after that choice, it gave 90.0 % against the default's
-    87.5 % (4 object runs at 0 % against 7); over 0-27 (unrounded) 88.6 % against 87.9 %: a paired gain of
-    0.6 points with a standard error of 1.8. Seeds 14-19 have fresh demos and BC and were held out from every
-    row they fill. Differences of a few points are noise here: an object's five greedy trials mostly all
-    pass or all fail, so one object moves a seed by 12.5 points.
-
-    What the default still fails: 12 of its 112 object runs open none of their five evaluation trials
-    (4 more open 3 or 4): A1 (4 seeds) and B1 (6), whose lever or knob turns the other way from every
-    demonstration, and B2 (seeds 12, 13), whose knob BC takes for a lever (UNLOCK, p = 0.9997). With
-    R = -1 on every sample REINFORCE has no direction (E[R grad log pi] = 0 for a constant R), so the
-    mean wanders and sigma stays put; the sign is found only when BC's own spread samples it and one of
-    those trials succeeds. Zero rewards cannot correct a type that no sample tries, and the type
-    classifier's probability on a test image can swing between types in one update (B1, seeds 6 and 7:
-    ROTATE 0.99 -> OPEN, where every trial earns 0).
-
-    Before the segmenter's fix (commit 5d6379b: 9 % of start frames had a wrong target), over seeds
-    0-3, plain REINFORCE gave 49 -> 73 %; a KL trust region on the joint policy (0.3) or on pi_phi
-    (0.05), a frozen encoder (also at lr 3e-3, 1e-2), an entropy bonus and separate encoders were no
-    better on average (the first four stay as options, off). The step (Adam 1e-3, gradient norm clip
-    1.0, alpha 0.1) was chosen on an older harness (seed 0, privileged targets, 4 x the noise): lr 1e-2
-    or 3e-3 gave 50 -> 50 %, 1e-3 without the norm clip 68 %, alpha 0.5 75 %, this 80 %. On the
-    synthetic bandit (tests/policy/bandit.py), lr 1e-2 with alpha 0.1 adapted fastest, and a reward
-    baseline made it worse; the bandit tests pin that setting.
+    its probability and raises one with a positive advantage to at most twice. Unclipped, one batch of
+    safety trips (R = -1) took p(type) from 1.00 to 0.00. Every option was measured on the harness; the
+    figures, and the rules set before the runs that chose each default, are in docs/experiments.md.
     """
 
     seed: int = 0
@@ -200,7 +127,7 @@ class TrainerConfig:
     online_learning_rate: float = 1e-3
     # The step size of the learnable exploration (the log-std parameters of g and c) in the online
     # update; None = online_learning_rate. At 1e-3, 50 Adam steps move sigma by about 0.1 %: exploration
-    # stays where BC left it. At 0.05 it moved, but down, not up (the table above, note b).
+    # stays where BC left it.
     online_std_learning_rate: float | None = None
     online_gradient_steps: int = 10
     alpha: float = 0.1
@@ -209,27 +136,22 @@ class TrainerConfig:
     grad_clip_norm: float | None = 1.0  # None = unclipped
     # Trust region of one online update: after each gradient step KL(pi_before || pi) is measured on the
     # online batch; a step that leaves the region is shrunk back into it and ends the update. The bound
-    # is on the joint policy, on pi_phi (the type classifier) alone, or both. None = off (no better on
-    # the harness before the segmenter's fix, see above; the ratio clip bounds each update instead).
+    # is on the joint policy, on pi_phi (the type classifier) alone, or both. None = off (the ratio clip
+    # bounds each update instead).
     online_max_kl: float | None = None
     online_max_type_kl: float | None = None
-    # False: online updates leave the image encoder as BC trained it and fit only the heads. On B1 (seed
-    # 0) the last update, after two +1 trials of ROTATE, took p(ROTATE) from 0.99 to 0.00 through the
-    # shared encoder; with it frozen p stayed 0.99. Over three seeds no better (before the segmenter's
-    # fix), 10 safety trips per seed against 12-18. Frozen, with `online_trip_credit = "tripped_step"`
-    # (pinned install, 2026-12-18): 92.5 % against the default's 86.5 % over seeds 0-3, 7, 20-27 on the
-    # same BCs (paired +6.0 points, standard error 3.0; 194 safety trips against 264; B1 opened none of
-    # its evaluation trials at 4 seeds against 7), but 91.2 % against 92.5 % on fresh seeds 28-31
-    # (paired -1.2, standard error 4.8). Off: the rule set before the runs asked for no loss there.
+    # False: online updates leave the image encoder as BC trained it and fit only the heads, so an
+    # update on one object's few images cannot swing the type classifier through the shared encoder
+    # (B1, seed 0: one update took p(ROTATE) from 0.99 to 0.00 after two successes of ROTATE).
     online_train_encoder: bool = True
-    # PPO's clipped surrogate in place of the plain REINFORCE term (measured above): a sample with a
+    # PPO's clipped surrogate in place of the plain REINFORCE term: a sample with a
     # negative advantage stops pushing once pi / pi_old < 1 - online_clip_low, one with a positive
     # advantage stops pulling once pi / pi_old > 1 + online_clip_high; None leaves that side unclipped
     # (both None: the paper's plain REINFORCE).
     online_clip_low: float | None = 0.5
     online_clip_high: float | None = 1.0
     # Weight beta of a penalty beta * KL(pi_phi_before || pi_phi) on the online images: keeps the type
-    # classifier where the update found it unless the rewards pull harder (0 = off; no better above).
+    # classifier where the update found it unless the rewards pull harder (0 = off).
     online_type_kl_weight: float = 0.0
     # What the R = -1 of a trial that a safety trip cut short is credited to: "joint", the whole
     # sampled action (the paper); "executed", the steps that ran; "tripped_step", only the continuous
@@ -238,19 +160,15 @@ class TrainerConfig:
     online_trip_credit: TripCredit = "joint"
     # True: an update whose online advantages are all zero (every R = 0, or with a reward baseline every
     # R equal) takes no gradient step and writes version k + 1 with the weights of k. Without it such an
-    # update is the BC term alone, which Adam (scale-free) applies at its full step whatever alpha is:
-    # on B1 (seed 3) one iteration of zeros took the knob's turn from -0.68, where 8 trials had opened
-    # it, back to BC's +0.29. Off, because that pull back to the demos helps as often: it repaired a
-    # policy that had drifted (A2, seed 15: 100 % against 40 % skipped) and moved a wrong type (B1) as
-    # often as a right one (the table above, note d).
+    # update is the BC term alone, which Adam (scale-free) applies at its full step whatever alpha is;
+    # that pull back to the demos undoes a learnt direction as often as it repairs a drifted policy.
     online_skip_without_signal: bool = False
     # Exploration that widens while an object keeps failing: after k consecutive online updates whose
     # batch held no success (no R > 0), trials are drawn with the type logits divided by s_k and the
     # primitive parameters' std multiplied by s_k, s_k = min(explore_max_scale, explore_growth^k); a
     # success sets k back to 0 (`Policy.sample`). 1.0 = off (the paper). It lets a sign that BC's
     # spread samples in 1 trial of 10 (A1: the lever turns the other way from every demo) be tried more
-    # often; with R = -1 on every trial REINFORCE cannot widen the search by itself. Off: 1.5 (max 2)
-    # fixed A1 (failed at 1 seed of 20 against 4) but not the mean (the table above, note e).
+    # often; with R = -1 on every trial REINFORCE cannot widen the search by itself.
     explore_growth: float = 1.0
     explore_max_scale: float = 2.0
 
