@@ -59,7 +59,7 @@ class LoopConfig:
     # estimate is off-policy and biased; the ratio clip bounds how far each update moves on them. With
     # "run" an early trip stays in every batch and keeps pushing its types down; "successes" keeps only
     # the earlier R > 0. Measured in docs/experiments.md.
-    update_batch: UpdateBatch = "iteration"
+    update_batch: UpdateBatch = "successes"
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.rollouts_per_iteration < 1:

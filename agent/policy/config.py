@@ -108,8 +108,12 @@ class TrainerConfig:
     The online term is the paper's REINFORCE with PPO's ratio clip on both sides (`online_clip_low`
     0.5, `online_clip_high` 1.0): one update lowers a sample with a negative advantage to at most half
     its probability and raises one with a positive advantage to at most twice. Unclipped, one batch of
-    safety trips (R = -1) took p(type) from 1.00 to 0.00. Every option was measured on the harness; the
-    figures, and the rules set before the runs that chose each default, are in docs/experiments.md.
+    safety trips (R = -1) took p(type) from 1.00 to 0.00. By default the update also fits only the heads
+    (`online_train_encoder`) and blames a trip on the step that tripped (`online_trip_credit`), and the
+    loop adds the run's earlier successes to each batch (`LoopConfig.update_batch`); the paper's update
+    is `online_train_encoder = true`, `online_trip_credit = "joint"`, `update_batch = "iteration"` and
+    both clips unset. Every option was measured on the harness; the figures, and the rules set before
+    the runs that chose each default, are in docs/experiments.md.
     """
 
     seed: int = 0
@@ -142,8 +146,9 @@ class TrainerConfig:
     online_max_type_kl: float | None = None
     # False: online updates leave the image encoder as BC trained it and fit only the heads, so an
     # update on one object's few images cannot swing the type classifier through the shared encoder
-    # (B1, seed 0: one update took p(ROTATE) from 0.99 to 0.00 after two successes of ROTATE).
-    online_train_encoder: bool = True
+    # (B1, seed 0: one update took p(ROTATE) from 0.99 to 0.00 after two successes of ROTATE). True:
+    # every weight, as in the paper.
+    online_train_encoder: bool = False
     # PPO's clipped surrogate in place of the plain REINFORCE term: a sample with a
     # negative advantage stops pushing once pi / pi_old < 1 - online_clip_low, one with a positive
     # advantage stops pulling once pi / pi_old > 1 + online_clip_high; None leaves that side unclipped
@@ -156,8 +161,9 @@ class TrainerConfig:
     # What the R = -1 of a trial that a safety trip cut short is credited to: "joint", the whole
     # sampled action (the paper); "executed", the steps that ran; "tripped_step", only the continuous
     # choice of the step that tripped (g in the grasp, c_i in primitive i), never the types
-    # (dataset.trip_credit_masks).
-    online_trip_credit: TripCredit = "joint"
+    # (dataset.trip_credit_masks). A trip says the motion hit something, not that the types were wrong:
+    # blamed on the types, one early trip flipped a knob's ROTATE to UNLOCK (B2, seed 24).
+    online_trip_credit: TripCredit = "tripped_step"
     # True: an update whose online advantages are all zero (every R = 0, or with a reward baseline every
     # R equal) takes no gradient step and writes version k + 1 with the weights of k. Without it such an
     # update is the BC term alone, which Adam (scale-free) applies at its full step whatever alpha is;

@@ -239,6 +239,8 @@ def test_the_update_steps_on_online_plus_alpha_times_offline_loss(
         "online_learning_rate": 0.05,
         "online_gradient_steps": 1,
         "grad_clip_norm": None,  # the unclipped step; clipping has its own test below
+        "online_train_encoder": True,  # the paper's update: every weight, the whole action blamed
+        "online_trip_credit": "joint",
     }
     trainer = _trainer(tmp_path / "run", bc_checkpoint, alpha=0.3, **changes)
     trials = _trials(trainer, 5)
@@ -488,8 +490,8 @@ def test_the_std_learning_rate_lets_an_update_move_the_exploration(
         TrainerConfig(online_std_learning_rate=0.0)
 
 
-def test_trip_credit_is_the_papers_by_default_and_validated() -> None:
-    assert TrainerConfig().online_trip_credit == "joint"
+def test_a_trip_is_credited_to_the_step_that_tripped_by_default_and_the_credit_is_validated() -> None:
+    assert TrainerConfig().online_trip_credit == "tripped_step"
     with pytest.raises(ValueError, match="online_trip_credit"):
         TrainerConfig(online_trip_credit="types")  # type: ignore[arg-type]
 
