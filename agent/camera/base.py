@@ -198,18 +198,14 @@ class StreamingCamera(Camera):
                 captured = self._grab(self.stream_config.grab_timeout_s)
             except DeviceTimeoutError:
                 continue
-            except DeviceError as err:
+            except Exception as err:  # a failed grab, or a backend bug that must not end capture
                 if self._stop.is_set():
                     break
                 self.dropped_count += 1
-                log.debug("%s: grab failed: %s", type(self).__name__, err)
-                self._stop.wait(self.stream_config.retry_delay_s)
-                continue
-            except Exception:  # a backend bug must not end capture for good: count it, keep going
-                if self._stop.is_set():
-                    break
-                self.dropped_count += 1
-                log.exception("%s: unexpected error in a grab; dropped", type(self).__name__)
+                if isinstance(err, DeviceError):
+                    log.debug("%s: grab failed: %s", type(self).__name__, err)
+                else:
+                    log.exception("%s: unexpected error in a grab; dropped", type(self).__name__)
                 self._stop.wait(self.stream_config.retry_delay_s)
                 continue
             self._publish(captured)
