@@ -149,10 +149,10 @@ class TrainerConfig:
     # (B1, seed 0: one update took p(ROTATE) from 0.99 to 0.00 after two successes of ROTATE). True:
     # every weight, as in the paper.
     online_train_encoder: bool = False
-    # PPO's clipped surrogate in place of the plain REINFORCE term: a sample with a
-    # negative advantage stops pushing once pi / pi_old < 1 - online_clip_low, one with a positive
-    # advantage stops pulling once pi / pi_old > 1 + online_clip_high; None leaves that side unclipped
-    # (both None: the paper's plain REINFORCE).
+    # PPO's clipped surrogate in place of the plain REINFORCE term: a sample with a negative advantage
+    # stops pushing once pi / pi_old < 1 - online_clip_low, one with a positive advantage stops pulling
+    # once pi / pi_old > 1 + online_clip_high; None leaves that side unclipped (both None: the paper's
+    # plain REINFORCE).
     online_clip_low: float | None = 0.5
     online_clip_high: float | None = 1.0
     # Weight beta of a penalty beta * KL(pi_phi_before || pi_phi) on the online images: keeps the type
