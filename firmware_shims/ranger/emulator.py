@@ -23,11 +23,12 @@ from firmware_shims.ranger import wire
 from firmware_shims.ranger.model import (
     CORNERS,
     DUAL_ACKERMANN,
+    STEERING_RATE,
     AchievedMotion,
     CommandedMotion,
     KinematicModel,
     MotionModel,
-    wheel_states,
+    wheel_angles,
 )
 
 log = logging.getLogger(__name__)
@@ -42,6 +43,7 @@ ERR_HOST_COMM = 0x0200
 
 WHEEL_RADIUS = 0.08  # m (UNCONFIRMED; only scales the reported RPM and pulses)
 PULSES_PER_REV = 4096
+ALIGNED_WITHIN = 1e-3  # rad (the 0x271 LSB): a re-orienting wheel has reached its mode's pattern
 FAULT_NAMES = (
     "estop",
     "rc_override",
@@ -64,14 +66,16 @@ class EmulatorConfig:
     bms_rate_hz: float = 5.0  # 0x361, 0x362
     watchdog: float = 0.5  # s without 0x111 -> zero command
     watchdog_sets_error: bool = False  # raise 0x0200 on expiry (UNCONFIRMED for the RM2)
-    mode_change_time: float = 0.3  # s that 0x291 reports "changing" after a mode switch
+    mode_change_time: float = 0.3  # s that 0x291 reports "changing" at least after a mode switch
+    steering_rate: float = STEERING_RATE  # rad/s of each steering motor (a model should not steer faster)
     battery_voltage: float = 26.0  # V
     low_battery_voltage: float = 22.0  # V when the low-battery switch is on
     version_text: str = "owmm ranger emulator; ctrl fw V5.9.1 drv fw V1.2 (emulated)"
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("tick", "main_rate_hz", "actuator_rate_hz", "driver_rate_hz", "bms_rate_hz", "watchdog"):
+        rates = ("main_rate_hz", "actuator_rate_hz", "driver_rate_hz", "bms_rate_hz", "steering_rate")
+        for name in ("tick", "watchdog", *rates):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} = {value!r}: expected a positive number")
@@ -116,6 +120,7 @@ class _BaseState:
     control_mode: int = CONTROL_STANDBY
     mode: int = DUAL_ACKERMANN
     mode_changing_until: float = 0.0
+    reorienting: bool = False  # since a mode switch, until every wheel stands in the new mode's pattern
     latched_errors: int = 0
     command: CommandedMotion = field(default_factory=lambda: CommandedMotion(DUAL_ACKERMANN, 0, 0, 0, 0))
     last_command_at: float = -math.inf
@@ -128,6 +133,7 @@ class _BaseState:
     odometer_right_mm: float = 0.0
     wheel_speeds: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
     steer_angles: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+    steer_rates: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)  # rad/s
     drive_pulses: list[float] = field(default_factory=lambda: [0.0] * 4)
     steer_pulses: list[float] = field(default_factory=lambda: [0.0] * 4)
     lights: wire.HostLights = field(default_factory=lambda: wire.HostLights(0, 0, 0, 0, 0))
@@ -238,7 +244,7 @@ class RangerEmulator:
                 "vy": s.achieved.vy,
                 "wz": s.achieved.wz,
                 "mode": s.mode,
-                "mode_changing": now < s.mode_changing_until,
+                "mode_changing": self._mode_changing(now),
                 "control_mode": s.control_mode,
                 "vehicle_state": self._vehicle_state(),
                 "error_code": self._error_code(),
@@ -378,6 +384,10 @@ class RangerEmulator:
             code |= ERR_BATTERY_WARNING
         return code
 
+    def _mode_changing(self, now: float) -> bool:
+        # Spec §5: 0x291 says "changing" while the wheels re-orient, for mode_change_time at least.
+        return now < self._state.mode_changing_until or self._state.reorienting
+
     def _step(self, now: float) -> None:
         s = self._state
         elapsed = max(0.0, now - self._last_step)
@@ -392,9 +402,12 @@ class RangerEmulator:
             s.watchdog_tripped
             or self._vehicle_state() != VEHICLE_NORMAL
             or s.control_mode != CONTROL_CAN
-            or now < s.mode_changing_until
+            or self._mode_changing(now)
         )
-        command = CommandedMotion(s.mode, 0.0, 0.0, 0.0, 0.0) if blocked else s.command._replace(mode=s.mode)
+        # A blocked base stops (spec §1.3: the timeout "commands zero speed") and keeps its steering
+        # where it is; nothing on the wire says it re-centres the wheels.
+        hold = CommandedMotion(s.mode, 0.0, 0.0, 0.0, s.achieved.steering)
+        command = hold if blocked else s.command._replace(mode=s.mode)
         # A starved loop still integrates all of the elapsed time (in short steps, so the ramps hold):
         # the reported speeds and the ground truth then agree over wall time.
         while elapsed > 0.0:
@@ -411,16 +424,42 @@ class RangerEmulator:
         s.x += (c * achieved.vx - sn * achieved.vy) * dt
         s.y += (sn * achieved.vx + c * achieved.vy) * dt
         s.yaw = (s.yaw + dth + math.pi) % (2.0 * math.pi) - math.pi
-        wheels = wheel_states(achieved.vx, achieved.vy, achieved.wz)
-        previous_angles = s.steer_angles
-        s.wheel_speeds = tuple(w[0] for w in wheels)
-        s.steer_angles = tuple(w[1] if w[0] != 0.0 else previous_angles[i] for i, w in enumerate(wheels))
+        self._steer_wheels(dt)
+        # Each wheel rolls with the part of its corner's velocity along its heading (all of it once
+        # the wheels stand in the mode's pattern, which is the geometry the model's twist follows).
+        speeds = []
+        for (x, y), angle in zip(CORNERS, s.steer_angles, strict=True):
+            wx, wy = achieved.vx - achieved.wz * y, achieved.vy + achieved.wz * x  # v + ω × r
+            speeds.append(wx * math.cos(angle) + wy * math.sin(angle))
+        s.wheel_speeds = tuple(speeds)
         # Odometers: left = mean of the left wheels' signed travel (FL, RL), right = (FR, RR); mm.
         s.odometer_left_mm += (s.wheel_speeds[0] + s.wheel_speeds[2]) / 2.0 * dt * 1000.0
         s.odometer_right_mm += (s.wheel_speeds[1] + s.wheel_speeds[3]) / 2.0 * dt * 1000.0
         for i in range(4):
             s.drive_pulses[i] += s.wheel_speeds[i] * dt / (2 * math.pi * WHEEL_RADIUS) * PULSES_PER_REV
             s.steer_pulses[i] = s.steer_angles[i] / (2 * math.pi) * PULSES_PER_REV
+
+    def _steer_wheels(self, dt: float) -> None:
+        """Turn every wheel towards the current mode's pattern for the reported (0x221) steering.
+
+        The wheels follow the steering whether or not they roll, at the motors' finite rate, so 0x221,
+        0x271 and the steering actuators' positions agree and a new mode's pattern is reached gradually.
+        """
+        s = self._state
+        targets = wheel_angles(s.mode, s.achieved.steering)
+        # A faulted base holds its wheels where they are (spec §2.7: nothing moves; which motor failed
+        # is not known, so none steers).
+        powered = self._vehicle_state() != VEHICLE_FAULT
+        max_step = self.config.steering_rate * dt if powered else 0.0
+        before = s.steer_angles
+        s.steer_angles = tuple(
+            a + max(-max_step, min(max_step, t - a)) for a, t in zip(before, targets, strict=True)
+        )
+        s.steer_rates = tuple((a - b) / dt for a, b in zip(s.steer_angles, before, strict=True))
+        if s.reorienting and all(
+            abs(a - t) <= ALIGNED_WITHIN for a, t in zip(s.steer_angles, targets, strict=True)
+        ):
+            s.reorienting = False
 
     def _handle(self, msg: can.Message) -> None:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
@@ -452,6 +491,7 @@ class RangerEmulator:
                 if mode <= 4 and self._vehicle_state() == VEHICLE_NORMAL and mode != s.mode:
                     s.mode = mode
                     s.mode_changing_until = now + self.config.mode_change_time
+                    s.reorienting = True
             elif can_id == 0x121:
                 s.lights = wire.read_light_command(data)
             elif can_id == 0x441:
@@ -507,7 +547,7 @@ class RangerEmulator:
         return wire.four_int16_milli((v[0], v[1], v[2], v[3]))
 
     def _motion_mode_state(self) -> bytes:
-        return wire.motion_mode_state(self._state.mode, time.monotonic() < self._state.mode_changing_until)
+        return wire.motion_mode_state(self._state.mode, self._mode_changing(time.monotonic()))
 
     def _odometry(self) -> bytes:
         s = self._state
@@ -520,7 +560,10 @@ class RangerEmulator:
                 rpm = s.wheel_speeds[index] / (2 * math.pi * WHEEL_RADIUS) * 60.0
                 current = 0.5 + 2.0 * abs(s.wheel_speeds[index])
                 return wire.actuator_high_speed(rpm, current, int(s.drive_pulses[index]))
-            return wire.actuator_high_speed(0.0, 0.2, int(s.steer_pulses[index - 4]))
+            # A steering motor's speed is its wheel's steering rate (the encoder sits on the wheel's
+            # steering axis here: 0x271 angle = position / PULSES_PER_REV turns).
+            steer_rpm = s.steer_rates[index - 4] / (2 * math.pi) * 60.0
+            return wire.actuator_high_speed(steer_rpm, 0.2, int(s.steer_pulses[index - 4]))
 
         return build
 

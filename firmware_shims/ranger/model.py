@@ -15,11 +15,17 @@ WHEELBASE = 0.494  # m
 TRACK = 0.364  # m
 SPIN_RIM_RADIUS = 0.5 * math.hypot(WHEELBASE, TRACK)  # m
 
+STEERING_RATE = 4.0  # rad/s at which a steering motor turns its wheel (UNCONFIRMED: no RM2 figure)
+
 DUAL_ACKERMANN, PARALLEL, SPIN, PARK, SIDE_SLIP = 0, 1, 2, 3, 4
 
 
 class CommandedMotion(NamedTuple):
-    """What the host asked for this tick (zeros after the watchdog, in e-stop, or while the mode changes)."""
+    """What the host asked for this tick.
+
+    After the watchdog, in e-stop, outside CAN control and while the mode changes, the speeds are zero
+    and the steering is the one last achieved: the base stops but does not re-centre its wheels.
+    """
 
     mode: int
     linear: float  # m/s
@@ -61,7 +67,7 @@ class KinematicModel:
 
     linear_accel: float = 1.5  # m/s²
     angular_accel: float = 4.0  # rad/s²
-    steering_rate: float = 4.0  # rad/s
+    steering_rate: float = STEERING_RATE  # rad/s of the 0x221 steering angle
     aligned_within: float = 0.05  # rad: drive only once the wheels are this close to the commanded angle
     linear: float = 0.0
     angular: float = 0.0
@@ -132,3 +138,31 @@ def wheel_states(vx: float, vy: float, wz: float) -> list[tuple[float, float]]:
             angle, speed = angle + math.pi, -speed
         wheels.append((speed, angle))
     return wheels
+
+
+def _fold(angle: float) -> float:
+    """The same wheel heading in (-π/2, π/2] (a wheel rolling backwards covers the other half)."""
+    return angle - math.pi * math.ceil((angle - math.pi / 2) / math.pi)
+
+
+def wheel_angles(mode: int, steering: float) -> tuple[float, float, float, float]:
+    """Steering angle of each wheel (FL, FR, RL, RR; rad) that the mode's geometry gives for `steering`.
+
+    `steering` is the 0x221 field: the inner wheel's angle in dual-Ackermann, the common heading in
+    parallel and side-slip. Spin and park ignore it: every wheel stands across its corner's radius.
+    """
+    if mode == DUAL_ACKERMANN:
+        if steering == 0.0 or not math.isfinite(steering):
+            return (0.0, 0.0, 0.0, 0.0)
+        # The wheels of a unit forward speed about the ICR that this inner angle sets (spec §3, §4):
+        # θ̇ = sgn(φ)·2v / (L/|tanφ| + W) puts the inner wheels at ±φ and the outer ones below it.
+        wz = math.copysign(2.0, steering) / (WHEELBASE / abs(math.tan(steering)) + TRACK)
+        a = [angle for _, angle in wheel_states(1.0, 0.0, wz)]
+    elif mode in (PARALLEL, SIDE_SLIP):
+        heading = _fold(steering) if math.isfinite(steering) else 0.0
+        a = [heading] * 4
+    else:
+        # Spin, and park: the spec says only that park locks the wheels "in a pattern" (UNCONFIRMED
+        # which); the spin pattern, an X seen from above, leaves no direction in which all four roll.
+        a = [angle for _, angle in wheel_states(0.0, 0.0, 1.0)]
+    return (a[0], a[1], a[2], a[3])

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 
 import can
 import pytest
@@ -14,12 +15,14 @@ import pytest
 from agent.base import ranger_codec as rc
 from firmware_shims.ranger.control import serve_tcp
 from firmware_shims.ranger.emulator import EmulatorConfig, RangerEmulator
-from firmware_shims.ranger.model import AchievedMotion, CommandedMotion
+from firmware_shims.ranger.model import TRACK, WHEELBASE, AchievedMotion, CommandedMotion, KinematicModel
 from tests.base.rig import wait_until
 
 pytestmark = pytest.mark.unit
 
 TIMEOUT = 30.0  # s for an awaited event: generous for a loaded machine, returns as soon as it happens
+COMMAND_PERIOD = 0.02  # s: the ugv_sdk demo and the driver send their commands at 50 Hz
+LSB = 1.5e-3  # rad: 0x221 and 0x271 carry mrad (the emulator rounds, the SDK truncates)
 _channels = itertools.count()
 
 
@@ -42,6 +45,29 @@ class Host:
             if msg.arbitration_id == can_id:
                 found.append(msg)
         return found
+
+    def stream(
+        self,
+        frames: Sequence[rc.CanFrame],
+        until: Callable[[list[rc.Feedback]], bool],
+        what: str,
+    ) -> list[rc.Feedback]:
+        """Send `frames` every COMMAND_PERIOD and decode all feedback until `until(history)` holds."""
+        history: list[rc.Feedback] = []
+        deadline = time.monotonic() + TIMEOUT
+        next_send = 0.0
+        while True:
+            now = time.monotonic()
+            assert now < deadline, f"{what} did not happen within {TIMEOUT} s"
+            if now >= next_send:
+                for frame in frames:
+                    self.send(frame)
+                next_send = now + COMMAND_PERIOD
+            msg = self.bus.recv(timeout=COMMAND_PERIOD)
+            if msg is not None:
+                history.append(rc.decode_frame(msg.arbitration_id, msg.data))
+                if until(history):
+                    return history
 
 
 @pytest.fixture
@@ -69,6 +95,57 @@ def emulator(channel: str, host: Host) -> Iterator[RangerEmulator]:
 def _enable(host: Host, emulator: RangerEmulator) -> None:
     host.send(rc.encode_control_mode(rc.ControlMode.CAN))
     wait_until(lambda: emulator.snapshot()["control_mode"] == 1, TIMEOUT, "CAN control")
+
+
+def _after(history: list[rc.Feedback], first: Callable[[rc.Feedback], bool]) -> list[rc.Feedback]:
+    """What came after the first frame for which `first` holds (nothing if none did)."""
+    for i, item in enumerate(history):
+        if first(item):
+            return history[i + 1 :]
+    return []
+
+
+def _steering_is(steering: float) -> Callable[[rc.Feedback], bool]:
+    """A 0x221 reporting `steering`."""
+    return lambda f: isinstance(f, rc.MotionState) and abs(f.steering - steering) < 1e-6
+
+
+def _confirmed(mode: rc.MotionMode) -> Callable[[rc.Feedback], bool]:
+    """A 0x291 reporting `mode`, no longer changing."""
+    return lambda f: isinstance(f, rc.MotionModeState) and f == (mode, False)
+
+
+def _angles(history: list[rc.Feedback]) -> list[tuple[float, float, float, float]]:
+    return [f.angles for f in history if isinstance(f, rc.SteeringAngles)]
+
+
+def _steer_actuators(history: list[rc.Feedback]) -> dict[int, rc.ActuatorHighSpeed]:
+    """The first 0x255-0x258 frame of each steering motor (5..8) in `history`."""
+    found: dict[int, rc.ActuatorHighSpeed] = {}
+    for f in history:
+        if isinstance(f, rc.ActuatorHighSpeed) and f.actuator >= 5:
+            found.setdefault(f.actuator, f)
+    return found
+
+
+def _standing(history: list[rc.Feedback]) -> bool:
+    """No wheel turned and the base reported no speed in any 0x281 / 0x221 of `history`."""
+    speeds = [f.speeds for f in history if isinstance(f, rc.WheelSpeeds)]
+    motion = [f for f in history if isinstance(f, rc.MotionState)]
+    return bool(speeds) and all(v == (0.0,) * 4 for v in speeds) and all(m.linear == 0.0 for m in motion)
+
+
+def _ackermann(inner: float) -> tuple[float, float, float, float]:
+    """FL, FR, RL, RR for a left turn (spec §4): ICR at R from the centre, front and rear mirrored."""
+    radius = (WHEELBASE / 2) / math.tan(inner) + TRACK / 2  # φi = atan((L/2)/(R − W/2))
+    outer = math.atan((WHEELBASE / 2) / (radius + TRACK / 2))
+    return (inner, outer, -inner, -outer)
+
+
+_ACROSS = math.atan2(WHEELBASE, TRACK)  # a wheel perpendicular to the line from the centre to its corner
+X_PATTERN = (-_ACROSS, _ACROSS, _ACROSS, -_ACROSS)  # spin (and park): FL, FR, RL, RR
+# The ugv_sdk Ranger demo (spec §6): dual-Ackermann, speed 0, inner steering 0.4 rad.
+DEMO = (rc.encode_motion_mode(rc.MotionMode.DUAL_ACKERMANN), rc.encode_motion_command(0.0, 0.0, 0.0, 0.4))
 
 
 def test_standby_ignores_motion_commands(host: Host, emulator: RangerEmulator) -> None:
@@ -193,3 +270,78 @@ def test_tcp_control_channel_sets_a_fault_and_reports_state(emulator: RangerEmul
 def test_unknown_fault_name_is_refused(emulator: RangerEmulator) -> None:
     with pytest.raises(ValueError, match="unknown fault"):
         emulator.set_fault("flat_tyre", True)
+
+
+def test_standing_base_turns_its_wheels_to_the_commanded_ackermann_angles(
+    host: Host, emulator: RangerEmulator
+) -> None:
+    _enable(host, emulator)
+    history = host.stream(DEMO, lambda h: bool(_angles(_after(h, _steering_is(0.4)))), "steering 0.4")
+    assert _angles(_after(history, _steering_is(0.4)))[0] == pytest.approx(_ackermann(0.4), abs=LSB)
+    assert _standing(history)
+
+
+def test_steering_actuators_report_the_wheel_angles_as_positions(
+    host: Host, emulator: RangerEmulator
+) -> None:
+    _enable(host, emulator)
+    history = host.stream(
+        DEMO, lambda h: len(_steer_actuators(_after(h, _steering_is(0.4)))) == 4, "steering 0.4"
+    )
+    actuators = _steer_actuators(_after(history, _steering_is(0.4)))
+    positions = [actuators[n].position_pulses for n in (5, 6, 7, 8)]
+    expected = [a / (2 * math.pi) * 4096 for a in _ackermann(0.4)]  # pulses on the steering axis
+    assert positions == pytest.approx(expected, abs=1.5)
+    assert [actuators[n].motor_speed_rpm for n in (5, 6, 7, 8)] == [0, 0, 0, 0]  # no longer turning
+
+
+def test_standing_base_in_parallel_mode_turns_every_wheel_to_the_heading(
+    host: Host, emulator: RangerEmulator
+) -> None:
+    _enable(host, emulator)
+    crab = [rc.encode_motion_mode(rc.MotionMode.PARALLEL), rc.encode_motion_command(0.0, 0.0, 0.0, 1.0)]
+    history = host.stream(crab, lambda h: bool(_angles(_after(h, _steering_is(1.0)))), "heading 1.0")
+    assert _angles(_after(history, _steering_is(1.0)))[0] == pytest.approx((1.0,) * 4, abs=LSB)
+    assert _standing(history)
+
+
+def test_spin_mode_change_ends_with_the_wheels_across_their_corner_radii(
+    host: Host, emulator: RangerEmulator
+) -> None:
+    _enable(host, emulator)
+    spin = [rc.encode_motion_mode(rc.MotionMode.SPIN), rc.encode_motion_command(0.0, 0.0, 0.0, 0.0)]
+    done = _confirmed(rc.MotionMode.SPIN)
+    history = host.stream(spin, lambda h: bool(_angles(_after(h, done))), "spin mode")
+    assert _angles(_after(history, done))[0] == pytest.approx(X_PATTERN, abs=LSB)
+
+
+def test_wheels_turn_back_after_a_stop_without_rolling(host: Host, emulator: RangerEmulator) -> None:
+    _enable(host, emulator)
+    mode = rc.encode_motion_mode(rc.MotionMode.PARALLEL)
+    host.stream(
+        [mode, rc.encode_motion_command(0.2, 0.0, 0.0, 1.5)],
+        lambda h: isinstance(h[-1], rc.WheelSpeeds) and any(h[-1].speeds),
+        "crabbing",
+    )
+
+    def still(f: rc.Feedback) -> bool:
+        return isinstance(f, rc.MotionState) and f == (0.0, 0.0, 0.0, 0.0)  # not 0x311's four zeros
+
+    history = host.stream(
+        [mode, rc.encode_motion_command(0.0, 0.0, 0.0, 0.0)],
+        lambda h: bool(_angles(_after(h, still))),
+        "standstill at heading 0",
+    )
+    assert _angles(_after(history, still))[0] == pytest.approx((0.0,) * 4, abs=LSB)
+
+
+def test_wheels_turn_at_the_steering_rate_not_in_one_step(channel: str, host: Host) -> None:
+    rate = 0.25  # rad/s of the 0x221 steering: slow, so that many frames fall inside the turn
+    with _emulator(channel, model=KinematicModel(steering_rate=rate)) as emu:
+        _enable(host, emu)
+        history = host.stream(DEMO, lambda h: bool(_after(h, _steering_is(0.4))), "steering 0.4")
+    inner = [a[0] for a in _angles(history)]
+    assert any(0.0 < a < 0.4 - LSB for a in inner)
+    assert inner == sorted(inner)
+    turning = [f.motor_speed_rpm for f in history if isinstance(f, rc.ActuatorHighSpeed) and f.actuator == 5]
+    assert round(rate / (2 * math.pi) * 60.0) in turning
