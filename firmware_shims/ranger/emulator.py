@@ -23,6 +23,7 @@ from firmware_shims.ranger import wire
 from firmware_shims.ranger.model import (
     CORNERS,
     DUAL_ACKERMANN,
+    PARK,
     STEERING_RATE,
     AchievedMotion,
     CommandedMotion,
@@ -121,6 +122,7 @@ class _BaseState:
     mode: int = DUAL_ACKERMANN
     mode_changing_until: float = 0.0
     reorienting: bool = False  # since a mode switch, until every wheel stands in the new mode's pattern
+    wheels_parked: bool = False  # in the park pattern since park or an e-stop, until a 0x111 outside park
     latched_errors: int = 0
     command: CommandedMotion = field(default_factory=lambda: CommandedMotion(DUAL_ACKERMANN, 0, 0, 0, 0))
     last_command_at: float = -math.inf
@@ -446,7 +448,11 @@ class RangerEmulator:
         0x271 and the steering actuators' positions agree and a new mode's pattern is reached gradually.
         """
         s = self._state
-        targets = wheel_angles(s.mode, s.achieved.steering)
+        if s.mode == PARK or self.faults.estop:
+            # Spec §1.5: park locks the wheels in a pattern, and fw V5.9.1 notes "E-stop parks the wheels".
+            s.wheels_parked = True
+        mode, steering = (PARK, 0.0) if s.wheels_parked else (s.mode, s.achieved.steering)
+        targets = wheel_angles(mode, steering)
         # A faulted base holds its wheels where they are (spec §2.7: nothing moves; which motor failed
         # is not known, so none steers).
         powered = self._vehicle_state() != VEHICLE_FAULT
@@ -484,6 +490,11 @@ class RangerEmulator:
                 else:
                     m = wire.read_motion_command(data)
                     s.command = CommandedMotion(s.mode, m.linear, m.angular, m.lateral, m.steering)
+                    if s.wheels_parked and s.mode != PARK:
+                        # Spec §1.5: out of park the wheels stay until a motion command, then turn
+                        # to the mode's pattern (and 0x291 says "changing" while they do).
+                        s.wheels_parked = False
+                        s.reorienting = True
                     s.last_command_at = now
                     s.watchdog_tripped = False
             elif can_id == 0x141:

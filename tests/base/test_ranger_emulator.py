@@ -345,3 +345,32 @@ def test_wheels_turn_at_the_steering_rate_not_in_one_step(channel: str, host: Ho
     assert inner == sorted(inner)
     turning = [f.motor_speed_rpm for f in history if isinstance(f, rc.ActuatorHighSpeed) and f.actuator == 5]
     assert round(rate / (2 * math.pi) * 60.0) in turning
+
+
+def test_wheels_leave_the_park_pattern_only_on_a_motion_command(host: Host, emulator: RangerEmulator) -> None:
+    _enable(host, emulator)
+    park = rc.encode_motion_mode(rc.MotionMode.PARK)
+    parked = _confirmed(rc.MotionMode.PARK)
+    history = host.stream([park], lambda h: bool(_angles(_after(h, parked))), "park mode")
+    assert _angles(_after(history, parked))[0] == pytest.approx(X_PATTERN, abs=LSB)
+    # Spec §1.5: to release, mode 0 then a zero motion command; the mode change alone leaves the wheels.
+    ackermann = rc.encode_motion_mode(rc.MotionMode.DUAL_ACKERMANN)
+    released = _confirmed(rc.MotionMode.DUAL_ACKERMANN)
+    history = host.stream([ackermann], lambda h: bool(_angles(_after(h, released))), "dual-Ackermann")
+    assert _angles(_after(history, released))[0] == pytest.approx(X_PATTERN, abs=LSB)
+    host.stream(
+        [ackermann, rc.encode_motion_command(0.0, 0.0, 0.0, 0.0)],
+        lambda h: bool(_angles(h)) and _angles(h)[-1] == (0.0,) * 4,
+        "the wheels to re-centre",
+    )
+
+
+def test_estop_turns_the_wheels_to_the_park_pattern(host: Host, emulator: RangerEmulator) -> None:
+    _enable(host, emulator)
+    host.stream(DEMO, lambda h: any(a[0] > 0.3 for a in _angles(h)), "the wheels to steer")
+    emulator.set_fault("estop", True)  # spec §1.5: firmware V5.9.1 notes say "E-stop parks the wheels"
+    host.stream(
+        DEMO,
+        lambda h: bool(_angles(h)) and _angles(h)[-1] == pytest.approx(X_PATTERN, abs=LSB),
+        "the park pattern",
+    )
