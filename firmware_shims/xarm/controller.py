@@ -17,13 +17,14 @@ import numpy as np
 
 from firmware_shims.xarm import protocol
 from firmware_shims.xarm.currents import CurrentModel, DefaultCurrentModel
-from firmware_shims.xarm.kinematics import XArm6Kinematics
+from firmware_shims.xarm.kinematics import Matrix, XArm6Kinematics
 from firmware_shims.xarm.protocol import Request
 
 log = logging.getLogger(__name__)
 
 DEFAULT_VERSION = "6,6,XI1304,AC1303,v2.3.0"  # fw 2.3.0: duration, protocol 3, reg 21 common form
 INITIAL_ANGLES = (0.0, -0.3, -0.9, 0.0, 1.2, 0.0)  # flange pointing down, away from singularities
+HOME_ANGLES = (0.0,) * 6  # move_gohome (reg 25): the SDK documents it as "Back to zero"
 GRIPPER_SLAVE = 8
 RS485_HOST_TOOL = 9
 BAUD_INDEX_ADDR = 0x0A0B
@@ -149,6 +150,8 @@ class Controller:
         self.twist = np.zeros(6)  # base frame, m/s and rad/s
         self.joint_speed_cmd = np.zeros(6)
         self.deadline_ns: int | None = None
+        self.joint_target: Matrix | None = None  # a position-mode joint move in progress (reg 25)
+        self.joint_target_speed = 0.0  # rad/s of the joint that has furthest to go
         self.currents_a: tuple[float, ...] = (0.0,) * 6
         self.gripper = GripperState()
         self.commands: collections.deque[CommandRecord] = collections.deque(maxlen=4096)
@@ -171,6 +174,7 @@ class Controller:
         self.joint_speed_cmd = np.zeros(6)
         self.qd = np.zeros(6)
         self.deadline_ns = None
+        self.joint_target = None
 
     def _can_move(self) -> bool:
         return self.enabled and not self.error_code and self.state in (STATE_MOVING, STATE_READY)
@@ -261,6 +265,11 @@ class Controller:
             return b""
         if reg == 21 and len(p) >= 43:
             return bytes(3)
+        if reg == 25 and len(p) >= 12:
+            if len(p) >= 13 and p[12] > 0:
+                return bytes(3)  # only_check_type: check the path for self-collision (none here), do not move
+            self._go_home(protocol.read_f32s(p, 1)[0])
+            return b""
         if reg == 128 and len(p) >= 3:
             addr = struct.unpack_from(">H", p, 1)[0]
             return struct.pack(">i", BAUD_INDEX_2M if addr == BAUD_INDEX_ADDR else 0)
@@ -272,15 +281,17 @@ class Controller:
             if p[0] != RS485_HOST_TOOL:
                 return bytes([p[0]])
             return bytes([p[0]]) + self.gripper.rtu(p[1:])
-        return b""  # 21/22/23/24/25/83, 127/129, 253/254, settings: accepted (moves are not executed)
+        return b""  # 21/22/23/24/83, 127/129, 253/254, settings: accepted (moves are not executed)
 
     def _set_state(self, requested: int) -> None:
         if requested == 0:
             if self.enabled and not self.error_code:
-                self.state = STATE_READY
+                self.state = STATE_READY if self.joint_target is None else STATE_MOVING
         elif requested == STATE_PAUSED:
             self.state = STATE_PAUSED
+            target = self.joint_target
             self._halt()
+            self.joint_target = target  # a paused joint move goes on after set_state(0); velocities do not
         elif requested in (STATE_STOPPED, 6):  # 6 = decelerate to stop
             self.state = STATE_STOPPED
             self._halt()
@@ -312,6 +323,28 @@ class Controller:
         moving = bool(np.any(values != 0.0))
         self.state = STATE_MOVING if moving else STATE_READY
 
+    def _go_home(self, speed: float) -> None:
+        """Reg 25 [speed rad/s, acc rad/s², mvtime]: a joint move to HOME_ANGLES, executed by `step`.
+
+        Executed only in position mode (0), as reg 81/82 only in modes 4/5; what the controller does
+        with reg 25 in another mode is UNCONFIRMED, so there it is accepted and ignored. The
+        acceleration is not modelled: at the SDK's default (500 °/s²) the ramp to its default 20 °/s
+        takes 40 ms.
+        """
+        if not self._can_move() or self.mode != 0 or not (math.isfinite(speed) and speed > 0.0):
+            return
+        self._halt()
+        self.joint_target = np.array(HOME_ANGLES, dtype=np.float64)
+        self.joint_target_speed = speed
+        self.state = STATE_MOVING
+
+    def _joint_move_rates(self) -> Matrix:
+        """A synchronised joint move: the furthest joint at the commanded speed, all arriving together."""
+        assert self.joint_target is not None
+        delta = self.joint_target - self.q
+        furthest = float(np.max(np.abs(delta)))
+        return np.zeros(6) if furthest == 0.0 else delta * (self.joint_target_speed / furthest)
+
     # ------------------------------------------------------------------ physics and reports
     def step(self, now_ns: int) -> None:
         """Integrate velocities over the time since the last step; apply the duration auto-stop."""
@@ -324,7 +357,9 @@ class Controller:
                 if self.state == STATE_MOVING:
                     self.state = STATE_READY
             if self._can_move() and dt > 0.0:
-                if self.mode == 5 and np.any(self.twist != 0.0):
+                if self.joint_target is not None:
+                    qd = self._joint_move_rates()
+                elif self.mode == 5 and np.any(self.twist != 0.0):
                     qd = self.kinematics.joint_rates(self.q, self.twist)
                 elif self.mode == 4 and np.any(self.joint_speed_cmd != 0.0):
                     qd = self.joint_speed_cmd.copy()
@@ -334,8 +369,15 @@ class Controller:
                 scale = float(np.max(np.abs(qd) / limit)) if np.any(qd) else 0.0
                 if scale > 1.0:
                     qd /= scale  # keep direction, respect every joint's speed limit
-                self.qd = qd
-                self.q = self.kinematics.clamp(self.q + qd * dt)
+                target = self.joint_target
+                if target is not None and np.all(np.abs(target - self.q) <= np.abs(qd) * dt):
+                    self.q = self.kinematics.clamp(target)  # arrives within this step
+                    self.qd = np.zeros(6)
+                    self.joint_target = None
+                    self.state = STATE_READY
+                else:
+                    self.qd = qd
+                    self.q = self.kinematics.clamp(self.q + qd * dt)
             else:
                 self.qd = np.zeros(6)
             self.gripper.step(dt)

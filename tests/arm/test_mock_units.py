@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from firmware_shims.xarm import protocol
-from firmware_shims.xarm.controller import Controller, GripperState
+from firmware_shims.xarm.controller import INITIAL_ANGLES, Controller, GripperState
 from firmware_shims.xarm.currents import DefaultCurrentModel, TorqueCurrentModel
 from firmware_shims.xarm.kinematics import XArm6Kinematics, matrix_rpy, rpy_matrix
 from firmware_shims.xarm.protocol import Request
@@ -180,3 +180,67 @@ def test_control_reset_also_ends_an_injected_spike() -> None:
     assert server.control('{"op": "reset"}')["ok"]
     server.controller.step(0)
     assert server.controller.currents_a == pytest.approx(calm)
+
+
+def _position_mode_controller() -> Controller:
+    c = Controller()
+    for reg, params in ((11, bytes([8, 1])), (19, bytes([0, 0])), (12, bytes([0]))):
+        c.handle(_req(reg, params), 0)
+    c.step(0)
+    return c
+
+
+def _go_home(speed: float) -> Request:
+    """Reg 25 as the SDK's move_gohome sends it: speed rad/s, acc rad/s², mvtime."""
+    return _req(25, protocol.f32s([speed, 8.726646, 0.0]))
+
+
+def _joint_states(c: Controller) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Positions and velocities of joints 1-6 as get_joint_states reads them (reg 42, num 3)."""
+    _, payload = c.handle(_req(42, bytes([3])), 0)
+    values = protocol.read_f32s(payload, 21)
+    return values[:6], values[7:13]
+
+
+def _run(c: Controller, from_ms: int, to_ms: int) -> None:
+    for t_ms in range(from_ms + 10, to_ms + 1, 10):  # the server's 100 Hz physics tick
+        c.step(t_ms * 1_000_000)
+
+
+def test_go_home_moves_the_joints_together_at_the_commanded_speed() -> None:
+    c = _position_mode_controller()
+    start = np.array(_joint_states(c)[0])
+    furthest = float(np.max(np.abs(start)))
+    c.handle(_go_home(0.5), 0)
+    _run(c, 0, 100)
+    positions, velocities = _joint_states(c)
+    # The furthest joint moves at 0.5 rad/s and the others in proportion, so all arrive together.
+    assert positions == pytest.approx(start * (1.0 - 0.5 * 0.1 / furthest), abs=1e-6)
+    assert velocities == pytest.approx(-start * 0.5 / furthest, abs=1e-6)
+    assert c.handle(_req(13), 0)[1] == bytes([1])  # moving
+
+
+def test_go_home_ends_with_every_joint_at_zero_and_the_arm_ready() -> None:
+    c = _position_mode_controller()
+    c.handle(_go_home(0.5), 0)
+    _run(c, 0, 3000)  # 1.2 rad at 0.5 rad/s: 2.4 s
+    assert _joint_states(c) == ((0.0,) * 6, (0.0,) * 6)
+    assert c.handle(_req(13), 0)[1] == bytes([2])
+
+
+def test_go_home_is_ignored_outside_position_mode() -> None:
+    c = _ready_controller()  # mode 5
+    c.handle(_go_home(0.5), 0)
+    _run(c, 0, 100)
+    assert _joint_states(c)[0] == pytest.approx(INITIAL_ANGLES, abs=1e-6)
+
+
+def test_a_paused_go_home_goes_on_after_set_state_0() -> None:
+    c = _position_mode_controller()
+    c.handle(_go_home(0.5), 0)
+    c.handle(_req(12, bytes([3])), 0)
+    _run(c, 0, 3000)
+    assert _joint_states(c)[0] == pytest.approx(INITIAL_ANGLES, abs=1e-6)
+    c.handle(_req(12, bytes([0])), 3_000_000_000)
+    _run(c, 3000, 6000)
+    assert _joint_states(c)[0] == (0.0,) * 6

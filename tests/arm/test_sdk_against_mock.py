@@ -65,6 +65,19 @@ def test_every_spec_section_5_call_returns_0(rich_api: Any) -> None:
     assert api.state == 4
 
 
+def test_move_gohome_returns_once_every_joint_reads_back_zero(rich_api: Any) -> None:
+    api = rich_api
+    assert [api.motion_enable(True), api.set_mode(0), api.set_state(0)] == [0, 0, 0]
+    assert api.get_servo_angle()[1][:6] != pytest.approx([0.0] * 6, abs=0.1)  # it starts away from home
+    assert api.move_gohome(speed=1.0, wait=True, timeout=60.0) == 0  # rad/s: 1.2 rad to go
+    code, (positions, velocities, _) = api.get_joint_states()
+    assert code == 0
+    assert positions[:6] == pytest.approx([0.0] * 6, abs=1e-6)
+    assert velocities[:6] == pytest.approx([0.0] * 6, abs=1e-6)
+    assert api.get_state() == (0, 2)
+    assert wait_for(lambda: api.angles[:6] == pytest.approx([0.0] * 6, abs=1e-6), 30.0)  # reports too
+
+
 def test_cartesian_velocity_with_duration_moves_the_tcp_then_stops(rich_api: Any, mock: MockProcess) -> None:
     api = rich_api
     assert [api.motion_enable(True), api.set_mode(5), api.set_state(0)] == [0, 0, 0]
