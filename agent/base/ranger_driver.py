@@ -1,9 +1,13 @@
 """`RangerBase`: the AgileX Ranger Mini 2 driven over CAN (SocketCAN on the robot, any python-can bus).
 
 Two threads: `owmm-ranger-rx` decodes feedback and owns the bus (reopening it with backoff when it
-fails); `owmm-ranger-tx` streams the current command at `stream_rate`, ramped by the acceleration
+fails); `owmm-ranger-tx` computes the current command at `stream_rate`, ramped by the acceleration
 limits, switching motion mode only once 0x221 reports standstill, and streams zeros once the agent has not
 refreshed its command for `hold_time` (the base's own 500 ms timeout is the second line of defence).
+On SocketCAN the kernel's broadcast manager sends the 0x111 frames on its own timer, so their period does
+not depend on this process getting the GIL; each period the thread refreshes the frame, and when it
+stops refreshing the kernel stops sending after `kernel_stream_deadman` (`command_stream`, agent/base/bcm.py).
+On other interfaces (python-can's virtual bus) the thread sends each frame itself.
 """
 
 from __future__ import annotations
@@ -25,8 +29,10 @@ from typing import Any, Generic, Literal, TypeVar
 import can
 
 from agent.base import ranger_codec as rc
+from agent.base.bcm import KernelCyclicFrame
 from agent.base.frame_time import StampVerdict, frame_time
 from agent.base.interface import BaseLimits, MobileBase, WheelOdometry
+from agent.base.odometer_check import OdometerWindow, close_window, int32_delta_m
 from agent.base.ranger_kinematics import (
     SPIN_RIM_RADIUS,
     ParallelReverse,
@@ -86,6 +92,16 @@ class RangerConfig:
     reconnect_backoff: float = 0.1  # s, first wait after the bus fails; doubles
     reconnect_backoff_max: float = 2.0  # s
     max_integration_gap: float = 0.5  # s: a longer gap between 0x221 frames is integrated over this
+    # The 0x311 cross-check of the dead-reckoned pose (agent/base/odometer_check.py): "off"; "flag" =
+    # count and log windows where the two paths disagree; "correct" = also rescale each window's motion
+    # to the odometers' length, which holds across dropped, late or gapped 0x221 frames. What 0x311
+    # counts on the RM2 is UNCONFIRMED, so "flag" is the default: confirm it on the base first
+    # (docs/unconfirmed.md). odometer_window: m of travel per compared window; a window disagrees
+    # beyond odometer_tolerance (m) or odometer_tolerance_ratio of its length, whichever is larger.
+    odometer_check: Literal["off", "flag", "correct"] = "flag"
+    odometer_window: float = 0.1
+    odometer_tolerance: float = 0.005
+    odometer_tolerance_ratio: float = 0.03
     # Odometry dt: "bus" = the interface's frame timestamps where it gives them (kernel receive time on
     # SocketCAN), "receive" = this driver's receive stamps on its Clock.
     integration_time: Literal["bus", "receive"] = "bus"
@@ -110,6 +126,13 @@ class RangerConfig:
     # SCHED_FIFO priority (1..99) for the stream thread, for a loaded robot computer; needs CAP_SYS_NICE
     # (a failure is logged and the thread runs at normal priority). None: normal scheduling.
     stream_priority: int | None = None
+    # Who times the 0x111 frames: "kernel" = SocketCAN's broadcast manager (CAN_BCM; needs the can-bcm
+    # module), "thread" = the stream thread sends each one, "auto" = kernel on socketcan where the
+    # can-bcm module answers (else thread, with a warning), thread elsewhere.
+    command_stream: Literal["auto", "kernel", "thread"] = "auto"
+    # s the kernel keeps sending the last command once the stream thread stops refreshing it (a hung
+    # process); then the base's own 500 ms timeout stops it. At least one period, at most 0.5 s.
+    kernel_stream_deadman: float = 0.1
 
     def __post_init__(self) -> None:
         positive = (
@@ -126,6 +149,9 @@ class RangerConfig:
             "reconnect_backoff_max",
             "max_integration_gap",
             "max_bus_stamp_age",
+            "odometer_window",
+            "odometer_tolerance",
+            "odometer_tolerance_ratio",
         )
         for name in positive:
             value = getattr(self, name)
@@ -156,6 +182,20 @@ class RangerConfig:
             raise ValueError(f"parallel_reverse = {self.parallel_reverse!r}")
         if not self.interface or not self.channel:
             raise ValueError("interface and channel must be non-empty")
+        if self.odometer_check not in ("off", "flag", "correct"):
+            raise ValueError(f"odometer_check = {self.odometer_check!r}: expected off, flag or correct")
+        if self.command_stream not in ("auto", "kernel", "thread"):
+            raise ValueError(f"command_stream = {self.command_stream!r}: expected auto, kernel or thread")
+        if self.command_stream == "kernel" and self.interface != "socketcan":
+            raise ValueError(
+                f'command_stream = "kernel" needs interface = "socketcan", not {self.interface!r}'
+            )
+        deadman = self.kernel_stream_deadman
+        if not (isinstance(deadman, int | float) and 1.0 / self.stream_rate <= deadman <= 0.5):
+            raise ValueError(
+                f"kernel_stream_deadman = {deadman!r}: expected one stream period "
+                f"({1.0 / self.stream_rate:g} s) to 0.5 s"
+            )
 
 
 class RangerRefusedError(DeviceError):
@@ -238,6 +278,9 @@ class RangerStats:
     future_stamps: int = 0  # bus stamps after the frame was read: stamped with the read time instead
     old_stamps: int = 0  # bus stamps older than max_bus_stamp_age when read: kept, so they look stale
     thread_errors: int = 0  # unexpected exceptions in the stream or receive thread (logged, survived)
+    kernel_stream_restarts: int = 0  # times the kernel's 0x111 stream was (re)started: 1 per bus, + stalls
+    odometer_windows: int = 0  # 0x311 cross-check windows closed
+    odometer_disagreements: int = 0  # of which the 0x221 path and the odometers' disagreed
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -261,6 +304,7 @@ class RangerState:
     version: Stamped[rc.VersionInfo] | None = None
     version_text: str = ""
     sent_twist: BodyTwist = ZERO_BODY_TWIST
+    command_stream: Literal["kernel", "thread"] = "thread"  # who times the 0x111 frames now
     stats: RangerStats = field(default_factory=RangerStats)
 
 
@@ -379,6 +423,7 @@ class RangerBase(MobileBase):
         self._period = 1.0 / config.stream_rate
         self._max_bus_stamp_age_ns = round(config.max_bus_stamp_age * 1e9)
         self._saved_switch_interval: float | None = None
+        self._kernel_stream: KernelCyclicFrame | None = None  # guarded by the send lock
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -399,9 +444,15 @@ class RangerBase(MobileBase):
         self._last_motion: tuple[int, BodyTwist] | None = None  # (frame stamp, measured twist)
         self._last_motion_time_ns: int | None = None  # the time base the integration uses
         self._odometer_origin: rc.Odometers | None = None
+        self._odometer_window: OdometerWindow | None = None
+        self._last_motion_wire: rc.MotionState | None = None
         self._version_chunks: list[rc.VersionTextChunk] = []
         self._last_enable_ns = 0
         self._light_count = 0
+        c = self.config
+        self._wants_kernel_stream = c.command_stream == "kernel" or (
+            c.command_stream == "auto" and c.interface == "socketcan"
+        )
 
     # --- lifecycle ------------------------------------------------------------------------------
 
@@ -414,6 +465,14 @@ class RangerBase(MobileBase):
             raise DeviceConnectionError(
                 f"cannot open CAN {self.config.interface}:{self.config.channel}: {err}"
             ) from err
+        if self.config.take_control:
+            with self._send_lock:
+                try:
+                    self._attach_kernel_stream()
+                except DeviceConnectionError:
+                    self._bus.shutdown()
+                    self._bus = None
+                    raise
         self._update(link=LinkState.RECOVERING)
         wanted_interval = self.config.gil_switch_interval
         if wanted_interval is not None and sys.getswitchinterval() > wanted_interval:
@@ -476,6 +535,7 @@ class RangerBase(MobileBase):
                     log.error("%s did not stop within %s s", thread.name, _THREAD_JOIN_TIMEOUT_S)
         self._tx_thread = self._rx_thread = None
         with self._send_lock:
+            self._detach_kernel_stream()
             if self._bus is not None:
                 try:
                     self._bus.shutdown()
@@ -776,8 +836,13 @@ class RangerBase(MobileBase):
                 continue
             if delay > 0:
                 self._stop_event.wait(delay * 1e-9)
-        # Leaving control: a last zero command so the base does not wait for its own timeout.
-        self._send(rc.encode_motion_command(0.0, 0.0, 0.0, 0.0))
+        # Leaving control: a last zero command so the base does not wait for its own timeout. The
+        # kernel's stream gets it first, so no later frame of its carries the old command, then the
+        # bus at once (the stream is deleted when the bus closes).
+        zero = rc.encode_motion_command(0.0, 0.0, 0.0, 0.0)
+        self._send(zero)
+        if self._kernel_stream is not None:
+            self._send(zero, immediate=True)
 
     def _tx_once(self) -> None:
         now = self.clock.now_ns()
@@ -834,10 +899,67 @@ class RangerBase(MobileBase):
 
     # --- bus I/O -----------------------------------------------------------------------------------
 
-    def _send(self, frame: rc.CanFrame) -> bool:
-        """Send with bounded retries on ENOBUFS / a full queue; flag the bus as failed on a fatal error."""
+    def _attach_kernel_stream(self) -> None:
+        """Open the broadcast manager's 0x111 stream beside a newly opened bus (under the send lock).
+
+        Raises DeviceConnectionError where `command_stream = "kernel"` and the BCM cannot be opened;
+        under "auto" the thread streams instead, with a warning.
+        """
+        if not self._wants_kernel_stream:
+            return
+        c = self.config
+        stream = KernelCyclicFrame(
+            c.channel, rc.ID_MOTION_COMMAND, period_s=self._period, deadman_s=c.kernel_stream_deadman
+        )
+        try:
+            stream.open()
+        except OSError as err:
+            if c.command_stream == "kernel":
+                raise DeviceConnectionError(
+                    f"cannot open SocketCAN's broadcast manager on {c.channel} ({err}); "
+                    'load the can-bcm module or set command_stream = "thread"'
+                ) from err
+            log.warning("no CAN broadcast manager on %s (%s): the stream thread sends 0x111", c.channel, err)
+            self._wants_kernel_stream = False
+            return
+        self._kernel_stream = stream
+        self._update(command_stream="kernel")
+
+    def _detach_kernel_stream(self) -> None:
+        """Delete the kernel's 0x111 stream (under the send lock); the kernel stops sending at once."""
+        stream, self._kernel_stream = self._kernel_stream, None
+        if stream is not None:
+            stream.close()
+            self._update(command_stream="thread")
+
+    def _refresh_kernel_stream(self, stream: KernelCyclicFrame, frame: rc.CanFrame) -> bool:
+        """Hand the kernel the next 0x111 data (under the send lock); a failure is handled like a send's."""
+        restarts = stream.restarts
+        try:
+            stream.refresh(frame.data)
+        except OSError as err:
+            if err.errno in _FATAL_SEND_ERRNOS:
+                self._flag_bus_failure(f"command stream failed: {err}")
+            else:
+                self._count("send_failures")
+                log.warning("kernel command stream refused a refresh: %s", err)
+            return False
+        if stream.restarts != restarts:
+            self._count("kernel_stream_restarts")
+        self._count("frames_sent")
+        log.log(TRACE, "kernel stream %03X#%s", frame.can_id, frame.data.hex())
+        return True
+
+    def _send(self, frame: rc.CanFrame, *, immediate: bool = False) -> bool:
+        """Send with bounded retries on ENOBUFS / a full queue; flag the bus as failed on a fatal error.
+
+        0x111 goes to the kernel's stream where there is one, unless `immediate` (then on the bus now).
+        """
         msg = can.Message(arbitration_id=frame.can_id, data=frame.data, is_extended_id=False)
         with self._send_lock:
+            stream = self._kernel_stream
+            if stream is not None and frame.can_id == rc.ID_MOTION_COMMAND and not immediate:
+                return self._refresh_kernel_stream(stream, frame)
             bus = self._bus
             if bus is None:
                 return False
@@ -903,6 +1025,16 @@ class RangerBase(MobileBase):
                     continue
                 with self._send_lock:
                     self._bus = new_bus
+                    try:
+                        if self.config.take_control:
+                            self._attach_kernel_stream()
+                    except DeviceConnectionError as err:
+                        self._bus = None
+                        new_bus.shutdown()
+                        log.debug("CAN bus reopened but its command stream is not: %s", err)
+                        reopen_at = time.monotonic() + backoff
+                        backoff = min(backoff * 2.0, self.config.reconnect_backoff_max)
+                        continue
                 self._update(link=LinkState.RECOVERING)
                 self._count("reconnects")
                 log.info("CAN bus reopened; waiting for feedback")
@@ -929,6 +1061,7 @@ class RangerBase(MobileBase):
     def _on_bus_failure(self, reason: str) -> None:
         log.warning("CAN bus failed (%s): command stream stopped, reconnecting", reason)
         with self._send_lock:
+            self._detach_kernel_stream()
             bus, self._bus = self._bus, None
             if bus is not None:
                 try:
@@ -1038,6 +1171,7 @@ class RangerBase(MobileBase):
                 f["odometers"] = stamped
                 if self._odometer_origin is None:
                     self._odometer_origin = decoded
+                self._check_odometers(decoded)
             case rc.BmsBasic():
                 f["bms"] = stamped
             case rc.BmsExtended():
@@ -1068,6 +1202,7 @@ class RangerBase(MobileBase):
         if mode is None:
             return
         twist = feedback_to_twist(motion, mode.value.mode)
+        last_wire = self._last_motion_wire
         if self._last_motion is not None and self._last_motion_time_ns is not None:
             last_twist = self._last_motion[1]
             dt = (time_ns - self._last_motion_time_ns) * 1e-9
@@ -1077,8 +1212,60 @@ class RangerBase(MobileBase):
             if dt > 0.0:
                 mean = BodyTwist(*((a + b) * 0.5 for a, b in zip(last_twist, twist, strict=True)))
                 self._pose = integrate_twist(self._pose, mean, dt)
+                if self._odometer_window is not None and last_wire is not None:
+                    spinning = mode.value.mode is rc.MotionMode.SPIN
+                    self._odometer_window = self._odometer_window.advanced(
+                        path_m=0.0 if spinning else 0.5 * (last_wire.linear + motion.linear) * dt,
+                        spin_rad=0.5 * (last_twist.wz + twist.wz) * dt if spinning else 0.0,
+                    )
         self._last_motion = (stamp_ns, twist)
+        self._last_motion_wire = motion
         self._last_motion_time_ns = time_ns
+
+    def _check_odometers(self, odometers: rc.Odometers) -> None:
+        """Close the 0x311 window once the wheels rolled `odometer_window` or the base stopped (under
+        the lock): count a disagreement, and in "correct" keep the rescaled pose."""
+        c = self.config
+        if c.odometer_check == "off":
+            return
+        window = self._odometer_window
+        if window is None or self._last_motion is None:
+            self._odometer_window = OdometerWindow(self._pose, odometers.left_mm, odometers.right_mm)
+            return
+        rolled = max(
+            abs(int32_delta_m(odometers.left_mm, window.left_mm)),
+            abs(int32_delta_m(odometers.right_mm, window.right_mm)),
+            abs(window.path_m),
+            abs(window.spin_rad) * SPIN_RIM_RADIUS,
+        )
+        standing = self._last_motion[1].is_zero()
+        if rolled < c.odometer_window and not (standing and rolled > 0.0):
+            return
+        verdict = close_window(
+            window,
+            self._pose,
+            left_mm=odometers.left_mm,
+            right_mm=odometers.right_mm,
+            rim_radius_m=SPIN_RIM_RADIUS,
+            tolerance_m=c.odometer_tolerance,
+            tolerance_ratio=c.odometer_tolerance_ratio,
+            correct=c.odometer_check == "correct",
+        )
+        self._stats["odometer_windows"] += 1
+        if verdict.disagrees:
+            self._stats["odometer_disagreements"] += 1
+            log.log(
+                logging.WARNING if self._stats["odometer_disagreements"] == 1 else logging.DEBUG,
+                "0x221 integrated %.3f m and %.3f rad of spin where the 0x311 odometers rolled %.3f m and "
+                "%.3f rad (%s)",
+                verdict.integrated_path_m,
+                verdict.integrated_spin_rad,
+                verdict.odometer_path_m,
+                verdict.odometer_spin_rad,
+                "rescaled to the odometers" if c.odometer_check == "correct" else "flagged only",
+            )
+        self._pose = verdict.pose
+        self._odometer_window = OdometerWindow(self._pose, odometers.left_mm, odometers.right_mm)
 
 
 def _no_fault(state: RangerState) -> bool:

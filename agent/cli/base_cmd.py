@@ -83,6 +83,11 @@ def run_drive(args: argparse.Namespace) -> int:
         print(f"last sent twist: vx {sent.vx:+.3f} m/s  vy {sent.vy:+.3f} m/s  wz {sent.wz:+.3f} rad/s")
         print(f"odometry moved:  x {pose.x:+.3f} m  y {pose.y:+.3f} m  yaw {pose.yaw:+.3f} rad")
         print(f"odometers:       {base.odometer().distance:+.3f} m (mean of left and right)")
+        st = base.state().stats
+        print(
+            f"odometer check:  {st.odometer_windows} windows, {st.odometer_disagreements} disagreed "
+            f"(odometer_check = {config.odometer_check})"
+        )
     return 0
 
 

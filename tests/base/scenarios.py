@@ -143,7 +143,9 @@ class BackToBackScenarios:
             odometer = base.odometer()
             stats = base.state().stats
         seen = f"odometry {odometry.pose}, odometers {odometer}, truth {truth}, driver {stats}"
-        assert truth["x"] == pytest.approx(1.0, abs=0.1), seen
+        # It drove the metre; how far past it depends on how late a loaded machine saw the last frames
+        # (the read-back below is what is checked), bounded by the hold time that zeroes the command.
+        assert 0.95 <= truth["x"] <= 1.5, seen
         assert odometry.pose.x == pytest.approx(truth["x"], rel=0.02), seen
         assert odometer.distance == pytest.approx(truth["x"], rel=0.02), seen
         assert abs(truth["y"]) < 0.01

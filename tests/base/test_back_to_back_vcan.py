@@ -1,15 +1,13 @@
 """The same scenarios on a real kernel vcan0 (socketcan), the emulator as a separate process.
 
-Runs inside User-Mode Linux through tests/vcan/run.py where the host kernel has no CAN. Syscalls are
-slow there (about 1,400 frames/s between two buses), so the emulator publishes the actuator and driver
-frames at lower rates and every wait is generous; these tests check behaviour, not speed.
+Runs in a guest kernel through tests/vcan/run.py where the host kernel has no CAN. User code is slower
+there, so the emulator publishes at lower rates (tests/base/conftest.py) and every wait is generous;
+these tests check behaviour, not speed.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import socket
-from collections.abc import Iterator
 
 import pytest
 
@@ -19,31 +17,15 @@ from agent.base.ranger_driver import LinkState, RangerBase, RangerConfig, Ranger
 from agent.types import BodyTwist
 from tests.base.rig import ProcessEmulator, wait_until
 from tests.base.scenarios import BackToBackScenarios, MakeBase
-from tests.vcan.fixtures import VCAN_CHANNEL, VcanLink
+from tests.vcan.fixtures import VcanLink
 
 pytestmark = pytest.mark.vcan
 
-# About 250 frames/s instead of the full 890: under a loaded UML the driver's receive loop otherwise
-# falls behind, the socket backlog delays odometry by up to a second and the 1 m drive overshoots.
-UML_RATES = ["--main-rate-hz", "25", "--actuator-rate-hz", "5", "--driver-rate-hz", "1", "--bms-rate-hz", "1"]
-
-
-@pytest.fixture(scope="module")
-def emulator_process() -> Iterator[ProcessEmulator]:
-    # Module-scoped (one process for the class); `vcan_channel` is function-scoped, so check here too.
-    try:
-        socket.if_nametoindex(VCAN_CHANNEL)
-    except OSError:
-        pytest.fail(f"no {VCAN_CHANNEL} on this kernel: run the vcan tier with tests/vcan/run.py")
-    emu = ProcessEmulator(["--interface", "socketcan", "--channel", VCAN_CHANNEL, *UML_RATES])
-    yield emu
-    emu.close()
-
 
 @pytest.fixture
-def emulator(vcan_channel: str, emulator_process: ProcessEmulator) -> ProcessEmulator:
-    emulator_process.reset()
-    return emulator_process
+def emulator(vcan_channel: str, vcan_emulator_process: ProcessEmulator) -> ProcessEmulator:
+    vcan_emulator_process.reset()
+    return vcan_emulator_process
 
 
 @pytest.fixture
