@@ -48,6 +48,7 @@ from agent.policy.losses import (
     reward_advantage,
     smoothed_type_log_likelihood,
 )
+from agent.policy.optimizers import EagerAdam, EagerSGD
 from agent.policy.policy import Policy, PolicySample
 from agent.storage import atomic_write_bytes
 
@@ -238,9 +239,7 @@ class PolicyTrainer:
         val = episodes_to_batch([episodes[i] for i in order[:n_val]], self.policy_config)
         train = episodes_to_batch([episodes[i] for i in order[n_val:]], self.policy_config)
         net = self.policy.network
-        optimizer = torch.optim.Adam(
-            net.parameters(), lr=cfg.bc_learning_rate, weight_decay=cfg.bc_weight_decay
-        )
+        optimizer = EagerAdam(net.parameters(), lr=cfg.bc_learning_rate, weight_decay=cfg.bc_weight_decay)
         generator = torch.Generator().manual_seed(cfg.seed)
         best_loss, best_epoch, best_state = math.inf, -1, copy.deepcopy(net.state_dict())
         epoch = 0
@@ -502,9 +501,9 @@ class PolicyTrainer:
                 groups = [{"params": others}, {"params": stds}]
             self._set_learning_rates(groups)
             if self.config.online_optimizer == "sgd":
-                self._online_optimizer = torch.optim.SGD(groups)
+                self._online_optimizer = EagerSGD(groups)
             else:
-                self._online_optimizer = torch.optim.Adam(groups)
+                self._online_optimizer = EagerAdam(groups)
         return self._online_optimizer
 
     def _set_learning_rates(self, groups: Sequence[dict[str, Any]]) -> None:
