@@ -10,10 +10,12 @@ the alignment is a state: anchored from the current estimate when VO (re)appears
 with motion to model VO drift. A VO pose measures `T_odom_vo⁻¹ ⊕ pose`; wheel odometry measures the
 body twist, with the components the motion mode fixes at zero as tight zero measurements.
 
-filterpy's `ExtendedKalmanFilter` holds the arrays (x, P, F, Q, K, y, S, SI, x_prior, P_prior,
+`EKFArrays` holds the arrays under filterpy's names (x, P, F, Q, K, y, S, SI, x_prior, P_prior,
 x_post, P_post); predict and update are written here with preallocated numpy, so that each update
 is gated on its Mahalanobis distance before it touches the state (filterpy's `update` has no gate),
-with the measurement Jacobians written out beside their equations.
+with the measurement Jacobians written out beside their equations. filterpy itself is not imported:
+it pulls in scipy.linalg and scipy.stats (45 MiB on the robot) for arrays this module fills itself;
+tests/odometry/test_fusion_reference.py checks an update against filterpy's.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import enum
 import logging
 import math
 from dataclasses import dataclass, fields
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -165,6 +167,35 @@ class PoseEstimate(NamedTuple):
         return math.sqrt(max(float(self.covariance[2, 2]), 0.0))
 
 
+def chi2_quantile(p: float, *, df: int) -> float:
+    """The χ²(df) quantile at `p`, as `scipy.stats.chi2.ppf(p, df)` computes it (`2·P⁻¹(df/2, p)`, the
+    inverse regularised lower incomplete gamma function), from scipy.special alone: scipy.stats costs
+    45 MiB more to import, for this one number."""
+    # Imported here: reading the config (`owmm --help`, `owmm config check`) needs no scipy.
+    from scipy.special import gammaincinv  # noqa: PLC0415
+
+    return float(2.0 * gammaincinv(df / 2.0, p))
+
+
+class EKFArrays:
+    """The EKF's arrays under filterpy's `ExtendedKalmanFilter` names, shapes and initial values; the
+    filter writes x, P, F, Q and the priors and posteriors itself (`OdometryFilter.reset`)."""
+
+    def __init__(self, *, dim_x: int, dim_z: int) -> None:
+        self.x: FloatArray = np.zeros((dim_x, 1))
+        self.P: FloatArray = np.eye(dim_x)
+        self.F: FloatArray = np.eye(dim_x)
+        self.Q: FloatArray = np.eye(dim_x)
+        self.R: FloatArray = np.eye(dim_z)
+        # the last accepted update's gain, residual, innovation covariance and its inverse
+        self.K: npt.NDArray[np.floating[Any]] = np.zeros((dim_x, dim_z))
+        self.y: npt.NDArray[np.floating[Any]] = np.zeros((dim_z, 1))
+        self.S: npt.NDArray[np.floating[Any]] = np.zeros((dim_z, dim_z))
+        self.SI: npt.NDArray[np.floating[Any]] = np.zeros((dim_z, dim_z))
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+
+
 class OdometryFilter:
     """EKF fusing wheel odometry (body twist) with T265 poses and twists; see the module docstring.
 
@@ -173,13 +204,8 @@ class OdometryFilter:
 
     def __init__(self, config: FusionConfig, *, pose: Pose2D = ORIGIN, stamp_ns: int = 0):
         self.config = config
-        # Imported here: filterpy and scipy take ~0.8 s to import, and reading the config (which holds
-        # FusionConfig: `owmm --help`, `owmm config check`) needs neither.
-        from filterpy.kalman import ExtendedKalmanFilter  # noqa: PLC0415
-        from scipy.stats import chi2  # noqa: PLC0415
-
-        self.kf = ExtendedKalmanFilter(dim_x=DIM_X, dim_z=3)
-        self._gate_d2 = float(chi2.ppf(config.gate_probability, df=3))
+        self.kf = EKFArrays(dim_x=DIM_X, dim_z=3)
+        self._gate_d2 = chi2_quantile(config.gate_probability, df=3)
         self._I = np.eye(DIM_X)
         self._Gamma = np.zeros((DIM_X, 3))  # maps body accelerations into the state over one step
         self._Qa = np.diag([config.accel_std_linear**2] * 2 + [config.accel_std_angular**2])

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
+from scipy.stats import chi2
 
-from agent.odometry.fusion import FusionConfig, OdometryFilter, Outcome
+from agent.odometry.fusion import FusionConfig, OdometryFilter, Outcome, chi2_quantile
 from agent.odometry.interface import VisualOdometrySample
 from agent.odometry.modes import MotionMode
 from agent.types import BodyTwist, Pose2D
@@ -192,3 +193,9 @@ def test_anchor_propagates_pose_and_measurement_covariance() -> None:
     np.testing.assert_allclose(ekf.P[6:9, 6:9], Gp @ P_before[:3, :3] @ Gp.T + Gz @ R @ Gz.T, atol=1e-10)
     np.testing.assert_allclose(ekf.P[6:9, :3], Gp @ P_before[:3, :3], atol=1e-10)
     assert np.allclose(ekf.P, ekf.P.T)
+
+
+@pytest.mark.parametrize("p", [0.5, 0.9, 0.99, 0.999, 0.9999, 1 - 1e-9])
+@pytest.mark.parametrize("df", [1, 3, 6])
+def test_the_gate_quantile_is_scipy_stats_chi2_ppf_bit_for_bit(p: float, df: int) -> None:
+    assert chi2_quantile(p, df=df) == float(chi2.ppf(p, df=df))
