@@ -2,7 +2,9 @@
 
 Subcommands are found lazily, so `owmm --help` imports no driver: the table below maps a name to a
 `module:register` function, and the harness adds its own through the `owmm.commands` entry points.
-`register(subparsers)` adds one parser whose `func(args) -> int` runs the command.
+`register(subparsers)` adds one parser whose `func(args) -> int` runs the command. A command of the
+table (`owmm adapt`, what the robot runs) loads no entry point: the harness and the calibration tools
+stay out of the robot's process.
 
 Exit status: 0 done; 2 the input is wrong (a usage error, `ConfigError`, `DataError`), which running
 again will not mend; 3 any other `AgentError` (a device, a safety trip, a robot that could not be made
@@ -19,7 +21,7 @@ import sys
 from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from agent.errors import AgentError, ConfigError, DataError
 
@@ -41,11 +43,16 @@ COMMANDS: dict[str, str] = {
 Register = Callable[[Any], None]
 
 
-def _registrars() -> list[Register]:
+def _own_registrars() -> list[Register]:
     found: list[Register] = []
     for target in COMMANDS.values():
         module_name, func = target.split(":")
         found.append(getattr(importlib.import_module(module_name), func))
+    return found
+
+
+def _plugin_registrars() -> list[Register]:
+    found: list[Register] = []
     for ep in entry_points(group=COMMANDS_GROUP):
         try:
             found.append(ep.load())
@@ -54,15 +61,53 @@ def _registrars() -> list[Register]:
     return found
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="owmm", description="Open-world mobile manipulation agent.")
+def _global_options(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument(
         "--config", type=Path, default=None, help="agent config file (TOML); default: the simulated robot"
     )
     parser.add_argument("--log-level", default=None, choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    return parser
+
+
+class _UnreadableError(Exception):
+    pass
+
+
+class _CommandWordParser(argparse.ArgumentParser):
+    """The global options and the command word, nothing else; a mistake is left to the real parser."""
+
+    def __init__(self) -> None:
+        super().__init__(add_help=False)
+        self.add_argument("--config")
+        self.add_argument("--log-level")
+        self.add_argument("command", nargs="?")
+
+    def error(self, message: str) -> NoReturn:
+        raise _UnreadableError(message)
+
+
+def _command_word(argv: Sequence[str]) -> str | None:
+    """The subcommand `argv` names; None for none (`owmm --help`) or for an `argv` it cannot read."""
+    try:
+        known, _ = _CommandWordParser().parse_known_args(argv)
+    except _UnreadableError:
+        return None
+    command: str | None = known.command
+    return command
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The `owmm` parser with every command, or, for an `argv` naming a command of `COMMANDS`, without
+    the entry points' commands (which that `argv` cannot reach)."""
+    parser = _global_options(
+        argparse.ArgumentParser(prog="owmm", description="Open-world mobile manipulation agent.")
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for register in _registrars():
+    for register in _own_registrars():
         register(sub)
+    if argv is None or _command_word(argv) not in sub.choices:
+        for register in _plugin_registrars():
+            register(sub)
     return parser
 
 
@@ -86,7 +131,8 @@ def configure_logging(level: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        parser = build_parser()
+        argv = sys.argv[1:] if argv is None else argv
+        parser = build_parser(argv)
         args = parser.parse_args(argv)
         configure_logging(args.log_level or "INFO")
         status: int = args.func(args)

@@ -58,5 +58,5 @@ def test_the_exit_status_says_whether_running_again_can_help(
 
         sub.add_parser("fail").set_defaults(func=fail)
 
-    monkeypatch.setattr(cli, "_registrars", lambda: [register])
+    monkeypatch.setattr(cli, "_own_registrars", lambda: [register])
     assert main(["fail"]) == status
