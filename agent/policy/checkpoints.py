@@ -26,7 +26,7 @@ FORMAT = "owmm-policy"
 FORMAT_VERSION = 1
 _NAME = re.compile(r"^policy-v(\d{5})\.pt$")
 # Settings that say how the network runs, not what it is: a checkpoint moves freely between them.
-_RUNTIME_KEYS = frozenset({"device", "num_threads", "pretrained_encoder_path"})
+_RUNTIME_KEYS = frozenset({"device", "num_threads", "num_interop_threads", "pretrained_encoder_path"})
 _REQUIRED_KEYS = ("version", "kind", "policy_config", "model", "online_optimizer", "sampling_rng")
 
 

@@ -57,7 +57,13 @@ class PolicyConfig:
     param_log_std_max: float = math.log(1.5)
     action_clip_eps: float = 1e-3  # stored actions of +-1 are read as +-(1 - eps) before atanh
     device: Device = "cpu"
-    num_threads: int = 1  # torch intra-op threads; the agent is one lightweight process
+    # torch's thread pools (process-wide, set when a `Policy` is built). One of each is the default for
+    # the Jetson, whose 6 to 12 cores also serve the Ranger's 50 Hz stream, the xArm watchdog and the
+    # cameras: at batch 1 on a 96 px image a second intra-op thread saves little and each pool adds
+    # threads with their own memory. More intra-op threads change float reduction order, so seeded
+    # results differ from the default's; the inter-op pool (torch.jit.fork) is never used by the agent.
+    num_threads: int = 1  # intra-op threads (torch.set_num_threads)
+    num_interop_threads: int = 1  # inter-op threads (torch.set_num_interop_threads)
 
     def __post_init__(self) -> None:
         if self.image_size_px < 8:
@@ -90,6 +96,8 @@ class PolicyConfig:
             raise ValueError(f"device = {self.device!r}: expected one of {get_args(Device)}")
         if self.num_threads < 1:
             raise ValueError(f"num_threads = {self.num_threads}: expected >= 1")
+        if self.num_interop_threads < 1:
+            raise ValueError(f"num_interop_threads = {self.num_interop_threads}: expected >= 1")
 
     @property
     def in_channels(self) -> int:

@@ -54,14 +54,35 @@ class PolicySample:
         return self.log_prob_types + self.log_prob_continuous
 
 
+def set_torch_threads(config: PolicyConfig) -> None:
+    """torch's intra-op and inter-op thread counts from `config`.
+
+    torch takes the inter-op count only once per process, before any inter-op work: a later, different
+    request (a second policy config in one process) is logged and the process keeps the first.
+    """
+    torch.set_num_threads(config.num_threads)
+    if torch.get_num_interop_threads() == config.num_interop_threads:
+        return
+    try:
+        torch.set_num_interop_threads(config.num_interop_threads)
+    except RuntimeError as err:
+        log.warning(
+            "torch inter-op threads stay at %d, not num_interop_threads = %d: %s",
+            torch.get_num_interop_threads(),
+            config.num_interop_threads,
+            err,
+        )
+
+
 class Policy:
     """pi_phi and pi_theta on the configured device, in eval mode for acting.
 
-    `torch.set_num_threads(config.num_threads)` is applied on construction (it is process-wide).
+    `config.num_threads` and `num_interop_threads` are applied on construction (process-wide; see
+    `set_torch_threads`).
     """
 
     def __init__(self, config: PolicyConfig, *, seed: int = 0, load_pretrained: bool = True) -> None:
-        torch.set_num_threads(config.num_threads)
+        set_torch_threads(config)
         self.config = config
         self.device = torch.device(config.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
