@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.config import AgentConfig, load_config
-from agent.episodes import Episode, load_episodes
+from agent.episodes import Episode, iter_episodes, load_episode, load_episodes
 from agent.errors import ConfigError, DataError
 from agent.loop import LoopProgress
 from agent.rewards.config import make_reward_source
@@ -103,11 +103,15 @@ def _with_overrides(config: AgentConfig, args: argparse.Namespace) -> AgentConfi
 
 
 def _demos(folder: Path | None, config: AgentConfig) -> list[Episode]:
+    """The offline demonstrations, each resized to the policy input as it is read: the run keeps them
+    for every update, and camera frames would hold 33 times the memory for the same tensors."""
     if folder is None:
         if config.trainer.alpha > 0:
             raise ConfigError("--demos is needed: trainer.alpha > 0 mixes BC on demonstrations into updates")
         return []
-    return load_episodes(folder)
+    from agent.policy.dataset import at_policy_resolution  # noqa: PLC0415
+
+    return [at_policy_resolution(load_episode(path), config.policy) for path in iter_episodes(folder)]
 
 
 # ---- commands ------------------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -101,6 +102,22 @@ def _resize(image: npt.NDArray[Any], size: int) -> npt.NDArray[Any]:
         image, (size, size), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
     )
     return resized
+
+
+def at_policy_resolution(episode: Episode, config: PolicyConfig) -> Episode:
+    """`episode` with its images resized to the policy input, the first step of `preprocess_image`.
+
+    The tensors `preprocess_image` makes from the result are those it makes from `episode`, bit for
+    bit, and a demonstration kept for every online update holds S x S pixels instead of a camera frame
+    (at 96 px, 1/33 of a 640 x 480 RGB-D frame).
+    """
+    size = config.image_size_px
+    rgb, depth = episode.image_rgb, episode.image_depth_m
+    return dataclasses.replace(
+        episode,
+        image_rgb=_resize(np.ascontiguousarray(rgb), size),
+        image_depth_m=None if depth is None else _resize(depth.astype(np.float32, copy=False), size),
+    )
 
 
 def _check_length(types: Sequence[PrimitiveType], config: PolicyConfig, where: str) -> None:

@@ -12,7 +12,7 @@ import numpy.typing as npt
 from agent.episodes import Episode
 from agent.errors import DataError
 from agent.policy.checkpoints import CheckpointStore
-from agent.policy.dataset import OnlineTrial
+from agent.policy.dataset import OnlineTrial, at_policy_resolution
 from agent.policy.trainer import PolicyTrainer
 from agent.trials.record import SampledAction, TrialRecord
 
@@ -22,11 +22,14 @@ if TYPE_CHECKING:
 
 class LoopPolicy:
     """Samples with the loop's generator, updates on its trial records (with `offline_demos` as the BC
-    term), and keeps the checkpoints in the folder the loop names (`policy-v00000.pt`, ...)."""
+    term), and keeps the checkpoints in the folder the loop names (`policy-v00000.pt`, ...).
+
+    The demonstrations are kept at the policy's input resolution (`at_policy_resolution`: the same
+    tensors, a fraction of the memory of camera frames)."""
 
     def __init__(self, trainer: PolicyTrainer, offline_demos: Sequence[Episode]) -> None:
         self.trainer = trainer
-        self.offline_demos = list(offline_demos)
+        self.offline_demos = [at_policy_resolution(d, trainer.policy_config) for d in offline_demos]
 
     @property
     def version(self) -> int:

@@ -7,11 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from agent.episodes import Episode, save_episode
 from agent.errors import DataError
 from agent.policy import OnlineTrial, load_demonstrations
-from agent.policy.dataset import preprocess_image, trip_credit_masks
+from agent.policy.config import PolicyConfig
+from agent.policy.dataset import at_policy_resolution, preprocess_image, trip_credit_masks
 from agent.types import PrimitiveType
 from tests.policy.bandit import noisy_demos, tiny_policy_config
 
@@ -60,6 +62,29 @@ def test_missing_depth_reads_as_no_depth() -> None:
     config = dataclasses.replace(tiny_policy_config(), use_depth=True)
     image = preprocess_image(np.zeros((16, 16, 3), np.uint8), None, config)
     assert float(image[3].abs().max()) == 0.0
+
+
+def _camera_demo(depth: bool = True) -> Episode:
+    rng = np.random.default_rng(1)
+    depth_m = rng.uniform(0.3, 5.0, (480, 640)).astype(np.float32)
+    depth_m[100:140, 200:260] = np.nan  # holes and out-of-range cells as a D435 gives them
+    return dataclasses.replace(
+        _one_demo(),
+        image_rgb=rng.integers(0, 256, (480, 640, 3), dtype=np.uint8),
+        image_depth_m=depth_m if depth else None,
+    )
+
+
+@pytest.mark.parametrize("depth", [True, False])
+def test_a_demo_at_policy_resolution_gives_the_same_input_tensor(depth: bool) -> None:
+    config = PolicyConfig()
+    demo = _camera_demo(depth)
+    small = at_policy_resolution(demo, config)
+    assert small.image_rgb.shape == (config.image_size_px, config.image_size_px, 3)
+    assert torch.equal(
+        preprocess_image(small.image_rgb, small.image_depth_m, config),
+        preprocess_image(demo.image_rgb, demo.image_depth_m, config),
+    )
 
 
 def test_online_trial_rejects_a_non_finite_reward() -> None:
