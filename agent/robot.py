@@ -76,10 +76,13 @@ class Robot(Lifecycle):
                 log.exception("closing %s failed", type(device).__name__)
 
     def _devices(self) -> list[Lifecycle]:
-        devices: list[Lifecycle] = [self.base, self.arm, self.camera]
+        """In opening order: the sensors first, the movers last. A sensor's open can hold the GIL for
+        seconds (a replay camera reads and decodes its bag), and the base's and the arm's threads must
+        not be starved by it once they run: their feedback would age past the staleness bounds."""
+        devices: list[Lifecycle] = [self.camera]
         if self.visual_odometry is not None:
             devices.append(self.visual_odometry)
-        return devices
+        return [*devices, self.arm, self.base]
 
     def stop_all(self) -> None:
         self.base.stop()
