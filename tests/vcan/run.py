@@ -22,6 +22,7 @@ import shlex
 import socket
 import subprocess
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -33,6 +34,7 @@ from tests.vcan.routes.common import (
     REPO_ROOT,
     RouteUnavailableError,
     env_float,
+    job_script,
     log,
 )
 
@@ -131,6 +133,19 @@ def hog_passes() -> int:
     return int(raw)
 
 
+def run_on_host(lines: Sequence[str]) -> int:
+    """The guests' job script, run here: the same passes and hog, the same status rule."""
+    with tempfile.TemporaryDirectory(prefix="owmm-vcan-") as work:
+        status_file, job = Path(work, "status"), Path(work, "job.sh")
+        job.write_text(job_script(lines, status_file))
+        subprocess.run(["sh", str(job)], cwd=REPO_ROOT, check=False)
+        try:
+            return int(status_file.read_text().strip())
+        except (OSError, ValueError):
+            log("FAILED: the job script left no exit status")
+            return 1
+
+
 def run_in_guest(lines: Sequence[str]) -> int:
     """Run the shell `lines` in the first route that can be prepared; RouteUnavailableError if none."""
     wanted = os.environ.get("OWMM_VCAN_ROUTE", "auto") or "auto"
@@ -154,8 +169,8 @@ def main(argv: Sequence[str]) -> int:
     host_problem = host_can_problem()
     if host_problem is None:
         log(f"route: host kernel {platform.release()} with its own {CHANNEL}")
-        command = args[1:] if executing else [sys.executable, "-m", "pytest", "-m", "vcan", "-v", *args]
-        status = subprocess.run(command, cwd=REPO_ROOT, check=False).returncode
+        lines = [shlex.join(args[1:])] if executing else pytest_lines(args, [], hog_passes())
+        status = run_on_host(lines)
     else:
         log(f"host kernel {platform.release()} has no usable CAN: {host_problem}")
         try:

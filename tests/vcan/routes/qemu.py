@@ -9,6 +9,7 @@ are not trapped one by one as under UML, so the guest does not stall for seconds
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import lzma
 import os
@@ -16,6 +17,7 @@ import platform
 import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -24,6 +26,7 @@ from pathlib import Path
 
 from tests.vcan.routes.common import (
     MANIFEST,
+    REPO_ROOT,
     RouteUnavailableError,
     boot,
     cache_root,
@@ -36,16 +39,23 @@ from tests.vcan.routes.common import (
 )
 
 # What the guest loads, in the order modprobe's dependency list gives (virtio first, vcan last).
-MODULES = ("virtio_pci", "9pnet_virtio", "9p", "can", "can-raw", "can-bcm", "can-dev", "vcan")
+MODULES = (
+    *("virtio_pci", "9pnet_virtio", "9p", "virtio_blk", "ext4", "overlay"),
+    *("can", "can-raw", "can-bcm", "can-dev", "vcan"),
+)
 TOOLS = {
     "qemu-system-x86_64": "qemu-system-x86",
     "cpio": "cpio",
     "depmod": "kmod",
     "modprobe": "kmod",
     "dpkg-deb": "dpkg",
+    "mkfs.ext4": "e2fsprogs",
 }
 STATIC_BUSYBOX = Path("/bin/busybox")  # from busybox-static: the initramfs has no libc
-BUSYBOX_APPLETS = ("sh", "mount", "insmod", "ip", "mkdir", "chroot", "cat", "echo", "sleep", "sync", "uname")
+BUSYBOX_APPLETS = (
+    *("sh", "mount", "insmod", "ip", "mkdir", "chroot", "cat", "echo", "sleep", "sync", "uname"),
+    *("tr", "cut"),
+)
 
 INIT = r"""#!/bin/sh
 # PID 1 of the owmm vcan guest (tests/vcan/routes/qemu.py): load CAN, mount the host's root, run the job.
@@ -57,10 +67,27 @@ mount -t proc proc /proc
 mount -t sysfs sysfs /sys
 mount -t devtmpfs dev /dev
 for m in $(cat /modules/order); do insmod "/modules/$m" || fail "insmod $m"; done
-mount -t 9p -o "trans=virtio,version=9p2000.L,msize=512000$owmm_9p" hostroot /mnt || fail "mounting the host's root"
+mount -t 9p -o "trans=virtio,version=9p2000.L,msize=512000$owmm_9p" hostroot /mnt || fail "mounting 9p"
 ip link set lo up || fail "ip link set lo up"
 ip link add dev vcan0 type vcan || fail "ip link add vcan0"
 ip link set up vcan0 || fail "ip link set up vcan0"
+# The repository comes as a snapshot on a read-only ext4 disk (vda) under a tmpfs overlay, and the
+# Python trees on more disks (vdb, ...) over their own paths: a read or a page fault through 9p costs a
+# round trip each (a bag read 5x slower than from tmpfs), and a fault taken with the GIL held stalls
+# every thread of that process. What the job writes in the repository stays in the guest.
+if [ -n "$owmm_repo" ]; then
+  mkdir -p /repo /rw && mount -t ext4 -o ro,noload /dev/vda /repo || fail "mounting the repository's disk"
+  mount -t tmpfs rw /rw && mkdir /rw/upper /rw/work || fail "the overlay's tmpfs"
+  mount -t overlay repo -o lowerdir=/repo,upperdir=/rw/upper,workdir=/rw/work "/mnt$owmm_repo" \
+    || fail "the repository's overlay"
+fi
+i=1
+for dst in $(echo "$owmm_images" | tr , " "); do
+  disk=/dev/vd$(echo abcdefgh | cut -c$((i + 1)))
+  mkdir -p "/img$i" && mount -t ext4 -o ro,noload "$disk" "/img$i" || fail "mounting $disk"
+  mount --bind "/img$i" "/mnt$dst" || fail "binding $disk over $dst"
+  i=$((i + 1))
+done
 for d in proc sys dev; do mount --bind "/$d" "/mnt/$d" || fail "bind /$d"; done
 mkdir -p /dev/shm && mount -t tmpfs shm /mnt/dev/shm || fail "mounting /dev/shm"
 mount -t tmpfs tmp "/mnt$owmm_tmp" || fail "mounting the guest's TMPDIR"
@@ -99,9 +126,16 @@ def _kernel_package() -> str:
     return package
 
 
+def _initramfs_version() -> str:
+    """Changes with what the initramfs holds, so a cached one built from other code is rebuilt."""
+    return hashlib.sha256(repr((INIT, MODULES, BUSYBOX_APPLETS)).encode()).hexdigest()[:16]
+
+
 def _load_cached(entry: Path) -> QemuKernel | None:
     try:
         manifest = json.loads((entry / MANIFEST).read_text())
+        if manifest.get("initramfs") != _initramfs_version():
+            return None
         kernel = QemuKernel(
             release=manifest["release"], vmlinuz=entry / "vmlinuz", initrd=entry / "initrd.gz"
         )
@@ -190,7 +224,8 @@ def _fetch(entry: Path, package: str) -> QemuKernel:
         release = kernels[0].name.removeprefix("vmlinuz-")
         shutil.copy2(kernels[0], entry / "vmlinuz")
         _build_initrd(root, release, entry / "initrd.gz")
-    (entry / MANIFEST).write_text(json.dumps({"package": package, "release": release}) + "\n")
+    manifest = {"package": package, "release": release, "initramfs": _initramfs_version()}
+    (entry / MANIFEST).write_text(json.dumps(manifest) + "\n")
     kernel = _load_cached(entry)
     if kernel is None:
         raise RouteUnavailableError(f"cache entry {entry} is incomplete after building it")
@@ -221,6 +256,85 @@ def prepare() -> QemuKernel:
         return kernel
 
 
+def python_trees() -> list[Path]:
+    """This interpreter's venv and base installation, where they are folders of their own (not /usr)."""
+    trees: list[Path] = []
+    for prefix in (sys.prefix, sys.base_prefix):
+        tree = Path(prefix).resolve()
+        if tree not in trees and tree.is_dir() and len(tree.parts) > 2 and tree.parts[1] != "usr":
+            trees.append(tree)
+    return trees
+
+
+def _tree_fingerprint(tree: Path) -> str:
+    """Changes when packages come, go or change version (pip rewrites the folders it installs into)."""
+    digest = hashlib.sha256(str(tree).encode())
+    for folder in sorted({tree, *tree.glob("lib/python3*/site-packages")}):
+        digest.update(f"{folder}:{folder.stat().st_mtime_ns}:".encode())
+        digest.update("|".join(sorted(p.name for p in folder.iterdir())).encode())
+    return digest.hexdigest()[:16]
+
+
+def tree_images(trees: Sequence[Path]) -> list[Path]:
+    """A read-only ext4 image of each tree (`mkfs.ext4 -d`), cached by its fingerprint."""
+    root = cache_root() / "qemu" / "images"
+    root.mkdir(parents=True, exist_ok=True)
+    images = []
+    with (root / "lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        for tree in trees:
+            stem = "-".join(tree.parts[1:])[:80]
+            image = root / f"{stem}-{_tree_fingerprint(tree)}.ext4"
+            if not image.is_file():
+                for stale in root.glob(f"{stem}-*.ext4"):
+                    stale.unlink()
+                size = sum(p.lstat().st_size for p in tree.rglob("*"))
+                started = time.monotonic()
+                partial = image.with_suffix(".partial")
+                run_tool(
+                    [
+                        find_tool("mkfs.ext4") or "mkfs.ext4",
+                        *("-q", "-F", "-d", str(tree), "-E", "root_owner=0:0", "-O", "^has_journal"),
+                        str(partial),
+                        f"{size * 13 // 10 // 1024 + 65536}k",
+                    ],
+                    what=f"mkfs.ext4 -d {tree}",
+                )
+                partial.rename(image)
+                log(f"image of {tree} built in {time.monotonic() - started:.1f} s ({size / 2**20:.0f} MiB)")
+            images.append(image)
+    return images
+
+
+# Caches and outputs a test never reads; the venv is a disk of its own.
+NOT_IN_REPO_IMAGE = (".venv", ".git", ".mypy_cache", ".ruff_cache", ".pytest_cache", "runs")
+
+
+def repo_image(into: Path) -> Path:
+    """A snapshot of the repository as an ext4 image (a fresh one each run: the code changes)."""
+    staging = into / "repo"
+    shutil.copytree(REPO_ROOT, staging, symlinks=True, ignore=lambda folder, _names: _excluded(Path(folder)))
+    for mountpoint in NOT_IN_REPO_IMAGE[:1]:
+        (staging / mountpoint).mkdir(exist_ok=True)  # where the venv's disk is bound
+    image = into / "repo.ext4"
+    size = sum(p.lstat().st_size for p in staging.rglob("*"))
+    run_tool(
+        [
+            find_tool("mkfs.ext4") or "mkfs.ext4",
+            *("-q", "-F", "-d", str(staging), "-E", "root_owner=0:0", "-O", "^has_journal"),
+            str(image),
+            f"{size * 13 // 10 // 1024 + 65536}k",
+        ],
+        what="mkfs.ext4 -d (the repository)",
+    )
+    shutil.rmtree(staging)
+    return image
+
+
+def _excluded(folder: Path) -> list[str]:
+    return list(NOT_IN_REPO_IMAGE) if folder == REPO_ROOT else []
+
+
 def run(kernel: QemuKernel, commands: Sequence[Sequence[str]]) -> int:
     """Boot the guest, run `commands` inside it (from the repository root) and return the job's status."""
     timeout_s = env_float("OWMM_VCAN_TIMEOUT_S", 3600.0)
@@ -234,6 +348,12 @@ def run(kernel: QemuKernel, commands: Sequence[Sequence[str]]) -> int:
         options = os.environ.get("OWMM_VCAN_9P", ",cache=loose")
         append = f"console=ttyS0 quiet panic=-1 owmm_job={job} owmm_tmp={guest_tmp} owmm_status={status}"
         append += f" owmm_9p={options}" if options else ""
+        disks: list[Path] = []
+        trees: list[Path] = []
+        if os.environ.get("OWMM_VCAN_IMAGES", "1") != "0":
+            trees = python_trees()
+            disks = [repo_image(Path(work)), *tree_images(trees)]
+            append += f" owmm_repo={REPO_ROOT} owmm_images={','.join(map(str, trees))}"
         command = [
             *("qemu-system-x86_64", "-accel", "tcg", "-cpu", "max", "-m", mem, "-smp", cpus),
             *("-nographic", "-no-reboot", "-net", "none", "-monitor", "none"),
@@ -241,7 +361,12 @@ def run(kernel: QemuKernel, commands: Sequence[Sequence[str]]) -> int:
             *("-fsdev", "local,id=hostroot,path=/,security_model=none,multidevs=remap"),
             *("-device", "virtio-9p-pci,fsdev=hostroot,mount_tag=hostroot"),
         ]
-        if " " in work or any(" " in str(p) for p in (kernel.vmlinuz, kernel.initrd)):
-            raise RouteUnavailableError(f"a path with a space cannot go on the kernel command line: {work}")
+        for disk in disks:
+            command += ["-drive", f"file={disk},if=virtio,format=raw,readonly=on"]
+        named = [job, guest_tmp, status, REPO_ROOT, *trees]
+        if any(" " in str(p) or "," in str(p) for p in named):
+            raise RouteUnavailableError(
+                f"a path with a space or comma cannot go on the kernel command line: {named}"
+            )
         log("guest command: " + shlex.join(command[:8]) + " ...")
         return boot(command, status_file=status, timeout_s=timeout_s, what="QEMU")
