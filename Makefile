@@ -33,9 +33,11 @@ test: $(STAMP)
 test-host: $(STAMP)
 	$(PY) -m pytest -m "not vcan" $(PYTEST_ARGS)
 
-# The vcan tier: on the host's vcan0 when the kernel has CAN, otherwise inside User-Mode Linux.
+# The vcan tier: on the host's vcan0 when the kernel has CAN, otherwise in a guest kernel (QEMU, else
+# User-Mode Linux); once as it is, then VCAN_HOG_PASSES more times with every guest CPU kept busy.
+VCAN_HOG_PASSES ?= 1
 test-vcan: $(STAMP)
-	$(PY) tests/vcan/run.py $(PYTEST_ARGS)
+	OWMM_VCAN_HOG_PASSES=$(VCAN_HOG_PASSES) $(PY) tests/vcan/run.py $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
