@@ -37,6 +37,9 @@ def make_base(vcan_channel: str) -> MakeBase:
         enable_timeout=20.0,
         mode_timeout=20.0,
         state_max_age=2.0,
+        # The emulator's odometers count as spec §3 models them: hold the pose to them, since a loaded
+        # guest drops and delays 0x221 frames (the default, "flag", is tested on the virtual bus).
+        odometer_check="correct",
     )
     return lambda **overrides: RangerBase(dataclasses.replace(config, **overrides))
 

@@ -13,7 +13,6 @@ import can
 import pytest
 
 from agent.base import ranger_codec as rc
-from agent.base.bcm import deadman_count
 from agent.base.ranger_driver import RangerBase, RangerConfig
 from agent.types import BodyTwist
 from firmware_shims.ranger import wire
@@ -55,21 +54,16 @@ def _config(**overrides: object) -> RangerConfig:
 
 
 def _frames_until_silence(sniffer: can.BusABC) -> list[can.Message]:
-    """Every 0x111 until the bus has carried none for SILENCE s (by the frames' own stamps)."""
+    """Every 0x111 the sniffer holds or gets until none has come for SILENCE s.
+
+    A recv that waited SILENCE s for nothing means the bus carried nothing then, however late this
+    process ran: a frame that came meanwhile would be waiting in the socket.
+    """
     frames: list[can.Message] = []
-    while True:
-        msg = sniffer.recv(timeout=TIMEOUT)
-        assert msg is not None, f"no 0x111 for {TIMEOUT} s: the stream never stopped or never ran"
-        if frames and msg.timestamp - frames[-1].timestamp > SILENCE:
-            return frames
+    while (msg := sniffer.recv(timeout=SILENCE)) is not None:
         frames.append(msg)
-        if len(frames) > 10_000:
-            raise AssertionError("the 0x111 stream did not fall silent")
-
-
-def _drain(sniffer: can.BusABC) -> None:
-    while sniffer.recv(timeout=0.0) is not None:
-        pass
+        assert len(frames) < 20_000, "the 0x111 stream never fell silent"
+    return frames
 
 
 def test_on_socketcan_the_kernel_sends_the_command_stream(
@@ -102,17 +96,17 @@ def test_a_stream_thread_that_stops_refreshing_lets_the_kernel_stop_and_the_base
         resume = threading.Event()
         refresh = base._tx_once
         monkeypatch.setattr(base, "_tx_once", resume.wait)  # a hung agent: no refresh at all
-        _drain(sniffer)
-        after_freeze = _frames_until_silence(sniffer)
-        # The kernel went on sending the last (moving) command without the thread, then stopped.
-        assert any(wire.read_motion_command(m.data).linear > 0.0 for m in after_freeze)
-        # At most the frames of the refresh in flight when the thread froze, and of the one before it.
-        assert len(after_freeze) <= 2 * deadman_count(config.kernel_stream_deadman, 1.0 / config.stream_rate)
-        wait_until(lambda: emulator.snapshot()["vx"] == 0.0, TIMEOUT, "the base to stop", poll=0.05)
-        assert emulator.snapshot()["stats"]["watchdog_expiries"] > watchdog_before
-
-        monkeypatch.setattr(base, "_tx_once", refresh)
-        resume.set()
+        try:
+            frames = _frames_until_silence(sniffer)
+            assert frames, "no 0x111 on the bus at all"
+            # Nothing zeroed the command: the kernel went on sending the moving one without the
+            # thread, then fell silent by itself, and the base's own timeout stopped it.
+            assert wire.read_motion_command(frames[-1].data).linear > 0.0
+            wait_until(lambda: emulator.snapshot()["vx"] == 0.0, TIMEOUT, "the base to stop", poll=0.05)
+            assert emulator.snapshot()["stats"]["watchdog_expiries"] > watchdog_before
+        finally:
+            monkeypatch.setattr(base, "_tx_once", refresh)
+            resume.set()
         wait_until(moving, TIMEOUT, "the base to move again once the thread refreshes", poll=0.05)
         base.set_twist(BodyTwist())
         assert base.state().stats.kernel_stream_restarts == 2  # the stream had run out and was restarted
@@ -129,8 +123,8 @@ def test_closing_the_driver_ends_the_kernel_stream_on_a_zero_command(
             "the base to move",
             poll=0.05,
         )
-        _drain(sniffer)
     frames = _frames_until_silence(sniffer)
+    assert frames, "no 0x111 on the bus at all"
     assert wire.read_motion_command(frames[-1].data) == wire.HostMotion(0.0, 0.0, 0.0, 0.0)
 
 

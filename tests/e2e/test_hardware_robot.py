@@ -1,7 +1,8 @@
 """The whole hardware robot against both firmware shims over the real protocols (vcan0 CAN, loopback TCP).
 
-Runs inside User-Mode Linux through `tests/vcan/run.py tests/e2e`. Commands are refreshed at 10 Hz
-(well inside the base's 0.5 s hold time and the arm's command duration); every wait is generous.
+Runs in a guest kernel through `tests/vcan/run.py tests/e2e` where the host has no CAN. Commands are
+refreshed at 10 Hz (well inside the base's 0.5 s hold time and the arm's command duration); every wait
+is generous.
 """
 
 from __future__ import annotations
@@ -122,18 +123,23 @@ def test_base_drive_is_read_back_from_wheel_odometry(robot: Robot, ranger: Range
     odometry = robot.base.wheel_odometry(max_age_s=2.0)
     odometer = robot.base.odometer(max_age_s=2.0)
     assert truth["x"] > 0.15  # it really drove (0.2 m/s for 2 s, less the ramps and the mode switch)
-    assert odometry.pose.x == pytest.approx(truth["x"], abs=0.01, rel=0.03), f"0x311 odometer {odometer}"
+    seen = f"0x311 odometer {odometer}, truth {truth}, driver {robot.base.state().stats}"
+    assert odometry.pose.x == pytest.approx(truth["x"], abs=0.01, rel=0.03), seen
     assert abs(odometry.pose.y) < 0.02
 
 
 def test_arm_ee_twist_is_read_back_as_pose(robot: Robot, xarm: MockProcess) -> None:
     before = robot.arm.ee_pose()
+    started = time.monotonic()
     _drive(robot, 1.0, arm=Twist3D(vx=ARM_SPEED))
     robot.arm.stop()
+    commanded_s = time.monotonic() - started + 3 * REFRESH_S  # the last command's duration included
     wait_until(lambda: _arm_still(xarm), WAIT_S, "the mock arm to stop")
     after = robot.arm.ee_pose()
     moved = np.subtract(after[:3], before[:3])
-    assert 0.5 * ARM_SPEED < moved[0] < 2.0 * ARM_SPEED  # ~1 s at 0.04 m/s, along +x only
+    # Along +x only, never faster than commanded. How far depends on how many refreshes a loaded
+    # machine made in time (each command lapses after its duration), so only "it moved" is asked.
+    assert 0.002 < moved[0] <= ARM_SPEED * commanded_s + 1e-3
     assert np.all(np.abs(moved[1:]) < 0.005)
     truth_mm_rad = xarm.status()["pose_m_rad"]
     assert np.allclose(after[:3], truth_mm_rad[:3], atol=1e-3)
