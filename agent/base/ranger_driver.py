@@ -68,8 +68,10 @@ class RangerConfig:
     UNCONFIRMED protocol readings are options with the vendor's choice as default:
     `spin_speed_field` (where the firmware reads the spin rate: "angular" = yaw rate in B2-B3 as ugv_sdk
     and ranger_ros2 send it; "lateral_rim_speed" = rim speed wz·r in B4-B5 as ugv_sdk PR #10 proposes;
-    "both") and `parallel_reverse` (crab mode when reversing: "negate" = ranger_ros2's negated heading;
-    "geometric" = the heading that gives the requested (vx, vy) under the spec's parallel model).
+    "both") and `parallel_reverse` (what a negative speed does in crab mode, used to command and to read
+    0x221 alike: "geometric" = the spec's speed·(cosφ, sinφ), "negate" = the mirror image that
+    ranger_ros2's negated heading assumes; see ranger_kinematics). The vendor's command mapping for
+    reversing in crab mode contradicts the spec's and its own odometry, so "geometric" is the default.
     """
 
     interface: str = "socketcan"
@@ -85,7 +87,7 @@ class RangerConfig:
     # every field, so the wheels never re-orient while the base still rolls after its zero command.
     standstill_speed: float = 0.02
     spin_speed_field: SpinField = "angular"
-    parallel_reverse: ParallelReverse = "negate"
+    parallel_reverse: ParallelReverse = "geometric"
     send_timeout: float = 0.005  # s a send may wait for the transmit queue
     send_retries: int = 3  # extra tries on ENOBUFS / a full queue
     send_retry_delay: float = 0.002  # s
@@ -705,7 +707,7 @@ class RangerBase(MobileBase):
             if twist.vx != 0.0:
                 self._last_vx_sign = 1.0 if twist.vx > 0.0 else -1.0
             wire = self._next_wire(twist, self._snapshot())
-        return wire_to_twist(wire, spin_field=self.config.spin_speed_field)
+        return self._wire_to_twist(wire)
 
     def _wheel_odometry(self, max_age_s: float | None) -> WheelOdometry:
         with self._lock:
@@ -771,6 +773,10 @@ class RangerBase(MobileBase):
             parallel_reverse=self.config.parallel_reverse,
         )
         return wire.mode, wire
+
+    def _wire_to_twist(self, wire: WireMotion) -> BodyTwist:
+        c = self.config
+        return wire_to_twist(wire, spin_field=c.spin_speed_field, parallel_reverse=c.parallel_reverse)
 
     def _next_wire(self, target: BodyTwist, state: RangerState) -> WireMotion:
         """One period of the ramp from the last sent command towards `target` (called under the lock)."""
@@ -888,7 +894,7 @@ class RangerBase(MobileBase):
             elif stopped and mode_state is not None and self._commanded.mode is not mode_state.mode:
                 wire = WireMotion(mode_state.mode, 0.0, 0.0, 0.0, 0.0)
             self._commanded = wire
-            self._fields["sent_twist"] = wire_to_twist(wire, spin_field=self.config.spin_speed_field)
+            self._fields["sent_twist"] = self._wire_to_twist(wire)
         try:
             frames.append(rc.encode_motion_command(wire.linear, wire.angular, wire.lateral, wire.steering))
         except rc.RangerCodecError:
@@ -1201,7 +1207,7 @@ class RangerBase(MobileBase):
         """
         if mode is None:
             return
-        twist = feedback_to_twist(motion, mode.value.mode)
+        twist = feedback_to_twist(motion, mode.value.mode, parallel_reverse=self.config.parallel_reverse)
         last_wire = self._last_motion_wire
         if self._last_motion is not None and self._last_motion_time_ns is not None:
             last_twist = self._last_motion[1]

@@ -24,12 +24,16 @@ SPIN_RIM_RADIUS = 0.5 * math.hypot(WHEELBASE, TRACK)  # m, r = ½·√(L²+W²) 
 #   "lateral_rim_speed": wheel rim speed wz·r in B4-B5 (the open PR's reading);
 #   "both": both fields filled.
 SpinField = Literal["angular", "lateral_rim_speed", "both"]
-# How parallel mode treats reversing (UNCONFIRMED, ranger_ros2 #23):
-#   "negate": ranger_ros2's mapping: heading negated for vx < 0 and, at vx = 0, sign taken from the
-#             last non-zero vx (the default, the vendor driver's choice);
-#   "geometric": heading = atan(vy/vx) with the speed signed by vx, so that the §4 table's
-#             body velocity speed·(cosφ, sinφ) equals the requested (vx, vy).
-ParallelReverse = Literal["negate", "geometric"]
+# What the firmware does with a negative speed in parallel mode (UNCONFIRMED, ranger_ros2 #23). Each
+# reading is used both ways, to command and to read 0x221 back, so that a loop closed on this odometry
+# never sees one axis inverted:
+#   "geometric": the body moves at speed·(cosφ, sinφ) whatever the sign (the §3 and §4 model, which
+#             ranger_ros2's own odometry and the emulator follow; the default);
+#   "negate": a negative speed moves it at speed·(cosφ, −sinφ), the reading under which ranger_ros2's
+#             heading negation for vx < 0 gives the requested twist. ranger_ros2's rule at vx = 0 (the
+#             heading's sign from the last vx, the speed's from vy) fits neither reading, so it is not
+#             copied: at vx = 0 the speed's sign follows the last non-zero vx in both.
+ParallelReverse = Literal["geometric", "negate"]
 
 
 class WireMotion(NamedTuple):
@@ -56,26 +60,23 @@ def twist_to_wire(
     current_mode: MotionMode,
     last_nonzero_vx_sign: float = 1.0,
     spin_field: SpinField = "angular",
-    parallel_reverse: ParallelReverse = "negate",
+    parallel_reverse: ParallelReverse = "geometric",
 ) -> WireMotion:
-    """Pick a mode and fill 0x111 for `twist` (§4). A zero twist keeps `current_mode` with zeros."""
+    """Pick a mode and fill 0x111 for `twist` (§4). A zero twist keeps `current_mode` with zeros.
+
+    In parallel mode the result is the inverse of `wire_to_twist` under the same `parallel_reverse`.
+    """
     vx, vy, wz = twist
     if vx == 0.0 and vy == 0.0 and wz == 0.0:
         return WireMotion(current_mode, 0.0, 0.0, 0.0, 0.0)
     if vy != 0.0:
-        speed = math.hypot(vx, vy)
-        if vx != 0.0:
-            heading = math.atan(vy / vx)  # φ = atan(vy/vx)
-            speed *= _sign(vx)
-            if parallel_reverse == "negate" and vx < 0.0:
-                heading = -heading
-        elif parallel_reverse == "negate":
-            # §4 at vx = 0: the speed takes vy's sign, the heading the last non-zero vx's sign, so
-            # speed·(cosφ, sinφ) = (0, vy) after forward driving and (0, -vy) after reversing.
-            heading = math.copysign(math.pi / 2.0, last_nonzero_vx_sign)
-            speed = vy
-        else:
-            heading = math.copysign(math.pi / 2.0, vy)  # the limit of atan(vy/vx) as vx -> +0
+        # At vx = 0 take the limit from the side of the last non-zero vx, so that the wheels stay on
+        # the side they stood on (both limits give (0, vy)) rather than swinging through 180°.
+        direction = _sign(vx) if vx != 0.0 else (-1.0 if last_nonzero_vx_sign < 0.0 else 1.0)
+        speed = direction * math.hypot(vx, vy)
+        heading = math.atan(vy / vx) if vx != 0.0 else direction * math.copysign(math.pi / 2.0, vy)
+        if parallel_reverse == "negate" and speed < 0.0:
+            heading = -heading  # φ = atan(vy/vx), negated when reversing (ranger_ros2)
         return WireMotion(MotionMode.PARALLEL, speed, 0.0, 0.0, _clip(heading, MAX_PARALLEL_STEER))
     radius = abs(vx) / abs(wz) if wz != 0.0 else math.inf  # R = |vx|/|wz|
     if radius < MIN_TURN_RADIUS:
@@ -107,15 +108,22 @@ def ackermann_yaw_rate(linear: float, inner_steering: float) -> float:
     return _sign(inner_steering) * 2.0 * linear / (WHEELBASE / abs(math.tan(inner_steering)) + TRACK)
 
 
-def wire_to_twist(motion: WireMotion, *, spin_field: SpinField = "angular") -> BodyTwist:
+def wire_to_twist(
+    motion: WireMotion,
+    *,
+    spin_field: SpinField = "angular",
+    parallel_reverse: ParallelReverse = "geometric",
+) -> BodyTwist:
     """The body twist a motion command (or 0x221 feedback in that mode) means under the §3 model."""
     mode = motion.mode
     if mode is MotionMode.DUAL_ACKERMANN:
         return BodyTwist(motion.linear, 0.0, ackermann_yaw_rate(motion.linear, motion.steering))
     if mode is MotionMode.PARALLEL:
+        mirrored = parallel_reverse == "negate" and motion.linear < 0.0
         return BodyTwist(
             motion.linear * math.cos(motion.steering),  # vx = v·cosφ
-            motion.linear * math.sin(motion.steering),  # vy = v·sinφ
+            # vy = v·sinφ; v·sin(−φ) where the firmware mirrors the heading when reversing
+            motion.linear * math.sin(-motion.steering if mirrored else motion.steering),
             0.0,
         )
     if mode is MotionMode.SPIN:
@@ -127,9 +135,12 @@ def wire_to_twist(motion: WireMotion, *, spin_field: SpinField = "angular") -> B
     return BodyTwist()  # park
 
 
-def feedback_to_twist(state: MotionState, mode: MotionMode) -> BodyTwist:
+def feedback_to_twist(
+    state: MotionState, mode: MotionMode, *, parallel_reverse: ParallelReverse = "geometric"
+) -> BodyTwist:
     """0x221 read per mode (§4): Ackermann v and φ, parallel v and φ, spin w only."""
-    return wire_to_twist(WireMotion(mode, state.linear, state.angular, state.lateral, state.steering))
+    motion = WireMotion(mode, state.linear, state.angular, state.lateral, state.steering)
+    return wire_to_twist(motion, parallel_reverse=parallel_reverse)
 
 
 def integrate_twist(pose: Pose2D, twist: BodyTwist, dt: float) -> Pose2D:

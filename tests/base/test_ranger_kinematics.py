@@ -13,6 +13,7 @@ from agent.base.ranger_kinematics import (
     MAX_ACKERMANN_STEER,
     MIN_TURN_RADIUS,
     SPIN_RIM_RADIUS,
+    ParallelReverse,
     WireMotion,
     ackermann_steering,
     ackermann_yaw_rate,
@@ -71,27 +72,35 @@ def test_pure_lateral_is_parallel_at_the_heading_limit() -> None:
 
 
 @pytest.mark.parametrize("parallel_reverse", ["negate", "geometric"])
+@pytest.mark.parametrize("last_vx_sign", [1.0, -1.0], ids=["after-forward", "after-reversing"])
 @pytest.mark.parametrize("vy", [0.2, -0.2])
-def test_pure_lateral_after_forward_driving_moves_the_way_asked(vy: float, parallel_reverse: str) -> None:
+def test_pure_lateral_moves_the_way_asked_after_either_direction(
+    vy: float, last_vx_sign: float, parallel_reverse: ParallelReverse
+) -> None:
     wire = twist_to_wire(
         BodyTwist(0.0, vy, 0.0),
         current_mode=ACK,
-        last_nonzero_vx_sign=1.0,
-        parallel_reverse=parallel_reverse,  # type: ignore[arg-type]
+        last_nonzero_vx_sign=last_vx_sign,
+        parallel_reverse=parallel_reverse,
     )
     assert wire.mode is MotionMode.PARALLEL
-    assert wire_to_twist(wire) == pytest.approx((0.0, vy, 0.0), abs=2e-3 * abs(vy))
+    twist = wire_to_twist(wire, parallel_reverse=parallel_reverse)
+    assert twist == pytest.approx((0.0, vy, 0.0), abs=2e-3 * abs(vy))
 
 
-def test_ros_mapping_after_reversing_takes_the_headings_sign_from_the_last_vx() -> None:
-    # ranger_ros2's choice (UNCONFIRMED on the firmware, docs/unconfirmed.md): the heading follows the
-    # last non-zero vx, the speed keeps vy's sign, so under the §3 model the base slides the other way.
-    wire = twist_to_wire(BodyTwist(0.0, 0.2, 0.0), current_mode=ACK, last_nonzero_vx_sign=-1.0)
-    assert (wire.linear, wire.steering) == pytest.approx((0.2, -1.570))
-    geometric = twist_to_wire(
-        BodyTwist(0.0, 0.2, 0.0), current_mode=ACK, last_nonzero_vx_sign=-1.0, parallel_reverse="geometric"
+@pytest.mark.parametrize("parallel_reverse", ["negate", "geometric"])
+def test_pure_lateral_after_reversing_keeps_the_reversing_speed_sign(
+    parallel_reverse: ParallelReverse,
+) -> None:
+    # The limit of the reversing mapping as vx -> -0: the wheels stay on the side they stood on.
+    wire = twist_to_wire(
+        BodyTwist(0.0, 0.2, 0.0),
+        current_mode=ACK,
+        last_nonzero_vx_sign=-1.0,
+        parallel_reverse=parallel_reverse,
     )
-    assert wire_to_twist(geometric) == pytest.approx((0.0, 0.2, 0.0), abs=1e-3)
+    reversing = twist_to_wire(BodyTwist(-1e-6, 0.2, 0.0), current_mode=ACK, parallel_reverse=parallel_reverse)
+    assert (wire.linear, wire.steering) == pytest.approx((reversing.linear, reversing.steering), abs=1e-3)
 
 
 def test_ros_mapping_negates_the_heading_when_reversing() -> None:
@@ -100,19 +109,34 @@ def test_ros_mapping_negates_the_heading_when_reversing() -> None:
     assert wire.steering == pytest.approx(math.pi / 4)
 
 
-def test_geometric_mapping_gives_the_requested_twist_when_reversing() -> None:
-    wire = twist_to_wire(BodyTwist(-0.2, 0.2, 0.0), current_mode=ACK, parallel_reverse="geometric")
+def test_default_mapping_gives_the_requested_twist_under_the_default_odometry_when_reversing() -> None:
+    wire = twist_to_wire(BodyTwist(-0.2, 0.2, 0.0), current_mode=ACK)
     assert wire_to_twist(wire) == pytest.approx((-0.2, 0.2, 0.0))
+
+
+def test_default_odometry_reads_parallel_feedback_as_the_spec_model() -> None:
+    # §3/§4: body velocity = speed·(cosφ, sinφ), whatever the sign of the speed.
+    twist = wire_to_twist(WireMotion(MotionMode.PARALLEL, -0.2, 0.0, 0.0, 0.5))
+    assert twist == pytest.approx((-0.2 * math.cos(0.5), -0.2 * math.sin(0.5), 0.0))
 
 
 speeds = st.floats(min_value=-1.0, max_value=1.0).filter(lambda v: abs(v) > 1e-3)
 
 
+@pytest.mark.parametrize("parallel_reverse", ["negate", "geometric"])
 @settings(deadline=None, derandomize=True)
-@given(speeds, speeds)
-def test_geometric_parallel_mapping_round_trips_through_the_odometry_model(vx: float, vy: float) -> None:
-    wire = twist_to_wire(BodyTwist(vx, vy, 0.0), current_mode=ACK, parallel_reverse="geometric")
-    assert wire_to_twist(wire) == pytest.approx((vx, vy, 0.0), abs=2e-3 * math.hypot(vx, vy))
+@given(st.one_of(st.just(0.0), speeds), speeds, st.sampled_from([1.0, -1.0]))
+def test_parallel_mapping_round_trips_through_the_odometry_of_the_same_convention(
+    parallel_reverse: ParallelReverse, vx: float, vy: float, last_vx_sign: float
+) -> None:
+    wire = twist_to_wire(
+        BodyTwist(vx, vy, 0.0),
+        current_mode=ACK,
+        last_nonzero_vx_sign=last_vx_sign,
+        parallel_reverse=parallel_reverse,
+    )
+    twist = wire_to_twist(wire, parallel_reverse=parallel_reverse)
+    assert twist == pytest.approx((vx, vy, 0.0), abs=2e-3 * math.hypot(vx, vy))
 
 
 @settings(deadline=None, derandomize=True)
