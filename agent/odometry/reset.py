@@ -17,7 +17,7 @@ import numpy as np
 
 from agent.base.interface import MobileBase
 from agent.clock import Clock
-from agent.errors import AgentError
+from agent.errors import AgentError, DeviceTimeoutError, StaleDataError
 from agent.odometry.fused import FusedOdometry
 from agent.odometry.fusion import PoseEstimate
 from agent.odometry.modes import MotionMode, mode_for_twist
@@ -323,18 +323,31 @@ class ReturnToStart:
     def _settle(self, deadline_ns: int) -> tuple[PoseEstimate, bool]:
         """Hold zero until the estimate is at rest (or `settle_timeout_s`), so the next phase starts still.
 
-        Returns the last estimate and whether it was at rest.
+        At rest means slow enough on a wheel frame stamped after the first zero went out: a loaded
+        machine reads frames late, and a standstill read from before the stop is where the base was,
+        not where it stopped (on the shims under a CPU hog it then rolled 3.7 cm past a reset that
+        called itself done). Returns the last estimate and whether it was at rest.
         """
         cfg = self.config
-        until_ns = self.clock.now_ns() + round(cfg.settle_timeout_s * 1e9)
+        zero_from_ns = self.clock.now_ns()
+        until_ns = zero_from_ns + round(cfg.settle_timeout_s * 1e9)
         while True:
             estimate = self._tick(ZERO_BODY_TWIST, deadline_ns)
             t = estimate.twist
             at_rest = (
-                math.hypot(t.vx, t.vy) < cfg.settle_linear_speed and abs(t.wz) < cfg.settle_angular_speed
+                math.hypot(t.vx, t.vy) < cfg.settle_linear_speed
+                and abs(t.wz) < cfg.settle_angular_speed
+                and self._wheel_frame_since(zero_from_ns)
             )
             if at_rest or self.clock.now_ns() >= until_ns:
                 return estimate, at_rest
+
+    def _wheel_frame_since(self, since_ns: int) -> bool:
+        """Whether the base's newest wheel odometry was stamped at or after `since_ns`."""
+        try:
+            return self.base.wheel_odometry().stamp_ns >= since_ns
+        except (DeviceTimeoutError, StaleDataError):
+            return False
 
 
 class _DeadlineReachedError(Exception):
