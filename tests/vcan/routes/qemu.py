@@ -256,6 +256,9 @@ def prepare() -> QemuKernel:
         return kernel
 
 
+KEPT_TREE_IMAGES = 6  # about 3.6 GB: three checkouts' venvs and their base installation
+
+
 def python_trees() -> list[Path]:
     """This interpreter's venv and base installation, where they are folders of their own (not /usr)."""
     trees: list[Path] = []
@@ -302,7 +305,14 @@ def tree_images(trees: Sequence[Path]) -> list[Path]:
                 )
                 partial.rename(image)
                 log(f"image of {tree} built in {time.monotonic() - started:.1f} s ({size / 2**20:.0f} MiB)")
+            os.utime(image)  # its last use, for the pruning below
             images.append(image)
+        # Each checkout's venv gets an image of its own (CI clones into a new folder each run): keep
+        # the most recently used few, so the cache does not grow by gigabytes a run.
+        by_use = sorted(root.glob("*.ext4"), key=lambda p: p.stat().st_mtime, reverse=True)
+        for old in by_use[KEPT_TREE_IMAGES:]:
+            if old not in images:
+                old.unlink()
     return images
 
 
