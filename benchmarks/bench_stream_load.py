@@ -109,6 +109,18 @@ def _measure(base: RangerBase, sniffer: can.BusABC) -> list[float]:
     return stamps
 
 
+def _stream_figure(
+    label: str, base: RangerBase, sniffer: can.BusABC, steps: dict[str, Callable[[], None]]
+) -> None:
+    """One line of jitter figures: the stream measured with `steps` looping beside it."""
+    try:
+        with _load(steps) as counts:
+            stamps = _measure(base, sniffer)
+    finally:
+        sniffer.shutdown()
+    print(_jitter_line(label, stamps, base._period, counts), flush=True)
+
+
 def _virtual(steps: dict[str, Callable[[], None]]) -> None:
     for loaded in (False, True):
         emulator = RangerEmulator(
@@ -116,13 +128,8 @@ def _virtual(steps: dict[str, Callable[[], None]]) -> None:
         )
         with emulator, RangerBase(RangerConfig(interface="virtual", channel="bench-load")) as base:
             sniffer = can.Bus(interface="virtual", channel="bench-load")
-            try:
-                with _load(steps if loaded else {}) as counts:
-                    stamps = _measure(base, sniffer)
-            finally:
-                sniffer.shutdown()
             label = f"virtual bus, thread{', loaded' if loaded else ''}:"
-            print(_jitter_line(label, stamps, base._period, counts), flush=True)
+            _stream_figure(label, base, sniffer, steps if loaded else {})
 
 
 def _vcan(steps: dict[str, Callable[[], None]]) -> None:
@@ -135,15 +142,38 @@ def _vcan(steps: dict[str, Callable[[], None]]) -> None:
                 sniffer = can.Bus(
                     interface="socketcan", channel="vcan0", can_filters=[{"can_id": 0x111, "can_mask": 0x7FF}]
                 )
-                try:
-                    with _load(steps if loaded else {}) as counts:
-                        stamps = _measure(base, sniffer)
-                finally:
-                    sniffer.shutdown()
                 label = f"vcan0, {stream}{', loaded' if loaded else ''}:"
-                print(_jitter_line(label, stamps, base._period, counts), flush=True)
+                _stream_figure(label, base, sniffer, steps if loaded else {})
+        for check in ("flag", "correct"):
+            emulator.reset()
+            _odometry_error(emulator, steps, check)
     finally:
         emulator.close()
+
+
+def _odometry_error(emulator: ProcessEmulator, steps: dict[str, Callable[[], None]], check: str) -> None:
+    """Drive 1 m by the odometry at 0.25 m/s with the load running, stop, and compare with the truth."""
+    config = RangerConfig(interface="socketcan", channel="vcan0", odometer_check=check)  # type: ignore[arg-type]
+    with RangerBase(config) as base, _load(steps):
+        while base.wheel_odometry().pose.x < 1.0:
+            base.set_twist(BodyTwist(0.25, 0.0, 0.0))
+            time.sleep(0.05)
+        while True:  # zero until the emulated base stands, then until 0x221 says so too
+            base.set_twist(BodyTwist())
+            truth = emulator.snapshot()
+            if truth["vx"] == 0.0 and base.wheel_odometry().twist.is_zero():
+                break
+            time.sleep(0.05)
+        time.sleep(0.5)  # the last 0x311 after the standstill
+        pose, stats = base.wheel_odometry().pose, base.state().stats
+    error = abs(pose.x - truth["x"])
+    print(
+        f"vcan0, loaded, odometer_check = {check:<8} 1 m drive: odometry {pose.x:.4f} m, truth "
+        f"{truth['x']:.4f} m, error {error * 1e3:.1f} mm ({100 * error / truth['x']:.2f} %); "
+        f"{stats.odometer_disagreements} of {stats.odometer_windows} windows disagreed, "
+        f"{stats.integration_gaps} gaps",
+        flush=True,
+    )
 
 
 def _host_has_can() -> bool:

@@ -291,18 +291,9 @@ def tree_images(trees: Sequence[Path]) -> list[Path]:
             if not image.is_file():
                 for stale in root.glob(f"{stem}-*.ext4"):
                     stale.unlink()
-                size = sum(p.lstat().st_size for p in tree.rglob("*"))
                 started = time.monotonic()
                 partial = image.with_suffix(".partial")
-                run_tool(
-                    [
-                        find_tool("mkfs.ext4") or "mkfs.ext4",
-                        *("-q", "-F", "-d", str(tree), "-E", "root_owner=0:0", "-O", "^has_journal"),
-                        str(partial),
-                        f"{size * 13 // 10 // 1024 + 65536}k",
-                    ],
-                    what=f"mkfs.ext4 -d {tree}",
-                )
+                size = _mkfs_ext4(tree, partial)
                 partial.rename(image)
                 log(f"image of {tree} built in {time.monotonic() - started:.1f} s ({size / 2**20:.0f} MiB)")
             os.utime(image)  # its last use, for the pruning below
@@ -327,18 +318,25 @@ def repo_image(into: Path) -> Path:
     for mountpoint in NOT_IN_REPO_IMAGE[:1]:
         (staging / mountpoint).mkdir(exist_ok=True)  # where the venv's disk is bound
     image = into / "repo.ext4"
-    size = sum(p.lstat().st_size for p in staging.rglob("*"))
+    _mkfs_ext4(staging, image)
+    shutil.rmtree(staging)
+    return image
+
+
+def _mkfs_ext4(tree: Path, image: Path) -> int:
+    """An ext4 image holding `tree` (mkfs.ext4 -d: no mount, no root needed), 30 % + 64 MiB larger
+    than its files; returns their size in bytes."""
+    size = sum(p.lstat().st_size for p in tree.rglob("*"))
     run_tool(
         [
             find_tool("mkfs.ext4") or "mkfs.ext4",
-            *("-q", "-F", "-d", str(staging), "-E", "root_owner=0:0", "-O", "^has_journal"),
+            *("-q", "-F", "-d", str(tree), "-E", "root_owner=0:0", "-O", "^has_journal"),
             str(image),
             f"{size * 13 // 10 // 1024 + 65536}k",
         ],
-        what="mkfs.ext4 -d (the repository)",
+        what=f"mkfs.ext4 -d {tree}",
     )
-    shutil.rmtree(staging)
-    return image
+    return size
 
 
 def _excluded(folder: Path) -> list[str]:
