@@ -1,12 +1,10 @@
 """Which policy version an adaptation run hands on: the last one, or the one that practised best.
 
-The loop's last update is made on the last iteration's batch whatever that batch held. After an
-iteration of zeros it is the BC term alone, at Adam's full step, and it can undo what earlier
-iterations learnt (B1 at seed 3 on the harness: 4 of 5 rollouts opened in iteration 3, none in
-iteration 5, and the final version opened none of its evaluation trials).
-
-Measured in docs/experiments.md: "best_practised" gained on the seeds the rule was made from and
-lost on held-out ones, so `"final"` stays the default.
+The last update can undo what earlier iterations learnt, and the version it writes has no rollouts of
+its own. After an iteration of zeros its batch holds no success of that iteration: with `update_batch =
+"iteration"` the update is the BC term alone, at Adam's full step; the default `"successes"` batch still
+holds the run's earlier successes. How `"best_practised"` did against `"final"` (the default) is in
+docs/experiments.md.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
-"""What the grasp primitive calls: one fresh frame in, the grasp perception out.
+"""The `[perception]` config and its assembly: the segmenter chain, and one fresh frame to a grasp perception.
 
-`GraspPerceiver` reads a frame no older than a bound, segments it (the model server first, the
-depth-plane fallback when the server is down or finds nothing) and runs the grasp geometry with the
-stored calibration. `build_segmenter` makes the segmenter chain from config.
+`build_segmenter` makes the segmenter chain from config (the model server first, the depth-plane
+fallback when the server is down or finds nothing); `with_calibrated_intrinsics` puts the calibration
+file's K on a frame. `GraspPerceiver` reads a frame no older than a bound, segments it and runs the grasp
+geometry; the adaptation loop uses the chain on its own start frame (`agent.adapters.PerceptionGraspTargets`).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
-"""The simulated robot the experiments practise on: `open_sim_robot` plus a simulated T265.
+"""The simulated robot the experiments practise on: the `sim` entry point's robot with a simulated T265.
 
-The pybullet robot has wheel odometry only; resets need visual odometry as on the real robot (wheel
-drift alone soon fails the trial gate), so a `SimulatedVisualOdometry` on the base's ground truth is
-attached when the backend has none.
+Resets need visual odometry as on the real robot (wheel drift alone soon fails the trial gate).
+`open_sim_robot` carries a `SimulatedVisualOdometry` unless `SimRobotOptions.visual_odometry` is off;
+`attach_visual_odometry` gives one, on the base's ground truth, to a robot built without it.
 """
 
 from __future__ import annotations
