@@ -34,10 +34,8 @@ log = logging.getLogger(__name__)
 
 # Default per-joint current thresholds (A) of the simulated arm: above every current a correct
 # expert trial draws, below what a blocked turn or a push against a latch draws. j6 (the wrist roll
-# that turns levers and knobs): correct turns peak at 2.3-4.5 A (the stiff A2 lever at c = 1), a turn
-# against the latch, untripped, at 8.2-29 A (B1's knob lowest), so 6.0 A leaves >= 1.5 A either side
-# (catalogue v3, 4 seeds per A/B object; /tmp/ht/peaks.py in the tuning note). v2 used 7.0 A, which
-# caught wrong turns only 1.2 A below the weakest one's peak.
+# that turns levers and knobs) lies between the highest peak of a correct turn and the lowest of a turn
+# against the latch, with a margin either side; the peaks are in docs/experiments.md.
 DEFAULT_CURRENT_THRESHOLDS_A = (4.5, 4.5, 4.5, 4.5, 4.5, 6.0)
 
 

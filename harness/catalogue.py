@@ -8,7 +8,7 @@ palette a step away), so the type is still recognisable.
 
 Each test object (look: a step from the training object named; change; what adaptation must change):
 - A1 (train-A1): the lever unlatches counter-clockwise (it is lifted), with a short 0.22 rad throw;
-  the sign of c_unlock (BC samples the other sign about 15-20 % of the time).
+  the sign of c_unlock, which BC's samples seldom take.
 - A2 (train-A3): a stiffer lever that unlatches at 0.68 rad (training 0.35-0.5); a larger c_unlock.
 - B1 (train-B1): the knob turns counter-clockwise, 0.3 rad; the sign of c_rotate.
 - B2 (train-B2): the knob unlatches at 0.85 rad (training 0.4-0.6) on a heavier spring-loaded door;
@@ -19,7 +19,7 @@ Each test object (look: a step from the training object named; change; what adap
   slightly longer pulls.
 - D1 (train-D1): a 0.16 m soft-close zone (training <= 0.06) of 10 N; slightly longer pulls.
 - D2 (train-D3): a heavier, wider drawer with a 0.17 m soft-close zone; slightly longer pulls.
-Measured (BC sampled and greedy, 5 x 5 adaptation) in the harness tuning note of 13 Dec 2026.
+How BC and adaptation did on them is in docs/experiments.md.
 
 Change anything here, or what the expert demonstrates on these objects, only together with
 `CATALOGUE_VERSION` (demo sets are keyed by it). v3 replaced v2's test objects, whose distances lay so

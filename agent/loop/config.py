@@ -54,11 +54,11 @@ class LoopConfig:
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
     # The online batch of each update (`UpdateBatch`). Earlier trials keep a learnt direction's pull
-    # through an iteration of zeros, whose update is otherwise the BC term alone (B1, seed 7: 5 zeros took
-    # the knob's greedy turn from -0.74 back to -0.06). They are not samples of the current policy, so the
-    # estimate is off-policy and biased; the ratio clip bounds how far each update moves on them. With
-    # "run" an early trip stays in every batch and keeps pushing its types down; "successes" keeps only
-    # the earlier R > 0. Measured in docs/experiments.md.
+    # through an iteration of zeros, whose update is otherwise the BC term alone and can pull a learnt
+    # turn back to the demos'. They are not samples of the current policy, so the estimate is off-policy
+    # and biased; the ratio clip bounds how far each update moves on them. With "run" an early trip stays
+    # in every batch and keeps pushing its types down; "successes" keeps only the earlier R > 0. Measured
+    # in docs/experiments.md.
     update_batch: UpdateBatch = "successes"
 
     def __post_init__(self) -> None:

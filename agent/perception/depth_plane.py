@@ -40,22 +40,9 @@ class DepthPlaneConfig:
         door_refits = 1
         handle_open_px = 0
 
-    Measured on the harness's objects A1-D2 (seeds 0 and 1 of `open_practice_robot`, 16 frames at
-    harness commit 5cff242, rendered without noise, then D435 noise sigma_z = 0.0042 z² added): the
-    handle was found in 15 of 16 frames (IoU 0.48-0.98 against the labels; C1 at seed 1, a 15 px knob,
-    was missed), handle point error against the privileged target 6-13 mm, as with the true masks;
-    with the defaults, 1 of 16. The harness's noise was 0.0171 z² until its stereo model took the
-    depth imager's focal length instead of the 128 px render's (`harness.render.CameraModel.
-    depth_focal_px`, 337 px: 0.0047 z²); under 0.0171 z² this setting refuses all 48 start frames
-    (`PerceptionError`: the on-plane mask is speckle), and widening `plane_threshold_per_m2` to 0.03
-    found 8 of 16 but a wrong blob, 0.4-1.2 m off, in the others, so do not. On the harness's own
-    frames now (`benchmarks/bench_sim_grasp.py`: A1-D2 x seeds 0-5, harness/experiments/perception.toml)
-    48 of 48 targets lie within 5 cm of the privileged one (handle point median 10 mm, max 15 mm, as
-    with the true masks; normal within 2.8 deg). Before the door was the nearest facing plane, 3 were
-    another blob returned without an error: C1's wall, the best supported plane, with the cabinet's
-    top edge on it taken for the handle; and of 400 start frames recorded in two reproductions (seeds
-    0, 1: every trial's perturbed pose) 35 were (C1, B1, D1, D2). (Before the handle mask's regrowth
-    was bounded, the arm beside the handle joined it, 70-280 mm off, in 3 more.)
+    It needs depth noise near the D435's: under a few times that noise the on-plane mask is speckle and
+    it refuses every frame, and widening `plane_threshold_per_m2` to make up for it takes wrong blobs for
+    handles, so do not. How it does on the harness's frames is in docs/experiments.md.
     Tests: tests/perception/test_depth_plane_low_resolution.py, tests/sim/.
     """
 
@@ -63,8 +50,8 @@ class DepthPlaneConfig:
     floor_clearance_m: float = 0.05  # points lower than this in the base frame are floor
     max_tilt_rad: float = math.radians(20.0)  # an upright plane's normal is this close to horizontal
     # A door faces the camera that looks at it: an upright plane whose normal is further than this from
-    # the optical axis (about the vertical) is a side wall seen obliquely, not a door. On the harness's
-    # start frames doors lie within 17 deg, such side planes at 45-58 deg; tests/perception view a door
+    # the optical axis (about the vertical) is a side wall seen obliquely, not a door. The bound lies
+    # between the harness's doors and its side walls (docs/experiments.md); tests/perception view a door
     # from 37 deg.
     max_door_yaw_rad: float = math.radians(40.0)
     max_planes: int = 3  # planes tried before giving up

@@ -24,20 +24,8 @@ class PolicyConfig:
     (u = 0.87) P(u < 0) = 14 %, about 3 or 4 of 25 trials, which is what lets 5 x 5 trials flip a wrong
     direction (for a mean of 0.9, 3 %: demos far out at +-1 make a wrong sign hard to unlearn). The
     grasp offset's floor is lower (0.3): it refines a point rather than choosing a direction.
-    Raising a floor widens exploration and lowers BC's success. On the harness (14 seeds, the table
-    in TrainerConfig) a floor of 1.0 gave 87 % adapted from BC's 62 %, against 89 % from 65 %. On
-    the synthetic bandit (tests/policy/bandit.py, test_bandit's online step with the default ratio clip,
-    6 seeds, mean success BC -> after 5 x 5 trials; re-measured 2026-12-14, the earlier figures no
-    longer reproduced) the floor gave:
-
-    | param std floor (init) | noisy demos                 | a sign every demo gets wrong |
-    |------------------------|-----------------------------|------------------------------|
-    | 0.5 (0.7)              | 0.22 -> 0.54 (worst 0.15)   | 0.09 -> 0.37 (worst 0.05)    |
-    | 0.7 (0.9)              | 0.27 -> 0.59 (worst 0.40)   | 0.13 -> 0.67 (worst 0.56)    |
-    | 0.8 (1.0), the default | 0.30 -> 0.53 (worst 0.27)   | 0.14 -> 0.68 (worst 0.54)    |
-    | 0.9 (1.1)              | 0.29 -> 0.53 (worst 0.39)   | 0.16 -> 0.74 (worst 0.57)    |
-
-    Plain REINFORCE (no ratio clip) at the default floor gives 0.63 and 0.77 there.
+    Raising a floor widens exploration and lowers BC's success; how each floor did on the harness and
+    on the synthetic bandit (tests/policy/bandit.py) is in docs/experiments.md.
     """
 
     image_size_px: int = 96  # square policy input; camera images are resized to it
@@ -116,12 +104,13 @@ class TrainerConfig:
     The online term is the paper's REINFORCE with PPO's ratio clip on both sides (`online_clip_low`
     0.5, `online_clip_high` 1.0): one update lowers a sample with a negative advantage to at most half
     its probability and raises one with a positive advantage to at most twice. Unclipped, one batch of
-    safety trips (R = -1) took p(type) from 1.00 to 0.00. By default the update also fits only the heads
-    (`online_train_encoder`) and blames a trip on the step that tripped (`online_trip_credit`), and the
-    loop adds the run's earlier successes to each batch (`LoopConfig.update_batch`); the paper's update
-    is `online_train_encoder = true`, `online_trip_credit = "joint"`, `update_batch = "iteration"` and
-    both clips unset. Every option was measured on the harness; the figures, and the rules set before
-    the runs that chose each default, are in docs/experiments.md.
+    safety trips (R = -1) lowers log pi without bound and can take a type's probability to zero. By
+    default the update also fits only the heads (`online_train_encoder`) and blames a trip on the step
+    that tripped (`online_trip_credit`), and the loop adds the run's earlier successes to each batch
+    (`LoopConfig.update_batch`); the paper's update is `online_train_encoder = true`,
+    `online_trip_credit = "joint"`, `update_batch = "iteration"` and both clips unset. Every option was
+    measured on the harness; the figures, and the rules set before the runs that chose each default, are
+    in docs/experiments.md.
     """
 
     seed: int = 0
@@ -138,8 +127,8 @@ class TrainerConfig:
     online_optimizer: Literal["adam", "sgd"] = "adam"
     online_learning_rate: float = 1e-3
     # The step size of the learnable exploration (the log-std parameters of g and c) in the online
-    # update; None = online_learning_rate. At 1e-3, 50 Adam steps move sigma by about 0.1 %: exploration
-    # stays where BC left it.
+    # update; None = online_learning_rate. At the shared rate the online updates barely move sigma:
+    # exploration stays where BC left it.
     online_std_learning_rate: float | None = None
     online_gradient_steps: int = 10
     alpha: float = 0.1
@@ -153,9 +142,8 @@ class TrainerConfig:
     online_max_kl: float | None = None
     online_max_type_kl: float | None = None
     # False: online updates leave the image encoder as BC trained it and fit only the heads, so an
-    # update on one object's few images cannot swing the type classifier through the shared encoder
-    # (B1, seed 0: one update took p(ROTATE) from 0.99 to 0.00 after two successes of ROTATE). True:
-    # every weight, as in the paper.
+    # update on one object's few images cannot swing the type classifier through the shared encoder,
+    # even after successes of the type it had right. True: every weight, as in the paper.
     online_train_encoder: bool = False
     # PPO's clipped surrogate in place of the plain REINFORCE term: a sample with a negative advantage
     # stops pushing once pi / pi_old < 1 - online_clip_low, one with a positive advantage stops pulling
@@ -170,7 +158,7 @@ class TrainerConfig:
     # sampled action (the paper); "executed", the steps that ran; "tripped_step", only the continuous
     # choice of the step that tripped (g in the grasp, c_i in primitive i), never the types
     # (dataset.trip_credit_masks). A trip says the motion hit something, not that the types were wrong:
-    # blamed on the types, one early trip flipped a knob's ROTATE to UNLOCK (B2, seed 24).
+    # blamed on the types, one early trip can flip a knob's ROTATE to UNLOCK.
     online_trip_credit: TripCredit = "tripped_step"
     # True: an update whose online advantages are all zero (every R = 0, or with a reward baseline every
     # R equal) takes no gradient step and writes version k + 1 with the weights of k. Without it such an
@@ -181,8 +169,8 @@ class TrainerConfig:
     # batch held no success (no R > 0), trials are drawn with the type logits divided by s_k and the
     # primitive parameters' std multiplied by s_k, s_k = min(explore_max_scale, explore_growth^k); a
     # success sets k back to 0 (`Policy.sample`). 1.0 = off (the paper). It lets a sign that BC's
-    # spread samples in 1 trial of 10 (A1: the lever turns the other way from every demo) be tried more
-    # often; with R = -1 on every trial REINFORCE cannot widen the search by itself.
+    # spread seldom samples (a lever that turns the other way from every demo) be tried more often;
+    # with R = -1 on every trial REINFORCE cannot widen the search by itself.
     explore_growth: float = 1.0
     explore_max_scale: float = 2.0
 

@@ -4,7 +4,7 @@
 `harness.experiments.simrobot.open_practice_robot(<id>, 0)` rendered them at harness commit 5cff242
 with `camera.depth_noise = False`; the tests add the D435's noise, sigma_z = 0.0042 z². (The harness's
 own noise was about 4 x that until it took the depth imager's focal length, 0.0047 z² now; the stored
-frames hold no noise, so that change does not touch them. See DepthPlaneConfig.)
+frames hold no noise, so that change does not touch them. See docs/experiments.md.)
 
 `sim128_side_planes.npz` holds two more start frames, made the same way at commit e12fd43, where an
 upright plane other than the door's carries a blob that passes for a handle: C1 at seed 1 (the wall

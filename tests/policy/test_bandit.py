@@ -22,7 +22,7 @@ pytestmark = [pytest.mark.unit, pytest.mark.slow]
 
 
 def BANDIT_TRAINER(*, seed: int) -> TrainerConfig:  # noqa: N802 (reads as the config it names)
-    """The online step these thresholds were measured with (the bandit row of TrainerConfig's table)."""
+    """The online step these thresholds were measured with (the bandit's step in docs/experiments.md)."""
     return TrainerConfig(seed=seed, bc_random_shift_px=1, online_learning_rate=1e-2, grad_clip_norm=None)
 
 
