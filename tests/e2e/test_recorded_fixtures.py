@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -54,13 +55,19 @@ def test_the_committed_bag_is_what_the_tool_makes(tmp_path: Path) -> None:
 
 
 def test_the_handle_stands_off_the_door_in_depth() -> None:
-    scene = door_bag.DoorScene()
+    # Without dropouts every pixel of the handle and the leaf has a depth, so none can read as "no depth".
+    scene = dataclasses.replace(door_bag.DoorScene(), dropout=0.0)
     _, depth_mm = door_bag.render(scene, 0.0, np.random.default_rng(0))
-    # The handle's centre pixel: u = fx * x / z + cx, v = fy * y / z + cy, at z = wall - standoff.
-    z = scene.wall_z - scene.handle_standoff
-    u = round(scene.fx * np.mean(scene.handle_x) / z + scene.cx)
-    v = round(scene.fy * np.mean(scene.handle_y) / z + scene.cy)
-    assert abs(int(depth_mm[v, u]) - z * 1000) < 10 or depth_mm[v, u] == 0
+    x = float(np.mean(scene.handle_x))
+    # A point's pixel: u = fx * x / z + cx, v = fy * y / z + cy. The handle's centre at z = wall - standoff,
+    # and the leaf 5 cm below the handle at z = wall.
+    z_handle = scene.wall_z - scene.handle_standoff
+    u = round(scene.fx * x / z_handle + scene.cx)
+    v = round(scene.fy * float(np.mean(scene.handle_y)) / z_handle + scene.cy)
+    u_leaf = round(scene.fx * x / scene.wall_z + scene.cx)
+    v_leaf = round(scene.fy * (scene.handle_y[1] + 0.05) / scene.wall_z + scene.cy)
+    assert abs(int(depth_mm[v, u]) - z_handle * 1000) < 10
+    assert abs(int(depth_mm[v_leaf, u_leaf]) - scene.wall_z * 1000) < 10
 
 
 def test_the_replay_camera_plays_the_bag_in_a_loop() -> None:
