@@ -1,21 +1,23 @@
-"""Figures (not a test): how fast the hardware robot stops arm and base after a current spike.
+"""The hardware robot on both shims: how fast it stops arm and base after a current spike.
 
-`.venv/bin/python -m tests.e2e.measure_trip [--trials N]` runs the Ranger emulator on python-can's
-in-process `virtual` bus and the xArm mock in-process on a loopback address (port 502: run as root),
-opens the hardware robot on them (the same `open_hardware_robot` and drivers as the e2e tier), and per
-trial drives both, injects a spike and prints: spike -> trip latched, spike -> first zero arm command
-at the mock, spike -> first all-zero 0x111 on the bus, spike -> base standstill (emulator truth).
-Host timings; inside User-Mode Linux everything is several times slower.
+`make bench` (or `python -m benchmarks.bench_hardware_trip [--trials N]`) runs the Ranger emulator on
+python-can's in-process `virtual` bus (no vcan0) and the xArm mock in-process on a loopback address
+(port 502: run as root), opens the hardware robot on them (the same `open_hardware_robot` and drivers
+as the e2e tier, from tests/e2e/hardware_shims.toml), and per trial drives both, injects a spike and
+prints: spike -> trip latched, spike -> first zero arm command at the mock, spike -> first all-zero
+0x111 on the bus, spike -> base standstill (emulator truth). Host timings; inside a guest kernel
+everything is several times slower.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import statistics
 import threading
 import time
-from collections.abc import Sequence
+from pathlib import Path
 
 import can
 
@@ -25,10 +27,10 @@ from agent.hardware import HardwareConfig, open_hardware_robot
 from agent.types import BodyTwist, Twist3D
 from firmware_shims.ranger.emulator import RangerEmulator
 from firmware_shims.ranger.wire import read_motion_command
-from firmware_shims.xarm.server import MockServer
-from tests.e2e.conftest import CONFIG_PATH
+from firmware_shims.xarm.server import COMMAND_PORT, MockServer
 
-CHANNEL = "owmm-measure-trip"
+CONFIG_PATH = Path(__file__).resolve().parents[1] / "tests" / "e2e" / "hardware_shims.toml"
+CHANNEL = "owmm-bench-hardware-trip"
 
 
 def _first_zero_frame_after(frames: list[tuple[int, bytes]], t0_ns: int) -> int | None:
@@ -52,7 +54,7 @@ def one_trial(config: HardwareConfig, emulator: RangerEmulator, mock: MockServer
             if msg is not None and msg.arbitration_id == 0x111:
                 frames.append((time.monotonic_ns(), bytes(msg.data)))
 
-    listener = threading.Thread(target=sniff, name="measure-sniffer", daemon=True)
+    listener = threading.Thread(target=sniff, name="owmm-bench-trip-sniffer", daemon=True)
     listener.start()
     robot = open_hardware_robot(config).open()
     spike_ns = time.monotonic_ns()
@@ -85,10 +87,10 @@ def one_trial(config: HardwareConfig, emulator: RangerEmulator, mock: MockServer
     }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tests.e2e.measure_trip", description=__doc__)
-    parser.add_argument("--trials", type=int, default=5)
-    args = parser.parse_args(argv)
+def main(trials: int = 5) -> None:
+    if os.geteuid() != 0:
+        print(f"skipped: the xArm mock listens on port {COMMAND_PORT}, which needs root")
+        return
     mock = MockServer("127.0.0.9", control_port=30019).start()
     emulator = RangerEmulator(lambda: can.Bus(interface="virtual", channel=CHANNEL)).start()
     data = load_toml(CONFIG_PATH)
@@ -98,18 +100,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     config = dataclasses.replace(config, base=base)
     assert isinstance(config.base, RangerConfig)
     try:
-        results = [one_trial(config, emulator, mock) for _ in range(args.trials)]
+        results = [one_trial(config, emulator, mock) for _ in range(trials)]
     finally:
         emulator.stop()
         mock.stop()
-    print(f"{args.trials} trials, base stream {config.base.stream_rate:.0f} Hz, arm report 100 Hz (host)")
+    print(f"{trials} trials, base stream {config.base.stream_rate:.0f} Hz, arm report 100 Hz (host)")
     for key in ("trip_ms", "arm_zero_ms", "bus_zero_ms", "base_still_ms"):
         values = [r[key] for r in results]
         print(
             f"spike -> {key[:-3]:<11} median {statistics.median(values):7.1f} ms   max {max(values):7.1f} ms"
         )
-    return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_hardware_trip", description=__doc__)
+    parser.add_argument("--trials", type=int, default=5)
+    main(parser.parse_args().trials)
