@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import queue
 import subprocess
 import sys
@@ -23,6 +24,26 @@ class EmulatorHandle(Protocol):
     def reset(self) -> None: ...
 
 
+FIRMWARE_PRIORITY = 20  # SCHED_FIFO, above every normal process (the CPU hog and the agent under test)
+
+
+def as_firmware(pid: int) -> bool:
+    """Give a shim's process real-time priority, as the hardware's microcontroller keeps its own time.
+
+    A firmware never stalls, but a shim in a loaded guest does, and its 0x221 speeds sampled across a
+    stall miss a ramp (the odometry under test then looks wrong for the shim's sake). Every thread the
+    process has gets it, and the ones it makes later inherit it. False where not permitted (not root):
+    the shim then runs at normal priority.
+    """
+    tasks = [int(t) for t in os.listdir(f"/proc/{pid}/task")] if os.path.isdir(f"/proc/{pid}/task") else [pid]
+    try:
+        for task in tasks:  # threads it already has; later ones inherit from their creator
+            os.sched_setscheduler(task, os.SCHED_FIFO, os.sched_param(FIRMWARE_PRIORITY))
+    except (PermissionError, AttributeError, OSError):
+        return False
+    return True
+
+
 class ProcessEmulator:
     """`python -m firmware_shims.ranger ... --control stdin`, driven over its JSON-lines control channel.
 
@@ -39,6 +60,7 @@ class ProcessEmulator:
             text=True,
             bufsize=1,
         )
+        as_firmware(self.process.pid)
         self._lines: queue.Queue[str] = queue.Queue()
         self._reader = threading.Thread(target=self._read_lines, name="emu-ranger-stdout", daemon=True)
         self._reader.start()
@@ -103,4 +125,4 @@ def wait_until(condition: Callable[[], bool], timeout: float, what: str, poll: f
         time.sleep(poll)
 
 
-__all__ = ["EmulatorHandle", "ProcessEmulator", "RangerEmulator", "wait_until"]
+__all__ = ["EmulatorHandle", "ProcessEmulator", "RangerEmulator", "as_firmware", "wait_until"]

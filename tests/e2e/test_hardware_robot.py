@@ -116,10 +116,17 @@ def test_base_drive_is_read_back_from_wheel_odometry(robot: Robot, ranger: Range
     _drive(robot, 2.0, base=BodyTwist(BASE_SPEED, 0.0, 0.0))
     robot.base.stop()
     wait_until(lambda: _base_still(ranger), WAIT_S, "the emulated base to stop")
-    standstill = lambda: robot.base.wheel_odometry().twist.is_zero()  # noqa: E731, PLW0108 - re-read each poll
-    wait_until(standstill, WAIT_S, "0x221 to report standstill")
     truth = ranger.snapshot()
     assert isinstance(robot.base, RangerBase)
+    # The driver has read the base to its end once it holds a standstill 0x221 and a 0x311 after it
+    # (frames come in order; the odometers close the last window of odometer_check).
+    still = robot.base.wait_for(
+        lambda s: s.motion is not None and s.motion.value[:3] == (0.0, 0.0, 0.0), WAIT_S, "0x221 standstill"
+    ).motion
+    assert still is not None
+    robot.base.wait_for(
+        lambda s: s.odometers is not None and s.odometers.stamp_ns > still.stamp_ns, WAIT_S, "0x311 after it"
+    )
     odometry = robot.base.wheel_odometry(max_age_s=2.0)
     odometer = robot.base.odometer(max_age_s=2.0)
     assert truth["x"] > 0.15  # it really drove (0.2 m/s for 2 s, less the ramps and the mode switch)
@@ -131,15 +138,20 @@ def test_base_drive_is_read_back_from_wheel_odometry(robot: Robot, ranger: Range
 def test_arm_ee_twist_is_read_back_as_pose(robot: Robot, xarm: MockProcess) -> None:
     before = robot.arm.ee_pose()
     started = time.monotonic()
-    _drive(robot, 1.0, arm=Twist3D(vx=ARM_SPEED))
+    # Until the mock's own pose has moved 1 cm: how long that takes depends on how many refreshes a
+    # loaded machine made in time (each command lapses after its duration), not on the driver.
+    _drive_until(
+        robot,
+        lambda: xarm.status()["pose_m_rad"][0] - before[0] >= 0.01,
+        "the mock arm to move 1 cm",
+        arm=Twist3D(vx=ARM_SPEED),
+    )
     robot.arm.stop()
     commanded_s = time.monotonic() - started + 3 * REFRESH_S  # the last command's duration included
     wait_until(lambda: _arm_still(xarm), WAIT_S, "the mock arm to stop")
     after = robot.arm.ee_pose()
     moved = np.subtract(after[:3], before[:3])
-    # Along +x only, never faster than commanded. How far depends on how many refreshes a loaded
-    # machine made in time (each command lapses after its duration), so only "it moved" is asked.
-    assert 0.002 < moved[0] <= ARM_SPEED * commanded_s + 1e-3
+    assert 0.01 <= moved[0] <= ARM_SPEED * commanded_s + 1e-3  # along +x, never faster than commanded
     assert np.all(np.abs(moved[1:]) < 0.005)
     truth_mm_rad = xarm.status()["pose_m_rad"]
     assert np.allclose(after[:3], truth_mm_rad[:3], atol=1e-3)
