@@ -24,22 +24,23 @@ class EmulatorHandle(Protocol):
     def reset(self) -> None: ...
 
 
-FIRMWARE_PRIORITY = 20  # SCHED_FIFO, above every normal process (the CPU hog and the agent under test)
+FIRMWARE_NICE = -10  # about 10x a normal process's CPU share when both want the CPU
 
 
 def as_firmware(pid: int) -> bool:
-    """Give a shim's process real-time priority, as the hardware's microcontroller keeps its own time.
+    """Give a shim's process a high scheduling weight, as the hardware's microcontroller keeps its time.
 
     A firmware never stalls, but a shim in a loaded guest does, and its 0x221 speeds sampled across a
     stall miss a ramp (the odometry under test then looks wrong for the shim's sake). Every thread the
-    process has gets it, and the ones it makes later inherit it. False where not permitted (not root):
-    the shim then runs at normal priority.
+    process has gets it, and the ones it makes later inherit it. Not real-time priority: a shim in
+    SCHED_FIFO took the CPU from the agent's threads in a guest (its 2 ms tick loop is Python at a
+    fifth of native speed there). False where not permitted (not root).
     """
     tasks = [int(t) for t in os.listdir(f"/proc/{pid}/task")] if os.path.isdir(f"/proc/{pid}/task") else [pid]
     try:
-        for task in tasks:  # threads it already has; later ones inherit from their creator
-            os.sched_setscheduler(task, os.SCHED_FIFO, os.sched_param(FIRMWARE_PRIORITY))
-    except (PermissionError, AttributeError, OSError):
+        for task in tasks:
+            os.setpriority(os.PRIO_PROCESS, task, FIRMWARE_NICE)
+    except (PermissionError, OSError):
         return False
     return True
 
