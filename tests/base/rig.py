@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import queue
 import subprocess
 import sys
@@ -24,27 +23,6 @@ class EmulatorHandle(Protocol):
     def reset(self) -> None: ...
 
 
-FIRMWARE_NICE = -10  # about 10x a normal process's CPU share when both want the CPU
-
-
-def as_firmware(pid: int) -> bool:
-    """Give a shim's process a high scheduling weight, as the hardware's microcontroller keeps its time.
-
-    A firmware never stalls, but a shim in a loaded guest does, and its 0x221 speeds sampled across a
-    stall miss a ramp (the odometry under test then looks wrong for the shim's sake). Every thread the
-    process has gets it, and the ones it makes later inherit it. Not real-time priority: a shim in
-    SCHED_FIFO took the CPU from the agent's threads in a guest (its 2 ms tick loop is Python at a
-    fifth of native speed there). False where not permitted (not root).
-    """
-    tasks = [int(t) for t in os.listdir(f"/proc/{pid}/task")] if os.path.isdir(f"/proc/{pid}/task") else [pid]
-    try:
-        for task in tasks:
-            os.setpriority(os.PRIO_PROCESS, task, FIRMWARE_NICE)
-    except (PermissionError, OSError):
-        return False
-    return True
-
-
 class ProcessEmulator:
     """`python -m firmware_shims.ranger ... --control stdin`, driven over its JSON-lines control channel.
 
@@ -61,7 +39,6 @@ class ProcessEmulator:
             text=True,
             bufsize=1,
         )
-        as_firmware(self.process.pid)
         self._lines: queue.Queue[str] = queue.Queue()
         self._reader = threading.Thread(target=self._read_lines, name="emu-ranger-stdout", daemon=True)
         self._reader.start()
@@ -126,4 +103,4 @@ def wait_until(condition: Callable[[], bool], timeout: float, what: str, poll: f
         time.sleep(poll)
 
 
-__all__ = ["EmulatorHandle", "ProcessEmulator", "RangerEmulator", "as_firmware", "wait_until"]
+__all__ = ["EmulatorHandle", "ProcessEmulator", "RangerEmulator", "wait_until"]

@@ -23,7 +23,6 @@ from typing import IO, Any, Protocol
 import can
 
 from firmware_shims.xarm.process import MockProcess, start_mock
-from tests.base.rig import as_firmware
 
 START_TIMEOUT_S = 120.0  # a Python process importing numpy and python-can under UML
 ANSWER_TIMEOUT_S = 30.0
@@ -123,7 +122,6 @@ class RangerEmulatorProcess:
             text=True,
             bufsize=1,
         )
-        as_firmware(self.process.pid)
         try:
             ready = json.loads(_read_line(self._stdout, START_TIMEOUT_S, "Ranger emulator ready line"))
             if ready.get("ready") is not True:
@@ -192,11 +190,9 @@ def start_xarm_mock(attempts: int = 3) -> MockProcess:
     errors = []
     for attempt in range(attempts):
         try:
-            mock = start_mock(
+            return start_mock(
                 _loopback_address(attempt), ready_timeout_s=START_TIMEOUT_S, control_timeout_s=CALL_TIMEOUT_S
             )
-            as_firmware(mock.process.pid)
-            return mock
         except RuntimeError as err:
             errors.append(str(err))
     raise ShimError(f"the xArm mock did not start after {attempts} tries: {'; '.join(errors)}")
