@@ -268,6 +268,9 @@ class RangerStats:
     frames_received: int = 0
     frames_decoded: int = 0
     unknown_ids: int = 0
+    # frames outside the receive filter that still reached the driver: SocketCAN applies the filter
+    # only once the socket is bound, so the first frames after an open can slip past it
+    outside_filter: int = 0
     codec_errors: int = 0
     error_frames: int = 0
     frames_sent: int = 0
@@ -424,6 +427,7 @@ class RangerBase(MobileBase):
         self._tx_thread: threading.Thread | None = None
         self._period = 1.0 / config.stream_rate
         self._max_bus_stamp_age_ns = round(config.max_bus_stamp_age * 1e9)
+        self._accepted_ids = RECEIVED_IDS if receive_filters(config) is not None else None
         self._saved_switch_interval: float | None = None
         self._kernel_stream: KernelCyclicFrame | None = None  # guarded by the send lock
         self._reset_state()
@@ -1098,6 +1102,11 @@ class RangerBase(MobileBase):
                 self._stats["error_frames"] += 1
                 if msg.arbitration_id & _CAN_ERR_BUSOFF and self._bus_failed is None:
                     self._bus_failed = "the controller reports bus-off"
+                return False
+            if self._accepted_ids is not None and (
+                msg.is_extended_id or msg.arbitration_id not in self._accepted_ids
+            ):
+                self._stats["outside_filter"] += 1
                 return False
             try:
                 decoded = rc.decode_frame(

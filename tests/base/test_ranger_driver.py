@@ -653,3 +653,29 @@ def test_filtered_ids_sent_on_the_virtual_bus_never_reach_the_decoder(
         stats = base.state().stats
     assert decoded == [rc.ID_SYSTEM_STATE]
     assert (stats.frames_received, stats.unknown_ids, stats.codec_errors) == (1, 0, 0)
+
+
+def test_frames_that_slip_past_the_filter_are_counted_and_never_decoded(
+    channel: str, stamped_sender: StampedSender, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SocketCAN sets a socket's filter after binding it, so the first frames can slip past it: a bus
+    that applies no filter at all stands in for that window here."""
+    decoded: list[int] = []
+    decode = rc.decode_frame
+
+    def recording(can_id: int, data: bytes | bytearray, **flags: bool) -> rc.Feedback:
+        decoded.append(can_id)
+        return decode(can_id, data, **flags)
+
+    monkeypatch.setattr(rc, "decode_frame", recording)
+    unfiltered = lambda: can.Bus(interface="virtual", channel=channel)  # noqa: E731 - the bus it makes
+    with RangerBase(_listener(channel, receive_filter=True), bus_factory=unfiltered) as base:
+        for can_id, extended in ((0x251, False), (0x231, False), (0x211, True)):
+            stamped_sender.bus.send(
+                can.Message(arbitration_id=can_id, data=bytes(8), is_extended_id=extended)
+            )
+        stamped_sender.system_state(age_s=0.0, battery_v=24.7)  # after them in the bus order
+        _await_battery(base, 24.7)
+        stats = base.state().stats
+    assert decoded == [rc.ID_SYSTEM_STATE]
+    assert (stats.frames_received, stats.outside_filter, stats.unknown_ids) == (4, 3, 0)
