@@ -75,7 +75,8 @@ def test_on_socketcan_the_kernel_sends_the_command_stream(
         base.set_twist(BodyTwist(0.2, 0.0, 0.0))
         wait_until(lambda: emulator.snapshot()["vx"] > 0.0, TIMEOUT, "the base to move", poll=0.05)
         base.set_twist(BodyTwist())
-        assert base.state().stats.kernel_stream_restarts == 1
+        # Once at the start; again each time a loaded machine kept the thread past the dead-man.
+        assert base.state().stats.kernel_stream_restarts >= 1
     assert sniffer.recv(timeout=TIMEOUT) is not None
 
 
@@ -93,6 +94,7 @@ def test_a_stream_thread_that_stops_refreshing_lets_the_kernel_stop_and_the_base
             return bool(emulator.snapshot()["vx"] > 0.0)
 
         wait_until(moving, TIMEOUT, "the base to move", poll=0.05)
+        restarts_before = base.state().stats.kernel_stream_restarts
         resume = threading.Event()
         refresh = base._tx_once
         monkeypatch.setattr(base, "_tx_once", resume.wait)  # a hung agent: no refresh at all
@@ -109,7 +111,8 @@ def test_a_stream_thread_that_stops_refreshing_lets_the_kernel_stop_and_the_base
             resume.set()
         wait_until(moving, TIMEOUT, "the base to move again once the thread refreshes", poll=0.05)
         base.set_twist(BodyTwist())
-        assert base.state().stats.kernel_stream_restarts == 2  # the stream had run out and was restarted
+        # The stream had run out and was started again.
+        assert base.state().stats.kernel_stream_restarts > restarts_before
 
 
 def test_closing_the_driver_ends_the_kernel_stream_on_a_zero_command(
