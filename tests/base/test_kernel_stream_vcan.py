@@ -72,8 +72,12 @@ def test_on_socketcan_the_kernel_sends_the_command_stream(
 ) -> None:
     with RangerBase(_config()) as base:
         assert base.state().command_stream == "kernel"
-        base.set_twist(BodyTwist(0.2, 0.0, 0.0))
-        wait_until(lambda: emulator.snapshot()["vx"] > 0.0, TIMEOUT, "the base to move", poll=0.05)
+        wait_until(  # refreshed each poll: a single command lapses after the 0.2 s hold time
+            lambda: (base.set_twist(BodyTwist(0.2, 0.0, 0.0)), emulator.snapshot()["vx"] > 0.0)[1],
+            TIMEOUT,
+            "the base to move",
+            poll=0.05,
+        )
         base.set_twist(BodyTwist())
         # Once at the start; again each time a loaded machine kept the thread past the dead-man.
         assert base.state().stats.kernel_stream_restarts >= 1
