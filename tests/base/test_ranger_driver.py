@@ -632,9 +632,8 @@ def test_an_explicit_receive_filter_overrides_the_listen_only_default(channel: s
     assert receive_filters(_listener(channel, receive_filter=True)) is not None
 
 
-def test_filtered_ids_sent_on_the_virtual_bus_never_reach_the_decoder(
-    channel: str, stamped_sender: StampedSender, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def _record_decoded_ids(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The IDs of every frame the codec decodes from now on, in order."""
     decoded: list[int] = []
     decode = rc.decode_frame
 
@@ -643,6 +642,13 @@ def test_filtered_ids_sent_on_the_virtual_bus_never_reach_the_decoder(
         return decode(can_id, data, **flags)
 
     monkeypatch.setattr(rc, "decode_frame", recording)
+    return decoded
+
+
+def test_filtered_ids_sent_on_the_virtual_bus_never_reach_the_decoder(
+    channel: str, stamped_sender: StampedSender, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    decoded = _record_decoded_ids(monkeypatch)
     with RangerBase(_listener(channel, receive_filter=True)) as base:
         for can_id, extended in ((0x251, False), (0x281, False), (0x321, False), (0x18FF0211, True)):
             stamped_sender.bus.send(
@@ -660,14 +666,7 @@ def test_frames_that_slip_past_the_filter_are_counted_and_never_decoded(
 ) -> None:
     """SocketCAN sets a socket's filter after binding it, so the first frames can slip past it: a bus
     that applies no filter at all stands in for that window here."""
-    decoded: list[int] = []
-    decode = rc.decode_frame
-
-    def recording(can_id: int, data: bytes | bytearray, **flags: bool) -> rc.Feedback:
-        decoded.append(can_id)
-        return decode(can_id, data, **flags)
-
-    monkeypatch.setattr(rc, "decode_frame", recording)
+    decoded = _record_decoded_ids(monkeypatch)
     unfiltered = lambda: can.Bus(interface="virtual", channel=channel)  # noqa: E731 - the bus it makes
     with RangerBase(_listener(channel, receive_filter=True), bus_factory=unfiltered) as base:
         for can_id, extended in ((0x251, False), (0x231, False), (0x211, True)):
