@@ -111,10 +111,6 @@ class KernelCyclicFrame:
         self._socket = sock
         self._running = False
 
-    @property
-    def is_open(self) -> bool:
-        return self._socket is not None
-
     def refresh(self, data: bytes) -> None:
         """Send `data` from the next period on, for `count` more periods (starting the timer if idle)."""
         sock = self._require_socket()

@@ -583,14 +583,10 @@ class RangerBase(MobileBase):
             origin = self._odometer_origin
         frame = self._fresh(frame, max_age_s, "0x311 odometry")
         assert origin is not None  # set with the first frame
-
-        def delta(now_mm: int, then_mm: int) -> float:
-            return (((now_mm - then_mm + 2**31) % 2**32) - 2**31) * 0.001  # int32 wrap
-
         return Odometer(
             stamp_ns=frame.stamp_ns,
-            left=delta(frame.value.left_mm, origin.left_mm),
-            right=delta(frame.value.right_mm, origin.right_mm),
+            left=int32_delta_m(frame.value.left_mm, origin.left_mm),
+            right=int32_delta_m(frame.value.right_mm, origin.right_mm),
         )
 
     def wait_for(self, predicate: Callable[[RangerState], bool], timeout: float, what: str) -> RangerState:
