@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import logging
 
-import numpy as np
-
 from agent.base.interface import MobileBase, WheelOdometry
 from agent.base.ranger_kinematics import integrate_twist
 from agent.clock import Clock
@@ -19,7 +17,7 @@ log = logging.getLogger(__name__)
 
 
 class FusedOdometry:
-    """One `poll()` per control tick: new wheel and VO samples into the filter, then predict to now.
+    """One `poll()` per control tick: new wheel and VO samples into the filter, then a forecast to now.
 
     `base=None` runs on VO alone and `vo=None` on wheels alone (the benchmark compares the three).
     The caller that commands the base passes the motion mode it is driving in (`mode_for_twist`).
@@ -48,7 +46,6 @@ class FusedOdometry:
         self.vo = vo
         self.max_wheel_gap_s = max_wheel_gap_s
         self._last_wheel: WheelOdometry | None = None
-        self._at_last_wheel = self._filter_state()
         if base is not None:
             # The base's odometry now is where the odom frame starts: a first poll long after this is
             # then bridged with the base's own increment, not predicted blind (the pose covariance of an
@@ -74,7 +71,6 @@ class FusedOdometry:
                     if last is not None and (odom.stamp_ns - last.stamp_ns) * 1e-9 > self.max_wheel_gap_s:
                         self._bridge(last, odom)
                     self.filter.update_wheel(odom.stamp_ns, odom.twist, mode)
-                    self._at_last_wheel = self._filter_state()
         if self.vo is not None:
             try:
                 sample = self.vo.latest()
@@ -83,34 +79,16 @@ class FusedOdometry:
             else:
                 self.filter.update_vo(sample)
             self.filter.check_vo_timeout(now_ns)
-        self.filter.predict_to(now_ns)
-        return self.filter.estimate()
-
-    def _filter_state(self) -> tuple[np.ndarray, np.ndarray, int, tuple[int, ...]]:
-        """The filter's x, P and time, and its VO counters (to see whether VO touched it since)."""
-        f = self.filter
-        return f.kf.x.copy(), f.kf.P.copy(), f.stamp_ns, self._vo_counts()
-
-    def _vo_counts(self) -> tuple[int, ...]:
-        st = self.filter.stats
-        return (st.vo_pose_fused, st.vo_twist_fused, st.vo_anchors, st.vo_losses, st.vo_recoveries)
+        return self.filter.forecast(now_ns)
 
     def _bridge(self, last: WheelOdometry, odom: WheelOdometry) -> None:
-        """Move the filter over a gap by the base's own odometry, replacing the blind prediction.
+        """Move the filter over a gap by the base's own odometry, instead of predicting it blind.
 
-        Polls during the gap (wheel frames late, as under a loaded machine) predicted the constant-twist
-        model past `last`: its pose covariance grows with the cube of the time and wheels never shrink
-        the yaw part again (0.14-0.31 rad yaw std after a reset in User-Mode Linux). With nothing else
-        fused since `last`, the filter goes back to its state there and takes the base's increment
-        instead. Otherwise (VO fused meanwhile) the increment starts where the prediction left the
-        filter, or that stretch would be counted twice.
+        Across a gap (nobody polled while a primitive drove, or wheel frames came late) the
+        constant-twist model's pose covariance would grow with the cube of the time, and wheels never
+        shrink the yaw part again. The base's increment from `last` to `odom` replaces it; if VO moved
+        the filter past `last` meanwhile, the increment starts there, or that stretch would count twice.
         """
-        x, P, stamp_ns, vo_counts = self._at_last_wheel
-        if vo_counts == self._vo_counts() and stamp_ns <= last.stamp_ns + round(self.max_wheel_gap_s * 1e9):
-            kf = self.filter.kf
-            kf.x[:] = x
-            kf.P[:] = P
-            self.filter.stamp_ns = stamp_ns
         predicted_s = max(0.0, (self.filter.stamp_ns - last.stamp_ns) * 1e-9)
         already = integrate_twist(last.pose, self.filter.estimate().twist, predicted_s)
         self.filter.apply_odometry_increment(odom.stamp_ns, odom.pose.relative_to(already))

@@ -274,6 +274,24 @@ class OdometryFilter:
             dt -= step
         self.stamp_ns = max(self.stamp_ns, stamp_ns)
 
+    def forecast(self, stamp_ns: int) -> PoseEstimate:
+        """The estimate predicted to `stamp_ns`, leaving the filter where its last measurement left it.
+
+        Polls ask for the pose at the clock's now, past the newest measurement. Committing that
+        prediction would move the filter's time past measurements that are merely late (wheel frames
+        read from a backlog on a loaded machine): they would then be applied at the filter's time, and
+        the constant-twist prediction over the lag, whose pose covariance grows with the cube of the
+        time, would stay in the state (0.09 rad yaw std at a trial gate in a loaded guest).
+        """
+        kf = self.kf
+        saved = (kf.x.copy(), kf.P.copy(), kf.x_prior.copy(), kf.P_prior.copy())
+        stamp, predictions = self.stamp_ns, self.stats.predictions
+        self.predict_to(stamp_ns)
+        ahead = self.estimate()
+        kf.x[:], kf.P[:], kf.x_prior[:], kf.P_prior[:] = saved
+        self.stamp_ns, self.stats.predictions = stamp, predictions
+        return ahead
+
     def predict(self, dt: float) -> None:
         """One EKF prediction over `dt` s (does not move `stamp_ns`; `predict_to` does)."""
         cfg, kf = self.config, self.kf

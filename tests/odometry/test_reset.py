@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
 import pytest
 
+from agent.base.interface import WheelOdometry
 from agent.config import from_mapping
-from agent.errors import ConfigError
+from agent.errors import ConfigError, DeviceTimeoutError, StaleDataError
 from agent.odometry.config import OdometryConfig
 from agent.odometry.fused import FusedOdometry
 from agent.odometry.fusion import FusionConfig, OdometryFilter, PoseEstimate
+from agent.odometry.modes import MotionMode
 from agent.odometry.reset import (
     ResetConfig,
     ResetNotConvergedError,
@@ -250,6 +253,52 @@ def test_a_first_poll_long_after_construction_keeps_the_start_covariance() -> No
     # bridged with the base's own (zero) increment, not 3 s of blind prediction (yaw std ~0.7 rad)
     assert estimate.yaw_std == pytest.approx(start_std, abs=1e-3)
     assert estimate.xy_std < 0.005
+    base.close()
+
+
+class _BackloggedBase:
+    """A base whose wheel samples reach the odometry `lag_s` late, as a driver draining a receive backlog
+    reads them on a loaded machine: the frames are stamped when the kernel received them."""
+
+    def __init__(self, base: KinematicBase, clock: SteppedClock, lag_s: float) -> None:
+        self.base, self.clock, self.lag_ns = base, clock, round(lag_s * 1e9)
+        self.history: list[WheelOdometry] = []
+        clock.add_stepper(self._receive)
+
+    def _receive(self, _dt_s: float) -> None:
+        with contextlib.suppress(DeviceTimeoutError):  # before the base's first sample
+            odom = self.base.wheel_odometry()
+            if not self.history or odom.stamp_ns > self.history[-1].stamp_ns:
+                self.history.append(odom)
+
+    def wheel_odometry(self, max_age_s: float | None = None) -> WheelOdometry:
+        readable = [o for o in self.history if o.stamp_ns <= self.clock.now_ns() - self.lag_ns]
+        if not readable:
+            raise StaleDataError("nothing received yet")
+        return readable[-1]
+
+
+def test_late_wheel_frames_and_stalls_leave_a_standing_base_localised() -> None:
+    clock = SteppedClock(0.01)
+    base = KinematicBase(clock).open()
+    backlog = _BackloggedBase(base, clock, lag_s=0.25)
+    clock.sleep(0.5)
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=backlog, vo=None)  # type: ignore[arg-type]
+    start_std = odometry.poll().yaw_std
+    for _ in range(5):
+        for _ in range(50):  # 1 s of polls, each a quarter second ahead of the newest frame
+            clock.sleep(0.02)
+            odometry.poll(MotionMode.STOPPED)
+        clock.sleep(1.0)  # the process stalls; the kernel keeps receiving frames
+    forecast = odometry.poll(MotionMode.STOPPED)
+    assert forecast.stamp_ns == clock.now_ns()
+    # The forecasts past the newest frame were not kept: the filter stays where its frames left it,
+    # and 5 s of stalls added nothing to what it knows (kept, they took the yaw std to 0.047 rad).
+    newest = backlog.wheel_odometry()
+    assert odometry.filter.stamp_ns == newest.stamp_ns
+    measured = odometry.filter.estimate()
+    assert measured.yaw_std < start_std + 0.005, measured
+    assert measured.xy_std < 0.005, measured
     base.close()
 
 
