@@ -81,6 +81,15 @@ class FusedOdometry:
             self.filter.check_vo_timeout(now_ns)
         return self.filter.forecast(now_ns)
 
+    def measured(self) -> PoseEstimate:
+        """The estimate at the newest fused measurement, without the forecast to now that `poll` adds.
+
+        For a base known to stand still (a trial gate, a settled reset): its pose now is the pose then,
+        and the forecast's covariance, which grows with the cube of the lag, would only measure how late
+        the frames were read.
+        """
+        return self.filter.estimate()
+
     def _bridge(self, last: WheelOdometry, odom: WheelOdometry) -> None:
         """Move the filter over a gap by the base's own odometry, instead of predicting it blind.
 

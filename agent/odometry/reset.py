@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from agent.base.interface import MobileBase
+from agent.base.ranger_kinematics import integrate_twist
 from agent.clock import Clock
 from agent.errors import AgentError, DeviceTimeoutError, StaleDataError
 from agent.odometry.fused import FusedOdometry
@@ -44,7 +45,9 @@ class ResetConfig:
     yaw_tolerance: float = 0.008  # rad (0.46 deg)
     settle_linear_speed: float = 0.005  # m/s: "at rest" for the estimate
     settle_angular_speed: float = 0.01  # rad/s
-    settle_timeout_s: float = 1.5
+    settle_timeout_s: float = 1.5  # on the wheel frames' own stamps: the base's time to come to rest
+    # ...and on the clock, this much longer for those frames to be read (a loaded machine reads late)
+    max_feedback_lag_s: float = 5.0
     control_period_s: float = 0.02
     time_limit_s: float = 90.0
     max_rounds: int = 4
@@ -192,6 +195,7 @@ class ReturnToStart:
         self.config = config
         self._mode = MotionMode.STOPPED
         self._round = 0
+        self._sent: list[tuple[int, BodyTwist]] = []  # (from_ns, twist): what the base was told since
 
     def reset(self, goal: Pose2D, bounds: TrialStartBounds) -> ResetResult:
         """Drive to `goal` until the trial gate allows the next trial; the loop's entry point.
@@ -277,12 +281,34 @@ class ReturnToStart:
         """Send `command`, wait one control period, fuse what arrived; raise at the deadline."""
         if not command.is_zero():
             self._mode = mode_for_twist(command)  # while braking the wheels stay in the last mode
-        self.base.set_twist(command)
+        sent = self.base.set_twist(command)
+        self._sent.append((self.clock.now_ns(), sent))
         self.clock.sleep(self.config.control_period_s)
-        estimate = self.odometry.poll(self._mode)
+        self.odometry.poll(self._mode)
+        estimate = self._predicted()
         if self.clock.now_ns() > deadline_ns:
             raise _DeadlineReachedError(estimate, self._round)
         return estimate
+
+    def _predicted(self) -> PoseEstimate:
+        """The estimate at the newest measurement, carried to now by the twists commanded since.
+
+        A Smith predictor: feedback that is read late (seconds, on a loaded machine) would otherwise
+        make the controller drive on where the base was, overshoot and oscillate (a 1 s lag never
+        converged). The base follows its commands under the acceleration limits the controller's own
+        ramps already respect, so what it was told since the newest frame says how far it went.
+        """
+        measured = self.odometry.measured()
+        now_ns = self.clock.now_ns()
+        while len(self._sent) > 1 and self._sent[1][0] <= measured.stamp_ns:
+            self._sent.pop(0)  # commands that ended before the newest measurement
+        pose = measured.pose
+        for i, (from_ns, twist) in enumerate(self._sent):
+            until_ns = self._sent[i + 1][0] if i + 1 < len(self._sent) else now_ns
+            held_s = (until_ns - max(from_ns, measured.stamp_ns)) * 1e-9
+            if held_s > 0.0:
+                pose = integrate_twist(pose, twist, held_s)  # pose ⊕ exp(twist·held)
+        return measured._replace(stamp_ns=max(now_ns, measured.stamp_ns), pose=pose)
 
     def _translate(self, goal: Pose2D, deadline_ns: int) -> None:
         cfg = self.config
@@ -321,33 +347,42 @@ class ReturnToStart:
         self._settle(deadline_ns)
 
     def _settle(self, deadline_ns: int) -> tuple[PoseEstimate, bool]:
-        """Hold zero until the estimate is at rest (or `settle_timeout_s`), so the next phase starts still.
+        """Hold zero until the estimate is at rest (or it timed out), so the next phase starts still.
 
         At rest means slow enough on a wheel frame stamped after the first zero went out: a loaded
         machine reads frames late, and a standstill read from before the stop is where the base was,
         not where it stopped (on the shims under a CPU hog it then rolled 3.7 cm past a reset that
-        called itself done). Returns the last estimate and whether it was at rest.
+        called itself done). For the same reason the time to come to rest, `settle_timeout_s`, is
+        counted on the frames' stamps; the clock only caps the wait for them to be read. At rest, the
+        estimate returned is the one at the newest frame (no forecast past it: the base stands still).
+        Returns that estimate and whether it was at rest.
         """
         cfg = self.config
         zero_from_ns = self.clock.now_ns()
-        until_ns = zero_from_ns + round(cfg.settle_timeout_s * 1e9)
+        settle_ns = round(cfg.settle_timeout_s * 1e9)
+        until_ns = zero_from_ns + settle_ns + round(cfg.max_feedback_lag_s * 1e9)
         while True:
             estimate = self._tick(ZERO_BODY_TWIST, deadline_ns)
+            newest_ns = self._newest_wheel_stamp_ns()
             t = estimate.twist
             at_rest = (
                 math.hypot(t.vx, t.vy) < cfg.settle_linear_speed
                 and abs(t.wz) < cfg.settle_angular_speed
-                and self._wheel_frame_since(zero_from_ns)
+                and newest_ns is not None
+                and newest_ns >= zero_from_ns
             )
-            if at_rest or self.clock.now_ns() >= until_ns:
-                return estimate, at_rest
+            if at_rest:
+                return self.odometry.measured(), True
+            timed_out = newest_ns is not None and newest_ns >= zero_from_ns + settle_ns
+            if timed_out or self.clock.now_ns() >= until_ns:
+                return estimate, False
 
-    def _wheel_frame_since(self, since_ns: int) -> bool:
-        """Whether the base's newest wheel odometry was stamped at or after `since_ns`."""
+    def _newest_wheel_stamp_ns(self) -> int | None:
+        """The stamp of the base's newest wheel odometry, or None when it has none."""
         try:
-            return self.base.wheel_odometry().stamp_ns >= since_ns
+            return self.base.wheel_odometry().stamp_ns
         except (DeviceTimeoutError, StaleDataError):
-            return False
+            return None
 
 
 class _DeadlineReachedError(Exception):

@@ -61,8 +61,14 @@ class OdometryResetter:
         return report_of(result, ok=True)
 
     def trial_may_start(self) -> bool:
-        """The gate on the estimate now: its error from the last reset goal and its covariance."""
-        estimate = self.controller.odometry.poll()
+        """The gate on the estimate: its error from the last reset goal and its covariance.
+
+        The base stands still here (commanded zero since the reset), so the estimate is the one at the
+        newest measurement (`FusedOdometry.measured`), not a forecast over however late frames are read.
+        """
+        odometry = self.controller.odometry
+        odometry.poll()
+        estimate = odometry.measured()
         goal = self._last_goal if self._last_goal is not None else estimate.pose
         result = ResetResult(goal, estimate, estimate.pose.relative_to(goal), 0.0, 0)
         decision = trial_may_start(result, self.bounds)

@@ -302,6 +302,33 @@ def test_late_wheel_frames_and_stalls_leave_a_standing_base_localised() -> None:
     base.close()
 
 
+class _BackloggedDrive(_BackloggedBase):
+    """`_BackloggedBase` that also takes commands, as the driver does at once (only feedback is late)."""
+
+    def set_twist(self, twist: BodyTwist) -> BodyTwist:
+        return self.base.set_twist(twist)
+
+    def stop(self) -> None:
+        self.base.stop()
+
+
+@pytest.mark.parametrize("lag_s", [0.5, 2.0])
+def test_a_reset_reaches_its_goal_when_every_wheel_frame_is_read_seconds_late(lag_s: float) -> None:
+    clock = SteppedClock(0.01)
+    base = KinematicBase(clock).open()  # no wheel error: what is left is the lag
+    backlog = _BackloggedDrive(base, clock, lag_s=lag_s)
+    clock.sleep(lag_s + 0.1)
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=backlog, vo=None)  # type: ignore[arg-type]
+    controller = ReturnToStart(backlog, odometry, clock, ResetConfig())  # type: ignore[arg-type]
+    goal = Pose2D(0.15, 0.0, 0.1)
+    # Driving on the late pose itself overshot and never converged from a lag of 1 s.
+    result = controller.reset(goal, TrialStartBounds(max_position_std=0.1, max_yaw_std=0.06))
+    truth = base.true_pose().relative_to(goal)
+    assert math.hypot(truth.x, truth.y) <= ResetConfig().position_tolerance, (truth, result)
+    assert abs(truth.yaw) <= ResetConfig().yaw_tolerance, (truth, result)
+    base.close()
+
+
 class _StillMovingOdometry:
     """An estimate inside the goal's tolerance whose twist never comes to rest: wheel frames still
     arriving late, as a driver draining a receive backlog reads them (seen in User-Mode Linux)."""
@@ -315,6 +342,9 @@ class _StillMovingOdometry:
         return PoseEstimate(
             self.clock.now_ns(), Pose2D(0.0, 0.0, 0.0), BodyTwist(0.03, 0.0, 0.0), np.eye(3) * 1e-6, False
         )
+
+    def measured(self) -> PoseEstimate:
+        return self.poll()
 
 
 def test_a_reset_is_not_reported_reached_while_the_estimate_still_moves() -> None:
