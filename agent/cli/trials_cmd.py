@@ -8,7 +8,7 @@ from typing import Any
 
 from agent.errors import DataError
 from agent.loop.deploy import deployed_version, practice_scores
-from agent.trials import TrialStore, success_per_iteration
+from agent.trials import TrialStore, TrialSummary, success_per_iteration
 
 
 def register(sub: Any) -> None:
@@ -45,7 +45,7 @@ def run_list(args: argparse.Namespace) -> int:
         reward = _reward_text(s.reward)
         print(
             f"{s.trial_index:>5} {s.iteration + 1:>4} {s.rollout + 1:>4} {reward:>6} {s.reward_source:<9} "
-            f"{s.safety_trips:>5} {s.policy_version:>6} {s.duration_s:>7.1f}  {' '.join(s.types)}"
+            f"{s.safety_trips:>5} {s.policy_version:>6} {s.duration_s:>7.1f}  {_types_text(s)}"
         )
     for iteration, (wins, rewarded) in sorted(success_per_iteration(summaries).items()):
         print(f"iteration {iteration + 1}: {wins}/{rewarded} opened ({100.0 * wins / rewarded:.0f} %)")
@@ -64,18 +64,26 @@ def run_show(args: argparse.Namespace) -> int:
     if args.index not in store.trial_indices():
         raise DataError(f"{args.run_dir}: no trial {args.index} (recorded: {len(store.trial_indices())})")
     r = store.load_trial(args.index)
-    a = r.action
+    a, target = r.action, r.grasp_target
     lines = [
         f"trial {r.trial_index} of run {r.run_id} (iteration {r.iteration + 1}, rollout {r.rollout + 1})",
         f"folder          {store.trial_dir(r.trial_index)}",
         f"object          {r.object_id}",
-        f"policy version  {a.policy_version}",
-        f"types           {' '.join(t.name for t in a.types)}",
-        f"params          {', '.join(f'{p:+.3f}' for p in a.params)}",
-        f"grasp offset    {', '.join(f'{g:+.3f}' for g in a.grasp_offset)}",
-        f"log-probs       types {a.log_prob_types:.4f}, params {a.log_prob_params:.4f}",
-        f"exploration     scale {a.exploration_scale:.2f} (1: sampled from the policy itself)",
-        f"grasp target    p {r.grasp_target.p_base} n {r.grasp_target.n_base} ({r.grasp_target.source})",
+        f"policy version  {r.policy_version}",
+    ]
+    if r.failure is not None:
+        lines.append(f"failed          {r.failure.kind}: {r.failure.reason}")
+    if a is not None:
+        lines += [
+            f"types           {' '.join(t.name for t in a.types)}",
+            f"params          {', '.join(f'{p:+.3f}' for p in a.params)}",
+            f"grasp offset    {', '.join(f'{g:+.3f}' for g in a.grasp_offset)}",
+            f"log-probs       types {a.log_prob_types:.4f}, params {a.log_prob_params:.4f}",
+            f"exploration     scale {a.exploration_scale:.2f} (1: sampled from the policy itself)",
+        ]
+    lines += [
+        "grasp target    "
+        + ("none" if target is None else f"p {target.p_base} n {target.n_base} ({target.source})"),
         f"reward          {_reward_text(r.reward)} from {r.reward_source} ({r.reward_reason})",
         f"safety events   {len(r.safety_events)}",
     ]
@@ -95,6 +103,10 @@ def run_show(args: argparse.Namespace) -> int:
     lines += [f"note            {n}" for n in r.notes]
     print("\n".join(lines))
     return 0
+
+
+def _types_text(s: TrialSummary) -> str:
+    return f"(failed: {s.failure})" if s.failure is not None else " ".join(s.types)
 
 
 def _reward_text(reward: int | None) -> str:

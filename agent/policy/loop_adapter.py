@@ -53,7 +53,8 @@ class LoopPolicy:
         )
 
     def update(self, trials: Sequence[TrialRecord]) -> int:
-        """One online update on the rewarded trials of an iteration; returns the new version."""
+        """One online update on the rewarded trials of an iteration; returns the new version. A failed
+        trial (the loop could not run it) has no action and is not learnt from."""
         online = [
             OnlineTrial(
                 image_rgb=t.start_rgb,
@@ -65,7 +66,7 @@ class LoopPolicy:
                 tripped_step=t.tripped_step,
             )
             for t in trials
-            if t.reward is not None
+            if t.reward is not None and t.action is not None
         ]
         if not online:
             raise DataError("LoopPolicy.update: no trial has a reward")

@@ -1,9 +1,12 @@
 """Adaptation trials: the frozen trial record and the durable, browseable run folder that holds them."""
 
 from agent.trials.record import (
+    FAILED_REWARD_SOURCE,
+    FailureKind,
     PhaseTiming,
     ResetReport,
     SampledAction,
+    TrialFailure,
     TrialRecord,
     TrialSummary,
     success_per_iteration,
@@ -11,12 +14,15 @@ from agent.trials.record import (
 from agent.trials.store import Recovery, RunManifest, RunState, TrialStore, UpdateRecord
 
 __all__ = [
+    "FAILED_REWARD_SOURCE",
+    "FailureKind",
     "PhaseTiming",
     "Recovery",
     "ResetReport",
     "RunManifest",
     "RunState",
     "SampledAction",
+    "TrialFailure",
     "TrialRecord",
     "TrialStore",
     "TrialSummary",

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -94,11 +94,40 @@ def step_phase(kind: PrimitiveType) -> str:
     return kind.name.lower()
 
 
+# Why the loop could not run a trial: "no_grasp_target", perception refused every frame of every view;
+# "not_ready", the robot could not be made ready at the start pose (reset or localisation).
+FailureKind = Literal["no_grasp_target", "not_ready"]
+FAILED_REWARD_SOURCE = "loop"  # the reward source named on a failed trial: the loop set its 0 itself
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialFailure:
+    """A trial the loop could not run: nothing was executed, the policy sampled nothing. `policy_version`
+    is the version in force, which the trial would have sampled."""
+
+    kind: FailureKind
+    reason: str
+    policy_version: int
+
+    def __post_init__(self) -> None:
+        if self.kind not in get_args(FailureKind):
+            raise DataError(f"trial failure: kind {self.kind!r} not in {get_args(FailureKind)}")
+        if not self.reason:
+            raise DataError("trial failure: the reason must say what went wrong")
+
+
 @dataclass(frozen=True, kw_only=True)
 class TrialRecord:
     """One trial. `reward` is None when the reward source gave none (the reason says why); such a trial
     is kept but no policy update learns from it. `next_start_pose` is where the following trial starts
-    (the perturbed start pose), decided before this record is written."""
+    (the perturbed start pose), decided before this record is written.
+
+    A failed trial (`failure` set: the loop could not run it) has no action and reward 0 from the loop
+    (`FAILED_REWARD_SOURCE`): it counts as a failure in every success rate, and no update learns from it
+    (there is no action to learn from). `start_rgb` is the last frame the robot saw; a grasp target only
+    when perception gave one; trips while trying are in `notes`, not `safety_events` (nothing the policy
+    chose tripped).
+    """
 
     run_id: str
     iteration: int
@@ -108,8 +137,8 @@ class TrialRecord:
     start_rgb: npt.NDArray[np.uint8]
     start_depth_m: npt.NDArray[np.float32] | None  # aligned with I_s, 0 = no depth; the update needs it
     final_rgb: npt.NDArray[np.uint8] | None
-    action: SampledAction
-    grasp_target: GraspTarget
+    action: SampledAction | None  # None exactly when `failure` is set
+    grasp_target: GraspTarget | None
     reward: int | None
     reward_source: str
     reward_reason: str
@@ -122,6 +151,7 @@ class TrialRecord:
     wall_time_ns: int  # time.time_ns() when the trial ended, for people browsing the folder
     timings: tuple[PhaseTiming, ...] = ()
     notes: tuple[str, ...] = ()
+    failure: TrialFailure | None = None
 
     def __post_init__(self) -> None:
         for name in ("iteration", "rollout", "trial_index"):
@@ -148,10 +178,24 @@ class TrialRecord:
             raise DataError(f"trial {self.trial_index}: a trial with a safety trip must have reward -1")
         if not self.reward_source:
             raise DataError(f"trial {self.trial_index}: reward_source must name the source")
+        if (self.action is None) != (self.failure is not None):
+            raise DataError(f"trial {self.trial_index}: exactly a failed trial has no action")
+        if self.grasp_target is None and self.failure is None:
+            raise DataError(f"trial {self.trial_index}: a trial that ran must have its grasp target")
+        if self.failure is not None and (self.reward != 0 or self.safety_events):
+            raise DataError(f"trial {self.trial_index}: a failed trial has reward 0 and no safety events")
 
     @property
     def policy_version(self) -> int:
-        return self.action.policy_version
+        if self.action is not None:
+            return self.action.policy_version
+        assert self.failure is not None  # __post_init__: one of the two is set
+        return self.failure.policy_version
+
+    @property
+    def failed(self) -> bool:
+        """The loop could not run this trial (`failure` says why)."""
+        return self.failure is not None
 
     @property
     def success(self) -> bool:
@@ -164,7 +208,7 @@ class TrialRecord:
         Read from the executor's timings (a step is timed only when it finished). None without a trip,
         or when every step had finished (a trip in the release or the reset).
         """
-        if not self.safety_events:
+        if not self.safety_events or self.action is None:
             return None
         names = {GRASP_PHASE, *(step_phase(kind) for kind in PrimitiveType)}
         finished = sum(1 for t in self.timings if t.phase in names)
@@ -182,8 +226,9 @@ class TrialSummary(NamedTuple):
     reward_source: str
     safety_trips: int
     policy_version: int
-    types: tuple[str, ...]
+    types: tuple[str, ...]  # () for a failed trial
     duration_s: float
+    failure: FailureKind | None = None
 
 
 def success_by(

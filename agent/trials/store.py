@@ -36,7 +36,14 @@ import numpy.typing as npt
 from agent.errors import DataError
 from agent.safety import SafetyEvent
 from agent.storage import atomic_write_bytes, fsync_dir
-from agent.trials.record import PhaseTiming, ResetReport, SampledAction, TrialRecord, TrialSummary
+from agent.trials.record import (
+    PhaseTiming,
+    ResetReport,
+    SampledAction,
+    TrialFailure,
+    TrialRecord,
+    TrialSummary,
+)
 from agent.types import GraspTarget, Pose2D, PrimitiveType
 
 log = logging.getLogger(__name__)
@@ -84,7 +91,8 @@ class RunState:
 
 @dataclass(frozen=True, kw_only=True)
 class UpdateRecord:
-    """One policy update after iteration `iteration`; `skipped` when no trial of it had a reward."""
+    """One policy update after iteration `iteration`; `skipped` when no trial of it that ran (not a
+    failed trial) had a reward."""
 
     iteration: int
     from_version: int
@@ -262,6 +270,9 @@ class TrialStore:
         """The listing fields of one trial, from record.json only."""
         body = _read_json(self.trial_dir(index) / "record.json")
         try:
+            failure = body.get("failure")  # absent in records written before failed trials were kept
+            action = body["action"]
+            version = action["policy_version"] if failure is None else failure["policy_version"]
             return TrialSummary(
                 trial_index=int(body["trial_index"]),
                 iteration=int(body["iteration"]),
@@ -270,9 +281,10 @@ class TrialStore:
                 reward=body["reward"],
                 reward_source=str(body["reward_source"]),
                 safety_trips=len(body["safety_events"]),
-                policy_version=int(body["action"]["policy_version"]),
-                types=tuple(body["action"]["types"]),
+                policy_version=int(version),
+                types=() if action is None else tuple(action["types"]),
                 duration_s=(int(body["ended_ns"]) - int(body["started_ns"])) * 1e-9,
+                failure=None if failure is None else failure["kind"],
             )
         except (KeyError, TypeError, ValueError) as err:
             raise DataError(f"{self.trial_dir(index)}/record.json: malformed: {err}") from err
@@ -477,29 +489,31 @@ def _manifest_from_json(body: dict[str, Any]) -> RunManifest:
     )
 
 
-def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
-    a = r.action
+def _action_to_json(a: SampledAction) -> dict[str, Any]:
     return {
+        "types": [t.name for t in a.types],
+        "grasp_offset": list(a.grasp_offset),
+        "params": list(a.params),
+        "log_prob_types": a.log_prob_types,
+        "log_prob_params": a.log_prob_params,
+        "policy_version": a.policy_version,
+        "exploration_scale": a.exploration_scale,
+    }
+
+
+def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
+    g = r.grasp_target
+    body: dict[str, Any] = {
         "run_id": r.run_id,
         "iteration": r.iteration,
         "rollout": r.rollout,
         "trial_index": r.trial_index,
         "object_id": r.object_id,
         "files": files,
-        "action": {
-            "types": [t.name for t in a.types],
-            "grasp_offset": list(a.grasp_offset),
-            "params": list(a.params),
-            "log_prob_types": a.log_prob_types,
-            "log_prob_params": a.log_prob_params,
-            "policy_version": a.policy_version,
-            "exploration_scale": a.exploration_scale,
-        },
-        "grasp_target": {
-            "p_base": list(r.grasp_target.p_base),
-            "n_base": list(r.grasp_target.n_base),
-            "source": r.grasp_target.source,
-        },
+        "action": None if r.action is None else _action_to_json(r.action),
+        "grasp_target": None
+        if g is None
+        else {"p_base": list(g.p_base), "n_base": list(g.n_base), "source": g.source},
         "reward": r.reward,
         "reward_source": r.reward_source,
         "reward_reason": r.reward_reason,
@@ -522,6 +536,11 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
         "timings": [[t.phase, t.duration_s] for t in r.timings],
         "notes": list(r.notes),
     }
+    # Only a failed trial has the key, so a trial that ran is written byte for byte as before.
+    if r.failure is not None:
+        f = r.failure
+        body["failure"] = {"kind": f.kind, "reason": f.reason, "policy_version": f.policy_version}
+    return body
 
 
 def _pose(values: Any) -> Pose2D:
@@ -537,6 +556,7 @@ def _record_from_json(
 ) -> TrialRecord:
     a = b["action"]
     g = b["grasp_target"]
+    f = b.get("failure")  # absent in records written before failed trials were kept
     reset = b["reset"]
     return TrialRecord(
         run_id=str(b["run_id"]),
@@ -547,16 +567,10 @@ def _record_from_json(
         start_rgb=start,
         start_depth_m=start_depth,
         final_rgb=final,
-        action=SampledAction(
-            types=tuple(PrimitiveType[name] for name in a["types"]),
-            grasp_offset=tuple(float(v) for v in a["grasp_offset"]),  # type: ignore[arg-type]
-            params=tuple(float(v) for v in a["params"]),
-            log_prob_types=float(a["log_prob_types"]),
-            log_prob_params=float(a["log_prob_params"]),
-            policy_version=int(a["policy_version"]),
-            exploration_scale=float(a.get("exploration_scale", 1.0)),  # absent before it existed
-        ),
-        grasp_target=GraspTarget(
+        action=None if a is None else _action_from_json(a),
+        grasp_target=None
+        if g is None
+        else GraspTarget(
             tuple(float(v) for v in g["p_base"]),  # type: ignore[arg-type]
             tuple(float(v) for v in g["n_base"]),  # type: ignore[arg-type]
             str(g["source"]),
@@ -581,4 +595,19 @@ def _record_from_json(
         wall_time_ns=int(b["wall_time_ns"]),
         timings=tuple(PhaseTiming(str(p), float(d)) for p, d in b["timings"]),
         notes=tuple(str(n) for n in b["notes"]),
+        failure=None
+        if f is None
+        else TrialFailure(kind=f["kind"], reason=str(f["reason"]), policy_version=int(f["policy_version"])),
+    )
+
+
+def _action_from_json(a: dict[str, Any]) -> SampledAction:
+    return SampledAction(
+        types=tuple(PrimitiveType[name] for name in a["types"]),
+        grasp_offset=tuple(float(v) for v in a["grasp_offset"]),  # type: ignore[arg-type]
+        params=tuple(float(v) for v in a["params"]),
+        log_prob_types=float(a["log_prob_types"]),
+        log_prob_params=float(a["log_prob_params"]),
+        policy_version=int(a["policy_version"]),
+        exploration_scale=float(a.get("exploration_scale", 1.0)),  # absent before it existed
     )
