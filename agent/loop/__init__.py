@@ -1,12 +1,21 @@
 """The adaptation loop (system.md, Algorithm) and the small Protocols of the pieces it drives."""
 
-from agent.loop.config import LoopConfig, PerturbationConfig, policy_rng, start_pose_for
+from agent.loop.config import LoopConfig, PerturbationConfig, ViewStepConfig, policy_rng, start_pose_for
 from agent.loop.grasp import PrivilegedGraspTargets
-from agent.loop.loop import AdaptationLoop, LoopError, LoopProgress, RunSummary
+from agent.loop.loop import (
+    AdaptationLoop,
+    DeviceFaultStopError,
+    LoopError,
+    LoopProgress,
+    RunStoppedError,
+    RunSummary,
+    StopCause,
+)
 from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, Policy, Resetter
 
 __all__ = [
     "AdaptationLoop",
+    "DeviceFaultStopError",
     "ExecutionResult",
     "Executor",
     "GraspTargetSource",
@@ -17,7 +26,10 @@ __all__ = [
     "Policy",
     "PrivilegedGraspTargets",
     "Resetter",
+    "RunStoppedError",
     "RunSummary",
+    "StopCause",
+    "ViewStepConfig",
     "policy_rng",
     "start_pose_for",
 ]

@@ -1,4 +1,5 @@
-"""The `[adapt]` config table: the trial budget, seeding and the start-pose perturbation."""
+"""The `[adapt]` config table: the trial budget, seeding, the start-pose perturbation, and how far a
+trial's trouble (no grasp target, no reset) is retried before the trial is recorded as failed."""
 
 from __future__ import annotations
 
@@ -35,6 +36,34 @@ class PerturbationConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ViewStepConfig:
+    """Fresh views when perception refuses every start frame: up to `views` times the base steps to a
+    seeded uniform SE(2) offset within the bounds of the trial's start pose (never further: each step is
+    from the start pose, not from the last view) and perception tries `grasp_target_attempts` frames
+    there. A handle can hide behind the arm or in the door's shadow from one pose and not from the next
+    (issue 19: a low drawer's handle, at 0.52 m, was behind the arm's ready pose in 8 of 40 start frames).
+    `views = 0` records the trial as failed after the start pose's frames alone."""
+
+    views: int = 2
+    max_x_m: float = 0.08
+    max_y_m: float = 0.08
+    max_yaw_rad: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.views < 0:
+            raise ValueError(f"views = {self.views}: expected >= 0")
+        for name in ("max_x_m", "max_y_m", "max_yaw_rad"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} = {value!r}: expected a bound >= 0")
+        # A step is a look from nearly the same place, not a new start: within reach of the object.
+        if max(self.max_x_m, self.max_y_m) > 0.3:
+            raise ValueError(f"view step bounds ({self.max_x_m}, {self.max_y_m}) m: expected <= 0.3 m")
+        if self.max_yaw_rad > 0.5:
+            raise ValueError(f"max_yaw_rad = {self.max_yaw_rad}: expected <= 0.5 rad")
+
+
+@dataclass(frozen=True, kw_only=True)
 class LoopConfig:
     """The paper's protocol by default: 5 iterations of 5 rollouts, one update after each iteration."""
 
@@ -43,9 +72,22 @@ class LoopConfig:
     seed: int = 0
     perturbation: PerturbationConfig = field(default_factory=PerturbationConfig)
     frame_timeout_s: float = 2.0
-    # Start frames tried for a grasp target before the run stops (each refusal is noted in the trial).
+    # Start frames tried for a grasp target at each pose (the start pose, then each view step); each
+    # refusal is noted in the trial.
     grasp_target_attempts: int = 3
+    view_steps: ViewStepConfig = field(default_factory=ViewStepConfig)
     reset_attempts: int = 3
+    # Resets in a row that a safety trip cut short before the arm backs off to its ready pose (the
+    # executor's release) ahead of the next base motion: after a trip the hook can stay caught on the
+    # handle or the arm stay out, and every base motion then trips again on joint current (issue 19:
+    # the catalogue's A1, 1.09 m from its start, tripped on every return).
+    reset_trips_before_arm_backoff: int = 2
+    # Trials in a row that the loop could not run (no grasp target from any view, or a robot that could
+    # not be made ready) before the run stops with `RunStoppedError`. Such a trial is recorded as failed
+    # (reward 0, the reason in the record) and the run goes on; a trial the policy ran and that earned 0
+    # is not a failed trial here. Counted over the run's records, so a resumed run counts the trials
+    # before the stop, and gets one new trial before it can stop again.
+    max_consecutive_failed_trials: int = 3
     close_on_success: bool = True
     # A trip can come mid-open and leave the object part open: the harness's fridge (C2) stayed wide open
     # in its hold-open zone, and the next start frames showed no closed door to grasp.
@@ -66,7 +108,8 @@ class LoopConfig:
             raise ValueError("iterations and rollouts_per_iteration must be >= 1")
         if not (math.isfinite(self.frame_timeout_s) and self.frame_timeout_s > 0.0):
             raise ValueError(f"frame_timeout_s = {self.frame_timeout_s!r}: expected > 0")
-        for name in ("reset_attempts", "grasp_target_attempts"):
+        names = ("reset_attempts", "grasp_target_attempts", "reset_trips_before_arm_backoff")
+        for name in (*names, "max_consecutive_failed_trials"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
         if self.deploy not in get_args(DeployRule):
@@ -83,6 +126,14 @@ def start_pose_for(trial_index: int, nominal: Pose2D, seed: int, bounds: Perturb
     rng = np.random.default_rng([seed, trial_index, 0x5E2])
     dx, dy, dyaw = rng.uniform(-1.0, 1.0, 3) * (bounds.max_x_m, bounds.max_y_m, bounds.max_yaw_rad)
     return nominal.compose(Pose2D(float(dx), float(dy), float(dyaw)))
+
+
+def view_pose_for(start: Pose2D, trial_index: int, view: int, seed: int, bounds: ViewStepConfig) -> Pose2D:
+    """Where view `view` (1-based) of trial `trial_index` looks from: start ⊕ δ, δ uniform in the
+    bounds, seeded by (seed, trial, view) so a rerun of the trial looks from the same places."""
+    rng = np.random.default_rng([seed, trial_index, view, 0x71E])
+    dx, dy, dyaw = rng.uniform(-1.0, 1.0, 3) * (bounds.max_x_m, bounds.max_y_m, bounds.max_yaw_rad)
+    return start.compose(Pose2D(float(dx), float(dy), float(dyaw)))
 
 
 def policy_rng(seed: int, trial_index: int) -> np.random.Generator:

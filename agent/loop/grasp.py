@@ -1,33 +1,89 @@
-"""A trial's start frame and grasp target, and the simulator's privileged target (marked "privileged")."""
+"""A trial's start frame and grasp target (from the start pose, then from fresh views a small step away),
+and the simulator's privileged target (marked "privileged")."""
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+from typing import Protocol, TypeVar
 
 from agent.camera.interface import RGBDFrame
 from agent.errors import ConfigError
-from agent.loop.protocols import GraspTargetSource
+from agent.loop.config import LoopConfig, view_pose_for
+from agent.loop.protocols import GraspTargetSource, Resetter
 from agent.perception.geometry import PerceptionError
 from agent.robot import Robot
-from agent.types import GraspTarget
+from agent.safety import SafetyEvent
+from agent.trials.record import ResetReport
+from agent.types import GraspTarget, Pose2D
 
 log = logging.getLogger(__name__)
 
+T = TypeVar("T")
 
-def perceive_start(
-    robot: Robot, targets: GraspTargetSource, *, attempts: int, frame_timeout_s: float, notes: list[str]
-) -> tuple[RGBDFrame, GraspTarget]:
-    """I_s and its grasp target. A refusal (a bad view, speckle) is retried on a fresh frame and noted in
-    `notes`; the refusal of the last of `attempts` frames is raised (nothing has moved yet)."""
-    for attempt in range(1, attempts):
-        frame = robot.camera.async_read(frame_timeout_s)
-        try:
-            return frame, targets.grasp_target(robot, frame)
-        except PerceptionError as err:
-            log.warning("no grasp target in start frame %d of %d: %s", attempt, attempts, err)
-            notes.append(f"no grasp target in start frame {attempt}: {err}")
-    frame = robot.camera.async_read(frame_timeout_s)
-    return frame, targets.grasp_target(robot, frame)
+
+class Guard(Protocol):
+    """Runs one phase of robot motion so that a safety trip stops the robot, lands in `events` and is
+    cleared (the loop's and the evaluation's own `_guarded`)."""
+
+    def __call__(self, phase: str, step: Callable[[], T], events: list[SafetyEvent]) -> T | None: ...
+
+
+@dataclass(frozen=True, kw_only=True)
+class StartView:
+    """What perception made of a trial's start: the frame it last looked at, the pose it looked from
+    (the start pose, or a view step away from it), and the target, or None with the last refusal."""
+
+    frame: RGBDFrame
+    pose: Pose2D
+    target: GraspTarget | None
+    refusal: str = ""
+
+
+def perceive_from_views(
+    robot: Robot,
+    targets: GraspTargetSource,
+    resetter: Resetter,
+    guard: Guard,
+    *,
+    start: Pose2D,
+    trial_index: int,
+    seed: int,
+    config: LoopConfig,
+    notes: list[str],
+) -> StartView:
+    """I_s and its grasp target: `grasp_target_attempts` frames at `start`; if perception refuses every
+    one (a bad view, speckle, a handle hidden behind the arm), up to `config.view_steps.views` fresh
+    views from poses a seeded small step from `start` (`view_pose_for`), as many frames each. Every
+    refusal is noted. Never raises a `PerceptionError`: after the last view the result has no target
+    and the last refusal. Trips while stepping are noted, not punished (the policy has not acted)."""
+    pose = start
+    for view in range(config.view_steps.views + 1):
+        if view > 0:
+            pose = view_pose_for(start, trial_index, view, seed, config.view_steps)
+            log.warning("no grasp target from %s: stepping to %s for fresh view %d", start, pose, view)
+            notes.append(f"fresh view {view}: stepping to {_pose_text(pose)}")
+            events: list[SafetyEvent] = []
+            report = guard("view_step", partial(resetter.return_to_start, pose), events)
+            notes.extend(f"safety trip while stepping for view {view}: {e.reason}" for e in events)
+            if isinstance(report, ResetReport) and not report.ok:
+                notes.append(f"view {view}: the step did not reach its pose ({report.detail})")
+        for attempt in range(1, config.grasp_target_attempts + 1):
+            frame = robot.camera.async_read(config.frame_timeout_s)
+            try:
+                return StartView(frame=frame, pose=pose, target=targets.grasp_target(robot, frame))
+            except PerceptionError as err:
+                refusal = str(err)
+                where = f"start frame {attempt}" if view == 0 else f"frame {attempt} of view {view}"
+                log.warning("no grasp target in %s: %s", where, refusal)
+                notes.append(f"no grasp target in {where}: {refusal}")
+    return StartView(frame=frame, pose=pose, target=None, refusal=refusal)
+
+
+def _pose_text(pose: Pose2D) -> str:
+    return f"x {pose.x:+.3f} m, y {pose.y:+.3f} m, yaw {pose.yaw:+.3f} rad"
 
 
 class PrivilegedGraspTargets:

@@ -5,6 +5,13 @@ start pose; capture I_f; get the reward (-1 on any trip); commit the record; the
 close the object if the reward was +1 or a trip cut the trial short, and drive to the next, perturbed,
 start pose. After each iteration's rollouts: one policy update, committed as checkpoint, update
 record, state.
+
+One trial's trouble does not stop the run: a start where perception refuses every frame is looked at
+again from a few poses a small step away, a reset is retried (the arm backing off to its ready pose
+after resets in a row that tripped), and a trial still without a grasp target or a ready robot is
+recorded as failed (reward 0, the reason in the record) before the next one. Only a device fault, an
+operator stop or `max_consecutive_failed_trials` failed trials in a row stop a run (`RunStoppedError`,
+whose `cause` and message say which); a data error (the run folder, the policy) stops it as before.
 """
 
 from __future__ import annotations
@@ -15,20 +22,29 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TypeVar
+from typing import Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 
-from agent.errors import AgentError, DataError, SafetyTripError
+from agent.camera.interface import RGBDFrame
+from agent.errors import AgentError, DataError, DeviceError, SafetyTripError
 from agent.loop.config import LoopConfig, policy_rng, start_pose_for
 from agent.loop.deploy import deployed_version
-from agent.loop.grasp import perceive_start
+from agent.loop.grasp import perceive_from_views
 from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, Policy, Resetter
 from agent.rewards.interface import RewardRequest, RewardSource
 from agent.robot import Robot
 from agent.safety import SafetyEvent
-from agent.trials.record import PhaseTiming, ResetReport, TrialRecord, success_per_iteration
+from agent.trials.record import (
+    FAILED_REWARD_SOURCE,
+    FailureKind,
+    PhaseTiming,
+    ResetReport,
+    TrialFailure,
+    TrialRecord,
+    success_per_iteration,
+)
 from agent.trials.store import RunManifest, RunState, TrialStore, UpdateRecord
 from agent.types import Pose2D
 
@@ -38,7 +54,39 @@ T = TypeVar("T")
 
 
 class LoopError(AgentError):
-    """The loop cannot go on (the robot cannot be reset, the run folder does not match); resumable."""
+    """The loop cannot go on (a run that stopped: `RunStoppedError`); resumable."""
+
+
+# What stopped a run before its last trial (`RunStoppedError.cause`).
+StopCause = Literal["device_fault", "operator_stop", "consecutive_failures"]
+
+
+class RunStoppedError(LoopError):
+    """A run stopped before its last trial, and why: `cause`, also the message's first words. A device
+    fault comes as `DeviceFaultStopError` (a `DeviceError` too); an operator stop is not wrapped (the
+    `KeyboardInterrupt` or `SystemExit` goes on as it came, with a note saying so)."""
+
+    def __init__(self, message: str, *, cause: StopCause) -> None:
+        super().__init__(message)
+        self.cause: StopCause = cause
+
+
+class DeviceFaultStopError(RunStoppedError, DeviceError):
+    """A device fault stopped the run; the device's own error is `__cause__`."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, cause="device_fault")
+
+
+@dataclass(frozen=True)
+class _Failure:
+    """Why a trial could not run, the last frame it saw (for the record), and where it was."""
+
+    kind: FailureKind
+    reason: str
+    frame: RGBDFrame
+    start_pose: Pose2D
+    reset: ResetReport | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -114,7 +162,29 @@ class AdaptationLoop:
     # ---- the run
 
     def run(self) -> RunSummary:
+        """Run or resume the run to its end. Raises `RunStoppedError` (its `cause` and message say
+        which) for a device fault (`DeviceFaultStopError`) or too many failed trials in a row; an operator
+        stop (`KeyboardInterrupt`, `SystemExit`) goes on unwrapped with a note; a `DataError` (run
+        folder, policy) as itself. Every one leaves the robot stopped and the run resumable."""
         store, resumed = self._open_store()
+        try:
+            return self._run(store, resumed)
+        except RunStoppedError:
+            raise
+        except DeviceError as err:
+            where = self._where(store)
+            log.error("run %s stopped by a device fault %s: %s", store.manifest.run_id, where, err)
+            raise DeviceFaultStopError(
+                f"device fault: run {store.manifest.run_id} stopped {where}: {err}"
+            ) from err
+        except BaseException as err:
+            if not isinstance(err, Exception):  # KeyboardInterrupt, SystemExit: the operator (or a signal)
+                where = self._where(store)
+                log.error("run %s stopped by the operator %s", store.manifest.run_id, where)
+                err.add_note(f"operator stop: run {store.manifest.run_id} stopped {where}")
+            raise
+
+    def _run(self, store: TrialStore, resumed: bool) -> RunSummary:
         recovery = store.recover()
         state = recovery.state
         if resumed:
@@ -130,6 +200,14 @@ class AdaptationLoop:
                 continue
             state = self._trial(store, state)
         return self._summary(store, state, resumed)
+
+    @staticmethod
+    def _where(store: TrialStore) -> str:
+        """Where a run stopped, for the message: the trial it was at (from the records on disk)."""
+        try:
+            return f"at trial {len(store.trial_indices()) + 1} of {store.manifest.total_trials}"
+        except OSError:
+            return "(trial unknown)"
 
     def _open_store(self) -> tuple[TrialStore, bool]:
         if TrialStore.exists(self.run_dir):
@@ -209,16 +287,37 @@ class AdaptationLoop:
         events: list[SafetyEvent] = []
         try:
             with _timed(timings, "ready", clock.now_ns):
-                self._ready_at(start_pose)
+                not_ready = self._ready_at(start_pose)
             notes, self._pending_notes = list(self._pending_notes), []
+            if not_ready is not None:
+                return self._failed(
+                    store, state, not_ready, notes=notes, timings=timings, started_ns=started_ns
+                )
             with _timed(timings, "perceive", clock.now_ns):
-                frame, target = perceive_start(
+                view = perceive_from_views(
                     self.robot,
                     self.grasp_targets,
-                    attempts=self.config.grasp_target_attempts,
-                    frame_timeout_s=self.config.frame_timeout_s,
+                    self.resetter,
+                    self._guarded,
+                    start=start_pose,
+                    trial_index=index,
+                    seed=self.config.seed,
+                    config=self.config,
                     notes=notes,
                 )
+            frame, target = view.frame, view.target
+            if target is None:
+                failure = _Failure(
+                    kind="no_grasp_target",
+                    reason=f"no grasp target from {self.config.view_steps.views + 1} poses: {view.refusal}",
+                    frame=frame,
+                    start_pose=view.pose,
+                )
+                return self._failed(
+                    store, state, failure, notes=notes, timings=timings, started_ns=started_ns
+                )
+            # The action runs from where I_s was seen; the reset after it goes back there.
+            start_pose = view.pose
             with _timed(timings, "sample", clock.now_ns):
                 action = self.policy.sample(frame.rgb, frame.depth_m, policy_rng(self.config.seed, index))
             if action.policy_version != state.policy_version:
@@ -242,7 +341,7 @@ class AdaptationLoop:
             with _timed(timings, "release", clock.now_ns):
                 self._guarded("release", lambda: self.executor.release(self.robot), events)
             with _timed(timings, "return_to_start", clock.now_ns):
-                reset = self._return_to(start_pose, events)
+                reset = self._return_to(start_pose, events, notes)
             with _timed(timings, "capture_final", clock.now_ns):
                 final = self.robot.camera.async_read(self.config.frame_timeout_s)
             with _timed(timings, "reward", clock.now_ns):
@@ -257,9 +356,7 @@ class AdaptationLoop:
         except BaseException:
             self.robot.stop_all()  # whatever went wrong, nothing keeps moving
             raise
-        next_start = start_pose_for(
-            index + 1, store.manifest.nominal_start_pose, self.config.seed, self.config.perturbation
-        )
+        next_start = self._next_start(store, index)
         record = TrialRecord(
             run_id=store.manifest.run_id,
             iteration=iteration,
@@ -284,41 +381,147 @@ class AdaptationLoop:
             timings=tuple(timings),
             notes=tuple(notes),
         )
-        store.write_trial(record)
-        state = replace(state, trials_done=index + 1, next_start_pose=next_start, in_flight_trial=None)
-        store.write_state(state)
-        self._report(store, record, state)
+        state = self._commit(store, record, state)
         last = state.trials_done == store.manifest.total_trials
         self._between_trials(
             self._should_close(outcome.value, tripped=bool(events)), None if last else next_start
         )
         return state
 
-    def _ready_at(self, start_pose: Pose2D) -> None:
-        """Make sure a trial may start: localised, and no trip latched."""
+    def _next_start(self, store: TrialStore, index: int) -> Pose2D:
+        cfg = self.config
+        return start_pose_for(index + 1, store.manifest.nominal_start_pose, cfg.seed, cfg.perturbation)
+
+    def _commit(self, store: TrialStore, record: TrialRecord, state: RunState) -> RunState:
+        """Write the trial, then the state that counts it; report progress."""
+        store.write_trial(record)
+        state = replace(
+            state,
+            trials_done=record.trial_index + 1,
+            next_start_pose=record.next_start_pose,
+            in_flight_trial=None,
+        )
+        store.write_state(state)
+        self._report(store, record, state)
+        return state
+
+    def _failed(
+        self,
+        store: TrialStore,
+        state: RunState,
+        failure: _Failure,
+        *,
+        notes: list[str],
+        timings: list[PhaseTiming],
+        started_ns: int,
+    ) -> RunState:
+        """Record a trial the loop could not run as failed (reward 0, the reason), and go on to the next
+        start pose; or stop the run when it is the `max_consecutive_failed_trials`-th in a row."""
+        index = state.trials_done
+        iteration, rollout = divmod(index, self.config.rollouts_per_iteration)
+        log.warning("trial %d failed (%s): %s", index, failure.kind, failure.reason)
+        frame = failure.frame
+        record = TrialRecord(
+            run_id=store.manifest.run_id,
+            iteration=iteration,
+            rollout=rollout,
+            trial_index=index,
+            object_id=self.object_id,
+            start_rgb=_rgb(frame.rgb),
+            start_depth_m=None
+            if frame.depth_m is None
+            else np.ascontiguousarray(frame.depth_m, dtype=np.float32),
+            final_rgb=None,
+            action=None,
+            grasp_target=None,
+            reward=0,
+            reward_source=FAILED_REWARD_SOURCE,
+            reward_reason=f"trial failed ({failure.kind}): {failure.reason}",
+            safety_events=(),
+            start_pose=failure.start_pose,
+            reset=failure.reset,
+            next_start_pose=self._next_start(store, index),
+            started_ns=started_ns,
+            ended_ns=self.robot.clock.now_ns(),
+            wall_time_ns=time.time_ns(),
+            timings=tuple(timings),
+            notes=tuple(notes),
+            failure=TrialFailure(
+                kind=failure.kind, reason=failure.reason, policy_version=state.policy_version
+            ),
+        )
+        state = self._commit(store, record, state)
+        in_a_row = _failed_in_a_row(store)
+        limit = self.config.max_consecutive_failed_trials
+        if in_a_row >= limit:
+            self.robot.stop_all()
+            raise RunStoppedError(
+                f"consecutive failed trials: run {store.manifest.run_id} stopped after {in_a_row} trials in a"
+                f" row that could not run ([adapt] max_consecutive_failed_trials = {limit}); the last,"
+                f" trial {index}: {failure.kind}: {failure.reason}",
+                cause="consecutive_failures",
+            )
+        last = state.trials_done == store.manifest.total_trials
+        # Nothing was executed, so the object is as it was: no close, only the drive to the next start.
+        self._between_trials(False, None if last else record.next_start_pose)
+        return state
+
+    def _ready_at(self, start_pose: Pose2D) -> _Failure | None:
+        """Make sure a trial may start: localised, and no trip latched. None when it may; else why not,
+        with a frame for the failed trial's record."""
         self._clear_latched_trip("before the trial")
         events: list[SafetyEvent] = []
-        for _ in range(self.config.reset_attempts):
-            if self.resetter.trial_may_start():
-                break
-            log.warning("trial may not start yet (localisation); returning to the start pose again")
-            self._guarded("ready", lambda: self.resetter.return_to_start(start_pose), events)
-        self._pending_notes.extend(f"safety trip while getting ready: {e.reason}" for e in events)
-        if not self.resetter.trial_may_start():
-            raise LoopError(
-                f"the robot could not be made ready at {start_pose} in {self.config.reset_attempts} tries"
-            )
-
-    def _return_to(self, goal: Pose2D, events: list[SafetyEvent]) -> ResetReport | None:
         report: ResetReport | None = None
-        for attempt in range(self.config.reset_attempts):
+        if not self.resetter.trial_may_start():
+            log.warning("trial may not start yet (localisation); returning to the start pose again")
+            report = self._reset(
+                start_pose, events, self._pending_notes, done=lambda _: self.resetter.trial_may_start()
+            )
+        self._pending_notes.extend(f"safety trip while getting ready: {e.reason}" for e in events)
+        if self.resetter.trial_may_start():
+            return None
+        detail = "" if report is None or not report.detail else f" (last reset: {report.detail})"
+        return _Failure(
+            kind="not_ready",
+            reason=f"the robot could not be made ready at {start_pose} in {self.config.reset_attempts} tries"
+            + detail,
+            frame=self.robot.camera.async_read(self.config.frame_timeout_s),
+            start_pose=start_pose,
+            reset=report,
+        )
+
+    def _return_to(self, goal: Pose2D, events: list[SafetyEvent], notes: list[str]) -> ResetReport | None:
+        return self._reset(goal, events, notes, done=lambda got: isinstance(got, ResetReport) and got.ok)
+
+    def _reset(
+        self,
+        goal: Pose2D,
+        events: list[SafetyEvent],
+        notes: list[str],
+        *,
+        done: Callable[[ResetReport | None], bool],
+    ) -> ResetReport | None:
+        """Up to `reset_attempts` resets to `goal`, until `done` says so; the last report. After
+        `reset_trips_before_arm_backoff` resets in a row cut short by a trip, the arm backs off to its
+        ready pose (the executor's release) before the base moves again: a hook still caught on the
+        handle, or an arm still out, trips every base motion on joint current."""
+        report: ResetReport | None = None
+        tripped_in_a_row = 0
+        for attempt in range(1, self.config.reset_attempts + 1):
+            if tripped_in_a_row >= self.config.reset_trips_before_arm_backoff:
+                log.warning("%d resets in a row tripped: backing the arm off first", tripped_in_a_row)
+                notes.append(f"the arm backed off to its ready pose after {tripped_in_a_row} resets tripped")
+                self._guarded("back_off", lambda: self.executor.release(self.robot), events)
+                tripped_in_a_row = 0
+            before = len(events)
             got = self._guarded("return_to_start", lambda: self.resetter.return_to_start(goal), events)
+            tripped_in_a_row = tripped_in_a_row + 1 if len(events) > before else 0
             if isinstance(got, ResetReport):
                 report = got
-                if got.ok:
-                    return got
+            if done(got):
+                return report
             log.warning(
-                "return to start, attempt %d of %d, did not succeed", attempt + 1, self.config.reset_attempts
+                "return to start, attempt %d of %d, did not succeed", attempt, self.config.reset_attempts
             )
         return report
 
@@ -326,12 +529,14 @@ class AdaptationLoop:
         """Close the object if asked (after a success or a trip), then drive to the next (perturbed) start
         pose, if any."""
         events: list[SafetyEvent] = []
+        notes: list[str] = []
         if close:
             self._guarded("close_object", lambda: self.executor.close_object(self.robot), events)
         if next_start is not None:
-            self._return_to(next_start, events)
+            self._return_to(next_start, events, notes)
         for event in events:
             self._pending_notes.append(f"safety trip between trials: {event.reason}")
+        self._pending_notes.extend(f"between trials: {note}" for note in notes)
 
     def _guarded(
         self, phase: str, step: Callable[[], T], events: list[SafetyEvent] | None = None
@@ -372,7 +577,8 @@ class AdaptationLoop:
         iteration = state.updates_done
         indices = self._update_batch(store, iteration)
         trials = store.load_trials(indices)
-        rewarded = [t for t in trials if t.reward is not None]
+        # A failed trial's 0 counts in the success rates, but it has no action to learn from.
+        rewarded = [t for t in trials if t.reward is not None and not t.failed]
         from_version = self.policy.version
         began = time.monotonic()
         if rewarded:
@@ -382,7 +588,7 @@ class AdaptationLoop:
                 raise DataError(f"policy update went from version {from_version} to {to_version}: must grow")
             self.policy.save(store.checkpoint_dir)
         else:
-            log.warning("iteration %d: no trial has a reward; the policy is not updated", iteration)
+            log.warning("iteration %d: no trial that ran has a reward; the policy is not updated", iteration)
             to_version = from_version
         store.write_update(
             UpdateRecord(
@@ -456,6 +662,16 @@ class AdaptationLoop:
             deployed_version=deployed_version(summaries, state.policy_version, self.config.deploy),
             resumed=resumed,
         )
+
+
+def _failed_in_a_row(store: TrialStore) -> int:
+    """How many of the run's last trials in a row failed (read from the records, so it survives a resume)."""
+    count = 0
+    for index in reversed(store.trial_indices()):
+        if store.summary(index).failure is None:
+            break
+        count += 1
+    return count
 
 
 @contextmanager

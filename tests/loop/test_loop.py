@@ -209,11 +209,11 @@ def test_a_run_may_go_on_with_another_reward_source(rig: Rig) -> None:
     assert again.loop.run().trials == 6
 
 
-def test_a_robot_that_cannot_get_ready_stops_the_run_resumably(rig: Rig) -> None:
+def test_a_robot_that_cannot_get_ready_fails_its_trials_then_stops_the_run_resumably(rig: Rig) -> None:
     rig.resetter.ready = False
     with pytest.raises(LoopError, match="could not be made ready"):
         rig.loop.run()
-    assert (rig.store.trial_indices(), rig.store.read_state().in_flight_trial) == ([], None)
+    assert (rig.store.trial_indices(), rig.store.read_state().in_flight_trial) == ([0, 1, 2], None)
 
 
 def test_a_trip_while_getting_ready_is_noted_on_the_trial_not_punished(rig: Rig) -> None:

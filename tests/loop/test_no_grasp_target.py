@@ -1,4 +1,5 @@
-"""What the adaptation loop does when perception finds no grasp target: on the loop's fakes."""
+"""What the adaptation loop does when perception finds no grasp target: on the loop's fakes (the fresh
+views and the failed trial in detail: test_trial_trouble.py)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from agent.camera.interface import RGBDFrame
+from agent.loop import RunStoppedError
 from agent.perception.geometry import PerceptionError
 from agent.robot import Robot
 from agent.types import GraspTarget
@@ -30,10 +32,9 @@ class RefusingRequests:
         return FixedGraspTargets().grasp_target(robot, frame)
 
 
-def _refusing_trial_2(rig: Rig) -> RefusingRequests:
-    # Trials 0 and 1 take one request each; trial 2 is refused on every attempt.
-    attempts = rig.loop.config.grasp_target_attempts
-    source = RefusingRequests(set(range(2, 2 + attempts)))
+def _refusing_from_trial_2(rig: Rig) -> RefusingRequests:
+    # Trials 0 and 1 take one request each; from trial 2 on, every frame of every view is refused.
+    source = RefusingRequests(set(range(2, 10_000)))
     rig.loop.grasp_targets = source
     return source
 
@@ -49,38 +50,43 @@ def test_a_refused_start_frame_is_retried_on_a_fresh_frame_and_noted(tmp_path: P
     ]
 
 
-def test_refusals_on_every_attempt_stop_the_run_with_the_perception_error(tmp_path: Path) -> None:
+def test_refusals_from_every_view_of_trials_in_a_row_stop_the_run_after_the_limit(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    source = _refusing_trial_2(rig)
-    with pytest.raises(PerceptionError, match="handle"):
+    source = _refusing_from_trial_2(rig)
+    with pytest.raises(RunStoppedError, match=r"consecutive failed trials.*handle"):
         rig.loop.run()
-    assert source.requests == 2 + rig.loop.config.grasp_target_attempts
+    cfg = rig.loop.config
+    per_trial = (1 + cfg.view_steps.views) * cfg.grasp_target_attempts
+    assert source.requests == 2 + cfg.max_consecutive_failed_trials * per_trial
 
 
 def test_no_grasp_target_leaves_the_robot_stopped(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    _refusing_trial_2(rig)
+    _refusing_from_trial_2(rig)
     arm, base = rig.robot.arm, rig.robot.base
     assert isinstance(arm, FakeArm)
     assert isinstance(base, FakeBase)
-    with pytest.raises(PerceptionError):
+    with pytest.raises(RunStoppedError):
         rig.loop.run()
     assert (base.sent[-1].is_zero(), arm.stops >= 1) == (True, True)
 
 
-def test_no_grasp_target_keeps_the_trials_before_and_records_none_in_flight(tmp_path: Path) -> None:
+def test_no_grasp_target_keeps_every_trial_and_records_none_in_flight(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    _refusing_trial_2(rig)
-    with pytest.raises(PerceptionError):
+    _refusing_from_trial_2(rig)
+    with pytest.raises(RunStoppedError):
         rig.loop.run()
-    assert (rig.store.trial_indices(), rig.store.read_state().in_flight_trial) == ([0, 1], None)
+    failed = [i for i in rig.store.trial_indices() if rig.store.load_trial(i).failed]
+    assert (rig.store.trial_indices(), failed) == ([0, 1, 2, 3, 4], [2, 3, 4])
+    assert rig.store.read_state().in_flight_trial is None
 
 
-def test_a_run_stopped_for_no_grasp_target_resumes_at_that_trial(tmp_path: Path) -> None:
+def test_a_run_stopped_for_no_grasp_target_resumes_at_the_next_trial(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    _refusing_trial_2(rig)
-    with pytest.raises(PerceptionError):
+    _refusing_from_trial_2(rig)
+    with pytest.raises(RunStoppedError):
         rig.loop.run()
     again = Rig(rig.loop.run_dir)
     summary = again.loop.run()
     assert (summary.resumed, summary.trials, again.store.trial_indices()) == (True, 6, list(range(6)))
+    assert again.executor.calls == 1  # only trial 5 was left to run
