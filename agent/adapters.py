@@ -21,9 +21,9 @@ from typing import TYPE_CHECKING, TypeVar
 from agent.camera.interface import RGBDFrame
 from agent.episodes import Episode
 from agent.errors import ConfigError, DataError, SafetyTripError
-from agent.loop import AdaptationLoop, LoopProgress, PrivilegedGraspTargets
+from agent.loop import AdaptationLoop, LoopProgress, PrivilegedGraspTargets, RunStoppedError
 from agent.loop.config import policy_rng, start_pose_for
-from agent.loop.grasp import perceive_start
+from agent.loop.grasp import perceive_from_views
 from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource
 from agent.odometry.config import OdometryConfig
 from agent.odometry.fused import FusedOdometry
@@ -40,7 +40,7 @@ from agent.primitives.executor import PrimitiveExecutor
 from agent.rewards.interface import RewardRequest, RewardSource
 from agent.robot import Robot
 from agent.safety import SafetyEvent
-from agent.trials.record import ResetReport, SampledAction
+from agent.trials.record import FAILED_REWARD_SOURCE, ResetReport, SampledAction
 from agent.types import GraspTarget
 
 if TYPE_CHECKING:
@@ -78,8 +78,8 @@ class PerceptionGraspTargets:
         self.config = config
 
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
-        """`PerceptionError` (an `AgentError`) when the frame shows no door and handle: the loop stops
-        with the robot still, and the run can be resumed once the view is fixed."""
+        """`PerceptionError` (an `AgentError`) when the frame shows no door and handle: the loop looks
+        again from a step away, and records the trial as failed if no view shows one."""
         if self.config.use_calibrated_intrinsics:
             frame = with_calibrated_intrinsics(frame, self.calibration)
         masks = self.segmenter.segment(frame)
@@ -157,17 +157,20 @@ def build_adaptation_loop(
 
 @dataclass(frozen=True, kw_only=True)
 class EvalTrial:
-    """One evaluation trial: the reward (-1 on a safety trip) and what was done."""
+    """One evaluation trial: the reward (-1 on a safety trip) and what was done. A failed trial (no
+    grasp target from any view: `failure` says why) did nothing: reward 0 from the loop, no types,
+    params or grasp offset, and `reset_ok` False (no return to start ran)."""
 
     index: int
     reward: int | None
     reward_source: str
     types: tuple[str, ...]
     params: tuple[float, ...]
-    grasp_offset: tuple[float, float, float]
+    grasp_offset: tuple[float, float, float] | None
     safety: str | None
     reset_ok: bool
     policy_version: int
+    failure: str | None = None
 
 
 def evaluate_policy(
@@ -186,25 +189,68 @@ def evaluate_policy(
     """Run `trials` trials of a fixed policy (no update): the adaptation loop's trial without learning.
 
     Start poses are perturbed as in the loop, seeded by `seed`; `greedy` takes the mode of every
-    distribution instead of a sample. A safety trip stops arm and base, earns -1, and is cleared.
+    distribution instead of a sample. A safety trip stops arm and base, earns -1, and is cleared. A start
+    without a grasp target is looked at again from fresh views as in the loop, then scored as a failed
+    trial (reward 0) and the evaluation goes on; `[adapt] max_consecutive_failed_trials` of them in a row
+    stop it (`RunStoppedError`).
     """
     executor = PrimitiveExecutor(config.primitives)
     resetter = resetter_for_robot(robot, config.odometry)
     targets = grasp_targets or make_grasp_targets(robot, config)
     nominal = resetter.current_pose()
     results: list[EvalTrial] = []
+
+    def guard(phase: str, step: Callable[[], T], events: list[SafetyEvent]) -> T | None:
+        return _guarded(robot, step, events)
+
+    failed_in_a_row = 0
     for k in range(trials):
         start = start_pose_for(k, nominal, seed, config.adapt.perturbation)
         if k > 0:
             _guarded(robot, partial(resetter.return_to_start, start), [])
         events: list[SafetyEvent] = []
-        frame, target = perceive_start(
+        view = perceive_from_views(
             robot,
             targets,
-            attempts=config.adapt.grasp_target_attempts,
-            frame_timeout_s=config.adapt.frame_timeout_s,
+            resetter,
+            guard,
+            start=start,
+            trial_index=k,
+            seed=seed,
+            config=config.adapt,
             notes=[],
         )
+        frame, target = view.frame, view.target
+        if target is None:
+            failed_in_a_row += 1
+            trial = EvalTrial(
+                index=k,
+                reward=0,
+                reward_source=FAILED_REWARD_SOURCE,
+                types=(),
+                params=(),
+                grasp_offset=None,
+                safety=None,
+                reset_ok=False,
+                policy_version=policy.version,
+                failure=f"no_grasp_target: {view.refusal}",
+            )
+            log.warning("evaluation trial %d failed: no grasp target from any view: %s", k, view.refusal)
+            results.append(trial)
+            if on_trial is not None:
+                on_trial(trial)
+            limit = config.adapt.max_consecutive_failed_trials
+            if failed_in_a_row >= limit:
+                raise RunStoppedError(
+                    f"consecutive failed trials: the evaluation on {object_id} stopped after"
+                    f" {failed_in_a_row} trials in a row without a grasp target"
+                    f" ([adapt] max_consecutive_failed_trials = {limit}); the last, trial {k}:"
+                    f" {view.refusal}",
+                    cause="consecutive_failures",
+                )
+            continue
+        failed_in_a_row = 0
+        start = view.pose  # the action runs from where I_s was seen, and the reset goes back there
         if greedy:
             s = policy.trainer.policy.act_deterministic(frame.rgb, frame.depth_m)
             action = SampledAction(
