@@ -43,3 +43,7 @@ class ClosedError(AgentError, RuntimeError):
 
 class DataError(AgentError, ValueError):
     """A stored record (episode, trial, checkpoint, calibration) is missing, corrupt or mismatched."""
+
+
+class LockedError(AgentError):
+    """A resource another process holds (a run folder); the message says who holds it."""

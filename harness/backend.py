@@ -19,7 +19,7 @@ from agent.arm.interface import Arm, ArmLimits, Frame
 from agent.base.interface import BaseLimits, MobileBase, WheelOdometry
 from agent.camera.interface import Camera, CameraIntrinsics, RGBDFrame
 from agent.clock import Clock
-from agent.errors import DeviceTimeoutError, StaleDataError
+from agent.errors import ConfigError, DeviceTimeoutError, StaleDataError
 from agent.odometry.modes import realisable_twist
 from agent.robot import Robot
 from agent.safety import JointCurrents, SafetyMonitor
@@ -283,7 +283,10 @@ def open_sim_robot(
     carries a simulated T265 as `visual_odometry` unless `options.visual_odometry` is False.
     """
     opts = options or SimRobotOptions()
-    spec = get_object(object_id)
+    try:
+        spec = get_object(object_id)
+    except KeyError as err:  # a wrong --object: permanent, the CLI's exit 2
+        raise ConfigError(str(err.args[0])) from err
     rng = np.random.default_rng([seed, 7])
     jx, jy, jyaw = opts.start_jitter
     gx, gy, _ = spec.nominal_grasp_point()

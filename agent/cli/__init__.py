@@ -6,9 +6,11 @@ Subcommands are found lazily, so `owmm --help` imports no driver: the table belo
 table (`owmm adapt`, what the robot runs) loads no entry point: the harness and the calibration tools
 stay out of the robot's process.
 
-Exit status: 0 done; 2 the input is wrong (a usage error, `ConfigError`, `DataError`), which running
-again will not mend; 3 any other `AgentError` (a device, a safety trip, a robot that could not be made
-ready), which a restart may get past; 130 interrupted. systemd/owmm-agent.service restarts on 3, not 2.
+Exit status (`agent.service.exits`): 0 done; 2 a permanent error (a usage error, `ConfigError`,
+`DataError`, a run folder locked, unwritable or on a full disk), which running again will not mend;
+3 a device, a safety trip, a robot that could not be made ready, which a restart may get past;
+130 interrupted. An expected error is one line
+on stderr, never a traceback. systemd/owmm-agent.service restarts on 3, not 2.
 """
 
 from __future__ import annotations
@@ -23,13 +25,13 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, NoReturn
 
-from agent.errors import AgentError, ConfigError, DataError
+from agent.service.exits import EXIT_PERMANENT, EXIT_RETRY, exit_status
 
 log = logging.getLogger("owmm")
 
 COMMANDS_GROUP = "owmm.commands"
-EXIT_BAD_INPUT = 2  # argparse's own status for a usage error
-EXIT_FAILED = 3
+EXIT_BAD_INPUT = EXIT_PERMANENT  # argparse's own status for a usage error
+EXIT_FAILED = EXIT_RETRY
 
 # name -> "module:register". One line per command family; keep them sorted.
 COMMANDS: dict[str, str] = {
@@ -136,12 +138,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
         configure_logging(args.log_level or "INFO")
         status: int = args.func(args)
-    except (ConfigError, DataError) as err:
-        log.error("%s", err)
-        return EXIT_BAD_INPUT
-    except AgentError as err:
-        log.error("%s", err)
-        return EXIT_FAILED
     except KeyboardInterrupt:
         log.warning("interrupted")
         return 130
@@ -150,4 +146,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # /dev/null keeps the interpreter's own flush at exit from raising again (Python docs, SIGPIPE).
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
+    except Exception as err:
+        expected = exit_status(err)
+        if expected is None:
+            raise  # a bug: the traceback is what is needed
+        log.error("%s", err)
+        return expected
     return status

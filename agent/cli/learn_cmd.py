@@ -24,6 +24,7 @@ from agent.rewards.config import make_reward_source
 from agent.robot import Robot, load_robot_factory
 from agent.storage import atomic_write_bytes
 from agent.trials import TrialStore
+from agent.trials.store import RUN_ID
 
 log = logging.getLogger(__name__)
 
@@ -44,10 +45,10 @@ def register(sub: Any) -> None:
     adapt.add_argument("--checkpoint", type=Path, help="the BC checkpoint to start from (new runs)")
     adapt.add_argument("--demos", type=Path, help="demonstrations for the offline BC term of each update")
     adapt.add_argument("--run-dir", type=Path, help="the run folder (default runs/adapt-<object>)")
-    adapt.add_argument("--iterations", type=int, help="updates (default: [adapt] iterations)")
-    adapt.add_argument("--rollouts", type=int, help="rollouts per iteration (default: [adapt])")
+    adapt.add_argument("--iterations", type=_positive_int, help="updates (default: [adapt] iterations)")
+    adapt.add_argument("--rollouts", type=_positive_int, help="rollouts per iteration (default: [adapt])")
     adapt.add_argument("--reward", choices=REWARD_KINDS, help="reward source (default: [reward] kind)")
-    adapt.add_argument("--seed", type=int, help="seed of the robot and the run (default: config)")
+    adapt.add_argument("--seed", type=_seed, help="seed of the robot and the run (default: config)")
     adapt.add_argument(
         "--resume",
         action="store_true",
@@ -59,13 +60,28 @@ def register(sub: Any) -> None:
     ev = sub.add_parser("eval", help="evaluate a fixed policy on one object (no learning)")
     ev.add_argument("--object", required=True)
     ev.add_argument("--checkpoint", type=Path, required=True, help="the policy checkpoint to evaluate")
-    ev.add_argument("--trials", type=int, default=5)
+    ev.add_argument("--trials", type=_positive_int, default=5)
     ev.add_argument("--greedy", action="store_true", help="the mode of each distribution, not a sample")
     ev.add_argument("--reward", choices=REWARD_KINDS)
-    ev.add_argument("--seed", type=int)
+    ev.add_argument("--seed", type=_seed)
     ev.add_argument("--out", type=Path, help="write every trial as JSON here")
     ev.add_argument("--hardware-config", type=Path)
     ev.set_defaults(func=run_eval)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: expected an integer >= 1")
+    return value
+
+
+def _seed(text: str) -> int:
+    # numpy's generators take seeds in [0, 2**128); the run's seeds are derived from this one
+    value = int(text)
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"{value}: expected a seed in [0, 2**63)")
+    return value
 
 
 # ---- the one place a robot backend is opened -----------------------------------------------------------
@@ -134,11 +150,17 @@ def run_train_bc(args: argparse.Namespace) -> int:
 
 
 def run_adapt(args: argparse.Namespace) -> int:
+    config = _with_overrides(load_config(args.config), args)
+    run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
+    if not RUN_ID.fullmatch(run_dir.name):
+        raise ConfigError(f"--run-dir {run_dir}: its name is the run id: letters, digits, '.', '_', '-' only")
+    return _adapt_in(args, config, run_dir)
+
+
+def _adapt_in(args: argparse.Namespace, config: AgentConfig, run_dir: Path) -> int:
     from agent.adapters import build_adaptation_loop, open_loop_policy  # noqa: PLC0415
     from agent.policy.checkpoints import CheckpointStore  # noqa: PLC0415
 
-    config = _with_overrides(load_config(args.config), args)
-    run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
     exists = TrialStore.exists(run_dir)
     if exists and not args.resume:
         raise DataError(f"{run_dir} already holds a run: pass --resume to continue it, or another --run-dir")

@@ -28,6 +28,10 @@ class RobotConfig:
     backend: str = "sim"
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        if not 0 <= self.seed < 2**63:
+            raise ValueError(f"seed = {self.seed!r}: expected an integer in [0, 2**63)")
+
 
 @dataclass(frozen=True, kw_only=True)
 class GraspConfig:

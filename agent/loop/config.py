@@ -64,6 +64,8 @@ class LoopConfig:
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.rollouts_per_iteration < 1:
             raise ValueError("iterations and rollouts_per_iteration must be >= 1")
+        if not 0 <= self.seed < 2**63:
+            raise ValueError(f"seed = {self.seed!r}: expected an integer in [0, 2**63)")
         if not (math.isfinite(self.frame_timeout_s) and self.frame_timeout_s > 0.0):
             raise ValueError(f"frame_timeout_s = {self.frame_timeout_s!r}: expected > 0")
         for name in ("reset_attempts", "grasp_target_attempts"):

@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
 _TRIAL_DIR = re.compile(r"^\d{6}$")
 _UPDATE_FILE = re.compile(r"^(\d{6})\.json$")
+RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # a run's id is its folder's name
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -60,7 +61,7 @@ class RunManifest:
     nominal_start_pose: Pose2D
 
     def __post_init__(self) -> None:
-        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", self.run_id):
+        if not RUN_ID.fullmatch(self.run_id):
             raise ValueError(f"run_id {self.run_id!r}: letters, digits, '.', '_', '-' only")
         if self.iterations < 1 or self.rollouts_per_iteration < 1:
             raise ValueError("iterations and rollouts_per_iteration must be >= 1")
