@@ -68,12 +68,15 @@ class Robot(Lifecycle):
                 mover.stop()
             except Exception:
                 log.exception("stopping %s failed during close", type(mover).__name__)
+        closed = 0
         while self._opened:
             device = self._opened.pop()
             try:
                 device.close()
+                closed += 1
             except Exception:
                 log.exception("closing %s failed", type(device).__name__)
+        log.info("robot closed: base and arm commanded zero, %d devices closed", closed)
 
     def _devices(self) -> list[Lifecycle]:
         """In opening order: the sensors first, the movers last. A sensor's open can hold the GIL for

@@ -9,7 +9,7 @@ stay out of the robot's process.
 Exit status (`agent.service.exits`): 0 done; 2 a permanent error (a usage error, `ConfigError`,
 `DataError`, a run folder locked, unwritable or on a full disk), which running again will not mend;
 3 a device, a safety trip, a robot that could not be made ready, which a restart may get past;
-130 interrupted. An expected error is one line
+130 / 143 stopped by SIGINT / SIGTERM (motion zeroed, devices closed). An expected error is one line
 on stderr, never a traceback. systemd/owmm-agent.service restarts on 3, not 2.
 """
 
@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from agent.service.exits import EXIT_PERMANENT, EXIT_RETRY, exit_status
+from agent.service.stop import StopRequested, stop_on_signals
 
 log = logging.getLogger("owmm")
 
@@ -137,8 +138,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser(argv)
         args = parser.parse_args(argv)
         configure_logging(args.log_level or "INFO")
-        status: int = args.func(args)
-    except KeyboardInterrupt:
+        with stop_on_signals():
+            status: int = args.func(args)
+    except StopRequested as stop:
+        log.warning("stopped by %s: motion zeroed and devices closed", stop)
+        return stop.exit_status
+    except KeyboardInterrupt:  # outside the main thread, where no handler is installed
         log.warning("interrupted")
         return 130
     except BrokenPipeError:

@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import errno
+import os
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from agent.errors import ConfigError, DataError, DeviceConnectionError, LockedError, SafetyTripError
 from agent.service.exits import EXIT_PERMANENT, EXIT_RETRY, exit_for_signal, exit_status
+from agent.service.stop import StopRequested, stop_on_signals
 
 pytestmark = pytest.mark.unit
 
@@ -42,3 +46,46 @@ def test_each_expected_error_has_the_status_the_unit_acts_on(
 
 def test_a_stop_by_signal_exits_with_the_shells_status() -> None:
     assert (exit_for_signal(signal.SIGINT), exit_for_signal(signal.SIGTERM)) == (130, 143)
+
+
+# ---- the stop
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_raises_stop_requested_and_the_old_handler_comes_back(signum: int) -> None:
+    before = signal.getsignal(signum)
+    with pytest.raises(StopRequested) as stopped, stop_on_signals():  # noqa: PT012 (the handler raises)
+        os.kill(os.getpid(), signum)
+        signal.pause()  # the handler raises before this returns; only reached if it did not
+    assert stopped.value.exit_status == exit_for_signal(signum)
+    assert signal.getsignal(signum) is before
+
+
+def test_a_second_signal_does_not_cut_the_unwinding_short() -> None:
+    closed = []
+    with pytest.raises(StopRequested), stop_on_signals():  # noqa: PT012 (the unwinding is the test)
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            signal.pause()
+        finally:
+            os.kill(os.getpid(), signal.SIGINT)  # ignored: this finally block runs to its end
+            closed.append("devices")
+    assert closed == ["devices"]
+
+
+def test_an_unwinding_that_hangs_is_ended_at_the_deadline_with_the_stop_status() -> None:
+    program = (
+        "import os, signal, time\n"
+        "from agent.service.stop import StopRequested, stop_on_signals\n"
+        "with stop_on_signals(deadline_s=0.5):\n"
+        "    try:\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)\n"
+        "        signal.pause()\n"
+        "    except StopRequested:\n"
+        "        time.sleep(120)  # a close that never returns\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", program], cwd=REPO, capture_output=True, text=True, timeout=60, check=False
+    )
+    assert done.returncode == exit_for_signal(signal.SIGTERM)
+    assert "devices not closed 0.5 s after the stop signal" in done.stderr
