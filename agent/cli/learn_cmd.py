@@ -22,6 +22,7 @@ from agent.errors import ConfigError, DataError
 from agent.loop import LoopProgress
 from agent.rewards.config import make_reward_source
 from agent.robot import Robot, load_robot_factory
+from agent.service.runlock import RunLock
 from agent.storage import atomic_write_bytes
 from agent.trials import TrialStore
 from agent.trials.store import RUN_ID
@@ -154,14 +155,17 @@ def run_adapt(args: argparse.Namespace) -> int:
     run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
     if not RUN_ID.fullmatch(run_dir.name):
         raise ConfigError(f"--run-dir {run_dir}: its name is the run id: letters, digits, '.', '_', '-' only")
-    return _adapt_in(args, config, run_dir)
+    # Before anything else, and held to the end: a second process on this folder exits 2 here.
+    with RunLock(run_dir):
+        return _adapt_locked(args, config, run_dir)
 
 
-def _adapt_in(args: argparse.Namespace, config: AgentConfig, run_dir: Path) -> int:
+def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) -> int:
     from agent.adapters import build_adaptation_loop, open_loop_policy  # noqa: PLC0415
     from agent.policy.checkpoints import CheckpointStore  # noqa: PLC0415
 
     exists = TrialStore.exists(run_dir)
+    TrialStore.require_no_orphans(run_dir)
     if exists and not args.resume:
         raise DataError(f"{run_dir} already holds a run: pass --resume to continue it, or another --run-dir")
     if args.resume and not exists and args.checkpoint is None:

@@ -121,6 +121,7 @@ class TrialStore:
         creation and is made again."""
         if (run_dir / "manifest.json").exists():
             raise DataError(f"{run_dir}: a run already exists here; resume it or choose another folder")
+        cls.require_no_orphans(run_dir)
         for sub in ("trials", "updates", "checkpoints"):
             (run_dir / sub).mkdir(parents=True, exist_ok=True)
         fsync_dir(run_dir.parent)  # the run folder's own entry; state and manifest fsync run_dir itself
@@ -136,6 +137,18 @@ class TrialStore:
         _write_json(run_dir / "manifest.json", {"kind": "owmm-run", **_manifest_to_json(manifest)})
         log.info("created run %s in %s", manifest.run_id, run_dir)
         return store
+
+    @staticmethod
+    def require_no_orphans(run_dir: Path) -> None:
+        """`DataError` if `run_dir` has no manifest but holds trials or updates: records without the
+        manifest that says whose they are. Adopting them under a new run's object and settings would
+        mix two runs' data without a trace."""
+        orphans = _committed_entries(run_dir)
+        if orphans and not (run_dir / "manifest.json").exists():
+            raise DataError(
+                f"{run_dir}: {orphans} but no manifest.json: not a run to adopt; "
+                "restore its manifest.json or choose another folder"
+            )
 
     @classmethod
     def exists(cls, run_dir: Path) -> bool:
@@ -450,6 +463,16 @@ def _read_json(path: Path) -> dict[str, Any]:
     if _sha256(canonical.encode()) != wrapped.get("sha256"):
         raise DataError(f"{path}: checksum mismatch")
     return body
+
+
+def _committed_entries(run_dir: Path) -> str:
+    """What in `run_dir` only a created run can have written ("" for none): trial folders, updates."""
+    trials = run_dir / "trials"
+    updates = run_dir / "updates"
+    n_trials = sum(1 for p in trials.iterdir() if _TRIAL_DIR.match(p.name)) if trials.is_dir() else 0
+    n_updates = sum(1 for p in updates.iterdir() if _UPDATE_FILE.match(p.name)) if updates.is_dir() else 0
+    found = [f"{n} {what}" for n, what in ((n_trials, "trial folders"), (n_updates, "update records")) if n]
+    return " and ".join(found)
 
 
 def _manifest_to_json(m: RunManifest) -> dict[str, Any]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import os
 import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,7 @@ import pytest
 
 from agent.errors import ConfigError, DataError, DeviceConnectionError, LockedError, SafetyTripError
 from agent.service.exits import EXIT_PERMANENT, EXIT_RETRY, exit_for_signal, exit_status
+from agent.service.runlock import LOCK_NAME, RunLock
 from agent.service.stop import StopRequested, stop_on_signals
 
 pytestmark = pytest.mark.unit
@@ -89,3 +91,40 @@ def test_an_unwinding_that_hangs_is_ended_at_the_deadline_with_the_stop_status()
     )
     assert done.returncode == exit_for_signal(signal.SIGTERM)
     assert "devices not closed 0.5 s after the stop signal" in done.stderr
+
+
+# ---- the run lock
+
+
+def test_a_second_lock_on_a_run_folder_is_refused_and_names_the_holder(tmp_path: Path) -> None:
+    with RunLock(tmp_path / "run"), pytest.raises(LockedError) as refused, RunLock(tmp_path / "run"):
+        pass
+    message = str(refused.value)
+    assert f"pid {os.getpid()} on {socket.gethostname()} since " in message
+    assert str(tmp_path / "run") in message
+
+
+def test_a_released_lock_can_be_taken_again(tmp_path: Path) -> None:
+    with RunLock(tmp_path):
+        pass
+    with RunLock(tmp_path) as again:
+        assert again.is_open
+    assert (tmp_path / LOCK_NAME).is_file()
+
+
+def test_the_lock_dies_with_its_holder_however_it_ends(tmp_path: Path) -> None:
+    program = (
+        "import sys, signal\nfrom pathlib import Path\nfrom agent.service.runlock import RunLock\n"
+        "RunLock(Path(sys.argv[1])).open()\nprint('locked', flush=True)\nsignal.pause()\n"
+    )
+    holder = subprocess.Popen(
+        [sys.executable, "-c", program, str(tmp_path)], cwd=REPO, stdout=subprocess.PIPE, text=True
+    )
+    assert holder.stdout is not None
+    assert holder.stdout.readline() == "locked\n"
+    with pytest.raises(LockedError, match=f"pid {holder.pid} "), RunLock(tmp_path):
+        pass
+    holder.kill()
+    holder.wait(timeout=30)
+    with RunLock(tmp_path) as taken:
+        assert taken.is_open
