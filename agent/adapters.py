@@ -135,6 +135,7 @@ def build_adaptation_loop(
     reward_source: RewardSource,
     grasp_targets: GraspTargetSource | None = None,
     on_progress: Callable[[LoopProgress], None] | None = None,
+    on_phase: Callable[[str, int], None] | None = None,
 ) -> AdaptationLoop:
     """The loop over an opened robot: primitives, odometry resets, grasp targets, the given reward."""
     return AdaptationLoop(
@@ -149,6 +150,7 @@ def build_adaptation_loop(
         config=config.adapt,
         reward_kind=config.reward.kind,
         on_progress=on_progress,
+        on_phase=on_phase,
     )
 
 

@@ -22,6 +22,7 @@ from agent.errors import ConfigError, DataError
 from agent.loop import LoopProgress
 from agent.rewards.config import make_reward_source
 from agent.robot import Robot, load_robot_factory
+from agent.service.notify import Notifier, notify_payload
 from agent.service.runlock import RunLock
 from agent.storage import atomic_write_bytes
 from agent.trials import TrialStore
@@ -184,7 +185,18 @@ def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) 
             flush=True,
         )
 
+    notifier = Notifier.from_environment()
+
+    def phase(name: str, trials_done: int) -> None:
+        status = (
+            f"update after trial {trials_done} of {total}"
+            if name == "update"
+            else f"trial {trials_done + 1} of {total}: {name}"
+        )
+        notifier.send(notify_payload(status=status, watchdog=True))
+
     with open_robot(config, object_id=args.object, hardware_config=args.hardware_config) as robot:
+        notifier.send(notify_payload(ready=True, status=f"devices open; run {run_dir.name}"))
         policy = open_loop_policy(
             config, run_dir, init_checkpoint=None if exists else args.checkpoint, demos=demos
         )
@@ -197,6 +209,7 @@ def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) 
                 policy=policy,
                 reward_source=reward,
                 on_progress=progress,
+                on_phase=phase,
             )
             summary = loop.run()
     print(f"run {summary.run_id} ({'resumed' if summary.resumed else 'new'}): {summary.trials} trials")

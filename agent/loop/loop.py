@@ -97,6 +97,7 @@ class AdaptationLoop:
         config: LoopConfig,
         reward_kind: str | None = None,
         on_progress: Callable[[LoopProgress], None] | None = None,
+        on_phase: Callable[[str, int], None] | None = None,
     ) -> None:
         self.robot = robot
         self.policy = policy
@@ -109,6 +110,10 @@ class AdaptationLoop:
         self.config = config
         self.reward_kind = reward_kind or reward_source.name
         self.on_progress = on_progress
+        # Called as each phase begins, with the number of trials committed: the loop's own progress
+        # (the service's STATUS= and WATCHDOG=1), so a phase that hangs stops the calls.
+        self.on_phase = on_phase
+        self._trials_done = 0
         self._pending_notes: list[str] = []
 
     # ---- the run
@@ -117,6 +122,7 @@ class AdaptationLoop:
         store, resumed = self._open_store()
         recovery = store.recover()
         state = recovery.state
+        self._trials_done = state.trials_done
         if resumed:
             self.policy.load(store.checkpoint_dir, state.policy_version)
             if state.updates_done < self.config.iterations:
@@ -200,7 +206,7 @@ class AdaptationLoop:
 
     def _trial(self, store: TrialStore, state: RunState) -> RunState:
         per = self.config.rollouts_per_iteration
-        index = state.trials_done
+        index = self._trials_done = state.trials_done
         iteration, rollout = divmod(index, per)
         start_pose = state.next_start_pose
         clock = self.robot.clock
@@ -211,6 +217,7 @@ class AdaptationLoop:
             with _timed(timings, "ready", clock.now_ns):
                 self._ready_at(start_pose)
             notes, self._pending_notes = list(self._pending_notes), []
+            self._phase("perceive")
             with _timed(timings, "perceive", clock.now_ns):
                 frame, target = perceive_start(
                     self.robot,
@@ -245,6 +252,7 @@ class AdaptationLoop:
                 reset = self._return_to(start_pose, events)
             with _timed(timings, "capture_final", clock.now_ns):
                 final = self.robot.camera.async_read(self.config.frame_timeout_s)
+            self._phase("reward")
             with _timed(timings, "reward", clock.now_ns):
                 outcome = self.reward_source.get_reward(
                     RewardRequest(
@@ -339,6 +347,7 @@ class AdaptationLoop:
         """Run one phase; a safety trip stops arm and base, is recorded, and is cleared so the robot can
         be reset. Any other failure stops everything and ends the run (it can be resumed)."""
         raised: SafetyTripError | None = None
+        self._phase(phase)
         try:
             result = step()
         except SafetyTripError as err:
@@ -358,6 +367,10 @@ class AdaptationLoop:
                 self.robot.safety.reset()
         return result
 
+    def _phase(self, name: str) -> None:
+        if self.on_phase is not None:
+            self.on_phase(name, self._trials_done)
+
     def _clear_latched_trip(self, when: str) -> None:
         event = self.robot.safety.event
         if event is not None:
@@ -370,6 +383,8 @@ class AdaptationLoop:
 
     def _update(self, store: TrialStore, state: RunState) -> RunState:
         iteration = state.updates_done
+        self._trials_done = state.trials_done
+        self._phase("update")
         indices = self._update_batch(store, iteration)
         trials = store.load_trials(indices)
         rewarded = [t for t in trials if t.reward is not None]

@@ -8,12 +8,15 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from agent.errors import ConfigError, DataError, DeviceConnectionError, LockedError, SafetyTripError
 from agent.service.exits import EXIT_PERMANENT, EXIT_RETRY, exit_for_signal, exit_status
+from agent.service.notify import Notifier, notify_payload, socket_address
 from agent.service.runlock import LOCK_NAME, RunLock
 from agent.service.stop import StopRequested, stop_on_signals
 
@@ -128,3 +131,54 @@ def test_the_lock_dies_with_its_holder_however_it_ends(tmp_path: Path) -> None:
     holder.wait(timeout=30)
     with RunLock(tmp_path) as taken:
         assert taken.is_open
+
+
+# ---- the notify protocol
+
+
+def test_a_notification_is_newline_separated_assignments() -> None:
+    payload = notify_payload(ready=True, status="trial 3 of 25:\nexecute", watchdog=True)
+    assert payload == b"READY=1\nSTATUS=trial 3 of 25: execute\nWATCHDOG=1\n"
+    with pytest.raises(ValueError, match="at least one field"):
+        notify_payload()
+
+
+def test_an_at_sign_names_the_abstract_namespace() -> None:
+    assert socket_address("@owmm/notify") == b"\0owmm/notify"
+    assert socket_address("/run/systemd/notify") == "/run/systemd/notify"
+    with pytest.raises(ValueError, match="absolute path"):
+        socket_address("relative")
+
+
+@pytest.fixture
+def notify_socket() -> Iterator[tuple[socket.socket, str]]:
+    # Under /tmp: an AF_UNIX path must stay under 108 bytes, which pytest's tmp_path can exceed.
+    with tempfile.TemporaryDirectory(prefix="owmm-") as folder:
+        path = str(Path(folder) / "notify")
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as server:
+            server.bind(path)
+            server.settimeout(30)
+            yield server, path
+
+
+def test_the_notifier_sends_one_datagram_to_the_socket(notify_socket: tuple[socket.socket, str]) -> None:
+    server, path = notify_socket
+    notifier = Notifier(path)
+    notifier.send(notify_payload(ready=True, status="devices open"))
+    notifier.send(notify_payload(watchdog=True))
+    assert server.recv(4096) == b"READY=1\nSTATUS=devices open\n"
+    assert server.recv(4096) == b"WATCHDOG=1\n"
+
+
+def test_without_a_notify_socket_sending_does_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("NOTIFY_SOCKET", raising=False)
+    notifier = Notifier.from_environment()
+    assert not notifier.enabled
+    notifier.send(notify_payload(ready=True))  # no socket, no error
+
+
+def test_a_supervisor_socket_that_went_away_is_logged_not_raised(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    Notifier(str(tmp_path / "gone")).send(notify_payload(watchdog=True))
+    assert "could not notify systemd" in caplog.text
