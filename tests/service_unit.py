@@ -1,4 +1,5 @@
-"""Reads systemd/owmm-agent.service and its EnvironmentFile template the way systemd does, for the tests."""
+"""Reads systemd/owmm-agent.service (and owmm-can0.service) and its EnvironmentFile template the way
+systemd does, for the tests."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 UNIT = REPO_ROOT / "systemd" / "owmm-agent.service"
+CAN_UNIT = REPO_ROOT / "systemd" / "owmm-can0.service"
 ETC_TEMPLATES = REPO_ROOT / "systemd" / "etc" / "owmm"  # installed as /etc/owmm
 
 
