@@ -26,6 +26,7 @@ from agent.service.notify import Notifier, notify_payload
 from agent.service.runlock import RunLock
 from agent.storage import atomic_write_bytes
 from agent.trials import TrialStore
+from agent.trials.identity import record_origin, require_same_run
 from agent.trials.store import RUN_ID
 
 log = logging.getLogger(__name__)
@@ -173,6 +174,19 @@ def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) 
         raise DataError(f"{run_dir}: no run to resume (with --checkpoint, --resume starts one)")
     if not exists and args.checkpoint is None:
         raise ConfigError("a new run needs --checkpoint (the BC checkpoint to start from)")
+    if exists:
+        adapt = config.adapt
+        require_same_run(
+            run_dir,
+            TrialStore.open_existing(run_dir).manifest,
+            object_id=args.object,
+            iterations=adapt.iterations,
+            rollouts_per_iteration=adapt.rollouts_per_iteration,
+            seed=adapt.seed,
+            checkpoint=args.checkpoint,
+        )
+    else:
+        record_origin(run_dir, args.checkpoint)
     demos = _demos(args.demos, config)
     total = config.adapt.iterations * config.adapt.rollouts_per_iteration
 

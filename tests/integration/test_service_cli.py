@@ -200,3 +200,46 @@ def test_a_folder_with_trials_and_no_manifest_is_refused_and_not_adopted(
     assert "1 trial folders and 1 update records but no manifest.json: not a run to adopt" in stderr
     after = sorted(p.relative_to(run_dir) for p in run_dir.rglob("*") if p.name != LOCK_NAME)
     assert after == before  # no manifest, no checkpoint, no state written
+
+
+@pytest.fixture(scope="module")
+def finished_run(tiny: tuple[Path, Path, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished 1 x 3 run on D1, made once for the identity tests (which must leave it as it is)."""
+    run_dir = tmp_path_factory.mktemp("finished") / "run"
+    child = _owmm(_adapt_args(tiny, run_dir, "--reward", "sim"))
+    _, err = child.communicate(timeout=WAIT_S)
+    assert child.returncode == EXIT_DONE, err.decode(errors="replace")
+    return run_dir
+
+
+def _contents(run_dir: Path) -> dict[str, bytes]:
+    """Every file of the run but the lock, which each process that takes it rewrites with its pid."""
+    files = (p for p in sorted(run_dir.rglob("*")) if p.is_file() and p.name != LOCK_NAME)
+    return {str(p.relative_to(run_dir)): p.read_bytes() for p in files}
+
+
+@pytest.mark.parametrize(
+    ("change", "says"),
+    [
+        (["--object", "B1"], "object_id 'D1', not 'B1'"),
+        (["--rollouts", "4"], "rollouts_per_iteration 3, not 4"),
+        (["--seed", "7"], "seed 0, not 7"),
+        (["--checkpoint", "{other}"], "BC checkpoint sha256"),
+    ],
+    ids=["another object", "another budget", "another seed", "another BC checkpoint"],
+)
+def test_a_resume_that_is_not_the_runs_own_exits_2_and_adopts_nothing(
+    tiny: tuple[Path, Path, Path], finished_run: Path, tmp_path: Path, change: list[str], says: str
+) -> None:
+    other = tmp_path / "other-bc.pt"
+    other.write_bytes(tiny[2].read_bytes() + b"\0")  # another file: only its digest is read
+    change = [word.replace("{other}", str(other)) for word in change]
+    before = _contents(finished_run)
+    child = _owmm([*_adapt_args(tiny, finished_run, "--reward", "sim"), "--resume", *change])
+    _, err = child.communicate(timeout=WAIT_S)
+    stderr = err.decode(errors="replace")
+    assert child.returncode == EXIT_PERMANENT, stderr
+    assert f"{finished_run} holds another run (" in stderr
+    assert says in stderr
+    assert "Traceback" not in stderr
+    assert _contents(finished_run) == before
