@@ -98,5 +98,7 @@ def test_the_agent_unit_may_open_only_the_sockets_the_robot_uses_and_write_only_
     assert (service["ProtectSystem"], service["StateDirectory"]) == ("strict", "owmm")
     assert service["CapabilityBoundingSet"] == ""
     argv = exec_start_argv(read_env_file(ETC_TEMPLATES / "agent.env"))
-    run_dir = build_parser().parse_args(argv[1:]).run_dir
-    assert Path("/var/lib/owmm") in run_dir.parents  # the StateDirectory, writable under ProtectSystem
+    args = build_parser().parse_args(argv[1:])
+    assert Path("/var/lib/owmm") in args.run_dir.parents  # the StateDirectory, writable under ProtectSystem
+    for read in (args.checkpoint, args.demos):  # not under /home, which ProtectHome hides
+        assert Path("/var/lib/owmm") in read.parents
