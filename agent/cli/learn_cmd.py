@@ -22,8 +22,12 @@ from agent.errors import ConfigError, DataError
 from agent.loop import LoopProgress
 from agent.rewards.config import make_reward_source
 from agent.robot import Robot, load_robot_factory
+from agent.service.notify import Notifier, notify_payload
+from agent.service.runlock import RunLock
 from agent.storage import atomic_write_bytes
 from agent.trials import TrialStore
+from agent.trials.identity import record_origin, require_same_run
+from agent.trials.store import RUN_ID
 
 log = logging.getLogger(__name__)
 
@@ -44,10 +48,10 @@ def register(sub: Any) -> None:
     adapt.add_argument("--checkpoint", type=Path, help="the BC checkpoint to start from (new runs)")
     adapt.add_argument("--demos", type=Path, help="demonstrations for the offline BC term of each update")
     adapt.add_argument("--run-dir", type=Path, help="the run folder (default runs/adapt-<object>)")
-    adapt.add_argument("--iterations", type=int, help="updates (default: [adapt] iterations)")
-    adapt.add_argument("--rollouts", type=int, help="rollouts per iteration (default: [adapt])")
+    adapt.add_argument("--iterations", type=_positive_int, help="updates (default: [adapt] iterations)")
+    adapt.add_argument("--rollouts", type=_positive_int, help="rollouts per iteration (default: [adapt])")
     adapt.add_argument("--reward", choices=REWARD_KINDS, help="reward source (default: [reward] kind)")
-    adapt.add_argument("--seed", type=int, help="seed of the robot and the run (default: config)")
+    adapt.add_argument("--seed", type=_seed, help="seed of the robot and the run (default: config)")
     adapt.add_argument(
         "--resume",
         action="store_true",
@@ -59,13 +63,28 @@ def register(sub: Any) -> None:
     ev = sub.add_parser("eval", help="evaluate a fixed policy on one object (no learning)")
     ev.add_argument("--object", required=True)
     ev.add_argument("--checkpoint", type=Path, required=True, help="the policy checkpoint to evaluate")
-    ev.add_argument("--trials", type=int, default=5)
+    ev.add_argument("--trials", type=_positive_int, default=5)
     ev.add_argument("--greedy", action="store_true", help="the mode of each distribution, not a sample")
     ev.add_argument("--reward", choices=REWARD_KINDS)
-    ev.add_argument("--seed", type=int)
+    ev.add_argument("--seed", type=_seed)
     ev.add_argument("--out", type=Path, help="write every trial as JSON here")
     ev.add_argument("--hardware-config", type=Path)
     ev.set_defaults(func=run_eval)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: expected an integer >= 1")
+    return value
+
+
+def _seed(text: str) -> int:
+    # numpy's generators take seeds in [0, 2**128); the run's seeds are derived from this one
+    value = int(text)
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"{value}: expected a seed in [0, 2**63)")
+    return value
 
 
 # ---- the one place a robot backend is opened -----------------------------------------------------------
@@ -134,18 +153,40 @@ def run_train_bc(args: argparse.Namespace) -> int:
 
 
 def run_adapt(args: argparse.Namespace) -> int:
+    config = _with_overrides(load_config(args.config), args)
+    run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
+    if not RUN_ID.fullmatch(run_dir.name):
+        raise ConfigError(f"--run-dir {run_dir}: its name is the run id: letters, digits, '.', '_', '-' only")
+    # Before anything else, and held to the end: a second process on this folder exits 2 here.
+    with RunLock(run_dir):
+        return _adapt_locked(args, config, run_dir)
+
+
+def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) -> int:
     from agent.adapters import build_adaptation_loop, open_loop_policy  # noqa: PLC0415
     from agent.policy.checkpoints import CheckpointStore  # noqa: PLC0415
 
-    config = _with_overrides(load_config(args.config), args)
-    run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
     exists = TrialStore.exists(run_dir)
+    TrialStore.require_no_orphans(run_dir)
     if exists and not args.resume:
         raise DataError(f"{run_dir} already holds a run: pass --resume to continue it, or another --run-dir")
     if args.resume and not exists and args.checkpoint is None:
         raise DataError(f"{run_dir}: no run to resume (with --checkpoint, --resume starts one)")
     if not exists and args.checkpoint is None:
         raise ConfigError("a new run needs --checkpoint (the BC checkpoint to start from)")
+    if exists:
+        adapt = config.adapt
+        require_same_run(
+            run_dir,
+            TrialStore.open_existing(run_dir).manifest,
+            object_id=args.object,
+            iterations=adapt.iterations,
+            rollouts_per_iteration=adapt.rollouts_per_iteration,
+            seed=adapt.seed,
+            checkpoint=args.checkpoint,
+        )
+    else:
+        record_origin(run_dir, args.checkpoint)
     demos = _demos(args.demos, config)
     total = config.adapt.iterations * config.adapt.rollouts_per_iteration
 
@@ -158,7 +199,18 @@ def run_adapt(args: argparse.Namespace) -> int:
             flush=True,
         )
 
+    notifier = Notifier.from_environment()
+
+    def phase(name: str, trials_done: int) -> None:
+        status = (
+            f"update after trial {trials_done} of {total}"
+            if name == "update"
+            else f"trial {trials_done + 1} of {total}: {name}"
+        )
+        notifier.send(notify_payload(status=status, watchdog=True))
+
     with open_robot(config, object_id=args.object, hardware_config=args.hardware_config) as robot:
+        notifier.send(notify_payload(ready=True, status=f"devices open; run {run_dir.name}"))
         policy = open_loop_policy(
             config, run_dir, init_checkpoint=None if exists else args.checkpoint, demos=demos
         )
@@ -171,6 +223,7 @@ def run_adapt(args: argparse.Namespace) -> int:
                 policy=policy,
                 reward_source=reward,
                 on_progress=progress,
+                on_phase=phase,
             )
             summary = loop.run()
     print(f"run {summary.run_id} ({'resumed' if summary.resumed else 'new'}): {summary.trials} trials")

@@ -145,6 +145,7 @@ class AdaptationLoop:
         config: LoopConfig,
         reward_kind: str | None = None,
         on_progress: Callable[[LoopProgress], None] | None = None,
+        on_phase: Callable[[str, int], None] | None = None,
     ) -> None:
         self.robot = robot
         self.policy = policy
@@ -157,6 +158,10 @@ class AdaptationLoop:
         self.config = config
         self.reward_kind = reward_kind or reward_source.name
         self.on_progress = on_progress
+        # Called as each phase begins, with the number of trials committed: the loop's own progress
+        # (the service's STATUS= and WATCHDOG=1), so a phase that hangs stops the calls.
+        self.on_phase = on_phase
+        self._trials_done = 0
         self._pending_notes: list[str] = []
 
     # ---- the run
@@ -187,6 +192,7 @@ class AdaptationLoop:
     def _run(self, store: TrialStore, resumed: bool) -> RunSummary:
         recovery = store.recover()
         state = recovery.state
+        self._trials_done = state.trials_done
         if resumed:
             self.policy.load(store.checkpoint_dir, state.policy_version)
             if state.updates_done < self.config.iterations:
@@ -278,7 +284,7 @@ class AdaptationLoop:
 
     def _trial(self, store: TrialStore, state: RunState) -> RunState:
         per = self.config.rollouts_per_iteration
-        index = state.trials_done
+        index = self._trials_done = state.trials_done
         iteration, rollout = divmod(index, per)
         start_pose = state.next_start_pose
         clock = self.robot.clock
@@ -293,6 +299,7 @@ class AdaptationLoop:
                 return self._failed(
                     store, state, not_ready, notes=notes, timings=timings, started_ns=started_ns
                 )
+            self._phase("perceive")
             with _timed(timings, "perceive", clock.now_ns):
                 view = perceive_from_views(
                     self.robot,
@@ -344,6 +351,7 @@ class AdaptationLoop:
                 reset = self._return_to(start_pose, events, notes)
             with _timed(timings, "capture_final", clock.now_ns):
                 final = self.robot.camera.async_read(self.config.frame_timeout_s)
+            self._phase("reward")
             with _timed(timings, "reward", clock.now_ns):
                 outcome = self.reward_source.get_reward(
                     RewardRequest(
@@ -544,6 +552,7 @@ class AdaptationLoop:
         """Run one phase; a safety trip stops arm and base, is recorded, and is cleared so the robot can
         be reset. Any other failure stops everything and ends the run (it can be resumed)."""
         raised: SafetyTripError | None = None
+        self._phase(phase)
         try:
             result = step()
         except SafetyTripError as err:
@@ -563,6 +572,10 @@ class AdaptationLoop:
                 self.robot.safety.reset()
         return result
 
+    def _phase(self, name: str) -> None:
+        if self.on_phase is not None:
+            self.on_phase(name, self._trials_done)
+
     def _clear_latched_trip(self, when: str) -> None:
         event = self.robot.safety.event
         if event is not None:
@@ -575,6 +588,8 @@ class AdaptationLoop:
 
     def _update(self, store: TrialStore, state: RunState) -> RunState:
         iteration = state.updates_done
+        self._trials_done = state.trials_done
+        self._phase("update")
         indices = self._update_batch(store, iteration)
         trials = store.load_trials(indices)
         # A failed trial's 0 counts in the success rates, but it has no action to learn from.

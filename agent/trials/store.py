@@ -51,6 +51,7 @@ log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
 _TRIAL_DIR = re.compile(r"^\d{6}$")
 _UPDATE_FILE = re.compile(r"^(\d{6})\.json$")
+RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # a run's id is its folder's name
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -67,7 +68,7 @@ class RunManifest:
     nominal_start_pose: Pose2D
 
     def __post_init__(self) -> None:
-        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", self.run_id):
+        if not RUN_ID.fullmatch(self.run_id):
             raise ValueError(f"run_id {self.run_id!r}: letters, digits, '.', '_', '-' only")
         if self.iterations < 1 or self.rollouts_per_iteration < 1:
             raise ValueError("iterations and rollouts_per_iteration must be >= 1")
@@ -128,6 +129,7 @@ class TrialStore:
         creation and is made again."""
         if (run_dir / "manifest.json").exists():
             raise DataError(f"{run_dir}: a run already exists here; resume it or choose another folder")
+        cls.require_no_orphans(run_dir)
         for sub in ("trials", "updates", "checkpoints"):
             (run_dir / sub).mkdir(parents=True, exist_ok=True)
         fsync_dir(run_dir.parent)  # the run folder's own entry; state and manifest fsync run_dir itself
@@ -143,6 +145,18 @@ class TrialStore:
         _write_json(run_dir / "manifest.json", {"kind": "owmm-run", **_manifest_to_json(manifest)})
         log.info("created run %s in %s", manifest.run_id, run_dir)
         return store
+
+    @staticmethod
+    def require_no_orphans(run_dir: Path) -> None:
+        """`DataError` if `run_dir` has no manifest but holds trials or updates: records without the
+        manifest that says whose they are. Adopting them under a new run's object and settings would
+        mix two runs' data without a trace."""
+        orphans = _committed_entries(run_dir)
+        if orphans and not (run_dir / "manifest.json").exists():
+            raise DataError(
+                f"{run_dir}: {orphans} but no manifest.json: not a run to adopt; "
+                "restore its manifest.json or choose another folder"
+            )
 
     @classmethod
     def exists(cls, run_dir: Path) -> bool:
@@ -461,6 +475,16 @@ def _read_json(path: Path) -> dict[str, Any]:
     if _sha256(canonical.encode()) != wrapped.get("sha256"):
         raise DataError(f"{path}: checksum mismatch")
     return body
+
+
+def _committed_entries(run_dir: Path) -> str:
+    """What in `run_dir` only a created run can have written ("" for none): trial folders, updates."""
+    trials = run_dir / "trials"
+    updates = run_dir / "updates"
+    n_trials = sum(1 for p in trials.iterdir() if _TRIAL_DIR.match(p.name)) if trials.is_dir() else 0
+    n_updates = sum(1 for p in updates.iterdir() if _UPDATE_FILE.match(p.name)) if updates.is_dir() else 0
+    found = [f"{n} {what}" for n, what in ((n_trials, "trial folders"), (n_updates, "update records")) if n]
+    return " and ".join(found)
 
 
 def _manifest_to_json(m: RunManifest) -> dict[str, Any]:
