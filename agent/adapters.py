@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, TypeVar
 from agent.camera.interface import RGBDFrame
 from agent.episodes import Episode
 from agent.errors import ConfigError, DataError, SafetyTripError
-from agent.loop import AdaptationLoop, LoopProgress, PrivilegedGraspTargets, RunStoppedError
+from agent.loop import AdaptationLoop, ConsecutiveFailuresError, LoopProgress, PrivilegedGraspTargets
 from agent.loop.config import policy_rng, start_pose_for
 from agent.loop.grasp import perceive_from_views
 from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource
@@ -194,7 +194,7 @@ def evaluate_policy(
     distribution instead of a sample. A safety trip stops arm and base, earns -1, and is cleared. A start
     without a grasp target is looked at again from fresh views as in the loop, then scored as a failed
     trial (reward 0) and the evaluation goes on; `[adapt] max_consecutive_failed_trials` of them in a row
-    stop it (`RunStoppedError`).
+    stop it (`ConsecutiveFailuresError`, a `RunStoppedError`).
     """
     executor = PrimitiveExecutor(config.primitives)
     resetter = resetter_for_robot(robot, config.odometry)
@@ -243,12 +243,11 @@ def evaluate_policy(
                 on_trial(trial)
             limit = config.adapt.max_consecutive_failed_trials
             if failed_in_a_row >= limit:
-                raise RunStoppedError(
+                raise ConsecutiveFailuresError(
                     f"consecutive failed trials: the evaluation on {object_id} stopped after"
                     f" {failed_in_a_row} trials in a row without a grasp target"
                     f" ([adapt] max_consecutive_failed_trials = {limit}); the last, trial {k}:"
-                    f" {view.refusal}",
-                    cause="consecutive_failures",
+                    f" {view.refusal}"
                 )
             continue
         failed_in_a_row = 0

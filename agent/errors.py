@@ -45,5 +45,9 @@ class DataError(AgentError, ValueError):
     """A stored record (episode, trial, checkpoint, calibration) is missing, corrupt or mismatched."""
 
 
+class OperatorNeededError(AgentError):
+    """A stop that a restart cannot clear (trials failing in a row): a person must look first."""
+
+
 class LockedError(AgentError):
     """A resource another process holds (a run folder); the message says who holds it."""

@@ -4,6 +4,7 @@ from agent.loop.config import LoopConfig, PerturbationConfig, ViewStepConfig, po
 from agent.loop.grasp import PrivilegedGraspTargets
 from agent.loop.loop import (
     AdaptationLoop,
+    ConsecutiveFailuresError,
     DeviceFaultStopError,
     LoopError,
     LoopProgress,
@@ -15,6 +16,7 @@ from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, P
 
 __all__ = [
     "AdaptationLoop",
+    "ConsecutiveFailuresError",
     "DeviceFaultStopError",
     "ExecutionResult",
     "Executor",

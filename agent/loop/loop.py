@@ -28,7 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.camera.interface import RGBDFrame
-from agent.errors import AgentError, DataError, DeviceError, SafetyTripError
+from agent.errors import AgentError, DataError, DeviceError, OperatorNeededError, SafetyTripError
 from agent.loop.config import LoopConfig, policy_rng, start_pose_for
 from agent.loop.deploy import deployed_version
 from agent.loop.grasp import perceive_from_views
@@ -69,6 +69,14 @@ class RunStoppedError(LoopError):
     def __init__(self, message: str, *, cause: StopCause) -> None:
         super().__init__(message)
         self.cause: StopCause = cause
+
+
+class ConsecutiveFailuresError(RunStoppedError, OperatorNeededError):
+    """`max_consecutive_failed_trials` trials in a row could not run: the service does not restart
+    into the same trouble (exit 2), a person looks first."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, cause="consecutive_failures")
 
 
 class DeviceFaultStopError(RunStoppedError, DeviceError):
@@ -463,11 +471,10 @@ class AdaptationLoop:
         limit = self.config.max_consecutive_failed_trials
         if in_a_row >= limit:
             self.robot.stop_all()
-            raise RunStoppedError(
+            raise ConsecutiveFailuresError(
                 f"consecutive failed trials: run {store.manifest.run_id} stopped after {in_a_row} trials in a"
                 f" row that could not run ([adapt] max_consecutive_failed_trials = {limit}); the last,"
-                f" trial {index}: {failure.kind}: {failure.reason}",
-                cause="consecutive_failures",
+                f" trial {index}: {failure.kind}: {failure.reason}"
             )
         last = state.trials_done == store.manifest.total_trials
         # Nothing was executed, so the object is as it was: no close, only the drive to the next start.

@@ -3,7 +3,8 @@
 - 0 `EXIT_DONE`: the command finished (a finished run resumed is finished too).
 - 2 `EXIT_PERMANENT`: running again cannot help: a wrong config, flag or object, a missing or damaged
   file, a run folder that cannot be written or whose disk is full, a run folder locked by another
-  process. argparse uses 2 for a usage error too. The unit does not restart it
+  process, a run that stopped after `max_consecutive_failed_trials` failed trials in a row (a person
+  looks first). argparse uses 2 for a usage error too. The unit does not restart it
   (`RestartPreventExitStatus=2`).
 - 3 `EXIT_RETRY`: a device fault, a safety trip, a robot that could not be made ready; a restart may
   clear it, and the unit restarts (and the run resumes).
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 import errno
 
-from agent.errors import AgentError, ConfigError, DataError, LockedError
+from agent.errors import AgentError, ConfigError, DataError, LockedError, OperatorNeededError
 
 EXIT_DONE = 0
 EXIT_PERMANENT = 2
@@ -48,7 +49,7 @@ def exit_for_signal(signum: int) -> int:
 
 def exit_status(err: BaseException) -> int | None:
     """The status for an expected error, or None for one that is a bug (the caller lets it raise)."""
-    if isinstance(err, (ConfigError, DataError, LockedError)):
+    if isinstance(err, (ConfigError, DataError, LockedError, OperatorNeededError)):
         return EXIT_PERMANENT
     if isinstance(err, AgentError):
         return EXIT_RETRY

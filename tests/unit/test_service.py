@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from agent.errors import ConfigError, DataError, DeviceConnectionError, LockedError, SafetyTripError
+from agent.loop import ConsecutiveFailuresError
 from agent.service.exits import EXIT_PERMANENT, EXIT_RETRY, exit_for_signal, exit_status
 from agent.service.notify import Notifier, notify_payload, socket_address
 from agent.service.runlock import LOCK_NAME, RunLock
@@ -34,6 +35,7 @@ REPO = Path(__file__).resolve().parents[2]
         (ConfigError("wrong value"), EXIT_PERMANENT),
         (DataError("damaged file"), EXIT_PERMANENT),
         (LockedError("held by pid 1"), EXIT_PERMANENT),
+        (ConsecutiveFailuresError("consecutive failed trials: 3 in a row"), EXIT_PERMANENT),
         (OSError(errno.ENOSPC, "No space left on device"), EXIT_PERMANENT),
         (PermissionError(errno.EACCES, "Permission denied"), EXIT_PERMANENT),
         (OSError(errno.EROFS, "Read-only file system"), EXIT_PERMANENT),
