@@ -21,6 +21,7 @@ from agent.errors import ConfigError
 from agent.lifecycle import Lifecycle
 from agent.odometry.interface import PoseSource
 from agent.safety import SafetyMonitor
+from agent.taps import Tap, TapHub, TappedCamera, TappedPoseSource
 from agent.types import GraspTarget
 
 log = logging.getLogger(__name__)
@@ -41,7 +42,10 @@ class SimulationAccess(Protocol):
 
 @dataclass
 class Robot(Lifecycle):
-    """The devices of one robot and the clock they run on."""
+    """The devices of one robot and the clock they run on.
+
+    `taps` is the one hub every device reports to; `attach_tap` adds an observer (the recorder).
+    """
 
     clock: Clock
     safety: SafetyMonitor
@@ -51,6 +55,22 @@ class Robot(Lifecycle):
     visual_odometry: PoseSource | None = None
     sim: SimulationAccess | None = None
     _opened: list[Lifecycle] = field(default_factory=list, repr=False)
+    taps: TapHub = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.taps = TapHub(self.clock)
+
+    def attach_tap(self, tap: Tap) -> None:
+        """Let `tap` observe every device and the loop. Before `open()`: the camera and the visual
+        odometry are wrapped so that what the agent reads is what the tap sees."""
+        if self.is_open:
+            raise RuntimeError("attach taps before the robot is opened")
+        if not self.taps.taps:
+            self.base.tap = self.arm.tap = self.taps
+            self.camera = TappedCamera(self.camera, self.taps)
+            if self.visual_odometry is not None:
+                self.visual_odometry = TappedPoseSource(self.visual_odometry, self.taps)
+        self.taps.add(tap)
 
     def _open(self) -> None:
         try:

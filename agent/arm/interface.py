@@ -13,6 +13,7 @@ from typing import Literal
 
 from agent.lifecycle import Lifecycle
 from agent.safety import JointCurrents, SafetyMonitor
+from agent.taps import NO_TAP, Tap
 from agent.types import ZERO_TWIST_3D, Pose3D, Twist3D
 
 Frame = Literal["base", "tool"]
@@ -44,7 +45,12 @@ class ArmLimits:
 
 
 class Arm(Lifecycle):
-    """A 6-DoF arm commanded by end-effector twist, with a gripper and joint-current reports."""
+    """A 6-DoF arm commanded by end-effector twist, with a gripper and joint-current reports.
+
+    `tap` sees every command given to the backend and every current report (`Robot` sets it).
+    """
+
+    tap: Tap = NO_TAP
 
     def __init__(self, *, limits: ArmLimits, safety: SafetyMonitor) -> None:
         self.limits = limits
@@ -71,11 +77,15 @@ class Arm(Lifecycle):
         if math.isnan(hold):
             raise ValueError("duration_s is NaN: refused before the wire")
         hold = min(max(hold, 0.0), self.limits.max_command_duration)
-        return self._set_ee_twist(self.limits.clamp(twist), frame, hold)
+        clamped = self.limits.clamp(twist)
+        # Tapped before the backend call: a simulated arm runs the whole hold inside it.
+        self.tap.arm_command(self.tap.now_ns(), "ee_twist", twist=clamped, frame=frame, duration_s=hold)
+        return self._set_ee_twist(clamped, frame, hold)
 
     def stop(self) -> None:
         """Zero velocity now. Safe from any thread and when closed."""
         if self.is_open:
+            self.tap.arm_command(self.tap.now_ns(), "stop")
             self._stop()
 
     def ee_pose(self) -> Pose3D:
@@ -89,20 +99,21 @@ class Arm(Lifecycle):
         return self._joint_currents(max_age_s)
 
     def open_gripper(self) -> None:
-        self._require_open()
-        self._set_gripper(1.0)
+        self.set_gripper(1.0)
 
     def close_gripper(self) -> None:
-        self._require_open()
-        self._set_gripper(0.0)
+        self.set_gripper(0.0)
 
     def set_gripper(self, opening: float) -> None:
         """0.0 closed .. 1.0 fully open."""
         self._require_open()
-        self._set_gripper(min(1.0, max(0.0, opening)))
+        opening = min(1.0, max(0.0, opening))
+        self.tap.arm_command(self.tap.now_ns(), "gripper", opening=opening)
+        self._set_gripper(opening)
 
     def _on_currents(self, sample: JointCurrents) -> None:
         """Backends call this for every current sample, from whichever thread receives it."""
+        self.tap.joint_currents(sample)  # first: the recorder keeps the sample that trips, too
         self.safety.check(sample)
 
     @abstractmethod

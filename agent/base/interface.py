@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 from agent.lifecycle import Lifecycle
 from agent.safety import SafetyMonitor
+from agent.taps import NO_TAP, Tap
 from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D
 
 
@@ -49,7 +50,12 @@ class WheelOdometry(NamedTuple):
 
 
 class MobileBase(Lifecycle):
-    """An omni base commanded by body twist; stops on its own when the agent stops refreshing."""
+    """An omni base commanded by body twist; stops on its own when the agent stops refreshing.
+
+    `tap` sees every twist sent and every odometry sample read (`Robot` sets it to its hub).
+    """
+
+    tap: Tap = NO_TAP
 
     def __init__(self, *, limits: BaseLimits, safety: SafetyMonitor | None = None) -> None:
         self.limits = limits
@@ -70,17 +76,21 @@ class MobileBase(Lifecycle):
         if self.safety is not None and self.safety.tripped:
             self._set_twist(ZERO_BODY_TWIST)
             self.safety.require_clear()
-        return self._set_twist(self.limits.clamp_speed(twist))
+        sent = self._set_twist(self.limits.clamp_speed(twist))
+        self.tap.base_command(self.tap.now_ns(), sent)
+        return sent
 
     def stop(self) -> None:
         """Command zero motion now. Safe to call from any thread and when closed."""
         if self.is_open:
-            self._set_twist(ZERO_BODY_TWIST)
+            self.tap.base_command(self.tap.now_ns(), self._set_twist(ZERO_BODY_TWIST))
 
     def wheel_odometry(self, max_age_s: float | None = None) -> WheelOdometry:
         """The newest odometry; raises `StaleDataError` if older than `max_age_s`."""
         self._require_open()
-        return self._wheel_odometry(max_age_s)
+        odom = self._wheel_odometry(max_age_s)
+        self.tap.wheel_odometry(odom)
+        return odom
 
     @abstractmethod
     def _set_twist(self, twist: BodyTwist) -> BodyTwist:

@@ -13,6 +13,7 @@ from agent.errors import ClosedError, DeviceTimeoutError, StaleDataError
 from agent.odometry.fusion import OdometryFilter, PoseEstimate
 from agent.odometry.interface import PoseSource
 from agent.odometry.modes import MotionMode
+from agent.taps import NO_TAP, Tap
 from agent.types import Pose2D
 
 log = logging.getLogger(__name__)
@@ -38,6 +39,7 @@ class FusedOdometry:
         vo: PoseSource | None,
         max_wheel_gap_s: float = 0.1,
         start_pose: Pose2D = Pose2D(0.0, 0.0, 0.0),  # noqa: B008 (an immutable NamedTuple)
+        tap: Tap = NO_TAP,
     ) -> None:
         if base is None and vo is None:
             raise ValueError("FusedOdometry needs wheel odometry, a pose source, or both")
@@ -47,6 +49,7 @@ class FusedOdometry:
         self.base = base
         self.vo = vo
         self.max_wheel_gap_s = max_wheel_gap_s
+        self.tap = tap  # sees every estimate (the recorder's fused odometry)
         self._last_wheel: WheelOdometry | None = None
         self._at_last_wheel = self._filter_state()
         if base is not None:
@@ -84,7 +87,9 @@ class FusedOdometry:
                 self.filter.update_vo(sample)
             self.filter.check_vo_timeout(now_ns)
         self.filter.predict_to(now_ns)
-        return self.filter.estimate()
+        estimate = self.filter.estimate()
+        self.tap.fused_estimate(estimate)
+        return estimate
 
     def _filter_state(self) -> tuple[np.ndarray, np.ndarray, int, tuple[int, ...]]:
         """The filter's x, P and time, and its VO counters (to see whether VO touched it since)."""
