@@ -6,7 +6,8 @@
   the door plane and the handle point). `agent.loop.PrivilegedGraspTargets` is the simulator-only
   fallback, marked "privileged" on every trial it serves.
 - The executor needs no adapter: `agent.primitives.PrimitiveExecutor` conforms (checked by mypy below).
-- `build_adaptation_loop` and `evaluate_policy` put the pieces together for the CLI and the harness.
+- `build_adaptation_loop` and `evaluate_policy` put the pieces together for the CLI and the harness;
+  `attach_flight_recorder` adds the `[recorder]` (agent/recorder) to a robot before it opens.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
+
+import numpy as np
 
 from agent.camera.interface import RGBDFrame
 from agent.episodes import Episode
@@ -37,6 +40,8 @@ from agent.perception.service import GraspPerceptionConfig, build_segmenter, wit
 from agent.policy.loop_adapter import LoopPolicy
 from agent.policy.trainer import PolicyTrainer
 from agent.primitives.executor import PrimitiveExecutor
+from agent.recorder.messages import StaticTransform
+from agent.recorder.recorder import FlightRecorder
 from agent.rewards.interface import RewardRequest, RewardSource
 from agent.robot import Robot
 from agent.safety import SafetyEvent
@@ -59,6 +64,7 @@ def resetter_for_robot(robot: Robot, config: OdometryConfig) -> OdometryResetter
         robot.clock,
         base=robot.base,
         vo=robot.visual_odometry,
+        tap=robot.taps,
     )
     if robot.visual_odometry is None:
         log.warning("no visual odometry on this robot: resets run on wheel odometry alone")
@@ -96,6 +102,20 @@ if TYPE_CHECKING:  # mypy checks that the real pieces conform to the loop's Prot
 
 
 # ---- composition: the real pieces behind one adaptation run ---------------------------------------------
+
+
+def attach_flight_recorder(robot: Robot, config: AgentConfig) -> FlightRecorder | None:
+    """The unopened `FlightRecorder`, attached to the unopened `robot`, when `[recorder]` records on
+    this backend; None otherwise. The camera's calibrated extrinsic goes into every bag's /tf_static."""
+    if not config.recorder.enabled_for(config.robot.backend):
+        return None
+    transforms: tuple[StaticTransform, ...] = ()
+    if config.grasp.calibration_path is not None:
+        calibration = load_camera_calibration(config.grasp.calibration_path)
+        transforms = (StaticTransform("base_link", "camera_color", np.asarray(calibration.T_base_cam)),)
+    recorder = FlightRecorder(config.recorder, static_transforms=transforms)
+    robot.attach_tap(recorder)
+    return recorder
 
 
 def make_grasp_targets(robot: Robot, config: AgentConfig) -> GraspTargetSource:

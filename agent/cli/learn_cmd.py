@@ -8,6 +8,7 @@ its own TOML file (`--hardware-config`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import importlib
 import json
@@ -134,7 +135,7 @@ def run_train_bc(args: argparse.Namespace) -> int:
 
 
 def run_adapt(args: argparse.Namespace) -> int:
-    from agent.adapters import build_adaptation_loop, open_loop_policy  # noqa: PLC0415
+    from agent.adapters import attach_flight_recorder, build_adaptation_loop, open_loop_policy  # noqa: PLC0415
     from agent.policy.checkpoints import CheckpointStore  # noqa: PLC0415
 
     config = _with_overrides(load_config(args.config), args)
@@ -158,7 +159,12 @@ def run_adapt(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    with open_robot(config, object_id=args.object, hardware_config=args.hardware_config) as robot:
+    robot = open_robot(config, object_id=args.object, hardware_config=args.hardware_config)
+    recorder = attach_flight_recorder(robot, config)  # before the robot opens: it wraps the sensors
+    with contextlib.ExitStack() as stack:
+        if recorder is not None:
+            stack.enter_context(recorder)
+        stack.enter_context(robot)
         policy = open_loop_policy(
             config, run_dir, init_checkpoint=None if exists else args.checkpoint, demos=demos
         )

@@ -16,6 +16,7 @@ from agent.odometry.config import OdometryConfig
 from agent.perception.service import GraspPerceptionConfig
 from agent.policy.config import PolicyConfig, TrainerConfig
 from agent.primitives.config import PrimitiveConfig
+from agent.recorder.config import RecorderConfig
 from agent.rewards.config import RewardConfig
 
 LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
@@ -58,6 +59,7 @@ class AgentConfig:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     perception: GraspPerceptionConfig = field(default_factory=GraspPerceptionConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
+    recorder: RecorderConfig = field(default_factory=RecorderConfig)
 
 
 def load_config(path: Path | None) -> AgentConfig:

@@ -1,0 +1,1 @@
+"""The flight recorder: every trial as a ROS 2 bag in MCAP storage (docs/recorder.md)."""
