@@ -19,15 +19,23 @@ def perceive_start(
 ) -> tuple[RGBDFrame, GraspTarget]:
     """I_s and its grasp target. A refusal (a bad view, speckle) is retried on a fresh frame and noted in
     `notes`; the refusal of the last of `attempts` frames is raised (nothing has moved yet)."""
-    for attempt in range(1, attempts):
+    for attempt in range(1, attempts + 1):
         frame = robot.camera.async_read(frame_timeout_s)
         try:
-            return frame, targets.grasp_target(robot, frame)
+            target = targets.grasp_target(robot, frame)
         except PerceptionError as err:
+            # Recorded with the frame's stamp: a replay re-runs perception on that very frame.
+            robot.taps.event(
+                frame.stamp_ns, "perception_refused", {"frame_seq": frame.seq, "error": str(err)}
+            )
+            if attempt == attempts:
+                raise
             log.warning("no grasp target in start frame %d of %d: %s", attempt, attempts, err)
             notes.append(f"no grasp target in start frame {attempt}: {err}")
-    frame = robot.camera.async_read(frame_timeout_s)
-    return frame, targets.grasp_target(robot, frame)
+            continue
+        robot.taps.event(frame.stamp_ns, "grasp_target", {"frame_seq": frame.seq, **target._asdict()})
+        return frame, target
+    raise AssertionError("unreachable: the last attempt returns or raises")
 
 
 class PrivilegedGraspTargets:

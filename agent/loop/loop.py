@@ -207,6 +207,9 @@ class AdaptationLoop:
         started_ns = clock.now_ns()
         timings: list[PhaseTiming] = []
         events: list[SafetyEvent] = []
+        self.robot.taps.trial_started(
+            run_dir=self.run_dir, run_id=store.manifest.run_id, trial_index=index, stamp_ns=started_ns
+        )
         try:
             with _timed(timings, "ready", clock.now_ns):
                 self._ready_at(start_pose)
@@ -254,8 +257,9 @@ class AdaptationLoop:
                         safety_events=tuple(events),
                     )
                 )
-        except BaseException:
+        except BaseException as err:
             self.robot.stop_all()  # whatever went wrong, nothing keeps moving
+            self.robot.taps.trial_aborted(clock.now_ns(), repr(err))
             raise
         next_start = start_pose_for(
             index + 1, store.manifest.nominal_start_pose, self.config.seed, self.config.perturbation
@@ -284,6 +288,7 @@ class AdaptationLoop:
             timings=tuple(timings),
             notes=tuple(notes),
         )
+        record = replace(record, bags=self.robot.taps.trial_ended(record))  # closes the trial's bag
         store.write_trial(record)
         state = replace(state, trials_done=index + 1, next_start_pose=next_start, in_flight_trial=None)
         store.write_state(state)

@@ -122,6 +122,9 @@ class TrialRecord:
     wall_time_ns: int  # time.time_ns() when the trial ended, for people browsing the folder
     timings: tuple[PhaseTiming, ...] = ()
     notes: tuple[str, ...] = ()
+    # The trial's flight-recorder bags (rosbag2 folders, relative to the run folder when inside it; more
+    # than one when the bag rotated); () when it was not recorded, and in records from before the recorder.
+    bags: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("iteration", "rollout", "trial_index"):

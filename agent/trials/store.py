@@ -521,6 +521,7 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
         "wall_time_ns": r.wall_time_ns,
         "timings": [[t.phase, t.duration_s] for t in r.timings],
         "notes": list(r.notes),
+        "bags": list(r.bags),
     }
 
 
@@ -581,4 +582,5 @@ def _record_from_json(
         wall_time_ns=int(b["wall_time_ns"]),
         timings=tuple(PhaseTiming(str(p), float(d)) for p, d in b["timings"]),
         notes=tuple(str(n) for n in b["notes"]),
+        bags=tuple(str(p) for p in b.get("bags", ())),  # absent before the flight recorder
     )
