@@ -332,9 +332,10 @@ class FlightRecorder(Tap, Lifecycle):
                 self._close_bag()
                 self._open_bag(item)
             elif isinstance(item, _Close):
-                item.result.extend(self._close_bag())
+                closed = self._close_bag()
+                item.result.extend(closed)
                 item.done.set()
-                self._enforce_budget()
+                self._enforce_budget(keep=set(closed))
             elif isinstance(item, _Flush):
                 self._guard("flush", lambda: self._bag.flush() if self._bag else None)
                 item.done.set()
@@ -390,8 +391,9 @@ class FlightRecorder(Tap, Lifecycle):
         self._guard("close", bag.close)
         return list(bag.paths)
 
-    def _enforce_budget(self) -> None:
-        """Delete the oldest bags in the folder(s) written to until they fit `max_total_bytes`."""
+    def _enforce_budget(self, *, keep: set[Path]) -> None:
+        """Delete the oldest bags in the folder until they fit `max_total_bytes`; never one in `keep`
+        (every split of the trial just recorded)."""
         folder = self.config.folder or (self._run_dir / "bags" if self._run_dir else None)
         if folder is None or not folder.is_dir():
             return
@@ -401,9 +403,11 @@ class FlightRecorder(Tap, Lifecycle):
         )
         sizes = {p: sum(f.stat().st_size for f in p.iterdir() if f.is_file()) for p in bags}
         total = sum(sizes.values())
-        for path in bags[:-1]:  # never the newest (the trial just recorded)
+        for path in bags:
             if total <= self.config.max_total_bytes:
                 break
+            if path in keep:
+                continue
             log.warning(
                 "recorder: deleting %s (bags over the %d B budget)", path, self.config.max_total_bytes
             )
