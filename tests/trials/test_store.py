@@ -57,6 +57,19 @@ def test_the_exploration_scale_is_kept_and_a_record_from_before_it_reads_as_one(
     assert store.load_trial(1).action.exploration_scale == 1.0
 
 
+def test_the_bags_are_kept_and_a_record_from_before_the_recorder_has_none(store: TrialStore) -> None:
+    store.write_trial(dataclasses.replace(make_record(0), bags=("bags/run-trial-000000",)))
+    assert store.load_trial(0).bags == ("bags/run-trial-000000",)
+    store.write_trial(make_record(1))
+    path = store.trial_dir(1) / "record.json"
+    wrapped = json.loads(path.read_text())
+    del wrapped["body"]["bags"]  # as written before the field existed
+    canonical = json.dumps(wrapped["body"], sort_keys=True, separators=(",", ":"))
+    wrapped["sha256"] = hashlib.sha256(canonical.encode()).hexdigest()
+    path.write_text(json.dumps(wrapped))
+    assert store.load_trial(1).bags == ()
+
+
 def test_a_trial_is_a_browseable_folder(store: TrialStore) -> None:
     store.write_trial(make_record(0))
     folder = store.run_dir / "trials" / "000000"
