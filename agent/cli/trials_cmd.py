@@ -93,8 +93,23 @@ def run_show(args: argparse.Namespace) -> int:
     lines.append(f"duration        {(r.ended_ns - r.started_ns) * 1e-9:.2f} s")
     lines += [f"  {t.phase:<16}{t.duration_s:.3f} s" for t in r.timings]
     lines += [f"note            {n}" for n in r.notes]
+    lines += _bag_lines(store.run_dir, r.bags)
     print("\n".join(lines))
     return 0
+
+
+def _bag_lines(run_dir: Path, bags: tuple[str, ...]) -> list[str]:
+    from agent.recorder.inspect import bag_topics  # noqa: PLC0415 (rosbags only when there is a bag)
+
+    lines = [] if bags else ["bag             none (not recorded)"]
+    for bag in bags:
+        path = run_dir / bag  # an absolute path stays absolute
+        lines.append(f"bag             {path}")
+        try:
+            lines += [f"  {t.topic:<42}{t.messages:>7}  {t.msgtype}" for t in bag_topics(path)]
+        except DataError as err:
+            lines.append(f"  {err}")
+    return lines
 
 
 def _reward_text(reward: int | None) -> str:

@@ -3,6 +3,7 @@ rosbags', and holds what the devices and the loop handed out (compared with a se
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 from collections import Counter
@@ -191,3 +192,20 @@ def test_the_trip_and_the_decisions_are_events_matching_the_trial_record(recorde
     ]
     assert over
     assert abs(over[0].effort[trip.joint]) == pytest.approx(abs(trip.value_a))
+
+
+def test_trials_show_names_the_bag_and_its_topics(
+    recorded: Recorded, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from agent.cli.trials_cmd import run_show
+
+    assert run_show(argparse.Namespace(run_dir=recorded.run_dir, index=0)) == 0
+    out = capsys.readouterr().out
+    assert f"bag             {recorded.bag}" in out
+    joints = next(line for line in out.splitlines() if "/arm/joint_states" in line)
+    assert joints.split() == [
+        "/arm/joint_states",
+        str(len(recorded.witness.currents)),
+        "sensor_msgs/msg/JointState",
+    ]
+    assert "/camera/color/image_raw" in out
