@@ -8,6 +8,7 @@ its own TOML file (`--hardware-config`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import importlib
 import json
@@ -163,7 +164,7 @@ def run_adapt(args: argparse.Namespace) -> int:
 
 
 def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) -> int:
-    from agent.adapters import build_adaptation_loop, open_loop_policy  # noqa: PLC0415
+    from agent.adapters import attach_flight_recorder, build_adaptation_loop, open_loop_policy  # noqa: PLC0415
     from agent.policy.checkpoints import CheckpointStore  # noqa: PLC0415
 
     exists = TrialStore.exists(run_dir)
@@ -209,7 +210,12 @@ def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) 
         )
         notifier.send(notify_payload(status=status, watchdog=True))
 
-    with open_robot(config, object_id=args.object, hardware_config=args.hardware_config) as robot:
+    robot = open_robot(config, object_id=args.object, hardware_config=args.hardware_config)
+    recorder = attach_flight_recorder(robot, config)  # before the robot opens: it wraps the sensors
+    with contextlib.ExitStack() as stack:
+        if recorder is not None:
+            stack.enter_context(recorder)
+        stack.enter_context(robot)
         notifier.send(notify_payload(ready=True, status=f"devices open; run {run_dir.name}"))
         policy = open_loop_policy(
             config, run_dir, init_checkpoint=None if exists else args.checkpoint, demos=demos

@@ -57,8 +57,10 @@ def perceive_from_views(
     """I_s and its grasp target: `grasp_target_attempts` frames at `start`; if perception refuses every
     one (a bad view, speckle, a handle hidden behind the arm), up to `config.view_steps.views` fresh
     views from poses a seeded small step from `start` (`view_pose_for`), as many frames each. Every
-    refusal is noted. Never raises a `PerceptionError`: after the last view the result has no target
-    and the last refusal. Trips while stepping are noted, not punished (the policy has not acted)."""
+    refusal is noted, and every refusal and the target found go to the robot's taps as events stamped
+    with their frame (the flight recorder's `perception_refused` / `grasp_target`). Never raises a
+    `PerceptionError`: after the last view the result has no target and the last refusal. Trips while
+    stepping are noted, not punished (the policy has not acted)."""
     pose = start
     for view in range(config.view_steps.views + 1):
         if view > 0:
@@ -73,12 +75,23 @@ def perceive_from_views(
         for attempt in range(1, config.grasp_target_attempts + 1):
             frame = robot.camera.async_read(config.frame_timeout_s)
             try:
-                return StartView(frame=frame, pose=pose, target=targets.grasp_target(robot, frame))
+                target = targets.grasp_target(robot, frame)
             except PerceptionError as err:
                 refusal = str(err)
+                # Recorded with the frame's stamp: a replay re-runs perception on that very frame.
+                robot.taps.event(
+                    frame.stamp_ns,
+                    "perception_refused",
+                    {"frame_seq": frame.seq, "view": view, "attempt": attempt, "error": refusal},
+                )
                 where = f"start frame {attempt}" if view == 0 else f"frame {attempt} of view {view}"
                 log.warning("no grasp target in %s: %s", where, refusal)
                 notes.append(f"no grasp target in {where}: {refusal}")
+                continue
+            robot.taps.event(
+                frame.stamp_ns, "grasp_target", {"frame_seq": frame.seq, "view": view, **target._asdict()}
+            )
+            return StartView(frame=frame, pose=pose, target=target)
     return StartView(frame=frame, pose=pose, target=None, refusal=refusal)
 
 

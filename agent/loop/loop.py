@@ -299,6 +299,9 @@ class AdaptationLoop:
         started_ns = clock.now_ns()
         timings: list[PhaseTiming] = []
         events: list[SafetyEvent] = []
+        self.robot.taps.trial_started(
+            run_dir=self.run_dir, run_id=store.manifest.run_id, trial_index=index, stamp_ns=started_ns
+        )
         try:
             with _timed(timings, "ready", clock.now_ns):
                 not_ready = self._ready_at(start_pose)
@@ -369,8 +372,9 @@ class AdaptationLoop:
                         safety_events=tuple(events),
                     )
                 )
-        except BaseException:
+        except BaseException as err:
             self.robot.stop_all()  # whatever went wrong, nothing keeps moving
+            self.robot.taps.trial_aborted(clock.now_ns(), repr(err))
             raise
         next_start = self._next_start(store, index)
         record = TrialRecord(
@@ -409,7 +413,9 @@ class AdaptationLoop:
         return start_pose_for(index + 1, store.manifest.nominal_start_pose, cfg.seed, cfg.perturbation)
 
     def _commit(self, store: TrialStore, record: TrialRecord, state: RunState) -> RunState:
-        """Write the trial, then the state that counts it; report progress."""
+        """Close the trial's bag (the record names it), write the trial, then the state that counts it;
+        report progress. A failed trial comes here too: its bag holds the views and resets it tried."""
+        record = replace(record, bags=self.robot.taps.trial_ended(record))
         store.write_trial(record)
         state = replace(
             state,

@@ -11,6 +11,7 @@ from agent.errors import ClosedError, DeviceTimeoutError, StaleDataError
 from agent.odometry.fusion import OdometryFilter, PoseEstimate
 from agent.odometry.interface import PoseSource
 from agent.odometry.modes import MotionMode
+from agent.taps import NO_TAP, Tap
 from agent.types import Pose2D
 
 log = logging.getLogger(__name__)
@@ -36,6 +37,7 @@ class FusedOdometry:
         vo: PoseSource | None,
         max_wheel_gap_s: float = 0.1,
         start_pose: Pose2D = Pose2D(0.0, 0.0, 0.0),  # noqa: B008 (an immutable NamedTuple)
+        tap: Tap = NO_TAP,
     ) -> None:
         if base is None and vo is None:
             raise ValueError("FusedOdometry needs wheel odometry, a pose source, or both")
@@ -45,6 +47,7 @@ class FusedOdometry:
         self.base = base
         self.vo = vo
         self.max_wheel_gap_s = max_wheel_gap_s
+        self.tap = tap  # sees every estimate (the recorder's fused odometry)
         self._last_wheel: WheelOdometry | None = None
         if base is not None:
             # The base's odometry now is where the odom frame starts: a first poll long after this is
@@ -79,14 +82,18 @@ class FusedOdometry:
             else:
                 self.filter.update_vo(sample)
             self.filter.check_vo_timeout(now_ns)
-        return self.filter.forecast(now_ns)
+        # The forecast to now, never committed: the filter stays at its newest measurement. It is what
+        # the caller drives on, so it is what the tap (the recorder's /odom/fused) sees.
+        estimate = self.filter.forecast(now_ns)
+        self.tap.fused_estimate(estimate)
+        return estimate
 
     def measured(self) -> PoseEstimate:
         """The estimate at the newest fused measurement, without the forecast to now that `poll` adds.
 
         For a base known to stand still (a trial gate, a settled reset): its pose now is the pose then,
         and the forecast's covariance, which grows with the cube of the lag, would only measure how late
-        the frames were read.
+        the frames were read. Not tapped: it is the state the last `poll` already forecast from.
         """
         return self.filter.estimate()
 

@@ -152,6 +152,10 @@ class TrialRecord:
     timings: tuple[PhaseTiming, ...] = ()
     notes: tuple[str, ...] = ()
     failure: TrialFailure | None = None
+    # The trial's flight-recorder bags (rosbag2 folders, relative to the run folder when inside it; more
+    # than one when the bag rotated); () when it was not recorded, and in records from before the recorder.
+    # A failed trial has them too when its bag was opened (the views it tried are in it).
+    bags: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("iteration", "rollout", "trial_index"):

@@ -559,8 +559,9 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
         "wall_time_ns": r.wall_time_ns,
         "timings": [[t.phase, t.duration_s] for t in r.timings],
         "notes": list(r.notes),
+        "bags": list(r.bags),
     }
-    # Only a failed trial has the key, so a trial that ran is written byte for byte as before.
+    # Only a failed trial has the key, so a trial that ran keeps the format of before (its `bags` aside).
     if r.failure is not None:
         f = r.failure
         body["failure"] = {"kind": f.kind, "reason": f.reason, "policy_version": f.policy_version}
@@ -622,6 +623,7 @@ def _record_from_json(
         failure=None
         if f is None
         else TrialFailure(kind=f["kind"], reason=str(f["reason"]), policy_version=int(f["policy_version"])),
+        bags=tuple(str(p) for p in b.get("bags", ())),  # absent before the flight recorder
     )
 
 
