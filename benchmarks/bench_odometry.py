@@ -11,13 +11,16 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from agent.base.ranger_kinematics import integrate_twist
+from agent.odometry.fused import FusedOdometry
 from agent.odometry.fusion import FusionConfig, OdometryFilter
 from agent.odometry.interface import VisualOdometrySample
 from agent.odometry.modes import MotionMode
-from agent.odometry.reset import ResetConfig, TrialStartBounds
+from agent.odometry.reset import ResetConfig, ResetError, ReturnToStart, TrialStartBounds
 from agent.types import BodyTwist, Pose2D
 from harness.odometry_sim import (
+    KinematicBase,
     ResetTrialSpec,
+    SteppedClock,
     VisualOdometryErrorParams,
     WheelErrorParams,
     run_reset_trial,
@@ -137,8 +140,48 @@ def update_rate() -> None:
     print(f"  filterpy EKF.update + predict, fixed F and Q, no gate (comparison): {m / fp_cpu:7.0f} /s CPU")
 
 
+def reset_under_feedback_lag() -> None:
+    """Resets on wheels alone when every wheel frame is read late (a loaded machine's receive backlog)."""
+    lags_s = (0.0, 0.25, 0.5, 1.0, 2.0, 3.0)
+    goals = [
+        Pose2D(*np.random.default_rng(seed).uniform((-0.2, -0.2, -0.3), (0.2, 0.2, 0.3)))
+        for seed in range(10)
+    ]
+    cfg = ResetConfig()
+    print(f"\nreturn to start behind a feedback lag, wheels only, {len(goals)} seeded goals (0.2 m, 0.3 rad)")
+    print("(kinematic base, sim time; truth error of the resets that ended reached):")
+    print("  lag s  reached  rounds median  duration median s  max pos error cm  max yaw error deg")
+    for lag_s in lags_s:
+        reached, rounds, durations, pos, yaw = 0, [], [], [], []
+        for goal in goals:
+            clock = SteppedClock(0.01)
+            base = KinematicBase(clock, feedback_lag_s=lag_s).open()
+            clock.sleep(lag_s + 0.1)
+            odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None)
+            try:
+                result = ReturnToStart(base, odometry, clock, cfg).drive_to(goal)
+            except ResetError:
+                continue
+            finally:
+                base.close()
+            error = base.true_pose().relative_to(goal)
+            reached += 1
+            rounds.append(result.rounds)
+            durations.append(result.duration_s)
+            pos.append(math.hypot(error.x, error.y) * 100.0)
+            yaw.append(math.degrees(abs(error.yaw)))
+        if reached:
+            print(
+                f"  {lag_s:5.2f} {reached:5d}/{len(goals)} {np.median(rounds):10.0f}"
+                f" {np.median(durations):16.1f} {max(pos):17.2f} {max(yaw):18.3f}"
+            )
+        else:
+            print(f"  {lag_s:5.2f}     0/{len(goals)}")
+
+
 def main() -> None:
     reset_errors()
+    reset_under_feedback_lag()
     update_rate()
 
 

@@ -10,6 +10,7 @@ pybullet `SimBase`, so closed-loop tests run without the physics world.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
@@ -136,7 +137,9 @@ class KinematicBase(MobileBase):
 
     Like the Ranger it drives one motion mode per command (`ranger_modes=True`: the twist is reduced
     to what the mode realises), stops when not refreshed for `watchdog_s`, and reports wheel odometry
-    every `odom_period_s` integrated from `wheel_error.measure(...)`.
+    every `odom_period_s` integrated from `wheel_error.measure(...)`. With `feedback_lag_s` each
+    report reaches the reader that much later, stamped when it was made, as a driver draining a receive
+    backlog on a loaded machine reads its frames (commands still act at once).
     """
 
     def __init__(
@@ -149,9 +152,14 @@ class KinematicBase(MobileBase):
         odom_period_s: float = 0.02,
         watchdog_s: float = 0.5,
         ranger_modes: bool = True,
+        feedback_lag_s: float = 0.0,
     ) -> None:
         super().__init__(limits=limits or BaseLimits())
+        if not (math.isfinite(feedback_lag_s) and feedback_lag_s >= 0.0):
+            raise ValueError(f"feedback_lag_s = {feedback_lag_s!r}: expected a finite number >= 0")
         self.clock = clock
+        self.feedback_lag_ns = round(feedback_lag_s * 1e9)
+        self._in_flight: deque[WheelOdometry] = deque()  # made, not yet readable (`feedback_lag_s`)
         self.wheel_error = wheel_error
         self.odom_period_s = odom_period_s
         self.watchdog_s = watchdog_s
@@ -182,6 +190,7 @@ class KinematicBase(MobileBase):
         return self._target
 
     def _wheel_odometry(self, max_age_s: float | None) -> WheelOdometry:
+        self._deliver()
         odom = self._odom
         if odom is None:
             raise DeviceTimeoutError("no wheel odometry yet")
@@ -212,7 +221,14 @@ class KinematicBase(MobileBase):
         self._since_odom_s += dt_s
         if self._since_odom_s + 1e-9 >= self.odom_period_s:
             self._since_odom_s = 0.0
-            self._odom = WheelOdometry(self.clock.now_ns(), self._odom_pose, self._odom_twist)
+            self._in_flight.append(WheelOdometry(self.clock.now_ns(), self._odom_pose, self._odom_twist))
+            self._deliver()
+
+    def _deliver(self) -> None:
+        """The reports made at least `feedback_lag_s` ago become readable; the newest is `_odom`."""
+        readable_ns = self.clock.now_ns() - self.feedback_lag_ns
+        while self._in_flight and self._in_flight[0].stamp_ns <= readable_ns:
+            self._odom = self._in_flight.popleft()
 
 
 # --- T265 -------------------------------------------------------------------------------------------

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import numpy as np
 import pytest
 
-from agent.base.interface import WheelOdometry
 from agent.config import from_mapping
-from agent.errors import ConfigError, DeviceTimeoutError, StaleDataError
+from agent.errors import ConfigError
 from agent.odometry.config import OdometryConfig
 from agent.odometry.fused import FusedOdometry
 from agent.odometry.fusion import FusionConfig, OdometryFilter, PoseEstimate
@@ -256,34 +254,11 @@ def test_a_first_poll_long_after_construction_keeps_the_start_covariance() -> No
     base.close()
 
 
-class _BackloggedBase:
-    """A base whose wheel samples reach the odometry `lag_s` late, as a driver draining a receive backlog
-    reads them on a loaded machine: the frames are stamped when the kernel received them."""
-
-    def __init__(self, base: KinematicBase, clock: SteppedClock, lag_s: float) -> None:
-        self.base, self.clock, self.lag_ns = base, clock, round(lag_s * 1e9)
-        self.history: list[WheelOdometry] = []
-        clock.add_stepper(self._receive)
-
-    def _receive(self, _dt_s: float) -> None:
-        with contextlib.suppress(DeviceTimeoutError):  # before the base's first sample
-            odom = self.base.wheel_odometry()
-            if not self.history or odom.stamp_ns > self.history[-1].stamp_ns:
-                self.history.append(odom)
-
-    def wheel_odometry(self, max_age_s: float | None = None) -> WheelOdometry:
-        readable = [o for o in self.history if o.stamp_ns <= self.clock.now_ns() - self.lag_ns]
-        if not readable:
-            raise StaleDataError("nothing received yet")
-        return readable[-1]
-
-
 def test_late_wheel_frames_and_stalls_leave_a_standing_base_localised() -> None:
     clock = SteppedClock(0.01)
-    base = KinematicBase(clock).open()
-    backlog = _BackloggedBase(base, clock, lag_s=0.25)
+    base = KinematicBase(clock, feedback_lag_s=0.25).open()  # a driver reading a receive backlog
     clock.sleep(0.5)
-    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=backlog, vo=None)  # type: ignore[arg-type]
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None)
     start_std = odometry.poll().yaw_std
     for _ in range(5):
         for _ in range(50):  # 1 s of polls, each a quarter second ahead of the newest frame
@@ -294,7 +269,7 @@ def test_late_wheel_frames_and_stalls_leave_a_standing_base_localised() -> None:
     assert forecast.stamp_ns == clock.now_ns()
     # The forecasts past the newest frame were not kept: the filter stays where its frames left it,
     # and 5 s of stalls added nothing to what it knows (kept, they took the yaw std to 0.047 rad).
-    newest = backlog.wheel_odometry()
+    newest = base.wheel_odometry()
     assert odometry.filter.stamp_ns == newest.stamp_ns
     measured = odometry.filter.estimate()
     assert measured.yaw_std < start_std + 0.005, measured
@@ -302,24 +277,13 @@ def test_late_wheel_frames_and_stalls_leave_a_standing_base_localised() -> None:
     base.close()
 
 
-class _BackloggedDrive(_BackloggedBase):
-    """`_BackloggedBase` that also takes commands, as the driver does at once (only feedback is late)."""
-
-    def set_twist(self, twist: BodyTwist) -> BodyTwist:
-        return self.base.set_twist(twist)
-
-    def stop(self) -> None:
-        self.base.stop()
-
-
 @pytest.mark.parametrize("lag_s", [0.5, 2.0])
 def test_a_reset_reaches_its_goal_when_every_wheel_frame_is_read_seconds_late(lag_s: float) -> None:
     clock = SteppedClock(0.01)
-    base = KinematicBase(clock).open()  # no wheel error: what is left is the lag
-    backlog = _BackloggedDrive(base, clock, lag_s=lag_s)
+    base = KinematicBase(clock, feedback_lag_s=lag_s).open()  # no wheel error: what is left is the lag
     clock.sleep(lag_s + 0.1)
-    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=backlog, vo=None)  # type: ignore[arg-type]
-    controller = ReturnToStart(backlog, odometry, clock, ResetConfig())  # type: ignore[arg-type]
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None)
+    controller = ReturnToStart(base, odometry, clock, ResetConfig())
     goal = Pose2D(0.15, 0.0, 0.1)
     # Driving on the late pose itself overshot and never converged from a lag of 1 s.
     result = controller.reset(goal, TrialStartBounds(max_position_std=0.1, max_yaw_std=0.06))
