@@ -20,7 +20,6 @@ from agent.taps import Tap
 from harness.odometry_sim import KinematicBase, SteppedClock
 from tests.loop.fakes import Rig
 from tests.loop.test_no_grasp_target import RefusingRequests
-from tests.odometry.test_reset import _BackloggedBase
 
 pytestmark = pytest.mark.unit
 
@@ -84,11 +83,10 @@ class _Estimates(Tap):
 
 def test_the_fused_tap_sees_the_forecast_each_poll_returns_not_the_filter_state() -> None:
     clock = SteppedClock(0.01)
-    base = KinematicBase(clock).open()
-    backlog = _BackloggedBase(base, clock, lag_s=0.25)  # every wheel frame read a quarter second late
+    base = KinematicBase(clock, feedback_lag_s=0.25).open()  # every wheel frame read a quarter second late
     clock.sleep(0.5)
     tap = _Estimates()
-    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=backlog, vo=None, tap=tap)  # type: ignore[arg-type]
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None, tap=tap)
     polled = []
     for _ in range(20):
         clock.sleep(0.02)
