@@ -49,5 +49,11 @@ class OperatorNeededError(AgentError):
     """A stop that a restart cannot clear (trials failing in a row): a person must look first."""
 
 
+class NonFiniteUpdateError(OperatorNeededError, ArithmeticError):
+    """A policy update whose loss, gradients, weights or optimiser state went NaN or inf: it was
+    refused and undone (the previous version stays current). Rerunning it gives the same result, so it
+    is permanent until a person changes the settings."""
+
+
 class LockedError(AgentError):
     """A resource another process holds (a run folder); the message says who holds it."""

@@ -16,6 +16,8 @@ from agent.types import Pose2D
 # "run", every trial of the run so far; "successes", the iteration's rollouts and every earlier trial of
 # the run that earned R > 0.
 UpdateBatch = Literal["iteration", "run", "successes"]
+# What a policy update that went NaN or inf does to the run (`LoopConfig.on_non_finite_update`).
+NonFiniteAction = Literal["skip", "stop"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -102,6 +104,12 @@ class LoopConfig:
     # in every batch and keeps pushing its types down; "successes" keeps only the earlier R > 0. Measured
     # in docs/experiments.md.
     update_batch: UpdateBatch = "successes"
+    # A policy update whose loss, gradients or weights went NaN or inf is always refused: no version
+    # is written and the previous one stays current. "skip": the update record says it was refused
+    # (and why), the next iteration samples the previous version, and the run goes on. "stop": the run
+    # stops (exit 2: rerunning the same update gives the same result); a resume after the settings are
+    # changed redoes the update before the robot moves.
+    on_non_finite_update: NonFiniteAction = "skip"
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.rollouts_per_iteration < 1:
@@ -118,6 +126,11 @@ class LoopConfig:
             raise ValueError(f"deploy = {self.deploy!r}: expected one of {get_args(DeployRule)}")
         if self.update_batch not in get_args(UpdateBatch):
             raise ValueError(f"update_batch = {self.update_batch!r}: expected one of {get_args(UpdateBatch)}")
+        if self.on_non_finite_update not in get_args(NonFiniteAction):
+            raise ValueError(
+                f"on_non_finite_update = {self.on_non_finite_update!r}: expected one of "
+                f"{get_args(NonFiniteAction)}"
+            )
 
 
 def start_pose_for(trial_index: int, nominal: Pose2D, seed: int, bounds: PerturbationConfig) -> Pose2D:

@@ -4,7 +4,8 @@ Per trial: capture I_s; sample C, g, c; execute (ended early by a safety trip); 
 start pose; capture I_f; get the reward (-1 on any trip); commit the record; then, between trials,
 close the object if the reward was +1 or a trip cut the trial short, and drive to the next, perturbed,
 start pose. After each iteration's rollouts: one policy update, committed as checkpoint, update
-record, state.
+record, state. An update that went NaN or inf is refused by the policy: no checkpoint, an update
+record that says why, and the run goes on at the previous version or stops (`on_non_finite_update`).
 
 One trial's trouble does not stop the run: a start where perception refuses every frame is looked at
 again from a few poses a small step away, a reset is retried (the arm backing off to its ready pose
@@ -28,7 +29,14 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.camera.interface import RGBDFrame
-from agent.errors import AgentError, DataError, DeviceError, OperatorNeededError, SafetyTripError
+from agent.errors import (
+    AgentError,
+    DataError,
+    DeviceError,
+    NonFiniteUpdateError,
+    OperatorNeededError,
+    SafetyTripError,
+)
 from agent.loop.config import LoopConfig, policy_rng, start_pose_for
 from agent.loop.deploy import deployed_version
 from agent.loop.grasp import perceive_from_views
@@ -58,7 +66,7 @@ class LoopError(AgentError):
 
 
 # What stopped a run before its last trial (`RunStoppedError.cause`).
-StopCause = Literal["device_fault", "operator_stop", "consecutive_failures"]
+StopCause = Literal["device_fault", "operator_stop", "consecutive_failures", "non_finite_update"]
 
 
 class RunStoppedError(LoopError):
@@ -77,6 +85,14 @@ class ConsecutiveFailuresError(RunStoppedError, OperatorNeededError):
 
     def __init__(self, message: str) -> None:
         super().__init__(message, cause="consecutive_failures")
+
+
+class NonFiniteUpdateStopError(RunStoppedError, OperatorNeededError):
+    """A policy update went NaN or inf under `on_non_finite_update = "stop"`: it was refused (nothing
+    written), and rerunning it gives the same result, so the service does not restart (exit 2)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, cause="non_finite_update")
 
 
 class DeviceFaultStopError(RunStoppedError, DeviceError):
@@ -201,13 +217,23 @@ class AdaptationLoop:
         recovery = store.recover()
         state = recovery.state
         self._trials_done = state.trials_done
+        per = self.config.rollouts_per_iteration
         if resumed:
             self.policy.load(store.checkpoint_dir, state.policy_version)
+            if (
+                state.updates_done < self.config.iterations
+                and state.trials_done == (state.updates_done + 1) * per
+            ):
+                # An update is due: it runs before the robot moves, so one that stops the run stops here.
+                state = self._update(store, state)
+            elif state.updates_done > 0 and state.trials_done == state.updates_done * per:
+                last = store.updates()[-1]
+                if last.refused is not None:
+                    self._note_refused(last.iteration, last.from_version, last.refused)
             if state.updates_done < self.config.iterations:
                 self._prepare_resume(store, state, recovery.lost_trial)
         if self.policy.version != state.policy_version:
             raise DataError(f"policy is at version {self.policy.version}, the run at {state.policy_version}")
-        per = self.config.rollouts_per_iteration
         while state.updates_done < self.config.iterations:
             if state.trials_done == (state.updates_done + 1) * per:
                 state = self._update(store, state)
@@ -609,12 +635,20 @@ class AdaptationLoop:
         rewarded = [t for t in trials if t.reward is not None and not t.failed]
         from_version = self.policy.version
         began = time.monotonic()
+        refused: str | None = None
         if rewarded:
             log.info("iteration %d: updating the policy on %d rewarded trials", iteration, len(rewarded))
-            to_version = self.policy.update(rewarded)
-            if to_version <= from_version or to_version != self.policy.version:
-                raise DataError(f"policy update went from version {from_version} to {to_version}: must grow")
-            self.policy.save(store.checkpoint_dir)
+            try:
+                to_version = self.policy.update(rewarded)
+            except NonFiniteUpdateError as err:
+                refused = str(err)
+                to_version = self._refused_update(store, iteration, from_version, err)
+            else:
+                if to_version <= from_version or to_version != self.policy.version:
+                    raise DataError(
+                        f"policy update went from version {from_version} to {to_version}: must grow"
+                    )
+                self.policy.save(store.checkpoint_dir)
         else:
             log.warning("iteration %d: no trial that ran has a reward; the policy is not updated", iteration)
             to_version = from_version
@@ -627,11 +661,40 @@ class AdaptationLoop:
                 skipped=not rewarded,
                 duration_s=time.monotonic() - began,
                 wall_time_ns=time.time_ns(),
+                refused=refused,
             )
         )
         state = replace(state, updates_done=iteration + 1, policy_version=to_version)
         store.write_state(state)
         return state
+
+    def _refused_update(
+        self, store: TrialStore, iteration: int, from_version: int, err: NonFiniteUpdateError
+    ) -> int:
+        """An update the policy refused as non-finite: stop the run, or go on at `from_version` (the
+        version it returns), as `on_non_finite_update` says."""
+        if self.policy.version != from_version:
+            raise DataError(
+                f"a refused policy update left the policy at version {self.policy.version}, "
+                f"not {from_version}"
+            ) from err
+        if self.config.on_non_finite_update == "stop":
+            self.robot.stop_all()
+            raise NonFiniteUpdateStopError(
+                f"non-finite update: run {store.manifest.run_id} stopped at the update after iteration "
+                f"{iteration + 1} ([adapt] on_non_finite_update = 'stop'): {err}; nothing was written: "
+                "change the trainer settings and resume to redo it"
+            ) from err
+        log.warning("iteration %d: %s; the run goes on", iteration, err)
+        self._note_refused(iteration, from_version, str(err))
+        return from_version
+
+    def _note_refused(self, iteration: int, version: int, reason: str) -> None:
+        """Tell the next trial's record that the update before it was refused (and why)."""
+        self._pending_notes.append(
+            f"the policy update after iteration {iteration + 1} was refused (non-finite) and version "
+            f"{version} stays current: {reason}"
+        )
 
     def _update_batch(self, store: TrialStore, iteration: int) -> tuple[int, ...]:
         """The trial indices the update after `iteration` learns from (`LoopConfig.update_batch`)."""

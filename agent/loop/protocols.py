@@ -4,8 +4,10 @@
   draws, from I_s (depth in m, or None), the primitive types, grasp offset and parameters with their
   log-probabilities and the version that drew them; `update(trials)` runs one update on the rewarded
   trials of one iteration (REINFORCE plus the offline BC term) and returns the new version, which
-  becomes `version`; `save(folder)` writes the checkpoint of the current version atomically
-  (overwriting one of the same version is allowed: an update interrupted by a crash is redone);
+  becomes `version`, or raises `NonFiniteUpdateError` with `version` and the weights left as they were
+  (the loop then goes on or stops, `LoopConfig.on_non_finite_update`); `save(folder)` writes the
+  checkpoint of the current version atomically (overwriting one of the same version is allowed: an
+  update interrupted by a crash is redone);
   `load(folder, version)` restores exactly that version or raises `DataError`.
 - `Executor` (agent/primitives): `execute(robot, action, target)` runs the grasp and the primitives
   open loop and reports a safety trip as the result's `safety_event` or by letting `SafetyTripError`

@@ -12,7 +12,7 @@ import io
 import logging
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,7 @@ import numpy.typing as npt
 import torch
 
 from agent.episodes import Episode
-from agent.errors import DataError
+from agent.errors import DataError, NonFiniteUpdateError
 from agent.policy.checkpoints import (
     CheckpointStore,
     architecture_mapping,
@@ -303,6 +303,11 @@ class PolicyTrainer:
         """`online_gradient_steps` steps on `L = L_online + alpha * L_offline`, then write version k + 1
         into this run's checkpoints (unless `save` is False: a caller that keeps its own checkpoints).
 
+        Nothing non-finite is kept: a loss, a gradient (after the clip) or a weight that is NaN or inf,
+        or an optimiser state or a policy output on the online batch that is after the last step, raises
+        `NonFiniteUpdateError` with the weights and optimiser state of version k put back, no version
+        written and one `online_refused` row in the metrics instead of the update's steps.
+
         The online batch is every trial of the iteration; each step draws a fresh offline batch of demos
         (without replacement where there are enough). The draw is seeded by (seed, version), so a rerun
         after a crash mid-update gives the same new version.
@@ -327,6 +332,7 @@ class PolicyTrainer:
             raise DataError("online_update: alpha > 0 needs offline demonstrations")
         rng = np.random.default_rng([cfg.seed, self.version + 1])
         cache: dict[int, Batch] = {}
+        before_update = self._snapshot()  # what a refused (non-finite) update puts back
         optimizer = self._optimizer()
         net = self.policy.network
         trust_region = cfg.online_max_kl is not None or cfg.online_max_type_kl is not None
@@ -336,69 +342,136 @@ class PolicyTrainer:
         old_log_prob = self._joint_log_prob(online, credit) if clipped else None
         net.train()
         steps = []
-        for step in range(cfg.online_gradient_steps):
-            logits, lp_types, lp_cont = self._credited_log_probs(online, credit)
-            if old_log_prob is None:
-                loss_online = reinforce_loss(lp_types, lp_cont, advantage)
-            else:
-                loss_online = clipped_surrogate_loss(
-                    lp_types + lp_cont,
-                    old_log_prob,
-                    advantage,
-                    clip_low=cfg.online_clip_low,
-                    clip_high=cfg.online_clip_high,
+        rows: list[dict[str, Any]] = []  # metrics, written once the update is kept
+        try:
+            for step in range(cfg.online_gradient_steps):
+                logits, lp_types, lp_cont = self._credited_log_probs(online, credit)
+                if old_log_prob is None:
+                    loss_online = reinforce_loss(lp_types, lp_cont, advantage)
+                else:
+                    loss_online = clipped_surrogate_loss(
+                        lp_types + lp_cont,
+                        old_log_prob,
+                        advantage,
+                        clip_low=cfg.online_clip_low,
+                        clip_high=cfg.online_clip_high,
+                    )
+                if n_offline > 0:
+                    picks = rng.choice(len(offline_demos), n_offline, replace=n_offline > len(offline_demos))
+                    offline = _stack([self._demo_batch(cache, offline_demos, int(i)) for i in picks])
+                    loss_offline = self._offline_loss(offline, cfg.bc_label_smoothing)
+                else:
+                    loss_offline = torch.zeros((), device=self.policy.device)
+                loss = finetune_loss(loss_online, loss_offline, cfg.alpha)
+                if anchored and reference is not None:
+                    type_kl = categorical_kl(reference[0], logits).mean()  # KL(pi_phi_before || pi_phi)
+                    loss = loss + cfg.online_type_kl_weight * type_kl
+                if not math.isfinite(loss.item()):
+                    raise NonFiniteUpdateError(f"the loss is {loss.item()}")
+                optimizer.zero_grad()
+                loss.backward()  # type: ignore[no-untyped-call]
+                if not cfg.online_train_encoder:
+                    for p in net.encoder.parameters():
+                        p.grad = None  # Adam and SGD leave a parameter without a gradient as it is
+                self._clip_gradients()
+                bad = _non_finite((n, p.grad) for n, p in net.named_parameters() if p.grad is not None)
+                if bad:
+                    raise NonFiniteUpdateError(f"non-finite gradients of {_names(bad)}")
+                before = [p.detach().clone() for p in net.parameters()] if trust_region else []
+                optimizer.step()
+                kl, overshot = None, False
+                if trust_region and reference is not None:
+                    kl = self._kl_from(reference, online)
+                    overshot = not self._inside_trust_region(kl)
+                    if overshot:
+                        kl = self._backtrack(before, reference, online)
+                bad = _non_finite(net.named_parameters())
+                if bad:
+                    raise NonFiniteUpdateError(f"non-finite weights in {_names(bad)} after the step")
+                steps.append(
+                    UpdateStep(
+                        loss=loss.item(),
+                        loss_online=loss_online.item(),
+                        loss_offline=loss_offline.item(),
+                        online_batch_size=len(online),
+                        offline_batch_size=n_offline,
+                        kl=None if kl is None else kl.total,
+                        type_kl=None if kl is None else kl.types,
+                    )
                 )
-            if n_offline > 0:
-                picks = rng.choice(len(offline_demos), n_offline, replace=n_offline > len(offline_demos))
-                offline = _stack([self._demo_batch(cache, offline_demos, int(i)) for i in picks])
-                loss_offline = self._offline_loss(offline, cfg.bc_label_smoothing)
-            else:
-                loss_offline = torch.zeros((), device=self.policy.device)
-            loss = finetune_loss(loss_online, loss_offline, cfg.alpha)
-            if anchored and reference is not None:
-                type_kl = categorical_kl(reference[0], logits).mean()  # KL(pi_phi_before || pi_phi)
-                loss = loss + cfg.online_type_kl_weight * type_kl
-            optimizer.zero_grad()
-            loss.backward()  # type: ignore[no-untyped-call]
-            if not cfg.online_train_encoder:
-                for p in net.encoder.parameters():
-                    p.grad = None  # Adam and SGD leave a parameter without a gradient as it is
-            self._clip_gradients()
-            before = [p.detach().clone() for p in net.parameters()] if trust_region else []
-            optimizer.step()
-            kl, overshot = None, False
-            if trust_region and reference is not None:
-                kl = self._kl_from(reference, online)
-                overshot = not self._inside_trust_region(kl)
-                if overshot:
-                    kl = self._backtrack(before, reference, online)
-            steps.append(
-                UpdateStep(
-                    loss=loss.item(),
-                    loss_online=loss_online.item(),
-                    loss_offline=loss_offline.item(),
-                    online_batch_size=len(online),
-                    offline_batch_size=n_offline,
-                    kl=None if kl is None else kl.total,
-                    type_kl=None if kl is None else kl.types,
+                rows.append(
+                    dict(
+                        phase="online",
+                        version=self.version + 1,
+                        step=step,
+                        loss=loss.item(),
+                        loss_online=loss_online.item(),
+                        loss_offline=loss_offline.item(),
+                        mean_reward=float(rewards.mean()),
+                        kl=None if kl is None else kl.total,
+                        type_kl=None if kl is None else kl.types,
+                        **self._exploration_stats(online),
+                    )
                 )
-            )
+                if overshot:  # the trust region is full: the rest of this update's steps would leave it
+                    break
+            self._require_finite_result(online)
+        except NonFiniteUpdateError as err:
+            net.eval()
+            self._restore_snapshot(before_update)
             self.metrics.write(
-                phase="online",
+                phase="online_refused",
                 version=self.version + 1,
-                step=step,
-                loss=loss.item(),
-                loss_online=loss_online.item(),
-                loss_offline=loss_offline.item(),
+                step=len(steps),
                 mean_reward=float(rewards.mean()),
-                kl=None if kl is None else kl.total,
-                type_kl=None if kl is None else kl.types,
-                **self._exploration_stats(online),
             )
-            if overshot:  # the trust region is full: the rest of this update's steps would leave it
-                break
+            refused = NonFiniteUpdateError(
+                f"online update to version {self.version + 1} refused after {len(steps)} of "
+                f"{cfg.online_gradient_steps} gradient steps: {err}; version {self.version} stays current"
+            )
+            log.error("%s", refused)
+            raise refused from err
+        for row in rows:
+            self.metrics.write(**row)
         net.eval()
         return self._finish_update(tuple(steps), float(rewards.mean()), failing, save=save)
+
+    def _snapshot(self) -> tuple[dict[str, torch.Tensor], dict[str, Any] | None]:
+        """The weights and the online optimiser's state (None before its first update), copied."""
+        optimizer = self._online_optimizer
+        state = None if optimizer is None else copy.deepcopy(optimizer.state_dict())
+        return copy.deepcopy(self.policy.network.state_dict()), state
+
+    def _restore_snapshot(self, snapshot: tuple[dict[str, torch.Tensor], dict[str, Any] | None]) -> None:
+        weights, optimizer_state = snapshot
+        self.policy.network.load_state_dict(weights)
+        if optimizer_state is None:
+            self._online_optimizer = None  # as a resume from the previous version would have it
+        else:
+            self._optimizer().load_state_dict(optimizer_state)
+
+    @torch.no_grad()
+    def _require_finite_result(self, online: Batch) -> None:
+        """`NonFiniteUpdateError` unless the optimiser's state and the policy's distribution on the
+        online batch are finite: finite but huge weights (a step of 1e30) can still give NaN outputs."""
+        net = self.policy.network
+        names = {id(p): n for n, p in net.named_parameters()}
+        optimizer = self._optimizer()
+        bad = _non_finite(
+            (f"{names.get(id(p), '?')}.{key}", value)
+            for p, state in optimizer.state.items()
+            for key, value in state.items()
+            if isinstance(value, torch.Tensor)
+        )
+        if bad:
+            raise NonFiniteUpdateError(f"non-finite optimiser state {_names(bad)}")
+        net.eval()
+        outputs = dict(zip(("type logits", "mean", "log std"), self._distribution(online), strict=True))
+        bad = _non_finite(outputs.items())
+        if bad:
+            raise NonFiniteUpdateError(
+                f"the updated policy's {_names(bad)} on the online batch are not finite"
+            )
 
     def _skip_update(self, mean_reward: float, failing: int, *, save: bool) -> UpdateResult:
         """Version k + 1 with the weights of k: the online batch carries no signal (every advantage is
@@ -586,6 +659,16 @@ class PolicyTrainer:
         self._last_kind = str(payload["kind"])
         metadata = payload.get("metadata")
         self._last_extra = dict(metadata) if isinstance(metadata, dict) else {}
+
+
+def _non_finite(named: Iterable[tuple[str, torch.Tensor]]) -> list[str]:
+    """The names of the tensors that hold a NaN or an inf."""
+    return [name for name, tensor in named if not bool(torch.isfinite(tensor).all())]
+
+
+def _names(names: Sequence[str], shown: int = 4) -> str:
+    more = len(names) - shown
+    return ", ".join(names[:shown]) + (f" and {more} more" if more > 0 else "")
 
 
 def _stack(batches: Sequence[Batch]) -> Batch:

@@ -93,7 +93,8 @@ class RunState:
 @dataclass(frozen=True, kw_only=True)
 class UpdateRecord:
     """One policy update after iteration `iteration`; `skipped` when no trial of it that ran (not a
-    failed trial) had a reward."""
+    failed trial) had a reward; `refused` (why) when the update went NaN or inf and was not kept. A
+    skipped or refused update has `to_version == from_version`."""
 
     iteration: int
     from_version: int
@@ -102,6 +103,7 @@ class UpdateRecord:
     skipped: bool
     duration_s: float
     wall_time_ns: int
+    refused: str | None = None
 
 
 @dataclass(frozen=True)
@@ -323,6 +325,7 @@ class TrialStore:
                 "skipped": update.skipped,
                 "duration_s": update.duration_s,
                 "wall_time_ns": update.wall_time_ns,
+                "refused": update.refused,
             },
         )
 
@@ -345,6 +348,8 @@ class TrialStore:
                         skipped=bool(body["skipped"]),
                         duration_s=float(body["duration_s"]),
                         wall_time_ns=int(body["wall_time_ns"]),
+                        # absent before refused updates were recorded
+                        refused=None if body.get("refused") is None else str(body["refused"]),
                     )
                 )
             except (KeyError, TypeError, ValueError) as err:

@@ -25,9 +25,9 @@ from agent.arm.interface import Arm, ArmLimits, Frame
 from agent.base.interface import BaseLimits, MobileBase, WheelOdometry
 from agent.camera.interface import Camera, CameraIntrinsics, RGBDFrame
 from agent.clock import ManualClock
-from agent.errors import DataError
+from agent.errors import DataError, NonFiniteUpdateError
 from agent.loop import AdaptationLoop, ExecutionResult, LoopConfig, LoopProgress
-from agent.loop.config import UpdateBatch
+from agent.loop.config import NonFiniteAction, UpdateBatch
 from agent.loop.deploy import DeployRule
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.rewards.terminal import TerminalConfig, TerminalRewardSource
@@ -211,6 +211,7 @@ class FakePolicy:
         self.updates: list[tuple[int, ...]] = []
         self.block_update: int | None = None  # print BLOCKED and hang in this update (crash tests)
         self.block_after_save: int | None = None
+        self.refuse_updates = 0  # the next this many updates raise NonFiniteUpdateError
 
     @property
     def version(self) -> int:
@@ -236,6 +237,9 @@ class FakePolicy:
     def update(self, trials: Sequence[TrialRecord]) -> int:
         if self.block_update == self._version:
             _block(f"update {self._version}")
+        if self.refuse_updates > 0:
+            self.refuse_updates -= 1
+            raise NonFiniteUpdateError(f"update to version {self._version + 1}: the loss is nan")
         # REINFORCE-like: move the mean towards rewarded parameters, away from punished ones.
         step = sum((t.reward or 0) * (t.action.params[0] - self.bias) for t in trials) / len(trials)
         self.bias = float(np.clip(self.bias + 0.8 * step + 0.1, -1.0, 1.0))
@@ -352,6 +356,7 @@ class Rig:
         close_after_trip: bool = True,
         deploy: DeployRule = "final",
         update_batch: UpdateBatch = "iteration",
+        on_non_finite_update: NonFiniteAction = "skip",
     ) -> None:
         self.world = world or World()
         self.robot = make_robot(self.world)
@@ -383,6 +388,7 @@ class Rig:
                 close_after_trip=close_after_trip,
                 deploy=deploy,
                 update_batch=update_batch,
+                on_non_finite_update=on_non_finite_update,
             ),
             on_progress=self.progress.append,
         )
