@@ -26,7 +26,6 @@ from agent.errors import DataError, NonFiniteUpdateError
 from agent.policy.checkpoints import (
     CheckpointStore,
     architecture_mapping,
-    checkpoint_bytes,
     read_checkpoint,
     write_checkpoint,
 )
@@ -613,11 +612,9 @@ class PolicyTrainer:
     def export(self, path: Path, *, overwrite: bool = False) -> None:
         """Write the current version to `path` atomically; `overwrite` lets a redone update replace a
         file of the same version (the adaptation loop's contract), otherwise an existing file is an error."""
-        payload = self._payload(kind=self._last_kind, extra=self._last_extra)
-        if overwrite:
-            atomic_write_bytes(path, checkpoint_bytes(payload))
-        else:
-            write_checkpoint(path, payload)
+        write_checkpoint(
+            path, self._payload(kind=self._last_kind, extra=self._last_extra), overwrite=overwrite
+        )
 
     def _save(self, *, kind: str, extra: Mapping[str, float | int | str]) -> Path:
         self._last_kind, self._last_extra = kind, dict(extra)

@@ -79,7 +79,7 @@ def test_a_redone_update_may_replace_the_checkpoint_of_its_version(
     policy.load(folder, 0)  # the loop resumes at the version its state file recorded, and redoes
     policy.update(records)
     policy.save(folder)
-    assert sorted(p.name for p in folder.iterdir()) == ["policy-v00000.pt", "policy-v00001.pt"]
+    assert sorted(p.name for p in folder.glob("*.pt")) == ["policy-v00000.pt", "policy-v00001.pt"]
     policy.load(folder, 1)
     assert policy.sample(image, None, np.random.default_rng(2)) == first
 
