@@ -177,6 +177,7 @@ def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) 
         raise ConfigError("a new run needs --checkpoint (the BC checkpoint to start from)")
     if exists:
         adapt = config.adapt
+        TrialStore.open_existing(run_dir).verify()  # a damaged record stops here, before the robot opens
         require_same_run(
             run_dir,
             TrialStore.open_existing(run_dir).manifest,

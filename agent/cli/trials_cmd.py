@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
 from agent.errors import DataError
 from agent.loop.deploy import deployed_version, practice_scores
+from agent.service.exits import EXIT_PERMANENT
 from agent.trials import TrialStore, TrialSummary, success_per_iteration
 
 
@@ -30,32 +32,61 @@ def _open(run_dir: Path) -> TrialStore:
 
 
 def run_list(args: argparse.Namespace) -> int:
+    """One line per trial; a damaged trial is listed as such with the reason, never hiding the
+    others. Exits 2 (on stderr, how many) when any record is damaged."""
     store = _open(args.run_dir)
     m = store.manifest
-    state = store.read_state()
+    try:
+        state = store.read_state()
+        progress = (
+            f"{state.trials_done} trials and {state.updates_done} updates done, policy version "
+            f"{state.policy_version}"
+        )
+        version = state.policy_version
+    except DataError as err:
+        progress, version = f"state.json damaged ({err})", None
     print(
         f"run {m.run_id}: object {m.object_id}, {m.iterations} x {m.rollouts_per_iteration} trials, "
-        f"reward {m.reward_kind}, seed {m.seed}; {state.trials_done} trials and {state.updates_done} "
-        f"updates done, policy version {state.policy_version}"
+        f"reward {m.reward_kind}, seed {m.seed}; {progress}"
     )
     print(f"{'trial':>5} {'iter':>4} {'roll':>4} {'reward':>6} {'source':<9} {'trips':>5} {'policy':>6} "
           f"{'time_s':>7}  types")  # fmt: skip
-    summaries = list(store.summaries())
-    for s in summaries:
+    damaged = store.damaged()
+    summaries = []
+    for index in store.trial_indices():
+        if index in damaged:
+            print(f"{index:>5} damaged: {damaged[index]}")
+            continue
+        s = store.summary(index)
+        summaries.append(s)
         reward = _reward_text(s.reward)
         print(
             f"{s.trial_index:>5} {s.iteration + 1:>4} {s.rollout + 1:>4} {reward:>6} {s.reward_source:<9} "
             f"{s.safety_trips:>5} {s.policy_version:>6} {s.duration_s:>7.1f}  {_types_text(s)}"
         )
+    problems = [f"{len(damaged)} damaged trial(s) of {len(store.trial_indices())}"] if damaged else []
+    if version is None:
+        problems.append("state.json damaged")
+    try:
+        refused = [u for u in store.updates() if u.refused is not None]
+    except DataError as err:
+        refused = []
+        print(f"updates damaged: {err}")
+        problems.append("an update record damaged")
+    for u in refused:
+        print(f"update after iteration {u.iteration + 1} refused, version {u.from_version} kept: {u.refused}")
     for iteration, (wins, rewarded) in sorted(success_per_iteration(summaries).items()):
         print(f"iteration {iteration + 1}: {wins}/{rewarded} opened ({100.0 * wins / rewarded:.0f} %)")
     scores = practice_scores(summaries)
-    if scores:
+    if scores and version is not None:
         per_version = ", ".join(f"v{v} {wins}/{rewarded}" for v, (wins, rewarded) in sorted(scores.items()))
-        final = deployed_version(summaries, state.policy_version, "final")
-        best = deployed_version(summaries, state.policy_version, "best_practised")
+        final = deployed_version(summaries, version, "final")
+        best = deployed_version(summaries, version, "best_practised")
         print(f"opened per sampling policy version: {per_version}")
         print(f"hands on ([adapt] deploy): 'final' version {final}, 'best_practised' version {best}")
+    if problems:
+        print(f"owmm: {args.run_dir}: {', '.join(problems)}", file=sys.stderr)
+        return EXIT_PERMANENT
     return 0
 
 

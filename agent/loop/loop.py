@@ -219,6 +219,7 @@ class AdaptationLoop:
         self._trials_done = state.trials_done
         per = self.config.rollouts_per_iteration
         if resumed:
+            store.verify()  # every record read back before the robot moves
             self.policy.load(store.checkpoint_dir, state.policy_version)
             if (
                 state.updates_done < self.config.iterations

@@ -279,6 +279,38 @@ class TrialStore:
             raise DataError(f"{path}: checksum mismatch")
         return data
 
+    def check_trial(self, index: int) -> None:
+        """`DataError` unless trial `index`'s record and every file it lists match their checksums and
+        the record reads: what `load_trial` checks, without decoding the images."""
+        folder = self.trial_dir(index)
+        listed = _read_json(folder / "record.json").get("files")
+        if not isinstance(listed, dict) or "I_s.png" not in listed:
+            raise DataError(f"{folder}/record.json: no file list naming I_s.png")
+        for name, expected in sorted(listed.items()):
+            self._verified(folder / name, expected)
+        self.summary(index)
+
+    def damaged(self) -> dict[int, str]:
+        """Every damaged trial, by index, with what is wrong; the others are not affected."""
+        found: dict[int, str] = {}
+        for index in self.trial_indices():
+            try:
+                self.check_trial(index)
+            except DataError as err:
+                found[index] = str(err)
+        return found
+
+    def verify(self) -> None:
+        """`DataError` naming every damaged trial and update record: run before the robot moves, so a
+        corrupt record stops a resume at once instead of after the trials that need it."""
+        problems = [f"trial {i}: {why}" for i, why in self.damaged().items()]
+        try:
+            self.updates()
+        except DataError as err:
+            problems.append(str(err))
+        if problems:
+            raise DataError(f"{self.run_dir}: {len(problems)} damaged record(s): " + "; ".join(problems))
+
     def load_trials(self, indices: Sequence[int]) -> list[TrialRecord]:
         return [self.load_trial(i) for i in indices]
 
