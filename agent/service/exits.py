@@ -3,8 +3,9 @@
 - 0 `EXIT_DONE`: the command finished (a finished run resumed is finished too).
 - 2 `EXIT_PERMANENT`: running again cannot help: a wrong config, flag or object, a missing or damaged
   file, a run folder that cannot be written or whose disk is full, a run folder locked by another
-  process, a run that stopped after `max_consecutive_failed_trials` failed trials in a row (a person
-  looks first). argparse uses 2 for a usage error too. The unit does not restart it
+  process, a run that stopped after `max_consecutive_failed_trials` failed trials in a row or on a
+  policy update that went NaN or inf (`on_non_finite_update = "stop"`): a person looks first.
+  argparse uses 2 for a usage error too. The unit does not restart it
   (`RestartPreventExitStatus=2`).
 - 3 `EXIT_RETRY`: a device fault, a safety trip, a robot that could not be made ready; a restart may
   clear it, and the unit restarts (and the run resumes).
