@@ -1,7 +1,8 @@
 """Strict conversion of TOML tables into typed, frozen config dataclasses.
 
 Unknown keys, missing required keys and values of the wrong type are `ConfigError`s that name the
-dotted key, the value and what was expected. Range checks live in each dataclass's `__post_init__`.
+dotted key, the value and what was expected. Range checks live in each dataclass's `__post_init__`;
+a physical range (`agent.ranges`) is reported under the field's full TOML path.
 TOML has no null: an optional setting (`X | None`) is switched off with the string "unset", e.g.
 `grad_clip_norm = "unset"` (`owmm config show` prints unset values that way, so its output reads back).
 """
@@ -18,6 +19,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 from agent.errors import ConfigError
+from agent.ranges import OutOfRangeError
 
 UNSET = "unset"  # the TOML spelling of None for an optional setting
 
@@ -32,6 +34,10 @@ def load_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"config file {path} does not exist") from err
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"config file {path} is not valid TOML: {err}") from err
+    except UnicodeDecodeError as err:  # TOML is UTF-8; tomllib raises this one outside its own error
+        raise ConfigError(f"config file {path} is not valid UTF-8: {err}") from err
+    except OSError as err:  # a folder, no permission
+        raise ConfigError(f"config file {path} cannot be read: {err}") from err
 
 
 def from_mapping(cls: type[T], data: Mapping[str, Any], *, key: str = "") -> T:
@@ -55,6 +61,8 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], *, key: str = "") -> T:
         return cls(**kwargs)
     except ConfigError:
         raise
+    except OutOfRangeError as err:  # named by its TOML path, e.g. adapt.perturbation.max_x_m
+        raise ConfigError(err.message(_join(key, err.name))) from err
     except TypeError as err:  # a required field without a value
         raise ConfigError(f"[{key or '<root>'}]: {err}") from err
     except ValueError as err:  # __post_init__ range checks
