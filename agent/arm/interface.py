@@ -12,26 +12,34 @@ from dataclasses import dataclass
 from typing import Literal
 
 from agent.lifecycle import Lifecycle
+from agent.ranges import check_ranges, positive
 from agent.safety import JointCurrents, SafetyMonitor
 from agent.taps import NO_TAP, Tap
 from agent.types import ZERO_TWIST_3D, Pose3D, Twist3D
 
 Frame = Literal["base", "tool"]
 
+# The xArm's own speed limits as its controller reports them (../shared/specs/xarm-tcp.md §4.4, the
+# rich report's limits): TCP at most 1000 mm/s, joints at most 3.14 rad/s. The controller's TCP
+# rotation-speed limit is not in the report; the joint limit stands in for it (UNCONFIRMED).
+XARM_MAX_TCP_SPEED = 1.0  # m/s
+XARM_MAX_JOINT_SPEED = 3.14  # rad/s
+_XARM_TCP = "xArm TCP speed limit, 1000 mm/s"
+_XARM_ROTATION = "xArm joint speed limit 3.14 rad/s (its TCP rotation limit is UNCONFIRMED)"
+
 
 @dataclass(frozen=True, kw_only=True)
 class ArmLimits:
     """End-effector speed limits applied in the send path of every arm backend."""
 
-    max_linear_speed: float = 0.10  # m/s, norm of (vx, vy, vz)
-    max_angular_speed: float = 0.8  # rad/s, norm of (wx, wy, wz)
-    max_command_duration: float = 0.5  # s; every velocity command stops by itself after this
+    max_linear_speed: float = positive(0.10, XARM_MAX_TCP_SPEED, "m/s", _XARM_TCP)  # norm of (vx, vy, vz)
+    max_angular_speed: float = positive(0.8, XARM_MAX_JOINT_SPEED, "rad/s", _XARM_ROTATION)  # norm of w
+    # Every velocity command stops by itself after this (the xArm's per-command `duration`): the time
+    # the arm can go on moving once the agent stops talking to it.
+    max_command_duration: float = positive(0.5, 1.0, "s", "a hold time: a second or less")
 
     def __post_init__(self) -> None:
-        for name in ("max_linear_speed", "max_angular_speed", "max_command_duration"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a positive number")
+        check_ranges(self)
 
     def clamp(self, twist: Twist3D) -> Twist3D:
         """Scale the linear and angular parts down to their limits, keeping direction."""

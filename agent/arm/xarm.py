@@ -44,6 +44,7 @@ from agent.errors import (
     SafetyTripError,
     StaleDataError,
 )
+from agent.ranges import check_ranges, positive
 from agent.safety import JointCurrents, SafetyEvent, SafetyMonitor
 from agent.types import Pose3D, Twist3D
 
@@ -77,6 +78,10 @@ class XArmControllerError(XArmError):
         super().__init__(f"xArm controller error {controller_code}: {self.words}", code=1)
 
 
+_WAIT = "a wait for the controller; a loaded CI guest takes tens of seconds"
+_BLIND = "the arm moves without current reports this long at most (a loaded guest needs 2 s)"
+
+
 @dataclass(frozen=True, kw_only=True)
 class XArmConfig:
     """How to reach and drive one xArm 6. Times in s, gripper in its own pulses and r/min."""
@@ -84,20 +89,26 @@ class XArmConfig:
     ip: str = "192.168.1.185"
     limits: ArmLimits = field(default_factory=ArmLimits)
     report_type: ReportType = "real"  # 'real' = 30003 at 100 Hz; 'rich' = 30002 at 5 Hz (currents at 355)
-    command_timeout_s: float = 2.0  # the SDK's default reply timeout
-    connect_timeout_s: float = 10.0  # the SDK's constructor retries get_version up to 100 times
-    connect_report_timeout_s: float = 3.0  # wait this long for the first report at open
-    report_timeout_s: float = 0.1  # no report this long -> stop and refuse motion (100 Hz: 10 periods)
-    report_link_timeout_s: float = 1.0  # no report this long -> link failure: a fresh SDK instance
-    sdk_disconnect_timeout_s: float = 2.0  # the SDK's disconnect() can block for ever; abandoned after
-    close_timeout_s: float = 5.0  # close() waits at most this long for the watchdog and the send lock
+    command_timeout_s: float = positive(2.0, 30.0, "s", _WAIT)  # the SDK's default reply timeout
+    # the SDK's constructor retries get_version up to 100 times
+    connect_timeout_s: float = positive(10.0, 120.0, "s", _WAIT)
+    connect_report_timeout_s: float = positive(3.0, 120.0, "s", _WAIT)  # for the first report at open
+    # no report this long -> stop and refuse motion (100 Hz: 10 periods)
+    report_timeout_s: float = positive(0.1, 2.0, "s", _BLIND)
+    # no report this long -> link failure: a fresh SDK instance
+    report_link_timeout_s: float = positive(1.0, 30.0, "s", _WAIT)
+    # the SDK's disconnect() can block for ever; abandoned after
+    sdk_disconnect_timeout_s: float = positive(2.0, 30.0, "s", _WAIT)
+    # close() waits at most this long for the watchdog and the send lock
+    close_timeout_s: float = positive(5.0, 30.0, "s", _WAIT)
     # stop() (a safety trip's hook) waits at most this long for a call holding the send lock (up to
     # command_timeout_s on a slow controller), then sends its zero without the lock.
-    stop_lock_wait_s: float = 0.05
-    watchdog_period_s: float = 0.01
-    error_poll_period_s: float = 0.1  # reg 15; the real-time report carries no error code
-    reconnect_initial_s: float = 0.2
-    reconnect_max_s: float = 5.0
+    stop_lock_wait_s: float = positive(0.05, 0.5, "s", "a stop waits no longer for a call in flight")
+    watchdog_period_s: float = positive(0.01, 0.1, "s", "the hold watchdog's tick, well inside a hold")
+    # reg 15; the real-time report carries no error code
+    error_poll_period_s: float = positive(0.1, 1.0, "s", "a controller error is seen within a second")
+    reconnect_initial_s: float = positive(0.2, 10.0, "s", _WAIT)
+    reconnect_max_s: float = positive(5.0, 60.0, "s", _WAIT)
     collision_sensitivity: int = 3  # 1..5, set at open; recovery never lowers it
     gripper: bool = True
     gripper_open_pulses: int = 850  # UNCONFIRMED range (spec §3.6); typical xArm Gripper stroke
@@ -106,28 +117,12 @@ class XArmConfig:
     forbid_uds: bool = True  # never use /tmp/xarmcontroller_uds_* (a stale file hijacks the session)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         if self.ip != "localhost":
             try:
                 ipaddress.IPv4Address(self.ip)
             except ValueError as err:  # anything else sends the SDK down its serial-port path
                 raise ValueError(f"ip = {self.ip!r}: expected a dotted IPv4 address or 'localhost'") from err
-        for name in (
-            "command_timeout_s",
-            "connect_timeout_s",
-            "connect_report_timeout_s",
-            "report_timeout_s",
-            "report_link_timeout_s",
-            "sdk_disconnect_timeout_s",
-            "close_timeout_s",
-            "stop_lock_wait_s",
-            "watchdog_period_s",
-            "error_poll_period_s",
-            "reconnect_initial_s",
-            "reconnect_max_s",
-        ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a positive number of seconds")
         if self.report_type not in REPORT_PERIOD_S:
             raise ValueError(f"report_type = {self.report_type!r}: expected one of {sorted(REPORT_PERIOD_S)}")
         period = REPORT_PERIOD_S[self.report_type]

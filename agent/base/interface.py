@@ -13,25 +13,32 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from agent.lifecycle import Lifecycle
+from agent.ranges import check_ranges, positive
 from agent.safety import SafetyMonitor
 from agent.taps import NO_TAP, Tap
 from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D
+
+# The Ranger Mini 2's ceilings (../shared/specs/ranger-mini-2-can.md §1.3): ranger_ros2's clamps, linear
+# 1.5 m/s and spin yaw rate 4.8 rad/s. They are driver constants, UNCONFIRMED as firmware limits; the
+# spec's 2.6 m/s "max" is the brochure's, above what any driver of the RM2 sends.
+RANGER_MAX_LINEAR = 1.5  # m/s
+RANGER_MAX_ANGULAR = 4.8  # rad/s
+_RANGER_LINEAR = "Ranger Mini 2: ranger_ros2's 1.5 m/s clamp (firmware limit UNCONFIRMED)"
+_RANGER_ANGULAR = "Ranger Mini 2: ranger_ros2's 4.8 rad/s spin clamp (firmware limit UNCONFIRMED)"
+_NO_ACCEL_FIGURE = "no vendor figure (UNCONFIRMED): 1.5 m/s in 0.75 s, a full turn-rate in 1 s"
 
 
 @dataclass(frozen=True, kw_only=True)
 class BaseLimits:
     """Speed and acceleration limits applied in the send path of every base backend."""
 
-    max_linear_speed: float = 0.5  # m/s, norm of (vx, vy)
-    max_angular_speed: float = 1.0  # rad/s
-    max_linear_accel: float = 1.0  # m/s²
-    max_angular_accel: float = 2.0  # rad/s²
+    max_linear_speed: float = positive(0.5, RANGER_MAX_LINEAR, "m/s", _RANGER_LINEAR)  # norm of (vx, vy)
+    max_angular_speed: float = positive(1.0, RANGER_MAX_ANGULAR, "rad/s", _RANGER_ANGULAR)
+    max_linear_accel: float = positive(1.0, 2.0, "m/s²", _NO_ACCEL_FIGURE)
+    max_angular_accel: float = positive(2.0, 5.0, "rad/s²", _NO_ACCEL_FIGURE)
 
     def __post_init__(self) -> None:
-        for name in ("max_linear_speed", "max_angular_speed", "max_linear_accel", "max_angular_accel"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a positive number")
+        check_ranges(self)
 
     def clamp_speed(self, twist: BodyTwist) -> BodyTwist:
         """Scale (vx, vy) down to the linear limit, keeping direction; clip wz."""

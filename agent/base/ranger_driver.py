@@ -47,6 +47,7 @@ from agent.base.ranger_kinematics import (
 )
 from agent.clock import Clock, WallClock
 from agent.errors import DeviceConnectionError, DeviceError, DeviceTimeoutError, StaleDataError
+from agent.ranges import bounded, check_ranges, positive
 from agent.safety import SafetyMonitor
 from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D
 
@@ -59,6 +60,11 @@ _NOTHING_TO_READ_ERRNOS = frozenset({errno.EAGAIN, errno.EWOULDBLOCK})
 _CONSECUTIVE_SEND_FAILURES_FOR_DOWN = 10
 _CAN_ERR_BUSOFF = 0x40  # error-frame class bit in the CAN ID (linux/can/error.h)
 _THREAD_JOIN_TIMEOUT_S = 5.0  # each loop wakes at least every 0.1 s, so only a hung bus call is slower
+
+
+_WAIT = "a wait for the base or the bus; a loaded CI guest takes tens of seconds"
+_PERIOD = "a resend period within a second"
+_SEND = "a send that waits longer stalls the 50 Hz stream"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -76,24 +82,29 @@ class RangerConfig:
 
     interface: str = "socketcan"
     channel: str = "can0"
-    hold_time: float = 0.2  # s without set_twist before the stream falls back to zeros
-    stream_rate: float = 50.0  # Hz of 0x111 frames (ugv_sdk asks for >= 50 Hz)
+    # s without set_twist before the stream falls back to zeros: how long the base goes on moving on
+    # the last command once the agent stops sending (the base's own timeout is 500 ms, spec §1.3)
+    hold_time: float = positive(0.2, 1.0, "s", "a hold time: a second or less")
+    # Hz of 0x111 frames (ugv_sdk asks for >= 50 Hz); below 2 Hz the base's 500 ms timeout stops it
+    stream_rate: float = bounded(50.0, 2.0, 500.0, "Hz", "the base times out after 500 ms without 0x111")
     limits: BaseLimits = field(default_factory=BaseLimits)
-    enable_timeout: float = 3.0  # s for 0x211 to report CAN control after 0x421
-    enable_resend_period: float = 0.1  # s between 0x421 frames while waiting
-    mode_timeout: float = 5.0  # s for 0x291 to confirm a motion mode
-    state_max_age: float = 0.5  # s: motion is refused when 0x211 is older than this
+    enable_timeout: float = positive(3.0, 120.0, "s", _WAIT)  # for 0x211 to report CAN control after 0x421
+    enable_resend_period: float = positive(0.1, 1.0, "s", _PERIOD)  # between 0x421 frames while waiting
+    mode_timeout: float = positive(5.0, 120.0, "s", _WAIT)  # for 0x291 to confirm a motion mode
+    # s: motion is refused when 0x211 is older than this
+    state_max_age: float = positive(0.5, 10.0, "s", "staleness of the base's state; a loaded guest needs 5 s")
     # m/s and rad/s: a motion-mode change (0x141) goes out only once the newest 0x221 is below this in
     # every field, so the wheels never re-orient while the base still rolls after its zero command.
-    standstill_speed: float = 0.02
+    standstill_speed: float = positive(0.02, 0.2, "m/s", '"at rest": a walking pace is not')
     spin_speed_field: SpinField = "angular"
     parallel_reverse: ParallelReverse = "geometric"
-    send_timeout: float = 0.005  # s a send may wait for the transmit queue
+    send_timeout: float = positive(0.005, 0.1, "s", _SEND)  # a send may wait for the transmit queue
     send_retries: int = 3  # extra tries on ENOBUFS / a full queue
-    send_retry_delay: float = 0.002  # s
-    reconnect_backoff: float = 0.1  # s, first wait after the bus fails; doubles
-    reconnect_backoff_max: float = 2.0  # s
-    max_integration_gap: float = 0.5  # s: a longer gap between 0x221 frames is integrated over this
+    send_retry_delay: float = positive(0.002, 0.1, "s", _SEND)
+    reconnect_backoff: float = positive(0.1, 10.0, "s", _WAIT)  # first wait after the bus fails; doubles
+    reconnect_backoff_max: float = positive(2.0, 60.0, "s", _WAIT)
+    # s: a longer gap between 0x221 frames is integrated over this
+    max_integration_gap: float = positive(0.5, 1.0, "s", "dead reckoning over a gap: at 1.5 m/s, 1.5 m")
     # The 0x311 cross-check of the dead-reckoned pose (agent/base/odometer_check.py): "off"; "flag" =
     # count and log windows where the two paths disagree; "correct" = also rescale each window's motion
     # to the odometers' length, which holds across dropped, late or gapped 0x221 frames. What 0x311
@@ -101,9 +112,9 @@ class RangerConfig:
     # (docs/unconfirmed.md). odometer_window: m of travel per compared window; a window disagrees
     # beyond odometer_tolerance (m) or odometer_tolerance_ratio of its length, whichever is larger.
     odometer_check: Literal["off", "flag", "correct"] = "flag"
-    odometer_window: float = 0.1
-    odometer_tolerance: float = 0.005
-    odometer_tolerance_ratio: float = 0.03
+    odometer_window: float = positive(0.1, 10.0, "m", "a window of one trial's travel")
+    odometer_tolerance: float = positive(0.005, 0.5, "m", "an error this big is a fault, not a check")
+    odometer_tolerance_ratio: float = positive(0.03, 1.0, "", "a fraction of the window")
     # Odometry dt: "bus" = the interface's frame timestamps where it gives them (kernel receive time on
     # SocketCAN), "receive" = this driver's receive stamps on its Clock.
     integration_time: Literal["bus", "receive"] = "bus"
@@ -114,7 +125,7 @@ class RangerConfig:
     stamp_time: Literal["bus", "receive"] = "bus"
     # s: a bus stamp older than this when read is implausible (counted, logged once; it keeps its age,
     # so it only ever looks stale). Must not be below state_max_age.
-    max_bus_stamp_age: float = 5.0
+    max_bus_stamp_age: float = positive(5.0, 60.0, "s", "a receive backlog; older stamps are implausible")
     take_control: bool = True  # False: listen only (diagnostics); nothing is sent, motion is refused
     # Receive filter (python-can `can_filters`; in the kernel on SocketCAN): True = only the feedback IDs
     # the driver acts on (`RECEIVED_IDS`; no lights, steering, wheel speed or per-actuator frames, no
@@ -124,7 +135,7 @@ class RangerConfig:
     # While open, lower the interpreter's GIL switch interval to this (s) so the stream thread gets the
     # GIL within about this bound after its timer fires; Python's default 5 ms otherwise dominates the
     # 50 Hz jitter when other threads are busy. Process-wide; restored on close. None leaves it alone.
-    gil_switch_interval: float | None = 0.0005
+    gil_switch_interval: float | None = positive(0.0005, 0.005, "s", "Python's default is 5 ms")
     # SCHED_FIFO priority (1..99) for the stream thread, for a loaded robot computer; needs CAP_SYS_NICE
     # (a failure is logged and the thread runs at normal priority). None: normal scheduling.
     stream_priority: int | None = None
@@ -134,37 +145,10 @@ class RangerConfig:
     command_stream: Literal["auto", "kernel", "thread"] = "auto"
     # s the kernel keeps sending the last command once the stream thread stops refreshing it (a hung
     # process); then the base's own 500 ms timeout stops it. At least one period, at most 0.5 s.
-    kernel_stream_deadman: float = 0.1
+    kernel_stream_deadman: float = positive(0.1, 0.5, "s", "within the base's own 500 ms timeout")
 
     def __post_init__(self) -> None:
-        positive = (
-            "hold_time",
-            "stream_rate",
-            "enable_timeout",
-            "enable_resend_period",
-            "mode_timeout",
-            "state_max_age",
-            "standstill_speed",
-            "send_timeout",
-            "send_retry_delay",
-            "reconnect_backoff",
-            "reconnect_backoff_max",
-            "max_integration_gap",
-            "max_bus_stamp_age",
-            "odometer_window",
-            "odometer_tolerance",
-            "odometer_tolerance_ratio",
-        )
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a positive number")
-        if not 1.0 <= self.stream_rate <= 500.0:
-            raise ValueError(f"stream_rate = {self.stream_rate!r}: expected 1..500 Hz")
-        if self.gil_switch_interval is not None and not 0.0 < self.gil_switch_interval <= 0.005:
-            raise ValueError(
-                f"gil_switch_interval = {self.gil_switch_interval!r}: expected 0 < s <= 0.005 or none"
-            )
+        check_ranges(self)
         if self.stream_priority is not None and not 1 <= self.stream_priority <= 99:
             raise ValueError(f"stream_priority = {self.stream_priority!r}: expected 1..99 or none")
         if self.send_retries < 0:
@@ -193,7 +177,7 @@ class RangerConfig:
                 f'command_stream = "kernel" needs interface = "socketcan", not {self.interface!r}'
             )
         deadman = self.kernel_stream_deadman
-        if not (isinstance(deadman, int | float) and 1.0 / self.stream_rate <= deadman <= 0.5):
+        if deadman < 1.0 / self.stream_rate:
             raise ValueError(
                 f"kernel_stream_deadman = {deadman!r}: expected one stream period "
                 f"({1.0 / self.stream_rate:g} s) to 0.5 s"

@@ -26,6 +26,7 @@ from typing import Any
 from agent.clock import Clock
 from agent.errors import DeviceConnectionError, DeviceTimeoutError, StaleDataError
 from agent.odometry.interface import PoseSource, VisualOdometrySample
+from agent.ranges import bounded, check_ranges
 from agent.types import BodyTwist, Pose2D, wrap_angle
 
 log = logging.getLogger(__name__)
@@ -34,23 +35,24 @@ Vector3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]  # x, y, z, w
 
 
+_ON_BASE = "on the Ranger Mini 2, a 74 x 50 cm base"
+
+
 @dataclass(frozen=True, kw_only=True)
 class T265Config:
     """Which T265 and where it sits on the base (a level, forward-looking mount)."""
 
     serial: str | None = None  # None: the first T265 found
-    camera_x: float = 0.0  # m, T265 origin in the base frame
-    camera_y: float = 0.0  # m
-    camera_yaw: float = 0.0  # rad
+    camera_x: float = bounded(0.0, -1.0, 1.0, "m", _ON_BASE)  # T265 origin in the base frame
+    camera_y: float = bounded(0.0, -1.0, 1.0, "m", _ON_BASE)
+    camera_yaw: float = bounded(0.0, -math.pi, math.pi, "rad", "a heading, wrapped to [-pi, pi]")
 
     @property
     def camera_in_base(self) -> Pose2D:
         return Pose2D(self.camera_x, self.camera_y, self.camera_yaw)
 
     def __post_init__(self) -> None:
-        for name in ("camera_x", "camera_y", "camera_yaw"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} = {getattr(self, name)!r}: expected a finite number")
+        check_ranges(self)
 
 
 def t265_to_planar(

@@ -22,9 +22,11 @@ from tests.arm.conftest import MockProcess, wait_for
 pytestmark = pytest.mark.e2e
 
 THRESHOLDS_A = (5.0,) * 6
-# Longer than all the waits of one test together: with it, neither the firmware duration nor the hold
-# watchdog can end a motion in time, so only the stop under test (trip, report loss) can.
-LONG_HOLD = ArmLimits(max_command_duration=10.0)
+# The longest hold the config allows (a second: issue 20's physical ranges), longer than the stops under
+# test take (trip, report loss) on an idle machine, so they, not the firmware duration or the hold
+# watchdog, end the motion. On a machine stalled past a second these tests can pass without telling
+# the two apart; they cannot fail for it.
+LONG_HOLD = ArmLimits(max_command_duration=1.0)
 
 
 @pytest.fixture

@@ -41,8 +41,9 @@ def fake_arm() -> Iterator[tuple[XArm, FakeXArmAPI, SafetyMonitor]]:
         return made[-1]
 
     safety = _SignallingMonitor()
-    # The fake reports on demand only: long report bounds, so that no test here sees a report loss.
-    config = XArmConfig(ip="127.0.0.1", gripper=False, report_timeout_s=5.0, report_link_timeout_s=5.0)
+    # The fake reports on demand only: long report bounds (report_timeout_s at its 2 s ceiling), so that
+    # no test here sees a report loss.
+    config = XArmConfig(ip="127.0.0.1", gripper=False, report_timeout_s=2.0, report_link_timeout_s=5.0)
     arm = XArm(config, safety=safety, api_factory=factory).open()
     yield arm, made[0], safety
     arm.close()

@@ -89,7 +89,9 @@ def test_a_stream_thread_that_stops_refreshing_lets_the_kernel_stop_and_the_base
     sniffer: can.BusABC,
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    config = _config(hold_time=60.0)  # only the frozen thread may stop the stream, not the hold time
+    # The longest hold the config allows (1 s): the thread freezes within a stream period of the last
+    # refresh, so only the frozen thread stops the stream, not the hold time.
+    config = _config(hold_time=1.0)
     with RangerBase(config) as base:
         watchdog_before = emulator.snapshot()["stats"]["watchdog_expiries"]
 
