@@ -3,13 +3,13 @@ trial's trouble (no grasp target, no reset) is retried before the trial is recor
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
 import numpy as np
 
 from agent.loop.deploy import DeployRule
+from agent.ranges import bounded, check_ranges, positive
 from agent.types import Pose2D
 
 # Which trials an update learns from: "iteration", the rollouts of the iteration just ended (the paper);
@@ -17,22 +17,23 @@ from agent.types import Pose2D
 # the run that earned R > 0.
 UpdateBatch = Literal["iteration", "run", "successes"]
 
+# A start (or a view) off the nominal pose by at most this much keeps the object within reach: the
+# grasp aligns the base at the 0.65 m standoff from there, and the handle stays in the D435's view
+# (69 degrees wide, +-0.6 rad). Issue 20: a jitter of 50 m drove the sim base 24 m.
+_JITTER = "within reach of the object: a step of the base, not a new place"
+_JITTER_YAW = "the handle stays in the D435's +-0.6 rad field of view"
+
 
 @dataclass(frozen=True, kw_only=True)
 class PerturbationConfig:
     """Bounds of the uniform random SE(2) offset from the nominal start pose before each trial."""
 
-    max_x_m: float = 0.05
-    max_y_m: float = 0.05
-    max_yaw_rad: float = 0.087  # about 5 degrees
+    max_x_m: float = bounded(0.05, 0.0, 0.3, "m", _JITTER)
+    max_y_m: float = bounded(0.05, 0.0, 0.3, "m", _JITTER)
+    max_yaw_rad: float = bounded(0.087, 0.0, 0.5, "rad", _JITTER_YAW)  # about 5 degrees
 
     def __post_init__(self) -> None:
-        for name in ("max_x_m", "max_y_m", "max_yaw_rad"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a bound >= 0")
-        if self.max_yaw_rad >= math.pi:
-            raise ValueError(f"max_yaw_rad = {self.max_yaw_rad}: expected < pi")
+        check_ranges(self)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -45,22 +46,14 @@ class ViewStepConfig:
     `views = 0` records the trial as failed after the start pose's frames alone."""
 
     views: int = 2
-    max_x_m: float = 0.08
-    max_y_m: float = 0.08
-    max_yaw_rad: float = 0.1
+    max_x_m: float = bounded(0.08, 0.0, 0.3, "m", _JITTER)
+    max_y_m: float = bounded(0.08, 0.0, 0.3, "m", _JITTER)
+    max_yaw_rad: float = bounded(0.1, 0.0, 0.5, "rad", _JITTER_YAW)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         if self.views < 0:
             raise ValueError(f"views = {self.views}: expected >= 0")
-        for name in ("max_x_m", "max_y_m", "max_yaw_rad"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a bound >= 0")
-        # A step is a look from nearly the same place, not a new start: within reach of the object.
-        if max(self.max_x_m, self.max_y_m) > 0.3:
-            raise ValueError(f"view step bounds ({self.max_x_m}, {self.max_y_m}) m: expected <= 0.3 m")
-        if self.max_yaw_rad > 0.5:
-            raise ValueError(f"max_yaw_rad = {self.max_yaw_rad}: expected <= 0.5 rad")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -71,7 +64,7 @@ class LoopConfig:
     rollouts_per_iteration: int = 5
     seed: int = 0
     perturbation: PerturbationConfig = field(default_factory=PerturbationConfig)
-    frame_timeout_s: float = 2.0
+    frame_timeout_s: float = positive(2.0, 30.0, "s", "a camera silent this long has failed")
     # Start frames tried for a grasp target at each pose (the start pose, then each view step); each
     # refusal is noted in the trial.
     grasp_target_attempts: int = 3
@@ -108,8 +101,7 @@ class LoopConfig:
             raise ValueError("iterations and rollouts_per_iteration must be >= 1")
         if not 0 <= self.seed < 2**63:
             raise ValueError(f"seed = {self.seed!r}: expected an integer in [0, 2**63)")
-        if not (math.isfinite(self.frame_timeout_s) and self.frame_timeout_s > 0.0):
-            raise ValueError(f"frame_timeout_s = {self.frame_timeout_s!r}: expected > 0")
+        check_ranges(self)
         names = ("reset_attempts", "grasp_target_attempts", "reset_trips_before_arm_backoff")
         for name in (*names, "max_consecutive_failed_trials"):
             if getattr(self, name) < 1:

@@ -7,6 +7,9 @@ from dataclasses import dataclass, field
 from agent.odometry.fusion import FusionConfig
 from agent.odometry.reset import ResetConfig, TrialStartBounds
 from agent.odometry.t265 import T265Config
+from agent.ranges import positive
+
+_GATE = "as far off as a start-pose jitter may be (within reach of the object)"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -28,8 +31,9 @@ class RunTrialStartBounds(TrialStartBounds):
     these defaults.
     """
 
-    max_position_std: float = 0.10  # m, worst horizontal axis, over a 25-trial run (see above)
-    max_yaw_std: float = 0.06  # rad, over a 25-trial run (see above)
+    # m, worst horizontal axis, over a 25-trial run (see above); the same ranges as TrialStartBounds'
+    max_position_std: float = positive(0.10, 0.3, "m", _GATE)
+    max_yaw_std: float = positive(0.06, 0.5, "rad", _GATE)  # over a 25-trial run (see above)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -31,6 +31,7 @@ import numpy.typing as npt
 
 from agent.odometry.interface import VisualOdometrySample
 from agent.odometry.modes import MotionMode
+from agent.ranges import bounded, check_ranges, positive
 from agent.types import BodyTwist, Pose2D, wrap_angle
 
 log = logging.getLogger(__name__)
@@ -47,6 +48,9 @@ ORIGIN = Pose2D(0.0, 0.0, 0.0)
 
 def _is_number(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+_VO = "the T265 streams at 200 Hz: seconds without a pose is a lost stream"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -66,9 +70,11 @@ class FusionConfig:
     # VO drift: the alignment random-walks with motion, faster when moving slowly (T265 scale loss).
     vo_drift_xy_per_sqrt_m: float = 0.01
     vo_drift_yaw_per_sqrt_rad: float = 0.005
-    vo_slow_speed: float = 0.1  # m/s: below this the VO drift uses the slow value
+    # m/s: below this the VO drift uses the slow value
+    vo_slow_speed: float = bounded(0.1, 0.0, 1.5, "m/s", "the Ranger Mini 2's ceiling (BaseLimits)")
     vo_slow_drift_xy_per_sqrt_m: float = 0.04
-    max_predict_step_s: float = 0.05  # longer gaps are integrated in steps of at most this
+    # longer gaps are integrated in steps of at most this
+    max_predict_step_s: float = positive(0.05, 0.5, "s", "a step of the process model, not a gap")
 
     initial_xy_std: float = 0.001
     initial_yaw_std: float = 0.001
@@ -89,8 +95,9 @@ class FusionConfig:
     vo_angular_velocity_std: float = 0.03  # rad/s
     vo_min_confidence: int = 2  # librealsense tracker_confidence: 0 failed, 1 low, 2 medium, 3 high
     vo_medium_confidence_std_scale: float = 3.0  # stds multiplied by this at confidence 2
-    vo_timeout_s: float = 0.5  # no sample for longer: the stream is lost
-    vo_reanchor_after_s: float = 1.0  # VO poses rejected for this long: the T265 jumped; re-anchor
+    vo_timeout_s: float = positive(0.5, 10.0, "s", _VO)  # no sample for longer: the stream is lost
+    # VO poses rejected for this long: the T265 jumped; re-anchor
+    vo_reanchor_after_s: float = bounded(1.0, 0.0, 30.0, "s", _VO)
     # After a gap (stream loss, confidence 0) the T265 may or may not have restarted its frame: keep the
     # old alignment when the first sample passes the gate through it, else re-anchor.
     vo_keep_consistent_frame: bool = True
@@ -98,6 +105,7 @@ class FusionConfig:
     gate_probability: float = 0.999  # chi² quantile of the Mahalanobis gate (per update)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         for f in fields(self):  # every float field (an int given for one is checked too)
             value = getattr(self, f.name)
             is_float_field = f.type in ("float", float)

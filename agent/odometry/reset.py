@@ -15,48 +15,62 @@ from typing import NamedTuple
 
 import numpy as np
 
-from agent.base.interface import MobileBase
+from agent.base.interface import RANGER_MAX_ANGULAR, RANGER_MAX_LINEAR, MobileBase
 from agent.base.ranger_kinematics import integrate_twist
 from agent.clock import Clock
 from agent.errors import AgentError, DeviceTimeoutError, StaleDataError
 from agent.odometry.fused import FusedOdometry
 from agent.odometry.fusion import PoseEstimate
 from agent.odometry.modes import MotionMode, mode_for_twist
+from agent.ranges import check_ranges, positive
 from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D, wrap_angle
 
 log = logging.getLogger(__name__)
+
+
+_BASE = "the Ranger Mini 2's ceiling (BaseLimits)"
+_ACCEL = "BaseLimits' ceiling (no vendor figure: UNCONFIRMED)"
+_NEAR = "the last few centimetres (or degrees) of the approach"
+_CREEP = "a real base's dead band is a few cm/s"
+_TOL = "a start pose this far off is a different start"
+_REST = '"at rest": a creep, not a motion'
+_GATE = "as far off as a start-pose jitter may be (within reach of the object)"
 
 
 @dataclass(frozen=True, kw_only=True)
 class ResetConfig:
     """Limits and tolerances of the return-to-start controller (m, rad, s)."""
 
-    max_linear_speed: float = 0.3  # m/s
-    max_angular_speed: float = 0.6  # rad/s
-    max_linear_accel: float = 0.5  # m/s²
-    max_angular_accel: float = 1.0  # rad/s²
-    approach_distance: float = 0.08  # m: inside this, at most the approach speed
-    approach_linear_speed: float = 0.04  # m/s
-    approach_angle: float = 0.15  # rad
-    approach_angular_speed: float = 0.12  # rad/s
-    min_linear_speed: float = 0.01  # m/s: slower commands do not move a real base
-    min_angular_speed: float = 0.03  # rad/s
-    position_tolerance: float = 0.01  # m
-    yaw_tolerance: float = 0.008  # rad (0.46 deg)
-    settle_linear_speed: float = 0.005  # m/s: "at rest" for the estimate
-    settle_angular_speed: float = 0.01  # rad/s
-    settle_timeout_s: float = 1.5  # on the wheel frames' own stamps: the base's time to come to rest
+    max_linear_speed: float = positive(0.3, RANGER_MAX_LINEAR, "m/s", _BASE)
+    max_angular_speed: float = positive(0.6, RANGER_MAX_ANGULAR, "rad/s", _BASE)
+    max_linear_accel: float = positive(0.5, 2.0, "m/s²", _ACCEL)
+    max_angular_accel: float = positive(1.0, 5.0, "rad/s²", _ACCEL)
+    # m: inside this, at most the approach speed
+    approach_distance: float = positive(0.08, 0.5, "m", _NEAR)
+    approach_linear_speed: float = positive(0.04, RANGER_MAX_LINEAR, "m/s", _BASE)
+    approach_angle: float = positive(0.15, 0.5, "rad", _NEAR)
+    approach_angular_speed: float = positive(0.12, RANGER_MAX_ANGULAR, "rad/s", _BASE)
+    # m/s: slower commands do not move a real base
+    min_linear_speed: float = positive(0.01, 0.1, "m/s", _CREEP)
+    min_angular_speed: float = positive(0.03, 0.3, "rad/s", _CREEP)
+    position_tolerance: float = positive(0.01, 0.1, "m", _TOL)
+    yaw_tolerance: float = positive(0.008, 0.1, "rad", _TOL)  # 0.46 deg
+    settle_linear_speed: float = positive(0.005, 0.1, "m/s", _REST)  # "at rest" for the estimate
+    settle_angular_speed: float = positive(0.01, 0.3, "rad/s", _REST)
+    # on the wheel frames' own stamps: the base's time to come to rest
+    settle_timeout_s: float = positive(1.5, 10.0, "s", "the base stops from 1.5 m/s in about a second")
     # ...and on the clock, this much longer for those frames to be read (a loaded machine reads late)
-    max_feedback_lag_s: float = 5.0
-    control_period_s: float = 0.02
-    time_limit_s: float = 90.0
+    max_feedback_lag_s: float = positive(5.0, 30.0, "s", "a receive backlog of a loaded machine")
+    control_period_s: float = positive(0.02, 0.2, "s", "within the Ranger driver's hold_time")
+    time_limit_s: float = positive(90.0, 600.0, "s", "a return to start takes a minute or two at most")
     max_rounds: int = 4
     # `reset()`: when the gate refuses, hold still up to `vo_wait_s` for the T265 to track again, then
     # drive again from the corrected estimate; at most `gate_retries` times.
     gate_retries: int = 2
-    vo_wait_s: float = 5.0
+    vo_wait_s: float = positive(5.0, 60.0, "s", "the T265 relocalises within seconds or not at all")
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         for f in fields(self):  # every float field (an int given for one is checked too)
             value = getattr(self, f.name)
             if f.type in ("float", float) and not (
@@ -80,15 +94,13 @@ class ResetConfig:
 class TrialStartBounds:
     """When a trial may start after a reset: estimated error and its uncertainty under bound."""
 
-    max_position_error: float = 0.03  # m
-    max_yaw_error: float = 0.035  # rad (2 deg)
-    max_position_std: float = 0.03  # m, worst horizontal axis
-    max_yaw_std: float = 0.035  # rad
+    max_position_error: float = positive(0.03, 0.3, "m", _GATE)
+    max_yaw_error: float = positive(0.035, 0.5, "rad", _GATE)  # 2 deg
+    max_position_std: float = positive(0.03, 0.3, "m", _GATE)  # worst horizontal axis
+    max_yaw_std: float = positive(0.035, 0.5, "rad", _GATE)
 
     def __post_init__(self) -> None:
-        for name, value in vars(self).items():
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a positive number")
+        check_ranges(self)
 
 
 class ResetResult(NamedTuple):

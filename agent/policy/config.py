@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args
 
 from agent.policy.objective_names import RewardBaseline, TripCredit
+from agent.ranges import bounded, check_ranges, positive
 
 Device = Literal["cpu", "cuda"]
 
@@ -97,6 +98,13 @@ class PolicyConfig:
         return 3 + self.num_primitives
 
 
+# Issue 20: online_learning_rate = 1e30 with the clip unset turned 12 of 20 tensors NaN in one update.
+# Adam's and SGD's steps on these small networks diverge long before 0.1; the defaults are 1e-3.
+_LR = "a step size; these networks diverge long before 0.1"
+_KL = "a trust region of one update; at 1000 nats it never binds (the ratio clip still does)"
+_EXPLORE = "a scale of the exploration noise; 10 x BC's spread samples only the tanh's ends"
+
+
 @dataclass(frozen=True, kw_only=True)
 class TrainerConfig:
     """Behaviour cloning and the online update.
@@ -115,32 +123,36 @@ class TrainerConfig:
 
     seed: int = 0
     # Behaviour cloning.
-    bc_learning_rate: float = 1e-3
+    bc_learning_rate: float = positive(1e-3, 0.1, "", _LR)
     bc_batch_size: int = 32
     bc_max_epochs: int = 300
     bc_patience_epochs: int = 20  # stop when the held-out loss has not improved for this many epochs
     bc_holdout_fraction: float = 0.2
-    bc_weight_decay: float = 0.0
+    bc_weight_decay: float = bounded(0.0, 0.0, 1.0, "", "a decay of 1 per step erases the weights")
     bc_label_smoothing: float = 0.0  # 0 = the paper's plain log-likelihood; see smoothed_type_log_likelihood
     bc_random_shift_px: int = 4  # random-translation augmentation of BC images (0 = off)
     # The online update after each iteration: L = L_online + alpha * L_offline.
     online_optimizer: Literal["adam", "sgd"] = "adam"
-    online_learning_rate: float = 1e-3
+    online_learning_rate: float = positive(1e-3, 0.1, "", _LR)
     # The step size of the learnable exploration (the log-std parameters of g and c) in the online
     # update; None = online_learning_rate. At the shared rate the online updates barely move sigma:
     # exploration stays where BC left it.
-    online_std_learning_rate: float | None = None
+    online_std_learning_rate: float | None = positive(None, 0.1, "", _LR)
     online_gradient_steps: int = 10
-    alpha: float = 0.1
+    alpha: float = bounded(
+        0.1, 0.0, 100.0, "", "a weight of the offline term; at 100 the online term is noise"
+    )
     offline_batch_size: int | None = None  # None = as many offline demos as online trials (the paper)
     reward_baseline: RewardBaseline = "none"
-    grad_clip_norm: float | None = 1.0  # None = unclipped
+    grad_clip_norm: float | None = positive(
+        1.0, 1000.0, "", "a gradient norm; 1 is the default"
+    )  # None = unclipped
     # Trust region of one online update: after each gradient step KL(pi_before || pi) is measured on the
     # online batch; a step that leaves the region is shrunk back into it and ends the update. The bound
     # is on the joint policy, on pi_phi (the type classifier) alone, or both. None = off (the ratio clip
     # bounds each update instead).
-    online_max_kl: float | None = None
-    online_max_type_kl: float | None = None
+    online_max_kl: float | None = positive(None, 1000.0, "nats", _KL)
+    online_max_type_kl: float | None = positive(None, 1000.0, "nats", _KL)
     # False: online updates leave the image encoder as BC trained it and fit only the heads, so an
     # update on one object's few images cannot swing the type classifier through the shared encoder,
     # even after successes of the type it had right. True: every weight, as in the paper.
@@ -150,10 +162,10 @@ class TrainerConfig:
     # once pi / pi_old > 1 + online_clip_high; None leaves that side unclipped (both None: the paper's
     # plain REINFORCE).
     online_clip_low: float | None = 0.5
-    online_clip_high: float | None = 1.0
+    online_clip_high: float | None = positive(1.0, 10.0, "", "a ratio of at most 11 per update")
     # Weight beta of a penalty beta * KL(pi_phi_before || pi_phi) on the online images: keeps the type
     # classifier where the update found it unless the rewards pull harder (0 = off).
-    online_type_kl_weight: float = 0.0
+    online_type_kl_weight: float = bounded(0.0, 0.0, 100.0, "", "a weight of a KL penalty")
     # What the R = -1 of a trial that a safety trip cut short is credited to: "joint", the whole
     # sampled action (the paper); "executed", the steps that ran; "tripped_step", only the continuous
     # choice of the step that tripped (g in the grasp, c_i in primitive i), never the types
@@ -171,10 +183,11 @@ class TrainerConfig:
     # success sets k back to 0 (`Policy.sample`). 1.0 = off (the paper). It lets a sign that BC's
     # spread seldom samples (a lever that turns the other way from every demo) be tried more often;
     # with R = -1 on every trial REINFORCE cannot widen the search by itself.
-    explore_growth: float = 1.0
-    explore_max_scale: float = 2.0
+    explore_growth: float = bounded(1.0, 1.0, 10.0, "", _EXPLORE)
+    explore_max_scale: float = bounded(2.0, 1.0, 10.0, "", _EXPLORE)
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         # NaN compares False with every bound, so each number is checked to be finite first
         for name in ("bc_learning_rate", "online_learning_rate"):
             value = getattr(self, name)

@@ -2,8 +2,20 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+from agent.arm.interface import XARM_MAX_JOINT_SPEED, XARM_MAX_TCP_SPEED
+from agent.base.interface import RANGER_MAX_ANGULAR, RANGER_MAX_LINEAR
+from agent.ranges import bounded, check_ranges, positive
+
+_BASE = "the Ranger Mini 2's ceiling (BaseLimits)"
+_ARM_TCP = "the xArm's TCP speed limit (ArmLimits)"
+_ARM_TURN = "the xArm's joint speed limit (ArmLimits)"
+_PRIMITIVE = "a primitive of the paper lasts a few seconds"
+_TIMEOUT = "an alignment or reach that takes longer has failed"
+# xArm 6 reach 0.7 m from its base (UFACTORY's datasheet; not in ../shared/specs, so UNCONFIRMED here).
+_REACH = "within the xArm 6's 0.7 m reach"
+_GAIN = "a proportional servo refreshed every 50 ms oscillates long before 20/s"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -13,62 +25,43 @@ class PrimitiveConfig:
     `arm_mount` is the arm base frame in the mobile base frame (x, y, z in m, yaw in rad).
     `grasp_offset_scale` maps g in [-1, 1]^3 to metres in the door frame (x into the door, y along it
     to the robot's left, z up). `standoff` is the distance along the heading from the base centre to the
-    grasp point once the base is aligned.
+    grasp point once the base is aligned. Each number's physical range is in docs/config-ranges.md.
     """
 
-    unlock_max_yaw_rate: float = 0.8  # rad/s
-    unlock_max_press_speed: float = 0.0  # m/s, downward while unlocking a lever
-    unlock_duration_s: float = 1.0
-    rotate_max_yaw_rate: float = 1.0  # rad/s
-    rotate_duration_s: float = 1.2
-    open_max_speed: float = 0.25  # m/s of the base along its heading
-    open_duration_s: float = 2.0
-    control_period_s: float = 0.05  # how often a held command is refreshed
-    grasp_offset_scale: tuple[float, float, float] = (0.03, 0.08, 0.04)
-    standoff: float = 0.65
-    pregrasp_distance: float = 0.08  # m before the handle along the approach
+    unlock_max_yaw_rate: float = positive(0.8, XARM_MAX_JOINT_SPEED, "rad/s", _ARM_TURN)
+    # m/s, downward while unlocking a lever
+    unlock_max_press_speed: float = bounded(0.0, 0.0, XARM_MAX_TCP_SPEED, "m/s", _ARM_TCP)
+    unlock_duration_s: float = positive(1.0, 10.0, "s", _PRIMITIVE)
+    rotate_max_yaw_rate: float = positive(1.0, XARM_MAX_JOINT_SPEED, "rad/s", _ARM_TURN)  # the tool's
+    rotate_duration_s: float = positive(1.2, 10.0, "s", _PRIMITIVE)
+    open_max_speed: float = positive(0.25, RANGER_MAX_LINEAR, "m/s", _BASE)  # of the base along its heading
+    open_duration_s: float = positive(2.0, 10.0, "s", _PRIMITIVE)
+    # how often a held command is refreshed: within the Ranger driver's default 0.2 s hold_time
+    control_period_s: float = positive(0.05, 0.2, "s", "a held command is refreshed within a hold_time")
+    grasp_offset_scale: tuple[float, float, float] = bounded(
+        (0.03, 0.08, 0.04), 0.0, 0.2, "m", "a refinement around the detected handle, not a new target"
+    )
+    standoff: float = positive(0.65, 0.9, "m", "the arm's 0.2 m mount plus its 0.7 m reach")
+    pregrasp_distance: float = bounded(0.08, 0.0, 0.3, "m", _REACH)  # before the handle along the approach
     arm_mount: tuple[float, float, float, float] = (0.20, 0.0, 0.55, 0.0)
-    base_speed: float = 0.3  # m/s while aligning
-    base_turn_rate: float = 0.6  # rad/s while aligning
-    base_gain: float = 2.0  # 1/s, proportional gain of the alignment servo
-    base_tolerance: float = 0.01  # m (and rad) at which the alignment is done
-    base_timeout_s: float = 5.0
-    arm_speed: float = 0.2  # m/s while reaching
-    arm_turn_rate: float = 1.0  # rad/s while reaching
-    arm_gain: float = 4.0  # 1/s
-    arm_tolerance: float = 0.003  # m (and 0.01 rad) at which a reach is done
-    arm_timeout_s: float = 4.0
-    grasp_settle_s: float = 0.2
-    retract_distance: float = 0.12  # m backed off along the approach after opening the hook
-    ready_position: tuple[float, float, float] = (0.47, 0.0, 0.35)  # hook in the arm frame after release
+    base_speed: float = positive(0.3, RANGER_MAX_LINEAR, "m/s", _BASE)  # while aligning
+    base_turn_rate: float = positive(0.6, RANGER_MAX_ANGULAR, "rad/s", _BASE)  # while aligning
+    base_gain: float = positive(2.0, 20.0, "1/s", _GAIN)  # proportional gain of the alignment servo
+    base_tolerance: float = positive(0.01, 0.1, "m", "the hook's clearance on a handle")  # and rad
+    base_timeout_s: float = positive(5.0, 60.0, "s", _TIMEOUT)
+    arm_speed: float = positive(0.2, XARM_MAX_TCP_SPEED, "m/s", _ARM_TCP)  # while reaching
+    arm_turn_rate: float = positive(1.0, XARM_MAX_JOINT_SPEED, "rad/s", _ARM_TURN)  # while reaching
+    arm_gain: float = positive(4.0, 20.0, "1/s", _GAIN)
+    # m (and 0.01 rad) at which a reach is done
+    arm_tolerance: float = positive(0.003, 0.05, "m", "the hook's clearance on a handle")
+    arm_timeout_s: float = positive(4.0, 60.0, "s", _TIMEOUT)
+    grasp_settle_s: float = bounded(0.2, 0.0, 5.0, "s", "a pause, not a wait")
+    # m backed off along the approach after opening the hook
+    retract_distance: float = bounded(0.12, 0.0, 0.5, "m", _REACH)
+    # hook in the arm frame after release
+    ready_position: tuple[float, float, float] = bounded((0.47, 0.0, 0.35), -0.7, 0.7, "m", _REACH)
 
     def __post_init__(self) -> None:
-        for name in (
-            "unlock_max_yaw_rate",
-            "unlock_duration_s",
-            "rotate_max_yaw_rate",
-            "rotate_duration_s",
-            "open_max_speed",
-            "open_duration_s",
-            "control_period_s",
-            "standoff",
-            "base_speed",
-            "base_turn_rate",
-            "base_gain",
-            "base_tolerance",
-            "base_timeout_s",
-            "arm_speed",
-            "arm_turn_rate",
-            "arm_gain",
-            "arm_tolerance",
-            "arm_timeout_s",
-        ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a positive number")
-        for name in ("unlock_max_press_speed", "pregrasp_distance", "grasp_settle_s", "retract_distance"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a number >= 0")
-        if len(self.grasp_offset_scale) != 3 or any(s < 0.0 for s in self.grasp_offset_scale):
+        check_ranges(self)
+        if len(self.grasp_offset_scale) != 3:
             raise ValueError(f"grasp_offset_scale = {self.grasp_offset_scale!r}: expected 3 numbers >= 0")

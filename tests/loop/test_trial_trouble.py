@@ -262,8 +262,8 @@ def test_the_loop_config_refuses_counts_below_one(bad: dict[str, int]) -> None:
     [
         ({"views": -1}, "views = -1"),
         ({"max_x_m": float("nan")}, "max_x_m = nan"),
-        ({"max_y_m": 0.5}, "expected <= 0.3 m"),
-        ({"max_yaw_rad": 0.6}, "expected <= 0.5 rad"),
+        ({"max_y_m": 0.5}, r"max_y_m = 0.5: expected \[0, 0.3\] m"),
+        ({"max_yaw_rad": 0.6}, r"max_yaw_rad = 0.6: expected \[0, 0.5\] rad"),
     ],
 )
 def test_the_view_step_config_refuses_what_is_no_small_step(bad: dict[str, float], message: str) -> None:

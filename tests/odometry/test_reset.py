@@ -189,7 +189,8 @@ def test_a_gap_without_polls_is_bridged_with_the_base_odometry_pose() -> None:
 
 def test_resetter_reports_a_reached_goal_for_the_loop() -> None:
     _, base, controller = _perfect_rig()
-    resetter = OdometryResetter(controller, TrialStartBounds(max_position_std=1.0, max_yaw_std=1.0))
+    # The loosest std gate the ranges allow: this test is about the report, not the gate.
+    resetter = OdometryResetter(controller, TrialStartBounds(max_position_std=0.3, max_yaw_std=0.5))
     report = resetter.return_to_start(Pose2D(0.3, 0.1, 0.2))
     assert report.ok
     assert len(report.covariance) == 9
