@@ -138,6 +138,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser(argv)
         args = parser.parse_args(argv)
         configure_logging(args.log_level or "INFO")
+        if args.config is not None:
+            # Every command refuses a wrong file, even one that reads none of it (issue 20: a range).
+            from agent.config import load_config  # noqa: PLC0415 (`owmm --help` stays light)
+
+            load_config(args.config)
         with stop_on_signals():
             status: int = args.func(args)
     except StopRequested as stop:

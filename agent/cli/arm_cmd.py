@@ -9,10 +9,16 @@ import time
 from pathlib import Path
 from typing import Any
 
+from agent.arm.interface import ArmLimits
 from agent.arm.thresholds import DEFAULT_PATH, load_thresholds
 from agent.arm.xarm import XArm, XArmConfig
+from agent.ranges import Range, flag, range_of
 from agent.safety import SafetyMonitor
 from agent.types import Twist3D
+
+# The sweep meets ArmLimits' ceiling (the xArm's TCP limit); the default limits then clamp it further.
+_SWEEP_SPEED = Range(0.0, range_of(ArmLimits, "max_linear_speed").high, "m/s", "the xArm's TCP speed limit")
+_RECORD_SECONDS = Range(0.0, 3600.0, "s", "a recording of nominal currents", low_open=True)
 
 
 def register(sub: Any) -> None:
@@ -20,11 +26,13 @@ def register(sub: Any) -> None:
     parser.add_argument("action", choices=["status", "record-currents"])
     parser.add_argument("--ip", default=XArmConfig().ip, help="controller address (the mock: 127.0.0.1)")
     parser.add_argument("--thresholds", type=Path, default=DEFAULT_PATH)
-    parser.add_argument("--seconds", type=float, default=5.0, help="record-currents: how long")
+    parser.add_argument(
+        "--seconds", type=flag(_RECORD_SECONDS), default=5.0, help="record-currents: how long"
+    )
     parser.add_argument("--out", type=Path, default=Path("currents.csv"), help="record-currents: CSV log")
     parser.add_argument(
         "--sweep-speed",
-        type=float,
+        type=flag(_SWEEP_SPEED),
         default=0.0,
         help="record-currents: nominal x sweep speed, m/s (0: hold still)",
     )

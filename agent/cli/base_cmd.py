@@ -11,28 +11,37 @@ from agent.base.interface import BaseLimits
 from agent.base.ranger_driver import RangerBase, RangerConfig, RangerState, Stamped
 from agent.clock import WallClock
 from agent.errors import DeviceTimeoutError
+from agent.ranges import Range, flag, range_of, symmetric
 from agent.types import BodyTwist
 
 _STOP_TIMEOUT_S = 5.0  # for the base to report standstill after the drive (it decelerates on its own)
+_DRIVE_SECONDS = Range(0.0, 10.0, "s", "a short diagnostic drive", low_open=True)
+_LISTEN_SECONDS = Range(0.0, 60.0, "s", "a wait for the bus")
 
 
 def register(sub: Any) -> None:
     parser: argparse.ArgumentParser = sub.add_parser("base", help="Ranger Mini 2 base diagnostics over CAN")
     actions = parser.add_subparsers(dest="base_action", metavar="ACTION", required=True)
     status = actions.add_parser("status", help="listen (sending nothing) and print the decoded state")
-    status.add_argument("--listen", type=float, default=0.5, help="seconds to listen before printing")
+    status.add_argument(
+        "--listen", type=flag(_LISTEN_SECONDS), default=0.5, help="seconds to listen before printing"
+    )
     status.add_argument(
         "--wait",
-        type=float,
+        type=flag(_LISTEN_SECONDS),
         default=3.0,
         help="seconds to wait beyond --listen for the first 0x211 and 0x291 (a slow or loaded bus)",
     )
     drive = actions.add_parser("drive", help="take control and hold a body twist for some seconds")
-    drive.add_argument("--vx", type=float, default=0.0, help="m/s forward")
-    drive.add_argument("--vy", type=float, default=0.0, help="m/s left")
-    drive.add_argument("--wz", type=float, default=0.0, help="rad/s counter-clockwise")
-    drive.add_argument("--seconds", type=float, required=True)
-    drive.add_argument("--max-speed", type=float, default=0.3, help="m/s limit for this drive")
+    # The same ceilings as the config's BaseLimits (docs/config-ranges.md): argparse refuses a flag
+    # outside them with exit 2, before anything is sent.
+    linear = range_of(BaseLimits, "max_linear_speed")
+    angular = range_of(BaseLimits, "max_angular_speed")
+    drive.add_argument("--vx", type=flag(symmetric(linear)), default=0.0, help="m/s forward")
+    drive.add_argument("--vy", type=flag(symmetric(linear)), default=0.0, help="m/s left")
+    drive.add_argument("--wz", type=flag(symmetric(angular)), default=0.0, help="rad/s counter-clockwise")
+    drive.add_argument("--seconds", type=flag(_DRIVE_SECONDS), required=True)
+    drive.add_argument("--max-speed", type=flag(linear), default=0.3, help="m/s limit for this drive")
     for p in (status, drive):
         p.add_argument("--interface", default="socketcan")
         p.add_argument("--channel", default="can0")
@@ -55,8 +64,6 @@ def run_status(args: argparse.Namespace) -> int:
 
 
 def run_drive(args: argparse.Namespace) -> int:
-    if args.seconds <= 0.0:
-        raise SystemExit("--seconds must be positive")
     limits = BaseLimits(max_linear_speed=args.max_speed)
     config = RangerConfig(interface=args.interface, channel=args.channel, limits=limits)
     clock = WallClock()

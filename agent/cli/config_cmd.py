@@ -1,8 +1,13 @@
-"""`owmm config check|show`: validate a config file, or print the effective config as TOML."""
+"""`owmm config check|show`: validate a config file (and a hardware file), or print the effective config.
+
+Both files are checked as every command loads them: unknown keys, types, and each number's physical
+range (docs/config-ranges.md); a `ConfigError` names the key, the value and the range (exit 2).
+"""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from agent.config import load_config, to_mapping
@@ -12,13 +17,22 @@ from agent.config.loader import UNSET
 def register(sub: Any) -> None:
     parser: argparse.ArgumentParser = sub.add_parser("config", help="validate or show the agent config")
     parser.add_argument("action", choices=["check", "show"])
+    parser.add_argument(
+        "--hardware-config", type=Path, help="also check this hardware TOML file (the drivers' settings)"
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
+    if args.hardware_config is not None:
+        from agent.hardware import load_hardware_config  # noqa: PLC0415 (the drivers only when asked)
+
+        load_hardware_config(args.hardware_config)
     if args.action == "check":
         print(f"config OK: {args.config or '<defaults: simulated robot>'}")
+        if args.hardware_config is not None:
+            print(f"hardware config OK: {args.hardware_config}")
         return 0
     print(_to_toml(to_mapping(config)))
     return 0

@@ -104,6 +104,13 @@ def open_robot(config: AgentConfig, *, object_id: str, hardware_config: Path | N
     return factory(object_id=object_id, seed=config.robot.seed)
 
 
+def check_hardware_config(config: AgentConfig, hardware_config: Path | None) -> None:
+    """Load (and so check) the hardware file up front: a wrong one exits 2 before a lock is taken or a
+    run folder is written. `open_robot` reads it again when the robot is built."""
+    if config.robot.backend == "hardware" and hardware_config is not None:
+        importlib.import_module("agent.hardware").load_hardware_config(hardware_config)
+
+
 def _with_overrides(config: AgentConfig, args: argparse.Namespace) -> AgentConfig:
     adapt = config.adapt
     changes: dict[str, Any] = {}
@@ -155,6 +162,7 @@ def run_train_bc(args: argparse.Namespace) -> int:
 
 def run_adapt(args: argparse.Namespace) -> int:
     config = _with_overrides(load_config(args.config), args)
+    check_hardware_config(config, args.hardware_config)
     run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
     if not RUN_ID.fullmatch(run_dir.name):
         raise ConfigError(f"--run-dir {run_dir}: its name is the run id: letters, digits, '.', '_', '-' only")
@@ -249,6 +257,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from agent.policy.trainer import PolicyTrainer  # noqa: PLC0415
 
     config = _with_overrides(load_config(args.config), args)
+    check_hardware_config(config, args.hardware_config)
     with tempfile.TemporaryDirectory(prefix="owmm-eval-") as scratch:  # the trainer writes nothing there
         trainer = PolicyTrainer(config.policy, config.trainer, Path(scratch))
         trainer.restore(args.checkpoint)
