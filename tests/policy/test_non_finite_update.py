@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +18,20 @@ from tests.policy.bandit import noisy_demos, render, tiny_policy_config
 
 pytestmark = pytest.mark.unit
 
+
+def _past_its_range(config: TrainerConfig, **values: object) -> TrainerConfig:
+    """`config` with `values` set past their physical ranges, which construction refuses (and so does
+    every config file: tests/unit/test_config_bounds.py). The trainer's own guard must hold even so:
+    an in-range step can diverge too, on data no range foresaw."""
+    unchecked = dataclasses.replace(config)
+    for name, value in values.items():
+        object.__setattr__(unchecked, name, value)
+    return unchecked
+
+
 # The issue's scenario: a step size of 1e30 and no gradient clip.
-DIVERGING = TrainerConfig(
-    bc_max_epochs=3, online_gradient_steps=3, online_learning_rate=1e30, grad_clip_norm=None
+DIVERGING = _past_its_range(
+    TrainerConfig(bc_max_epochs=3, online_gradient_steps=3, grad_clip_norm=None), online_learning_rate=1e30
 )
 
 
