@@ -294,10 +294,10 @@ def _policy_kl(
 def test_the_trust_region_bounds_the_kl_of_an_update_and_ends_it_early(
     tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
 ) -> None:
-    # A large step (SGD at lr 1, unclipped) leaves any small trust region after its first step; the
-    # step is shrunk back inside and the update ends there.
+    # A large step (SGD at the range's ceiling, unclipped) leaves any small trust region after its first
+    # step; the step is shrunk back inside and the update ends there.
     max_kl = 0.01
-    changes = {"online_optimizer": "sgd", "online_learning_rate": 1.0, "grad_clip_norm": None}
+    changes = {"online_optimizer": "sgd", "online_learning_rate": 0.1, "grad_clip_norm": None}
     free = _trainer(tmp_path / "free", bc_checkpoint, online_gradient_steps=3, **changes)
     trials = _trials(free, 6)
     batch, _ = trials_to_batch(trials, free.policy_config)
@@ -342,7 +342,7 @@ def test_a_trust_region_on_the_type_classifier_alone_bounds_its_kl(
     tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
 ) -> None:
     max_type_kl = 1e-3
-    changes = {"online_optimizer": "sgd", "online_learning_rate": 1.0, "grad_clip_norm": None}
+    changes = {"online_optimizer": "sgd", "online_learning_rate": 0.1, "grad_clip_norm": None}
     trainer = _trainer(tmp_path / "run", bc_checkpoint, online_max_type_kl=max_type_kl, **changes)
     trials = _trials(trainer, 6)
     batch, _ = trials_to_batch(trials, trainer.policy_config)
