@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Literal
 
 from agent.camera.interface import Camera, RGBDFrame
@@ -123,47 +123,31 @@ class TapHub(Tap):
             self.errors += 1
         log.exception("tap %s failed on %s (the trial goes on)", type(tap).__name__, what)
 
-    def camera_frame(self, frame: RGBDFrame) -> None:
+    def _each(self, what: str, call: Callable[[Tap], object]) -> None:
+        """`call(tap)` for every attached tap; one that raises is logged and counted, the rest still run."""
         for tap in self._taps:
             try:
-                tap.camera_frame(frame)
+                call(tap)
             except Exception:
-                self._failed(tap, "camera_frame")
+                self._failed(tap, what)
+
+    def camera_frame(self, frame: RGBDFrame) -> None:
+        self._each("camera_frame", lambda tap: tap.camera_frame(frame))
 
     def visual_odometry(self, sample: VisualOdometrySample) -> None:
-        for tap in self._taps:
-            try:
-                tap.visual_odometry(sample)
-            except Exception:
-                self._failed(tap, "visual_odometry")
+        self._each("visual_odometry", lambda tap: tap.visual_odometry(sample))
 
     def wheel_odometry(self, odom: WheelOdometry) -> None:
-        for tap in self._taps:
-            try:
-                tap.wheel_odometry(odom)
-            except Exception:
-                self._failed(tap, "wheel_odometry")
+        self._each("wheel_odometry", lambda tap: tap.wheel_odometry(odom))
 
     def fused_estimate(self, estimate: PoseEstimate) -> None:
-        for tap in self._taps:
-            try:
-                tap.fused_estimate(estimate)
-            except Exception:
-                self._failed(tap, "fused_estimate")
+        self._each("fused_estimate", lambda tap: tap.fused_estimate(estimate))
 
     def joint_currents(self, sample: JointCurrents) -> None:
-        for tap in self._taps:
-            try:
-                tap.joint_currents(sample)
-            except Exception:
-                self._failed(tap, "joint_currents")
+        self._each("joint_currents", lambda tap: tap.joint_currents(sample))
 
     def base_command(self, stamp_ns: int, twist: BodyTwist) -> None:
-        for tap in self._taps:
-            try:
-                tap.base_command(stamp_ns, twist)
-            except Exception:
-                self._failed(tap, "base_command")
+        self._each("base_command", lambda tap: tap.base_command(stamp_ns, twist))
 
     def arm_command(
         self,
@@ -175,52 +159,39 @@ class TapHub(Tap):
         duration_s: float = 0.0,
         opening: float = float("nan"),
     ) -> None:
-        for tap in self._taps:
-            try:
-                tap.arm_command(
-                    stamp_ns, kind, twist=twist, frame=frame, duration_s=duration_s, opening=opening
-                )
-            except Exception:
-                self._failed(tap, "arm_command")
+        self._each(
+            "arm_command",
+            lambda tap: tap.arm_command(
+                stamp_ns, kind, twist=twist, frame=frame, duration_s=duration_s, opening=opening
+            ),
+        )
 
     def can_frame(
         self, stamp_ns: int, can_id: int, data: bytes, *, direction: CanDirection, is_extended: bool = False
     ) -> None:
-        for tap in self._taps:
-            try:
-                tap.can_frame(stamp_ns, can_id, data, direction=direction, is_extended=is_extended)
-            except Exception:
-                self._failed(tap, "can_frame")
+        self._each(
+            "can_frame",
+            lambda tap: tap.can_frame(stamp_ns, can_id, data, direction=direction, is_extended=is_extended),
+        )
 
     def event(self, stamp_ns: int, kind: str, payload: Mapping[str, object]) -> None:
-        for tap in self._taps:
-            try:
-                tap.event(stamp_ns, kind, payload)
-            except Exception:
-                self._failed(tap, "event")
+        self._each("event", lambda tap: tap.event(stamp_ns, kind, payload))
 
     def trial_started(self, *, run_dir: Path, run_id: str, trial_index: int, stamp_ns: int) -> None:
-        for tap in self._taps:
-            try:
-                tap.trial_started(run_dir=run_dir, run_id=run_id, trial_index=trial_index, stamp_ns=stamp_ns)
-            except Exception:
-                self._failed(tap, "trial_started")
+        self._each(
+            "trial_started",
+            lambda tap: tap.trial_started(
+                run_dir=run_dir, run_id=run_id, trial_index=trial_index, stamp_ns=stamp_ns
+            ),
+        )
 
     def trial_ended(self, record: TrialRecord) -> tuple[str, ...]:
         recorded: list[str] = []
-        for tap in self._taps:
-            try:
-                recorded.extend(tap.trial_ended(record))
-            except Exception:
-                self._failed(tap, "trial_ended")
+        self._each("trial_ended", lambda tap: recorded.extend(tap.trial_ended(record)))
         return tuple(recorded)
 
     def trial_aborted(self, stamp_ns: int, reason: str) -> None:
-        for tap in self._taps:
-            try:
-                tap.trial_aborted(stamp_ns, reason)
-            except Exception:
-                self._failed(tap, "trial_aborted")
+        self._each("trial_aborted", lambda tap: tap.trial_aborted(stamp_ns, reason))
 
 
 class TappedCamera(Camera):
