@@ -18,7 +18,6 @@ import logging
 import sys
 from pathlib import Path
 
-from agent.camera.interface import RGBDFrame
 from agent.config import AgentConfig
 from agent.config.loader import from_mapping, load_toml
 from agent.hardware import HardwareConfig, VisualOdometrySelection, open_hardware_robot
@@ -28,12 +27,13 @@ from agent.odometry.fusion import OdometryFilter
 from agent.odometry.reset import ReturnToStart
 from agent.odometry.resetter import OdometryResetter
 from agent.primitives.executor import PrimitiveExecutor
-from agent.rewards.interface import RewardOutcome, RewardRequest, RewardSource
+from agent.rewards.interface import RewardSource
 from agent.robot import Robot
 from agent.service.exits import EXIT_DONE
 from agent.service.stop import StopRequested, stop_on_signals
 from agent.trials.record import SampledAction
-from agent.types import GraspTarget, PrimitiveType
+from agent.types import PrimitiveType
+from tests.e2e.stand_ins import FixedGraspTarget, FixedReward
 from tests.loop.fakes import ScriptedPolicy
 
 CONFIG_PATH = Path(__file__).resolve().parent / "hardware_shims.toml"
@@ -46,20 +46,6 @@ OPEN_FORWARD = SampledAction(
     log_prob_params=0.0,
     policy_version=0,
 )
-# test_loop_on_shims.py's: 6 cm ahead of the mock arm's power-on tool point.
-GRASP = GraspTarget(p_base=(0.65, 0.0, 0.956), n_base=(-1.0, 0.0, 0.0), source="fixed-test-target")
-
-
-class FixedGraspTarget:
-    def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
-        return GRASP
-
-
-class FixedReward(RewardSource):
-    name = "fixed-test-reward"
-
-    def _get_reward(self, request: RewardRequest) -> RewardOutcome:
-        return RewardOutcome(value=0, source=self.name, reason="the e2e test's fixed reward")
 
 
 def _loop(robot: Robot, config: AgentConfig, run_dir: Path, reward: RewardSource) -> AdaptationLoop:

@@ -16,26 +16,21 @@ from pathlib import Path
 import pytest
 
 from agent.adapters import build_adaptation_loop
-from agent.camera.interface import RGBDFrame
 from agent.config import AgentConfig
 from agent.hardware import HardwareConfig, VisualOdometrySelection, open_hardware_robot
 from agent.loop import LoopConfig
-from agent.rewards.interface import RewardOutcome, RewardRequest, RewardSource
-from agent.robot import Robot
 from agent.trials import TrialStore
 from agent.trials.record import SampledAction
-from agent.types import GraspTarget, PrimitiveType
+from agent.types import PrimitiveType
 from firmware_shims.xarm.process import MockProcess
 from tests.e2e.shims import RangerEmulatorProcess, close_within
+from tests.e2e.stand_ins import FixedGraspTarget, FixedReward
 from tests.loop.fakes import ScriptedPolicy
 
 # One trial takes about 20 s inside User-Mode Linux; a hang must end in a traceback well before the
 # runner's own per-test limit.
 pytestmark = [pytest.mark.vcan, pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(240)]
 
-# 6 cm ahead of the mock arm's power-on tool point (0.39, 0, 0.41 m in the arm frame), through the
-# default arm mount (0.20, 0, 0.55 m): the base is already aligned and the reach is short.
-GRASP = GraspTarget(p_base=(0.65, 0.0, 0.956), n_base=(-1.0, 0.0, 0.0), source="fixed-test-target")
 OPEN_FORWARD = SampledAction(
     types=(PrimitiveType.OPEN,),
     grasp_offset=(0.0, 0.0, 0.0),
@@ -44,18 +39,6 @@ OPEN_FORWARD = SampledAction(
     log_prob_params=0.0,
     policy_version=0,
 )
-
-
-class FixedGraspTarget:
-    def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
-        return GRASP
-
-
-class FixedReward(RewardSource):
-    name = "fixed-test-reward"
-
-    def _get_reward(self, request: RewardRequest) -> RewardOutcome:
-        return RewardOutcome(value=0, source=self.name, reason="the e2e test's fixed reward")
 
 
 def test_one_full_trial_runs_on_the_shims_and_is_recorded(
