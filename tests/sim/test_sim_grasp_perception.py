@@ -41,7 +41,7 @@ def test_the_harness_depth_noise_is_a_d435s_at_640_by_480() -> None:
 
 def test_the_perception_config_file_passes_config_check(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(REPO)  # its calibration path is relative to the repository root
-    assert config_cmd.run(argparse.Namespace(config=CONFIG, action="check")) == 0
+    assert config_cmd.run(argparse.Namespace(config=CONFIG, action="check", hardware_config=None)) == 0
 
 
 def test_the_perception_config_selects_perception_targets() -> None:
