@@ -25,7 +25,6 @@ from agent.robot import Robot
 from agent.safety import JointCurrents, SafetyMonitor
 from agent.types import BodyTwist, GraspTarget, Pose2D, Pose3D, Twist3D
 from harness.catalogue import get_object
-from harness.objects import HANDLE_LINK, LEAF_LINK
 from harness.odometry_sim import SimulatedVisualOdometry, VisualOdometryErrorParams
 from harness.render import CameraModel, render_rgbd
 from harness.world import SimWorld, WorldConfig
@@ -236,7 +235,7 @@ class SimCamera(Camera):
     @property
     def link_ids(self) -> dict[str, int]:
         """Link indices within the object body: the leaf (door or drawer front) and the handle."""
-        return {"leaf": LEAF_LINK, "handle": HANDLE_LINK}
+        return {"leaf": self.world.leaf_link, "handle": self.world.handle_link}
 
 
 class SimAccess:

@@ -9,7 +9,7 @@ the lever and knob. The latch, the closer and the handle spring are driven by `h
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -17,6 +17,29 @@ import numpy as np
 Category = Literal["A", "B", "C", "D"]
 CATEGORIES: tuple[Category, ...] = ("A", "B", "C", "D")
 Rgba = tuple[float, float, float, float]
+Vec3T = tuple[float, float, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeshObject:
+    """An object with a URDF of its own (`harness.partnet`) instead of one that `to_urdf` draws.
+
+    `urdf` is the document to load (mesh paths absolute, sizes already in metres); the base goes at
+    `base_position` / `base_orientation` (xyzw) so that the chosen leaf meets the object-frame
+    conventions above. Handle geometry is given in the handle link's frame.
+    """
+
+    source: str  # where it came from, for people
+    urdf: str = field(repr=False)
+    base_position: Vec3T
+    base_orientation: tuple[float, float, float, float]
+    leaf_link: int  # pybullet index of the chosen joint (= its child link)
+    handle_link: int  # the link the handle is on (the leaf itself when the handle is part of its mesh)
+    leaf_zero: float  # joint position of the closed leaf
+    handle_centre: Vec3T  # the graspable bar's centre, handle-link frame
+    handle_direction: Vec3T  # its unit direction, handle-link frame
+    handle_half_length: float
+    locked: tuple[tuple[int, float], ...]  # (joint index, closed position) of every other moving joint
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,6 +79,7 @@ class ObjectSpec:
     handle_rgba: Rgba
     wall_rgba: Rgba
     stripes: int  # texture: 0 plain, else number of wood-grain stripes on the leaf
+    mesh: MeshObject | None = None  # None: drawn by `to_urdf`; else loaded from its own URDF
 
     @property
     def prismatic(self) -> bool:

@@ -15,7 +15,6 @@ import numpy.typing as npt
 import pybullet as p
 
 from agent.camera.interface import CameraIntrinsics
-from harness.objects import HANDLE_LINK, LEAF_LINK
 from harness.world import SimWorld
 
 # Segmentation labels of `render_rgbd`.
@@ -115,6 +114,7 @@ def render_rgbd(
     labels[(body == world.arm) | (body == world.base_body)] = LABELS["robot"]
     obj = body == world.obj
     labels[obj] = LABELS["frame"]
-    labels[obj & (link == LEAF_LINK)] = LABELS["leaf"]
-    labels[obj & (link == HANDLE_LINK)] = LABELS["handle"]
+    labels[obj & (link == world.leaf_link)] = LABELS["leaf"]
+    if world.handle_link != world.leaf_link:  # a handle in the leaf's own mesh has no label of its own
+        labels[obj & (link == world.handle_link)] = LABELS["handle"]
     return rgb, depth.astype(np.float32), labels

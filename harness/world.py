@@ -32,6 +32,7 @@ GRIPPER_JOINTS = (8, 9, 10, 11, 12, 13)
 TOOL_LINK = 7  # xarm_gripper_base_link, on the flange
 ARM_MAX_TORQUE = (50.0, 50.0, 32.0, 32.0, 32.0, 20.0)  # N m, from the URDF
 BASE_SIZE = (0.74, 0.50, 0.35)  # Ranger Mini 2 footprint and body height, m
+LOCK_FORCE = 1.0e4  # N m (N): what holds a real object's other doors and drawers shut
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -107,10 +108,24 @@ class SimWorld:
         )
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
         self.plane = p.loadURDF("plane.urdf", physicsClientId=c)
+        mesh = spec.mesh
+        # Link indices of the leaf and the handle, and the leaf's closed joint position.
+        self.leaf_link = LEAF_LINK if mesh is None else mesh.leaf_link
+        self.handle_link = HANDLE_LINK if mesh is None else mesh.handle_link
+        self._leaf_zero = 0.0 if mesh is None else mesh.leaf_zero
         with tempfile.TemporaryDirectory(prefix="owmm-obj-") as tmp:
             path = Path(tmp) / "object.urdf"
-            path.write_text(to_urdf(spec))
-            self.obj = p.loadURDF(str(path), useFixedBase=True, physicsClientId=c)
+            path.write_text(to_urdf(spec) if mesh is None else mesh.urdf)
+            if mesh is None:
+                self.obj = p.loadURDF(str(path), useFixedBase=True, physicsClientId=c)
+            else:
+                self.obj = p.loadURDF(
+                    str(path),
+                    list(mesh.base_position),
+                    list(mesh.base_orientation),
+                    useFixedBase=True,
+                    physicsClientId=c,
+                )
         self._setup_object_joints()
         # Nothing touches anything: the robot meets the object only through the hook's constraints.
         for link in range(-1, p.getNumJoints(self.obj, physicsClientId=c)):
@@ -186,21 +201,39 @@ class SimWorld:
 
     def _setup_object_joints(self) -> None:
         c, s = self.cid, self.spec
-        p.changeDynamics(self.obj, LEAF_LINK, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
-        for link in (LEAF_LINK, HANDLE_LINK):
+        leaf = self.leaf_link
+        p.changeDynamics(self.obj, leaf, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        for link in (leaf, self.handle_link):
             p.setJointMotorControl2(
                 self.obj, link, p.VELOCITY_CONTROL, targetVelocity=0.0, force=0.0, physicsClientId=c
             )
+        if s.mesh is not None:
+            p.resetJointState(self.obj, leaf, self._leaf_zero, 0.0, physicsClientId=c)
+            # The other doors and drawers of a real object stay shut: a position motor far stronger
+            # than anything in the scene (nothing but gravity acts on them; the hook holds only the leaf).
+            for joint, closed in s.mesh.locked:
+                p.resetJointState(self.obj, joint, closed, 0.0, physicsClientId=c)
+                p.setJointMotorControl2(
+                    self.obj,
+                    joint,
+                    p.POSITION_CONTROL,
+                    targetPosition=closed,
+                    positionGain=1.0,
+                    force=LOCK_FORCE,
+                    physicsClientId=c,
+                )
         self._leaf_friction = s.hinge_friction
+        self._leaf_rest_rot = _quat_to_matrix(self._link_frame(self.obj, leaf)[1])
 
     def opening(self) -> float:
         """Hinge angle (rad) or drawer travel (m) of the leaf: the success signal's only input."""
-        return float(p.getJointState(self.obj, LEAF_LINK, physicsClientId=self.cid)[0])
+        q = float(p.getJointState(self.obj, self.leaf_link, physicsClientId=self.cid)[0])
+        return q - self._leaf_zero
 
     def handle_angle(self) -> float:
         if self.spec.category not in ("A", "B"):
             return 0.0
-        return float(p.getJointState(self.obj, HANDLE_LINK, physicsClientId=self.cid)[0])
+        return float(p.getJointState(self.obj, self.handle_link, physicsClientId=self.cid)[0])
 
     def _object_forces(self) -> None:
         """Latch, closer, friction and handle spring: joint motors with bounded torque."""
@@ -216,7 +249,7 @@ class SimWorld:
             # Return spring: a bounded torque towards rest.
             p.setJointMotorControl2(
                 self.obj,
-                HANDLE_LINK,
+                self.handle_link,
                 p.POSITION_CONTROL,
                 targetPosition=0.0,
                 positionGain=0.05,
@@ -226,18 +259,18 @@ class SimWorld:
         if self.latched:
             p.setJointMotorControl2(
                 self.obj,
-                LEAF_LINK,
+                self.leaf_link,
                 p.POSITION_CONTROL,
-                targetPosition=0.0,
+                targetPosition=self._leaf_zero,
                 force=s.latch_strength,
                 physicsClientId=c,
             )
         elif q < s.closer_zone and s.closer_torque > 0.0:
             p.setJointMotorControl2(
                 self.obj,
-                LEAF_LINK,
+                self.leaf_link,
                 p.POSITION_CONTROL,
-                targetPosition=0.0,
+                targetPosition=self._leaf_zero,
                 positionGain=0.02,
                 force=s.closer_torque + s.hinge_friction,
                 physicsClientId=c,
@@ -245,7 +278,7 @@ class SimWorld:
         else:
             p.setJointMotorControl2(
                 self.obj,
-                LEAF_LINK,
+                self.leaf_link,
                 p.VELOCITY_CONTROL,
                 targetVelocity=0.0,
                 force=s.hinge_friction,
@@ -255,17 +288,21 @@ class SimWorld:
     def close_object(self) -> None:
         """Put the leaf and handle back at rest and latch (the scripted close routine's end state)."""
         self.release_grasp()
-        for link in (LEAF_LINK, HANDLE_LINK):
-            if link == HANDLE_LINK and self.spec.category not in ("A", "B"):
-                continue
-            p.resetJointState(self.obj, link, 0.0, 0.0, physicsClientId=self.cid)
+        p.resetJointState(self.obj, self.leaf_link, self._leaf_zero, 0.0, physicsClientId=self.cid)
+        if self.spec.category in ("A", "B"):
+            p.resetJointState(self.obj, self.handle_link, 0.0, 0.0, physicsClientId=self.cid)
         self.latched = self.spec.category in ("A", "B")
         self.max_opening = 0.0
 
     def leaf_normal_world(self) -> Vec3:
         """Unit normal of the leaf's outer face (towards the robot when closed), world frame."""
-        _, orn = self._link_frame(self.obj, LEAF_LINK)
-        return _quat_to_matrix(orn) @ np.array([-1.0, 0.0, 0.0])
+        _, orn = self._link_frame(self.obj, self.leaf_link)
+        normal = _quat_to_matrix(orn) @ np.array([-1.0, 0.0, 0.0])
+        if self.spec.mesh is not None:
+            # A real leaf's link frame is the dataset's, not ours: the closed face's normal is -x of
+            # the object frame, turned by how far the leaf has turned since.
+            normal = _quat_to_matrix(orn) @ (self._leaf_rest_rot.T @ np.array([-1.0, 0.0, 0.0]))
+        return normal
 
     def close(self) -> None:
         """Disconnect the physics client; idempotent."""
@@ -461,6 +498,11 @@ class SimWorld:
         """The graspable segment: centre, unit direction and half length, in world coordinates."""
         s = self.spec
         so = s.handle_standoff
+        if s.mesh is not None:
+            _, orn = self._link_frame(self.obj, self.handle_link)
+            centre = self.object_point_world(self.handle_link, s.mesh.handle_centre)
+            direction = _quat_to_matrix(orn) @ np.asarray(s.mesh.handle_direction)
+            return centre, direction, s.mesh.handle_half_length
         if s.category == "A":
             centre_local = (-so, s.lever_dir * s.handle_length / 2.0, 0.0)
             direction_local, half = (0.0, 1.0, 0.0), s.handle_length / 2.0
@@ -468,8 +510,8 @@ class SimWorld:
             centre_local, direction_local, half = (-so, 0.0, 0.0), (0.0, 0.0, 1.0), s.handle_length / 2.0
         else:
             centre_local, direction_local, half = (-so, 0.0, 0.0), (0.0, 1.0, 0.0), s.handle_length / 2.0
-        _, orn = self._link_frame(self.obj, HANDLE_LINK)
-        centre = self.object_point_world(HANDLE_LINK, centre_local)
+        _, orn = self._link_frame(self.obj, self.handle_link)
+        centre = self.object_point_world(self.handle_link, centre_local)
         direction = _quat_to_matrix(orn) @ np.asarray(direction_local)
         return centre, direction, half
 
@@ -504,7 +546,7 @@ class SimWorld:
 
     def _make_anchors(self, tcp: Vec3, force: float) -> None:
         """Two force-bounded point constraints, above and below the hook centre."""
-        hpos, horn = self._com_frame(self.obj, HANDLE_LINK)
+        hpos, horn = self._com_frame(self.obj, self.handle_link)
         hrot = _quat_to_matrix(horn)
         lpos, lorn = self._com_frame(self.arm, TOOL_LINK)
         lrot = _quat_to_matrix(lorn)
@@ -520,7 +562,7 @@ class SimWorld:
                 self.arm,
                 TOOL_LINK,
                 self.obj,
-                HANDLE_LINK,
+                self.handle_link,
                 p.JOINT_POINT2POINT,
                 [0, 0, 0],
                 parent_local.tolist(),
@@ -561,7 +603,7 @@ class SimWorld:
         """Per anchor: handle-side point minus hook-side point, world frame."""
         lpos, lorn = self._com_frame(self.arm, TOOL_LINK)
         lrot = _quat_to_matrix(lorn)
-        hpos, horn = self._com_frame(self.obj, HANDLE_LINK)
+        hpos, horn = self._com_frame(self.obj, self.handle_link)
         hrot = _quat_to_matrix(horn)
         out = []
         for parent, child in zip(self._grasp_parent, self._grasp_child, strict=True):
