@@ -30,10 +30,12 @@ opens C and D wide in its first OPEN (`harness.expert.aimed_open`), so the demos
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import lru_cache
 
 from harness.objects import ObjectSpec, Rgba, finish, generate
 
 CATALOGUE_VERSION = 4
+PARTNET_PREFIX = "partnet:"
 
 _TRAIN_SEEDS = {"A": (11, 12, 13), "B": (21, 22, 23), "C": (31, 32, 33), "D": (41, 42, 43)}
 
@@ -156,8 +158,25 @@ TEST_OBJECTS: tuple[str, ...] = tuple(k for k in CATALOGUE if not k.startswith("
 
 
 def get_object(object_id: str) -> ObjectSpec:
-    """The catalogue entry `object_id` (e.g. "A1", "train-C2"); `KeyError` naming the choices."""
+    """The catalogue entry `object_id` (e.g. "A1", "train-C2"), or a PartNet-Mobility object named
+    by path (`partnet:DIR[:LINK]`, `harness.partnet`); `KeyError` naming the choices.
+
+    This is the one place every command resolves an object name."""
+    if object_id.startswith(PARTNET_PREFIX):
+        return _partnet(object_id)
     try:
         return CATALOGUE[object_id]
     except KeyError:
         raise KeyError(f"object {object_id!r}: expected one of {sorted(CATALOGUE)}") from None
+
+
+@lru_cache(maxsize=16)
+def _partnet(name: str) -> ObjectSpec:
+    """Load (once per process) a PartNet-Mobility object; a folder that cannot be used is `KeyError`."""
+    from harness.partnet import PartNetError, PartNetOptions, load_partnet, parse_name  # noqa: PLC0415
+
+    try:
+        folder, link = parse_name(name)
+        return load_partnet(folder, PartNetOptions(link=link), object_id=name)
+    except PartNetError as err:
+        raise KeyError(f"object {name!r}: {err}") from err

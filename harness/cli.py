@@ -23,7 +23,11 @@ def register(sub: Any) -> None:
     sim = sub.add_parser("sim", help="the simulated world: pictures of trials")
     kinds = sim.add_subparsers(dest="sim_command", metavar="SIMCOMMAND", required=True)
     show = kinds.add_parser("show", help="run one expert trial and save a picture of it (and a GIF)")
-    show.add_argument("--object", required=True, help=f"catalogue object, one of {sorted(CATALOGUE)}")
+    show.add_argument(
+        "--object",
+        required=True,
+        help=f"catalogue object, one of {sorted(CATALOGUE)}, or partnet:DIR[:LINK]",
+    )
     show.add_argument("--out", type=Path, required=True, help="PNG to write")
     show.add_argument("--seed", type=int, default=0)
     show.add_argument("--gif", action="store_true", help="also write a short animation beside the PNG")
