@@ -15,19 +15,18 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, TypeVar
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agent.camera.interface import RGBDFrame
 from agent.episodes import Episode
-from agent.errors import ConfigError, DataError, SafetyTripError
+from agent.errors import ConfigError, DataError
 from agent.loop import AdaptationLoop, ConsecutiveFailuresError, LoopProgress, PrivilegedGraspTargets
 from agent.loop.config import policy_rng, start_pose_for
-from agent.loop.grasp import perceive_from_views
-from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource
+from agent.loop.protocols import Executor, GraspTargetSource
+from agent.loop.trial import NotRun, TrialSteps
 from agent.odometry.config import OdometryConfig
 from agent.odometry.fused import FusedOdometry
 from agent.odometry.fusion import OdometryFilter
@@ -42,18 +41,15 @@ from agent.policy.trainer import PolicyTrainer
 from agent.primitives.executor import PrimitiveExecutor
 from agent.recorder.messages import StaticTransform
 from agent.recorder.recorder import FlightRecorder
-from agent.rewards.interface import RewardRequest, RewardSource
+from agent.rewards.interface import RewardSource
 from agent.robot import Robot
-from agent.safety import SafetyEvent
-from agent.trials.record import FAILED_REWARD_SOURCE, ResetReport, SampledAction
+from agent.trials.record import FAILED_REWARD_SOURCE, CloseReport, ResetReport, SampledAction
 from agent.types import GraspTarget
 
 if TYPE_CHECKING:
     from agent.config import AgentConfig
 
 log = logging.getLogger(__name__)
-
-T = TypeVar("T")
 
 
 def resetter_for_robot(robot: Robot, config: OdometryConfig) -> OdometryResetter:
@@ -179,9 +175,10 @@ def build_adaptation_loop(
 
 @dataclass(frozen=True, kw_only=True)
 class EvalTrial:
-    """One evaluation trial: the reward (-1 on a safety trip) and what was done. A failed trial (no
-    grasp target from any view: `failure` says why) did nothing: reward 0 from the loop, no types,
-    params or grasp offset, and `reset_ok` False (no return to start ran)."""
+    """One evaluation trial: the reward (-1 on a safety trip), what was done and how the object was
+    closed after it (`close`, None when it needed none). A failed trial (no grasp target from any view,
+    or a robot that could not be made ready: `failure` says why) did nothing: reward 0 as in the loop,
+    no types, params or grasp offset, and `reset_ok` False (no return to start ran)."""
 
     index: int
     reward: int | None
@@ -193,6 +190,7 @@ class EvalTrial:
     reset_ok: bool
     policy_version: int
     failure: str | None = None
+    close: CloseReport | None = None
 
 
 def evaluate_policy(
@@ -208,42 +206,53 @@ def evaluate_policy(
     grasp_targets: GraspTargetSource | None = None,
     on_trial: Callable[[EvalTrial], None] | None = None,
 ) -> list[EvalTrial]:
-    """Run `trials` trials of a fixed policy (no update): the adaptation loop's trial without learning.
+    """Run `trials` trials of a fixed policy (no update): the adaptation loop's trial (`TrialSteps`, the
+    same readiness gate, views, resets, reward and close) without learning.
 
     Start poses are perturbed as in the loop, seeded by `seed`; `greedy` takes the mode of every
-    distribution instead of a sample. A safety trip stops arm and base, earns -1, and is cleared. A start
-    without a grasp target is looked at again from fresh views as in the loop, then scored as a failed
-    trial (reward 0) and the evaluation goes on; `[adapt] max_consecutive_failed_trials` of them in a row
-    stop it (`ConsecutiveFailuresError`, a `RunStoppedError`).
+    distribution instead of a sample. A safety trip stops arm and base, earns -1, and is cleared. A trial
+    that could not run is scored as failed (reward 0) and the evaluation goes on;
+    `[adapt] max_consecutive_failed_trials` of them in a row stop it (`ConsecutiveFailuresError`).
     """
-    executor = PrimitiveExecutor(config.primitives)
     resetter = resetter_for_robot(robot, config.odometry)
-    targets = grasp_targets or make_grasp_targets(robot, config)
+    steps = TrialSteps(
+        robot=robot,
+        executor=PrimitiveExecutor(config.primitives),
+        resetter=resetter,
+        grasp_targets=grasp_targets or make_grasp_targets(robot, config),
+        reward_source=reward_source,
+        object_id=object_id,
+        config=config.adapt,
+    )
     nominal = resetter.current_pose()
     results: list[EvalTrial] = []
 
-    def guard(phase: str, step: Callable[[], T], events: list[SafetyEvent]) -> T | None:
-        return _guarded(robot, step, events)
+    def sample(k: int) -> Callable[[RGBDFrame], SampledAction]:
+        def draw(frame: RGBDFrame) -> SampledAction:
+            if not greedy:
+                return policy.sample(frame.rgb, frame.depth_m, policy_rng(seed, k))
+            s = policy.trainer.policy.act_deterministic(frame.rgb, frame.depth_m)
+            return SampledAction(
+                types=s.types,
+                grasp_offset=s.grasp_offset,
+                params=s.params,
+                log_prob_types=s.log_prob_types,
+                log_prob_params=s.log_prob_continuous,
+                policy_version=s.policy_version,
+            )
+
+        return draw
 
     failed_in_a_row = 0
     for k in range(trials):
         start = start_pose_for(k, nominal, seed, config.adapt.perturbation)
         if k > 0:
-            _guarded(robot, partial(resetter.return_to_start, start), [])
-        events: list[SafetyEvent] = []
-        view = perceive_from_views(
-            robot,
-            targets,
-            resetter,
-            guard,
-            start=start,
-            trial_index=k,
-            seed=seed,
-            config=config.adapt,
-            notes=[],
+            steps.drive_to_next(start)
+        steps.pending_notes.clear()  # an evaluation keeps no notes
+        ran = steps.ready_at(start) or steps.run(
+            index=k, start_pose=start, notes=[], timings=[], sample=sample(k)
         )
-        frame, target = view.frame, view.target
-        if target is None:
+        if isinstance(ran, NotRun):
             failed_in_a_row += 1
             trial = EvalTrial(
                 index=k,
@@ -255,80 +264,33 @@ def evaluate_policy(
                 safety=None,
                 reset_ok=False,
                 policy_version=policy.version,
-                failure=f"no_grasp_target: {view.refusal}",
+                failure=f"{ran.kind}: {ran.reason}",
             )
-            log.warning("evaluation trial %d failed: no grasp target from any view: %s", k, view.refusal)
-            results.append(trial)
-            if on_trial is not None:
-                on_trial(trial)
-            limit = config.adapt.max_consecutive_failed_trials
-            if failed_in_a_row >= limit:
-                raise ConsecutiveFailuresError(
-                    f"consecutive failed trials: the evaluation on {object_id} stopped after"
-                    f" {failed_in_a_row} trials in a row without a grasp target"
-                    f" ([adapt] max_consecutive_failed_trials = {limit}); the last, trial {k}:"
-                    f" {view.refusal}"
-                )
-            continue
-        failed_in_a_row = 0
-        start = view.pose  # the action runs from where I_s was seen, and the reset goes back there
-        if greedy:
-            s = policy.trainer.policy.act_deterministic(frame.rgb, frame.depth_m)
-            action = SampledAction(
-                types=s.types,
-                grasp_offset=s.grasp_offset,
-                params=s.params,
-                log_prob_types=s.log_prob_types,
-                log_prob_params=s.log_prob_continuous,
-                policy_version=s.policy_version,
-            )
+            log.warning("evaluation trial %d failed (%s): %s", k, ran.kind, ran.reason)
         else:
-            action = policy.sample(frame.rgb, frame.depth_m, policy_rng(seed, k))
-        result = _guarded(robot, partial(executor.execute, robot, action, target), events)
-        if isinstance(result, ExecutionResult) and result.safety_event is not None and not events:
-            robot.stop_all()
-            events.append(result.safety_event)
-        _guarded(robot, partial(executor.release, robot), events)
-        report = _guarded(robot, partial(resetter.return_to_start, start), events)
-        final = robot.camera.async_read(config.adapt.frame_timeout_s)
-        outcome = reward_source.get_reward(
-            RewardRequest(
-                trial_index=k, object_id=object_id, final_rgb=final.rgb, safety_events=tuple(events)
+            failed_in_a_row = 0
+            trial = EvalTrial(
+                index=k,
+                reward=ran.outcome.value,
+                reward_source=ran.outcome.source,
+                types=tuple(t.name for t in ran.action.types),
+                params=ran.action.params,
+                grasp_offset=ran.action.grasp_offset,
+                safety=ran.events[0].reason if ran.events else None,
+                reset_ok=isinstance(ran.reset, ResetReport) and ran.reset.ok,
+                policy_version=ran.action.policy_version,
+                close=ran.close,
             )
-        )
-        trial = EvalTrial(
-            index=k,
-            reward=outcome.value,
-            reward_source=outcome.source,
-            types=tuple(t.name for t in action.types),
-            params=action.params,
-            grasp_offset=action.grasp_offset,
-            safety=events[0].reason if events else None,
-            reset_ok=isinstance(report, ResetReport) and report.ok,
-            policy_version=action.policy_version,
-        )
         results.append(trial)
         if on_trial is not None:
             on_trial(trial)
-        if outcome.value == 1:
-            _guarded(robot, partial(executor.close_object, robot), [])
+        limit = config.adapt.max_consecutive_failed_trials
+        if isinstance(ran, NotRun) and failed_in_a_row >= limit:
+            robot.stop_all()
+            raise ConsecutiveFailuresError(
+                f"consecutive failed trials: the evaluation on {object_id} stopped after"
+                f" {failed_in_a_row} trials in a row that could not run"
+                f" ([adapt] max_consecutive_failed_trials = {limit}); the last, trial {k}:"
+                f" {ran.kind}: {ran.reason}"
+            )
     return results
-
-
-def _guarded(robot: Robot, step: Callable[[], T], events: list[SafetyEvent]) -> T | None:
-    """Run one phase; a safety trip stops arm and base, is recorded in `events`, and is cleared."""
-    raised: SafetyTripError | None = None
-    try:
-        result: T | None = step()
-    except SafetyTripError as err:
-        result, raised = None, err
-    event = robot.safety.event
-    if event is None and raised is not None:
-        event = SafetyEvent(robot.clock.now_ns(), str(raised))
-    if event is not None:
-        robot.stop_all()
-        if event not in events:
-            events.append(event)
-        if robot.safety.tripped:
-            robot.safety.reset()
-    return result

@@ -31,9 +31,13 @@ ROBOTS_GROUP = "owmm.robots"
 
 class SimulationAccess(Protocol):
     """Privileged hooks only a simulator has. The agent uses them only where they are marked as such:
-    the oracle reward, the privileged grasp target until perception lands, and resetting the object."""
+    the oracle reward, the privileged grasp target until perception lands, whether the object is
+    closed (what the robot asks its operator), and putting the object back (the simulated operator,
+    or `[adapt] close_routine = "sim_reset"`)."""
 
     def object_success(self) -> bool: ...
+
+    def object_closed(self) -> bool: ...
 
     def privileged_grasp_target(self) -> GraspTarget: ...
 

@@ -35,6 +35,12 @@ class Pose2D(NamedTuple):
         """This pose expressed in `origin`'s frame: `origin⁻¹ ⊕ self`."""
         return origin.inverse().compose(self)
 
+    def apply(self, point: tuple[float, float, float]) -> tuple[float, float, float]:
+        """A point given in this pose's frame, in the parent frame (p' = t + R(yaw) p); z unchanged."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        x, y, z = point
+        return (self.x + c * x - s * y, self.y + s * x + c * y, z)
+
 
 class BodyTwist(NamedTuple):
     """A planar body-frame velocity of the base: vx, vy in m/s, wz in rad/s (CCW positive)."""

@@ -238,6 +238,11 @@ class SimCamera(Camera):
         return {"leaf": self.world.leaf_link, "handle": self.world.handle_link}
 
 
+# An object this near shut reads closed: a latch bolt springs back into the strike within 0.01 rad
+# (harness.world), and a drawer 1 cm out is shut to anyone looking.
+CLOSED_TOLERANCE = 0.02
+
+
 class SimAccess:
     """Privileged simulator hooks (`agent.robot.SimulationAccess`)."""
 
@@ -264,7 +269,12 @@ class SimAccess:
         )
         return GraspTarget(p_base=p_base, n_base=n_base, source="privileged")
 
+    def object_closed(self) -> bool:
+        """Read from the joint state: the leaf within `CLOSED_TOLERANCE` of shut (rad, or m for a drawer)."""
+        return self.world.opening() < CLOSED_TOLERANCE
+
     def close_object(self) -> None:
+        """The harness puts the object back (the simulated operator's hands)."""
         self.world.close_object()
 
 

@@ -18,6 +18,10 @@ from agent.types import Pose2D
 UpdateBatch = Literal["iteration", "run", "successes"]
 # What a policy update that went NaN or inf does to the run (`LoopConfig.on_non_finite_update`).
 NonFiniteAction = Literal["skip", "stop"]
+# How an object that may be open is closed after a trial (`LoopConfig.close_routine`): "scripted", the
+# executor's close routine (then the operator while it reads open); "sim_reset", the simulator puts it
+# back (simulation only: the harness's reset, recorded in each trial it closed).
+CloseRoutine = Literal["scripted", "sim_reset"]
 
 # A start (or a view) off the nominal pose by at most this much keeps the object within reach: the
 # grasp aligns the base at the 0.65 m standoff from there, and the handle stays in the D435's view
@@ -88,6 +92,10 @@ class LoopConfig:
     # in its hold-open zone, and the next start frames showed no closed door to grasp.
     close_after_trip: bool = True
     close_after_lost_trial: bool = True  # a trial cut off by a crash may have left the object open
+    close_routine: CloseRoutine = "scripted"
+    # Times the operator is asked to close the object by hand (and confirm) when the scripted close left
+    # it open, before the run stops (`ObjectLeftOpenError`, exit 2).
+    operator_close_requests: int = 3
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
     # The online batch of each update (`UpdateBatch`). Earlier trials keep a learnt direction's pull
@@ -111,13 +119,17 @@ class LoopConfig:
             raise ValueError(f"seed = {self.seed!r}: expected an integer in [0, 2**63)")
         check_ranges(self)
         names = ("reset_attempts", "grasp_target_attempts", "reset_trips_before_arm_backoff")
-        for name in (*names, "max_consecutive_failed_trials"):
+        for name in (*names, "max_consecutive_failed_trials", "operator_close_requests"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
         if self.deploy not in get_args(DeployRule):
             raise ValueError(f"deploy = {self.deploy!r}: expected one of {get_args(DeployRule)}")
         if self.update_batch not in get_args(UpdateBatch):
             raise ValueError(f"update_batch = {self.update_batch!r}: expected one of {get_args(UpdateBatch)}")
+        if self.close_routine not in get_args(CloseRoutine):
+            raise ValueError(
+                f"close_routine = {self.close_routine!r}: expected one of {get_args(CloseRoutine)}"
+            )
         if self.on_non_finite_update not in get_args(NonFiniteAction):
             raise ValueError(
                 f"on_non_finite_update = {self.on_non_finite_update!r}: expected one of "

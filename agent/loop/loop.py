@@ -1,9 +1,10 @@
 """`AdaptationLoop`: practise on one object and improve (system.md, Algorithm), resumable after a crash.
 
-Per trial: capture I_s; sample C, g, c; execute (ended early by a safety trip); release; return to the
-start pose; capture I_f; get the reward (-1 on any trip); commit the record; then, between trials,
-close the object if the reward was +1 or a trip cut the trial short, and drive to the next, perturbed,
-start pose. After each iteration's rollouts: one policy update, committed as checkpoint, update
+Per trial (`agent.loop.trial.TrialSteps`, the same steps as the evaluation's): capture I_s; sample
+C, g, c; execute (ended early by a safety trip); release; return to the start pose; capture I_f; get
+the reward (-1 on any trip); close the object if the reward was +1 or a trip cut the trial short (the
+scripted close, then the operator while it reads open); commit the record; drive to the next,
+perturbed, start pose. After each iteration's rollouts: one policy update, committed as checkpoint, update
 record, state. An update that went NaN or inf is refused by the policy: no checkpoint, an update
 record that says why, and the run goes on at the previous version or stops (`on_non_finite_update`).
 
@@ -19,11 +20,10 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -35,20 +35,18 @@ from agent.errors import (
     DeviceError,
     NonFiniteUpdateError,
     OperatorNeededError,
-    SafetyTripError,
 )
 from agent.loop.config import LoopConfig, policy_rng, start_pose_for
 from agent.loop.deploy import deployed_version
-from agent.loop.grasp import perceive_from_views
-from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, Policy, Resetter
-from agent.rewards.interface import RewardRequest, RewardSource
+from agent.loop.protocols import Executor, GraspTargetSource, Policy, Resetter
+from agent.loop.trial import NotRun, TrialSteps, timed
+from agent.rewards.interface import RewardSource
 from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import (
     FAILED_REWARD_SOURCE,
-    FailureKind,
     PhaseTiming,
-    ResetReport,
+    SampledAction,
     TrialFailure,
     TrialRecord,
     success_per_iteration,
@@ -57,8 +55,6 @@ from agent.trials.store import RunManifest, RunState, TrialStore, UpdateRecord
 from agent.types import Pose2D
 
 log = logging.getLogger(__name__)
-
-T = TypeVar("T")
 
 
 class LoopError(AgentError):
@@ -100,17 +96,6 @@ class DeviceFaultStopError(RunStoppedError, DeviceError):
 
     def __init__(self, message: str) -> None:
         super().__init__(message, cause="device_fault")
-
-
-@dataclass(frozen=True)
-class _Failure:
-    """Why a trial could not run, the last frame it saw (for the record), and where it was."""
-
-    kind: FailureKind
-    reason: str
-    frame: RGBDFrame
-    start_pose: Pose2D
-    reset: ResetReport | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -173,20 +158,41 @@ class AdaptationLoop:
     ) -> None:
         self.robot = robot
         self.policy = policy
-        self.executor = executor
-        self.resetter = resetter
-        self.grasp_targets = grasp_targets
-        self.reward_source = reward_source
         self.run_dir = run_dir
         self.object_id = object_id
-        self.config = config
         self.reward_kind = reward_kind or reward_source.name
+        # The executor, resetter, grasp targets and reward source live in `steps`: one trial's phases,
+        # shared with the evaluation.
         self.on_progress = on_progress
         # Called as each phase begins, with the number of trials committed: the loop's own progress
         # (the service's STATUS= and WATCHDOG=1), so a phase that hangs stops the calls.
         self.on_phase = on_phase
-        self._trials_done = 0
-        self._pending_notes: list[str] = []
+        self.steps = TrialSteps(
+            robot=robot,
+            executor=executor,
+            resetter=resetter,
+            grasp_targets=grasp_targets,
+            reward_source=reward_source,
+            object_id=object_id,
+            config=config,
+            on_phase=on_phase,
+        )
+
+    @property
+    def config(self) -> LoopConfig:
+        return self.steps.config
+
+    @config.setter
+    def config(self, config: LoopConfig) -> None:
+        self.steps.config = config
+
+    @property
+    def executor(self) -> Executor:
+        return self.steps.executor
+
+    @property
+    def resetter(self) -> Resetter:
+        return self.steps.resetter
 
     # ---- the run
 
@@ -216,7 +222,7 @@ class AdaptationLoop:
     def _run(self, store: TrialStore, resumed: bool) -> RunSummary:
         recovery = store.recover()
         state = recovery.state
-        self._trials_done = state.trials_done
+        self.steps.trials_done = state.trials_done
         per = self.config.rollouts_per_iteration
         if resumed:
             store.verify()  # every record read back before the robot moves
@@ -290,120 +296,83 @@ class AdaptationLoop:
         )
 
     def _prepare_resume(self, store: TrialStore, state: RunState, lost_trial: int | None) -> None:
-        """Put the robot and the object back where the next trial expects them."""
+        """Put the robot and the object back where the next trial expects them. A committed trial closed
+        its object before its record was written; a trial lost in flight may have left it open."""
         self.robot.stop_all()
-        self._clear_latched_trip("resume")
-        close = False
+        self.steps.clear_latched_trip("resume")
         if lost_trial is not None:
             log.warning(
                 "trial %d was in flight when the run stopped: it is not counted and runs again", lost_trial
             )
-            self._pending_notes.append(
-                f"trial {lost_trial} was lost in flight before this one; the robot was reset"
-            )
+            notes = [f"trial {lost_trial} was lost in flight before this one; the robot was reset"]
             events: list[SafetyEvent] = []
-            self._guarded("release", lambda: self.executor.release(self.robot), events)
-            self._pending_notes.extend(f"safety trip while resuming: {e.reason}" for e in events)
-            close = self.config.close_after_lost_trial
-        elif state.trials_done > 0:
-            last = store.summary(state.trials_done - 1)
-            close = self._should_close(last.reward, tripped=last.safety_trips > 0)
-        self._between_trials(close, state.next_start_pose)
-
-    def _should_close(self, reward: int | None, *, tripped: bool) -> bool:
-        """Whether the object may be open after a trial: it opened (+1), or a trip cut the trial short."""
-        cfg = self.config
-        return (cfg.close_on_success and reward == 1) or (cfg.close_after_trip and tripped)
+            self.steps.guarded("release", lambda: self.executor.release(self.robot), events)
+            notes.extend(f"safety trip while resuming: {e.reason}" for e in events)
+            self.steps.pending_notes.extend(notes)
+        self.steps.drive_to_next(state.next_start_pose)
+        # A lost trial's close plan was lost with it: whether the object is open is asked, and the
+        # operator closes it if it is.
+        if (
+            lost_trial is not None
+            and self.config.close_after_lost_trial
+            and not self.steps.object_closed(lost_trial)
+        ):
+            frame = self.robot.camera.async_read(self.config.frame_timeout_s)
+            report = self.steps.close(lost_trial, None, frame, self.steps.pending_notes)
+            self.steps.pending_notes.append(
+                f"the object was open after the lost trial {lost_trial}: closed by the {report.method}"
+            )
 
     # ---- one trial
 
     def _trial(self, store: TrialStore, state: RunState) -> RunState:
         per = self.config.rollouts_per_iteration
-        index = self._trials_done = state.trials_done
+        index = self.steps.trials_done = state.trials_done
         iteration, rollout = divmod(index, per)
         start_pose = state.next_start_pose
         clock = self.robot.clock
         started_ns = clock.now_ns()
         timings: list[PhaseTiming] = []
-        events: list[SafetyEvent] = []
         self.robot.taps.trial_started(
             run_dir=self.run_dir, run_id=store.manifest.run_id, trial_index=index, stamp_ns=started_ns
         )
-        try:
-            with _timed(timings, "ready", clock.now_ns):
-                not_ready = self._ready_at(start_pose)
-            notes, self._pending_notes = list(self._pending_notes), []
-            if not_ready is not None:
-                return self._failed(
-                    store, state, not_ready, notes=notes, timings=timings, started_ns=started_ns
-                )
-            self._phase("perceive")
-            with _timed(timings, "perceive", clock.now_ns):
-                view = perceive_from_views(
-                    self.robot,
-                    self.grasp_targets,
-                    self.resetter,
-                    self._guarded,
-                    start=start_pose,
-                    trial_index=index,
-                    seed=self.config.seed,
-                    config=self.config,
-                    notes=notes,
-                )
-            frame, target = view.frame, view.target
-            if target is None:
-                failure = _Failure(
-                    kind="no_grasp_target",
-                    reason=f"no grasp target from {self.config.view_steps.views + 1} poses: {view.refusal}",
-                    frame=frame,
-                    start_pose=view.pose,
-                )
-                return self._failed(
-                    store, state, failure, notes=notes, timings=timings, started_ns=started_ns
-                )
-            # The action runs from where I_s was seen; the reset after it goes back there.
-            start_pose = view.pose
-            with _timed(timings, "sample", clock.now_ns):
-                action = self.policy.sample(frame.rgb, frame.depth_m, policy_rng(self.config.seed, index))
+
+        def sample(frame: RGBDFrame) -> SampledAction:
+            action = self.policy.sample(frame.rgb, frame.depth_m, policy_rng(self.config.seed, index))
             if action.policy_version != state.policy_version:
                 raise DataError(
                     f"policy sampled with version {action.policy_version}, run is at {state.policy_version}"
                 )
+            return action
+
+        def in_flight(_: SampledAction) -> None:
             # From here the object may move: a crash now leaves a trial "in flight" for the resume.
             store.write_state(replace(state, in_flight_trial=index))
-            with _timed(timings, "execute", clock.now_ns):
-                result = self._guarded(
-                    "execute", lambda: self.executor.execute(self.robot, action, target), events
+
+        try:
+            with timed(timings, "ready", clock.now_ns):
+                not_ready = self.steps.ready_at(start_pose)
+            notes, self.steps.pending_notes = list(self.steps.pending_notes), []
+            if not_ready is not None:
+                return self._failed(
+                    store, state, not_ready, notes=notes, timings=timings, started_ns=started_ns
                 )
-            if isinstance(result, ExecutionResult):
-                timings.extend(result.timings)
-                notes.extend(result.notes)
-                if result.safety_event is not None and result.safety_event not in events:
-                    self.robot.stop_all()  # the executor saw a trip the monitor did not latch
-                    events.append(result.safety_event)
-            if events:
-                notes.append(f"ended early by a safety trip: {events[0].reason}")
-            with _timed(timings, "release", clock.now_ns):
-                self._guarded("release", lambda: self.executor.release(self.robot), events)
-            with _timed(timings, "return_to_start", clock.now_ns):
-                reset = self._return_to(start_pose, events, notes)
-            with _timed(timings, "capture_final", clock.now_ns):
-                final = self.robot.camera.async_read(self.config.frame_timeout_s)
-            self._phase("reward")
-            with _timed(timings, "reward", clock.now_ns):
-                outcome = self.reward_source.get_reward(
-                    RewardRequest(
-                        trial_index=index,
-                        object_id=self.object_id,
-                        final_rgb=final.rgb,
-                        safety_events=tuple(events),
-                    )
-                )
+            ran = self.steps.run(
+                index=index,
+                start_pose=start_pose,
+                notes=notes,
+                timings=timings,
+                sample=sample,
+                before_motion=in_flight,
+            )
         except BaseException as err:
             self.robot.stop_all()  # whatever went wrong, nothing keeps moving
             self.robot.taps.trial_aborted(clock.now_ns(), repr(err))
             raise
+        if isinstance(ran, NotRun):
+            return self._failed(store, state, ran, notes=notes, timings=timings, started_ns=started_ns)
         next_start = self._next_start(store, index)
+        frame, final, outcome = ran.frame, ran.final, ran.outcome
         record = TrialRecord(
             run_id=store.manifest.run_id,
             iteration=iteration,
@@ -413,26 +382,26 @@ class AdaptationLoop:
             start_rgb=_rgb(frame.rgb),
             start_depth_m=np.ascontiguousarray(frame.depth_m, dtype=np.float32),
             final_rgb=_rgb(final.rgb),
-            action=action,
-            grasp_target=target,
+            action=ran.action,
+            grasp_target=ran.target,
             reward=outcome.value,
             reward_source=outcome.source,
             reward_reason=outcome.reason,
-            safety_events=tuple(events),
-            start_pose=start_pose,
-            reset=reset,
+            safety_events=ran.events,
+            start_pose=ran.start_pose,
+            reset=ran.reset,
             next_start_pose=next_start,
             started_ns=started_ns,
             ended_ns=clock.now_ns(),
             wall_time_ns=time.time_ns(),
             timings=tuple(timings),
             notes=tuple(notes),
+            close=ran.close,
+            close_plan=ran.close_plan,
         )
         state = self._commit(store, record, state)
         last = state.trials_done == store.manifest.total_trials
-        self._between_trials(
-            self._should_close(outcome.value, tripped=bool(events)), None if last else next_start
-        )
+        self.steps.drive_to_next(None if last else next_start)
         return state
 
     def _next_start(self, store: TrialStore, index: int) -> Pose2D:
@@ -458,7 +427,7 @@ class AdaptationLoop:
         self,
         store: TrialStore,
         state: RunState,
-        failure: _Failure,
+        failure: NotRun,
         *,
         notes: list[str],
         timings: list[PhaseTiming],
@@ -511,125 +480,15 @@ class AdaptationLoop:
             )
         last = state.trials_done == store.manifest.total_trials
         # Nothing was executed, so the object is as it was: no close, only the drive to the next start.
-        self._between_trials(False, None if last else record.next_start_pose)
+        self.steps.drive_to_next(None if last else record.next_start_pose)
         return state
-
-    def _ready_at(self, start_pose: Pose2D) -> _Failure | None:
-        """Make sure a trial may start: localised, and no trip latched. None when it may; else why not,
-        with a frame for the failed trial's record."""
-        self._clear_latched_trip("before the trial")
-        events: list[SafetyEvent] = []
-        report: ResetReport | None = None
-        if not self.resetter.trial_may_start():
-            log.warning("trial may not start yet (localisation); returning to the start pose again")
-            report = self._reset(
-                start_pose, events, self._pending_notes, done=lambda _: self.resetter.trial_may_start()
-            )
-        self._pending_notes.extend(f"safety trip while getting ready: {e.reason}" for e in events)
-        if self.resetter.trial_may_start():
-            return None
-        detail = "" if report is None or not report.detail else f" (last reset: {report.detail})"
-        return _Failure(
-            kind="not_ready",
-            reason=f"the robot could not be made ready at {start_pose} in {self.config.reset_attempts} tries"
-            + detail,
-            frame=self.robot.camera.async_read(self.config.frame_timeout_s),
-            start_pose=start_pose,
-            reset=report,
-        )
-
-    def _return_to(self, goal: Pose2D, events: list[SafetyEvent], notes: list[str]) -> ResetReport | None:
-        return self._reset(goal, events, notes, done=lambda got: isinstance(got, ResetReport) and got.ok)
-
-    def _reset(
-        self,
-        goal: Pose2D,
-        events: list[SafetyEvent],
-        notes: list[str],
-        *,
-        done: Callable[[ResetReport | None], bool],
-    ) -> ResetReport | None:
-        """Up to `reset_attempts` resets to `goal`, until `done` says so; the last report. After
-        `reset_trips_before_arm_backoff` resets in a row cut short by a trip, the arm backs off to its
-        ready pose (the executor's release) before the base moves again: a hook still caught on the
-        handle, or an arm still out, trips every base motion on joint current."""
-        report: ResetReport | None = None
-        tripped_in_a_row = 0
-        for attempt in range(1, self.config.reset_attempts + 1):
-            if tripped_in_a_row >= self.config.reset_trips_before_arm_backoff:
-                log.warning("%d resets in a row tripped: backing the arm off first", tripped_in_a_row)
-                notes.append(f"the arm backed off to its ready pose after {tripped_in_a_row} resets tripped")
-                self._guarded("back_off", lambda: self.executor.release(self.robot), events)
-                tripped_in_a_row = 0
-            before = len(events)
-            got = self._guarded("return_to_start", lambda: self.resetter.return_to_start(goal), events)
-            tripped_in_a_row = tripped_in_a_row + 1 if len(events) > before else 0
-            if isinstance(got, ResetReport):
-                report = got
-            if done(got):
-                return report
-            log.warning(
-                "return to start, attempt %d of %d, did not succeed", attempt, self.config.reset_attempts
-            )
-        return report
-
-    def _between_trials(self, close: bool, next_start: Pose2D | None) -> None:
-        """Close the object if asked (after a success or a trip), then drive to the next (perturbed) start
-        pose, if any."""
-        events: list[SafetyEvent] = []
-        notes: list[str] = []
-        if close:
-            self._guarded("close_object", lambda: self.executor.close_object(self.robot), events)
-        if next_start is not None:
-            self._return_to(next_start, events, notes)
-        for event in events:
-            self._pending_notes.append(f"safety trip between trials: {event.reason}")
-        self._pending_notes.extend(f"between trials: {note}" for note in notes)
-
-    def _guarded(
-        self, phase: str, step: Callable[[], T], events: list[SafetyEvent] | None = None
-    ) -> T | None:
-        """Run one phase; a safety trip stops arm and base, is recorded, and is cleared so the robot can
-        be reset. Any other failure stops everything and ends the run (it can be resumed)."""
-        raised: SafetyTripError | None = None
-        self._phase(phase)
-        try:
-            result = step()
-        except SafetyTripError as err:
-            result, raised = None, err
-        except BaseException:
-            self.robot.stop_all()
-            raise
-        event = self.robot.safety.event
-        if event is None and raised is not None:  # a trip raised without the monitor's latch: still a trip
-            event = SafetyEvent(self.robot.clock.now_ns(), f"{phase}: {raised}")
-        if event is not None:
-            log.warning("safety trip during %s: %s", phase, event.reason)
-            self.robot.stop_all()
-            if events is not None and event not in events:
-                events.append(event)
-            if self.robot.safety.tripped:
-                self.robot.safety.reset()
-        return result
-
-    def _phase(self, name: str) -> None:
-        if self.on_phase is not None:
-            self.on_phase(name, self._trials_done)
-
-    def _clear_latched_trip(self, when: str) -> None:
-        event = self.robot.safety.event
-        if event is not None:
-            log.warning("clearing a safety trip latched %s: %s", when, event.reason)
-            self._pending_notes.append(f"safety trip latched {when}: {event.reason}")
-            self.robot.stop_all()
-            self.robot.safety.reset()
 
     # ---- one update
 
     def _update(self, store: TrialStore, state: RunState) -> RunState:
         iteration = state.updates_done
-        self._trials_done = state.trials_done
-        self._phase("update")
+        self.steps.trials_done = state.trials_done
+        self.steps.phase("update")
         indices = self._update_batch(store, iteration)
         trials = store.load_trials(indices)
         # A failed trial's 0 counts in the success rates, but it has no action to learn from.
@@ -692,7 +551,7 @@ class AdaptationLoop:
 
     def _note_refused(self, iteration: int, version: int, reason: str) -> None:
         """Tell the next trial's record that the update before it was refused (and why)."""
-        self._pending_notes.append(
+        self.steps.pending_notes.append(
             f"the policy update after iteration {iteration + 1} was refused (non-finite) and version "
             f"{version} stays current: {reason}"
         )
@@ -764,15 +623,6 @@ def _failed_in_a_row(store: TrialStore) -> int:
             break
         count += 1
     return count
-
-
-@contextmanager
-def _timed(timings: list[PhaseTiming], phase: str, now_ns: Callable[[], int]) -> Iterator[None]:
-    began = now_ns()
-    try:
-        yield
-    finally:
-        timings.append(PhaseTiming(phase, (now_ns() - began) * 1e-9))
 
 
 def _rgb(image: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:

@@ -11,8 +11,11 @@
   `load(folder, version)` restores exactly that version or raises `DataError`.
 - `Executor` (agent/primitives): `execute(robot, action, target)` runs the grasp and the primitives
   open loop and reports a safety trip as the result's `safety_event` or by letting `SafetyTripError`
-  out; `release(robot)` opens the gripper and backs off; `close_object(robot)` is the scripted close.
-  None of them may leave the robot moving when they return or raise.
+  out; `release(robot)` opens the gripper and backs off; `close_object(robot, plan, target, resetter)`
+  is the scripted close: the hook onto the handle where perception sees it now (`target`), the handle
+  driven back to where it was closed (`plan`), release; it returns None when it ran to its end, else
+  why not (whether the object is closed is for the caller to check). None of them may leave the robot
+  moving when they return or raise.
 - `Resetter` (agent/odometry): `current_pose()` in a frame that survives a restart of the agent;
   `return_to_start(goal)` drives the base to `goal` and reports where it got and how sure it is;
   `trial_may_start()` says localisation is good enough to begin a trial.
@@ -33,7 +36,7 @@ import numpy.typing as npt
 from agent.camera.interface import RGBDFrame
 from agent.robot import Robot
 from agent.safety import SafetyEvent
-from agent.trials.record import PhaseTiming, ResetReport, SampledAction, TrialRecord
+from agent.trials.record import ClosePlan, PhaseTiming, ResetReport, SampledAction, TrialRecord
 from agent.types import GraspTarget, Pose2D
 
 
@@ -57,11 +60,17 @@ class Policy(Protocol):
 
 @dataclass(frozen=True, kw_only=True)
 class ExecutionResult:
-    """How an execution ended: `safety_event` when a trip cut it short; phase timings and notes."""
+    """How an execution ended: `safety_event` when a trip cut it short; phase timings and notes.
+
+    `hook_at_grasp` is where the hook was when it closed on the handle, in the base frame the
+    execution started from (m): with the pose it started at, the scripted close's `ClosePlan`. None
+    when the execution never got to close the hook.
+    """
 
     safety_event: SafetyEvent | None = None
     timings: tuple[PhaseTiming, ...] = ()
     notes: tuple[str, ...] = ()
+    hook_at_grasp: tuple[float, float, float] | None = None
 
 
 class Executor(Protocol):
@@ -69,7 +78,9 @@ class Executor(Protocol):
 
     def release(self, robot: Robot) -> None: ...
 
-    def close_object(self, robot: Robot) -> None: ...
+    def close_object(
+        self, robot: Robot, plan: ClosePlan, target: GraspTarget, resetter: Resetter
+    ) -> str | None: ...
 
 
 class Resetter(Protocol):

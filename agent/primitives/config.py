@@ -49,6 +49,9 @@ class PrimitiveConfig:
     base_gain: float = positive(2.0, 20.0, "1/s", _GAIN)  # proportional gain of the alignment servo
     base_tolerance: float = positive(0.01, 0.1, "m", "the hook's clearance on a handle")  # and rad
     base_timeout_s: float = positive(5.0, 60.0, "s", _TIMEOUT)
+    # The scripted close's alignment to an open leaf (turned by up to its opening, about 1 rad) and its
+    # drive back: a turn of 1 rad alone takes the servo 3-4 s.
+    close_base_timeout_s: float = positive(15.0, 60.0, "s", _TIMEOUT)
     arm_speed: float = positive(0.2, XARM_MAX_TCP_SPEED, "m/s", _ARM_TCP)  # while reaching
     arm_turn_rate: float = positive(1.0, XARM_MAX_JOINT_SPEED, "rad/s", _ARM_TURN)  # while reaching
     arm_gain: float = positive(4.0, 20.0, "1/s", _GAIN)

@@ -14,12 +14,13 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.errors import SafetyTripError
-from agent.loop.protocols import ExecutionResult
+from agent.loop.protocols import ExecutionResult, Resetter
 from agent.primitives.config import PrimitiveConfig
 from agent.primitives.control import ControlVector, control_vector, duration_s
 from agent.primitives.geometry import approach_frame, quat_to_matrix, rotation_vector
 from agent.robot import Robot
-from agent.trials.record import GRASP_PHASE, PhaseTiming, SampledAction, step_phase
+from agent.safety import SafetyEvent
+from agent.trials.record import GRASP_PHASE, ClosePlan, PhaseTiming, SampledAction, step_phase
 from agent.types import BodyTwist, GraspTarget, Pose2D, PrimitiveType, Twist3D
 
 log = logging.getLogger(__name__)
@@ -36,12 +37,20 @@ class PrimitiveExecutor:
     # ---- the loop's interface ----------------------------------------------------------------------
 
     def execute(self, robot: Robot, action: SampledAction, target: GraspTarget) -> ExecutionResult:
-        """Grasp with offset `action.grasp_offset`, then run each primitive; a trip ends it early."""
+        """Grasp with offset `action.grasp_offset`, then run each primitive; a trip ends it early.
+
+        The result says where the hook held the handle at the grasp (what the scripted close brings
+        the handle back to)."""
         timings: list[PhaseTiming] = []
         notes: list[str] = []
+        hook_at_grasp: tuple[float, float, float] | None = None
+        tripped: SafetyEvent | None = None
         try:
+            origin = robot.base.wheel_odometry().pose
             start = robot.clock.now_s()
             grasped = self.grasp(robot, target, action.grasp_offset)
+            moved = robot.base.wheel_odometry().pose.relative_to(origin)
+            hook_at_grasp = moved.apply(self.hook_in_base(robot))
             timings.append(PhaseTiming(GRASP_PHASE, robot.clock.now_s() - start))
             if not grasped:
                 notes.append("grasp did not converge")
@@ -52,12 +61,19 @@ class PrimitiveExecutor:
         except SafetyTripError:
             robot.stop_all()
             log.info("execution cut short by a safety trip")
-            return ExecutionResult(
-                safety_event=robot.safety.event, timings=tuple(timings), notes=tuple(notes)
-            )
+            tripped = robot.safety.event
         finally:
             robot.stop_all()
-        return ExecutionResult(timings=tuple(timings), notes=tuple(notes))
+        return ExecutionResult(
+            safety_event=tripped, timings=tuple(timings), notes=tuple(notes), hook_at_grasp=hook_at_grasp
+        )
+
+    def hook_in_base(self, robot: Robot) -> tuple[float, float, float]:
+        """The hook's position in the mobile base frame: arm mount ⊕ the arm's reported TCP."""
+        mx, my, mz, myaw = self.config.arm_mount
+        pose = robot.arm.ee_pose()
+        c, s = math.cos(myaw), math.sin(myaw)
+        return (mx + c * pose.x - s * pose.y, my + s * pose.x + c * pose.y, mz + pose.z)
 
     def release(self, robot: Robot) -> None:
         """Open the hook, back off along the approach, and return the hook to its ready pose.
@@ -77,18 +93,53 @@ class PrimitiveExecutor:
         finally:
             robot.arm.stop()
 
-    def close_object(self, robot: Robot) -> None:
-        """The scripted close routine. In simulation the harness resets the object; the real robot's
-        routine is a teleoperated step (system.md, Reset)."""
-        if robot.sim is None:
-            raise SafetyTripError("no scripted close routine for this robot: close the object by hand")
-        robot.sim.close_object()
+    def close_object(
+        self, robot: Robot, plan: ClosePlan, target: GraspTarget, resetter: Resetter
+    ) -> str | None:
+        """The scripted close (system.md, Reset): grasp the handle where perception sees it now
+        (`target`, from the pose the reward's I_f was taken at) with the offset that held it in the
+        trial, drive the base until the hook is back where it held the handle while the object was
+        closed (`plan.hook_closed`, in the resetter's frame), release. The hook's path is a straight
+        line while the handle's is an arc, as in the open primitive: the hook's play takes up the
+        difference. Returns None when every step converged, else which did not; the caller checks whether
+        the object is closed. Safety trips come out as `SafetyTripError`, as from every motion."""
+        cfg = self.config
+        # An open leaf stands turned by up to its full opening: the base turns that far to face it.
+        grasped = self.grasp(robot, target, plan.grasp_offset, base_timeout_s=cfg.close_base_timeout_s)
+        here = resetter.current_pose()
+        hook = here.apply(self.hook_in_base(robot))
+        dx, dy = plan.hook_closed[0] - hook[0], plan.hook_closed[1] - hook[1]
+        c, s = math.cos(here.yaw), math.sin(here.yaw)
+        # The same displacement in the base frame; driven on wheel odometry with the heading kept (a
+        # turn with the hook on the handle would wrench the leaf), no faster than the primitives open.
+        start = robot.base.wheel_odometry().pose
+        retraced = self._drive_to(
+            robot,
+            start.compose(Pose2D(c * dx + s * dy, -s * dx + c * dy, 0.0)),
+            speed=min(cfg.base_speed, cfg.open_max_speed),
+            turn=False,
+            timeout_s=cfg.close_base_timeout_s,
+        )
+        self.release(robot)
+        if not grasped:
+            return "the re-grasp did not converge"
+        if not retraced:
+            return "the base did not bring the handle back to where it was closed"
+        return None
 
     # ---- grasp G(g) ------------------------------------------------------------------------------------
 
-    def grasp(self, robot: Robot, target: GraspTarget, offset: tuple[float, float, float]) -> bool:
+    def grasp(
+        self,
+        robot: Robot,
+        target: GraspTarget,
+        offset: tuple[float, float, float],
+        *,
+        base_timeout_s: float | None = None,
+    ) -> bool:
         """Align the base perpendicular to the door at the standoff, reach the handle point plus the
-        scaled offset g, close the hook. Returns whether both servos converged."""
+        scaled offset g, close the hook. Returns whether both servos converged. `base_timeout_s`
+        bounds the alignment (default `base_timeout_s` of the config)."""
         cfg = self.config
         p = np.asarray(target.p_base, dtype=float)
         n = np.asarray(target.n_base, dtype=float)
@@ -102,7 +153,7 @@ class PrimitiveExecutor:
             point[0] - math.cos(heading) * cfg.standoff, point[1] - math.sin(heading) * cfg.standoff, heading
         )
         start = robot.base.wheel_odometry().pose
-        aligned = self._drive_to(robot, start.compose(goal))
+        aligned = self._drive_to(robot, start.compose(goal), timeout_s=base_timeout_s)
         # Where the point is now, from the base's own odometry.
         moved = robot.base.wheel_odometry().pose.relative_to(start)
         c, s = math.cos(moved.yaw), math.sin(moved.yaw)
@@ -124,24 +175,35 @@ class PrimitiveExecutor:
         robot.clock.sleep(cfg.grasp_settle_s)
         return aligned and reached
 
-    def _drive_to(self, robot: Robot, goal_odom: Pose2D) -> bool:
+    def _drive_to(
+        self,
+        robot: Robot,
+        goal_odom: Pose2D,
+        *,
+        speed: float | None = None,
+        turn: bool = True,
+        timeout_s: float | None = None,
+    ) -> bool:
         """Proportional servo of the base to `goal_odom` on its own wheel odometry.
 
         It translates and turns in turn, never both in one command: the Ranger drives one motion mode
         at a time, and crab mode drops the yaw rate (ranger-mini-2-can.md §4), so a combined command
         would never square the base to the door. Turning in place leaves the position where it is.
+        `speed` caps the translation (default `base_speed`); `turn=False` leaves the heading as it is;
+        `timeout_s` defaults to `base_timeout_s`.
         """
         cfg = self.config
-        deadline = robot.clock.now_s() + cfg.base_timeout_s
+        top_speed = cfg.base_speed if speed is None else speed
+        deadline = robot.clock.now_s() + (cfg.base_timeout_s if timeout_s is None else timeout_s)
         try:
             while robot.clock.now_s() < deadline:
                 err = goal_odom.relative_to(robot.base.wheel_odometry().pose)
                 distance = math.hypot(err.x, err.y)
-                if distance < cfg.base_tolerance and abs(err.yaw) < cfg.base_tolerance:
+                if distance < cfg.base_tolerance and (not turn or abs(err.yaw) < cfg.base_tolerance):
                     return True
                 if distance >= cfg.base_tolerance:
-                    speed = min(cfg.base_speed, cfg.base_gain * distance)  # v = min(v_max, k·d)
-                    command = BodyTwist(speed * err.x / distance, speed * err.y / distance, 0.0)
+                    v = min(top_speed, cfg.base_gain * distance)  # v = min(v_max, k·d)
+                    command = BodyTwist(v * err.x / distance, v * err.y / distance, 0.0)
                 else:
                     wz = max(-cfg.base_turn_rate, min(cfg.base_turn_rate, cfg.base_gain * err.yaw))
                     command = BodyTwist(0.0, 0.0, wz)

@@ -20,7 +20,7 @@ from typing import Any, Final, NamedTuple
 from agent.clock import Clock, WallClock
 from agent.errors import DeviceConnectionError, DeviceError
 from agent.lifecycle import Lifecycle
-from agent.rewards.interface import RewardError, RewardOutcome, RewardRequest, RewardSource
+from agent.rewards.interface import RewardError, RewardOutcome, RewardQuestion, RewardRequest, RewardSource
 
 log = logging.getLogger(__name__)
 
@@ -202,6 +202,14 @@ class EventReader(Lifecycle):
         """Show or sound that the window is open (`on`) or closed, where the device can; default none."""
 
 
+# What the operator is asked, by `RewardRequest.question`; the keys keep their meaning (+1 yes, 0 no).
+_PROMPTS: dict[RewardQuestion, str] = {
+    "opened": "REWARD for trial %d (%s): press success / failure / unsafe within %.0f s",
+    "closed": "CLOSED? after trial %d (%s): press success if it is closed, failure if not, within %.0f s",
+    "close_by_hand": "CLOSE after trial %d: close %s by hand, then press any key within %.0f s",
+}
+
+
 class ButtonRewardSource(RewardSource):
     """The operator's reward: prompt, open a window, decode the first mapped press, or time out."""
 
@@ -244,12 +252,7 @@ class ButtonRewardSource(RewardSource):
             opened_ns = reader.now_ns()
             deadline_ns = opened_ns + round(self.config.window_s * 1e9)
             decoder = RewardWindowDecoder(self.key_map, opened_ns=opened_ns, deadline_ns=deadline_ns)
-            log.info(
-                "REWARD for trial %d (%s): press success / failure / unsafe within %.0f s",
-                request.trial_index,
-                request.object_id,
-                self.config.window_s,
-            )
+            log.info(_PROMPTS[request.question], request.trial_index, request.object_id, self.config.window_s)
             if drained:
                 log.debug("reward window: %d queued events from before the window discarded", drained)
             reader.cue(True)

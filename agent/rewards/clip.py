@@ -85,8 +85,13 @@ class ClipRewardSource(RewardSource):
         return float(sims[0]), float(sims[1])
 
     def _get_reward(self, request: RewardRequest) -> RewardOutcome:
+        if request.question == "close_by_hand":
+            return RewardOutcome(value=None, source=self.name, reason="CLIP cannot close an object")
         sim_open, sim_closed = self.similarities(request.final_rgb)
-        value = 1 if sim_open > sim_closed else 0
+        if request.question == "closed":
+            value = 1 if sim_closed > sim_open else 0
+        else:
+            value = 1 if sim_open > sim_closed else 0
         return RewardOutcome(
             value=value, source=self.name, reason=f"cos(open)={sim_open:.4f} cos(closed)={sim_closed:.4f}"
         )

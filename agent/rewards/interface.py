@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 from abc import abstractmethod
 from dataclasses import dataclass
-from typing import Final
+from typing import Final, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -21,6 +21,8 @@ from agent.safety import SafetyEvent
 log = logging.getLogger(__name__)
 
 REWARD_VALUES: Final = (-1, 0, 1)
+# What a reward source is asked (`RewardRequest.question`).
+RewardQuestion = Literal["opened", "closed", "close_by_hand"]
 SAFETY_SOURCE: Final = "safety"
 
 
@@ -30,16 +32,19 @@ class RewardError(AgentError):
 
 @dataclass(frozen=True, kw_only=True)
 class RewardRequest:
-    """What a reward source may look at for one trial.
+    """What a reward source may look at for one trial, and what it is asked (`question`).
 
     `final_rgb` is I_f (H x W x 3 uint8), taken from the start pose after the reset;
-    `safety_events` are the trips of this trial (empty when none).
+    `safety_events` are the trips of this trial (empty when none). Besides the reward ("opened": +1
+    opened, 0 not, -1 unsafe), the close asks "closed" (+1: the object reads closed, 0: it does not)
+    and "close_by_hand" (the operator closes it and answers with any key; no answer: None).
     """
 
     trial_index: int
     object_id: str
     final_rgb: npt.NDArray[np.uint8]
     safety_events: tuple[SafetyEvent, ...] = ()
+    question: RewardQuestion = "opened"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -73,7 +78,7 @@ class RewardSource(Lifecycle):
     def get_reward(self, request: RewardRequest) -> RewardOutcome:
         """The reward for one trial: -1 from "safety" if the trial tripped, else the backend's answer."""
         self._require_open()
-        if request.safety_events:
+        if request.question == "opened" and request.safety_events:
             first = request.safety_events[0]
             log.info("trial %d: reward -1 (safety trip: %s)", request.trial_index, first.reason)
             return RewardOutcome(

@@ -15,6 +15,15 @@ class SimOracleRewardSource(RewardSource):
         self._sim = sim
 
     def _get_reward(self, request: RewardRequest) -> RewardOutcome:
+        if request.question == "closed":
+            closed = self._sim.object_closed()
+            return RewardOutcome(
+                value=1 if closed else 0,
+                source=self.name,
+                reason="object closed" if closed else "object open",
+            )
+        if request.question == "close_by_hand":
+            return RewardOutcome(value=None, source=self.name, reason="the oracle has no hands")
         opened = self._sim.object_success()
         return RewardOutcome(
             value=1 if opened else 0, source=self.name, reason="object open" if opened else "object not open"

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TextIO
 
-from agent.rewards.interface import RewardOutcome, RewardRequest, RewardSource
+from agent.rewards.interface import RewardOutcome, RewardQuestion, RewardRequest, RewardSource
 
 _ANSWERS = {"+1": 1, "1": 1, "+": 1, "y": 1, "yes": 1, "0": 0, "n": 0, "no": 0, "-1": -1, "-": -1}
 
@@ -17,6 +17,13 @@ class TerminalConfig:
     def __post_init__(self) -> None:
         if self.attempts < 1:
             raise ValueError(f"attempts = {self.attempts}: expected at least 1")
+
+
+_PROMPTS: dict[RewardQuestion, str] = {
+    "opened": "reward for trial {r.trial_index} ({r.object_id}) [+1 opened / 0 failed / -1 unsafe]: ",
+    "closed": "after trial {r.trial_index}: is {r.object_id} closed? [+1 closed / 0 open]: ",
+    "close_by_hand": "after trial {r.trial_index}: close {r.object_id} by hand, then type any answer: ",
+}
 
 
 class TerminalRewardSource(RewardSource):
@@ -31,10 +38,7 @@ class TerminalRewardSource(RewardSource):
 
     def _get_reward(self, request: RewardRequest) -> RewardOutcome:
         for _ in range(self.config.attempts):
-            self._prompts.write(
-                f"reward for trial {request.trial_index} ({request.object_id}) "
-                "[+1 opened / 0 failed / -1 unsafe]: "
-            )
+            self._prompts.write(_PROMPTS[request.question].format(r=request))
             self._prompts.flush()
             line = self._answers.readline()
             if not line:

@@ -79,6 +79,53 @@ class ResetReport:
         return self.reached.relative_to(self.goal)
 
 
+@dataclass(frozen=True, kw_only=True)
+class ClosePlan:
+    """What the robot knows, after an execution, to close the object again (the scripted close).
+
+    `hook_closed` is where the hook held the handle when it grasped, while the object was still
+    closed: x, y in the resetter's frame (the fused odometry, which resets drive in), z above the floor
+    plane of the base frame, in m. `grasp_offset` is the grasp offset g that held it. Bringing the
+    handle back to `hook_closed` closes the object, whatever path it took to where it is now.
+    """
+
+    hook_closed: tuple[float, float, float]
+    grasp_offset: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        if len(self.hook_closed) != 3 or not all(math.isfinite(v) for v in self.hook_closed):
+            raise DataError(f"close plan: hook_closed must be 3 finite numbers, got {self.hook_closed!r}")
+        if len(self.grasp_offset) != 3 or not all(_unit(v) for v in self.grasp_offset):
+            raise DataError(
+                f"close plan: grasp_offset must be 3 numbers in [-1, 1], got {self.grasp_offset!r}"
+            )
+
+
+# How an object that may be open was closed again: by the scripted routine, by the operator (asked
+# with the reward source, after the routine failed or had nothing to go on), or by the simulator's
+# reset (`[adapt] close_routine = "sim_reset"`, simulation only, off by default).
+CloseMethod = Literal["scripted", "operator", "sim_reset"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class CloseReport:
+    """How a trial's close went: `method` is what closed it; `scripted_ok` whether the scripted routine
+    left the object closed (None when it did not run); `detail` why it failed; the close's own safety
+    trips (a trip during the close is a real trip, but not the trial's: its reward was given before);
+    `operator_requests` how often the operator was asked."""
+
+    method: CloseMethod
+    scripted_ok: bool | None
+    detail: str = ""
+    duration_s: float = 0.0
+    safety_events: tuple[SafetyEvent, ...] = ()
+    operator_requests: int = 0
+
+    def __post_init__(self) -> None:
+        if self.method not in get_args(CloseMethod):
+            raise DataError(f"close: method {self.method!r}: expected one of {get_args(CloseMethod)}")
+
+
 class PhaseTiming(NamedTuple):
     """How long one phase of a trial took, in clock seconds."""
 
@@ -156,6 +203,9 @@ class TrialRecord:
     # than one when the bag rotated); () when it was not recorded, and in records from before the recorder.
     # A failed trial has them too when its bag was opened (the views it tried are in it).
     bags: tuple[str, ...] = ()
+    # How the object was closed after the trial (None: no close was needed); the plan it went on.
+    close: CloseReport | None = None
+    close_plan: ClosePlan | None = None
 
     def __post_init__(self) -> None:
         for name in ("iteration", "rollout", "trial_index"):

@@ -37,6 +37,8 @@ from agent.errors import DataError
 from agent.safety import SafetyEvent
 from agent.storage import atomic_write_bytes, fsync_dir
 from agent.trials.record import (
+    ClosePlan,
+    CloseReport,
     PhaseTiming,
     ResetReport,
     SampledAction,
@@ -602,7 +604,42 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
     if r.failure is not None:
         f = r.failure
         body["failure"] = {"kind": f.kind, "reason": f.reason, "policy_version": f.policy_version}
+    if r.close is not None:
+        c = r.close
+        body["close"] = {
+            "method": c.method,
+            "scripted_ok": c.scripted_ok,
+            "detail": c.detail,
+            "duration_s": c.duration_s,
+            "safety_events": [e._asdict() for e in c.safety_events],
+            "operator_requests": c.operator_requests,
+        }
+    if r.close_plan is not None:
+        plan = r.close_plan
+        body["close_plan"] = {"hook_closed": list(plan.hook_closed), "grasp_offset": list(plan.grasp_offset)}
     return body
+
+
+def _close_from_json(c: dict[str, Any] | None) -> CloseReport | None:
+    if c is None:  # absent in records of trials that needed no close, and from before the close routine
+        return None
+    return CloseReport(
+        method=c["method"],
+        scripted_ok=None if c["scripted_ok"] is None else bool(c["scripted_ok"]),
+        detail=str(c["detail"]),
+        duration_s=float(c["duration_s"]),
+        safety_events=tuple(SafetyEvent(**e) for e in c["safety_events"]),
+        operator_requests=int(c["operator_requests"]),
+    )
+
+
+def _close_plan_from_json(c: dict[str, Any] | None) -> ClosePlan | None:
+    if c is None:
+        return None
+    return ClosePlan(
+        hook_closed=tuple(float(v) for v in c["hook_closed"]),  # type: ignore[arg-type]
+        grasp_offset=tuple(float(v) for v in c["grasp_offset"]),  # type: ignore[arg-type]
+    )
 
 
 def _pose(values: Any) -> Pose2D:
@@ -661,6 +698,8 @@ def _record_from_json(
         if f is None
         else TrialFailure(kind=f["kind"], reason=str(f["reason"]), policy_version=int(f["policy_version"])),
         bags=tuple(str(p) for p in b.get("bags", ())),  # absent before the flight recorder
+        close=_close_from_json(b.get("close")),
+        close_plan=_close_plan_from_json(b.get("close_plan")),
     )
 
 

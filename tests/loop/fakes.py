@@ -29,12 +29,14 @@ from agent.errors import DataError, NonFiniteUpdateError
 from agent.loop import AdaptationLoop, ExecutionResult, LoopConfig, LoopProgress
 from agent.loop.config import NonFiniteAction, UpdateBatch
 from agent.loop.deploy import DeployRule
+from agent.loop.protocols import Resetter
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.rewards.terminal import TerminalConfig, TerminalRewardSource
 from agent.robot import Robot
 from agent.safety import JointCurrents, SafetyMonitor
 from agent.storage import atomic_write_bytes
 from agent.trials import ResetReport, SampledAction, TrialRecord, TrialStore
+from agent.trials.record import ClosePlan
 from agent.types import BodyTwist, GraspTarget, Pose2D, Pose3D, PrimitiveType, Twist3D
 
 THRESHOLDS_A = (5.0,) * 6
@@ -119,7 +121,7 @@ class FakeCamera(Camera):
     def _frame(self) -> RGBDFrame:
         self.seq += 1
         self.clock.advance(1 / 30)
-        level = 220 if self.world.is_open else 30
+        level = OPEN_DOOR_LEVEL if self.world.is_open else 30
         rgb = np.full((6, 8, 3), level, np.uint8)
         rgb[0, 0] = (self.seq % 256, 0, 0)
         return RGBDFrame(self.clock.now_ns(), self.seq, rgb, np.ones((6, 8), np.float32), self.intrinsics)
@@ -134,6 +136,10 @@ class FakeCamera(Camera):
         return self._frame()
 
 
+# The fake camera's grey level while the door is open (30 while closed).
+OPEN_DOOR_LEVEL = 220
+
+
 class FakeSim:
     def __init__(self, world: World) -> None:
         self.world = world
@@ -142,10 +148,14 @@ class FakeSim:
     def object_success(self) -> bool:
         return self.world.is_open
 
+    def object_closed(self) -> bool:
+        return not self.world.is_open
+
     def privileged_grasp_target(self) -> GraspTarget:
         return GraspTarget((0.7, 0.0, 0.95), (-1.0, 0.0, 0.0), "privileged")
 
     def close_object(self) -> None:
+        """The simulated operator's hands (or `close_routine = "sim_reset"`)."""
         self.closes += 1
         self.world.is_open = False
 
@@ -275,6 +285,8 @@ class FakeExecutor:
         self.block_on_close: int | None = None
         self.releases = 0
         self.closes = 0
+        self.failing_closes: set[int] = set()  # scripted closes (0-based) that leave the object open
+        self.close_plans: list[ClosePlan] = []
 
     def execute(self, robot: Robot, action: SampledAction, target: GraspTarget) -> ExecutionResult:
         call = self.calls
@@ -295,18 +307,29 @@ class FakeExecutor:
         robot.base.stop()
         if action.params[0] > self.world.open_threshold:
             self.world.is_open = True
-        return ExecutionResult(notes=(f"fake execution {call}",))
+        return ExecutionResult(notes=(f"fake execution {call}",), hook_at_grasp=(0.7, 0.0, 0.95))
 
     def release(self, robot: Robot) -> None:
         self.releases += 1
         robot.arm.open_gripper()
 
-    def close_object(self, robot: Robot) -> None:
+    def close_object(
+        self, robot: Robot, plan: ClosePlan, target: GraspTarget, resetter: Resetter
+    ) -> str | None:
+        """The scripted close: drives the base back (a reset to the plan's point) and shuts the door,
+        unless this close is one of `failing_closes`."""
         if self.block_on_close == self.closes:
             _block(f"close {self.closes}")
+        call = self.closes
         self.closes += 1
-        assert robot.sim is not None
-        robot.sim.close_object()
+        self.close_plans.append(plan)
+        robot.base.set_twist(BodyTwist(vx=0.1))
+        robot.clock.sleep(0.5)
+        robot.base.stop()
+        if call in self.failing_closes:
+            return "the fake close slipped off the handle"
+        self.world.is_open = False
+        return None
 
 
 class FakeResetter:

@@ -93,9 +93,16 @@ def test_the_close_routine_also_runs_after_a_trip_unless_configured_off(
     rig = Rig(tmp_path / "run", close_after_trip=close_after_trip)
     rig.executor.trip_on_calls = {1}
     rig.loop.run()
-    successes = [s.reward for s in rig.store.summaries()].count(1)
-    assert rig.store.load_trial(1).reward == -1
-    assert rig.executor.closes == successes + (1 if close_after_trip else 0)
+    records = [rig.store.load_trial(i) for i in rig.store.trial_indices()]
+    closed = {r.trial_index: r.close.method for r in records if r.close is not None}
+    successes = {r.trial_index for r in records if r.reward == 1}
+    assert records[1].reward == -1
+    # The fake trip raises out of the execution before the hook position is known: nothing to retrace,
+    # so the (simulated) operator closes it; every success closes by the scripted routine.
+    expected = dict.fromkeys(successes, "scripted") | ({1: "operator"} if close_after_trip else {})
+    assert closed == expected
+    assert rig.executor.closes == len(successes)
+    assert rig.sim.closes == (1 if close_after_trip else 0)
 
 
 def test_each_trial_starts_at_its_seeded_perturbed_pose(rig: Rig) -> None:

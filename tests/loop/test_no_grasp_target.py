@@ -12,20 +12,23 @@ from agent.loop import RunStoppedError
 from agent.perception.geometry import PerceptionError
 from agent.robot import Robot
 from agent.types import GraspTarget
-from tests.loop.fakes import FakeArm, FakeBase, FixedGraspTargets, Rig
+from tests.loop.fakes import OPEN_DOOR_LEVEL, FakeArm, FakeBase, FixedGraspTargets, Rig
 
 pytestmark = pytest.mark.unit
 
 
 class RefusingRequests:
     """Grasp targets that refuse the requests numbered in `refuse` (0-based), as perception does on a
-    bad view, and serve a fixed target otherwise."""
+    bad view, and serve a fixed target otherwise. The close's requests, on frames of the open door
+    (the fake camera's bright frames), are served and not counted."""
 
     def __init__(self, refuse: set[int]) -> None:
         self.refuse = refuse
         self.requests = 0
 
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
+        if int(frame.rgb[1, 1, 0]) == OPEN_DOOR_LEVEL:
+            return FixedGraspTargets().grasp_target(robot, frame)
         self.requests += 1
         if self.requests - 1 in self.refuse:
             raise PerceptionError("nothing stands out of the door plane like a handle")
@@ -35,13 +38,13 @@ class RefusingRequests:
 def _refusing_from_trial_2(rig: Rig) -> RefusingRequests:
     # Trials 0 and 1 take one request each; from trial 2 on, every frame of every view is refused.
     source = RefusingRequests(set(range(2, 10_000)))
-    rig.loop.grasp_targets = source
+    rig.loop.steps.grasp_targets = source
     return source
 
 
 def test_a_refused_start_frame_is_retried_on_a_fresh_frame_and_noted(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    rig.loop.grasp_targets = RefusingRequests({1})  # trial 1's first frame
+    rig.loop.steps.grasp_targets = RefusingRequests({1})  # trial 1's first frame
     summary = rig.loop.run()
     notes = rig.store.load_trial(1).notes
     assert summary.trials == 6

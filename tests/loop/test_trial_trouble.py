@@ -40,7 +40,7 @@ def _views(rig: Rig) -> int:
 def test_a_start_refused_on_every_frame_is_seen_from_a_step_away_and_the_trial_runs(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
     # trial 0 takes request 0; trial 1's start-pose frames are requests 1..attempts, all refused
-    rig.loop.grasp_targets = RefusingRequests(set(range(1, 1 + _attempts(rig))))
+    rig.loop.steps.grasp_targets = RefusingRequests(set(range(1, 1 + _attempts(rig))))
     summary = rig.loop.run()
     trial = rig.store.load_trial(1)
     cfg = rig.loop.config
@@ -67,7 +67,7 @@ def test_a_start_refused_from_every_view_is_a_failed_trial_and_the_run_goes_on(t
     rig = Rig(tmp_path / "run")
     refused = (1 + _views(rig)) * _attempts(rig)
     source = RefusingRequests(set(range(2, 2 + refused)))  # every frame of trial 2
-    rig.loop.grasp_targets = source
+    rig.loop.steps.grasp_targets = source
     summary = rig.loop.run()
     failed = rig.store.load_trial(2)
     assert summary.trials == 6
@@ -88,7 +88,7 @@ def test_a_start_refused_from_every_view_is_a_failed_trial_and_the_run_goes_on(t
 def test_a_failed_trial_counts_as_a_failure_but_no_update_learns_from_it(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
     refused = (1 + _views(rig)) * _attempts(rig)
-    rig.loop.grasp_targets = RefusingRequests(set(range(2, 2 + refused)))
+    rig.loop.steps.grasp_targets = RefusingRequests(set(range(2, 2 + refused)))
     summary = rig.loop.run()
     assert rig.policy.updates == [(0, 1), (3, 4, 5)]  # iteration 0's update without trial 2
     assert summary.per_iteration[0][1] == 3  # three rewarded trials: the failed one counts as 0
@@ -104,7 +104,7 @@ def test_views_zero_records_the_failed_trial_without_moving(tmp_path: Path) -> N
         update_batch="iteration",
         view_steps=ViewStepConfig(views=0),
     )
-    rig.loop.grasp_targets = RefusingRequests(set(range(2, 2 + _attempts(rig))))
+    rig.loop.steps.grasp_targets = RefusingRequests(set(range(2, 2 + _attempts(rig))))
     rig.loop.run()
     failed = rig.store.load_trial(2)
     assert failed.failure is not None
@@ -198,7 +198,7 @@ def test_a_success_between_failures_resets_the_count(tmp_path: Path) -> None:
     per_trial = (1 + _views(rig)) * _attempts(rig)
     # trials 0, 1 fail; trial 2 runs (one frame); trials 3, 4 fail; trial 5 runs: never 3 in a row
     refused = set(range(2 * per_trial)) | set(range(2 * per_trial + 1, 4 * per_trial + 1))
-    rig.loop.grasp_targets = RefusingRequests(refused)
+    rig.loop.steps.grasp_targets = RefusingRequests(refused)
     summary = rig.loop.run()
     failed = [i for i in rig.store.trial_indices() if rig.store.load_trial(i).failed]
     assert (summary.trials, failed) == (6, [0, 1, 3, 4])

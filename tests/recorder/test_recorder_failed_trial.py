@@ -40,7 +40,7 @@ def test_a_failed_trial_names_its_bag_and_the_bag_holds_every_refusal_and_the_fa
     cfg = rig.loop.config
     views, attempts = cfg.view_steps.views, cfg.grasp_target_attempts
     refused = (1 + views) * attempts
-    rig.loop.grasp_targets = RefusingRequests(set(range(2, 2 + refused)))  # every frame of trial 2
+    rig.loop.steps.grasp_targets = RefusingRequests(set(range(2, 2 + refused)))  # every frame of trial 2
     with FlightRecorder(RecorderConfig(record="on")) as recorder:
         rig.robot.taps.add(recorder)  # the fakes' robot is open already: on the hub, not via attach_tap
         summary = rig.loop.run()

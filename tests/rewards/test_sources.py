@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from agent.rewards.button import ButtonRewardSource
 from agent.rewards.clip import ClipRewardSource
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.rewards.terminal import TerminalConfig, TerminalRewardSource
+from agent.safety import SafetyEvent
 from agent.types import GraspTarget
 
 pytestmark = pytest.mark.unit
@@ -65,11 +67,32 @@ class _Sim:
     def object_success(self) -> bool:
         return self.success
 
+    def object_closed(self) -> bool:
+        return not self.success
+
     def privileged_grasp_target(self) -> GraspTarget:
         raise NotImplementedError
 
     def close_object(self) -> None:
         pass
+
+
+@pytest.mark.parametrize(("opened", "value"), [(True, 0), (False, 1)])
+def test_sim_oracle_answers_whether_the_object_is_closed(opened: bool, value: int) -> None:
+    with SimOracleRewardSource(_Sim(opened)) as source:
+        outcome = source.get_reward(replace(REQUEST, question="closed"))
+    assert (outcome.value, outcome.source) == (value, "sim")
+
+
+def test_the_safety_rule_is_for_the_reward_not_for_the_close_questions() -> None:
+    trip = SafetyEvent(5, "joint current over threshold")
+    with SimOracleRewardSource(_Sim(False)) as source:
+        reward = source.get_reward(replace(REQUEST, safety_events=(trip,)))
+        closed = source.get_reward(replace(REQUEST, safety_events=(trip,), question="closed"))
+        by_hand = source.get_reward(replace(REQUEST, question="close_by_hand"))
+    assert (reward.value, reward.source) == (-1, "safety")
+    assert (closed.value, closed.source) == (1, "sim")
+    assert by_hand.value is None  # the oracle cannot close anything: the loop's operator does
 
 
 @pytest.mark.parametrize(("success", "value"), [(True, 1), (False, 0)])
