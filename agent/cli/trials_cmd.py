@@ -110,7 +110,6 @@ def run_show(args: argparse.Namespace) -> int:
             f"params          {', '.join(f'{p:+.3f}' for p in a.params)}",
             f"grasp offset    {', '.join(f'{g:+.3f}' for g in a.grasp_offset)}",
             f"log-probs       types {a.log_prob_types:.4f}, params {a.log_prob_params:.4f}",
-            f"exploration     scale {a.exploration_scale:.2f} (1: sampled from the policy itself)",
         ]
     lines += [
         "grasp target    "

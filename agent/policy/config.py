@@ -101,8 +101,6 @@ class PolicyConfig:
 # Issue 20: online_learning_rate = 1e30 with the clip unset turned 12 of 20 tensors NaN in one update.
 # Adam's and SGD's steps on these small networks diverge long before 0.1; the defaults are 1e-3.
 _LR = "a step size; these networks diverge long before 0.1"
-_KL = "a trust region of one update; at 1000 nats it never binds (the ratio clip still does)"
-_EXPLORE = "a scale of the exploration noise; 10 x BC's spread samples only the tanh's ends"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -147,12 +145,6 @@ class TrainerConfig:
     grad_clip_norm: float | None = positive(
         1.0, 1000.0, "", "a gradient norm; 1 is the default"
     )  # None = unclipped
-    # Trust region of one online update: after each gradient step KL(pi_before || pi) is measured on the
-    # online batch; a step that leaves the region is shrunk back into it and ends the update. The bound
-    # is on the joint policy, on pi_phi (the type classifier) alone, or both. None = off (the ratio clip
-    # bounds each update instead).
-    online_max_kl: float | None = positive(None, 1000.0, "nats", _KL)
-    online_max_type_kl: float | None = positive(None, 1000.0, "nats", _KL)
     # False: online updates leave the image encoder as BC trained it and fit only the heads, so an
     # update on one object's few images cannot swing the type classifier through the shared encoder,
     # even after successes of the type it had right. True: every weight, as in the paper.
@@ -163,28 +155,12 @@ class TrainerConfig:
     # plain REINFORCE).
     online_clip_low: float | None = 0.5
     online_clip_high: float | None = positive(1.0, 10.0, "", "a ratio of at most 11 per update")
-    # Weight beta of a penalty beta * KL(pi_phi_before || pi_phi) on the online images: keeps the type
-    # classifier where the update found it unless the rewards pull harder (0 = off).
-    online_type_kl_weight: float = bounded(0.0, 0.0, 100.0, "", "a weight of a KL penalty")
     # What the R = -1 of a trial that a safety trip cut short is credited to: "joint", the whole
     # sampled action (the paper); "executed", the steps that ran; "tripped_step", only the continuous
     # choice of the step that tripped (g in the grasp, c_i in primitive i), never the types
     # (dataset.trip_credit_masks). A trip says the motion hit something, not that the types were wrong:
     # blamed on the types, one early trip can flip a knob's ROTATE to UNLOCK.
     online_trip_credit: TripCredit = "tripped_step"
-    # True: an update whose online advantages are all zero (every R = 0, or with a reward baseline every
-    # R equal) takes no gradient step and writes version k + 1 with the weights of k. Without it such an
-    # update is the BC term alone, which Adam (scale-free) applies at its full step whatever alpha is;
-    # that pull back to the demos undoes a learnt direction as often as it repairs a drifted policy.
-    online_skip_without_signal: bool = False
-    # Exploration that widens while an object keeps failing: after k consecutive online updates whose
-    # batch held no success (no R > 0), trials are drawn with the type logits divided by s_k and the
-    # primitive parameters' std multiplied by s_k, s_k = min(explore_max_scale, explore_growth^k); a
-    # success sets k back to 0 (`Policy.sample`). 1.0 = off (the paper). It lets a sign that BC's
-    # spread seldom samples (a lever that turns the other way from every demo) be tried more often;
-    # with R = -1 on every trial REINFORCE cannot widen the search by itself.
-    explore_growth: float = bounded(1.0, 1.0, 10.0, "", _EXPLORE)
-    explore_max_scale: float = bounded(2.0, 1.0, 10.0, "", _EXPLORE)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -198,7 +174,7 @@ class TrainerConfig:
                 raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
         if not 0.0 < self.bc_holdout_fraction < 1.0:
             raise ValueError(f"bc_holdout_fraction = {self.bc_holdout_fraction}: expected in (0, 1)")
-        for name in ("bc_weight_decay", "alpha", "online_type_kl_weight"):
+        for name in ("bc_weight_decay", "alpha"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} = {value}: expected a finite number >= 0")
@@ -210,18 +186,12 @@ class TrainerConfig:
             raise ValueError(f"offline_batch_size = {self.offline_batch_size}: expected >= 0 or unset")
         for name in (
             "grad_clip_norm",
-            "online_max_kl",
-            "online_max_type_kl",
             "online_clip_high",
             "online_std_learning_rate",
         ):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} = {value}: expected a finite number > 0 or unset")
-        for name in ("explore_growth", "explore_max_scale"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 1.0):
-                raise ValueError(f"{name} = {value}: expected a finite number >= 1")
         if self.online_clip_low is not None and not 0.0 < self.online_clip_low < 1.0:
             raise ValueError(f"online_clip_low = {self.online_clip_low}: expected in (0, 1) or unset")
         # A misspelt mode would otherwise fall through to Adam / batch_normalise without a word.

@@ -85,22 +85,3 @@ def squashed_sample(
     noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
     u = mean + torch.exp(log_std) * noise  # u ~ N(mu, sigma^2)
     return torch.tanh(u), squashed_log_prob_from_pre_tanh(u, mean, log_std)
-
-
-def categorical_kl(logits_p: torch.Tensor, logits_q: torch.Tensor) -> torch.Tensor:
-    """`KL(p || q) = sum_i sum_k p_ik (log p_ik - log q_ik)` summed over steps; (B, N, K) -> (B,)."""
-    log_p = F.log_softmax(logits_p, dim=-1)
-    log_q = F.log_softmax(logits_q, dim=-1)
-    return (log_p.exp() * (log_p - log_q)).sum(dim=(-1, -2))
-
-
-def gaussian_kl(
-    mean_p: torch.Tensor, log_std_p: torch.Tensor, mean_q: torch.Tensor, log_std_q: torch.Tensor
-) -> torch.Tensor:
-    """`KL(N_p || N_q) = sum_d [log(s_q / s_p) + (s_p^2 + (mu_p - mu_q)^2) / (2 s_q^2) - 1/2]`; -> (B,).
-
-    tanh is a bijection, so this is also the KL between the squashed distributions.
-    """
-    var_ratio = torch.exp(2.0 * (log_std_p - log_std_q))  # s_p^2 / s_q^2
-    mean_term = ((mean_p - mean_q) * torch.exp(-log_std_q)) ** 2  # (mu_p - mu_q)^2 / s_q^2
-    return (log_std_q - log_std_p + 0.5 * (var_ratio + mean_term) - 0.5).sum(dim=-1)

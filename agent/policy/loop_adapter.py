@@ -49,7 +49,6 @@ class LoopPolicy:
             log_prob_types=s.log_prob_types,
             log_prob_params=s.log_prob_continuous,
             policy_version=s.policy_version,
-            exploration_scale=s.exploration_scale,
         )
 
     def update(self, trials: Sequence[TrialRecord]) -> int:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,8 +36,6 @@ class PolicySample:
     +-(1 - eps) before atanh). For |a| < 1 - eps that is the exact density of the drawn sample; a
     saturated draw (a mean far outside [-3.8, 3.8]) would otherwise report the Jacobian of a pre-tanh
     value the record cannot hold (+196 recorded vs -3482 in the update, for a mean of 60).
-    Both log-probabilities are of the distribution the draw came from, which `exploration_scale` > 1
-    widened (see `Policy.sample`).
     """
 
     types: tuple[PrimitiveType, ...]
@@ -47,7 +44,6 @@ class PolicySample:
     log_prob_types: float
     log_prob_continuous: float
     policy_version: int
-    exploration_scale: float = 1.0
 
     @property
     def log_prob(self) -> float:
@@ -104,30 +100,19 @@ class Policy:
         image_depth_m: npt.NDArray[np.float32] | None = None,
         *,
         seed: int | None = None,
-        exploration_scale: float = 1.0,
     ) -> PolicySample:
         """Sample `C ~ pi_phi(. | I)`, then `(g, c) ~ pi_theta(. | I, C)`. `seed` makes this one draw
-        reproducible (e.g. per trial, for a resumed run); without it the policy's own stream is used.
-
-        `exploration_scale` s >= 1 draws from a wider distribution: the types from softmax(logits / s)
-        and the primitive parameters with their std times s. The grasp offset keeps its own spread: it
-        refines a point that perception found, rather than choosing a direction.
-        """
-        if not (math.isfinite(exploration_scale) and exploration_scale >= 1.0):
-            raise ValueError(f"exploration_scale = {exploration_scale}: expected >= 1")
+        reproducible (e.g. per trial, for a resumed run); without it the policy's own stream is used."""
         generator = self._generator if seed is None else torch.Generator().manual_seed(seed)
         features = self._features(image_rgb, image_depth_m)
-        logits = self.network.type_logits(features).cpu() / exploration_scale  # temperature s
+        logits = self.network.type_logits(features).cpu()
         types = categorical_sample(logits, generator)
         mean, log_std = self.network.action_distribution(features, types.to(self.device))
         mean, log_std = mean.cpu(), log_std.cpu()
-        widen = torch.zeros_like(log_std)
-        widen[..., 3:] = math.log(exploration_scale)  # sigma_c * s; the 3 grasp components stay
-        log_std = log_std + widen
         actions, _ = squashed_sample(mean, log_std, generator)
         log_prob_continuous = squashed_log_prob(actions, mean, log_std, self.config.action_clip_eps)
         log_prob_types = categorical_log_prob(logits, types)
-        return self._result(types, actions, log_prob_types, log_prob_continuous, exploration_scale)
+        return self._result(types, actions, log_prob_types, log_prob_continuous)
 
     @torch.no_grad()
     def act_deterministic(
@@ -156,7 +141,6 @@ class Policy:
         actions: torch.Tensor,
         lp_types: torch.Tensor,
         lp_cont: torch.Tensor,
-        exploration_scale: float = 1.0,
     ) -> PolicySample:
         a = [float(v) for v in actions[0].tolist()]
         return PolicySample(
@@ -166,7 +150,6 @@ class Policy:
             log_prob_types=float(lp_types[0]),
             log_prob_continuous=float(lp_cont[0]),
             policy_version=self.version,
-            exploration_scale=exploration_scale,
         )
 
     # --- learning ---------------------------------------------------------------------------------------

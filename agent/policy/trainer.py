@@ -38,7 +38,7 @@ from agent.policy.dataset import (
     trials_to_batch,
     trip_credit_masks,
 )
-from agent.policy.distributions import categorical_entropy, categorical_kl, gaussian_kl
+from agent.policy.distributions import categorical_entropy
 from agent.policy.losses import (
     bc_loss,
     clipped_surrogate_loss,
@@ -53,8 +53,6 @@ from agent.storage import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
-_BACKTRACK_HALVINGS = 10  # 2^-10 of a step: below that the step is undone
-
 METRICS_COLUMNS = (
     "time_ns",
     "phase",
@@ -68,6 +66,8 @@ METRICS_COLUMNS = (
     "type_entropy",
     "grasp_std",
     "param_std",
+    # Written by the trust region that docs/experiments.md records as left off; kept so that a run
+    # folder written with them resumes (a file with columns not listed here is refused).
     "kl",
     "type_kl",
 )
@@ -136,22 +136,6 @@ class UpdateStep:
     loss_offline: float
     online_batch_size: int
     offline_batch_size: int
-    # KL(pi_before_update || pi) on the online batch after this step (joint, and of pi_phi alone), when a
-    # trust region is set
-    kl: float | None = None
-    type_kl: float | None = None
-
-
-@dataclass(frozen=True, kw_only=True)
-class PolicyKL:
-    """`KL(pi_ref || pi)` split into pi_phi's part and pi_theta's, each a mean over a batch."""
-
-    types: float
-    actions: float
-
-    @property
-    def total(self) -> float:
-        return self.types + self.actions  # KL of the joint = KL_phi + E_C[KL_theta]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -187,7 +171,6 @@ class PolicyTrainer:
         resuming = latest is not None or init_checkpoint is not None
         self.policy = Policy(policy_config, seed=trainer_config.seed, load_pretrained=not resuming)
         self._online_optimizer: torch.optim.Optimizer | None = None
-        self._failing_updates = 0  # consecutive online updates whose batch held no success
         self._last_kind = "init"
         self._last_extra: dict[str, float | int | str] = {}
         if latest is not None:
@@ -203,13 +186,6 @@ class PolicyTrainer:
     def version(self) -> int:
         return self.policy.version
 
-    @property
-    def exploration_scale(self) -> float:
-        """`s_k = min(explore_max_scale, explore_growth^k)` after k consecutive online updates without
-        a success (1 before any, after a success, and with the growth off)."""
-        cfg = self.config
-        return min(cfg.explore_max_scale, cfg.explore_growth**self._failing_updates)
-
     def sample(
         self,
         image_rgb: npt.NDArray[np.uint8],
@@ -217,10 +193,8 @@ class PolicyTrainer:
         *,
         seed: int | None = None,
     ) -> PolicySample:
-        """See `Policy.sample`, at this version's `exploration_scale`; the result carries the version."""
-        return self.policy.sample(
-            image_rgb, image_depth_m, seed=seed, exploration_scale=self.exploration_scale
-        )
+        """See `Policy.sample`; the result carries the version."""
+        return self.policy.sample(image_rgb, image_depth_m, seed=seed)
 
     # --- behaviour cloning --------------------------------------------------------------------------------
 
@@ -316,7 +290,6 @@ class PolicyTrainer:
         cfg = self.config
         online, rewards = trials_to_batch(online_trials, self.policy_config)
         rewards = rewards.to(self.policy.device)
-        failing = 0 if bool((rewards > 0).any()) else self._failing_updates + 1  # set with the version
         credit = tuple(
             m.to(self.policy.device)
             for m in trip_credit_masks(
@@ -324,8 +297,6 @@ class PolicyTrainer:
             )
         )
         advantage = reward_advantage(rewards, cfg.reward_baseline)
-        if cfg.online_skip_without_signal and not bool(advantage.any()):
-            return self._skip_update(float(rewards.mean()), failing, save=save)
         n_offline = self.offline_batch_size(len(online)) if cfg.alpha > 0 else 0
         if n_offline > 0 and not offline_demos:
             raise DataError("online_update: alpha > 0 needs offline demonstrations")
@@ -334,9 +305,6 @@ class PolicyTrainer:
         before_update = self._snapshot()  # what a refused (non-finite) update puts back
         optimizer = self._optimizer()
         net = self.policy.network
-        trust_region = cfg.online_max_kl is not None or cfg.online_max_type_kl is not None
-        anchored = cfg.online_type_kl_weight > 0
-        reference = self._distribution(online) if trust_region or anchored else None
         clipped = cfg.online_clip_low is not None or cfg.online_clip_high is not None
         old_log_prob = self._joint_log_prob(online, credit) if clipped else None
         net.train()
@@ -344,7 +312,7 @@ class PolicyTrainer:
         rows: list[dict[str, Any]] = []  # metrics, written once the update is kept
         try:
             for step in range(cfg.online_gradient_steps):
-                logits, lp_types, lp_cont = self._credited_log_probs(online, credit)
+                lp_types, lp_cont = self._credited_log_probs(online, credit)
                 if old_log_prob is None:
                     loss_online = reinforce_loss(lp_types, lp_cont, advantage)
                 else:
@@ -362,9 +330,6 @@ class PolicyTrainer:
                 else:
                     loss_offline = torch.zeros((), device=self.policy.device)
                 loss = finetune_loss(loss_online, loss_offline, cfg.alpha)
-                if anchored and reference is not None:
-                    type_kl = categorical_kl(reference[0], logits).mean()  # KL(pi_phi_before || pi_phi)
-                    loss = loss + cfg.online_type_kl_weight * type_kl
                 if not math.isfinite(loss.item()):
                     raise NonFiniteUpdateError(f"the loss is {loss.item()}")
                 optimizer.zero_grad()
@@ -376,14 +341,7 @@ class PolicyTrainer:
                 bad = _non_finite((n, p.grad) for n, p in net.named_parameters() if p.grad is not None)
                 if bad:
                     raise NonFiniteUpdateError(f"non-finite gradients of {_names(bad)}")
-                before = [p.detach().clone() for p in net.parameters()] if trust_region else []
                 optimizer.step()
-                kl, overshot = None, False
-                if trust_region and reference is not None:
-                    kl = self._kl_from(reference, online)
-                    overshot = not self._inside_trust_region(kl)
-                    if overshot:
-                        kl = self._backtrack(before, reference, online)
                 bad = _non_finite(net.named_parameters())
                 if bad:
                     raise NonFiniteUpdateError(f"non-finite weights in {_names(bad)} after the step")
@@ -394,8 +352,6 @@ class PolicyTrainer:
                         loss_offline=loss_offline.item(),
                         online_batch_size=len(online),
                         offline_batch_size=n_offline,
-                        kl=None if kl is None else kl.total,
-                        type_kl=None if kl is None else kl.types,
                     )
                 )
                 rows.append(
@@ -407,13 +363,9 @@ class PolicyTrainer:
                         loss_online=loss_online.item(),
                         loss_offline=loss_offline.item(),
                         mean_reward=float(rewards.mean()),
-                        kl=None if kl is None else kl.total,
-                        type_kl=None if kl is None else kl.types,
                         **self._exploration_stats(online),
                     )
                 )
-                if overshot:  # the trust region is full: the rest of this update's steps would leave it
-                    break
             self._require_finite_result(online)
         except NonFiniteUpdateError as err:
             net.eval()
@@ -433,7 +385,7 @@ class PolicyTrainer:
         for row in rows:
             self.metrics.write(**row)
         net.eval()
-        return self._finish_update(tuple(steps), float(rewards.mean()), failing, save=save)
+        return self._finish_update(tuple(steps), float(rewards.mean()), save=save)
 
     def _snapshot(self) -> tuple[dict[str, torch.Tensor], dict[str, Any] | None]:
         """The weights and the online optimiser's state (None before its first update), copied."""
@@ -465,97 +417,38 @@ class PolicyTrainer:
         if bad:
             raise NonFiniteUpdateError(f"non-finite optimiser state {_names(bad)}")
         net.eval()
-        outputs = dict(zip(("type logits", "mean", "log std"), self._distribution(online), strict=True))
+        outputs = dict(zip(("type logits", "mean", "log std"), self.policy.distribution(online), strict=True))
         bad = _non_finite(outputs.items())
         if bad:
             raise NonFiniteUpdateError(
                 f"the updated policy's {_names(bad)} on the online batch are not finite"
             )
 
-    def _skip_update(self, mean_reward: float, failing: int, *, save: bool) -> UpdateResult:
-        """Version k + 1 with the weights of k: the online batch carries no signal (every advantage is
-        zero), and the BC term alone would pull the policy back to the demos at Adam's full step."""
-        log.info("online update %d: every advantage is zero, no gradient step", self.version + 1)
-        self.metrics.write(phase="online_skipped", version=self.version + 1, step=0, mean_reward=mean_reward)
-        return self._finish_update((), mean_reward, failing, save=save, skipped=True)
-
     def _finish_update(
-        self,
-        steps: tuple[UpdateStep, ...],
-        mean_reward: float,
-        failing: int,
-        *,
-        save: bool,
-        skipped: bool = False,
+        self, steps: tuple[UpdateStep, ...], mean_reward: float, *, save: bool
     ) -> UpdateResult:
-        """Advance to version k + 1 with its count of failing updates, and write it unless `save` is
-        False."""
+        """Advance to version k + 1 and write it unless `save` is False."""
         self.policy.version += 1
-        self._failing_updates = failing
         extra: dict[str, float | int | str] = {"mean_reward": mean_reward}
-        if skipped:
-            extra["skipped"] = 1
         path = self._save(kind="online", extra=extra) if save else None
         self._last_kind, self._last_extra = "online", extra
         return UpdateResult(version=self.version, checkpoint=path, mean_reward=mean_reward, steps=steps)
 
     def _credited_log_probs(
         self, batch: Batch, credit: Sequence[torch.Tensor]
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """`(logits, log pi_phi, log pi_theta)` summed over the terms each sample's reward is credited to
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """`(log pi_phi, log pi_theta)` summed over the terms each sample's reward is credited to
         (`trip_credit_masks`; every term under "joint")."""
         type_mask, action_mask = credit
-        logits, lp_steps, lp_dims = self.policy.log_prob_terms(batch)
-        return logits, (lp_steps * type_mask).sum(dim=-1), (lp_dims * action_mask).sum(dim=-1)
+        _, lp_steps, lp_dims = self.policy.log_prob_terms(batch)
+        return (lp_steps * type_mask).sum(dim=-1), (lp_dims * action_mask).sum(dim=-1)
 
     @torch.no_grad()
     def _joint_log_prob(self, batch: Batch, credit: Sequence[torch.Tensor]) -> torch.Tensor:
         """`log pi_old(C, g, c | I)` of each sample (its credited terms) as the update starts."""
         self.policy.network.eval()
-        _, lp_types, lp_cont = self._credited_log_probs(batch, credit)
+        lp_types, lp_cont = self._credited_log_probs(batch, credit)
         return lp_types + lp_cont
-
-    @torch.no_grad()
-    def _distribution(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return self.policy.distribution(batch)
-
-    def _kl_from(self, reference: tuple[torch.Tensor, torch.Tensor, torch.Tensor], batch: Batch) -> PolicyKL:
-        """Batch means of `KL_phi(I)` and `KL_theta(I, C)` at the batch's types C (sampled from pi_ref, so
-        their sum estimates the KL of the joint distribution over (C, g, c))."""
-        ref_logits, ref_mean, ref_log_std = reference
-        logits, mean, log_std = self._distribution(batch)
-        return PolicyKL(
-            types=float(categorical_kl(ref_logits, logits).mean()),
-            actions=float(gaussian_kl(ref_mean, ref_log_std, mean, log_std).mean()),
-        )
-
-    def _inside_trust_region(self, kl: PolicyKL) -> bool:
-        cfg = self.config
-        joint_ok = cfg.online_max_kl is None or kl.total <= cfg.online_max_kl
-        return joint_ok and (cfg.online_max_type_kl is None or kl.types <= cfg.online_max_type_kl)
-
-    def _backtrack(
-        self,
-        before: Sequence[torch.Tensor],
-        reference: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
-        batch: Batch,
-    ) -> PolicyKL:
-        """Shrink the last step, `theta = theta_0 + 2^-k (theta_1 - theta_0)` for k = 1..10, to the first
-        point inside the trust region (TRPO's line search without its improvement test); failing that,
-        undo the step. Returns the KL where the parameters are left."""
-        params = list(self.policy.network.parameters())
-        after = [p.detach().clone() for p in params]
-        for k in range(1, _BACKTRACK_HALVINGS + 1):
-            with torch.no_grad():
-                for p, p0, p1 in zip(params, before, after, strict=True):
-                    p.copy_(p0 + 0.5**k * (p1 - p0))
-            kl = self._kl_from(reference, batch)
-            if self._inside_trust_region(kl):
-                return kl
-        with torch.no_grad():
-            for p, p0 in zip(params, before, strict=True):
-                p.copy_(p0)
-        return self._kl_from(reference, batch)
 
     def _demo_batch(self, cache: dict[int, Batch], demos: Sequence[Episode], i: int) -> Batch:
         if i not in cache:
@@ -631,7 +524,6 @@ class PolicyTrainer:
             "model": {k: v.detach().cpu() for k, v in self.policy.network.state_dict().items()},
             "online_optimizer": optimizer,
             "sampling_rng": self.policy._generator.get_state(),
-            "failing_updates": self._failing_updates,
             "metadata": dict(extra),
         }
 
@@ -647,12 +539,10 @@ class PolicyTrainer:
                 # config would otherwise go on with them, whatever the config says
                 self._set_learning_rates(optimizer.param_groups)
             self.policy._generator.set_state(payload["sampling_rng"])
-            failing = int(payload.get("failing_updates", 0))  # absent before exploration grew
         except (RuntimeError, KeyError, TypeError, ValueError) as err:
             raise DataError(f"checkpoint does not fit this policy: {err}") from err
         self.policy.network.eval()
         self.policy.version = version
-        self._failing_updates = failing
         self._last_kind = str(payload["kind"])
         metadata = payload.get("metadata")
         self._last_extra = dict(metadata) if isinstance(metadata, dict) else {}

@@ -26,9 +26,7 @@ class SampledAction:
 
     `log_prob_types` is log pi_phi(C_1..N | I_s), a log-probability (<= 0); `log_prob_params` is
     log pi_theta(g, c_1..N | C, I_s), the log of a *density*, which is positive wherever the density
-    exceeds 1 (a confident Gaussian), so only finiteness is required of it. Both are of the distribution
-    the action was drawn from: pi itself unless `exploration_scale` (>= 1) widened it (the type logits
-    divided by it, the primitive parameters' std multiplied by it; `TrainerConfig.explore_growth`).
+    exceeds 1 (a confident Gaussian), so only finiteness is required of it.
     """
 
     types: tuple[PrimitiveType, ...]
@@ -37,7 +35,6 @@ class SampledAction:
     log_prob_types: float
     log_prob_params: float
     policy_version: int
-    exploration_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if not self.types or not all(isinstance(t, PrimitiveType) for t in self.types):
@@ -52,8 +49,6 @@ class SampledAction:
             raise DataError(f"action: log_prob_types = {self.log_prob_types!r} is not a log-probability")
         if not math.isfinite(self.log_prob_params):
             raise DataError(f"action: log_prob_params = {self.log_prob_params!r} is not a finite log-density")
-        if not (math.isfinite(self.exploration_scale) and self.exploration_scale >= 1.0):
-            raise DataError(f"action: exploration_scale = {self.exploration_scale!r}: expected >= 1")
 
 
 @dataclass(frozen=True, kw_only=True)

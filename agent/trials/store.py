@@ -558,7 +558,6 @@ def _action_to_json(a: SampledAction) -> dict[str, Any]:
         "log_prob_types": a.log_prob_types,
         "log_prob_params": a.log_prob_params,
         "policy_version": a.policy_version,
-        "exploration_scale": a.exploration_scale,
     }
 
 
@@ -665,6 +664,8 @@ def _record_from_json(
 
 
 def _action_from_json(a: dict[str, Any]) -> SampledAction:
+    # Records written while `explore_growth` existed also hold "exploration_scale" (1 unless it was on):
+    # not read, since nothing uses a record's log-probabilities but `owmm trials show`.
     return SampledAction(
         types=tuple(PrimitiveType[name] for name in a["types"]),
         grasp_offset=tuple(float(v) for v in a["grasp_offset"]),  # type: ignore[arg-type]
@@ -672,5 +673,4 @@ def _action_from_json(a: dict[str, Any]) -> SampledAction:
         log_prob_types=float(a["log_prob_types"]),
         log_prob_params=float(a["log_prob_params"]),
         policy_version=int(a["policy_version"]),
-        exploration_scale=float(a.get("exploration_scale", 1.0)),  # absent before it existed
     )

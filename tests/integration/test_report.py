@@ -112,7 +112,7 @@ def test_another_grasp_source_starts_the_adaptation_over_and_keeps_bc(
 
 
 @pytest.mark.parametrize(
-    ("change", "bc_kept"), [({"online_max_type_kl": 0.05}, True), ({"bc_learning_rate": 3e-4}, False)]
+    ("change", "bc_kept"), [({"online_clip_low": 0.2}, True), ({"bc_learning_rate": 3e-4}, False)]
 )
 def test_a_trainer_change_retrains_bc_only_if_it_is_a_bc_setting(
     tmp_path: Path, change: dict[str, float], bc_kept: bool

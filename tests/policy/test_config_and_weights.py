@@ -65,8 +65,8 @@ def test_cuda_without_a_cuda_device_is_a_device_error() -> None:
         {"reward_baseline": "mean"},
         {"online_learning_rate": float("nan")},
         {"alpha": float("nan")},
-        {"online_max_kl": 0.0},
-        {"online_max_kl": float("inf")},
+        {"grad_clip_norm": 0.0},
+        {"grad_clip_norm": float("inf")},
     ],
 )
 def test_trainer_config_refuses_a_misspelt_mode_or_nan(changes: dict[str, object]) -> None:

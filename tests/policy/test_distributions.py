@@ -9,12 +9,9 @@ import pytest
 import torch
 
 from agent.policy.distributions import (
-    categorical_kl,
     categorical_log_prob,
     categorical_log_prob_terms,
     clipped_atanh,
-    gaussian_kl,
-    gaussian_log_prob,
     squashed_log_prob,
     squashed_log_prob_terms,
     squashed_sample,
@@ -93,27 +90,6 @@ def test_categorical_log_prob_sums_the_steps() -> None:
     p0 = math.exp(2) / (math.exp(1) + math.exp(2) + 1)
     p1 = math.exp(3) / (2 + math.exp(3))
     assert categorical_log_prob(logits, types).item() == pytest.approx(math.log(p0) + math.log(p1), rel=1e-6)
-
-
-def test_categorical_kl_is_the_sum_over_steps_of_p_log_p_over_q() -> None:
-    logits_p = torch.tensor([[[1.0, 2.0, 0.0], [0.0, 0.0, 3.0]]])
-    logits_q = torch.tensor([[[0.0, 0.0, 0.0], [2.0, -1.0, 0.5]]])
-    p, q = torch.softmax(logits_p, -1).numpy(), torch.softmax(logits_q, -1).numpy()
-    expected = float((p * np.log(p / q)).sum())
-    assert categorical_kl(logits_p, logits_q).item() == pytest.approx(expected, rel=1e-5)
-    assert categorical_kl(logits_p, logits_p).item() == pytest.approx(0.0, abs=1e-7)
-
-
-def test_gaussian_kl_matches_a_monte_carlo_estimate() -> None:
-    # KL(p || q) = E_p[log p(u) - log q(u)], estimated from 400k samples of p.
-    mean_p, log_std_p = torch.tensor([[0.3, -1.0]]), torch.tensor([[math.log(0.8), math.log(0.3)]])
-    mean_q, log_std_q = torch.tensor([[-0.2, -0.5]]), torch.tensor([[math.log(1.1), math.log(0.5)]])
-    generator = torch.Generator().manual_seed(0)
-    u = mean_p + log_std_p.exp() * torch.randn((400_000, 2), generator=generator)
-    log_ratio = gaussian_log_prob(u, mean_p, log_std_p) - gaussian_log_prob(u, mean_q, log_std_q)
-    expected = float(log_ratio.sum(-1).mean())
-    assert gaussian_kl(mean_p, log_std_p, mean_q, log_std_q).item() == pytest.approx(expected, rel=1e-2)
-    assert gaussian_kl(mean_p, log_std_p, mean_p, log_std_p).item() == pytest.approx(0.0, abs=1e-7)
 
 
 def test_the_per_term_log_probabilities_sum_to_the_totals() -> None:

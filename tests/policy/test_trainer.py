@@ -15,7 +15,7 @@ from agent.episodes import Episode
 from agent.errors import DataError
 from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig
 from agent.policy.dataset import episodes_to_batch, trials_to_batch
-from agent.policy.distributions import categorical_kl, categorical_log_prob, gaussian_kl
+from agent.policy.distributions import categorical_log_prob
 from agent.policy.losses import bc_loss, reinforce_loss
 from agent.policy.trainer import METRICS_COLUMNS, MetricsLog
 from agent.types import PrimitiveType
@@ -23,11 +23,9 @@ from tests.policy.bandit import noisy_demos, render, tiny_policy_config
 
 pytestmark = pytest.mark.unit
 
-# The paper's plain objective (no ratio clip, no type penalty): the tests below check its terms exactly;
-# the clip (on by default) and the penalty have tests of their own at the end.
-FAST = TrainerConfig(
-    bc_max_epochs=3, online_gradient_steps=3, online_clip_low=None, online_type_kl_weight=0.0
-)
+# The paper's plain objective (no ratio clip): the tests below check its terms exactly; the clip (on by
+# default) has tests of its own at the end.
+FAST = TrainerConfig(bc_max_epochs=3, online_gradient_steps=3, online_clip_low=None)
 
 
 @pytest.fixture(scope="module")
@@ -280,83 +278,6 @@ def test_gradient_clipping_bounds_the_size_of_an_online_step(
     assert 0.0 < float(step) <= lr * clip * (1 + 1e-4)
 
 
-def _policy_kl(
-    trainer: PolicyTrainer, reference: tuple[torch.Tensor, ...], trials: list[OnlineTrial]
-) -> float:
-    batch, _ = trials_to_batch(trials, trainer.policy_config)
-    with torch.no_grad():
-        logits, mean, log_std = trainer.policy.distribution(batch)
-    ref_logits, ref_mean, ref_log_std = reference
-    kl = categorical_kl(ref_logits, logits) + gaussian_kl(ref_mean, ref_log_std, mean, log_std)
-    return float(kl.mean())
-
-
-def test_the_trust_region_bounds_the_kl_of_an_update_and_ends_it_early(
-    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
-) -> None:
-    # A large step (SGD at the range's ceiling, unclipped) leaves any small trust region after its first
-    # step; the step is shrunk back inside and the update ends there.
-    max_kl = 0.01
-    changes = {"online_optimizer": "sgd", "online_learning_rate": 0.1, "grad_clip_norm": None}
-    free = _trainer(tmp_path / "free", bc_checkpoint, online_gradient_steps=3, **changes)
-    trials = _trials(free, 6)
-    batch, _ = trials_to_batch(trials, free.policy_config)
-    with torch.no_grad():
-        reference = free.policy.distribution(batch)
-    free.online_update(trials, demos[:6])
-    assert _policy_kl(free, reference, trials) > max_kl  # without the region the update leaves it
-
-    bounded = _trainer(
-        tmp_path / "bounded", bc_checkpoint, online_gradient_steps=3, online_max_kl=max_kl, **changes
-    )
-    result = bounded.online_update(trials, demos[:6])
-    assert len(result.steps) == 1
-    measured = _policy_kl(bounded, reference, trials)
-    assert result.steps[0].kl == pytest.approx(measured, rel=1e-4, abs=1e-9)
-    assert 0.0 < measured <= max_kl
-    assert result.version == 1
-
-
-def test_a_small_update_inside_the_trust_region_runs_all_its_steps(
-    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
-) -> None:
-    trainer = _trainer(tmp_path / "run", bc_checkpoint, online_gradient_steps=3, online_max_kl=1e3)
-    result = trainer.online_update(_trials(trainer, 5), demos[:5])
-    assert len(result.steps) == 3
-    kls = [s.kl for s in result.steps]
-    assert all(kl is not None and 0.0 < kl < 1e3 for kl in kls)
-    with (tmp_path / "run" / "metrics.csv").open() as f:
-        rows = [r for r in csv.DictReader(f) if r["phase"] == "online"]
-    assert [float(r["kl"]) for r in rows] == pytest.approx(kls)
-
-
-def test_without_a_trust_region_no_kl_is_measured(
-    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
-) -> None:
-    trainer = _trainer(tmp_path / "run", bc_checkpoint)
-    result = trainer.online_update(_trials(trainer, 5), demos[:5])
-    assert [s.kl for s in result.steps] == [None, None, None]
-
-
-def test_a_trust_region_on_the_type_classifier_alone_bounds_its_kl(
-    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
-) -> None:
-    max_type_kl = 1e-3
-    changes = {"online_optimizer": "sgd", "online_learning_rate": 0.1, "grad_clip_norm": None}
-    trainer = _trainer(tmp_path / "run", bc_checkpoint, online_max_type_kl=max_type_kl, **changes)
-    trials = _trials(trainer, 6)
-    batch, _ = trials_to_batch(trials, trainer.policy_config)
-    with torch.no_grad():
-        ref_logits = trainer.policy.distribution(batch)[0]
-    result = trainer.online_update(trials, demos[:6])
-    with torch.no_grad():
-        logits = trainer.policy.distribution(batch)[0]
-    type_kl = float(categorical_kl(ref_logits, logits).mean())
-    assert len(result.steps) == 1
-    assert result.steps[0].type_kl == pytest.approx(type_kl, rel=1e-4, abs=1e-9)
-    assert 0.0 < type_kl <= max_type_kl
-
-
 def test_an_update_without_the_encoder_leaves_it_as_bc_trained_it_and_fits_the_heads(
     tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
 ) -> None:
@@ -420,35 +341,6 @@ def _type_probabilities(trainer: PolicyTrainer, trials: list[OnlineTrial]) -> to
     return torch.softmax(logits, -1).gather(-1, batch.types.unsqueeze(-1)).squeeze(-1)
 
 
-def test_the_type_kl_penalty_keeps_the_classifier_through_a_batch_of_trips(
-    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
-) -> None:
-    # Every trial tripped: plain REINFORCE lowers log pi_phi(C) of the sampled types along with the
-    # parameters' density; beta * KL(pi_phi_before || pi_phi) pulls the classifier back as it drifts.
-    drops = {}
-    for weight in (0.0, 3.0):
-        trainer = _trainer(
-            tmp_path / f"run-{weight}",
-            bc_checkpoint,
-            online_gradient_steps=30,
-            online_learning_rate=1e-2,
-            alpha=0.0,
-            online_type_kl_weight=weight,
-        )
-        trials = [dataclasses.replace(t, reward=-1.0) for t in _trials(trainer, 5)]
-        before = _type_probabilities(trainer, trials)
-        trainer.online_update(trials, demos)
-        drops[weight] = float((before - _type_probabilities(trainer, trials)).max())
-    assert drops[0.0] > 0.3  # the plain update pushes the sampled types down (0.45 on this net)
-    assert drops[3.0] < 0.6 * drops[0.0]  # the penalty halves that (0.22)
-
-
-def test_the_type_kl_penalty_is_off_by_default_and_validated() -> None:
-    assert TrainerConfig().online_type_kl_weight == 0.0
-    with pytest.raises(ValueError, match="online_type_kl_weight"):
-        TrainerConfig(online_type_kl_weight=-1.0)
-
-
 def test_tripped_step_credit_leaves_the_types_and_the_untripped_choices_alone(
     tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
 ) -> None:
@@ -500,47 +392,16 @@ def _weights(trainer: PolicyTrainer) -> list[torch.Tensor]:
     return [p.detach().clone() for p in trainer.policy.network.parameters()]
 
 
-@pytest.mark.parametrize(
-    ("baseline", "reward"), [("none", 0.0), ("batch_mean", -1.0), ("batch_normalise", 1.0)]
-)
-def test_an_update_without_signal_is_skipped_when_asked(
-    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode], baseline: str, reward: float
-) -> None:
-    trainer = _trainer(
-        tmp_path / "run", bc_checkpoint, online_skip_without_signal=True, reward_baseline=baseline
-    )
-    trials = [dataclasses.replace(t, reward=reward) for t in _trials(trainer, 4)]
-    before = _weights(trainer)
-    result = trainer.online_update(trials, demos)
-    assert result.steps == ()
-    assert result.version == 1
-    assert trainer.version == 1
-    assert all(torch.equal(a, b) for a, b in zip(_weights(trainer), before, strict=True))
-    assert result.checkpoint is not None
-    assert result.checkpoint.exists()
-    with (tmp_path / "run" / "metrics.csv").open() as f:
-        assert [r["phase"] for r in csv.DictReader(f)] == ["online_skipped"]
-
-
-def test_by_default_an_update_without_signal_is_the_bc_term_alone(
+def test_an_update_without_signal_is_the_bc_term_alone(
     tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
 ) -> None:
     trainer = _trainer(tmp_path / "run", bc_checkpoint)
-    assert not TrainerConfig().online_skip_without_signal
     trials = [dataclasses.replace(t, reward=0.0) for t in _trials(trainer, 4)]
     before = _weights(trainer)
     result = trainer.online_update(trials, demos)
     assert len(result.steps) == 3
     assert {s.loss_online for s in result.steps} == {0.0}
     assert not all(torch.equal(a, b) for a, b in zip(_weights(trainer), before, strict=True))
-
-
-def test_one_informative_sample_is_enough_to_update(
-    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode]
-) -> None:
-    trainer = _trainer(tmp_path / "run", bc_checkpoint, online_skip_without_signal=True)
-    trials = [dataclasses.replace(t, reward=float(i == 2)) for i, t in enumerate(_trials(trainer, 4))]
-    assert len(trainer.online_update(trials, demos).steps) == 3
 
 
 def test_a_metrics_file_of_an_older_version_is_rewritten_under_the_current_header(tmp_path: Path) -> None:

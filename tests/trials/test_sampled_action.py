@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 
 from agent.errors import DataError
@@ -36,10 +34,3 @@ def test_positive_log_probability_of_the_types_is_rejected() -> None:
 def test_non_finite_log_density_is_rejected() -> None:
     with pytest.raises(DataError, match="log_prob_params = nan is not a finite log-density"):
         _action(log_prob_types=-0.1, log_prob_params=float("nan"))
-
-
-@pytest.mark.parametrize("scale", [0.5, float("inf"), float("nan")])
-def test_an_exploration_scale_below_one_or_not_finite_is_rejected(scale: float) -> None:
-    action = _action(log_prob_types=-0.1, log_prob_params=-1.0)
-    with pytest.raises(DataError, match="exploration_scale"):
-        dataclasses.replace(action, exploration_scale=scale)

@@ -41,20 +41,16 @@ def test_a_trial_reads_back_exactly_as_written(store: TrialStore) -> None:
     assert np.array_equal(loaded.final_rgb, record.final_rgb)
 
 
-def test_the_exploration_scale_is_kept_and_a_record_from_before_it_reads_as_one(store: TrialStore) -> None:
-    record = make_record(0)
-    store.write_trial(
-        dataclasses.replace(record, action=dataclasses.replace(record.action, exploration_scale=1.5))
-    )
-    assert store.load_trial(0).action.exploration_scale == 1.5
-    store.write_trial(make_record(1))
+def test_a_record_written_with_an_exploration_scale_still_loads(store: TrialStore) -> None:
+    record = make_record(1)
+    store.write_trial(record)
     path = store.trial_dir(1) / "record.json"
     wrapped = json.loads(path.read_text())
-    del wrapped["body"]["action"]["exploration_scale"]  # as written before the field existed
+    wrapped["body"]["action"]["exploration_scale"] = 1.5  # as written while explore_growth existed
     canonical = json.dumps(wrapped["body"], sort_keys=True, separators=(",", ":"))
     wrapped["sha256"] = hashlib.sha256(canonical.encode()).hexdigest()
     path.write_text(json.dumps(wrapped))
-    assert store.load_trial(1).action.exploration_scale == 1.0
+    assert store.load_trial(1).action == record.action
 
 
 def test_the_bags_are_kept_and_a_record_from_before_the_recorder_has_none(store: TrialStore) -> None:
