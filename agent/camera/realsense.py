@@ -17,8 +17,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from agent.camera.base import CapturedFrame, StallHandler, StreamConfig, StreamingCamera
 from agent.camera.interface import CameraIntrinsics
+from agent.camera.streaming import CapturedFrame, StallHandler, StreamConfig, StreamingCamera
 from agent.clock import Clock
 from agent.errors import DeviceConnectionError, DeviceError, DeviceTimeoutError
 

@@ -21,9 +21,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from agent.camera.base import CapturedFrame, StallHandler, StreamConfig, StreamingCamera
 from agent.camera.interface import CameraIntrinsics, RGBDFrame
 from agent.camera.intrinsics_io import intrinsics_from_table, intrinsics_to_toml
+from agent.camera.streaming import CapturedFrame, StallHandler, StreamConfig, StreamingCamera
 from agent.clock import Clock
 from agent.errors import DataError, DeviceTimeoutError
 from agent.storage import atomic_write_bytes

@@ -1,4 +1,4 @@
-"""The camera base's three reads and stall watchdog, the RealSense backend on a fake driver, and replay
+"""The streaming camera's three reads and stall watchdog, the RealSense backend on a fake driver, and replay
 from a frame folder and from a ROS 2 bag written here with rosbags."""
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.camera.base import CapturedFrame, StallEvent, StreamConfig, StreamingCamera
 from agent.camera.interface import CameraIntrinsics, RGBDFrame
 from agent.camera.realsense import PyRealSenseDriver, RealSenseCamera, RealSenseConfig
 from agent.camera.replay import (
@@ -20,6 +19,7 @@ from agent.camera.replay import (
     load_frame_folder,
     write_frame_folder,
 )
+from agent.camera.streaming import CapturedFrame, StallEvent, StreamConfig, StreamingCamera
 from agent.clock import ManualClock
 from agent.errors import DataError, DeviceConnectionError, DeviceTimeoutError, StaleDataError
 

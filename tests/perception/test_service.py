@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.camera.base import StreamConfig
 from agent.camera.interface import CameraIntrinsics, RGBDFrame
 from agent.camera.replay import ReplayCamera, ReplayConfig, write_frame_folder
+from agent.camera.streaming import StreamConfig
 from agent.perception.calibration_files import CameraCalibration
 from agent.perception.geometry import PerceptionError, angle_between
 from agent.perception.model_server import ModelServerConfig
