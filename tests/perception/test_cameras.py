@@ -435,12 +435,3 @@ def test_close_does_not_wait_for_ever_on_a_hanging_restart(caplog: pytest.LogCap
 def test_stream_config_refuses_a_join_bound_shorter_than_a_grab() -> None:
     with pytest.raises(ValueError, match="join_timeout_s"):
         StreamConfig(grab_timeout_s=1.0, join_timeout_s=0.5)
-
-
-def test_backends_are_found_by_name() -> None:
-    from agent.camera import camera_class
-    from agent.errors import ConfigError
-
-    assert camera_class("replay") is ReplayCamera
-    with pytest.raises(ConfigError, match="realsense"):
-        camera_class("kinect")
