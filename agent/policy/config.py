@@ -98,8 +98,8 @@ class PolicyConfig:
         return 3 + self.num_primitives
 
 
-# Issue 20: online_learning_rate = 1e30 with the clip unset turned 12 of 20 tensors NaN in one update.
-# Adam's and SGD's steps on these small networks diverge long before 0.1; the defaults are 1e-3.
+# Adam's and SGD's steps on these small networks diverge long before 0.1 (issue 20: a huge rate turned
+# the weights NaN in one update); the defaults are 1e-3.
 _LR = "a step size; these networks diverge long before 0.1"
 
 
