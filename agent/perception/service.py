@@ -1,25 +1,24 @@
-"""The `[perception]` config and its assembly: the segmenter chain, and one fresh frame to a grasp perception.
+"""The `[perception]` config and its assembly: the segmenter chain and the calibrated intrinsics.
 
 `build_segmenter` makes the segmenter chain from config (the model server first, the depth-plane
 fallback when the server is down or finds nothing); `with_calibrated_intrinsics` puts the calibration
-file's K on a frame. `GraspPerceiver` reads a frame no older than a bound, segments it and runs the grasp
-geometry; the adaptation loop uses the chain on its own start frame (`agent.adapters.PerceptionGraspTargets`).
+file's K on a frame. The adaptation loop runs the chain and the grasp geometry on its own start frame
+(`agent.adapters.PerceptionGraspTargets`).
 """
 
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-from agent.camera.interface import Camera, RGBDFrame
+from agent.camera.interface import RGBDFrame
 from agent.errors import DeviceError
 from agent.perception.calibration_files import CameraCalibration
 from agent.perception.depth_plane import DepthPlaneConfig, DepthPlaneSegmenter
 from agent.perception.geometry import PerceptionError
-from agent.perception.grasp import GraspPerception, PerceptionConfig, perceive_grasp
+from agent.perception.grasp import PerceptionConfig
 from agent.perception.model_server import ModelServerConfig, ModelServerSegmenter
 from agent.perception.segmentation import SegmentationMasks, Segmenter
 
@@ -38,19 +37,11 @@ class SegmentationConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class GraspPerceptionConfig:
-    """The `[perception]` table: segmentation, geometry, and how fresh the frame must be."""
+    """The `[perception]` table: segmentation, geometry and whose intrinsics a frame carries."""
 
-    max_frame_age_s: float = 0.5
-    frame_timeout_s: float = 2.0  # waiting for a fresh frame when the newest is too old
     use_calibrated_intrinsics: bool = True  # the calibration file's K over the camera's own
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
     geometry: PerceptionConfig = field(default_factory=PerceptionConfig)
-
-    def __post_init__(self) -> None:
-        for name in ("max_frame_age_s", "frame_timeout_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value!r}: expected a positive duration in s")
 
 
 def with_calibrated_intrinsics(frame: RGBDFrame, calibration: CameraCalibration) -> RGBDFrame:
@@ -109,37 +100,3 @@ def build_segmenter(config: SegmentationConfig, calibration: CameraCalibration) 
         return depth_plane
     server = ModelServerSegmenter(config.model_server)
     return FallbackSegmenter([server, depth_plane]) if config.fallback else server
-
-
-class GraspPerceiver:
-    """Frame -> masks -> grasp perception. The camera and segmenter are opened and closed by the owner."""
-
-    def __init__(
-        self,
-        camera: Camera,
-        segmenter: Segmenter,
-        calibration: CameraCalibration,
-        config: GraspPerceptionConfig,
-    ) -> None:
-        self.camera = camera
-        self.segmenter = segmenter
-        self.calibration = calibration
-        self.config = config
-
-    def fresh_frame(self) -> RGBDFrame:
-        """The newest frame if young enough, else the next one (`DeviceTimeoutError` if none comes)."""
-        try:
-            frame = self.camera.read_latest(self.config.max_frame_age_s)
-        except DeviceError:
-            frame = self.camera.async_read(self.config.frame_timeout_s)
-        if self.config.use_calibrated_intrinsics:
-            return with_calibrated_intrinsics(frame, self.calibration)
-        return frame
-
-    def perceive(self) -> GraspPerception:
-        """The grasp perception from one fresh frame; `PerceptionError` or a device error on failure."""
-        frame = self.fresh_frame()
-        masks = self.segmenter.segment(frame)
-        result = perceive_grasp(frame, masks, self.calibration.T_base_cam, self.config.geometry)
-        log.debug("grasp target from %s masks: %s", masks.source, result.target)
-        return result

@@ -14,11 +14,11 @@ from agent.camera.replay import ReplayCamera, ReplayConfig, write_frame_folder
 from agent.camera.streaming import StreamConfig
 from agent.perception.calibration_files import CameraCalibration
 from agent.perception.geometry import PerceptionError, angle_between
+from agent.perception.grasp import perceive_grasp
 from agent.perception.model_server import ModelServerConfig
 from agent.perception.segmentation import GroundTruthSegmenter
 from agent.perception.service import (
     FallbackSegmenter,
-    GraspPerceiver,
     GraspPerceptionConfig,
     SegmentationConfig,
     build_segmenter,
@@ -35,7 +35,7 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_perceiver_falls_back_to_depth_planes_when_the_server_is_down(tmp_path: Path) -> None:
+def test_the_chain_falls_back_to_depth_planes_when_the_server_is_down(tmp_path: Path) -> None:
     scene = render_scene("B", distance_m=0.9, angle_rad=math.radians(15), seed=21)
     write_frame_folder(tmp_path, [scene.frame])
     calibration = CameraCalibration(intrinsics=scene.frame.intrinsics, T_base_cam=scene.truth.T_base_cam)
@@ -46,7 +46,8 @@ def test_perceiver_falls_back_to_depth_planes_when_the_server_is_down(tmp_path: 
     )
     camera = ReplayCamera(ReplayConfig(path=tmp_path, loop=True, stream=StreamConfig(grab_timeout_s=0.05)))
     with camera, build_segmenter(config.segmentation, calibration) as segmenter:
-        result = GraspPerceiver(camera, segmenter, calibration, config).perceive()
+        frame = with_calibrated_intrinsics(camera.async_read(2.0), calibration)
+        result = perceive_grasp(frame, segmenter.segment(frame), calibration.T_base_cam, config.geometry)
     assert math.degrees(angle_between(result.n_base, scene.truth.n_base_door)) < 3.0
     assert np.linalg.norm(result.p_base - scene.truth.p_base_handle) < 0.02
     assert result.target.source == "perception"
