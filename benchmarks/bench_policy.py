@@ -66,11 +66,11 @@ def main() -> None:
 
         rgb, depth = _camera_frame(rng)
         for _ in range(20):
-            trainer.sample(rgb, depth)
+            trainer.policy.sample(rgb, depth)
         latencies_ms = []
         for _ in range(300):
             start = time.perf_counter()
-            trainer.sample(rgb, depth)
+            trainer.policy.sample(rgb, depth)
             latencies_ms.append((time.perf_counter() - start) * 1e3)
         print(
             f"sample() at batch 1 from a {CAMERA_W} x {CAMERA_H} RGB-D frame (resize included): "
@@ -99,7 +99,7 @@ def main() -> None:
             trials = []
             for i in range(5):
                 frame_rgb, frame_depth = _camera_frame(rng)
-                s = trainer.sample(frame_rgb, frame_depth)
+                s = trainer.policy.sample(frame_rgb, frame_depth)
                 trials.append(
                     OnlineTrial(
                         image_rgb=frame_rgb,

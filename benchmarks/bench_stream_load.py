@@ -50,7 +50,7 @@ def _policy_step() -> Callable[[], None]:
     trainer = PolicyTrainer(PolicyConfig(), TrainerConfig(bc_max_epochs=1), Path(folder))
     trainer.train_bc([_demo(rng, k) for k in range(4)])
     rgb, depth = _camera_frame(rng)
-    return lambda: (trainer.sample(rgb, depth), None)[1]
+    return lambda: (trainer.policy.sample(rgb, depth), None)[1]
 
 
 def _perception_step() -> Callable[[], None]:

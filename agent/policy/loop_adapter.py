@@ -41,7 +41,7 @@ class LoopPolicy:
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
     ) -> SampledAction:
-        s = self.trainer.sample(image_rgb, image_depth_m, seed=int(rng.integers(0, 2**63 - 1)))
+        s = self.trainer.policy.sample(image_rgb, image_depth_m, seed=int(rng.integers(0, 2**63 - 1)))
         return SampledAction(
             types=s.types,
             grasp_offset=s.grasp_offset,

@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 import torch
 
 from agent.episodes import Episode
@@ -48,7 +47,7 @@ from agent.policy.losses import (
     smoothed_type_log_likelihood,
 )
 from agent.policy.optimizers import EagerAdam, EagerSGD
-from agent.policy.policy import Policy, PolicySample
+from agent.policy.policy import Policy
 from agent.storage import atomic_write_bytes
 
 log = logging.getLogger(__name__)
@@ -185,16 +184,6 @@ class PolicyTrainer:
     @property
     def version(self) -> int:
         return self.policy.version
-
-    def sample(
-        self,
-        image_rgb: npt.NDArray[np.uint8],
-        image_depth_m: npt.NDArray[np.float32] | None = None,
-        *,
-        seed: int | None = None,
-    ) -> PolicySample:
-        """See `Policy.sample`; the result carries the version."""
-        return self.policy.sample(image_rgb, image_depth_m, seed=seed)
 
     # --- behaviour cloning --------------------------------------------------------------------------------
 

@@ -87,7 +87,7 @@ def noisy_demos(rng: np.random.Generator, per_category: int = 10, noise: float =
 
 
 def success_rate(trainer: PolicyTrainer, obj: HeldOutObject, rng: np.random.Generator, trials: int) -> float:
-    return float(np.mean([obj.success(trainer.sample(obj.image(rng))) for _ in range(trials)]))
+    return float(np.mean([obj.success(trainer.policy.sample(obj.image(rng))) for _ in range(trials)]))
 
 
 def adapt(
@@ -105,7 +105,7 @@ def adapt(
         trials = []
         for _ in range(rollouts):
             image = obj.image(rng)
-            sample = trainer.sample(image)
+            sample = trainer.policy.sample(image)
             reward = 1.0 if obj.success(sample) else 0.0
             trials.append(
                 OnlineTrial(

@@ -39,7 +39,7 @@ def updated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     trials = []
     for i in range(4):
         image = render("knob", rng)
-        s = trainer.sample(image)
+        s = trainer.policy.sample(image)
         trials.append(
             OnlineTrial(image_rgb=image, image_depth_m=None, types=s.types, grasp_offset=s.grasp_offset,
                         params=s.params, reward=float(i % 2))

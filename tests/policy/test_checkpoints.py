@@ -37,8 +37,8 @@ def test_round_trip_restores_identical_weights_and_version(bc_run: Path) -> None
 
 def test_round_trip_gives_the_same_samples(bc_run: Path) -> None:
     image = render("lever", np.random.default_rng(3))
-    a = PolicyTrainer(tiny_policy_config(), FAST, bc_run).sample(image, seed=7)
-    b = PolicyTrainer(tiny_policy_config(), FAST, bc_run).sample(image, seed=7)
+    a = PolicyTrainer(tiny_policy_config(), FAST, bc_run).policy.sample(image, seed=7)
+    b = PolicyTrainer(tiny_policy_config(), FAST, bc_run).policy.sample(image, seed=7)
     assert a == b
 
 

@@ -54,7 +54,7 @@ def _trials(trainer: PolicyTrainer, n: int) -> list[OnlineTrial]:
     trials = []
     for i in range(n):
         image = render("knob", rng)
-        s = trainer.sample(image)
+        s = trainer.policy.sample(image)
         trials.append(
             OnlineTrial(image_rgb=image, image_depth_m=None, types=s.types, grasp_offset=s.grasp_offset,
                         params=s.params, reward=float(i % 2))
@@ -93,7 +93,7 @@ def test_after_a_refused_update_the_policy_still_samples_finite_actions(
     trials = _trials(trainer, 4)
     with pytest.raises(NonFiniteUpdateError):
         trainer.online_update(trials, demos)
-    s = trainer.sample(render("knob", np.random.default_rng(1)))
+    s = trainer.policy.sample(render("knob", np.random.default_rng(1)))
     assert np.isfinite([*s.grasp_offset, *s.params, s.log_prob_types, s.log_prob_continuous]).all()
 
 

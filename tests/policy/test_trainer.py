@@ -44,7 +44,7 @@ def _trials(trainer: PolicyTrainer, n: int, seed: int = 0) -> list[OnlineTrial]:
     trials = []
     for i in range(n):
         image = render("knob", rng)
-        s = trainer.sample(image)
+        s = trainer.policy.sample(image)
         trials.append(
             OnlineTrial(
                 image_rgb=image,
@@ -110,7 +110,7 @@ def test_alpha_zero_ignores_the_offline_demos(
     a.online_update(trials, demos)
     b.online_update(trials, demos[:1])
     image = render("lever", np.random.default_rng(5))
-    assert a.sample(image, seed=1) == b.sample(image, seed=1)
+    assert a.policy.sample(image, seed=1) == b.policy.sample(image, seed=1)
 
 
 def test_update_writes_a_new_version_and_keeps_the_bc_checkpoint(
@@ -120,7 +120,7 @@ def test_update_writes_a_new_version_and_keeps_the_bc_checkpoint(
     trainer.online_update(_trials(trainer, 5), demos)
     trainer.online_update(_trials(trainer, 5, seed=1), demos)
     assert trainer.store.versions() == [0, 1, 2]
-    assert trainer.sample(render("knob", np.random.default_rng(0))).policy_version == 2
+    assert trainer.policy.sample(render("knob", np.random.default_rng(0))).policy_version == 2
     assert PolicyTrainer(tiny_policy_config(), FAST, tmp_path).version == 2
 
 
@@ -134,7 +134,7 @@ def test_an_update_rerun_after_a_crash_gives_the_same_version(
     rerun = PolicyTrainer(tiny_policy_config(), FAST, tmp_path / "a")
     rerun.online_update(trials, demos)
     image = render("lever", np.random.default_rng(5))
-    assert rerun.sample(image, seed=3) == first.sample(image, seed=3)
+    assert rerun.policy.sample(image, seed=3) == first.policy.sample(image, seed=3)
 
 
 def test_update_before_bc_is_refused(tmp_path: Path, demos: list[Episode]) -> None:
@@ -170,7 +170,7 @@ def test_bc_holds_out_the_configured_fraction(tmp_path: Path, demos: list[Episod
 
 def test_sample_returns_actions_in_range_with_float_log_probs(tmp_path: Path, bc_checkpoint: Path) -> None:
     trainer = _trainer(tmp_path, bc_checkpoint)
-    sample = trainer.sample(render("drawer", np.random.default_rng(0)))
+    sample = trainer.policy.sample(render("drawer", np.random.default_rng(0)))
     assert len(sample.types) == 2
     assert all(isinstance(t, PrimitiveType) for t in sample.types)
     assert all(-1.0 <= v <= 1.0 for v in (*sample.grasp_offset, *sample.params))
@@ -191,7 +191,7 @@ def test_sampled_log_density_is_what_the_update_computes_for_the_stored_action(t
         head.weight.zero_()
         head.bias.copy_(torch.tensor([60.0, -0.3, -40.0, 0.2, 25.0]))
     image = render("knob", np.random.default_rng(0))
-    sample = trainer.sample(image, seed=4)
+    sample = trainer.policy.sample(image, seed=4)
     assert sample.grasp_offset[0] == 1.0
     assert sample.grasp_offset[2] == -1.0
     trial = OnlineTrial(
@@ -214,7 +214,7 @@ def test_sample_accepts_camera_sized_rgbd_images(tmp_path: Path) -> None:
     trainer = PolicyTrainer(config, FAST, tmp_path)
     rgb = np.zeros((480, 640, 3), np.uint8)
     depth = np.full((480, 640), 1.5, np.float32)
-    assert len(trainer.sample(rgb, depth).params) == 2
+    assert len(trainer.policy.sample(rgb, depth).params) == 2
 
 
 def test_same_seed_same_bc_policy(tmp_path: Path, demos: list[Episode]) -> None:
@@ -223,7 +223,7 @@ def test_same_seed_same_bc_policy(tmp_path: Path, demos: list[Episode]) -> None:
     a.train_bc(demos)
     b.train_bc(demos)
     image = render("lever", np.random.default_rng(5))
-    assert a.sample(image, seed=2) == b.sample(image, seed=2)
+    assert a.policy.sample(image, seed=2) == b.policy.sample(image, seed=2)
 
 
 def test_the_update_steps_on_online_plus_alpha_times_offline_loss(
