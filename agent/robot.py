@@ -71,6 +71,7 @@ class Robot(Lifecycle):
             if self.visual_odometry is not None:
                 self.visual_odometry = TappedPoseSource(self.visual_odometry, self.taps)
         self.taps.add(tap)
+        tap.safety_limits(self.safety.thresholds_a)  # `owmm replay` re-runs the monitor on these
 
     def _open(self) -> None:
         try:

@@ -42,6 +42,9 @@ class Tap:
         """The stamp for a command a device sends (the robot's clock on the hub; devices have none)."""
         return time.monotonic_ns()
 
+    def safety_limits(self, thresholds_a: tuple[float, ...]) -> None:
+        """The safety monitor's per-joint current limits in A; once, when the tap is attached."""
+
     def camera_frame(self, frame: RGBDFrame) -> None:
         """A frame the agent read from the D435 (colour, aligned depth, intrinsics)."""
 
