@@ -40,6 +40,7 @@ COMMANDS: dict[str, str] = {
     "base": "agent.cli.base_cmd:register",
     "config": "agent.cli.config_cmd:register",
     "learn": "agent.cli.learn_cmd:register",
+    "replay": "agent.cli.replay_cmd:register",
     "trials": "agent.cli.trials_cmd:register",
 }
 

@@ -23,6 +23,7 @@ from agent.primitives import PrimitiveConfig
 from agent.recorder import messages as m
 from agent.recorder.config import RecorderConfig
 from agent.recorder.recorder import FlightRecorder
+from agent.recorder.replay_run import replay_bag
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.trials import TrialRecord, TrialStore
 from harness.catalogue import get_object
@@ -209,3 +210,15 @@ def test_trials_show_names_the_bag_and_its_topics(
         "sensor_msgs/msg/JointState",
     ]
     assert "/camera/color/image_raw" in out
+
+
+def test_a_replay_of_the_sim_trial_trips_where_the_robot_s_monitor_tripped(recorded: Recorded) -> None:
+    """The thresholds reach the bag through `Robot.attach_tap`; the simulator's own decisions
+    (privileged targets, the oracle reward) and a scripted policy are reported, not guessed."""
+    report = replay_bag(recorded.bag, AgentConfig())
+    verdicts = {d.name: d.verdict for d in report.decisions}
+    assert verdicts["safety: first current trip"] == "same"
+    assert verdicts["safety: current trips"] == "same"
+    assert verdicts["reward"] == "same"  # -1 from safety, on the replayed trip
+    assert verdicts["policy: sample"] == "not replayable"  # a scripted policy has no checkpoint
+    assert not report.differs
