@@ -175,6 +175,8 @@ class TrialSteps:
             reset = self.return_to(start_pose, events, notes)
         with timed(timings, "capture_final", clock.now_ns):
             final = self.robot.camera.async_read(self.config.frame_timeout_s)
+        # Which frame is I_f, the reward's input (a replay scores it again); the close reads more after it.
+        self.robot.taps.event(final.stamp_ns, "final_frame", {"frame_seq": final.seq})
         self.phase("reward")
         with timed(timings, "reward", clock.now_ns):
             outcome = self.reward_source.get_reward(

@@ -22,8 +22,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from agent.lifecycle import Lifecycle
 from agent.recorder import messages as m
 from agent.recorder.bag import RecorderError, RotatingBag
@@ -99,7 +97,6 @@ class FlightRecorder(Tap, Lifecycle):
         self._last_vo_ns = -1
         self._run_dir: Path | None = None
         self._thresholds_a: tuple[float, ...] | None = None
-        self._last_frame: RGBDFrame | None = None
 
     # ---- lifecycle
 
@@ -137,7 +134,6 @@ class FlightRecorder(Tap, Lifecycle):
         if self._thresholds_a is not None:  # what `owmm replay` re-runs the safety monitor with
             custom["owmm.current_thresholds_a"] = json.dumps(list(self._thresholds_a))
         self._last_frame_seq = self._last_wheel_ns = self._last_vo_ns = -1
-        self._last_frame = None
         self._queue.put(_Open(folder / f"{run_id}-trial-{trial_index:06d}", custom, stamp_ns))
         self._recording = True
         self.event(stamp_ns, "trial_started", {"run_id": run_id, "trial_index": trial_index})
@@ -150,10 +146,8 @@ class FlightRecorder(Tap, Lifecycle):
             self.event(e.stamp_ns, "safety_trip", e._asdict())
         if record.action is not None:
             self.event(end, "action", dataclasses.asdict(record.action))
-        final = self._last_frame
-        if final is not None and record.final_rgb is not None and np.array_equal(final.rgb, record.final_rgb):
-            # Which frame was I_f: the reward's input, which a replay scores again (stamped with it).
-            self.event(final.stamp_ns, "final_frame", {"frame_seq": final.seq})
+        if record.close is not None:
+            self.event(end, "close", dataclasses.asdict(record.close))
         if record.failure is not None:  # a trial the loop could not run: no action, why instead
             self.event(end, "trial_failed", dataclasses.asdict(record.failure))
         self.event(
@@ -208,7 +202,6 @@ class FlightRecorder(Tap, Lifecycle):
         if frame.seq == self._last_frame_seq:  # read_latest hands the same frame out again
             return
         self._last_frame_seq = frame.seq
-        self._last_frame = frame
         t, intr = frame.stamp_ns, frame.intrinsics
         if self.config.images:
             self._put(t, "/camera/color/image_raw", lambda: m.image(t, "camera_color", frame.rgb, "rgb8"))

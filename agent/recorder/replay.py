@@ -180,7 +180,7 @@ def _same_vectors(a: Sequence[float], b: Sequence[float]) -> bool:
 # ---- the policy ----------------------------------------------------------------------------------------
 
 Sampler = Callable[[RGBDFrame], Mapping[str, Any]]  # the start frame -> the action as the bag holds it
-_ACTION_FLOATS = ("grasp_offset", "params", "log_prob_types", "log_prob_params", "exploration_scale")
+_ACTION_FLOATS = ("grasp_offset", "params", "log_prob_types", "log_prob_params")
 
 
 def _action_text(a: Mapping[str, Any]) -> str:

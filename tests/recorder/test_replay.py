@@ -129,6 +129,9 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Recorded:
         for sample in currents:
             recorder.joint_currents(sample)
         recorder.camera_frame(final)
+        recorder.event(
+            final.stamp_ns, "final_frame", {"frame_seq": final.seq}
+        )  # what the trial tells the taps
         record = dataclasses.replace(
             make_record(index, tripped=True),
             start_rgb=start.rgb,
