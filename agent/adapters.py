@@ -25,7 +25,7 @@ from agent.episodes import Episode
 from agent.errors import ConfigError, DataError
 from agent.loop import AdaptationLoop, ConsecutiveFailuresError, LoopProgress, PrivilegedGraspTargets
 from agent.loop.config import policy_rng, start_pose_for
-from agent.loop.protocols import Executor, GraspTargetSource
+from agent.loop.protocols import Executor, GraspTargetSource, Resetter
 from agent.loop.trial import NotRun, TrialSteps
 from agent.odometry.config import OdometryConfig
 from agent.odometry.fused import FusedOdometry
@@ -204,6 +204,8 @@ def evaluate_policy(
     seed: int,
     greedy: bool = False,
     grasp_targets: GraspTargetSource | None = None,
+    executor: Executor | None = None,
+    resetter: Resetter | None = None,
     on_trial: Callable[[EvalTrial], None] | None = None,
 ) -> list[EvalTrial]:
     """Run `trials` trials of a fixed policy (no update): the adaptation loop's trial (`TrialSteps`, the
@@ -213,11 +215,13 @@ def evaluate_policy(
     distribution instead of a sample. A safety trip stops arm and base, earns -1, and is cleared. A trial
     that could not run is scored as failed (reward 0) and the evaluation goes on;
     `[adapt] max_consecutive_failed_trials` of them in a row stop it (`ConsecutiveFailuresError`).
+    The grasp targets, executor and resetter default to the robot's own (`[perception]`,
+    `[primitives]`, `[odometry]`).
     """
-    resetter = resetter_for_robot(robot, config.odometry)
+    resetter = resetter or resetter_for_robot(robot, config.odometry)
     steps = TrialSteps(
         robot=robot,
-        executor=PrimitiveExecutor(config.primitives),
+        executor=executor or PrimitiveExecutor(config.primitives),
         resetter=resetter,
         grasp_targets=grasp_targets or make_grasp_targets(robot, config),
         reward_source=reward_source,

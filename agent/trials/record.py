@@ -278,6 +278,7 @@ class TrialSummary(NamedTuple):
     types: tuple[str, ...]  # () for a failed trial
     duration_s: float
     failure: FailureKind | None = None
+    close: CloseMethod | None = None  # what closed the object after the trial; None: no close needed
 
 
 def success_by(

@@ -335,6 +335,7 @@ class TrialStore:
                 types=() if action is None else tuple(action["types"]),
                 duration_s=(int(body["ended_ns"]) - int(body["started_ns"])) * 1e-9,
                 failure=None if failure is None else failure["kind"],
+                close=body["close"]["method"] if body.get("close") else None,
             )
         except (KeyError, TypeError, ValueError) as err:
             raise DataError(f"{self.trial_dir(index)}/record.json: malformed: {err}") from err

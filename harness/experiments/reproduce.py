@@ -73,6 +73,10 @@ class ObjectResult:
     safety_trips: int
     wall_s: float
     error: str | None = None  # why the run stopped early (it can be resumed), if it did
+    # Adaptation trials after which the object was closed, and how many of those the scripted close
+    # closed with no human (the rest: the simulated operator; or the simulator's reset when configured)
+    closes: int = 0
+    closes_scripted: int = 0
     adapted_version: int | None = None  # the version the run handed on (`[adapt] deploy`), evaluated
 
 
@@ -220,7 +224,8 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
     if stopped:
         return _partial(oid, run_dir, s.iterations, stopped, began, bc_eval=evals.get("bc", (0, 0)))
     store = TrialStore.open_existing(run_dir)
-    trips = sum(t.safety_trips for t in store.summaries())
+    summaries = list(store.summaries())
+    trips = sum(t.safety_trips for t in summaries)
     return ObjectResult(
         object_id=oid,
         category=get_object(oid).category,
@@ -230,6 +235,8 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
         safety_trips=trips,
         wall_s=time.monotonic() - began,
         adapted_version=summary.deployed_version,
+        closes=sum(t.close is not None for t in summaries),
+        closes_scripted=sum(t.close == "scripted" for t in summaries),
     )
 
 
@@ -431,7 +438,7 @@ def format_table(results: Sequence[ObjectResult], settings: ReproductionSettings
     """Success per iteration per object and per category, beside BC and the paper's 50 % -> 95 %."""
     iters = settings.iterations
     head = f"{'object':<10}" + "".join(f"{'it' + str(k + 1):>7}" for k in range(iters))
-    head += f"{'eval BC':>9}{'eval adapted':>14}{'trips':>7}"
+    head += f"{'eval BC':>9}{'eval adapted':>14}{'trips':>7}{'closed by script':>18}"
     lines = [
         "success of each iteration's rollouts (iteration 1 = the BC policy, version 0) and of the",
         f"evaluation trials ({settings.eval_trials} per policy, "
@@ -452,7 +459,12 @@ def format_table(results: Sequence[ObjectResult], settings: ReproductionSettings
         ad = sum(adapted(r)[0] for r in group) / max(1, sum(adapted(r)[1] for r in group))
         trips = sum(r.safety_trips for r in group)
         mark = "*" if any(r.error for r in group) else " "
-        return f"{name:<10}" + "".join(cells) + f"{100 * bc:>8.0f}%{100 * ad:>13.0f}%{mark}{trips:>6}"
+        closes = f"{sum(r.closes_scripted for r in group)}/{sum(r.closes for r in group)}"
+        return (
+            f"{name:<10}"
+            + "".join(cells)
+            + f"{100 * bc:>8.0f}%{100 * ad:>13.0f}%{mark}{trips:>6}{closes:>18}"
+        )
 
     for r in results:
         lines.append(row(r.object_id, [r]))
@@ -463,6 +475,11 @@ def format_table(results: Sequence[ObjectResult], settings: ReproductionSettings
             lines.append(row(f"{category} {CATEGORY_NAMES[category]}", group))
     lines.append(row("all", results))
     handed_on = ", ".join(f"{r.object_id} v{r.adapted_version}" for r in results if not r.error)
+    lines.append(
+        "closed by script = adaptation trials whose object the scripted close left closed, of those that"
+        f" needed a close ([adapt] close_routine = {settings.agent.adapt.close_routine!r}; the rest were"
+        " closed by the simulated operator)"
+    )
     lines.append(f"adapted = the version each run handed on ([adapt] deploy): {handed_on}")
     lines += [
         f"* {r.object_id} stopped early, counted as failing its evaluation (rerun to resume): {r.error}"

@@ -1,0 +1,232 @@
+"""The close after a trial (agent.loop.trial): the scripted routine, the operator when it fails, the
+simulator's reset only when configured, and the record of which closed the object."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.adapters import evaluate_policy
+from agent.config import AgentConfig
+from agent.errors import SafetyTripError
+from agent.loop.trial import ObjectLeftOpenError, close_plan
+from agent.rewards.oracle import SimOracleRewardSource
+from agent.robot import Robot
+from agent.trials.record import ClosePlan
+from agent.types import GraspTarget, Pose2D, Twist3D
+from tests.loop.fakes import FakeExecutor, FixedGraspTargets, Rig
+
+pytestmark = pytest.mark.unit
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Rig:
+    return Rig(tmp_path / "run")
+
+
+def _records(rig: Rig) -> list:  # type: ignore[type-arg]
+    store = rig.store
+    return [store.load_trial(i) for i in store.trial_indices()]
+
+
+def test_every_success_is_closed_by_the_scripted_routine_from_the_plan_the_execution_left(rig: Rig) -> None:
+    rig.loop.run()
+    records = _records(rig)
+    successes = [r for r in records if r.reward == 1]
+    assert successes, "the fake policy opens the door on some trials"
+    for r in records:
+        if r.reward == 1:
+            assert r.close is not None
+            assert (r.close.method, r.close.scripted_ok) == ("scripted", True)
+            assert r.close.operator_requests == 0
+            assert not r.close.safety_events
+        else:
+            assert r.close is None  # nothing opened, nothing tripped: no close
+        assert r.close_plan is not None  # the fake's hook closed on the handle every trial
+    assert rig.executor.closes == len(successes)
+    assert rig.sim.closes == 0  # the simulator's reset never ran
+    # The plan is the hook's grasp point (0.7, 0, 0.95 in the base frame the execution started from)
+    # in the resetter's frame, and it round-trips through the store.
+    first = successes[0]
+    assert first.close_plan == rig.executor.close_plans[0]
+    assert first.close_plan.grasp_offset == first.action.grasp_offset
+
+
+def test_a_scripted_close_that_fails_asks_the_operator_and_is_no_safety_trip(rig: Rig) -> None:
+    rig.executor.failing_closes = {0}
+    rig.loop.run()
+    records = _records(rig)
+    first_success = next(r for r in records if r.reward == 1)
+    close = first_success.close
+    assert close is not None
+    assert (close.method, close.scripted_ok, close.operator_requests) == ("operator", False, 1)
+    assert close.detail == "the fake close slipped off the handle"
+    assert first_success.safety_events == ()
+    assert first_success.reward == 1
+    assert rig.sim.closes == 1  # the simulated operator's hands
+    later = [r.close.method for r in records if r.close is not None and r is not first_success]
+    assert set(later) <= {"scripted"}
+
+
+def test_a_trip_during_the_close_is_recorded_with_the_close_not_the_trial(rig: Rig) -> None:
+    close_object = rig.executor.close_object
+
+    def tripping(robot: Robot, plan: ClosePlan, target: GraspTarget, resetter: object) -> str | None:
+        if rig.executor.closes == 0:
+            rig.executor.closes += 1
+            robot.arm.amps = (0.5, 9.0, 0.5, 0.5, 0.5, 0.5)  # type: ignore[attr-defined]
+            try:
+                robot.arm.set_ee_twist(Twist3D(vx=0.05), duration_s=0.2)  # this one trips
+                robot.arm.set_ee_twist(Twist3D(vx=0.05), duration_s=0.2)  # refused: latched
+            finally:
+                robot.arm.amps = (0.5,) * 6  # type: ignore[attr-defined]
+        return close_object(robot, plan, target, resetter)  # type: ignore[arg-type]
+
+    rig.executor.close_object = tripping  # type: ignore[method-assign]
+    rig.loop.run()
+    first_success = next(r for r in _records(rig) if r.reward == 1)
+    close = first_success.close
+    assert close is not None
+    assert len(close.safety_events) == 1
+    assert "joint current" in close.safety_events[0].reason
+    assert first_success.safety_events == ()
+    assert first_success.reward == 1
+    assert close.method == "operator"  # the trip cut the routine short: the operator closed it
+
+
+def test_sim_reset_closes_by_the_simulator_and_says_so(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run")
+    rig.loop.config = dataclasses.replace(rig.loop.config, close_routine="sim_reset")
+    rig.loop.run()
+    closes = [r.close for r in _records(rig) if r.close is not None]
+    assert closes
+    assert {c.method for c in closes} == {"sim_reset"}
+    assert rig.executor.closes == 0
+    assert rig.sim.closes == len(closes)
+
+
+def _hardware_rig(tmp_path: Path, answers: str) -> Rig:
+    """A rig whose robot has no simulator: the close asks the reward source (a terminal here)."""
+    rig = Rig(tmp_path / "run", iterations=1, rollouts=1, reward="terminal")
+    rig.robot.sim = None
+    rig.policy.bias = 1.0  # type: ignore[attr-defined]  # the one trial opens the door
+    rig.answers.write(answers)
+    rig.answers.seek(0)
+    return rig
+
+
+def test_on_the_robot_the_reward_source_is_asked_whether_the_object_is_closed(tmp_path: Path) -> None:
+    rig = _hardware_rig(tmp_path, "+1\n+1\n")  # the reward; "is it closed?" yes
+    rig.loop.run()
+    (record,) = _records(rig)
+    assert record.reward == 1
+    assert record.close is not None
+    assert (record.close.method, record.close.operator_requests) == (
+        "scripted",
+        0,
+    )
+
+
+def test_on_the_robot_an_object_left_open_is_closed_by_the_operator_who_confirms(tmp_path: Path) -> None:
+    rig = _hardware_rig(tmp_path, "+1\n0\n+1\n")  # reward; closed? no; close it by hand: done
+    rig.loop.run()
+    (record,) = _records(rig)
+    assert record.close is not None
+    assert (record.close.method, record.close.scripted_ok, record.close.operator_requests) == (
+        "operator",
+        False,
+        1,
+    )
+
+
+def test_an_object_no_one_closes_stops_the_run_and_no_trial_record_is_written(tmp_path: Path) -> None:
+    rig = _hardware_rig(tmp_path, "+1\n0\n")  # then no answer at all (EOF) to each request
+    with pytest.raises(ObjectLeftOpenError, match="operator_close_requests"):
+        rig.loop.run()
+    assert rig.store.trial_indices() == []  # in flight: resumed, the trial runs again
+    assert rig.robot.base.sent[-1].is_zero()  # type: ignore[attr-defined]
+
+
+def test_the_close_plan_is_the_hook_grasp_point_in_the_resetter_frame() -> None:
+    plan = close_plan(Pose2D(1.0, 2.0, np.pi / 2), (0.5, 0.1, 0.9), (0.0, 0.2, -0.1))
+    assert plan.hook_closed == pytest.approx((0.9, 2.5, 0.9))
+    assert plan.grasp_offset == (0.0, 0.2, -0.1)
+
+
+def test_a_close_plan_refuses_what_is_not_a_plan() -> None:
+    from agent.errors import DataError
+
+    with pytest.raises(DataError, match="finite"):
+        ClosePlan(hook_closed=(float("nan"), 0.0, 0.0), grasp_offset=(0.0, 0.0, 0.0))
+    with pytest.raises(DataError, match="grasp_offset"):
+        ClosePlan(hook_closed=(0.0, 0.0, 0.0), grasp_offset=(2.0, 0.0, 0.0))
+
+
+# ---- one trial function: the loop and the evaluation close and reset alike
+
+
+class _CallLog(FakeExecutor):
+    def __init__(self, rig: Rig) -> None:
+        super().__init__(rig.world)
+        self.log: list[str] = []
+        self.resetter = rig.resetter
+
+    def execute(self, robot, action, target):  # type: ignore[no-untyped-def]
+        self.log.append("execute")
+        return super().execute(robot, action, target)
+
+    def release(self, robot: Robot) -> None:
+        self.log.append("release")
+        super().release(robot)
+
+    def close_object(self, robot, plan, target, resetter):  # type: ignore[no-untyped-def]
+        self.log.append("close")
+        return super().close_object(robot, plan, target, resetter)
+
+
+def test_the_loop_and_the_evaluation_run_the_same_trial(tmp_path: Path) -> None:
+    learning = Rig(tmp_path / "learn", iterations=1, rollouts=4)
+    learning_log = _CallLog(learning)
+    learning.loop.steps.executor = learning_log
+    learning.loop.run()
+    learned = _records(learning)
+
+    evaluating = Rig(tmp_path / "eval", iterations=1, rollouts=4)
+    evaluating_log = _CallLog(evaluating)
+    config = AgentConfig(adapt=dataclasses.replace(evaluating.loop.config))
+    with SimOracleRewardSource(evaluating.sim) as reward:
+        trials = evaluate_policy(
+            evaluating.robot,
+            evaluating.policy,  # type: ignore[arg-type]
+            config=config,
+            reward_source=reward,
+            object_id="door-fake",
+            trials=4,
+            seed=config.adapt.seed,
+            grasp_targets=FixedGraspTargets(),
+            executor=evaluating_log,
+            resetter=evaluating.resetter,
+        )
+    # Same seeds, same fakes: the same rewards, the same calls in the same order, the same goals.
+    assert [t.reward for t in trials] == [r.reward for r in learned]
+    assert evaluating_log.log == learning_log.log
+    assert "close" in evaluating_log.log
+    assert evaluating.resetter.goals == learning.resetter.goals
+    assert [None if t.close is None else t.close.method for t in trials] == [
+        None if r.close is None else r.close.method for r in learned
+    ]
+
+
+def test_an_executor_that_raises_a_trip_still_gets_released_and_reset(rig: Rig) -> None:
+    def raising(robot: Robot, action: object, target: object) -> None:
+        raise SafetyTripError("tripped before the monitor latched")
+
+    rig.executor.execute = raising  # type: ignore[method-assign,assignment]
+    rig.loop.run()
+    record = _records(rig)[0]
+    assert record.reward == -1
+    assert record.close is not None
+    assert record.close_plan is None
