@@ -73,18 +73,32 @@ class PerceptionGraspTargets:
     (`agent.perception`), with the calibration file's intrinsics when the config asks for them."""
 
     def __init__(
-        self, segmenter: Segmenter, calibration: CameraCalibration, config: GraspPerceptionConfig
+        self,
+        segmenter: Segmenter,
+        calibration: CameraCalibration,
+        config: GraspPerceptionConfig,
+        *,
+        open_segmenter: Segmenter | None = None,
     ) -> None:
         self.segmenter = segmenter
+        self.open_segmenter = open_segmenter or segmenter
         self.calibration = calibration
         self.config = config
 
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         """`PerceptionError` (an `AgentError`) when the frame shows no door and handle: the loop looks
         again from a step away, and records the trial as failed if no view shows one."""
+        return self._target(self.segmenter, frame)
+
+    def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
+        """The handle of an object that stands open (the close): `open_segmenter`, whose door may be
+        turned further from facing the camera."""
+        return self._target(self.open_segmenter, frame)
+
+    def _target(self, segmenter: Segmenter, frame: RGBDFrame) -> GraspTarget:
         if self.config.use_calibrated_intrinsics:
             frame = with_calibrated_intrinsics(frame, self.calibration)
-        masks = self.segmenter.segment(frame)
+        masks = segmenter.segment(frame)
         return perceive_grasp(frame, masks, self.calibration.T_base_cam, self.config.geometry).target
 
 
@@ -125,9 +139,13 @@ def make_grasp_targets(robot: Robot, config: AgentConfig) -> GraspTargetSource:
     if config.grasp.calibration_path is None:
         raise ConfigError("grasp.source = 'perception' needs grasp.calibration_path (a camera calibration)")
     calibration = load_camera_calibration(config.grasp.calibration_path)
-    segmenter = build_segmenter(config.perception.segmentation, calibration)
-    segmenter.open()  # holds no thread; closed with the process (a model-server client is a socket)
-    return PerceptionGraspTargets(segmenter, calibration, config.perception)
+    segmenters = [
+        build_segmenter(config.perception.segmentation, calibration, open_object=open_object)
+        for open_object in (False, True)
+    ]
+    for segmenter in segmenters:
+        segmenter.open()  # holds no thread; closed with the process (a model-server client is a socket)
+    return PerceptionGraspTargets(segmenters[0], calibration, config.perception, open_segmenter=segmenters[1])
 
 
 def open_loop_policy(

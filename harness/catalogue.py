@@ -32,10 +32,14 @@ from __future__ import annotations
 from dataclasses import replace
 from functools import lru_cache
 
-from harness.objects import ObjectSpec, Rgba, finish, generate
+from harness.objects import CATEGORIES, ObjectSpec, Rgba, finish, generate
 
 CATALOGUE_VERSION = 4
 PARTNET_PREFIX = "partnet:"
+# Objects the catalogue never held: `gen:CATEGORY:SEED` draws one from `harness.objects.generate`
+# (push doors and left hinges included, unlike the catalogue's training objects). The catalogue's
+# own seeds are below 100: seeds from 1000 on are fresh.
+GENERATED_PREFIX = "gen:"
 
 _TRAIN_SEEDS = {"A": (11, 12, 13), "B": (21, 22, 23), "C": (31, 32, 33), "D": (41, 42, 43)}
 
@@ -158,16 +162,26 @@ TEST_OBJECTS: tuple[str, ...] = tuple(k for k in CATALOGUE if not k.startswith("
 
 
 def get_object(object_id: str) -> ObjectSpec:
-    """The catalogue entry `object_id` (e.g. "A1", "train-C2"), or a PartNet-Mobility object named
-    by path (`partnet:DIR[:LINK]`, `harness.partnet`); `KeyError` naming the choices.
+    """The catalogue entry `object_id` (e.g. "A1", "train-C2"), a freshly drawn object
+    (`gen:CATEGORY:SEED`), or a PartNet-Mobility object named by path (`partnet:DIR[:LINK]`,
+    `harness.partnet`); `KeyError` naming the choices.
 
     This is the one place every command resolves an object name."""
     if object_id.startswith(PARTNET_PREFIX):
         return _partnet(object_id)
+    if object_id.startswith(GENERATED_PREFIX):
+        return _generated(object_id)
     try:
         return CATALOGUE[object_id]
     except KeyError:
         raise KeyError(f"object {object_id!r}: expected one of {sorted(CATALOGUE)}") from None
+
+
+def _generated(name: str) -> ObjectSpec:
+    parts = name[len(GENERATED_PREFIX) :].split(":")
+    if len(parts) != 2 or parts[0] not in CATEGORIES or not parts[1].isdigit():
+        raise KeyError(f"object {name!r}: expected gen:CATEGORY:SEED, CATEGORY one of {CATEGORIES}")
+    return finish(generate(parts[0], int(parts[1]), object_id=name))  # type: ignore[arg-type]
 
 
 @lru_cache(maxsize=16)

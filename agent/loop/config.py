@@ -96,6 +96,15 @@ class LoopConfig:
     # Times the operator is asked to close the object by hand (and confirm) when the scripted close left
     # it open, before the run stops (`ObjectLeftOpenError`, exit 2).
     operator_close_requests: int = 3
+    # The close's target must be this near the height the hook held the handle at (the grasp offset's
+    # z reaches 4 cm; perception's handle centre is a few cm off on a turned leaf).
+    # Turns in place (rad, from where I_f was seen) to look for the handle of the open object when the
+    # frames from there show none: a cabinet's or fridge's leaf swung 1 rad towards the robot holds its
+    # handle past the edge of the D435's view (issue 21: C2, 0.64 rad to the right).
+    close_look_yaws_rad: tuple[float, ...] = bounded((-0.5, 0.5), -1.0, 1.0, "rad", "a look, not a turn away")
+    close_target_height_tolerance_m: float = bounded(
+        0.08, 0.0, 0.3, "m", "a handle keeps its height as a hinged leaf or a drawer opens"
+    )
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
     # The online batch of each update (`UpdateBatch`). Earlier trials keep a learnt direction's pull

@@ -107,3 +107,6 @@ class PrivilegedGraspTargets:
             raise ConfigError("privileged grasp targets need a simulated robot (robot.sim is None)")
         target = robot.sim.privileged_grasp_target()
         return target if target.source == "privileged" else target._replace(source="privileged")
+
+    def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
+        return self.grasp_target(robot, frame)  # the geometry knows where the handle is, open or not

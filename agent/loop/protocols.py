@@ -11,16 +11,18 @@
   `load(folder, version)` restores exactly that version or raises `DataError`.
 - `Executor` (agent/primitives): `execute(robot, action, target)` runs the grasp and the primitives
   open loop and reports a safety trip as the result's `safety_event` or by letting `SafetyTripError`
-  out; `release(robot)` opens the gripper and backs off; `close_object(robot, plan, target, resetter)`
-  is the scripted close: the hook onto the handle where perception sees it now (`target`), the handle
-  driven back to where it was closed (`plan`), release; it returns None when it ran to its end, else
-  why not (whether the object is closed is for the caller to check). None of them may leave the robot
-  moving when they return or raise.
+  out; `release(robot)` opens the gripper and backs off; `face(robot, target, offset, distance)`
+  squares the base to the door `distance` from the handle and stops there;
+  `close_object(robot, plan, target, resetter)` is the scripted close: the hook onto the handle where
+  perception sees it now (`target`), the handle driven back to where it was closed (`plan`), release;
+  it returns None when it ran to its end, else why not (whether the object is closed is for the caller
+  to check). None of them may leave the robot moving when they return or raise.
 - `Resetter` (agent/odometry): `current_pose()` in a frame that survives a restart of the agent;
   `return_to_start(goal)` drives the base to `goal` and reports where it got and how sure it is;
   `trial_may_start()` says localisation is good enough to begin a trial.
 - `GraspTargetSource` (agent/perception, or `PrivilegedGraspTargets` in simulation): the nominal grasp
-  point and door normal from the start frame.
+  point and door normal from the start frame (`grasp_target`), or from a frame of the object standing
+  open, its leaf turned further (`open_grasp_target`, for the close); `PerceptionError` when it sees none.
 """
 
 from __future__ import annotations
@@ -78,6 +80,10 @@ class Executor(Protocol):
 
     def release(self, robot: Robot) -> None: ...
 
+    def face(
+        self, robot: Robot, target: GraspTarget, offset: tuple[float, float, float], distance: float
+    ) -> bool: ...
+
     def close_object(
         self, robot: Robot, plan: ClosePlan, target: GraspTarget, resetter: Resetter
     ) -> str | None: ...
@@ -93,3 +99,5 @@ class Resetter(Protocol):
 
 class GraspTargetSource(Protocol):
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget: ...
+
+    def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget: ...

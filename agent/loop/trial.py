@@ -16,9 +16,11 @@ front of an open object.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import partial
 from typing import TypeVar
 
 from agent.camera.interface import RGBDFrame
@@ -166,7 +168,7 @@ class TrialSteps:
                 self.robot.stop_all()  # the executor saw a trip the monitor did not latch
                 events.append(result.safety_event)
             if result.hook_at_grasp is not None:
-                plan = close_plan(executed_from, result.hook_at_grasp, action.grasp_offset)
+                plan = close_plan(executed_from, result.hook_at_grasp, action.grasp_offset, target)
         if events:
             notes.append(f"ended early by a safety trip: {events[0].reason}")
         with timed(timings, "release", clock.now_ns):
@@ -227,7 +229,15 @@ class TrialSteps:
         if plan is None:
             detail = "the trial never closed the hook on the handle: nothing to retrace"
         else:
-            target, refusal = self._close_target(seen)
+            target, refusal = self._close_target(seen, plan, events, notes)
+            if target is not None:
+                # Seen obliquely, a turned leaf's handle point is off by 10 cm and more (issue 21: C2):
+                # face the leaf first from as far as at the start, then look again, square on.
+                face = partial(self.executor.face, self.robot, target, plan.grasp_offset, plan.view_distance)
+                self.guarded("close_face", face, events)
+                target, refusal = self._close_target(
+                    self.robot.camera.async_read(self.config.frame_timeout_s), plan, events, notes, look=False
+                )
             if target is None:
                 detail = f"no grasp target on the open object: {refusal}"
             else:
@@ -277,17 +287,46 @@ class TrialSteps:
             " ([adapt] operator_close_requests): close it, then resume"
         )
 
-    def _close_target(self, seen: RGBDFrame) -> tuple[GraspTarget | None, str]:
-        """The handle on the open object, from `seen` then fresh frames (`grasp_target_attempts` in all)."""
+    def _close_target(
+        self,
+        seen: RGBDFrame,
+        plan: ClosePlan,
+        events: list[SafetyEvent],
+        notes: list[str],
+        *,
+        look: bool = True,
+    ) -> tuple[GraspTarget | None, str]:
+        """The handle on the open object: from `seen` and fresh frames (`grasp_target_attempts` in all),
+        then (`look`) turned in place by each of `close_look_yaws_rad` (a leaf that swung towards the
+        robot can hold its handle out of the camera's view). A hinge is vertical and a drawer slides level, so
+        a handle keeps its height as the object opens: a target further than
+        `close_target_height_tolerance_m` from the height the hook held it at is something else (a
+        frame, a wall) and is refused."""
+        cfg = self.config
         frame, refusal = seen, ""
-        for attempt in range(self.config.grasp_target_attempts):
-            if attempt > 0:
-                frame = self.robot.camera.async_read(self.config.frame_timeout_s)
-            try:
-                return self.grasp_targets.grasp_target(self.robot, frame), ""
-            except PerceptionError as err:
-                refusal = str(err)
-                log.info("no grasp target on the open object (frame %d): %s", attempt + 1, refusal)
+        here = self.resetter.current_pose()
+        for turn, yaw in enumerate((0.0, *(cfg.close_look_yaws_rad if look else ()))):
+            if turn > 0:
+                pose = here.compose(Pose2D(0.0, 0.0, yaw))
+                self.guarded("close_look", partial(self.resetter.return_to_start, pose), events)
+                notes.append(f"close: looking for the handle turned {yaw:+.2f} rad")
+                frame = self.robot.camera.async_read(cfg.frame_timeout_s)
+            for attempt in range(cfg.grasp_target_attempts):
+                if attempt > 0:
+                    frame = self.robot.camera.async_read(cfg.frame_timeout_s)
+                try:
+                    target = self.grasp_targets.open_grasp_target(self.robot, frame)
+                except PerceptionError as err:
+                    refusal = str(err)
+                else:
+                    off = abs(target.p_base[2] - plan.hook_closed[2])
+                    if off <= cfg.close_target_height_tolerance_m:
+                        return target, ""
+                    refusal = (
+                        f"a handle {off:.2f} m off the height it was held at"
+                        f" (tolerance {cfg.close_target_height_tolerance_m:.2f} m)"
+                    )
+                log.info("no close target (look %d, frame %d): %s", turn, attempt + 1, refusal)
         return None, refusal
 
     def object_closed(self, index: int, *, confirmed: bool = False) -> bool:
@@ -423,11 +462,19 @@ class TrialSteps:
 
 
 def close_plan(
-    executed_from: Pose2D, hook_at_grasp: tuple[float, float, float], grasp_offset: tuple[float, float, float]
+    executed_from: Pose2D,
+    hook_at_grasp: tuple[float, float, float],
+    grasp_offset: tuple[float, float, float],
+    seen: GraspTarget,
 ) -> ClosePlan:
     """The close's plan: the hook's grasp point, given in the base frame the execution started from,
-    in the resetter's frame."""
-    return ClosePlan(hook_closed=executed_from.apply(hook_at_grasp), grasp_offset=grasp_offset)
+    in the resetter's frame; the offset that held it; how far the handle was seen from (`seen`, the
+    start's grasp target)."""
+    return ClosePlan(
+        hook_closed=executed_from.apply(hook_at_grasp),
+        grasp_offset=grasp_offset,
+        view_distance=max(0.1, math.hypot(seen.p_base[0], seen.p_base[1])),
+    )
 
 
 @contextmanager

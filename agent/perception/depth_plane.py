@@ -54,6 +54,10 @@ class DepthPlaneConfig:
     # between the harness's doors and its side walls (docs/experiments.md); tests/perception view a door
     # from 37 deg.
     max_door_yaw_rad: float = math.radians(40.0)
+    # The same bound when the close looks for the handle of an object that stands open: its leaf is
+    # turned by up to its opening (about 1 rad on the harness's cabinets and fridges) from where the
+    # robot faced it closed. The close checks the handle's height against where it held it closed.
+    max_open_door_yaw_rad: float = math.radians(80.0)
     max_planes: int = 3  # planes tried before giving up
     ransac_iterations: int = 200
     plane_threshold_m: float = 0.01
@@ -88,7 +92,7 @@ class DepthPlaneConfig:
             raise ValueError(f"plane_threshold_per_m2 = {self.plane_threshold_per_m2!r}: expected >= 0")
         if not math.isfinite(self.floor_clearance_m):
             raise ValueError(f"floor_clearance_m = {self.floor_clearance_m!r}: expected a finite height")
-        for name in ("max_tilt_rad", "max_door_yaw_rad"):
+        for name in ("max_tilt_rad", "max_door_yaw_rad", "max_open_door_yaw_rad"):
             value = getattr(self, name)
             if not 0.0 < value < math.pi / 2:
                 raise ValueError(f"{name} = {value!r}: expected in (0, pi/2)")

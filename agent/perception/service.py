@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from agent.camera.interface import RGBDFrame
@@ -94,8 +94,15 @@ class FallbackSegmenter(Segmenter):
         raise PerceptionError("every segmenter failed: " + "; ".join(failures))
 
 
-def build_segmenter(config: SegmentationConfig, calibration: CameraCalibration) -> Segmenter:
-    depth_plane = DepthPlaneSegmenter(calibration.T_base_cam, config.depth_plane)
+def build_segmenter(
+    config: SegmentationConfig, calibration: CameraCalibration, *, open_object: bool = False
+) -> Segmenter:
+    """The `[perception.segmentation]` chain. `open_object`: for the handle of an object that stands
+    open (the close), whose leaf may be turned up to `max_open_door_yaw_rad` from facing the camera."""
+    plane_config = config.depth_plane
+    if open_object:
+        plane_config = replace(plane_config, max_door_yaw_rad=plane_config.max_open_door_yaw_rad)
+    depth_plane = DepthPlaneSegmenter(calibration.T_base_cam, plane_config)
     if config.backend == "depth_plane":
         return depth_plane
     server = ModelServerSegmenter(config.model_server)

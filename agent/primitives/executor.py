@@ -141,17 +141,7 @@ class PrimitiveExecutor:
         scaled offset g, close the hook. Returns whether both servos converged. `base_timeout_s`
         bounds the alignment (default `base_timeout_s` of the config)."""
         cfg = self.config
-        p = np.asarray(target.p_base, dtype=float)
-        n = np.asarray(target.n_base, dtype=float)
-        into = -np.array([n[0], n[1], 0.0])
-        into /= np.linalg.norm(into) or 1.0
-        left = np.array([-into[1], into[0], 0.0])
-        g = np.clip(np.asarray(offset, dtype=float), -1.0, 1.0) * np.asarray(cfg.grasp_offset_scale)
-        point = p + into * g[0] + left * g[1] + np.array([0.0, 0.0, g[2]])  # handle point + g (door frame)
-        heading = math.atan2(into[1], into[0])
-        goal = Pose2D(
-            point[0] - math.cos(heading) * cfg.standoff, point[1] - math.sin(heading) * cfg.standoff, heading
-        )
+        point, into, goal = self._standoff(target, offset)
         start = robot.base.wheel_odometry().pose
         aligned = self._drive_to(robot, start.compose(goal), timeout_s=base_timeout_s)
         # Where the point is now, from the base's own odometry.
@@ -174,6 +164,36 @@ class PrimitiveExecutor:
         robot.arm.close_gripper()
         robot.clock.sleep(cfg.grasp_settle_s)
         return aligned and reached
+
+    def face(
+        self, robot: Robot, target: GraspTarget, offset: tuple[float, float, float], distance: float
+    ) -> bool:
+        """The base square to the door, `distance` from the handle point plus g (the grasp's alignment
+        at another standoff): from where the camera saw it at the start, it sees it as it did then.
+        Whether it converged."""
+        _, _, goal = self._standoff(target, offset, distance)
+        start = robot.base.wheel_odometry().pose
+        return self._drive_to(robot, start.compose(goal), timeout_s=self.config.close_base_timeout_s)
+
+    def _standoff(
+        self, target: GraspTarget, offset: tuple[float, float, float], distance: float | None = None
+    ) -> tuple[Vec, Vec, Pose2D]:
+        """The grasp point (handle point + g in the door frame), the direction into the door, and the base
+        pose `distance` (default: the standoff) from it facing it, all in the base frame of `target`."""
+        cfg = self.config
+        standoff = cfg.standoff if distance is None else distance
+        p = np.asarray(target.p_base, dtype=float)
+        n = np.asarray(target.n_base, dtype=float)
+        into = -np.array([n[0], n[1], 0.0])
+        into /= np.linalg.norm(into) or 1.0
+        left = np.array([-into[1], into[0], 0.0])
+        g = np.clip(np.asarray(offset, dtype=float), -1.0, 1.0) * np.asarray(cfg.grasp_offset_scale)
+        point = p + into * g[0] + left * g[1] + np.array([0.0, 0.0, g[2]])  # handle point + g (door frame)
+        heading = math.atan2(into[1], into[0])
+        goal = Pose2D(
+            point[0] - math.cos(heading) * standoff, point[1] - math.sin(heading) * standoff, heading
+        )
+        return point, into, goal
 
     def _drive_to(
         self,

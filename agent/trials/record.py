@@ -82,14 +82,21 @@ class ClosePlan:
     closed: x, y in the resetter's frame (the fused odometry, which resets drive in), z above the floor
     plane of the base frame, in m. `grasp_offset` is the grasp offset g that held it. Bringing the
     handle back to `hook_closed` closes the object, whatever path it took to where it is now.
+    `view_distance` is how far the base stood from the handle when it saw it at the start (m,
+    horizontal): where it looks again from, facing the open leaf.
     """
 
     hook_closed: tuple[float, float, float]
     grasp_offset: tuple[float, float, float]
+    view_distance: float = 1.0
 
     def __post_init__(self) -> None:
         if len(self.hook_closed) != 3 or not all(math.isfinite(v) for v in self.hook_closed):
             raise DataError(f"close plan: hook_closed must be 3 finite numbers, got {self.hook_closed!r}")
+        if not (math.isfinite(self.view_distance) and self.view_distance > 0.0):
+            raise DataError(
+                f"close plan: view_distance must be a positive distance, got {self.view_distance!r}"
+            )
         if len(self.grasp_offset) != 3 or not all(_unit(v) for v in self.grasp_offset):
             raise DataError(
                 f"close plan: grasp_offset must be 3 numbers in [-1, 1], got {self.grasp_offset!r}"

@@ -616,7 +616,11 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
         }
     if r.close_plan is not None:
         plan = r.close_plan
-        body["close_plan"] = {"hook_closed": list(plan.hook_closed), "grasp_offset": list(plan.grasp_offset)}
+        body["close_plan"] = {
+            "hook_closed": list(plan.hook_closed),
+            "grasp_offset": list(plan.grasp_offset),
+            "view_distance": plan.view_distance,
+        }
     return body
 
 
@@ -639,6 +643,7 @@ def _close_plan_from_json(c: dict[str, Any] | None) -> ClosePlan | None:
     return ClosePlan(
         hook_closed=tuple(float(v) for v in c["hook_closed"]),  # type: ignore[arg-type]
         grasp_offset=tuple(float(v) for v in c["grasp_offset"]),  # type: ignore[arg-type]
+        view_distance=float(c["view_distance"]),
     )
 
 

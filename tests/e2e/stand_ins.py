@@ -18,6 +18,9 @@ class FixedGraspTarget:
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         return GRASP
 
+    def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
+        return GRASP  # the shims have no door: the close re-grasps where the trial grasped
+
 
 class FixedReward(RewardSource):
     name = "fixed-test-reward"

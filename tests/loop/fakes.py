@@ -121,7 +121,7 @@ class FakeCamera(Camera):
     def _frame(self) -> RGBDFrame:
         self.seq += 1
         self.clock.advance(1 / 30)
-        level = OPEN_DOOR_LEVEL if self.world.is_open else 30
+        level = 220 if self.world.is_open else 30
         rgb = np.full((6, 8, 3), level, np.uint8)
         rgb[0, 0] = (self.seq % 256, 0, 0)
         return RGBDFrame(self.clock.now_ns(), self.seq, rgb, np.ones((6, 8), np.float32), self.intrinsics)
@@ -134,10 +134,6 @@ class FakeCamera(Camera):
 
     def read_latest(self, max_age_s: float) -> RGBDFrame:
         return self._frame()
-
-
-# The fake camera's grey level while the door is open (30 while closed).
-OPEN_DOOR_LEVEL = 220
 
 
 class FakeSim:
@@ -313,6 +309,14 @@ class FakeExecutor:
         self.releases += 1
         robot.arm.open_gripper()
 
+    def face(
+        self, robot: Robot, target: GraspTarget, offset: tuple[float, float, float], distance: float
+    ) -> bool:
+        robot.base.set_twist(BodyTwist(wz=0.1))
+        robot.clock.sleep(0.5)
+        robot.base.stop()
+        return True
+
     def close_object(
         self, robot: Robot, plan: ClosePlan, target: GraspTarget, resetter: Resetter
     ) -> str | None:
@@ -354,6 +358,9 @@ class FakeResetter:
 class FixedGraspTargets:
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         return GraspTarget((0.7, 0.0, 0.95), (-1.0, 0.0, 0.0), "fake")
+
+    def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
+        return GraspTarget((0.6, -0.3, 0.95), (-0.6, -0.8, 0.0), "fake")  # the leaf turned 53 deg
 
 
 def _block(where: str) -> None:

@@ -151,9 +151,11 @@ def test_an_object_no_one_closes_stops_the_run_and_no_trial_record_is_written(tm
 
 
 def test_the_close_plan_is_the_hook_grasp_point_in_the_resetter_frame() -> None:
-    plan = close_plan(Pose2D(1.0, 2.0, np.pi / 2), (0.5, 0.1, 0.9), (0.0, 0.2, -0.1))
+    seen = GraspTarget((0.6, 0.8, 0.9), (-1.0, 0.0, 0.0), "test")
+    plan = close_plan(Pose2D(1.0, 2.0, np.pi / 2), (0.5, 0.1, 0.9), (0.0, 0.2, -0.1), seen)
     assert plan.hook_closed == pytest.approx((0.9, 2.5, 0.9))
     assert plan.grasp_offset == (0.0, 0.2, -0.1)
+    assert plan.view_distance == pytest.approx(1.0)
 
 
 def test_a_close_plan_refuses_what_is_not_a_plan() -> None:

@@ -12,27 +12,28 @@ from agent.loop import RunStoppedError
 from agent.perception.geometry import PerceptionError
 from agent.robot import Robot
 from agent.types import GraspTarget
-from tests.loop.fakes import OPEN_DOOR_LEVEL, FakeArm, FakeBase, FixedGraspTargets, Rig
+from tests.loop.fakes import FakeArm, FakeBase, FixedGraspTargets, Rig
 
 pytestmark = pytest.mark.unit
 
 
 class RefusingRequests:
     """Grasp targets that refuse the requests numbered in `refuse` (0-based), as perception does on a
-    bad view, and serve a fixed target otherwise. The close's requests, on frames of the open door
-    (the fake camera's bright frames), are served and not counted."""
+    bad view, and serve a fixed target otherwise. The close's requests (`open_grasp_target`) are
+    served and not counted."""
 
     def __init__(self, refuse: set[int]) -> None:
         self.refuse = refuse
         self.requests = 0
 
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
-        if int(frame.rgb[1, 1, 0]) == OPEN_DOOR_LEVEL:
-            return FixedGraspTargets().grasp_target(robot, frame)
         self.requests += 1
         if self.requests - 1 in self.refuse:
             raise PerceptionError("nothing stands out of the door plane like a handle")
         return FixedGraspTargets().grasp_target(robot, frame)
+
+    def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
+        return FixedGraspTargets().open_grasp_target(robot, frame)
 
 
 def _refusing_from_trial_2(rig: Rig) -> RefusingRequests:
