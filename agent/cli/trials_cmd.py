@@ -10,7 +10,7 @@ from typing import Any
 from agent.errors import DataError
 from agent.loop.deploy import deployed_version, practice_scores
 from agent.service.exits import EXIT_PERMANENT
-from agent.trials import TrialStore, TrialSummary, success_per_iteration
+from agent.trials import TrialRecord, TrialStore, TrialSummary, success_per_iteration
 
 
 def register(sub: Any) -> None:
@@ -128,6 +128,8 @@ def run_show(args: argparse.Namespace) -> int:
         )
         if r.reset.covariance:
             lines.append(f"reset cov       {', '.join(f'{c:.2e}' for c in r.reset.covariance)}")
+    lines.append(_close_text(r))
+    lines += [f"  - close trip: {e.reason}" for e in (r.close.safety_events if r.close else ())]
     lines.append(f"duration        {(r.ended_ns - r.started_ns) * 1e-9:.2f} s")
     lines += [f"  {t.phase:<16}{t.duration_s:.3f} s" for t in r.timings]
     lines += [f"note            {n}" for n in r.notes]
@@ -138,6 +140,15 @@ def run_show(args: argparse.Namespace) -> int:
 
 def _types_text(s: TrialSummary) -> str:
     return f"(failed: {s.failure})" if s.failure is not None else " ".join(s.types)
+
+
+def _close_text(r: TrialRecord) -> str:
+    c = r.close
+    if c is None:
+        return "closed          not needed (nothing opened, nothing tripped)"
+    asked = f", the operator asked {c.operator_requests} time(s)" if c.operator_requests else ""
+    why = f": {c.detail}" if c.detail else ""
+    return f"closed          by the {c.method} in {c.duration_s:.1f} s{asked}{why}"
 
 
 def _bag_lines(run_dir: Path, bags: tuple[str, ...]) -> list[str]:

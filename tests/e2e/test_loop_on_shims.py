@@ -19,12 +19,13 @@ from agent.adapters import build_adaptation_loop
 from agent.config import AgentConfig
 from agent.hardware import HardwareConfig, VisualOdometrySelection, open_hardware_robot
 from agent.loop import LoopConfig
+from agent.rewards.button import ButtonConfig, ButtonRewardSource
 from agent.trials import TrialStore
 from agent.trials.record import SampledAction
 from agent.types import PrimitiveType
 from firmware_shims.xarm.process import MockProcess
 from tests.e2e.shims import RangerEmulatorProcess, close_within
-from tests.e2e.stand_ins import FixedGraspTarget, FixedReward
+from tests.e2e.stand_ins import FixedGraspTarget, FixedReward, OperatorPresses
 from tests.loop.fakes import ScriptedPolicy
 
 # One trial takes about 20 s inside User-Mode Linux; a hang must end in a traceback well before the
@@ -79,3 +80,83 @@ def test_one_full_trial_runs_on_the_shims_and_is_recorded(
     assert math.hypot(truth["x"], truth["y"]) <= bounds.max_position_error, (truth, wheel, record.reset)
     assert abs(truth["yaw"]) <= bounds.max_yaw_error, (truth, wheel, record.reset)
     assert not xarm.status()["moving"]
+
+
+def _button_run(
+    tmp_path: Path, hardware_config: HardwareConfig, keys: list[str], trials: int
+) -> tuple[TrialStore, OperatorPresses]:
+    """`trials` trials of OPEN_FORWARD on the shims, rewarded by the operator's presenter (`keys`, one per
+    window: the reward, then the close's "is it closed?", then "close it by hand" when asked)."""
+    config = dataclasses.replace(hardware_config, visual_odometry=VisualOdometrySelection(backend="none"))
+    agent_config = AgentConfig(adapt=LoopConfig(iterations=1, rollouts_per_iteration=trials, seed=0))
+    presses = OperatorPresses(keys)
+    robot = open_hardware_robot(config).open()
+    try:
+        with ButtonRewardSource(ButtonConfig(window_s=5.0), reader=presses) as reward:
+            loop = build_adaptation_loop(
+                robot,
+                config=agent_config,
+                object_id="shim-door",
+                run_dir=tmp_path / "run",
+                policy=ScriptedPolicy([OPEN_FORWARD] * trials),  # type: ignore[arg-type]
+                reward_source=reward,
+                grasp_targets=FixedGraspTarget(),
+            )
+            loop.run()
+    finally:
+        close_within(robot, "the hardware robot")
+    return TrialStore.open_existing(tmp_path / "run"), presses
+
+
+def test_a_success_on_the_shims_runs_the_scripted_close_over_the_real_protocols(
+    tmp_path: Path,
+    ranger: RangerEmulatorProcess,
+    xarm: MockProcess,
+    hardware_config: HardwareConfig,
+) -> None:
+    # The operator presses "opened" for the reward, then "yes" when asked whether it is closed.
+    store, presses = _button_run(tmp_path, hardware_config, ["KEY_PAGEDOWN", "KEY_PAGEDOWN"], trials=1)
+    record = store.load_trial(0)
+    assert (record.reward, record.reward_source) == (1, "button")
+    assert record.close is not None
+    assert (record.close.method, record.close.scripted_ok, record.close.operator_requests) == (
+        "scripted",
+        True,
+        0,
+    )
+    assert not record.close.safety_events
+    assert record.close_plan is not None
+    # Between the reward's window and the "is it closed?" window the close re-grasped and released:
+    # the xArm mock received moving commands over TCP then (its log, stamped on the same clock), and
+    # everything ended stopped.
+    reward_window, closed_window = presses.window_ns
+    during = [c for c in xarm.control.call("command_log", since_ns=reward_window) if c[0] < closed_window]
+    assert sum(nonzero for _, nonzero in during) >= 10, during
+    assert dict(record.timings)["close"] > 0.0
+    assert not xarm.status()["moving"]
+    truth = ranger.snapshot()
+    assert math.hypot(truth["x"], truth["y"]) <= 0.05, truth  # back where it started
+
+
+def test_a_close_that_leaves_it_open_asks_the_operator_and_the_run_goes_on(
+    tmp_path: Path,
+    ranger: RangerEmulatorProcess,
+    xarm: MockProcess,
+    hardware_config: HardwareConfig,
+) -> None:
+    # Trial 0 opens (reward +1), the operator says it is still open after the close (failure), is asked
+    # to close it by hand and presses; trial 1 runs and earns 0 (no close).
+    keys = ["KEY_PAGEDOWN", "KEY_PAGEUP", "KEY_PAGEDOWN", "KEY_PAGEUP"]
+    store, presses = _button_run(tmp_path, hardware_config, keys, trials=2)
+    first, second = store.load_trial(0), store.load_trial(1)
+    assert first.reward == 1
+    assert first.close is not None
+    assert (first.close.method, first.close.scripted_ok, first.close.operator_requests) == (
+        "operator",
+        False,
+        1,
+    )
+    assert not first.safety_events  # the operator's close is no safety trip
+    assert (second.reward, second.close) == (0, None)
+    assert len(presses.window_ns) == 4
+    assert not presses.keys

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import pytest
 
 from agent.cli import trials_cmd
 from agent.errors import DataError
+from agent.safety import SafetyEvent
 from agent.trials import TrialStore
+from agent.trials.record import ClosePlan, CloseReport
 from tests.trials.factory import MANIFEST, make_record
 
 pytestmark = pytest.mark.unit
@@ -59,3 +62,31 @@ def test_show_of_a_missing_trial_is_a_data_error(run_dir: Path) -> None:
 def test_list_of_a_folder_that_is_not_a_run_is_a_data_error(tmp_path: Path) -> None:
     with pytest.raises(DataError, match="not a run folder"):
         _run("list", str(tmp_path))
+
+
+def test_show_says_how_the_object_was_closed_and_the_store_keeps_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    store = TrialStore.create(tmp_path / "run-test", MANIFEST)
+    trip = SafetyEvent(20, "joint current over threshold", 1, 6.5, 5.0)
+    close = CloseReport(
+        method="operator",
+        scripted_ok=False,
+        detail="the routine ran to its end but the object reads open",
+        duration_s=12.5,
+        safety_events=(trip,),
+        operator_requests=1,
+    )
+    plan = ClosePlan(hook_closed=(0.9, -0.1, 0.95), grasp_offset=(0.1, -0.2, 0.0), view_distance=0.95)
+    store.write_trial(dataclasses.replace(make_record(0, reward=1), close=close, close_plan=plan))
+    store.write_trial(make_record(1, reward=0))
+    assert store.load_trial(0).close == close
+    assert store.load_trial(0).close_plan == plan
+    assert store.summary(0).close == "operator"
+    assert (store.load_trial(1).close, store.summary(1).close) == (None, None)
+    assert _run("show", str(store.run_dir), "0") == 0
+    out = capsys.readouterr().out
+    assert "closed          by the operator in 12.5 s, the operator asked 1 time(s): the routine ran" in out
+    assert "  - close trip: joint current over threshold" in out
+    assert _run("show", str(store.run_dir), "1") == 0
+    assert "closed          not needed" in capsys.readouterr().out
