@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
@@ -207,7 +208,7 @@ class ReturnToStart:
         self.config = config
         self._mode = MotionMode.STOPPED
         self._round = 0
-        self._sent: list[tuple[int, BodyTwist]] = []  # (from_ns, twist): what the base was told since
+        self._sent: deque[tuple[int, BodyTwist]] = deque()  # (from_ns, twist): what the base was told since
 
     def reset(self, goal: Pose2D, bounds: TrialStartBounds) -> ResetResult:
         """Drive to `goal` until the trial gate allows the next trial; the loop's entry point.
@@ -313,10 +314,10 @@ class ReturnToStart:
         measured = self.odometry.measured()
         now_ns = self.clock.now_ns()
         while len(self._sent) > 1 and self._sent[1][0] <= measured.stamp_ns:
-            self._sent.pop(0)  # commands that ended before the newest measurement
+            self._sent.popleft()  # commands that ended before the newest measurement
         pose = measured.pose
-        for i, (from_ns, twist) in enumerate(self._sent):
-            until_ns = self._sent[i + 1][0] if i + 1 < len(self._sent) else now_ns
+        untils = [*(from_ns for from_ns, _ in list(self._sent)[1:]), now_ns]
+        for (from_ns, twist), until_ns in zip(self._sent, untils, strict=True):
             held_s = (until_ns - max(from_ns, measured.stamp_ns)) * 1e-9
             if held_s > 0.0:
                 pose = integrate_twist(pose, twist, held_s)  # pose ⊕ exp(twist·held)
