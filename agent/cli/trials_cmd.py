@@ -148,7 +148,8 @@ def _close_text(r: TrialRecord) -> str:
         return "closed          not needed (nothing opened, nothing tripped)"
     asked = f", the operator asked {c.operator_requests} time(s)" if c.operator_requests else ""
     why = f": {c.detail}" if c.detail else ""
-    return f"closed          by the {c.method} in {c.duration_s:.1f} s{asked}{why}"
+    by = {"scripted": "the scripted close", "operator": "the operator", "sim_reset": "the simulator's reset"}
+    return f"closed          by {by[c.method]} in {c.duration_s:.1f} s{asked}{why}"
 
 
 def _bag_lines(run_dir: Path, bags: tuple[str, ...]) -> list[str]:
