@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.config import AgentConfig, load_config
+from agent.console.console import attach_console
 from agent.episodes import Episode, iter_episodes, load_episode, load_episodes
 from agent.errors import ConfigError, DataError
 from agent.loop import LoopProgress
@@ -210,6 +211,10 @@ def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) 
         )
 
     notifier = Notifier.from_environment()
+    robot = open_robot(config, object_id=args.object, hardware_config=args.hardware_config)
+    recorder = attach_flight_recorder(robot, config)  # before the robot opens: it wraps the sensors
+    console = attach_console(robot, config, object_id=args.object)
+    loaded: list[Any] = []  # the policy, once it is loaded: the console shows its version
 
     def phase(name: str, trials_done: int) -> None:
         status = (
@@ -218,10 +223,17 @@ def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) 
             else f"trial {trials_done + 1} of {total}: {name}"
         )
         notifier.send(notify_payload(status=status, watchdog=True))
+        if console is not None:
+            console.feed.phase(name, trials_done, loaded[0].version if loaded else None)
 
-    robot = open_robot(config, object_id=args.object, hardware_config=args.hardware_config)
-    recorder = attach_flight_recorder(robot, config)  # before the robot opens: it wraps the sensors
+    def progressed(p: LoopProgress) -> None:
+        progress(p)
+        if console is not None:
+            console.feed.progress(p)
+
     with contextlib.ExitStack() as stack:
+        if console is not None:  # entered first, closed last: the page shows why the run ended
+            stack.enter_context(console)
         if recorder is not None:
             stack.enter_context(recorder)
         stack.enter_context(robot)
@@ -237,10 +249,18 @@ def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) 
                 run_dir=run_dir,
                 policy=policy,
                 reward_source=reward,
-                on_progress=progress,
+                on_progress=progressed,
                 on_phase=phase,
             )
-            summary = loop.run()
+            loaded.append(policy)
+            try:
+                summary = loop.run()
+            except BaseException as err:
+                if console is not None:
+                    console.feed.finished(err)
+                raise
+            if console is not None:
+                console.feed.finished(None)
     print(f"run {summary.run_id} ({'resumed' if summary.resumed else 'new'}): {summary.trials} trials")
     for k, (wins, rewarded) in enumerate(summary.per_iteration):
         rate = 100 * wins / rewarded if rewarded else 0.0

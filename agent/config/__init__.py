@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Literal
 
 from agent.config.loader import from_mapping, load_toml, to_mapping
+from agent.console.config import ConsoleConfig
 from agent.loop.config import LoopConfig
 from agent.odometry.config import OdometryConfig
 from agent.perception.service import GraspPerceptionConfig
@@ -64,6 +65,7 @@ class AgentConfig:
     perception: GraspPerceptionConfig = field(default_factory=GraspPerceptionConfig)
     grasp: GraspConfig = field(default_factory=GraspConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    console: ConsoleConfig = field(default_factory=ConsoleConfig)
 
 
 def load_config(path: Path | None) -> AgentConfig:

@@ -73,6 +73,13 @@ class _Deadline:
             self._thread.join()
 
 
+def request_stop() -> None:
+    """Stop this process as SIGTERM does (the operator console's stop control): the signal goes to the
+    main thread's handler, so the unwinding, the deadline and the exit status are the signal's own."""
+    log.warning("stop requested from within the process: sending SIGTERM to itself")
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
 @contextmanager
 def stop_on_signals(*, deadline_s: float = STOP_DEADLINE_S) -> Iterator[None]:
     """Within the block, SIGTERM and SIGINT raise `StopRequested` (the first one only). The previous
