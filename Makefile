@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.owmm-installed
 PYTEST_ARGS ?=
 
-.PHONY: install demo test test-host test-vcan lint format bench clean
+.PHONY: install demo test test-host test-vcan browser-deps lint format bench clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -29,8 +29,8 @@ test: $(STAMP)
 	$(MAKE) --no-print-directory test-host
 	$(MAKE) --no-print-directory test-vcan
 
-# Every tier that runs on this kernel (unit, sim, e2e, slow).
-test-host: $(STAMP)
+# Every tier that runs on this kernel (unit, sim, e2e, slow, browser).
+test-host: $(STAMP) browser-deps
 	$(PY) -m pytest -m "not vcan" $(PYTEST_ARGS)
 
 # The vcan tier: on the host's vcan0 when the kernel has CAN, otherwise in a guest kernel (QEMU, else
@@ -40,6 +40,12 @@ test-host: $(STAMP)
 VCAN_HOG_PASSES ?= 0
 test-vcan: $(STAMP)
 	OWMM_VCAN_HOG_PASSES=$(VCAN_HOG_PASSES) $(PY) tests/vcan/run.py $(PYTEST_ARGS)
+
+# The browser tier's chromium (Debian's package): installed when missing; the tier fails without it.
+browser-deps:
+	@command -v chromium >/dev/null || { [ "$$(id -u)" = 0 ] && apt-get install -y --no-install-recommends chromium \
+	  || { apt-get update && apt-get install -y --no-install-recommends chromium; }; } \
+	  || { echo "the browser tier needs chromium: apt-get install chromium (as root)" >&2; exit 1; }
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

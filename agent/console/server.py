@@ -78,7 +78,7 @@ class ConsoleServer(Lifecycle):
             target=httpd.serve_forever, kwargs={"poll_interval": 0.2}, name="owmm-console", daemon=True
         )
         self._thread.start()
-        log.info("operator console on http://%s:%d/", *self.address)
+        log.info("operator console on http://%s:%d/", *httpd.server_address[:2])
 
     def _close(self) -> None:
         self.closing.set()
@@ -117,6 +117,12 @@ class ConsoleServer(Lifecycle):
         with self._png_lock:
             self._png_cache[name] = (shot.frame.seq, data)
         return data
+
+    @property
+    def streams(self) -> int:
+        """How many pages are connected to the event stream now."""
+        with self._streams_done:
+            return self._streams
 
     def stream_started(self) -> None:
         with self._streams_done:
@@ -182,8 +188,8 @@ def _handler(server: ConsoleServer) -> type[BaseHTTPRequestHandler]:
                 self._send(HTTPStatus.FORBIDDEN, f"{STOP_HEADER}: stop is needed\n".encode(), "text/plain")
             else:
                 log.warning("console: the operator asked the robot to stop (%s)", self.client_address[0])
+                server.stop()  # before the answer: 202 says the stop was requested
                 self._send(HTTPStatus.ACCEPTED, b"stopping\n", "text/plain; charset=utf-8")
-                server.stop()
 
         def _events(self) -> None:
             self.send_response(HTTPStatus.OK)

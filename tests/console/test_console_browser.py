@@ -1,0 +1,137 @@
+"""The console in a real browser (Debian's chromium, headless): the page renders the phase, the trial,
+the reward window's banner and countdown, I_s and I_f from the server-sent snapshot, the stop reason
+when the run ends, and refuses a request without the token when it listens beyond localhost.
+
+chromium's `--dump-dom` writes the DOM once the page's network is idle and the virtual-time budget
+is spent; an open event stream keeps the network busy, so each test ends the stream (closes the
+console) once the page has fetched what it shows, and nothing here depends on how long anything took.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from agent.console.config import ConsoleConfig
+from agent.console.console import Console
+from agent.errors import DeviceConnectionError
+from tests.console.fakes import TOKEN, console, play_to_reward_window
+
+pytestmark = [pytest.mark.browser]
+
+WAIT_S = 60.0  # only so that a browser that hangs fails the test instead of hanging the suite
+
+
+@pytest.fixture(scope="module")
+def chromium() -> str:
+    """The browser; a missing one fails the tier (make test installs it), never skips it."""
+    path = shutil.which("chromium")
+    if path is None:
+        pytest.fail("chromium is not installed: apt-get install chromium (make test-host installs it)")
+    return path
+
+
+def _browser(chromium: str, url: str, *, screenshot: Path | None = None) -> subprocess.Popen[str]:
+    output = [f"--screenshot={screenshot}", "--window-size=1280,1000"] if screenshot else ["--dump-dom"]
+    return subprocess.Popen(
+        [chromium, "--headless=new", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=2000",
+         *output, url],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )  # fmt: skip
+
+
+def _images_served(c: Console) -> threading.Event:
+    """Set once the page has fetched both I_s and I_f."""
+    served: set[str] = set()
+    both = threading.Event()
+    png = c.server.png
+
+    def counting(name: str) -> bytes | None:
+        data = png(name)
+        served.add(name)
+        if {"start", "final"} <= served:
+            both.set()
+        return data
+
+    c.server.png = counting  # type: ignore[method-assign]
+    return both
+
+
+def _element(dom: str, element_id: str) -> str:
+    match = re.search(rf'<[^>]+id="{element_id}"[^>]*>(.*?)</', dom, re.S)
+    assert match is not None, f"no element #{element_id} in the page"
+    return match.group(1)
+
+
+@pytest.fixture
+def served() -> Iterator[tuple[Console, str]]:
+    c = console(ConsoleConfig(bind="0.0.0.0", port=0, token=TOKEN))
+    c.open()
+    try:
+        play_to_reward_window(c.feed)
+        yield c, f"http://127.0.0.1:{c.server.address[1]}/"
+    finally:
+        c.close()
+
+
+def test_the_page_shows_the_phase_the_window_and_both_images(
+    chromium: str, served: tuple[Console, str]
+) -> None:
+    c, url = served
+    both = _images_served(c)
+    browser = _browser(chromium, f"{url}?token={TOKEN}")
+    try:
+        assert both.wait(WAIT_S), "the page never fetched I_s and I_f"
+        c.close()  # ends the event stream: the browser then writes its DOM
+        dom, _ = browser.communicate(timeout=WAIT_S)
+    finally:
+        browser.kill()
+        browser.wait()
+    assert _element(dom, "phase") == "reward"
+    assert _element(dom, "trial").startswith("iteration 1 of 2, rollout 1 of 3")
+    assert re.search(r'id="banner" class="on"', dom)
+    assert "PRESS NOW" in _element(dom, "banner-text")
+    assert re.fullmatch(r"\d+ s", _element(dom, "countdown"))
+    assert "KEY_PAGEDOWN</b>: opened: reward +1" in dom
+    assert re.search(r'id="start"[^>]*data-loaded="7"|data-loaded="7"[^>]*id="start"', dom)
+    assert re.search(r'id="final"[^>]*data-loaded="9"|data-loaded="9"[^>]*id="final"', dom)
+    assert "target (privileged)" in _element(dom, "start-caption")
+
+
+def test_the_page_shows_why_the_run_stopped(chromium: str, served: tuple[Console, str]) -> None:
+    c, url = served
+    both = _images_served(c)
+    browser = _browser(chromium, f"{url}?token={TOKEN}")
+    try:
+        assert both.wait(WAIT_S), "the page never connected"
+        c.feed.finished(DeviceConnectionError("base: no 0x211 frame for 0.5 s"))
+        c.close()
+        dom, _ = browser.communicate(timeout=WAIT_S)
+    finally:
+        browser.kill()
+        browser.wait()
+    assert _element(dom, "phase") == "stopped"
+    assert "no 0x211 frame" in _element(dom, "stop-reason")
+    assert "check the robot" in _element(dom, "stop-advice")
+
+
+def test_beyond_localhost_the_page_is_refused_without_the_token(
+    chromium: str, served: tuple[Console, str]
+) -> None:
+    _, url = served
+    browser = _browser(chromium, url)
+    try:
+        dom, _ = browser.communicate(timeout=WAIT_S)
+    finally:
+        browser.kill()
+        browser.wait()
+    assert "a token is needed" in dom
+    assert 'id="phase"' not in dom
