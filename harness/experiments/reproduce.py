@@ -475,10 +475,11 @@ def format_table(results: Sequence[ObjectResult], settings: ReproductionSettings
             lines.append(row(f"{category} {CATEGORY_NAMES[category]}", group))
     lines.append(row("all", results))
     handed_on = ", ".join(f"{r.object_id} v{r.adapted_version}" for r in results if not r.error)
+    routine = settings.agent.adapt.close_routine
+    rest = "the simulated operator" if routine == "scripted" else "the simulator's reset, the routine off"
     lines.append(
         "closed by script = adaptation trials whose object the scripted close left closed, of those that"
-        f" needed a close ([adapt] close_routine = {settings.agent.adapt.close_routine!r}; the rest were"
-        " closed by the simulated operator)"
+        f" needed a close ([adapt] close_routine = {routine!r}; the rest were closed by {rest})"
     )
     lines.append(f"adapted = the version each run handed on ([adapt] deploy): {handed_on}")
     lines += [
