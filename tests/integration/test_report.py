@@ -58,7 +58,8 @@ def test_an_object_whose_run_stopped_counts_as_failing_its_evaluation() -> None:
     )
     table = format_table([RESULTS[0], stopped], ReproductionSettings())
     category_a = next(line for line in table.splitlines() if line.startswith("A lever"))
-    assert category_a.split()[-2:] == ["50%*", "2"]  # A1 5 of 5, A2 0 of 5 (not left out of the pool)
+    # A1 5 of 5, A2 0 of 5 (not left out of the pool); 2 trips; no close recorded in these results
+    assert category_a.split()[-3:] == ["50%*", "2", "0/0"]
     assert "* A2 stopped early, counted as failing its evaluation" in table
 
 
@@ -133,3 +134,12 @@ def test_a_folder_from_before_settings_were_recorded_is_started_over(tmp_path: P
     start_over_if_settings_changed(ReproductionSettings(out_dir=tmp_path))
     assert [(tmp_path / n).exists() for n in ("demos", "bc", "adapt")] == [True, False, False]
     assert (tmp_path / "settings.json").exists()
+
+
+def test_the_close_column_pools_the_scripted_closes_of_each_category() -> None:
+    a1 = dataclasses.replace(RESULTS[0], closes=10, closes_scripted=7)
+    a2 = dataclasses.replace(_result("A2", "A", (1, 1, 0, 0, 0)), closes=4, closes_scripted=4)
+    table = format_table([a1, a2], ReproductionSettings())
+    category_a = next(line for line in table.splitlines() if line.startswith("A lever"))
+    assert category_a.split()[-1] == "11/14"
+    assert "the rest were closed by the simulated operator" in table
