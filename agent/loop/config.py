@@ -102,6 +102,12 @@ class LoopConfig:
     # frames from there show none: a cabinet's or fridge's leaf swung 1 rad towards the robot holds its
     # handle past the edge of the D435's view (issue 21: C2, 0.64 rad to the right).
     close_look_yaws_rad: tuple[float, ...] = bounded((-0.5, 0.5), -1.0, 1.0, "rad", "a look, not a turn away")
+    # A step back first (m): a drawer pulled out 0.45 m brings its handle 0.57 m from the base, too near
+    # for the D435 to see (issue 21: D1 refused every frame there).
+    close_look_back_m: float = bounded(0.4, 0.0, 1.0, "m", _JITTER)
+    # An open object's handle has moved from where it was closed: half the harness's smallest success
+    # travel (a drawer's 0.12 m).
+    close_target_min_travel_m: float = bounded(0.06, 0.0, 0.5, "m", "less than an opening that counts")
     close_target_height_tolerance_m: float = bounded(
         0.08, 0.0, 0.3, "m", "a handle keeps its height as a hinged leaf or a drawer opens"
     )

@@ -297,19 +297,25 @@ class TrialSteps:
         look: bool = True,
     ) -> tuple[GraspTarget | None, str]:
         """The handle on the open object: from `seen` and fresh frames (`grasp_target_attempts` in all),
-        then (`look`) turned in place by each of `close_look_yaws_rad` (a leaf that swung towards the
-        robot can hold its handle out of the camera's view). A hinge is vertical and a drawer slides level, so
-        a handle keeps its height as the object opens: a target further than
-        `close_target_height_tolerance_m` from the height the hook held it at is something else (a
-        frame, a wall) and is refused."""
+        then (`look`) from `close_look_back_m` further back and turned in place by each of
+        `close_look_yaws_rad` (a drawer pulled out brings its handle too near the camera to see, a leaf
+        that swung towards the robot can hold its handle out of the camera's view). A hinge is vertical
+        and a drawer slides level, so a handle keeps its height as the object opens: a target further
+        than `close_target_height_tolerance_m` from the height the hook held it at is something else (a
+        frame, a wall) and is refused; so is one within `close_target_min_travel_m` of where the handle
+        was closed, since the object is open (a cabinet's front behind a drawer pulled out)."""
         cfg = self.config
         frame, refusal = seen, ""
         here = self.resetter.current_pose()
-        for turn, yaw in enumerate((0.0, *(cfg.close_look_yaws_rad if look else ()))):
+        looks = [Pose2D(0.0, 0.0, 0.0)]
+        if look:
+            looks += [Pose2D(-cfg.close_look_back_m, 0.0, 0.0)] if cfg.close_look_back_m > 0.0 else []
+            looks += [Pose2D(0.0, 0.0, yaw) for yaw in cfg.close_look_yaws_rad]
+        for turn, step in enumerate(looks):
             if turn > 0:
-                pose = here.compose(Pose2D(0.0, 0.0, yaw))
+                pose = here.compose(step)
                 self.guarded("close_look", partial(self.resetter.return_to_start, pose), events)
-                notes.append(f"close: looking for the handle turned {yaw:+.2f} rad")
+                notes.append(f"close: looking for the handle from {step.x:+.2f} m, {step.yaw:+.2f} rad")
                 frame = self.robot.camera.async_read(cfg.frame_timeout_s)
             for attempt in range(cfg.grasp_target_attempts):
                 if attempt > 0:
@@ -319,15 +325,26 @@ class TrialSteps:
                 except PerceptionError as err:
                     refusal = str(err)
                 else:
-                    off = abs(target.p_base[2] - plan.hook_closed[2])
-                    if off <= cfg.close_target_height_tolerance_m:
+                    refusal = self._implausible(target, plan)
+                    if not refusal:
                         return target, ""
-                    refusal = (
-                        f"a handle {off:.2f} m off the height it was held at"
-                        f" (tolerance {cfg.close_target_height_tolerance_m:.2f} m)"
-                    )
                 log.info("no close target (look %d, frame %d): %s", turn, attempt + 1, refusal)
         return None, refusal
+
+    def _implausible(self, target: GraspTarget, plan: ClosePlan) -> str:
+        """Why `target` cannot be the handle of the open object, or "" when it can."""
+        cfg = self.config
+        off = abs(target.p_base[2] - plan.hook_closed[2])
+        if off > cfg.close_target_height_tolerance_m:
+            return (
+                f"a handle {off:.2f} m off the height it was held at"
+                f" (tolerance {cfg.close_target_height_tolerance_m:.2f} m)"
+            )
+        closed = self.resetter.current_pose().inverse().apply(plan.hook_closed)  # in the base frame
+        travel = math.hypot(target.p_base[0] - closed[0], target.p_base[1] - closed[1])
+        if travel < cfg.close_target_min_travel_m:
+            return f"a handle {travel:.2f} m from where it was closed: the object is open, that is not it"
+        return ""
 
     def object_closed(self, index: int, *, confirmed: bool = False) -> bool:
         """Whether the object reads closed: in simulation its joint state; on the robot the reward
