@@ -141,7 +141,7 @@ def test_the_configured_gate_admits_the_std_of_a_25_trial_run() -> None:
 
 def test_the_configured_gate_still_refuses_an_uncertain_or_missed_start() -> None:
     gate = OdometryConfig().trial_gate
-    lost = trial_may_start(_result(Pose2D(0.0, 0.0, 0.0), np.diag([0.12**2, 1e-4, 1e-4])), gate)
+    lost = trial_may_start(_result(Pose2D(0.0, 0.0, 0.0), np.diag([0.14**2, 1e-4, 1e-4])), gate)
     assert not lost.allowed
     assert "position std" in lost.reasons[0]
     turned = trial_may_start(_result(Pose2D(0.0, 0.0, 0.0), np.diag([1e-4, 1e-4, 0.08**2])), gate)

@@ -56,6 +56,10 @@ class HandleHider:
         self.hidden = 0
         self._read = camera.async_read
 
+    def hide_next(self, count: int) -> None:
+        """Hide the handle in the next `count` reads (from now, whatever was read before)."""
+        self.hide = set(range(self.reads + 1, self.reads + 1 + count))
+
     def async_read(self, timeout_s: float = 1.0) -> RGBDFrame:
         frame = self._read(timeout_s)
         self.reads += 1
@@ -107,8 +111,12 @@ def test_a_handle_hidden_at_a_trials_start_pose_is_found_from_a_fresh_view_and_t
 ) -> None:
     config = _config()
     attempts = config.adapt.grasp_target_attempts
-    # trial 0 reads its start frame (1) and its final frame (2); trial 1's start-pose frames follow
-    hider = _hider(robot, set(range(3, 3 + attempts)))
+    hider = _hider(robot, set())
+
+    def hide_trial_1(phase: str, trials_done: int) -> None:  # its start-pose frames, however many came before
+        if (phase, trials_done) == ("perceive", 1):
+            hider.hide_next(attempts)
+
     assert robot.sim is not None
     loop = AdaptationLoop(
         robot=robot,
@@ -120,6 +128,7 @@ def test_a_handle_hidden_at_a_trials_start_pose_is_found_from_a_fresh_view_and_t
         run_dir=tmp_path / "run",
         object_id=OBJECT,
         config=config.adapt,
+        on_phase=hide_trial_1,
     )
     summary = loop.run()
     trial = TrialStore.open_existing(tmp_path / "run").load_trial(1)
