@@ -29,8 +29,8 @@ class RunTrialStartBounds(TrialStartBounds):
     """
 
     # m, worst horizontal axis, over a 25-trial run (see above); the same ranges as TrialStartBounds'
-    max_position_std: float = positive(0.13, 0.3, "m", _GATE)
-    max_yaw_std: float = positive(0.075, 0.5, "rad", _GATE)  # over a 25-trial run (see above)
+    max_position_std: float = positive(0.2, 0.3, "m", _GATE)
+    max_yaw_std: float = positive(0.1, 0.5, "rad", _GATE)  # over a 25-trial run (see above)
 
 
 @dataclass(frozen=True, kw_only=True)

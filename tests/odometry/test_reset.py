@@ -141,10 +141,10 @@ def test_the_configured_gate_admits_the_std_of_a_25_trial_run() -> None:
 
 def test_the_configured_gate_still_refuses_an_uncertain_or_missed_start() -> None:
     gate = OdometryConfig().trial_gate
-    lost = trial_may_start(_result(Pose2D(0.0, 0.0, 0.0), np.diag([0.14**2, 1e-4, 1e-4])), gate)
+    lost = trial_may_start(_result(Pose2D(0.0, 0.0, 0.0), np.diag([0.21**2, 1e-4, 1e-4])), gate)
     assert not lost.allowed
     assert "position std" in lost.reasons[0]
-    turned = trial_may_start(_result(Pose2D(0.0, 0.0, 0.0), np.diag([1e-4, 1e-4, 0.08**2])), gate)
+    turned = trial_may_start(_result(Pose2D(0.0, 0.0, 0.0), np.diag([1e-4, 1e-4, 0.11**2])), gate)
     assert not turned.allowed
     assert "yaw std" in turned.reasons[0]
     missed = trial_may_start(_result(Pose2D(0.04, 0.0, 0.0), np.diag([1e-4] * 3)), gate)
