@@ -251,17 +251,9 @@ def evaluate_policy(
 
     def sample(k: int) -> Callable[[RGBDFrame], SampledAction]:
         def draw(frame: RGBDFrame) -> SampledAction:
-            if not greedy:
-                return policy.sample(frame.rgb, frame.depth_m, policy_rng(seed, k))
-            s = policy.trainer.policy.act_deterministic(frame.rgb, frame.depth_m)
-            return SampledAction(
-                types=s.types,
-                grasp_offset=s.grasp_offset,
-                params=s.params,
-                log_prob_types=s.log_prob_types,
-                log_prob_params=s.log_prob_continuous,
-                policy_version=s.policy_version,
-            )
+            if greedy:
+                return policy.act_greedy(frame.rgb, frame.depth_m)
+            return policy.sample(frame.rgb, frame.depth_m, policy_rng(seed, k))
 
         return draw
 

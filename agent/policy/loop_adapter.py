@@ -13,6 +13,7 @@ from agent.episodes import Episode
 from agent.errors import DataError
 from agent.policy.checkpoints import CheckpointStore
 from agent.policy.dataset import OnlineTrial, at_policy_resolution
+from agent.policy.policy import PolicySample
 from agent.policy.trainer import PolicyTrainer
 from agent.trials.record import SampledAction, TrialRecord
 
@@ -42,14 +43,13 @@ class LoopPolicy:
         rng: np.random.Generator,
     ) -> SampledAction:
         s = self.trainer.policy.sample(image_rgb, image_depth_m, seed=int(rng.integers(0, 2**63 - 1)))
-        return SampledAction(
-            types=s.types,
-            grasp_offset=s.grasp_offset,
-            params=s.params,
-            log_prob_types=s.log_prob_types,
-            log_prob_params=s.log_prob_continuous,
-            policy_version=s.policy_version,
-        )
+        return _action(s)
+
+    def act_greedy(
+        self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None
+    ) -> SampledAction:
+        """The mode of every distribution (what the policy has learnt), for evaluation."""
+        return _action(self.trainer.policy.act_deterministic(image_rgb, image_depth_m))
 
     def update(self, trials: Sequence[TrialRecord]) -> int:
         """One online update on the rewarded trials of an iteration; returns the new version. A failed
@@ -87,3 +87,15 @@ if TYPE_CHECKING:  # mypy checks that LoopPolicy satisfies the loop's protocol
 
     def _conforms(policy: LoopPolicy) -> LoopProtocol:
         return policy
+
+
+def _action(s: PolicySample) -> SampledAction:
+    """A policy's draw as the trial record keeps it (log-probabilities under their record names)."""
+    return SampledAction(
+        types=s.types,
+        grasp_offset=s.grasp_offset,
+        params=s.params,
+        log_prob_types=s.log_prob_types,
+        log_prob_params=s.log_prob_continuous,
+        policy_version=s.policy_version,
+    )
