@@ -190,7 +190,10 @@ class TrialSteps:
                 )
             )
         close: CloseReport | None = None
-        if self.should_close(outcome.value, tripped=bool(events)):
+        # A success is open; a trip may have left the object open or not: it is asked first.
+        if self.should_close(outcome.value, tripped=bool(events)) and (
+            outcome.value == 1 or not self.object_closed(index)
+        ):
             with timed(timings, CLOSE_PHASE, clock.now_ns):
                 close = self.close(index, plan, final, notes)
         return TrialRun(

@@ -224,11 +224,24 @@ def test_the_loop_and_the_evaluation_run_the_same_trial(tmp_path: Path) -> None:
 
 def test_an_executor_that_raises_a_trip_still_gets_released_and_reset(rig: Rig) -> None:
     def raising(robot: Robot, action: object, target: object) -> None:
+        rig.world.is_open = True  # the leaf moved before the trip
         raise SafetyTripError("tripped before the monitor latched")
 
     rig.executor.execute = raising  # type: ignore[method-assign,assignment]
     rig.loop.run()
     record = _records(rig)[0]
     assert record.reward == -1
+    assert record.close_plan is None  # no hook position came back: nothing to retrace
     assert record.close is not None
-    assert record.close_plan is None
+    assert record.close.method == "operator"
+    assert rig.executor.releases >= 1
+
+
+def test_a_trip_that_left_the_object_shut_needs_no_close(rig: Rig) -> None:
+    rig.executor.trip_on_calls = {0}
+    rig.policy.bias = -1.0  # the fake door stays shut
+    rig.loop.run()
+    record = _records(rig)[0]
+    assert record.reward == -1
+    assert record.close is None  # asked (the joint state here), it read closed
+    assert rig.sim.closes == 0

@@ -91,14 +91,22 @@ def test_the_close_routine_also_runs_after_a_trip_unless_configured_off(
 ) -> None:
     # A trip mid-open can leave the object open (R = -1 all the same): close it before the next start.
     rig = Rig(tmp_path / "run", close_after_trip=close_after_trip)
-    rig.executor.trip_on_calls = {1}
+    rig.executor.trip_on_calls = {1, 3}
+    execute = rig.executor.execute
+
+    def opening_then_tripping(robot, action, target):  # type: ignore[no-untyped-def]
+        if rig.executor.calls == 1:
+            rig.world.is_open = True  # call 1 trips with the door part open; call 3 trips with it shut
+        return execute(robot, action, target)
+
+    rig.executor.execute = opening_then_tripping  # type: ignore[method-assign]
     rig.loop.run()
     records = [rig.store.load_trial(i) for i in rig.store.trial_indices()]
     closed = {r.trial_index: r.close.method for r in records if r.close is not None}
     successes = {r.trial_index for r in records if r.reward == 1}
-    assert records[1].reward == -1
+    assert (records[1].reward, records[3].reward) == (-1, -1)
     # The fake trip raises out of the execution before the hook position is known: nothing to retrace,
-    # so the (simulated) operator closes it; every success closes by the scripted routine.
+    # so the (simulated) operator closes trial 1's door; trial 3's was asked about and read shut.
     expected = dict.fromkeys(successes, "scripted") | ({1: "operator"} if close_after_trip else {})
     assert closed == expected
     assert rig.executor.closes == len(successes)
