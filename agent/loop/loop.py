@@ -238,7 +238,7 @@ class AdaptationLoop:
                 if last.refused is not None:
                     self._note_refused(last.iteration, last.from_version, last.refused)
             if state.updates_done < self.config.iterations:
-                self._prepare_resume(store, state, recovery.lost_trial)
+                self._prepare_resume(state, recovery.lost_trial)
         if self.policy.version != state.policy_version:
             raise DataError(f"policy is at version {self.policy.version}, the run at {state.policy_version}")
         while state.updates_done < self.config.iterations:
@@ -295,7 +295,7 @@ class AdaptationLoop:
             nominal_start_pose=nominal,
         )
 
-    def _prepare_resume(self, store: TrialStore, state: RunState, lost_trial: int | None) -> None:
+    def _prepare_resume(self, state: RunState, lost_trial: int | None) -> None:
         """Put the robot and the object back where the next trial expects them. A committed trial closed
         its object before its record was written; a trial lost in flight may have left it open."""
         self.robot.stop_all()

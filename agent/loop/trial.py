@@ -33,6 +33,7 @@ from agent.rewards.interface import RewardOutcome, RewardQuestion, RewardRequest
 from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import (
+    CloseMethod,
     ClosePlan,
     CloseReport,
     FailureKind,
@@ -258,16 +259,21 @@ class TrialSteps:
                     detail = why
                 elif not scripted_ok:
                     detail = "the routine ran to its end but the object reads open"
-        if scripted_ok:
-            if detail:
-                notes.append(f"closed by the scripted routine ({detail})")
+
+        def report(method: CloseMethod, operator_requests: int = 0) -> CloseReport:
             return CloseReport(
-                method="scripted",
-                scripted_ok=True,
+                method=method,
+                scripted_ok=scripted_ok,
                 detail=detail,
                 duration_s=clock.now_s() - began,
                 safety_events=tuple(events),
+                operator_requests=operator_requests,
             )
+
+        if scripted_ok:
+            if detail:
+                notes.append(f"closed by the scripted routine ({detail})")
+            return report("scripted")
         log.warning(
             "trial %d: the scripted close did not close the object (%s): asking the operator", index, detail
         )
@@ -275,14 +281,7 @@ class TrialSteps:
             self.phase("operator_close")
             if self._operator_closes(index) and self.object_closed(index, confirmed=True):
                 notes.append(f"closed by the operator after the scripted close failed: {detail}")
-                return CloseReport(
-                    method="operator",
-                    scripted_ok=scripted_ok,
-                    detail=detail,
-                    duration_s=clock.now_s() - began,
-                    safety_events=tuple(events),
-                    operator_requests=request,
-                )
+                return report("operator", request)
         self.robot.stop_all()
         raise ObjectLeftOpenError(
             f"object left open: after trial {index} the scripted close failed ({detail}) and the operator"
@@ -343,7 +342,7 @@ class TrialSteps:
                 f"a handle {off:.2f} m off the height it was held at"
                 f" (tolerance {cfg.close_target_height_tolerance_m:.2f} m)"
             )
-        closed = self.resetter.current_pose().inverse().apply(plan.hook_closed)  # in the base frame
+        closed = plan.hook_closed_seen_from(self.resetter.current_pose())
         travel = math.hypot(target.p_base[0] - closed[0], target.p_base[1] - closed[1])
         if travel < cfg.close_target_min_travel_m:
             return f"a handle {travel:.2f} m from where it was closed: the object is open, that is not it"

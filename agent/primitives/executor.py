@@ -106,16 +106,14 @@ class PrimitiveExecutor:
         cfg = self.config
         # An open leaf stands turned by up to its full opening: the base turns that far to face it.
         grasped = self.grasp(robot, target, plan.grasp_offset, base_timeout_s=cfg.close_base_timeout_s)
-        here = resetter.current_pose()
-        hook = here.apply(self.hook_in_base(robot))
-        dx, dy = plan.hook_closed[0] - hook[0], plan.hook_closed[1] - hook[1]
-        c, s = math.cos(here.yaw), math.sin(here.yaw)
-        # The same displacement in the base frame; driven on wheel odometry with the heading kept (a
-        # turn with the hook on the handle would wrench the leaf), no faster than the primitives open.
+        closed = plan.hook_closed_seen_from(resetter.current_pose())
+        hook = self.hook_in_base(robot)
+        # Driven in the base frame on wheel odometry with the heading kept (a turn with the hook on the
+        # handle would wrench the leaf), no faster than the primitives open.
         start = robot.base.wheel_odometry().pose
         retraced = self._drive_to(
             robot,
-            start.compose(Pose2D(c * dx + s * dy, -s * dx + c * dy, 0.0)),
+            start.compose(Pose2D(closed[0] - hook[0], closed[1] - hook[1], 0.0)),
             speed=min(cfg.base_speed, cfg.open_max_speed),
             turn=False,
             timeout_s=cfg.close_base_timeout_s,

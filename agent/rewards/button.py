@@ -206,7 +206,7 @@ class EventReader(Lifecycle):
 _PROMPTS: dict[RewardQuestion, str] = {
     "opened": "REWARD for trial %d (%s): press success / failure / unsafe within %.0f s",
     "closed": "CLOSED? after trial %d (%s): press success if it is closed, failure if not, within %.0f s",
-    "close_by_hand": "CLOSE after trial %d: close %s by hand, then press any key within %.0f s",
+    "close_by_hand": "CLOSE after trial %d: close %s by hand, then press any reward key within %.0f s",
 }
 
 

@@ -37,7 +37,7 @@ class RewardRequest:
     `final_rgb` is I_f (H x W x 3 uint8), taken from the start pose after the reset;
     `safety_events` are the trips of this trial (empty when none). Besides the reward ("opened": +1
     opened, 0 not, -1 unsafe), the close asks "closed" (+1: the object reads closed, 0: it does not)
-    and "close_by_hand" (the operator closes it and answers with any key; no answer: None).
+    and "close_by_hand" (the operator closes it and answers with any reward key; no answer: None).
     """
 
     trial_index: int

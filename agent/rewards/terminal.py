@@ -22,7 +22,7 @@ class TerminalConfig:
 _PROMPTS: dict[RewardQuestion, str] = {
     "opened": "reward for trial {r.trial_index} ({r.object_id}) [+1 opened / 0 failed / -1 unsafe]: ",
     "closed": "after trial {r.trial_index}: is {r.object_id} closed? [+1 closed / 0 open]: ",
-    "close_by_hand": "after trial {r.trial_index}: close {r.object_id} by hand, then type any answer: ",
+    "close_by_hand": "after trial {r.trial_index}: close {r.object_id} by hand, then type +1: ",
 }
 
 

@@ -102,6 +102,10 @@ class ClosePlan:
                 f"close plan: grasp_offset must be 3 numbers in [-1, 1], got {self.grasp_offset!r}"
             )
 
+    def hook_closed_seen_from(self, base: Pose2D) -> tuple[float, float, float]:
+        """`hook_closed` in the base frame of a base standing at `base` (a pose in the resetter's frame)."""
+        return base.inverse().apply(self.hook_closed)
+
 
 # How an object that may be open was closed again: by the scripted routine, by the operator (asked
 # with the reward source, after the routine failed or had nothing to go on), or by the simulator's
