@@ -33,6 +33,7 @@ from dataclasses import replace
 from functools import lru_cache
 
 from harness.objects import CATEGORIES, ObjectSpec, Rgba, finish, generate
+from harness.openworld import WORLD_PREFIX, world_object
 
 CATALOGUE_VERSION = 4
 PARTNET_PREFIX = "partnet:"
@@ -163,14 +164,17 @@ TEST_OBJECTS: tuple[str, ...] = tuple(k for k in CATALOGUE if not k.startswith("
 
 def get_object(object_id: str) -> ObjectSpec:
     """The catalogue entry `object_id` (e.g. "A1", "train-C2"), a freshly drawn object
-    (`gen:CATEGORY:SEED`), or a PartNet-Mobility object named by path (`partnet:DIR[:LINK]`,
-    `harness.partnet`); `KeyError` naming the choices.
+    (`gen:CATEGORY:SEED`), an open-world object (`world:CATEGORY:SEED`, `harness.openworld`), or a
+    PartNet-Mobility object named by path (`partnet:DIR[:LINK]`, `harness.partnet`); `KeyError`
+    naming the choices.
 
     This is the one place every command resolves an object name."""
     if object_id.startswith(PARTNET_PREFIX):
         return _partnet(object_id)
     if object_id.startswith(GENERATED_PREFIX):
         return _generated(object_id)
+    if object_id.startswith(WORLD_PREFIX):
+        return world_object(object_id)
     try:
         return CATALOGUE[object_id]
     except KeyError:

@@ -42,6 +42,9 @@ CHECKSUM_SUFFIX = ".sha256"
 _NAME = re.compile(r"^policy-v(\d{5})\.pt$")
 # Settings that say how the network runs, not what it is: a checkpoint moves freely between them.
 _RUNTIME_KEYS = frozenset({"device", "num_threads", "num_interop_threads", "pretrained_encoder_path"})
+# Architecture keys added after checkpoints were first written, with the value every older checkpoint
+# was made with: a checkpoint without one of them agrees with a config that has that value.
+_ADDED_KEYS: Mapping[str, Any] = {"type_floor": 0.0, "direction_floor": 0.0}
 _REQUIRED_KEYS = ("version", "kind", "policy_config", "model", "online_optimizer", "sampling_rng")
 
 
@@ -158,6 +161,7 @@ def read_checkpoint(path: Path, config: PolicyConfig) -> dict[str, Any]:
     expected = architecture_mapping(config)
     if not isinstance(stored, dict):
         raise DataError(f"{path}: field 'policy_config' is not a table")
+    stored = {**_ADDED_KEYS, **stored}
     differing = sorted(k for k in expected.keys() | stored.keys() if stored.get(k) != expected.get(k))
     if differing:
         detail = ", ".join(

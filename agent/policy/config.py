@@ -45,6 +45,13 @@ class PolicyConfig:
     param_log_std_min: float = math.log(0.8)
     param_log_std_max: float = math.log(1.5)
     action_clip_eps: float = 1e-3  # stored actions of +-1 are read as +-(1 - eps) before atanh
+    # Exploration of the qualitative choices, which BC's spread seldom reaches (issue 19): a sample's
+    # type is drawn from `(1 - type_floor) * softmax + type_floor / K`, and each primitive parameter
+    # takes the mirror of its draw (the other direction: push for pull, ccw for cw) with a learnt
+    # probability in [direction_floor, 1 - direction_floor]. Both are part of pi, so REINFORCE and BC
+    # see the same distribution that sampled; greedy actions are unchanged. 0 and 0: the paper's pi.
+    type_floor: float = 0.0
+    direction_floor: float = 0.0
     device: Device = "cpu"
     # torch's thread pools (process-wide, set when a `Policy` is built). One of each is the default for
     # the Jetson, whose 6 to 12 cores also serve the Ranger's 50 Hz stream, the xArm watchdog and the
@@ -79,6 +86,10 @@ class PolicyConfig:
                     f"{name}_log_std_init = {init}: expected strictly between "
                     f"{name}_log_std_min = {lo} and {name}_log_std_max = {hi}"
                 )
+        for name in ("type_floor", "direction_floor"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 0.5:  # NaN fails too
+                raise ValueError(f"{name} = {value}: expected a probability in [0, 0.5)")
         if not 0.0 < self.action_clip_eps < 0.5:
             raise ValueError(f"action_clip_eps = {self.action_clip_eps}: expected in (0, 0.5)")
         if self.device not in get_args(Device):  # the TOML loader checks this; direct construction too

@@ -31,6 +31,20 @@ def categorical_sample(logits: torch.Tensor, generator: torch.Generator | None) 
     return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
 
 
+def floored_log_softmax(logits: torch.Tensor, floor: float) -> torch.Tensor:
+    """`log((1 - eps) softmax(l) + eps / K)` over the last axis: a categorical that gives every class at
+    least eps / K. Its values are normalised log-probabilities, so they serve as logits themselves.
+
+    Written as `logaddexp(log(1 - eps) + log_softmax(l), log(eps / K))`, which stays finite and exact for
+    logits of any size; eps = 0 is the plain `log_softmax`.
+    """
+    log_p = F.log_softmax(logits, dim=-1)
+    if floor == 0.0:
+        return log_p
+    uniform = torch.full_like(log_p, math.log(floor / logits.shape[-1]))
+    return torch.logaddexp(log_p + math.log1p(-floor), uniform)
+
+
 def categorical_entropy(logits: torch.Tensor) -> torch.Tensor:
     """`H = -sum_i sum_k p_ik log p_ik` summed over steps; (B, N, K) -> (B,)."""
     log_p = F.log_softmax(logits, dim=-1)
@@ -85,3 +99,29 @@ def squashed_sample(
     noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
     u = mean + torch.exp(log_std) * noise  # u ~ N(mu, sigma^2)
     return torch.tanh(u), squashed_log_prob_from_pre_tanh(u, mean, log_std)
+
+
+def mirrored_squashed_log_prob_terms(
+    a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor, keep: torch.Tensor, eps: float
+) -> torch.Tensor:
+    """Per-component log-density of `a` (B, D) when its last `keep.shape[1]` components are mirrored.
+
+    Component d of those is `s_d * tanh(u_d)` with `u_d ~ N(mu_d, sigma_d)` and `s_d = +1` with
+    probability `w_d = keep_d`, else -1 (the other direction), so, as tanh is odd,
+    `p(a_d) = w_d q(a_d; mu_d, sigma_d) + (1 - w_d) q(a_d; -mu_d, sigma_d)` with q the squashed Gaussian.
+    `keep` must lie strictly inside (0, 1). The leading components are plain squashed Gaussians.
+    """
+    u = clipped_atanh(a, eps)
+    log_jac = tanh_log_abs_det_jacobian(u)
+    plain = gaussian_log_prob(u, mean, log_std) - log_jac
+    m = keep.shape[1]
+    head, tail = plain[:, :-m], plain[:, -m:]
+    mirrored = gaussian_log_prob(u[:, -m:], -mean[:, -m:], log_std[:, -m:]) - log_jac[:, -m:]
+    mixed = torch.logaddexp(torch.log(keep) + tail, torch.log1p(-keep) + mirrored)
+    return torch.cat([head, mixed], dim=1)
+
+
+def mirror_signs(keep: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """+1 with probability `keep`, else -1, elementwise: which draws take the other direction."""
+    draw = torch.rand(keep.shape, generator=generator, dtype=keep.dtype, device=keep.device)
+    return torch.where(draw < keep, 1.0, -1.0).to(keep.dtype)

@@ -16,7 +16,8 @@ from agent.policy.distributions import (
     categorical_log_prob,
     categorical_log_prob_terms,
     categorical_sample,
-    squashed_log_prob,
+    mirror_signs,
+    mirrored_squashed_log_prob_terms,
     squashed_log_prob_terms,
     squashed_sample,
 )
@@ -107,10 +108,13 @@ class Policy:
         features = self._features(image_rgb, image_depth_m)
         logits = self.network.type_logits(features).cpu()
         types = categorical_sample(logits, generator)
-        mean, log_std = self.network.action_distribution(features, types.to(self.device))
+        mean, log_std, keep = self.network.action_distribution(features, types.to(self.device))
         mean, log_std = mean.cpu(), log_std.cpu()
         actions, _ = squashed_sample(mean, log_std, generator)
-        log_prob_continuous = squashed_log_prob(actions, mean, log_std, self.config.action_clip_eps)
+        if keep is not None:  # the other direction for the parameters whose mirror was drawn
+            keep = keep.cpu()
+            actions = torch.cat([actions[:, :3], actions[:, 3:] * mirror_signs(keep, generator)], dim=1)
+        log_prob_continuous = self._continuous_log_prob_terms(actions, mean, log_std, keep).sum(dim=-1)
         log_prob_types = categorical_log_prob(logits, types)
         return self._result(types, actions, log_prob_types, log_prob_continuous)
 
@@ -122,11 +126,23 @@ class Policy:
         features = self._features(image_rgb, image_depth_m)
         logits = self.network.type_logits(features).cpu()
         types = logits.argmax(dim=-1)
-        mean, log_std = self.network.action_distribution(features, types.to(self.device))
-        actions = torch.tanh(mean.cpu())
-        eps = self.config.action_clip_eps
-        log_prob = squashed_log_prob(actions, mean.cpu(), log_std.cpu(), eps)
+        mean, log_std, keep = self.network.action_distribution(features, types.to(self.device))
+        mean, log_std = mean.cpu(), log_std.cpu()
+        actions = torch.tanh(mean)
+        if keep is not None:  # the likelier direction of each parameter
+            keep = keep.cpu()
+            actions = torch.cat([actions[:, :3], actions[:, 3:] * torch.where(keep >= 0.5, 1.0, -1.0)], dim=1)
+        log_prob = self._continuous_log_prob_terms(actions, mean, log_std, keep).sum(dim=-1)
         return self._result(types, actions, categorical_log_prob(logits, types), log_prob)
+
+    def _continuous_log_prob_terms(
+        self, actions: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor, keep: torch.Tensor | None
+    ) -> torch.Tensor:
+        """`log pi_theta` per action component (B, 3 + N), mirrored parameters included."""
+        eps = self.config.action_clip_eps
+        if keep is None:
+            return squashed_log_prob_terms(actions, mean, log_std, eps)
+        return mirrored_squashed_log_prob_terms(actions, mean, log_std, keep, eps)
 
     def _features(
         self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None
@@ -166,17 +182,15 @@ class Policy:
         types = batch.types.to(self.device)
         features = self.network.features(images)
         logits = self.network.type_logits(features)
-        mean, log_std = self.network.action_distribution(features, types)
-        lp_dims = squashed_log_prob_terms(
-            batch.actions.to(self.device), mean, log_std, self.config.action_clip_eps
-        )
+        mean, log_std, keep = self.network.action_distribution(features, types)
+        lp_dims = self._continuous_log_prob_terms(batch.actions.to(self.device), mean, log_std, keep)
         return logits, categorical_log_prob_terms(logits, types), lp_dims
 
     def distribution(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """`(type logits (B, N, K), pre-tanh mean (B, D), log-std (B, D))` of pi on the batch's images,
         the Gaussian conditioned on the batch's types."""
         features = self.network.features(batch.images.to(self.device))
-        mean, log_std = self.network.action_distribution(features, batch.types.to(self.device))
+        mean, log_std, _ = self.network.action_distribution(features, batch.types.to(self.device))
         return self.network.type_logits(features), mean, log_std
 
     def parameter_count(self) -> int:
