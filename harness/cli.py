@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,17 @@ def register(sub: Any) -> None:
     expert.add_argument("--objects", nargs="+", default=list(TRAINING_OBJECTS))
     expert.add_argument("--seeds", type=int, default=20)
     expert.set_defaults(func=_expert)
+
+    world = kinds.add_parser(
+        "openworld", help="an open-world object set (harness/openworld.py), each object checked by the expert"
+    )
+    world.add_argument("--seed", type=int, required=True, help="the set's seed")
+    world.add_argument("--per-category", type=int, default=2)
+    world.add_argument("--expert-trials", type=int, default=10)
+    world.add_argument(
+        "--training", action="store_true", help="a training set (demonstrations), from the training seeds"
+    )
+    world.set_defaults(func=_openworld)
 
     demos = sub.add_parser("demos", help="write expert demonstrations {I_s, g, C, c} in the episode format")
     demos.add_argument("--sim", action="store_true", required=True, help="from the simulated expert")
@@ -92,6 +104,19 @@ def _expert(args: argparse.Namespace) -> int:
         total += wins
         print(f"{object_id}: {wins}/{args.seeds} opened, {trips} safety trips", flush=True)
     print(f"all: {total}/{args.seeds * len(args.objects)}")
+    return 0
+
+
+def _openworld(args: argparse.Namespace) -> int:
+    """The set's names on stdout (for `--test-objects $(...)`), every candidate on stderr."""
+    from harness.openworld import open_world_set, summary_lines  # noqa: PLC0415 (lazy: pybullet)
+
+    world = open_world_set(
+        args.seed, per_category=args.per_category, expert_trials=args.expert_trials, training=args.training
+    )
+    for line in summary_lines(world):
+        print(line, file=sys.stderr)
+    print(" ".join(world.names))
     return 0
 
 

@@ -18,8 +18,10 @@ Every drawn object must stay solvable: `open_world_set` keeps an object only whe
 expert opens it in `min_expert_rate` of `expert_trials` trials, and reports the rate of each
 candidate and each rejection, so the set's solvable share is a figure, not an assumption.
 
-Names: `world:CATEGORY:SEED` (resolved by `harness.catalogue.get_object`). The seeds of a set are
-`1_000_000 + 1000 * set_seed + j`, far from the catalogue's (below 1000) and `gen:`'s fresh seeds.
+Names: `world:CATEGORY:SEED` (resolved by `harness.catalogue.get_object`). The seeds of a held-out set
+are `1_000_000 + 1000 * set_seed + j`, those of a training set (`training=True`: demonstrations for
+BC from the same distribution) `2_000_000 + 1000 * set_seed + j`; both lie far from the catalogue's
+(below 1000) and `gen:`'s fresh seeds, so no training object is ever a held-out one.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from harness.objects import CATEGORIES, Category, ObjectSpec, Rgba, finish
 
 WORLD_PREFIX = "world:"
 SET_SEED_BASE = 1_000_000
+TRAINING_SEED_BASE = 2_000_000
 # Draws from one set seed: far more than any set needs (2 per category, a few rejected).
 CANDIDATES_PER_CATEGORY = 1000
 
@@ -229,18 +232,20 @@ def open_world_set(
     per_category: int = 2,
     expert_trials: int = 10,
     min_expert_rate: float = 0.9,
+    training: bool = False,
     check: ExpertCheck = expert_check,
     progress: Callable[[Candidate], None] | None = None,
 ) -> OpenWorldSet:
     """`per_category` objects of each category for `seed`, each opened by the expert in at least
     `min_expert_rate` of `expert_trials` trials, with at least one push door among them.
 
-    Candidates are drawn in order (category c's j-th has seed `SET_SEED_BASE + 1000 * seed + j`); when
-    no accepted door of A or B pushes, B's last place is drawn as a push door.
+    Candidates are drawn in order (category c's j-th has seed `SET_SEED_BASE + 1000 * seed + j`, or
+    from `TRAINING_SEED_BASE` for a training set); when no accepted door of A or B pushes, B's last
+    place is drawn as a push door.
     """
     if per_category < 1 or expert_trials < 1 or not 0.0 < min_expert_rate <= 1.0:
         raise ValueError("per_category and expert_trials must be >= 1, min_expert_rate in (0, 1]")
-    base = SET_SEED_BASE + 1000 * seed
+    base = (TRAINING_SEED_BASE if training else SET_SEED_BASE) + 1000 * seed
     names: list[str] = []
     tried: list[Candidate] = []
     seen: dict[str, Candidate] = {}  # a candidate is tried once, whichever pass reaches it

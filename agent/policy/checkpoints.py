@@ -44,7 +44,7 @@ _NAME = re.compile(r"^policy-v(\d{5})\.pt$")
 _RUNTIME_KEYS = frozenset({"device", "num_threads", "num_interop_threads", "pretrained_encoder_path"})
 # Architecture keys added after checkpoints were first written, with the value every older checkpoint
 # was made with: a checkpoint without one of them agrees with a config that has that value.
-_ADDED_KEYS: Mapping[str, Any] = {"type_floor": 0.0, "direction_floor": 0.0}
+_ADDED_KEYS: Mapping[str, Any] = {"direction_heads": False}
 _REQUIRED_KEYS = ("version", "kind", "policy_config", "model", "online_optimizer", "sampling_rng")
 
 

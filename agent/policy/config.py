@@ -45,13 +45,12 @@ class PolicyConfig:
     param_log_std_min: float = math.log(0.8)
     param_log_std_max: float = math.log(1.5)
     action_clip_eps: float = 1e-3  # stored actions of +-1 are read as +-(1 - eps) before atanh
-    # Exploration of the qualitative choices, which BC's spread seldom reaches (issue 19): a sample's
-    # type is drawn from `(1 - type_floor) * softmax + type_floor / K`, and each primitive parameter
-    # takes the mirror of its draw (the other direction: push for pull, ccw for cw) with a learnt
-    # probability in [direction_floor, 1 - direction_floor]. Both are part of pi, so REINFORCE and BC
-    # see the same distribution that sampled; greedy actions are unchanged. 0 and 0: the paper's pi.
-    type_floor: float = 0.0
-    direction_floor: float = 0.0
+    # The direction of each primitive (push or pull, cw or ccw), which BC's spread around a confident
+    # mean seldom reaches (issue 19), as a choice of its own: c_i = s_i * sigmoid(u_i), a sign with
+    # P(s_i = +1) = sigmoid(z_i(I, C)) times a magnitude, u_i the Gaussian's. BC leaves the other sign at
+    # `TrainerConfig.bc_direction_smoothing`, where the update still has a gradient to move it. False:
+    # the paper's tanh-squashed parameters (no sign of their own; the networks have no z).
+    direction_heads: bool = False
     device: Device = "cpu"
     # torch's thread pools (process-wide, set when a `Policy` is built). One of each is the default for
     # the Jetson, whose 6 to 12 cores also serve the Ranger's 50 Hz stream, the xArm watchdog and the
@@ -86,10 +85,6 @@ class PolicyConfig:
                     f"{name}_log_std_init = {init}: expected strictly between "
                     f"{name}_log_std_min = {lo} and {name}_log_std_max = {hi}"
                 )
-        for name in ("type_floor", "direction_floor"):
-            value = getattr(self, name)
-            if not 0.0 <= value < 0.5:  # NaN fails too
-                raise ValueError(f"{name} = {value}: expected a probability in [0, 0.5)")
         if not 0.0 < self.action_clip_eps < 0.5:
             raise ValueError(f"action_clip_eps = {self.action_clip_eps}: expected in (0, 0.5)")
         if self.device not in get_args(Device):  # the TOML loader checks this; direct construction too
@@ -139,6 +134,10 @@ class TrainerConfig:
     bc_holdout_fraction: float = 0.2
     bc_weight_decay: float = bounded(0.0, 0.0, 1.0, "", "a decay of 1 per step erases the weights")
     bc_label_smoothing: float = 0.0  # 0 = the paper's plain log-likelihood; see smoothed_type_log_likelihood
+    # With `PolicyConfig.direction_heads`: the share of each demo's likelihood given to its mirror
+    # (every parameter's sign flipped), so BC leaves the other direction at about this probability
+    # instead of driving it to zero, where no reward could bring it back (smoothed_action_log_likelihood).
+    bc_direction_smoothing: float = 0.0
     bc_random_shift_px: int = 4  # random-translation augmentation of BC images (0 = off)
     # The online update after each iteration: L = L_online + alpha * L_offline.
     online_optimizer: Literal["adam", "sgd"] = "adam"
@@ -191,6 +190,8 @@ class TrainerConfig:
                 raise ValueError(f"{name} = {value}: expected a finite number >= 0")
         if not 0.0 <= self.bc_label_smoothing < 1.0:
             raise ValueError(f"bc_label_smoothing = {self.bc_label_smoothing}: expected in [0, 1)")
+        if not 0.0 <= self.bc_direction_smoothing < 0.5:
+            raise ValueError(f"bc_direction_smoothing = {self.bc_direction_smoothing}: expected in [0, 0.5)")
         if self.bc_random_shift_px < 0:
             raise ValueError(f"bc_random_shift_px = {self.bc_random_shift_px}: expected >= 0")
         if self.offline_batch_size is not None and self.offline_batch_size < 0:

@@ -31,20 +31,6 @@ def categorical_sample(logits: torch.Tensor, generator: torch.Generator | None) 
     return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
 
 
-def floored_log_softmax(logits: torch.Tensor, floor: float) -> torch.Tensor:
-    """`log((1 - eps) softmax(l) + eps / K)` over the last axis: a categorical that gives every class at
-    least eps / K. Its values are normalised log-probabilities, so they serve as logits themselves.
-
-    Written as `logaddexp(log(1 - eps) + log_softmax(l), log(eps / K))`, which stays finite and exact for
-    logits of any size; eps = 0 is the plain `log_softmax`.
-    """
-    log_p = F.log_softmax(logits, dim=-1)
-    if floor == 0.0:
-        return log_p
-    uniform = torch.full_like(log_p, math.log(floor / logits.shape[-1]))
-    return torch.logaddexp(log_p + math.log1p(-floor), uniform)
-
-
 def categorical_entropy(logits: torch.Tensor) -> torch.Tensor:
     """`H = -sum_i sum_k p_ik log p_ik` summed over steps; (B, N, K) -> (B,)."""
     log_p = F.log_softmax(logits, dim=-1)
@@ -101,27 +87,28 @@ def squashed_sample(
     return torch.tanh(u), squashed_log_prob_from_pre_tanh(u, mean, log_std)
 
 
-def mirrored_squashed_log_prob_terms(
-    a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor, keep: torch.Tensor, eps: float
+def signed_log_prob_terms(
+    c: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor, sign_logit: torch.Tensor, eps: float
 ) -> torch.Tensor:
-    """Per-component log-density of `a` (B, D) when its last `keep.shape[1]` components are mirrored.
+    """Elementwise log-density of `c = s * sigmoid(u)` in [-1, 1] (B, M): a sign and a magnitude.
 
-    Component d of those is `s_d * tanh(u_d)` with `u_d ~ N(mu_d, sigma_d)` and `s_d = +1` with
-    probability `w_d = keep_d`, else -1 (the other direction), so, as tanh is odd,
-    `p(a_d) = w_d q(a_d; mu_d, sigma_d) + (1 - w_d) q(a_d; -mu_d, sigma_d)` with q the squashed Gaussian.
-    `keep` must lie strictly inside (0, 1). The leading components are plain squashed Gaussians.
+    `s = +1` with probability `w = sigmoid(z)`, else -1; `u ~ N(mu, sigma)`. With `m = |c|` (read as
+    `clip(m, eps, 1 - eps)`, as a stored action of 0 or 1 has no finite pre-image) and `u = logit(m)`:
+    `log p(c) = log P(s) + log N(u; mu, sigma) - log(m (1 - m))`, `log P(s) = logsigmoid(s z)`, and a
+    c of exactly 0 counts as positive.
     """
-    u = clipped_atanh(a, eps)
-    log_jac = tanh_log_abs_det_jacobian(u)
-    plain = gaussian_log_prob(u, mean, log_std) - log_jac
-    m = keep.shape[1]
-    head, tail = plain[:, :-m], plain[:, -m:]
-    mirrored = gaussian_log_prob(u[:, -m:], -mean[:, -m:], log_std[:, -m:]) - log_jac[:, -m:]
-    mixed = torch.logaddexp(torch.log(keep) + tail, torch.log1p(-keep) + mirrored)
-    return torch.cat([head, mixed], dim=1)
+    sign = torch.where(c < 0, -1.0, 1.0).to(c.dtype)
+    m = c.abs().clamp(eps, 1.0 - eps)
+    u = torch.log(m) - torch.log1p(-m)  # logit(m)
+    log_jac = torch.log(m) + torch.log1p(-m)  # log |dm/du| = log(m (1 - m))
+    return F.logsigmoid(sign * sign_logit) + gaussian_log_prob(u, mean, log_std) - log_jac
 
 
-def mirror_signs(keep: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    """+1 with probability `keep`, else -1, elementwise: which draws take the other direction."""
-    draw = torch.rand(keep.shape, generator=generator, dtype=keep.dtype, device=keep.device)
-    return torch.where(draw < keep, 1.0, -1.0).to(keep.dtype)
+def signed_sample(
+    mean: torch.Tensor, log_std: torch.Tensor, sign_logit: torch.Tensor, generator: torch.Generator | None
+) -> torch.Tensor:
+    """Draw `c = s * sigmoid(u)`: `s = +1` with probability `sigmoid(z)`, `u = mu + sigma * eps_n`."""
+    draw = torch.rand(sign_logit.shape, generator=generator, dtype=mean.dtype, device=mean.device)
+    sign = torch.where(draw < torch.sigmoid(sign_logit), 1.0, -1.0).to(mean.dtype)
+    noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
+    return sign * torch.sigmoid(mean + torch.exp(log_std) * noise)

@@ -24,6 +24,23 @@ def smoothed_type_log_likelihood(logits: torch.Tensor, types: torch.Tensor, smoo
     return ((1.0 - smoothing) * observed + smoothing * uniform).sum(dim=-1)
 
 
+def smoothed_action_log_likelihood(
+    lp_dims: torch.Tensor, lp_dims_mirrored: torch.Tensor | None, smoothing: float, num_params: int
+) -> torch.Tensor:
+    """Per-sample `sum_grasp log p(g_d) + sum_i [(1 - eps) log p(c_i) + eps log p(-c_i)]`; (B, D) -> (B,).
+
+    With a learnt sign per parameter (`PolicyConfig.direction_heads`), eps of each demo's weight goes
+    to its mirror: BC's optimum leaves the other direction at probability eps (for a confident mean),
+    not at zero, so a success there still has a gradient to follow. eps = 0 (or no mirror terms) is the
+    plain `log pi_theta(g, c | C, I)`.
+    """
+    if lp_dims_mirrored is None or smoothing == 0.0:
+        return lp_dims.sum(dim=-1)
+    grasp = lp_dims[:, :-num_params].sum(dim=-1)
+    params = (1.0 - smoothing) * lp_dims[:, -num_params:] + smoothing * lp_dims_mirrored[:, -num_params:]
+    return grasp + params.sum(dim=-1)
+
+
 def bc_loss(type_log_likelihood: torch.Tensor, continuous_log_prob: torch.Tensor) -> torch.Tensor:
     """`L_BC = -mean_j [log pi_phi(C^j | I^j) + log pi_theta(g^j, c^j | C^j, I^j)]` over the demos."""
     return -(type_log_likelihood + continuous_log_prob).mean()

@@ -12,7 +12,6 @@ from torch.nn import functional as F  # noqa: N812 (the usual torch alias)
 
 from agent.errors import DataError
 from agent.policy.config import PolicyConfig
-from agent.policy.distributions import floored_log_softmax
 from agent.types import PrimitiveType
 
 log = logging.getLogger(__name__)
@@ -69,8 +68,8 @@ class PolicyNetwork(nn.Module):
             nn.ReLU(),
             nn.Linear(h, h),
             nn.ReLU(),
-            # the Gaussian's mean over (g, c), then one direction logit per step if mirrors are drawn
-            nn.Linear(h, config.action_dim + (n if config.direction_floor > 0 else 0)),
+            # the Gaussian's mean over (g, c), then each parameter's sign logit (direction_heads)
+            nn.Linear(h, config.action_dim + (n if config.direction_heads else 0)),
         )
         c = config
         self.grasp_log_std_raw = nn.Parameter(
@@ -87,9 +86,8 @@ class PolicyNetwork(nn.Module):
         return self.encoder(images)  # type: ignore[no-any-return]
 
     def type_logits(self, features: torch.Tensor) -> torch.Tensor:
-        """(B, F) -> (B, N, K) logits of pi_phi, the `type_floor` included (normalised log-probs)."""
-        raw = self.classifier(features).view(-1, self.config.num_primitives, NUM_TYPES)
-        return floored_log_softmax(raw, self.config.type_floor)
+        """(B, F) -> (B, N, K) logits of pi_phi."""
+        return self.classifier(features).view(-1, self.config.num_primitives, NUM_TYPES)  # type: ignore[no-any-return]
 
     def grasp_log_std(self) -> torch.Tensor:
         c = self.config
@@ -105,21 +103,17 @@ class PolicyNetwork(nn.Module):
     def action_distribution(
         self, features: torch.Tensor, types: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """Mean and log-std of the pre-tanh Gaussian over (g, c_1..N), each (B, 3 + N), given types
-        (B, N), and the probability that each c_i keeps its draw's direction (B, N), in
-        [direction_floor, 1 - direction_floor]; None when `direction_floor` is 0 (never mirrored)."""
+        """Given types (B, N): the mean and log-std of the pre-tanh Gaussian over (g, c_1..N), each
+        (B, 3 + N), and the logit z of each parameter's sign (B, N), `P(s_i = +1) = sigmoid(z_i)`, or
+        None without `direction_heads`."""
         one_hot = F.one_hot(types, NUM_TYPES).to(features.dtype).flatten(1)
         out = self.conditional(torch.cat([features, one_hot], dim=1))
         d = self.config.action_dim
-        mean = out[:, :d]
         steps = torch.arange(self.config.num_primitives, device=types.device)
         param_log_std = self.param_log_std()[steps.unsqueeze(0), types]  # (B, N)
         grasp_log_std = self.grasp_log_std().expand(types.shape[0], 3)
-        keep = None
-        floor = self.config.direction_floor
-        if floor > 0:
-            keep = floor + (1.0 - 2.0 * floor) * torch.sigmoid(out[:, d:])  # w in [eps, 1 - eps]
-        return mean, torch.cat([grasp_log_std, param_log_std], dim=1), keep
+        sign_logit = out[:, d:] if self.config.direction_heads else None
+        return out[:, :d], torch.cat([grasp_log_std, param_log_std], dim=1), sign_logit
 
 
 def load_pretrained_encoder(encoder: ImageEncoder, path: Path) -> None:

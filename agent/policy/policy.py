@@ -16,8 +16,8 @@ from agent.policy.distributions import (
     categorical_log_prob,
     categorical_log_prob_terms,
     categorical_sample,
-    mirror_signs,
-    mirrored_squashed_log_prob_terms,
+    signed_log_prob_terms,
+    signed_sample,
     squashed_log_prob_terms,
     squashed_sample,
 )
@@ -108,13 +108,14 @@ class Policy:
         features = self._features(image_rgb, image_depth_m)
         logits = self.network.type_logits(features).cpu()
         types = categorical_sample(logits, generator)
-        mean, log_std, keep = self.network.action_distribution(features, types.to(self.device))
+        mean, log_std, sign_logit = self.network.action_distribution(features, types.to(self.device))
         mean, log_std = mean.cpu(), log_std.cpu()
         actions, _ = squashed_sample(mean, log_std, generator)
-        if keep is not None:  # the other direction for the parameters whose mirror was drawn
-            keep = keep.cpu()
-            actions = torch.cat([actions[:, :3], actions[:, 3:] * mirror_signs(keep, generator)], dim=1)
-        log_prob_continuous = self._continuous_log_prob_terms(actions, mean, log_std, keep).sum(dim=-1)
+        if sign_logit is not None:  # each parameter as a drawn sign times a magnitude
+            params = signed_sample(mean[:, 3:], log_std[:, 3:], sign_logit.cpu(), generator)
+            actions = torch.cat([actions[:, :3], params], dim=1)
+            sign_logit = sign_logit.cpu()
+        log_prob_continuous = self._continuous_log_prob_terms(actions, mean, log_std, sign_logit).sum(dim=-1)
         log_prob_types = categorical_log_prob(logits, types)
         return self._result(types, actions, log_prob_types, log_prob_continuous)
 
@@ -122,27 +123,36 @@ class Policy:
     def act_deterministic(
         self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None = None
     ) -> PolicySample:
-        """The mode of each step's type and `tanh(mean)`, for evaluation without exploration."""
+        """The mode of each step's type, `tanh(mean)` (a learnt sign: the likelier sign times
+        `sigmoid(mean)`), for evaluation without exploration."""
         features = self._features(image_rgb, image_depth_m)
         logits = self.network.type_logits(features).cpu()
         types = logits.argmax(dim=-1)
-        mean, log_std, keep = self.network.action_distribution(features, types.to(self.device))
+        mean, log_std, sign_logit = self.network.action_distribution(features, types.to(self.device))
         mean, log_std = mean.cpu(), log_std.cpu()
         actions = torch.tanh(mean)
-        if keep is not None:  # the likelier direction of each parameter
-            keep = keep.cpu()
-            actions = torch.cat([actions[:, :3], actions[:, 3:] * torch.where(keep >= 0.5, 1.0, -1.0)], dim=1)
-        log_prob = self._continuous_log_prob_terms(actions, mean, log_std, keep).sum(dim=-1)
+        if sign_logit is not None:  # the likelier sign times the magnitude's median
+            sign_logit = sign_logit.cpu()
+            signs = torch.where(sign_logit >= 0, 1.0, -1.0)
+            actions = torch.cat([actions[:, :3], signs * torch.sigmoid(mean[:, 3:])], dim=1)
+        log_prob = self._continuous_log_prob_terms(actions, mean, log_std, sign_logit).sum(dim=-1)
         return self._result(types, actions, categorical_log_prob(logits, types), log_prob)
 
     def _continuous_log_prob_terms(
-        self, actions: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor, keep: torch.Tensor | None
+        self,
+        actions: torch.Tensor,
+        mean: torch.Tensor,
+        log_std: torch.Tensor,
+        sign_logit: torch.Tensor | None,
     ) -> torch.Tensor:
-        """`log pi_theta` per action component (B, 3 + N), mirrored parameters included."""
+        """`log pi_theta` per action component (B, 3 + N): the squashed Gaussian's, or with a learnt
+        sign its grasp offset's and each parameter's sign and magnitude (`signed_log_prob_terms`)."""
         eps = self.config.action_clip_eps
-        if keep is None:
+        if sign_logit is None:
             return squashed_log_prob_terms(actions, mean, log_std, eps)
-        return mirrored_squashed_log_prob_terms(actions, mean, log_std, keep, eps)
+        grasp = squashed_log_prob_terms(actions[:, :3], mean[:, :3], log_std[:, :3], eps)
+        params = signed_log_prob_terms(actions[:, 3:], mean[:, 3:], log_std[:, 3:], sign_logit, eps)
+        return torch.cat([grasp, params], dim=1)
 
     def _features(
         self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None
@@ -178,13 +188,26 @@ class Policy:
     def log_prob_terms(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """`log_probs` before the sums: type logits (B, N, K), `log p(C_i | I)` per step (B, N), and the
         squashed Gaussian's log-density per action component (B, 3 + N)."""
+        logits, lp_steps, lp_dims, _ = self.log_prob_terms_with_mirror(batch, mirror=False)
+        return logits, lp_steps, lp_dims
+
+    def log_prob_terms_with_mirror(
+        self, batch: Batch, *, mirror: bool
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """`log_prob_terms`, and with `mirror` the per-component log-density of each action with every
+        parameter's sign flipped (B, 3 + N), from the same forward pass (BC's direction smoothing)."""
         images = batch.images.to(self.device)
         types = batch.types.to(self.device)
         features = self.network.features(images)
         logits = self.network.type_logits(features)
-        mean, log_std, keep = self.network.action_distribution(features, types)
-        lp_dims = self._continuous_log_prob_terms(batch.actions.to(self.device), mean, log_std, keep)
-        return logits, categorical_log_prob_terms(logits, types), lp_dims
+        mean, log_std, sign_logit = self.network.action_distribution(features, types)
+        actions = batch.actions.to(self.device)
+        lp_dims = self._continuous_log_prob_terms(actions, mean, log_std, sign_logit)
+        mirrored = None
+        if mirror:
+            flipped = torch.cat([actions[:, :3], -actions[:, 3:]], dim=1)
+            mirrored = self._continuous_log_prob_terms(flipped, mean, log_std, sign_logit)
+        return logits, categorical_log_prob_terms(logits, types), lp_dims, mirrored
 
     def distribution(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """`(type logits (B, N, K), pre-tanh mean (B, D), log-std (B, D))` of pi on the batch's images,

@@ -44,6 +44,7 @@ from agent.policy.losses import (
     finetune_loss,
     reinforce_loss,
     reward_advantage,
+    smoothed_action_log_likelihood,
     smoothed_type_log_likelihood,
 )
 from agent.policy.optimizers import EagerAdam, EagerSGD
@@ -213,7 +214,7 @@ class PolicyTrainer:
                 idx = order_t[start : start + cfg.bc_batch_size]
                 images = random_shift(train.images[idx], cfg.bc_random_shift_px, generator)
                 batch = Batch(images=images, types=train.types[idx], actions=train.actions[idx])
-                loss = self._offline_loss(batch, cfg.bc_label_smoothing)
+                loss = self._offline_loss(batch, cfg.bc_label_smoothing, cfg.bc_direction_smoothing)
                 optimizer.zero_grad()
                 loss.backward()  # type: ignore[no-untyped-call]
                 self._clip_gradients()
@@ -245,12 +246,17 @@ class PolicyTrainer:
     @torch.no_grad()
     def _evaluate_bc(self, batch: Batch) -> float:
         self.policy.network.eval()
-        return float(self._offline_loss(batch, 0.0))
+        return float(self._offline_loss(batch, 0.0, 0.0))
 
-    def _offline_loss(self, batch: Batch, smoothing: float) -> torch.Tensor:
-        logits, _, lp_cont = self.policy.log_probs(batch)
+    def _offline_loss(self, batch: Batch, smoothing: float, direction_smoothing: float) -> torch.Tensor:
+        """BC's `-mean log pi` on `batch`, with label smoothing on the types and on the signs."""
+        mirror = direction_smoothing > 0 and self.policy_config.direction_heads
+        logits, _, lp_dims, lp_mirrored = self.policy.log_prob_terms_with_mirror(batch, mirror=mirror)
         type_ll = smoothed_type_log_likelihood(logits, batch.types.to(logits.device), smoothing)
-        return bc_loss(type_ll, lp_cont)
+        action_ll = smoothed_action_log_likelihood(
+            lp_dims, lp_mirrored, direction_smoothing, self.policy_config.num_primitives
+        )
+        return bc_loss(type_ll, action_ll)
 
     # --- the online update ------------------------------------------------------------------------------
 
@@ -315,7 +321,9 @@ class PolicyTrainer:
                 if n_offline > 0:
                     picks = rng.choice(len(offline_demos), n_offline, replace=n_offline > len(offline_demos))
                     offline = _stack([self._demo_batch(cache, offline_demos, int(i)) for i in picks])
-                    loss_offline = self._offline_loss(offline, cfg.bc_label_smoothing)
+                    loss_offline = self._offline_loss(
+                        offline, cfg.bc_label_smoothing, cfg.bc_direction_smoothing
+                    )
                 else:
                     loss_offline = torch.zeros((), device=self.policy.device)
                 loss = finetune_loss(loss_online, loss_offline, cfg.alpha)
