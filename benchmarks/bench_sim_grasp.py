@@ -1,13 +1,16 @@
 """Perception grasp targets on the harness: how often `harness/experiments/perception.toml`'s pipeline
 gives a target at the test objects' start poses, and its error against the simulator's geometry.
 
-Run: `.venv/bin/python -m benchmarks sim_grasp`.
+Run: `.venv/bin/python -m benchmarks sim_grasp`. With `OWMM_SIM_GRASP_SET=openworld`, instead: open-world
+objects (harness/openworld.py, `OWMM_SIM_GRASP_DRAWS` per category, default 10, drawn from seeds no set
+uses) at seeds 0-1, the outcome by handle height.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +47,7 @@ class FrameResult:
     normal_deg: float = math.nan
     true_masks_handle_mm: float = math.nan  # the geometry on the labelled masks: its own error
     wrong_blob_labels: tuple[str, ...] = ()  # what the mask covered when it was another blob
+    handle_in_view: bool = True  # False: the labelled handle has too few pixels in the frame for a target
     reason: str = ""
 
 
@@ -75,15 +79,19 @@ def measure_frame(
         truth = robot.sim.privileged_grasp_target()
         p_true = np.asarray(truth.p_base)
         calibrated = with_calibrated_intrinsics(frame, targets.calibration)
-        reference = perceive_grasp(
-            calibrated,
-            SegmentationMasks(
-                door=labels == LABELS["leaf"], handle=labels == LABELS["handle"], source="labels"
-            ),
-            targets.calibration.T_base_cam,
-            config.perception.geometry,
-        )
-        true_masks_mm = float(np.linalg.norm(reference.p_base - p_true)) * 1e3
+        in_view = True
+        try:
+            reference = perceive_grasp(
+                calibrated,
+                SegmentationMasks(
+                    door=labels == LABELS["leaf"], handle=labels == LABELS["handle"], source="labels"
+                ),
+                targets.calibration.T_base_cam,
+                config.perception.geometry,
+            )
+            true_masks_mm = float(np.linalg.norm(reference.p_base - p_true)) * 1e3
+        except PerceptionError:  # too few labelled handle pixels: the handle is out of the camera's view
+            true_masks_mm, in_view = math.nan, False
         try:
             target = targets.grasp_target(robot, frame)
         except PerceptionError as err:
@@ -92,6 +100,7 @@ def measure_frame(
                 seed=seed,
                 outcome="refused",
                 true_masks_handle_mm=true_masks_mm,
+                handle_in_view=in_view,
                 reason=str(err),
             )
         handle_m = float(np.linalg.norm(np.asarray(target.p_base) - p_true))
@@ -111,6 +120,7 @@ def measure_frame(
             handle_mm=handle_m * 1e3,
             normal_deg=normal_deg,
             true_masks_handle_mm=true_masks_mm,
+            handle_in_view=in_view,
             wrong_blob_labels=covered,
         )
 
@@ -143,7 +153,41 @@ def _summary(results: list[FrameResult]) -> None:
         print(f"    refused {count} x: {reason}")
 
 
+HEIGHT_BINS_M = (0.45, 0.6, 0.75, 0.9, 1.05, 1.2)
+
+
+def openworld_by_height(draws: int) -> None:
+    """Found / another blob / refused at the start pose of open-world objects, by handle height."""
+    from harness.openworld import draw, world_name  # noqa: PLC0415
+
+    config = perception_config()
+    base = 3_000_000  # beyond every held-out and training set's seeds
+    names = [world_name(c, base + j) for c in "ABCD" for j in range(draws)]  # type: ignore[arg-type]
+    print(f"open-world objects, {draws} per category (seeds {base}..{base + draws - 1}), start seeds 0-1")
+    rows: dict[int, Counter[str]] = {i: Counter() for i in range(len(HEIGHT_BINS_M) - 1)}
+    for name in names:
+        category, seed = name.split(":")[1], int(name.split(":")[2])
+        height = draw(category, seed).handle_height  # type: ignore[arg-type]
+        b = min(int(np.searchsorted(HEIGHT_BINS_M, height, side="right")) - 1, len(rows) - 1)
+        for start in (0, 1):
+            r = measure_frame(name, start, config)
+            rows[max(b, 0)][r.outcome] += 1
+            rows[max(b, 0)][f"{category}:{r.outcome}"] += 1
+            rows[max(b, 0)]["hidden"] += not r.handle_in_view
+    print("handle height (m)  frames  found  another blob  refused  handle out of view  refused per category")
+    for i, counts in rows.items():
+        n = counts["found"] + counts["wrong"] + counts["refused"]
+        by_cat = " ".join(f"{c}{counts[f'{c}:refused']}" for c in "ABCD" if counts[f"{c}:refused"])
+        print(
+            f"{HEIGHT_BINS_M[i]:.2f}-{HEIGHT_BINS_M[i + 1]:.2f}         {n:6d} {counts['found']:6d}"
+            f" {counts['wrong']:13d} {counts['refused']:8d} {counts['hidden']:18d}  {by_cat}"
+        )
+
+
 def main() -> None:
+    if os.environ.get("OWMM_SIM_GRASP_SET") == "openworld":
+        openworld_by_height(int(os.environ.get("OWMM_SIM_GRASP_DRAWS", "10")))
+        return
     config = perception_config()
     model = CameraModel.d435_like(128)
     print(f"config: {CONFIG.relative_to(REPO)} (depth-plane segmenter, low-resolution setting)")

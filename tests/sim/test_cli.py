@@ -38,3 +38,18 @@ def test_demos_writes_loadable_expert_episodes(tmp_path: Path) -> None:
 
 def test_sim_show_refuses_an_unknown_object(tmp_path: Path) -> None:
     assert main(["sim", "show", "--object", "nope", "--out", str(tmp_path / "x.png")]) == 2
+
+
+@pytest.mark.slow
+def test_sim_openworld_prints_the_names_the_expert_opened_and_every_candidate(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    args = ["sim", "openworld", "--seed", "5", "--per-category", "1", "--expert-trials", "1"]
+    assert main(args) == 0
+    out, err = capsys.readouterr()
+    names = out.split()
+    assert [n.split(":")[1] for n in names] == ["A", "B", "C", "D"]
+    for name in names:  # each kept object's expert line says it opened
+        (line,) = [x for x in err.splitlines() if x.strip().startswith(f"{name}:")]
+        assert "expert 1/1" in line
+        assert "kept" in line
