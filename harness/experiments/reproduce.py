@@ -78,6 +78,7 @@ class ObjectResult:
     closes: int = 0
     closes_scripted: int = 0
     adapted_version: int | None = None  # the version the run handed on (`[adapt] deploy`), evaluated
+    first_success_trial: int | None = None  # 1-based number of the first trial rewarded +1; None: none
 
 
 def _rate(pair: tuple[int, int]) -> float:
@@ -237,6 +238,10 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
         adapted_version=summary.deployed_version,
         closes=sum(t.close is not None for t in summaries),
         closes_scripted=sum(t.close == "scripted" for t in summaries),
+        first_success_trial=next(
+            (i + 1 for i, t in enumerate(sorted(summaries, key=lambda t: t.trial_index)) if t.reward == 1),
+            None,
+        ),
     )
 
 
