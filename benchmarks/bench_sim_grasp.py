@@ -24,6 +24,7 @@ from agent.perception.geometry import PerceptionError, angle_between
 from agent.perception.grasp import perceive_grasp
 from agent.perception.segmentation import SegmentationMasks
 from agent.perception.service import with_calibrated_intrinsics
+from agent.primitives import PrimitiveExecutor
 from harness.backend import SimCamera
 from harness.catalogue import TEST_OBJECTS
 from harness.experiments.simrobot import open_practice_robot
@@ -74,6 +75,7 @@ def measure_frame(
             camera.model = dataclasses.replace(camera.model, depth_focal_px=depth_focal_px)
         targets = make_grasp_targets(robot, config)
         assert isinstance(targets, PerceptionGraspTargets)
+        PrimitiveExecutor(config.primitives).look(robot)  # as a trial does before I_s
         frame = camera.async_read(config.adapt.frame_timeout_s)
         labels = camera.labels_for(frame)
         truth = robot.sim.privileged_grasp_target()
@@ -157,10 +159,14 @@ HEIGHT_BINS_M = (0.45, 0.6, 0.75, 0.9, 1.05, 1.2)
 
 
 def openworld_by_height(draws: int) -> None:
-    """Found / another blob / refused at the start pose of open-world objects, by handle height."""
+    """Found / another blob / refused at the start pose of open-world objects, by handle height, with
+    the hook at the config's look pose (`OWMM_SIM_GRASP_CONFIG`, default perception.toml's)."""
     from harness.openworld import draw, world_name  # noqa: PLC0415
 
-    config = perception_config()
+    config = perception_config(Path(os.environ.get("OWMM_SIM_GRASP_CONFIG", str(CONFIG))))
+    print(
+        f"config {os.environ.get('OWMM_SIM_GRASP_CONFIG', CONFIG)}: hook at {config.primitives.look_position}"
+    )
     base = 3_000_000  # beyond every held-out and training set's seeds
     names = [world_name(c, base + j) for c in "ABCD" for j in range(draws)]  # type: ignore[arg-type]
     print(f"open-world objects, {draws} per category (seeds {base}..{base + draws - 1}), start seeds 0-1")

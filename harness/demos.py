@@ -45,9 +45,11 @@ def write_expert_demos(
                 break
             trial_seed = seed * 100_003 + attempt
             with open_sim_robot(object_id=object_id, seed=trial_seed) as robot:
-                frame = robot.camera.read()  # I_s, before anything moves
+                executor = PrimitiveExecutor(cfg)
+                executor.look(robot)  # the hook where a trial's I_s has it
+                frame = robot.camera.read()  # I_s, before the base moves
                 action = expert_action(spec, cfg, np.random.default_rng(trial_seed))
-                outcome = run_trial(robot, action, executor=PrimitiveExecutor(cfg))
+                outcome = run_trial(robot, action, executor=executor)
             if outcome.success or keep_failures:
                 episode = Episode(
                     image_rgb=frame.rgb,

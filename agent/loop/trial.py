@@ -133,6 +133,9 @@ class TrialSteps:
         events: list[SafetyEvent] = []
         self.phase("perceive")
         with timed(timings, "perceive", clock.now_ns):
+            looked: list[SafetyEvent] = []  # the policy has not acted: a trip here is noted, not punished
+            self.guarded("look", lambda: self.executor.look(self.robot), looked)
+            notes.extend(f"safety trip while moving the hook out of view: {e.reason}" for e in looked)
             view = perceive_from_views(
                 self.robot,
                 self.grasp_targets,

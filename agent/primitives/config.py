@@ -63,6 +63,11 @@ class PrimitiveConfig:
     retract_distance: float = bounded(0.12, 0.0, 0.5, "m", _REACH)
     # hook in the arm frame after release
     ready_position: tuple[float, float, float] = bounded((0.47, 0.0, 0.35), -0.7, 0.7, "m", _REACH)
+    # Hook in the arm frame while I_s is taken (`look`); None: at the ready pose. At the ready pose the
+    # hook stands between the D435 and a handle below about 0.75 m. Low at the base's right (the
+    # harness's value, (0.2, -0.3, 0.05)) it leaves the view: bench_sim_grasp, docs/experiments.md.
+    # UNCONFIRMED on the robot: clear it against the Ranger's deck and mast before use.
+    look_position: tuple[float, float, float] | None = bounded(None, -0.7, 0.7, "m", _REACH)
 
     def __post_init__(self) -> None:
         check_ranges(self)

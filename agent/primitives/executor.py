@@ -93,6 +93,17 @@ class PrimitiveExecutor:
         finally:
             robot.arm.stop()
 
+    def look(self, robot: Robot) -> bool:
+        """Move the hook out of the camera's view for I_s (`look_position`; nothing when unset).
+        Whether the reach converged; the grasp starts from wherever the hook is."""
+        position = self.config.look_position
+        if position is None:
+            return True
+        try:
+            return self._reach(robot, np.asarray(position), approach_frame(np.array([1.0, 0.0, 0.0])), 4.0)
+        finally:
+            robot.arm.stop()
+
     def close_object(
         self, robot: Robot, plan: ClosePlan, target: GraspTarget, resetter: Resetter
     ) -> str | None:

@@ -103,6 +103,9 @@ def make_demos(settings: ReproductionSettings) -> Path:
         "per_object": settings.demos_per_object,
         "seed": settings.seed,
     }
+    look = settings.agent.primitives.look_position
+    if look is not None:  # I_s shows the hook there: demos taken with it at the ready pose are others
+        wanted["look_position"] = list(look)
     if marker.exists() and json.loads(marker.read_text()).get("settings") == wanted:
         _say(f"demos: reusing {folder}")
         return folder

@@ -280,6 +280,7 @@ class FakeExecutor:
         self.block_on_call: int | None = None
         self.block_on_close: int | None = None
         self.releases = 0
+        self.looks = 0
         self.closes = 0
         self.failing_closes: set[int] = set()  # scripted closes (0-based) that leave the object open
         self.close_plans: list[ClosePlan] = []
@@ -308,6 +309,10 @@ class FakeExecutor:
     def release(self, robot: Robot) -> None:
         self.releases += 1
         robot.arm.open_gripper()
+
+    def look(self, robot: Robot) -> bool:
+        self.looks += 1
+        return True
 
     def face(
         self, robot: Robot, target: GraspTarget, offset: tuple[float, float, float], distance: float

@@ -162,6 +162,11 @@ def test_after_a_trip_the_latch_is_cleared_and_the_robot_reset(rig: Rig) -> None
     assert rig.executor.releases == 6
 
 
+def test_every_trial_moves_the_hook_to_its_look_pose_before_i_s(rig: Rig) -> None:
+    rig.loop.run()
+    assert rig.executor.looks == len(list(rig.store.summaries())) == 6
+
+
 def test_a_trip_reported_only_by_the_executor_still_gives_minus_one(rig: Rig) -> None:
     from agent.loop import ExecutionResult
 

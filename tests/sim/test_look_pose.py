@@ -1,0 +1,68 @@
+"""The look pose (`PrimitiveConfig.look_position`): the hook leaves the D435's view for I_s, so a low
+handle that the ready pose hid gets a target; unset, the hook stays where it was."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.adapters import make_grasp_targets
+from agent.config import AgentConfig, load_config
+from agent.perception.geometry import PerceptionError
+from agent.primitives import PrimitiveExecutor
+from harness.experiments.simrobot import open_practice_robot
+from harness.render import LABELS
+
+pytestmark = pytest.mark.sim
+
+REPO = Path(__file__).resolve().parents[2]
+# An open-world cabinet with its handle at 0.49 m: behind the hook at the ready pose (no handle pixels).
+LOW_CABINET = "world:C:3000003"
+LOOK = (0.2, -0.3, 0.05)
+
+
+def _config(look: tuple[float, float, float] | None) -> AgentConfig:
+    config = load_config(REPO / "harness" / "experiments" / "perception.toml")
+    return dataclasses.replace(
+        config,
+        grasp=dataclasses.replace(config.grasp, calibration_path=REPO / "calibration/sim/camera.toml"),
+        primitives=dataclasses.replace(config.primitives, look_position=look),
+    )
+
+
+def _start_view(look: tuple[float, float, float] | None) -> tuple[dict[str, int], float | None]:
+    """Pixels per label in I_s and the grasp target's distance from the true handle (None: refused)."""
+    config = _config(look)
+    with open_practice_robot(LOW_CABINET, 0) as robot:
+        assert robot.sim is not None
+        before = robot.arm.ee_pose()
+        assert PrimitiveExecutor(config.primitives).look(robot)
+        if look is None:
+            assert robot.arm.ee_pose() == before  # nothing moved
+        frame = robot.camera.async_read(1.0)
+        labels = robot.camera.labels_for(frame)  # type: ignore[attr-defined]
+        pixels = {name: int((labels == value).sum()) for name, value in LABELS.items()}
+        try:
+            target = make_grasp_targets(robot, config).grasp_target(robot, frame)
+        except PerceptionError:
+            return pixels, None
+        truth = robot.sim.privileged_grasp_target()
+        return pixels, float(np.linalg.norm(np.subtract(target.p_base, truth.p_base)))
+
+
+def test_at_the_ready_pose_the_hook_hides_a_low_handle() -> None:
+    pixels, error_m = _start_view(None)
+    assert pixels["robot"] > 500
+    assert pixels["handle"] == 0
+    assert error_m is None
+
+
+def test_at_the_look_pose_the_hook_is_out_of_view_and_the_low_handle_is_found() -> None:
+    pixels, error_m = _start_view(LOOK)
+    assert pixels["robot"] == 0
+    assert pixels["handle"] >= 8
+    assert error_m is not None
+    assert error_m < 0.05
