@@ -4,12 +4,14 @@ simulation)."""
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import pytest
 
 from agent.config import AgentConfig
 from agent.perception.geometry import PerceptionError
+from harness.experiments.openworld_report import report
 from harness.experiments.plot import plot_curves
 from harness.experiments.reproduce import (
     ObjectResult,
@@ -18,6 +20,7 @@ from harness.experiments.reproduce import (
     format_table,
     start_over_if_settings_changed,
 )
+from harness.openworld import draw
 
 pytestmark = pytest.mark.unit
 
@@ -143,3 +146,21 @@ def test_the_close_column_pools_the_scripted_closes_of_each_category() -> None:
     category_a = next(line for line in table.splitlines() if line.startswith("A lever"))
     assert category_a.split()[-1] == "11/14"
     assert "the rest were closed by the simulated operator" in table
+
+
+def test_the_open_world_report_groups_push_doors_and_reversed_turns(tmp_path: Path) -> None:
+    push = next(s for s in range(50) if draw("A", s).opens == "push" and draw("A", s).turn == "cw")
+    ccw = next(s for s in range(50) if draw("B", s).opens == "pull" and draw("B", s).turn == "ccw")
+    objects = [
+        dataclasses.asdict(_result(f"world:A:{push}", "A", (0, 0, 1, 3, 4))),
+        dataclasses.asdict(_result(f"world:B:{ccw}", "B", (2, 0, 0, 0, 1))),
+    ]
+    out = tmp_path / "seed-1"
+    out.mkdir()
+    (out / "results.json").write_text(json.dumps({"objects": objects}))
+    text = report([out])
+    assert f"{out}: BC 2/10 (20 %) -> adapted 5/10 (50 %)" in text
+    assert "push doors: BC 0/5 (0 %) -> adapted 4/5 (80 %)" in text
+    assert "reversed (ccw) turns: BC 2/5 (40 %) -> adapted 1/5 (20 %)" in text
+    assert "trials to the first success: median inf" in text  # no trial records: never seen
+    assert "runs that stopped: 0" in text
