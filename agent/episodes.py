@@ -47,6 +47,8 @@ class Episode:
     stamp_ns: int  # wall-clock time the episode was recorded (ns since the epoch)
     success: bool | None = None
     extra: tuple[tuple[str, str], ...] = ()
+    operator: str = ""
+    calibration: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
         _validate(self, where="episode")
@@ -99,6 +101,8 @@ def save_episode(path: Path, episode: Episode) -> Path:
         "stamp_ns": episode.stamp_ns,
         "success": episode.success,
         "extra": dict(episode.extra),
+        "operator": episode.operator,
+        "calibration": dict(episode.calibration),
     }
     arrays: dict[str, Any] = {
         "image_rgb": episode.image_rgb,
@@ -139,12 +143,18 @@ def load_episode(path: Path) -> Episode:
             source=str(meta["source"]),
             stamp_ns=int(meta["stamp_ns"]),
             success=meta.get("success"),
-            extra=tuple(sorted((str(k), str(v)) for k, v in dict(meta.get("extra", {})).items())),
+            extra=_pairs(meta.get("extra", {})),
+            operator=str(meta.get("operator", "")),
+            calibration=_pairs(meta.get("calibration", {})),
         )
     except DataError as err:
         raise DataError(f"{path}: {err}") from err
     except (KeyError, TypeError, ValueError) as err:
         raise DataError(f"{path}: field {err} is missing or malformed") from err
+
+
+def _pairs(value: object) -> tuple[tuple[str, str], ...]:
+    return tuple(sorted((str(k), str(v)) for k, v in dict(value).items()))  # type: ignore[call-overload]
 
 
 def iter_episodes(folder: Path) -> Iterator[Path]:

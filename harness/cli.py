@@ -45,9 +45,10 @@ def register(sub: Any) -> None:
     expert.add_argument("--seeds", type=int, default=20)
     expert.set_defaults(func=_expert)
 
-    demos = sub.add_parser("demos", help="write expert demonstrations {I_s, g, C, c} in the episode format")
-    demos.add_argument("--sim", action="store_true", required=True, help="from the simulated expert")
-    demos.add_argument("--out", type=Path, required=True, help="folder for the .episode.npz files")
+    # `owmm demos` is the agent's (`owmm demos record`, teleoperation); the expert's demos extend it.
+    demos = sub.choices.get("demos") or sub.add_parser("demos", help="demonstrations")
+    demos.add_argument("--sim", action="store_true", help="write the simulated expert's demonstrations")
+    demos.add_argument("--out", type=Path, help="folder for the .episode.npz files (with --sim)")
     demos.add_argument("--per-object", type=int, default=10)
     demos.add_argument("--objects", nargs="+", default=list(TRAINING_OBJECTS))
     demos.add_argument("--seed", type=int, default=0)
@@ -96,6 +97,8 @@ def _expert(args: argparse.Namespace) -> int:
 
 
 def _demos(args: argparse.Namespace) -> int:
+    if not args.sim or args.out is None:
+        raise ConfigError("owmm demos: --sim --out DIR for the expert's demonstrations, or `record`")
     for object_id in args.objects:
         try:
             get_object(object_id)

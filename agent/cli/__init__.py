@@ -39,10 +39,15 @@ COMMANDS: dict[str, str] = {
     "arm": "agent.cli.arm_cmd:register",
     "base": "agent.cli.base_cmd:register",
     "config": "agent.cli.config_cmd:register",
+    "demos": "agent.cli.demos_cmd:register",
     "learn": "agent.cli.learn_cmd:register",
     "replay": "agent.cli.replay_cmd:register",
     "trials": "agent.cli.trials_cmd:register",
 }
+
+# Commands of the table that an entry point extends, with the subcommands that are the agent's own:
+# `owmm demos record` is the robot's (no entry point loaded), `owmm demos --sim` the harness's.
+EXTENDED: dict[str, frozenset[str]] = {"demos": frozenset({"record"})}
 
 Register = Callable[[Any], None]
 
@@ -85,19 +90,27 @@ class _CommandWordParser(argparse.ArgumentParser):
         self.add_argument("--config")
         self.add_argument("--log-level")
         self.add_argument("command", nargs="?")
+        self.add_argument("subcommand", nargs="?")
 
     def error(self, message: str) -> NoReturn:
         raise _UnreadableError(message)
 
 
-def _command_word(argv: Sequence[str]) -> str | None:
-    """The subcommand `argv` names; None for none (`owmm --help`) or for an `argv` it cannot read."""
+def _command_words(argv: Sequence[str]) -> tuple[str | None, str | None]:
+    """The command `argv` names and the word after it; None for none (`owmm --help`) or for an `argv`
+    it cannot read."""
     try:
         known, _ = _CommandWordParser().parse_known_args(argv)
     except _UnreadableError:
-        return None
-    command: str | None = known.command
-    return command
+        return None, None
+    return known.command, known.subcommand
+
+
+def _needs_plugins(argv: Sequence[str], own: dict[str, Any]) -> bool:
+    command, subcommand = _command_words(argv)
+    if command not in own:
+        return True
+    return command in EXTENDED and subcommand not in EXTENDED[command]
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
@@ -109,7 +122,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for register in _own_registrars():
         register(sub)
-    if argv is None or _command_word(argv) not in sub.choices:
+    if argv is None or _needs_plugins(argv, sub.choices):
         for register in _plugin_registrars():
             register(sub)
     return parser

@@ -19,6 +19,7 @@ from agent.policy.config import PolicyConfig, TrainerConfig
 from agent.primitives.config import PrimitiveConfig
 from agent.recorder.config import RecorderConfig
 from agent.rewards.config import RewardConfig
+from agent.teleop.config import TeleopConfig
 
 LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
 
@@ -66,6 +67,7 @@ class AgentConfig:
     grasp: GraspConfig = field(default_factory=GraspConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     console: ConsoleConfig = field(default_factory=ConsoleConfig)
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
 
 
 def load_config(path: Path | None) -> AgentConfig:

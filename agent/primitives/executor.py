@@ -173,6 +173,14 @@ class PrimitiveExecutor:
         start = robot.base.wheel_odometry().pose
         return self._drive_to(robot, start.compose(goal), timeout_s=self.config.close_base_timeout_s)
 
+    def grasp_point(
+        self, target: GraspTarget, offset: tuple[float, float, float]
+    ) -> tuple[float, float, float]:
+        """Where G(g) puts the hook: the handle point of `target` plus the scaled offset g (door frame),
+        in the base frame of `target` (what the operator's view shows while g is nudged)."""
+        point = self._standoff(target, offset)[0]
+        return (float(point[0]), float(point[1]), float(point[2]))
+
     def _standoff(
         self, target: GraspTarget, offset: tuple[float, float, float], distance: float | None = None
     ) -> tuple[Vec, Vec, Pose2D]:
