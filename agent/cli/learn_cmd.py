@@ -14,6 +14,8 @@ import importlib
 import json
 import logging
 import tempfile
+from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +43,14 @@ REWARD_KINDS = ("button", "clip", "sim", "terminal")
 
 def register(sub: Any) -> None:
     bc = sub.add_parser("train-bc", help="behaviour cloning on a folder of demonstrations")
-    bc.add_argument("--demos", type=Path, required=True, help="folder of *.episode.npz demonstrations")
+    bc.add_argument(
+        "--demos",
+        type=Path,
+        nargs="+",
+        action="extend",
+        required=True,
+        help="folders of *.episode.npz demonstrations, any mix of recorded and simulated (repeatable)",
+    )
     bc.add_argument("--out", type=Path, required=True, help="new folder for checkpoints and metrics.csv")
     bc.set_defaults(func=run_train_bc)
 
@@ -149,8 +158,12 @@ def run_train_bc(args: argparse.Namespace) -> int:
     from agent.policy.trainer import PolicyTrainer  # noqa: PLC0415
 
     config = load_config(args.config)
-    episodes = load_episodes(args.demos)
-    print(f"behaviour cloning on {len(episodes)} demonstrations from {args.demos}", flush=True)
+    folders: list[Path] = list(dict.fromkeys(args.demos))  # a folder named twice counts once
+    episodes = [episode for folder in folders for episode in load_episodes(folder)]
+    print(
+        f"behaviour cloning on {len(episodes)} demonstrations from {', '.join(map(str, folders))}", flush=True
+    )
+    print(demo_counts(episodes), flush=True)
     trainer = PolicyTrainer(config.policy, config.trainer, args.out)
     result = trainer.train_bc(episodes)
     print(
@@ -159,6 +172,23 @@ def run_train_bc(args: argparse.Namespace) -> int:
         f"checkpoint {result.checkpoint}"
     )
     return 0
+
+
+def demo_counts(episodes: Sequence[Episode]) -> str:
+    """How many demonstrations each source and each object gave, one line each."""
+    by_source = Counter(e.source for e in episodes)
+    by_object = Counter(e.object_id for e in episodes)
+    by_pair = Counter((e.object_id, e.source) for e in episodes)
+    lines = ["per source: " + ", ".join(f"{k} {v}" for k, v in sorted(by_source.items()))]
+    lines.append(
+        "per object: "
+        + ", ".join(
+            f"{obj} {n}" + (" (" + ", ".join(f"{src} {by_pair[obj, src]}" for src in sorted(by_source)
+                                           if by_pair[obj, src]) + ")" if len(by_source) > 1 else "")
+            for obj, n in sorted(by_object.items())
+        )
+    )  # fmt: skip
+    return "\n".join(lines)
 
 
 def run_adapt(args: argparse.Namespace) -> int:

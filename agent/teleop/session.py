@@ -387,16 +387,19 @@ class DemoRecorder:
         accepted steps again (at preview speed), so the step is set again from where it began."""
         self.say("redo: back to the start to replay the accepted steps")
         self._back_to_start(here)
-        self._ensure_closed(draft, notes=[])
+        if self._ensure_closed(draft, notes=[]):
+            self._back_to_start(here)  # the close leaves the base where it drove the handle to
         self._grasp(draft, target, here)
         for k, (kind, c) in enumerate(zip(draft.types, draft.params, strict=True)):
             self._primitive(kind, c, f"teleop_replay_{k + 1}")
 
-    def _ensure_closed(self, draft: _Draft, notes: list[str], index: int = -1) -> None:
+    def _ensure_closed(self, draft: _Draft, notes: list[str], index: int = -1) -> bool:
+        """Close the object as after a trial when it reads open; whether a close ran."""
         if self.steps.object_closed(index):
-            return
+            return False
         final = self.robot.camera.async_read(self.loop.frame_timeout_s)
         self.steps.close(index, draft.plan, final, notes)
+        return True
 
     def _put_back(
         self,
@@ -413,8 +416,9 @@ class DemoRecorder:
         self.steps.clear_latched_trip("during the demonstration")
         self.steps.guarded("release", lambda: self.executor.release(self.robot), events)
         self.steps.return_to(here, events, notes)
-        if opened or draft.moved_object or events:
-            self._ensure_closed(draft, notes, index)
+        if (opened or draft.moved_object or events) and self._ensure_closed(draft, notes, index):
+            self.steps.guarded("release", lambda: self.executor.release(self.robot), events)
+            self.steps.return_to(here, events, notes)  # the next demonstration starts where this one did
 
     # ---- input
 
