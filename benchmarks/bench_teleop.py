@@ -39,7 +39,8 @@ def run(out: Path, objects: tuple[str, ...], *, redos: bool = True, seed: int = 
         got = record_scripted(object_id, out, seed=seed, redo_step=redo)
         for a in got:
             print(
-                f"  {object_id:<9} redo {'-' if redo is None else redo}: {a.outcome:<10} {a.duration_s:5.1f} s sim,"
+                f"  {object_id:<9} redo {'-' if redo is None else redo}: {a.outcome:<10}"
+                f" {a.duration_s:5.1f} s sim,"
                 f" {a.commands:3d} commands, {a.previews} previews, {a.redos} redos,"
                 f" sim oracle opened {a.sim_opened}",
                 flush=True,
