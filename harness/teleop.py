@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from agent.config import AgentConfig
-from agent.loop.config import LoopConfig
 from agent.primitives import PrimitiveConfig
-from agent.rewards.button import InputEvent
+from agent.rewards.button import EventReader, InputEvent
+from agent.robot import Robot
 from agent.teleop.config import TeleopConfig
 from agent.teleop.controls import Command, events_for
 from agent.teleop.input import RecordedEvents
@@ -95,6 +95,36 @@ def scripted_operator_events(
     return events_for(commands_for(action, teleop or TeleopConfig(), redo_step=redo_step))
 
 
+def build_recorder(
+    robot: Robot,
+    reader: EventReader,
+    out: Path,
+    *,
+    config: AgentConfig | None = None,
+    operator: str = "scripted-operator",
+    object_id: str,
+) -> DemoRecorder:
+    """The recorder `owmm demos record` builds, on an opened simulated robot and an opened `reader`."""
+    from agent.adapters import make_grasp_targets, resetter_for_robot  # noqa: PLC0415
+    from agent.cli.demos_cmd import calibration_in_force  # noqa: PLC0415
+
+    cfg = config or AgentConfig()
+    return DemoRecorder(
+        robot=robot,
+        reader=reader,
+        grasp_targets=make_grasp_targets(robot, cfg),
+        resetter=resetter_for_robot(robot, cfg.odometry),
+        config=cfg.teleop,
+        primitives=cfg.primitives,
+        loop=cfg.adapt,
+        num_primitives=cfg.policy.num_primitives,
+        object_id=object_id,
+        out=out,
+        operator=operator,
+        calibration=calibration_in_force(cfg, None),
+    )
+
+
 def record_scripted(
     object_id: str,
     out: Path,
@@ -107,8 +137,6 @@ def record_scripted(
 ) -> list[DemoAttempt]:
     """One session on the simulated robot of `object_id` (world `seed`) driven by the scripted
     operator's stream (or `events`): the same recorder and robot backend `owmm demos record` uses."""
-    from agent.adapters import make_grasp_targets, resetter_for_robot  # noqa: PLC0415
-    from agent.cli.demos_cmd import calibration_in_force  # noqa: PLC0415
     from harness.experiments.simrobot import open_practice_robot  # noqa: PLC0415
 
     cfg = config or AgentConfig()
@@ -121,18 +149,5 @@ def record_scripted(
     )
     reader = RecordedEvents(stream)
     with open_practice_robot(object_id, seed) as robot, reader:
-        recorder = DemoRecorder(
-            robot=robot,
-            reader=reader,
-            grasp_targets=make_grasp_targets(robot, cfg),
-            resetter=resetter_for_robot(robot, cfg.odometry),
-            config=cfg.teleop,
-            primitives=cfg.primitives,
-            loop=LoopConfig() if config is None else cfg.adapt,
-            num_primitives=cfg.policy.num_primitives,
-            object_id=object_id,
-            out=out,
-            operator=operator,
-            calibration=calibration_in_force(cfg, None),
-        )
+        recorder = build_recorder(robot, reader, out, config=cfg, operator=operator, object_id=object_id)
         return recorder.record(1)

@@ -79,24 +79,27 @@ class RecordedEvents(EventReader):
 
 
 class StreamedEvents(EventReader):
-    """Events from a file or a named pipe, one JSON line each, read as they arrive. The end of the file
-    (or the writer closing the pipe) is `InputExhaustedError`; a pipe with nothing yet waits."""
+    """Events from a file or a named pipe, one JSON line each, read as they arrive (unbuffered: a pipe's
+    next line is waited for with `select`). The end of the file (or the writer closing the pipe) is
+    `InputExhaustedError`; a pipe with nothing yet waits."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._file: IO[str] | None = None
+        self._fd: int | None = None
+        self._buffer = b""
         self._line = 0
+        self._ended = False
 
     def _open(self) -> None:
         try:
-            self._file = open(self.path, encoding="utf-8")  # noqa: SIM115 (closed in _close)
+            self._fd = os.open(self.path, os.O_RDONLY)  # a pipe: waits for its writer
         except OSError as err:
             raise DataError(f"{self.path}: cannot read the input events: {err}") from err
 
     def _close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
     def now_ns(self) -> int:
         return time.monotonic_ns()
@@ -106,17 +109,25 @@ class StreamedEvents(EventReader):
 
     def read(self, timeout_s: float) -> list[InputEvent]:
         self._require_open()
-        assert self._file is not None
-        ready, _, _ = select.select([self._file], [], [], max(0.0, timeout_s))
-        if not ready:
-            return []
-        line = self._file.readline()
-        if not line:
+        assert self._fd is not None
+        if b"\n" not in self._buffer and not self._ended:
+            ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout_s))
+            if not ready:
+                return []
+            chunk = os.read(self._fd, 65536)
+            self._buffer += chunk
+            self._ended = not chunk
+        events: list[InputEvent] = []
+        *lines, self._buffer = self._buffer.split(b"\n")
+        if self._ended and self._buffer:
+            lines, self._buffer = [*lines, self._buffer], b""
+        for raw in lines:
+            self._line += 1
+            if raw.strip():
+                events.append(decode_event(raw.decode("utf-8", "replace"), f"{self.path}:{self._line}"))
+        if not events and self._ended:
             raise InputExhaustedError(f"{self.path}: the recorded input stream has ended")
-        self._line += 1
-        if not line.strip():
-            return []
-        return [decode_event(line, f"{self.path}:{self._line}")]
+        return events
 
 
 class CapturingReader(EventReader):

@@ -19,6 +19,7 @@ import dataclasses
 import json
 import logging
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,7 @@ from agent.loop.protocols import GraspTargetSource, Resetter
 from agent.loop.trial import TrialSteps, close_plan
 from agent.primitives.config import PrimitiveConfig
 from agent.primitives.executor import PrimitiveExecutor
-from agent.rewards.button import EventReader
+from agent.rewards.button import EventReader, InputEvent
 from agent.rewards.interface import RewardOutcome, RewardRequest, RewardSource
 from agent.robot import Robot
 from agent.safety import SafetyEvent
@@ -171,6 +172,7 @@ class DemoRecorder:
         )
         self.grasp_targets = grasp_targets
         self.exhausted = False
+        self._pending: deque[InputEvent] = deque()
 
     # ---- the session
 
@@ -429,14 +431,15 @@ class DemoRecorder:
             event = self.robot.safety.event
             if event is not None:
                 raise _TrippedError(event)
-            try:
-                batch = self.reader.read(0.25)
-            except InputExhaustedError as err:
-                self.exhausted = True
-                self.say(f"input ended: {err}")
-                raise _AbandonedError from err
-            for ev in batch:
-                command = self.decoder.feed(ev)
+            if not self._pending:
+                try:
+                    self._pending.extend(self.reader.read(0.25))
+                except InputExhaustedError as err:
+                    self.exhausted = True
+                    self.say(f"input ended: {err}")
+                    raise _AbandonedError from err
+            while self._pending:  # one at a time: presses queued while the robot moved are kept
+                command = self.decoder.feed(self._pending.popleft())
                 if command is None:
                     continue
                 if command in wanted:
