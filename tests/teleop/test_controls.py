@@ -56,16 +56,17 @@ def test_a_stream_file_replays_and_then_says_it_has_ended(tmp_path: Path) -> Non
     write_events(path, events_for([Command.PREVIEW, Command.REDO]))
     got: list[InputEvent] = []
     with StreamedEvents(path) as reader:
+        while len(got) < 8:  # each press is 4 events: press, report, release, report
+            got += reader.read(0.1)
         with pytest.raises(InputExhaustedError):
-            while True:
-                got += reader.read(0.1)
+            reader.read(0.1)
     assert _decode(got) == [Command.PREVIEW, Command.REDO]
 
 
 def test_a_stream_file_with_a_bad_line_is_a_data_error_naming_the_line(tmp_path: Path) -> None:
     path = tmp_path / "events.jsonl"
     path.write_text("[1, 2, 3]\n")
-    with StreamedEvents(path) as reader, pytest.raises(DataError, match="events.jsonl:1"):
+    with StreamedEvents(path) as reader, pytest.raises(DataError, match=r"events\.jsonl:1"):
         reader.read(0.1)
 
 

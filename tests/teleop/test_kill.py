@@ -51,8 +51,23 @@ def test_kill_9_mid_demonstration_leaves_the_demo_folder_valid(tmp_path: Path) -
     # demo 1 whole; demo 2 up to the preview of its first primitive (then the operator "thinks")
     presses = demo + demo[: previews[2] + 1]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "agent", "demos", "record", "--object", "train-C1", "--out", str(out),
-         "--events", str(fifo), "--count", "2", "--operator", "kill-test"],  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "agent",
+            "demos",
+            "record",
+            "--object",
+            "train-C1",
+            "--out",
+            str(out),
+            "--events",
+            str(fifo),
+            "--count",
+            "2",
+            "--operator",
+            "kill-test",
+        ],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,

@@ -10,13 +10,13 @@ from pathlib import Path
 import pytest
 
 from agent.episodes import load_episodes
+from agent.teleop.config import TeleopConfig
 from agent.teleop.controls import Command, events_for
 from agent.teleop.input import RecordedEvents
 from agent.teleop.session import ATTEMPTS, DemoAttempt
 from agent.types import PrimitiveType
 from harness.experiments.simrobot import open_practice_robot
 from harness.teleop import build_recorder, commands_for, expert_demo_action
-from agent.teleop.config import TeleopConfig
 
 pytestmark = pytest.mark.sim
 
@@ -44,7 +44,9 @@ def test_a_scripted_stream_records_one_episode_of_the_keyed_in_action(tmp_path: 
     assert (episode.object_id, episode.operator, episode.success) == ("train-C1", "tester", True)
     assert episode.types == (PrimitiveType.OPEN, PrimitiveType.OPEN)
     # the expert's action to one step (0.05) of the recorder, as keyed in
-    assert all(abs(a - b) <= 0.025 + 1e-9 for a, b in zip(episode.grasp_offset, action.grasp_offset, strict=True))
+    assert all(
+        abs(a - b) <= 0.025 + 1e-9 for a, b in zip(episode.grasp_offset, action.grasp_offset, strict=True)
+    )
     assert all(abs(a - b) <= 0.025 + 1e-9 for a, b in zip(episode.params, action.params, strict=True))
     assert episode.image_rgb.shape == (128, 128, 3)
     assert episode.image_depth_m is not None
@@ -57,7 +59,9 @@ def test_a_scripted_stream_records_one_episode_of_the_keyed_in_action(tmp_path: 
 
 def test_a_safety_trip_ends_the_demonstration_and_keeps_it_out(tmp_path: Path) -> None:
     action = expert_demo_action("train-A2", 0)
-    wrong = dataclasses.replace(action, params=(-action.params[0], action.params[1]))  # the lever the wrong way
+    wrong = dataclasses.replace(
+        action, params=(-action.params[0], action.params[1])
+    )  # the lever the wrong way
     commands = commands_for(wrong, TeleopConfig())
     previews = [k for k, c in enumerate(commands) if c is Command.PREVIEW]
     # the operator's presses up to the lever's preview, which trips: nothing after it is pressed
