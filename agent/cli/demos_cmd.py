@@ -40,6 +40,9 @@ def register(sub: Any) -> None:
         "--events", type=Path, help="a recorded input stream (JSON lines) instead of a device"
     )
     record.add_argument("--capture", type=Path, help="also append every input event read to this file")
+    record.add_argument(
+        "--view", type=Path, help="keep a PNG of the live view here (needs [grasp] calibration_path)"
+    )
     record.add_argument("--seed", type=int, help="seed of the simulated robot (default: [robot] seed)")
     record.add_argument("--hardware-config", type=Path, help="the hardware backend's TOML file")
     record.set_defaults(func=run_record)
@@ -129,6 +132,8 @@ def run_record(args: argparse.Namespace) -> int:
     def say(text: str) -> None:
         print(text, flush=True)
 
+    show_view = None if args.view is None else _view_writer(args.view, config)
+
     robot = open_robot(config, object_id=args.object, hardware_config=args.hardware_config)
     with robot, reader:
         recorder = DemoRecorder(
@@ -145,10 +150,29 @@ def run_record(args: argparse.Namespace) -> int:
             operator=operator,
             calibration=calibration,
             say=say,
+            show_view=show_view,
         )
         attempts = recorder.record(args.count)
     print(summary(attempts, clock="simulated" if robot.sim is not None else "wall"))
     return 0
+
+
+def _view_writer(path: Path, config: AgentConfig) -> Any:
+    """The live view's callback: the PNG at `path`, rewritten atomically each time g changes."""
+    import numpy as np  # noqa: PLC0415
+
+    from agent.perception.calibration_files import load_camera_calibration  # noqa: PLC0415
+    from agent.storage import atomic_write_bytes  # noqa: PLC0415
+    from agent.teleop.view import live_view_png  # noqa: PLC0415
+
+    if config.grasp.calibration_path is None:
+        raise ConfigError("--view needs the camera's extrinsic: set [grasp] calibration_path")
+    T_base_cam = load_camera_calibration(config.grasp.calibration_path).T_base_cam
+
+    def show(frame: Any, target: Any, point: Any, g: Any) -> None:
+        atomic_write_bytes(path, live_view_png(frame, target, point, g, np.asarray(T_base_cam)))
+
+    return show
 
 
 def summary(attempts: Sequence[Any], *, clock: str) -> str:

@@ -12,6 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.base.ranger_codec import RangerCodecError, SystemState, decode_frame, describe_errors
+from agent.camera.interface import RGBDFrame
 from agent.console.state import ConsoleState, Health, Shot
 
 LINK_STALE_S = 1.0  # a device whose last report is older than this is shown as silent
@@ -106,7 +107,10 @@ def shot_png(shot: Shot, T_base_cam: npt.NDArray[np.float64] | None) -> bytes:
     bgr = cv2.cvtColor(np.ascontiguousarray(shot.frame.rgb), cv2.COLOR_RGB2BGR)
     if shot.target is not None and T_base_cam is not None:
         p, n = np.asarray(shot.target.p_base), np.asarray(shot.target.n_base)
-        tip, head = _project(shot, T_base_cam, p), _project(shot, T_base_cam, p + 0.1 * n)
+        tip, head = (
+            project_point(shot.frame, T_base_cam, p),
+            project_point(shot.frame, T_base_cam, p + 0.1 * n),
+        )
         if tip is not None:
             radius = max(3, bgr.shape[1] // 40)
             cv2.circle(bgr, tip, radius, (0, 0, 255), max(1, radius // 3))
@@ -118,16 +122,17 @@ def shot_png(shot: Shot, T_base_cam: npt.NDArray[np.float64] | None) -> bytes:
     return bytes(data.tobytes())
 
 
-def _project(
-    shot: Shot, T_base_cam: npt.NDArray[np.float64], p_base: npt.NDArray[np.float64]
+def project_point(
+    frame: RGBDFrame, T_base_cam: npt.NDArray[np.float64], p_base: npt.NDArray[np.float64]
 ) -> tuple[int, int] | None:
-    """The pixel of base-frame point `p_base` in the shot's camera; None behind it or not finite."""
-    k = shot.frame.intrinsics
+    """The pixel of base-frame point `p_base` in `frame`'s camera; None behind it or not finite (the
+    console's I_s, the teleoperation's live view)."""
+    k = frame.intrinsics
     p_cam = np.linalg.inv(T_base_cam) @ np.append(p_base, 1.0)
     if not np.all(np.isfinite(p_cam)) or p_cam[2] <= 1e-3:
         return None
     # the image may be smaller than the intrinsics' size (the sim renders the policy's resolution)
-    sx, sy = shot.frame.rgb.shape[1] / k.width, shot.frame.rgb.shape[0] / k.height
+    sx, sy = frame.rgb.shape[1] / k.width, frame.rgb.shape[0] / k.height
     u = (k.fx * p_cam[0] / p_cam[2] + k.cx) * sx
     v = (k.fy * p_cam[1] / p_cam[2] + k.cy) * sy
     if not (np.isfinite(u) and np.isfinite(v)) or abs(u) > 1e5 or abs(v) > 1e5:

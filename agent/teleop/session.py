@@ -53,6 +53,8 @@ TYPE_ORDER = (PrimitiveType.UNLOCK, PrimitiveType.ROTATE, PrimitiveType.OPEN)
 FIRST_TYPE = PrimitiveType.OPEN  # what each step starts at: every category's last step is an Open
 Outcome = Literal["saved", "not_opened", "tripped", "abandoned", "no_target", "not_ready"]
 Say = Callable[[str], None]
+# The live view: I_s, the perceived target, where G(g) puts the hook, and g (agent.teleop.view).
+ShowView = Callable[[RGBDFrame, GraspTarget, tuple[float, float, float], tuple[float, float, float]], None]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -122,7 +124,8 @@ class DemoRecorder:
 
     `grasp_targets` and `resetter` are the trial's own (`make_grasp_targets`, `resetter_for_robot`);
     `loop` the `[adapt]` table (views, resets, the close); `calibration` the key/value pairs of the
-    calibration in force, stored in each episode. `say` shows the operator what is set and what to press.
+    calibration in force, stored in each episode. `say` shows the operator what is set and what to press;
+    `show_view`, when given, is called with the live view's contents each time g changes.
     """
 
     def __init__(
@@ -141,6 +144,7 @@ class DemoRecorder:
         operator: str,
         calibration: Sequence[tuple[str, str]] = (),
         say: Say | None = None,
+        show_view: ShowView | None = None,
     ) -> None:
         if not operator:
             raise ConfigError("the operator's name is empty: say who gives the demonstrations")
@@ -159,6 +163,7 @@ class DemoRecorder:
         self.operator = operator
         self.calibration = tuple(calibration)
         self.say: Say = say or (lambda text: log.info("%s", text))
+        self.show_view = show_view
         self.decoder = TeleopDecoder()
         self.answers = OperatorAnswers(self)
         self.steps = TrialSteps(
@@ -250,7 +255,7 @@ class DemoRecorder:
             return attempt("no_target", episode=None)
         frame, target, here = view.frame, view.target, view.pose
         try:
-            self._demonstrate(draft, target, here)
+            self._demonstrate(draft, frame, target, here)
             sim_opened = self.robot.sim.object_success() if self.robot.sim is not None else None
             opened = self._mark(draft)
         except _TrippedError as trip:
@@ -270,12 +275,12 @@ class DemoRecorder:
 
     # ---- the phases of one demonstration
 
-    def _demonstrate(self, draft: _Draft, target: GraspTarget, here: Pose2D) -> None:
-        self._grasp_phase(draft, target, here)
+    def _demonstrate(self, draft: _Draft, frame: RGBDFrame, target: GraspTarget, here: Pose2D) -> None:
+        self._grasp_phase(draft, frame, target, here)
         while len(draft.types) < self.num_primitives:
             self._step_phase(draft, target, here)
 
-    def _grasp_phase(self, draft: _Draft, target: GraspTarget, here: Pose2D) -> None:
+    def _grasp_phase(self, draft: _Draft, frame: RGBDFrame, target: GraspTarget, here: Pose2D) -> None:
         step = self.config.grasp_step
         moves = {
             Command.DEEPER: (0, step),
@@ -286,7 +291,7 @@ class DemoRecorder:
             Command.DOWN: (2, -step),
         }
         while True:
-            self._show_grasp(draft, target)
+            self._show_grasp(draft, frame, target)
             command = self._wait({*moves, Command.PREVIEW, Command.ABANDON})
             if command is Command.ABANDON:
                 raise _AbandonedError
@@ -446,8 +451,10 @@ class DemoRecorder:
                     return command
                 self.say(f"{command.value}: does nothing now")
 
-    def _show_grasp(self, draft: _Draft, target: GraspTarget) -> None:
+    def _show_grasp(self, draft: _Draft, frame: RGBDFrame, target: GraspTarget) -> None:
         point = self.executor.grasp_point(target, draft.g)
+        if self.show_view is not None:
+            self.show_view(frame, target, point, draft.g)
         self.say(
             f"grasp g = {_vec(draft.g)} -> grasp point {_vec(point, 3)} m in the base frame"
             f" (handle {_vec(target.p_base, 3)} m, {target.source});"

@@ -131,3 +131,12 @@ def test_an_episode_written_before_operator_and_calibration_existed_still_loads(
     path.write_bytes(buf.getvalue())
     loaded = load_episode(path)
     assert (loaded.operator, loaded.calibration, loaded.extra) == ("", (), (("seed", "3"),))
+
+
+def test_the_guides_control_picture_is_drawn_from_the_bindings() -> None:
+    from agent.teleop.diagram import render
+
+    doc = Path(__file__).resolve().parents[2] / "docs" / "teleop" / "controls.svg"
+    assert doc.read_text() == render(), (
+        "regenerate: python -m agent.teleop.diagram > docs/teleop/controls.svg"
+    )
