@@ -23,4 +23,4 @@ def test_the_live_view_draws_the_hook_point_green_where_it_projects() -> None:
     assert image.shape[:2] == (512, 512)
     # u = 100 * 0.2 / 1 + 64 = 84 px of 128, scaled by 4 (pixel centres): x about 338, y about 258
     b, g, r = image[258, 338]
-    assert g > 150 and r < 100 and b < 100
+    assert (int(g) > 150, int(r) < 100, int(b) < 100) == (True, True, True)
