@@ -59,10 +59,11 @@ ShowView = Callable[[RGBDFrame, GraspTarget, tuple[float, float, float], tuple[f
 
 @dataclass(frozen=True, kw_only=True)
 class DemoAttempt:
-    """What one demonstration attempt came to, and what it cost the operator.
+    """What one demonstration attempt came to, and what it cost the operator, up to the decision (saved,
+    kept out): putting the robot back afterwards is not counted.
 
     `commands` are the presses decoded as commands (ignored keys not counted), `redos` the previews
-    taken back; `duration_s` runs on the robot's clock from the start frame to the decision: simulated
+    taken back; `duration_s` runs on the robot's clock from the start of the demonstration: simulated
     seconds in the harness (the robot's motion, no operator thinking time), wall seconds on the robot."""
 
     index: int
@@ -199,7 +200,6 @@ class DemoRecorder:
                     break
                 attempt = self.record_one(index, start)
                 attempts.append(attempt)
-                self._write_attempt(attempt)
                 saved += attempt.outcome == "saved"
                 self.say(
                     f"demo {index + 1}: {attempt.outcome}"
@@ -237,7 +237,9 @@ class DemoRecorder:
 
         not_ready = self.steps.ready_at(start)
         if not_ready is not None:
-            return attempt("not_ready", episode=None, safety=None)
+            result = attempt("not_ready", episode=None, safety=None)
+            self._write_attempt(result)
+            return result
         view = perceive_from_views(
             self.robot,
             self.grasp_targets,
@@ -251,9 +253,12 @@ class DemoRecorder:
         )
         if view.target is None:
             self.say(f"no handle target: {view.refusal}")
+            result = attempt("no_target", episode=None)
+            self._write_attempt(result)
             self.steps.return_to(start, events, notes)
-            return attempt("no_target", episode=None)
+            return result
         frame, target, here = view.frame, view.target, view.pose
+        opened = False
         try:
             self._demonstrate(draft, frame, target, here)
             sim_opened = self.robot.sim.object_success() if self.robot.sim is not None else None
@@ -261,15 +266,15 @@ class DemoRecorder:
         except _TrippedError as trip:
             self.say(f"SAFETY TRIP: {trip.event.reason}; this demonstration is kept out")
             events.append(trip.event)
-            self._put_back(index, here, draft, opened=False, events=events, notes=notes)
-            return attempt("tripped", episode=None, safety=trip.event.reason)
+            result = attempt("tripped", episode=None, safety=trip.event.reason)
         except _AbandonedError:
             self.say("demonstration abandoned; it is kept out")
-            self._put_back(index, here, draft, opened=False, events=events, notes=notes)
-            return attempt("abandoned", episode=None)
-        path = self._save(frame, target, draft, sim_opened) if opened else None
-        # The decision is the operator's; what follows is putting the robot and the object back.
-        result = attempt("saved" if opened else "not_opened", episode=path, sim_opened=sim_opened)
+            result = attempt("abandoned", episode=None)
+        else:
+            path = self._save(frame, target, draft, sim_opened) if opened else None
+            result = attempt("saved" if opened else "not_opened", episode=path, sim_opened=sim_opened)
+        # The decision is made and recorded; what follows is putting the robot and the object back.
+        self._write_attempt(result)
         self._put_back(index, here, draft, opened=opened, events=events, notes=notes)
         return result
 

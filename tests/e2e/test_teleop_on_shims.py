@@ -101,7 +101,8 @@ def test_a_recorded_gamepad_demonstration_over_the_real_protocols_reads_back_as_
     finally:
         close_within(robot, "the hardware robot")
     assert [a.outcome for a in attempts] == ["saved"], attempts
-    assert reader.left == 0  # every press was used, the last one answering "closed?"
+    # every press was decoded and used, the last one answering "closed?" after the return to start
+    assert recorder.decoder.commands == len(KNOWN_GOOD)
     (episode,) = load_episodes(tmp_path / "demos")
     assert (episode.source, episode.object_id, episode.operator) == ("teleop", "shim-door", "e2e")
     assert episode.types == (PrimitiveType.OPEN, PrimitiveType.OPEN)
