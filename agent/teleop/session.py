@@ -308,7 +308,7 @@ class DemoRecorder:
                 continue
             self.say(f"preview: grasp with g = {_vec(draft.g)} at {self.config.preview_speed:g} x speed")
             draft.previews += 1
-            self._grasp(draft, target, here)
+            self._grasp(draft, target)
             if self._accept_or_redo():
                 return
             draft.redos += 1
@@ -372,12 +372,14 @@ class DemoRecorder:
         if events:
             raise _TrippedError(events[0])
 
-    def _grasp(self, draft: _Draft, target: GraspTarget, here: Pose2D) -> None:
+    def _grasp(self, draft: _Draft, target: GraspTarget) -> None:
         robot = self.robot
+        executed_from = self.resetter.current_pose()  # the close's frame, as a trial's execution takes it
         origin = robot.base.wheel_odometry().pose
         self._guarded("teleop_grasp", lambda: self.preview.grasp(robot, target, draft.g))
         moved = robot.base.wheel_odometry().pose.relative_to(origin)
-        draft.plan = close_plan(here, moved.apply(self.executor.hook_in_base(robot)), draft.g, target)
+        hook = moved.apply(self.executor.hook_in_base(robot))
+        draft.plan = close_plan(executed_from, hook, draft.g, target)
         draft.grasped = True
 
     def _primitive(self, kind: PrimitiveType, c: float, phase: str) -> None:
@@ -401,7 +403,7 @@ class DemoRecorder:
         self._back_to_start(here)
         if self._ensure_closed(draft, notes=[]):
             self._back_to_start(here)  # the close leaves the base where it drove the handle to
-        self._grasp(draft, target, here)
+        self._grasp(draft, target)
         for k, (kind, c) in enumerate(zip(draft.types, draft.params, strict=True)):
             self._primitive(kind, c, f"teleop_replay_{k + 1}")
 
