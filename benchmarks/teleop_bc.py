@@ -10,6 +10,9 @@ cores). Steps, each reused from `--work` when already there:
    the simulator's privileged grasp targets, the sim oracle reward, the same seeds for every policy).
 
     python -m benchmarks.teleop_bc --work runs/teleop-bc [--trials 5] [--objects A1 B1 ...]
+
+From scratch on the desk's 2 cores, 618 s: teleop alone 20/40 opened (C, D 5/5 each; A, B 0/5),
+teleop + expert 25/40, expert alone 25/40 (docs/teleop.md has the table per object).
 """
 
 from __future__ import annotations
