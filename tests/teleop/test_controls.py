@@ -140,3 +140,22 @@ def test_the_guides_control_picture_is_drawn_from_the_bindings() -> None:
     assert doc.read_text() == render(), (
         "regenerate: python -m agent.teleop.diagram > docs/teleop/controls.svg"
     )
+
+
+def test_the_preview_slows_every_speed_and_stretches_every_hold_so_each_primitive_goes_as_far() -> None:
+    from agent.primitives import PrimitiveConfig
+    from agent.teleop.session import slowed
+
+    full = PrimitiveConfig()
+    half = slowed(full, 0.5)
+    assert half.open_max_speed == full.open_max_speed / 2
+    assert half.arm_speed == full.arm_speed / 2
+    for speed, hold in (
+        ("open_max_speed", "open_duration_s"),
+        ("rotate_max_yaw_rate", "rotate_duration_s"),
+        ("unlock_max_yaw_rate", "unlock_duration_s"),
+    ):
+        assert getattr(half, speed) * getattr(half, hold) == pytest.approx(
+            getattr(full, speed) * getattr(full, hold)
+        )
+    assert slowed(full, 1.0) is full

@@ -14,8 +14,11 @@ from agent.teleop.config import TeleopConfig
 from agent.teleop.controls import Command, events_for
 from agent.teleop.input import RecordedEvents
 from agent.teleop.session import ATTEMPTS, DemoAttempt
+from agent.trials.record import SampledAction
 from agent.types import PrimitiveType
+from harness.backend import open_sim_robot
 from harness.experiments.simrobot import open_practice_robot
+from harness.expert import run_trial
 from harness.teleop import build_recorder, commands_for, expert_demo_action
 
 pytestmark = pytest.mark.sim
@@ -99,3 +102,21 @@ def test_a_redone_primitive_is_replayed_and_only_its_final_value_is_kept(tmp_pat
     assert abs(episode.params[0] - action.params[0]) <= 0.025 + 1e-9
     assert dict(episode.extra)["sim_opened"] == "true"
     assert closed
+
+
+def test_a_demonstration_previewed_at_half_speed_opens_the_object_at_full_speed(tmp_path: Path) -> None:
+    # The lever (A): a preview holds half the turn rate twice as long; the trial's full speed turns as far.
+    _session("train-A1", commands_for(expert_demo_action("train-A1", 0), TeleopConfig()), tmp_path)
+    (episode,) = load_episodes(tmp_path)
+    action = SampledAction(
+        types=episode.types,
+        grasp_offset=episode.grasp_offset,
+        params=episode.params,
+        log_prob_types=0.0,
+        log_prob_params=0.0,
+        policy_version=0,
+    )
+    with open_sim_robot(object_id="train-A1", seed=0) as robot:
+        outcome = run_trial(robot, action)
+    assert outcome.success
+    assert outcome.safety_event is None
