@@ -131,11 +131,11 @@ class TrialSteps:
         the action is drawn, before anything moves (the loop marks the trial in flight there)."""
         clock = self.robot.clock
         events: list[SafetyEvent] = []
+        looked: list[SafetyEvent] = []  # the policy has not acted: a trip here is noted, not punished
+        self.guarded("look", lambda: self.executor.look(self.robot), looked)
+        notes.extend(f"safety trip while moving the hook out of view: {e.reason}" for e in looked)
         self.phase("perceive")
         with timed(timings, "perceive", clock.now_ns):
-            looked: list[SafetyEvent] = []  # the policy has not acted: a trip here is noted, not punished
-            self.guarded("look", lambda: self.executor.look(self.robot), looked)
-            notes.extend(f"safety trip while moving the hook out of view: {e.reason}" for e in looked)
             view = perceive_from_views(
                 self.robot,
                 self.grasp_targets,
