@@ -240,6 +240,8 @@ class DemoRecorder:
             result = attempt("not_ready", episode=None, safety=None)
             self._write_attempt(result)
             return result
+        # I_s with the hook where a trial's is (`look_position`), so BC sees the same images
+        self.steps.guarded("look", lambda: self.executor.look(self.robot), [])
         view = perceive_from_views(
             self.robot,
             self.grasp_targets,
