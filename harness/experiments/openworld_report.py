@@ -43,6 +43,8 @@ def report(outs: Sequence[Path]) -> str:
         for obj in body["objects"]:
             spec = get_object(obj["object_id"])
             bc, ad = obj["bc_eval"], obj["adapted_eval"]
+            if obj["error"] is not None:  # a run that stopped fails its evaluation (docs/experiments.md)
+                ad = (0, bc[1])
             stopped += obj["error"] is not None
             keys = ["all", spec.category]
             if spec.category in ("A", "B", "C") and spec.opens == "push":

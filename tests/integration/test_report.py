@@ -164,3 +164,13 @@ def test_the_open_world_report_groups_push_doors_and_reversed_turns(tmp_path: Pa
     assert "reversed (ccw) turns: BC 2/5 (40 %) -> adapted 1/5 (20 %)" in text
     assert "trials to the first success: median inf" in text  # no trial records: never seen
     assert "runs that stopped: 0" in text
+
+
+def test_the_open_world_report_counts_a_stopped_run_as_failing_its_evaluation(tmp_path: Path) -> None:
+    stopped = dataclasses.replace(_result("world:C:1", "C", (1, 0)), adapted_eval=(0, 0), error="stopped")
+    out = tmp_path / "seed-2"
+    out.mkdir()
+    (out / "results.json").write_text(json.dumps({"objects": [dataclasses.asdict(stopped)]}))
+    text = report([out])
+    assert "C: BC 1/5 (20 %) -> adapted 0/5 (0 %)" in text
+    assert "runs that stopped: 1" in text
