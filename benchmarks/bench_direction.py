@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.policy import OnlineTrial, PolicySample, PolicyTrainer, TrainerConfig
-from tests.policy.bandit import OPEN, ROTATE, HeldOutObject, noisy_demos, tiny_policy_config
+from agent.policy import PolicySample, PolicyTrainer, TrainerConfig
+from tests.policy.bandit import OPEN, ROTATE, HeldOutObject, noisy_demos, online_trial, tiny_policy_config
 
 OBJECTS = {
     "knob that pushes": HeldOutObject(
@@ -59,17 +59,7 @@ def adapted_success(obj: HeldOutObject, heads: bool, smoothing: float, seed: int
                 image = obj.image(rng)
                 s = trainer.policy.sample(image)
                 reward, step = _reward(obj, s)
-                trials.append(
-                    OnlineTrial(
-                        image_rgb=image,
-                        image_depth_m=None,
-                        types=s.types,
-                        grasp_offset=s.grasp_offset,
-                        params=s.params,
-                        reward=reward,
-                        tripped_step=step,
-                    )
-                )
+                trials.append(online_trial(image, s, reward, step))
             trainer.online_update(trials, demos)
         test = np.random.default_rng(2000 + seed)
         greedy = [obj.success(trainer.policy.act_deterministic(obj.image(test))) for _ in range(50)]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -138,6 +138,16 @@ class ObjectSpec:
         return (0.0, 0.0, 1.0)
 
 
+# A bar or a drawer pull: nothing turns, nothing latches it (categories C and D).
+FIXED_HANDLE: dict[str, Any] = {
+    "turn": "none",
+    "lever_points": "right",
+    "unlatch_angle": 0.0,
+    "handle_travel": 0.0,
+    "handle_spring": 0.0,
+}
+
+
 def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
     return float(rng.uniform(lo, hi))
 
@@ -208,11 +218,7 @@ def generate(category: Category, seed: int, object_id: str | None = None) -> Obj
             handle_inset=_u(rng, 0.04, 0.06),
             handle_length=_u(rng, 0.12, 0.25),
             handle_standoff=_u(rng, 0.035, 0.05),
-            turn="none",
-            lever_points="right",
-            unlatch_angle=0.0,
-            handle_travel=0.0,
-            handle_spring=0.0,
+            **FIXED_HANDLE,
             success_threshold=0.3,
             **common,  # type: ignore[arg-type]
         )
@@ -233,11 +239,7 @@ def generate(category: Category, seed: int, object_id: str | None = None) -> Obj
         handle_inset=0.0,
         handle_length=_u(rng, 0.1, 0.2),
         handle_standoff=_u(rng, 0.035, 0.05),
-        turn="none",
-        lever_points="right",
-        unlatch_angle=0.0,
-        handle_travel=0.0,
-        handle_spring=0.0,
+        **FIXED_HANDLE,
         success_threshold=0.12,
         **common,  # type: ignore[arg-type]
     )

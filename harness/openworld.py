@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harness.objects import CATEGORIES, Category, ObjectSpec, Rgba, finish
+from harness.objects import CATEGORIES, FIXED_HANDLE, Category, ObjectSpec, Rgba, finish
 
 WORLD_PREFIX = "world:"
 SET_SEED_BASE = 1_000_000
@@ -131,11 +131,7 @@ def draw(category: Category, seed: int, *, opens: str | None = None) -> ObjectSp
             handle_inset=_u(rng, 0.035, 0.07),
             handle_length=_u(rng, 0.1, 0.3),
             handle_standoff=_u(rng, 0.03, 0.055),
-            turn="none",
-            lever_points="right",
-            unlatch_angle=0.0,
-            handle_travel=0.0,
-            handle_spring=0.0,
+            **FIXED_HANDLE,
             success_threshold=0.3,
             **common,  # type: ignore[arg-type]
         )
@@ -158,11 +154,7 @@ def draw(category: Category, seed: int, *, opens: str | None = None) -> ObjectSp
             handle_inset=0.0,
             handle_length=_u(rng, 0.08, 0.3),
             handle_standoff=_u(rng, 0.03, 0.055),
-            turn="none",
-            lever_points="right",
-            unlatch_angle=0.0,
-            handle_travel=0.0,
-            handle_spring=0.0,
+            **FIXED_HANDLE,
             success_threshold=0.12,
             **common,  # type: ignore[arg-type]
         )

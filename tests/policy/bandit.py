@@ -86,6 +86,21 @@ def noisy_demos(rng: np.random.Generator, per_category: int = 10, noise: float =
     return demos
 
 
+def online_trial(
+    image: npt.NDArray[np.uint8], sample: PolicySample, reward: float, tripped_step: int | None = None
+) -> OnlineTrial:
+    """What the update learns from: a draw on `image` and its reward."""
+    return OnlineTrial(
+        image_rgb=image,
+        image_depth_m=None,
+        types=sample.types,
+        grasp_offset=sample.grasp_offset,
+        params=sample.params,
+        reward=reward,
+        tripped_step=tripped_step,
+    )
+
+
 def success_rate(trainer: PolicyTrainer, obj: HeldOutObject, rng: np.random.Generator, trials: int) -> float:
     return float(np.mean([obj.success(trainer.policy.sample(obj.image(rng))) for _ in range(trials)]))
 
@@ -107,16 +122,7 @@ def adapt(
             image = obj.image(rng)
             sample = trainer.policy.sample(image)
             reward = 1.0 if obj.success(sample) else 0.0
-            trials.append(
-                OnlineTrial(
-                    image_rgb=image,
-                    image_depth_m=None,
-                    types=sample.types,
-                    grasp_offset=sample.grasp_offset,
-                    params=sample.params,
-                    reward=reward,
-                )
-            )
+            trials.append(online_trial(image, sample, reward))
         per_iteration.append(float(np.mean([t.reward for t in trials])))
         trainer.online_update(trials, demos)
     return per_iteration

@@ -13,12 +13,12 @@ import pytest
 import torch
 
 from agent.errors import DataError
-from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig, read_checkpoint
+from agent.policy import PolicyTrainer, TrainerConfig, read_checkpoint
 from agent.policy.dataset import preprocess_image, trials_to_batch
 from agent.policy.distributions import signed_log_prob_terms
 from agent.policy.losses import smoothed_action_log_likelihood
 from agent.policy.policy import Policy
-from tests.policy.bandit import noisy_demos, render, tiny_policy_config
+from tests.policy.bandit import noisy_demos, online_trial, render, tiny_policy_config
 
 pytestmark = pytest.mark.unit
 
@@ -90,16 +90,7 @@ def test_the_update_reads_the_density_that_sampling_recorded(tmp_path: Path) -> 
         image = render("knob", rng)
         s = trainer.policy.sample(image)
         recorded.append(s.log_prob_types + s.log_prob_continuous)
-        trials.append(
-            OnlineTrial(
-                image_rgb=image,
-                image_depth_m=None,
-                types=s.types,
-                grasp_offset=s.grasp_offset,
-                params=s.params,
-                reward=1.0,
-            )
-        )
+        trials.append(online_trial(image, s, 1.0))
     batch, _ = trials_to_batch(trials, SIGNED)
     with torch.no_grad():
         _, lp_types, lp_cont = trainer.policy.log_probs(batch)
