@@ -40,11 +40,13 @@ def report(outs: Sequence[Path]) -> str:
         body = json.loads((out / "results.json").read_text())
         bc_w = bc_n = ad_w = ad_n = 0
         block: list[str] = []
+        trials = int(body.get("settings", {}).get("eval_trials", 5))
         for obj in body["objects"]:
             spec = get_object(obj["object_id"])
             bc, ad = obj["bc_eval"], obj["adapted_eval"]
-            if obj["error"] is not None:  # a run that stopped fails its evaluation (docs/experiments.md)
-                ad = (0, bc[1])
+            if obj["error"] is not None:  # a run that stopped fails its evaluation (docs/experiments.md),
+                bc = bc if bc[1] else (0, trials)  # BC's too when it stopped there
+                ad = (0, trials)
             stopped += obj["error"] is not None
             keys = ["all", spec.category]
             if spec.category in ("A", "B", "C") and spec.opens == "push":

@@ -168,9 +168,14 @@ def test_the_open_world_report_groups_push_doors_and_reversed_turns(tmp_path: Pa
 
 def test_the_open_world_report_counts_a_stopped_run_as_failing_its_evaluation(tmp_path: Path) -> None:
     stopped = dataclasses.replace(_result("world:C:1", "C", (1, 0)), adapted_eval=(0, 0), error="stopped")
+    in_bc = dataclasses.replace(
+        _result("world:D:1", "D", (1, 0)), bc_eval=(0, 0), adapted_eval=(0, 0), error="stopped in BC's"
+    )
     out = tmp_path / "seed-2"
     out.mkdir()
-    (out / "results.json").write_text(json.dumps({"objects": [dataclasses.asdict(stopped)]}))
+    objects = [dataclasses.asdict(stopped), dataclasses.asdict(in_bc)]
+    (out / "results.json").write_text(json.dumps({"settings": {"eval_trials": 5}, "objects": objects}))
     text = report([out])
     assert "C: BC 1/5 (20 %) -> adapted 0/5 (0 %)" in text
-    assert "runs that stopped: 1" in text
+    assert "D: BC 0/5 (0 %) -> adapted 0/5 (0 %)" in text  # its BC evaluation stopped too
+    assert "runs that stopped: 2" in text
