@@ -161,25 +161,24 @@ HEIGHT_BINS_M = (0.45, 0.6, 0.75, 0.9, 1.05, 1.2)
 def openworld_by_height(draws: int) -> None:
     """Found / another blob / refused at the start pose of open-world objects, by handle height, with
     the hook at the config's look pose (`OWMM_SIM_GRASP_CONFIG`, default perception.toml's)."""
-    from harness.openworld import draw, world_name  # noqa: PLC0415
+    from harness.openworld import draw  # noqa: PLC0415
 
-    config = perception_config(Path(os.environ.get("OWMM_SIM_GRASP_CONFIG", str(CONFIG))))
-    print(
-        f"config {os.environ.get('OWMM_SIM_GRASP_CONFIG', CONFIG)}: hook at {config.primitives.look_position}"
-    )
+    path = Path(os.environ.get("OWMM_SIM_GRASP_CONFIG", str(CONFIG)))
+    config = perception_config(path)
+    print(f"config {path}: hook at {config.primitives.look_position}")
     base = 3_000_000  # beyond every held-out and training set's seeds
-    names = [world_name(c, base + j) for c in "ABCD" for j in range(draws)]  # type: ignore[arg-type]
     print(f"open-world objects, {draws} per category (seeds {base}..{base + draws - 1}), start seeds 0-1")
     rows: dict[int, Counter[str]] = {i: Counter() for i in range(len(HEIGHT_BINS_M) - 1)}
-    for name in names:
-        category, seed = name.split(":")[1], int(name.split(":")[2])
-        height = draw(category, seed).handle_height  # type: ignore[arg-type]
-        b = min(int(np.searchsorted(HEIGHT_BINS_M, height, side="right")) - 1, len(rows) - 1)
-        for start in (0, 1):
-            r = measure_frame(name, start, config)
-            rows[max(b, 0)][r.outcome] += 1
-            rows[max(b, 0)][f"{category}:{r.outcome}"] += 1
-            rows[max(b, 0)]["hidden"] += not r.handle_in_view
+    for category in "ABCD":
+        for seed in range(base, base + draws):
+            spec = draw(category, seed)  # type: ignore[arg-type]
+            index = int(np.searchsorted(HEIGHT_BINS_M, spec.handle_height, side="right")) - 1
+            row = rows[min(max(index, 0), len(rows) - 1)]
+            for start in (0, 1):
+                r = measure_frame(spec.object_id, start, config)
+                row[r.outcome] += 1
+                row[f"{category}:{r.outcome}"] += 1
+                row["hidden"] += not r.handle_in_view
     print("handle height (m)  frames  found  another blob  refused  handle out of view  refused per category")
     for i, counts in rows.items():
         n = counts["found"] + counts["wrong"] + counts["refused"]

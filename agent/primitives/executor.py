@@ -25,6 +25,9 @@ from agent.types import BodyTwist, GraspTarget, Pose2D, PrimitiveType, Twist3D
 
 log = logging.getLogger(__name__)
 
+# The hook's orientation at rest (ready and look poses): approaching straight ahead.
+_FORWARD = approach_frame(np.array([1.0, 0.0, 0.0]))
+
 Vec = npt.NDArray[np.float64]
 
 
@@ -88,8 +91,7 @@ class PrimitiveExecutor:
         pos = np.array([pose.x, pose.y, pose.z])
         try:
             self._reach(robot, pos - rot[:, 2] * cfg.retract_distance, rot, timeout_s=2.0)
-            ready = approach_frame(np.array([1.0, 0.0, 0.0]))
-            self._reach(robot, np.asarray(cfg.ready_position), ready, timeout_s=cfg.arm_timeout_s)
+            self._reach(robot, np.asarray(cfg.ready_position), _FORWARD, timeout_s=cfg.arm_timeout_s)
         finally:
             robot.arm.stop()
 
@@ -100,7 +102,7 @@ class PrimitiveExecutor:
         if position is None:
             return True
         try:
-            return self._reach(robot, np.asarray(position), approach_frame(np.array([1.0, 0.0, 0.0])), 4.0)
+            return self._reach(robot, np.asarray(position), _FORWARD, self.config.arm_timeout_s)
         finally:
             robot.arm.stop()
 

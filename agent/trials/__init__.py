@@ -9,6 +9,7 @@ from agent.trials.record import (
     TrialFailure,
     TrialRecord,
     TrialSummary,
+    first_success_trial,
     success_per_iteration,
 )
 from agent.trials.store import Recovery, RunManifest, RunState, TrialStore, UpdateRecord
@@ -27,5 +28,6 @@ __all__ = [
     "TrialStore",
     "TrialSummary",
     "UpdateRecord",
+    "first_success_trial",
     "success_per_iteration",
 ]

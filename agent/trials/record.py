@@ -304,6 +304,12 @@ def success_by(
     return counts
 
 
+def first_success_trial(summaries: Iterable[TrialSummary]) -> int | None:
+    """The 1-based number, in trial order, of the run's first trial rewarded +1; None if none was."""
+    ordered = sorted(summaries, key=lambda s: s.trial_index)
+    return next((i + 1 for i, s in enumerate(ordered) if s.reward == 1), None)
+
+
 def success_per_iteration(summaries: Iterable[TrialSummary]) -> dict[int, tuple[int, int]]:
     """iteration -> (successes, rewarded trials)."""
     return success_by(summaries, lambda s: s.iteration)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.trials import TrialStore
+from agent.trials import TrialStore, first_success_trial
 from harness.catalogue import get_object
 
 
@@ -24,11 +24,11 @@ def _rate(wins: int, n: int) -> str:
 
 
 def first_success(run_dir: Path) -> int | None:
-    """1-based number of the first trial rewarded +1 in the run, None if none was."""
+    """`first_success_trial` of the run in `run_dir` (results from before that field were written lack
+    it); None without a run there."""
     if not (run_dir / "manifest.json").exists():
         return None
-    summaries = sorted(TrialStore.open_existing(run_dir).summaries(), key=lambda t: t.trial_index)
-    return next((i + 1 for i, t in enumerate(summaries) if t.reward == 1), None)
+    return first_success_trial(TrialStore.open_existing(run_dir).summaries())
 
 
 def report(outs: Sequence[Path]) -> str:

@@ -36,7 +36,7 @@ from agent.policy.loop_adapter import LoopPolicy
 from agent.policy.trainer import PolicyTrainer
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.storage import atomic_write_bytes
-from agent.trials import TrialStore
+from agent.trials import TrialStore, first_success_trial
 from harness.catalogue import CATALOGUE_VERSION, TEST_OBJECTS, TRAINING_OBJECTS, get_object
 from harness.experiments.demos import DemoReport, generate_demos, quiet_worker
 from harness.experiments.plot import CATEGORY_NAMES, PAPER_ADAPTED, PAPER_BC, plot_curves
@@ -241,10 +241,7 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
         adapted_version=summary.deployed_version,
         closes=sum(t.close is not None for t in summaries),
         closes_scripted=sum(t.close == "scripted" for t in summaries),
-        first_success_trial=next(
-            (i + 1 for i, t in enumerate(sorted(summaries, key=lambda t: t.trial_index)) if t.reward == 1),
-            None,
-        ),
+        first_success_trial=first_success_trial(summaries),
     )
 
 
