@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
 
+from agent.base.command_history import CommandHistory
 from agent.base.interface import RANGER_MAX_ANGULAR, RANGER_MAX_LINEAR, MobileBase
-from agent.base.ranger_kinematics import integrate_twist
 from agent.clock import Clock
 from agent.errors import AgentError, DeviceTimeoutError, StaleDataError
 from agent.odometry.fused import FusedOdometry
@@ -208,7 +207,7 @@ class ReturnToStart:
         self.config = config
         self._mode = MotionMode.STOPPED
         self._round = 0
-        self._sent: deque[tuple[int, BodyTwist]] = deque()  # (from_ns, twist): what the base was told since
+        self._sent = CommandHistory()  # what the base was told, since when
 
     def reset(self, goal: Pose2D, bounds: TrialStartBounds) -> ResetResult:
         """Drive to `goal` until the trial gate allows the next trial; the loop's entry point.
@@ -295,7 +294,7 @@ class ReturnToStart:
         if not command.is_zero():
             self._mode = mode_for_twist(command)  # while braking the wheels stay in the last mode
         sent = self.base.set_twist(command)
-        self._sent.append((self.clock.now_ns(), sent))
+        self._sent.record(self.clock.now_ns(), sent)
         self.clock.sleep(self.config.control_period_s)
         self.odometry.poll(self._mode)
         estimate = self._predicted()
@@ -304,23 +303,12 @@ class ReturnToStart:
         return estimate
 
     def _predicted(self) -> PoseEstimate:
-        """The estimate at the newest measurement, carried to now by the twists commanded since.
-
-        A Smith predictor: feedback that is read late (seconds, on a loaded machine) would otherwise
-        make the controller drive on where the base was, overshoot and oscillate (a 1 s lag never
-        converged). The base follows its commands under the acceleration limits the controller's own
-        ramps already respect, so what it was told since the newest frame says how far it went.
-        """
+        """The estimate at the newest measurement, carried to now by the twists commanded since
+        (`CommandHistory`: feedback read late would otherwise make the controller drive on where the
+        base was, overshoot and oscillate; a 1 s lag never converged)."""
         measured = self.odometry.measured()
         now_ns = self.clock.now_ns()
-        while len(self._sent) > 1 and self._sent[1][0] <= measured.stamp_ns:
-            self._sent.popleft()  # commands that ended before the newest measurement
-        pose = measured.pose
-        untils = [*(from_ns for from_ns, _ in list(self._sent)[1:]), now_ns]
-        for (from_ns, twist), until_ns in zip(self._sent, untils, strict=True):
-            held_s = (until_ns - max(from_ns, measured.stamp_ns)) * 1e-9
-            if held_s > 0.0:
-                pose = integrate_twist(pose, twist, held_s)  # pose ⊕ exp(twist·held)
+        pose = self._sent.carried(measured.pose, measured.stamp_ns, now_ns)
         return measured._replace(stamp_ns=max(now_ns, measured.stamp_ns), pose=pose)
 
     def _translate(self, goal: Pose2D, deadline_ns: int) -> None:

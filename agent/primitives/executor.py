@@ -13,6 +13,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from agent.base.command_history import CommandHistory
 from agent.errors import SafetyTripError
 from agent.loop.protocols import ExecutionResult, Resetter
 from agent.primitives.config import PrimitiveConfig
@@ -21,12 +22,16 @@ from agent.primitives.geometry import approach_frame, quat_to_matrix, rotation_v
 from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import GRASP_PHASE, ClosePlan, PhaseTiming, SampledAction, step_phase
-from agent.types import BodyTwist, GraspTarget, Pose2D, PrimitiveType, Twist3D
+from agent.types import ZERO_BODY_TWIST, BodyTwist, GraspTarget, Pose2D, PrimitiveType, Twist3D
 
 log = logging.getLogger(__name__)
 
 # The hook's orientation at rest (ready and look poses): approaching straight ahead.
 _FORWARD = approach_frame(np.array([1.0, 0.0, 0.0]))
+
+# "At rest" after an alignment: a creep, not a motion (the return to start's settle_* defaults).
+_REST_LINEAR_SPEED = 0.005  # m/s
+_REST_ANGULAR_SPEED = 0.01  # rad/s
 
 Vec = npt.NDArray[np.float64]
 
@@ -230,28 +235,70 @@ class PrimitiveExecutor:
         would never square the base to the door. Turning in place leaves the position where it is.
         `speed` caps the translation (default `base_speed`); `turn=False` leaves the heading as it is;
         `timeout_s` defaults to `base_timeout_s`.
+
+        Feedback older than one control period (read late by a loaded machine) is carried to now by the
+        twists sent since (`CommandHistory`), and a goal reached on carried feedback counts only once a
+        frame stamped after the stop shows the base at rest there; else the servo drives on from it.
         """
         cfg = self.config
         top_speed = cfg.base_speed if speed is None else speed
         deadline = robot.clock.now_s() + (cfg.base_timeout_s if timeout_s is None else timeout_s)
+        late_ns = round(cfg.control_period_s * 1e9)
+        sent = CommandHistory()
+
+        def reached(pose: Pose2D) -> bool:
+            err = goal_odom.relative_to(pose)
+            return math.hypot(err.x, err.y) < cfg.base_tolerance and (
+                not turn or abs(err.yaw) < cfg.base_tolerance
+            )
+
         try:
             while robot.clock.now_s() < deadline:
-                err = goal_odom.relative_to(robot.base.wheel_odometry().pose)
+                odom = robot.base.wheel_odometry()
+                now_ns = robot.clock.now_ns()
+                late = now_ns - odom.stamp_ns > late_ns
+                pose = sent.carried(odom.pose, odom.stamp_ns, now_ns) if late else odom.pose
+                if reached(pose):
+                    if not late:
+                        return True
+                    at_rest = self._at_rest(robot, deadline)
+                    if at_rest is not None and reached(at_rest):
+                        return True
+                    sent.clear()
+                    continue
+                err = goal_odom.relative_to(pose)
                 distance = math.hypot(err.x, err.y)
-                if distance < cfg.base_tolerance and (not turn or abs(err.yaw) < cfg.base_tolerance):
-                    return True
                 if distance >= cfg.base_tolerance:
                     v = min(top_speed, cfg.base_gain * distance)  # v = min(v_max, k·d)
                     command = BodyTwist(v * err.x / distance, v * err.y / distance, 0.0)
                 else:
                     wz = max(-cfg.base_turn_rate, min(cfg.base_turn_rate, cfg.base_gain * err.yaw))
                     command = BodyTwist(0.0, 0.0, wz)
-                robot.base.set_twist(command)
+                sent.record(now_ns, robot.base.set_twist(command))
                 robot.clock.sleep(cfg.control_period_s)
             log.debug("base alignment timed out")
             return False
         finally:
             robot.base.stop()
+
+    def _at_rest(self, robot: Robot, deadline_s: float) -> Pose2D | None:
+        """Command zero until a wheel frame stamped after the stop shows the base at rest; its pose, or
+        None if none did by `deadline_s` (a standstill read from before the stop is where the base was,
+        not where it stopped)."""
+        cfg = self.config
+        stopped_ns = robot.clock.now_ns()
+        while robot.clock.now_s() < deadline_s:
+            robot.base.set_twist(ZERO_BODY_TWIST)
+            robot.clock.sleep(cfg.control_period_s)
+            odom = robot.base.wheel_odometry()
+            t = odom.twist
+            if (
+                odom.stamp_ns >= stopped_ns
+                and math.hypot(t.vx, t.vy) < _REST_LINEAR_SPEED
+                and abs(t.wz) < _REST_ANGULAR_SPEED
+            ):
+                return odom.pose
+        return None
 
     def _reach(
         self, robot: Robot, position: Vec, orientation: npt.NDArray[np.float64], timeout_s: float

@@ -28,9 +28,10 @@ from tests.e2e.shims import RangerEmulatorProcess, close_within
 from tests.e2e.stand_ins import FixedGraspTarget, FixedReward, OperatorPresses
 from tests.loop.fakes import ScriptedPolicy
 
-# One trial takes about 20 s inside User-Mode Linux; a hang must end in a traceback well before the
-# runner's own per-test limit.
-pytestmark = [pytest.mark.vcan, pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(240)]
+# A hang must end in a traceback before the runner's own per-test limit (900 s). The limit is no
+# speed bound: one trial takes about 20 s in a quiet guest, but with both host cores busy the two-trial
+# close test ran past 240 s ("operator stop ... at trial 2 of 2", issue 24).
+pytestmark = [pytest.mark.vcan, pytest.mark.e2e, pytest.mark.slow, pytest.mark.timeout(720)]
 
 OPEN_FORWARD = SampledAction(
     types=(PrimitiveType.OPEN,),
