@@ -34,13 +34,26 @@ def safety() -> SafetyMonitor:
     return SafetyMonitor(THRESHOLDS_A)
 
 
+# Replies are awaited this long: a loaded machine answers a healthy call late (clean_warn took over
+# 0.3 s at load 7). The tests of a reply that never comes or comes too late use `impatient_arm`.
+PATIENT_S = 5.0
+IMPATIENT_S = 1.0
+
+
 def _config(mock: MockProcess, **kw: object) -> XArmConfig:
-    return XArmConfig(ip=mock.ip, command_timeout_s=0.3, **kw)  # type: ignore[arg-type]
+    return XArmConfig(ip=mock.ip, **{"command_timeout_s": PATIENT_S, **kw})  # type: ignore[arg-type]
 
 
 @pytest.fixture
 def arm(mock: MockProcess, safety: SafetyMonitor) -> Iterator[XArm]:
     with XArm(_config(mock), safety=safety) as arm:
+        yield arm
+
+
+@pytest.fixture
+def impatient_arm(mock: MockProcess, safety: SafetyMonitor) -> Iterator[XArm]:
+    """An arm that gives up on a reply after IMPATIENT_S: for the replies that are late or never come."""
+    with XArm(_config(mock, command_timeout_s=IMPATIENT_S), safety=safety) as arm:
         yield arm
 
 
@@ -184,13 +197,13 @@ def test_tool_frame_twist_is_rotated_by_the_flange_orientation(arm: XArm, mock: 
     )  # the flange points down: tool +z is base -z
 
 
-def test_recover_raises_while_the_controller_error_persists(arm: XArm, mock: MockProcess) -> None:
+def test_recover_raises_while_the_controller_error_persists(impatient_arm: XArm, mock: MockProcess) -> None:
     mock.control.call("inject_error", code=31)
-    assert wait_for(lambda: arm.fault is not None)
+    assert wait_for(lambda: impatient_arm.fault is not None)
     mock.control.call("malform_replies", kind="no_reply", register=16)  # clean_error never answers
     with pytest.raises(XArmError):
-        arm.recover()
-    assert arm.fault is not None
+        impatient_arm.recover()
+    assert impatient_arm.fault is not None
 
 
 def test_warning_does_not_block_motion(arm: XArm, mock: MockProcess) -> None:
@@ -305,36 +318,36 @@ def test_close_during_a_report_stall_returns_promptly(mock: MockProcess, safety:
     assert not closer.is_alive()
 
 
-def test_command_socket_loss_reconnects_with_backoff(arm: XArm, mock: MockProcess) -> None:
-    arm.set_ee_twist(Twist3D(vx=0.02), duration_s=0.3)
+def test_command_socket_loss_reconnects_with_backoff(impatient_arm: XArm, mock: MockProcess) -> None:
+    impatient_arm.set_ee_twist(Twist3D(vx=0.02), duration_s=0.3)
     mock.control.call("drop_command", refuse_s=0.3)
-    assert wait_for(lambda: not arm.link_up, timeout_s=2.0)
+    assert wait_for(lambda: not impatient_arm.link_up, timeout_s=2.0)
     with pytest.raises(DeviceConnectionError):
-        arm.set_ee_twist(Twist3D(vx=0.01))
-    assert wait_for(lambda: arm.link_up and arm.reports_ok, timeout_s=5.0)
-    assert arm.counters["reconnects"] == 1
-    assert arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
+        impatient_arm.set_ee_twist(Twist3D(vx=0.01))
+    assert wait_for(lambda: impatient_arm.link_up and impatient_arm.reports_ok, timeout_s=5.0)
+    assert impatient_arm.counters["reconnects"] == 1
+    assert impatient_arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
     assert mock.status()["mode"] == 5
 
 
 @pytest.mark.parametrize("kind", ["short_payload", "wrong_register", "invalid", "garbage", "no_reply"])
 def test_malformed_replies_raise_typed_errors_and_the_driver_keeps_working(
-    arm: XArm, mock: MockProcess, kind: str
+    impatient_arm: XArm, mock: MockProcess, kind: str
 ) -> None:
     mock.control.call("malform_replies", kind=kind, register=41)
     with pytest.raises(DeviceError):
-        arm.ee_pose()
-    pose = arm.ee_pose()
+        impatient_arm.ee_pose()
+    pose = impatient_arm.ee_pose()
     assert math.isfinite(pose.x)
 
 
-def test_a_truncated_reply_does_not_crash_the_driver(arm: XArm, mock: MockProcess) -> None:
+def test_a_truncated_reply_does_not_crash_the_driver(impatient_arm: XArm, mock: MockProcess) -> None:
     mock.control.call("malform_replies", kind="truncated", register=41)
     with pytest.raises(DeviceError):
-        arm.ee_pose()
+        impatient_arm.ee_pose()
     # The truncated frame swallows the start of the next reply; only a fresh socket resynchronises.
-    assert wait_for(lambda: _pose_ok(arm), timeout_s=3.0)
-    assert arm.counters["reconnects"] == 1
+    assert wait_for(lambda: _pose_ok(impatient_arm), timeout_s=3.0)
+    assert impatient_arm.counters["reconnects"] == 1
 
 
 def _pose_ok(arm: XArm) -> bool:
@@ -432,10 +445,12 @@ def test_delayed_replies_within_the_timeout_still_succeed(arm: XArm, mock: MockP
     mock.control.call("delay_replies", ms=0)
 
 
-def test_replies_slower_than_the_timeout_raise_a_timeout_error(arm: XArm, mock: MockProcess) -> None:
-    mock.control.call("delay_replies", ms=400)  # command_timeout_s is 0.3 in these tests
+def test_replies_slower_than_the_timeout_raise_a_timeout_error(
+    impatient_arm: XArm, mock: MockProcess
+) -> None:
+    mock.control.call("delay_replies", ms=2500)  # well past IMPATIENT_S
     with pytest.raises(XArmError, match="timeout"):
-        arm.ee_pose()
+        impatient_arm.ee_pose()
     mock.control.call("delay_replies", ms=0)
 
 
