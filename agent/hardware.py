@@ -86,7 +86,8 @@ class HardwareConfig:
     current_thresholds: Path = DEFAULT_THRESHOLDS_PATH
 
     def resolved(self, relative_to: Path) -> HardwareConfig:
-        """A copy whose relative paths (thresholds, replays) are taken relative to `relative_to`."""
+        """A copy whose relative paths (thresholds, replays, device locks) are taken relative to
+        `relative_to`."""
 
         def absolute(path: Path) -> Path:
             return path if path.is_absolute() else (relative_to / path).resolve()
@@ -99,8 +100,18 @@ class HardwareConfig:
         vo = self.visual_odometry
         if vo.replay is not None:
             vo = dataclasses.replace(vo, replay=PoseReplayConfig(path=absolute(vo.replay.path)))
+        base, arm = self.base, self.arm
+        if base.lock_dir is not None:
+            base = dataclasses.replace(base, lock_dir=absolute(base.lock_dir))
+        if arm.lock_dir is not None:
+            arm = dataclasses.replace(arm, lock_dir=absolute(arm.lock_dir))
         return dataclasses.replace(
-            self, camera=camera, visual_odometry=vo, current_thresholds=absolute(self.current_thresholds)
+            self,
+            base=base,
+            arm=arm,
+            camera=camera,
+            visual_odometry=vo,
+            current_thresholds=absolute(self.current_thresholds),
         )
 
 

@@ -24,6 +24,7 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 from agent.arm.interface import Arm, ArmLimits, Frame
@@ -44,6 +45,7 @@ from agent.errors import (
     SafetyTripError,
     StaleDataError,
 )
+from agent.lockfile import FileLock, default_lock_dir, device_lock
 from agent.ranges import check_ranges, positive
 from agent.safety import JointCurrents, SafetyEvent, SafetyMonitor
 from agent.types import Pose3D, Twist3D
@@ -115,6 +117,11 @@ class XArmConfig:
     gripper_closed_pulses: int = 0
     gripper_speed_rpm: int = 3000
     forbid_uds: bool = True  # never use /tmp/xarmcontroller_uds_* (a stale file hijacks the session)
+    # Where the driver locks the arm's address while it is open (`owmm-xarm-<ip>.lock`): a second client
+    # of this arm in another process, an `owmm arm` command during a run, is refused (`LockedError`,
+    # exit 2); by default /run/lock, or $OWMM_LOCK_DIR. None: no lock (the controller itself takes any
+    # number of clients).
+    lock_dir: Path | None = field(default_factory=default_lock_dir)
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -186,6 +193,7 @@ class XArm(Arm):
         self._send_lock = threading.RLock()  # one command at a time; a stop never interleaves a send
         self._stop_event = threading.Event()
         self._watchdog: threading.Thread | None = None
+        self._device_lock: FileLock | None = None
         self._latest: JointCurrents | None = None
         self._first_report = threading.Event()
         self._moving = False
@@ -209,12 +217,19 @@ class XArm(Arm):
     # ------------------------------------------------------------------ lifecycle
     def _open(self) -> None:
         self._stop_event.clear()
-        api = self._connect()
+        if self.config.lock_dir is not None:
+            self._device_lock = device_lock(self.config.lock_dir, "xarm", self.config.ip).open()
+        try:
+            api = self._connect()
+        except BaseException:
+            self._release_device_lock()
+            raise
         try:
             self._prepare(api)
         except BaseException:
             self._reporting_api = None
             self._disconnect(api)
+            self._release_device_lock()
             raise
         self._api = api
         self._link_up = True
@@ -240,6 +255,12 @@ class XArm(Arm):
                 self._send_lock.release()
         if api is not None:
             self._disconnect(api)
+        self._release_device_lock()  # last: the zero went out and the SDK is gone
+
+    def _release_device_lock(self) -> None:
+        lock, self._device_lock = self._device_lock, None
+        if lock is not None:
+            lock.close()
 
     def _disconnect(self, api: Any) -> None:
         if not disconnect_quickly(api, self.config.sdk_disconnect_timeout_s):

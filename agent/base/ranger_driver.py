@@ -24,6 +24,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Generic, Literal, TypeVar
 
 import can
@@ -47,6 +48,7 @@ from agent.base.ranger_kinematics import (
 )
 from agent.clock import Clock, WallClock
 from agent.errors import DeviceConnectionError, DeviceError, DeviceTimeoutError, StaleDataError
+from agent.lockfile import FileLock, default_lock_dir, device_lock
 from agent.ranges import bounded, check_ranges, positive
 from agent.safety import SafetyMonitor
 from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D
@@ -127,6 +129,11 @@ class RangerConfig:
     # so it only ever looks stale). Must not be below state_max_age.
     max_bus_stamp_age: float = positive(5.0, 60.0, "s", "a receive backlog; older stamps are implausible")
     take_control: bool = True  # False: listen only (diagnostics); nothing is sent, motion is refused
+    # Where the driver locks its channel while it has control (`owmm-can-<channel>.lock`): a second
+    # controller of the same base, another `owmm` or a shell's `owmm base drive`, is refused
+    # (`LockedError`, exit 2); by default /run/lock, or $OWMM_LOCK_DIR. None: no lock. The in-process
+    # "virtual" bus is never locked.
+    lock_dir: Path | None = field(default_factory=default_lock_dir)
     # Receive filter (python-can `can_filters`; in the kernel on SocketCAN): True = only the feedback IDs
     # the driver acts on (`RECEIVED_IDS`; no lights, steering, wheel speed or per-actuator frames, no
     # foreign IDs); False = every frame (all feedback, unknown-ID counts); None = False when listening
@@ -435,6 +442,7 @@ class RangerBase(MobileBase):
         self._last_motion_time_ns: int | None = None  # the time base the integration uses
         self._odometer_origin: rc.Odometers | None = None
         self._odometer_window: OdometerWindow | None = None
+        self._device_lock: FileLock | None = None
         self._last_motion_wire: rc.MotionState | None = None
         self._version_chunks: list[rc.VersionTextChunk] = []
         self._last_enable_ns = 0
@@ -449,9 +457,13 @@ class RangerBase(MobileBase):
     def _open(self) -> None:
         self._reset_state()
         self._stop_event.clear()
+        c = self.config
+        if c.take_control and c.lock_dir is not None and c.interface != "virtual":
+            self._device_lock = device_lock(c.lock_dir, "can", str(c.channel)).open()
         try:
             self._bus = _never_block_on_read(self._bus_factory())
         except (can.CanError, OSError, ValueError) as err:
+            self._release_device_lock()
             raise DeviceConnectionError(
                 f"cannot open CAN {self.config.interface}:{self.config.channel}: {err}"
             ) from err
@@ -462,6 +474,7 @@ class RangerBase(MobileBase):
                 except DeviceConnectionError:
                     self._bus.shutdown()
                     self._bus = None
+                    self._release_device_lock()
                     raise
         self._update(link=LinkState.RECOVERING)
         wanted_interval = self.config.gil_switch_interval
@@ -536,6 +549,12 @@ class RangerBase(MobileBase):
         if self._saved_switch_interval is not None:
             sys.setswitchinterval(self._saved_switch_interval)
             self._saved_switch_interval = None
+        self._release_device_lock()  # last: the zero stream and the bus are gone
+
+    def _release_device_lock(self) -> None:
+        lock, self._device_lock = self._device_lock, None
+        if lock is not None:
+            lock.close()
 
     # --- public API beyond MobileBase ----------------------------------------------------------------
 

@@ -87,6 +87,10 @@ class LoopConfig:
     # is not a failed trial here. Counted over the run's records, so a resumed run counts the trials
     # before the stop, and gets one new trial before it can stop again.
     max_consecutive_failed_trials: int = 3
+    # MiB free on the run folder's disk before each trial and each update (both write: a trial's record,
+    # images and bag, about 5 MiB at 640 x 480 with the recorder on; a checkpoint). Below it the run stops
+    # before the robot moves (`LowDiskSpaceError`, exit 2) rather than fail on ENOSPC mid-trial.
+    min_free_disk_mib: float = bounded(256.0, 0.0, 1e6, "MiB", "a disk's worth; 0 turns the check off")
     close_on_success: bool = True
     # A trip can come mid-open and leave the object part open: the harness's fridge (C2) stayed wide open
     # in its hold-open zone, and the next start frames showed no closed door to grasp.

@@ -19,6 +19,7 @@ whose `cause` and message say which); a data error (the run folder, the policy) 
 from __future__ import annotations
 
 import logging
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -62,7 +63,7 @@ class LoopError(AgentError):
 
 
 # What stopped a run before its last trial (`RunStoppedError.cause`).
-StopCause = Literal["device_fault", "operator_stop", "consecutive_failures", "non_finite_update"]
+StopCause = Literal["device_fault", "operator_stop", "consecutive_failures", "non_finite_update", "low_disk"]
 
 
 class RunStoppedError(LoopError):
@@ -89,6 +90,26 @@ class NonFiniteUpdateStopError(RunStoppedError, OperatorNeededError):
 
     def __init__(self, message: str) -> None:
         super().__init__(message, cause="non_finite_update")
+
+
+class LowDiskSpaceError(RunStoppedError, OperatorNeededError):
+    """The run folder's disk has less room than `[adapt] min_free_disk_mib`: the run stops before the
+    next trial or update writes anything; it resumes once room is made (exit 2: no restart into it)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, cause="low_disk")
+
+
+def require_free_disk(path: Path, min_free_mib: float) -> None:
+    """Raise `LowDiskSpaceError` if the disk holding `path` has less than `min_free_mib` MiB free."""
+    if min_free_mib <= 0.0:
+        return
+    free_mib = shutil.disk_usage(path).free / 2**20
+    if free_mib < min_free_mib:
+        raise LowDiskSpaceError(
+            f"low disk: {free_mib:.0f} MiB free on the disk of {path}, under [adapt] min_free_disk_mib ="
+            f" {min_free_mib:g}: make room, then resume"
+        )
 
 
 class DeviceFaultStopError(RunStoppedError, DeviceError):
@@ -220,6 +241,7 @@ class AdaptationLoop:
             raise
 
     def _run(self, store: TrialStore, resumed: bool) -> RunSummary:
+        require_free_disk(self.run_dir, self.config.min_free_disk_mib)  # a resume may close the object first
         recovery = store.recover()
         state = recovery.state
         self.steps.trials_done = state.trials_done
@@ -242,6 +264,7 @@ class AdaptationLoop:
         if self.policy.version != state.policy_version:
             raise DataError(f"policy is at version {self.policy.version}, the run at {state.policy_version}")
         while state.updates_done < self.config.iterations:
+            require_free_disk(self.run_dir, self.config.min_free_disk_mib)  # before anything is written
             if state.trials_done == (state.updates_done + 1) * per:
                 state = self._update(store, state)
                 continue

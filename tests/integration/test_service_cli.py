@@ -243,3 +243,24 @@ def test_a_resume_that_is_not_the_runs_own_exits_2_and_adopts_nothing(
     assert says in stderr
     assert "Traceback" not in stderr
     assert _contents(finished_run) == before
+
+
+def test_a_disk_without_room_for_the_run_exits_2_before_the_robot_moves_and_writes_no_trial(
+    tiny: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    config, demos, checkpoint = tiny
+    # The floor at its ceiling (1e6 MiB, about a terabyte) stands in for a full disk: no test machine's
+    # temporary folder has that much free.
+    roomy = tmp_path / "roomy.toml"
+    roomy.write_text(config.read_text() + "\n[adapt]\nmin_free_disk_mib = 1e6\n")
+    run_dir = tmp_path / "run"
+    child = _owmm(_adapt_args((roomy, demos, checkpoint), run_dir, "--reward", "sim"))
+    out, err = child.communicate(timeout=WAIT_S)
+    stderr = err.decode(errors="replace")
+    assert child.returncode == EXIT_PERMANENT, stderr
+    assert "low disk" in stderr
+    assert "min_free_disk_mib = 1e+06" in stderr
+    assert "Traceback" not in stderr
+    assert "base and arm commanded zero" in stderr  # the robot opened and closed again
+    assert b"trial 1 of" not in out  # no trial began
+    assert not TrialStore.exists(run_dir) or TrialStore.open_existing(run_dir).trial_indices() == []
