@@ -236,14 +236,16 @@ class PrimitiveExecutor:
         `speed` caps the translation (default `base_speed`); `turn=False` leaves the heading as it is;
         `timeout_s` defaults to `base_timeout_s`.
 
-        Feedback older than one control period (read late by a loaded machine) is carried to now by the
+        Feedback older than two control periods (read late by a loaded machine) is carried to now by the
         twists sent since (`CommandHistory`), and a goal reached on carried feedback counts only once a
         frame stamped after the stop shows the base at rest there; else the servo drives on from it.
         """
         cfg = self.config
         top_speed = cfg.base_speed if speed is None else speed
         deadline = robot.clock.now_s() + (cfg.base_timeout_s if timeout_s is None else timeout_s)
-        late_ns = round(cfg.control_period_s * 1e9)
+        # Feedback within two control periods is as fresh as the servo's own refresh (a 20 Hz base's frame
+        # plus its read); older is late: a receive backlog.
+        late_ns = round(2 * cfg.control_period_s * 1e9)
         sent = CommandHistory()
 
         def reached(pose: Pose2D) -> bool:
