@@ -66,13 +66,15 @@ class ExecutionResult:
 
     `hook_at_grasp` is where the hook was when it closed on the handle, in the base frame the
     execution started from (m): with the pose it started at, the scripted close's `ClosePlan`. None
-    when the execution never got to close the hook.
+    when the execution never got to close the hook. `hook_at_release`, in the same frame, is where it
+    was when the last primitive ended, still on the handle; None when a trip cut the primitives short.
     """
 
     safety_event: SafetyEvent | None = None
     timings: tuple[PhaseTiming, ...] = ()
     notes: tuple[str, ...] = ()
     hook_at_grasp: tuple[float, float, float] | None = None
+    hook_at_release: tuple[float, float, float] | None = None
 
 
 class Executor(Protocol):

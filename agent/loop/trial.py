@@ -48,6 +48,8 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 CLOSE_PHASE = "close"
+# `GraspTarget.source` of a handle placed where the hook let go of it (a slide's close), not seen.
+RETRACE_SOURCE = "retrace"
 
 
 class ObjectLeftOpenError(OperatorNeededError):
@@ -172,7 +174,9 @@ class TrialSteps:
                 self.robot.stop_all()  # the executor saw a trip the monitor did not latch
                 events.append(result.safety_event)
             if result.hook_at_grasp is not None:
-                plan = close_plan(executed_from, result.hook_at_grasp, action.grasp_offset, target)
+                plan = close_plan(
+                    executed_from, result.hook_at_grasp, action.grasp_offset, target, result.hook_at_release
+                )
         if events:
             notes.append(f"ended early by a safety trip: {events[0].reason}")
         with timed(timings, "release", clock.now_ns):
@@ -236,8 +240,14 @@ class TrialSteps:
         if plan is None:
             detail = "the trial never closed the hook on the handle: nothing to retrace"
         else:
-            target, refusal = self._close_target(seen, plan, events, notes)
+            target, refusal = self._retrace_target(plan), ""
             if target is not None:
+                notes.append(
+                    "close: the handle came straight out (a slide): retraced from where the hook let go"
+                )
+            else:
+                target, refusal = self._close_target(seen, plan, events, notes)
+            if target is not None and target.source != RETRACE_SOURCE:
                 # Seen obliquely, a turned leaf's handle point is off by 10 cm and more (issue 21: C2):
                 # face the leaf first from as far as at the start, then look again, square on.
                 face = partial(self.executor.face, self.robot, target, plan.grasp_offset, plan.view_distance)
@@ -291,6 +301,23 @@ class TrialSteps:
             f" did not close {self.object_id} in {self.config.operator_close_requests} requests"
             " ([adapt] operator_close_requests): close it, then resume"
         )
+
+    def _retrace_target(self, plan: ClosePlan) -> GraspTarget | None:
+        """The handle where the hook let go of it, seen from here, when the pull was a slide's
+        (`close_retrace_max_lateral`); None otherwise."""
+        cfg = self.config
+        if cfg.close_retrace_max_lateral <= 0.0 or not plan.pulled_straight(
+            cfg.close_retrace_max_lateral, cfg.close_target_min_travel_m
+        ):
+            return None
+        released, normal = plan.handle_released(), plan.handle_normal
+        if released is None or normal is None:
+            return None
+        here = self.resetter.current_pose()
+        nx, ny = normal
+        c, s = math.cos(here.yaw), math.sin(here.yaw)
+        n_base = (c * nx + s * ny, -s * nx + c * ny, 0.0)  # n_base = R(yaw)ᵀ n
+        return GraspTarget(here.inverse().apply(released), n_base, RETRACE_SOURCE)
 
     def _close_target(
         self,
@@ -488,14 +515,21 @@ def close_plan(
     hook_at_grasp: tuple[float, float, float],
     grasp_offset: tuple[float, float, float],
     seen: GraspTarget,
+    hook_at_release: tuple[float, float, float] | None = None,
 ) -> ClosePlan:
-    """The close's plan: the hook's grasp point, given in the base frame the execution started from,
-    in the resetter's frame; the offset that held it; how far the handle was seen from (`seen`, the
-    start's grasp target)."""
+    """The close's plan: the hook's grasp point and where it let go (each given in the base frame the
+    execution started from), in the resetter's frame; the offset that held it; the handle and its
+    front's normal as seen at the start (`seen`, the start's grasp target), and how far away."""
+    c, s = math.cos(executed_from.yaw), math.sin(executed_from.yaw)
+    nx, ny = seen.n_base[0], seen.n_base[1]
+    norm = math.hypot(nx, ny)
     return ClosePlan(
         hook_closed=executed_from.apply(hook_at_grasp),
         grasp_offset=grasp_offset,
         view_distance=max(0.1, math.hypot(seen.p_base[0], seen.p_base[1])),
+        handle_closed=executed_from.apply(seen.p_base),
+        handle_normal=((c * nx - s * ny) / norm, (s * nx + c * ny) / norm) if norm > 0.0 else None,
+        hook_released=None if hook_at_release is None else executed_from.apply(hook_at_release),
     )
 
 

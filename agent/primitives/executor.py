@@ -52,6 +52,7 @@ class PrimitiveExecutor:
         timings: list[PhaseTiming] = []
         notes: list[str] = []
         hook_at_grasp: tuple[float, float, float] | None = None
+        hook_at_release: tuple[float, float, float] | None = None
         tripped: SafetyEvent | None = None
         try:
             origin = robot.base.wheel_odometry().pose
@@ -66,6 +67,8 @@ class PrimitiveExecutor:
                 start = robot.clock.now_s()
                 self.run_primitive(robot, kind, c)
                 timings.append(PhaseTiming(step_phase(kind), robot.clock.now_s() - start))
+            moved = robot.base.wheel_odometry().pose.relative_to(origin)
+            hook_at_release = moved.apply(self.hook_in_base(robot))
         except SafetyTripError:
             robot.stop_all()
             log.info("execution cut short by a safety trip")
@@ -73,7 +76,11 @@ class PrimitiveExecutor:
         finally:
             robot.stop_all()
         return ExecutionResult(
-            safety_event=tripped, timings=tuple(timings), notes=tuple(notes), hook_at_grasp=hook_at_grasp
+            safety_event=tripped,
+            timings=tuple(timings),
+            notes=tuple(notes),
+            hook_at_grasp=hook_at_grasp,
+            hook_at_release=hook_at_release,
         )
 
     def hook_in_base(self, robot: Robot) -> tuple[float, float, float]:

@@ -84,11 +84,20 @@ class ClosePlan:
     handle back to `hook_closed` closes the object, whatever path it took to where it is now.
     `view_distance` is how far the base stood from the handle when it saw it at the start (m,
     horizontal): where it looks again from, facing the open leaf.
+
+    The rest says which way the handle went, for a slide's close (`pulled_straight`), each None in
+    records from before it and when the execution did not get there: `handle_closed`, the handle point
+    seen at the start, and `handle_normal`, the front's unit normal towards the robot (x, y), both in
+    the resetter's frame; `hook_released`, where the hook was, still on the handle, when the last
+    primitive ended.
     """
 
     hook_closed: tuple[float, float, float]
     grasp_offset: tuple[float, float, float]
     view_distance: float = 1.0
+    handle_closed: tuple[float, float, float] | None = None
+    handle_normal: tuple[float, float] | None = None
+    hook_released: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if len(self.hook_closed) != 3 or not all(math.isfinite(v) for v in self.hook_closed):
@@ -101,10 +110,42 @@ class ClosePlan:
             raise DataError(
                 f"close plan: grasp_offset must be 3 numbers in [-1, 1], got {self.grasp_offset!r}"
             )
+        for name, size in (("handle_closed", 3), ("handle_normal", 2), ("hook_released", 3)):
+            value = getattr(self, name)
+            if value is not None and (len(value) != size or not all(math.isfinite(v) for v in value)):
+                raise DataError(f"close plan: {name} must be {size} finite numbers or absent, got {value!r}")
+        if self.handle_normal is not None and abs(math.hypot(*self.handle_normal) - 1.0) > 1e-6:
+            raise DataError(f"close plan: handle_normal must be a unit vector, got {self.handle_normal!r}")
 
     def hook_closed_seen_from(self, base: Pose2D) -> tuple[float, float, float]:
         """`hook_closed` in the base frame of a base standing at `base` (a pose in the resetter's frame)."""
         return base.inverse().apply(self.hook_closed)
+
+    def pulled_straight(self, max_lateral_ratio: float, min_travel_m: float) -> bool:
+        """Whether the handle came straight out of the front, as a drawer's slides (or a sliding door's)
+        take it: from where the hook held it closed to where it let go it travelled at least
+        `min_travel_m` along the front's normal and at most `max_lateral_ratio` of that along the
+        front. A leaf's handle swings on an arc: after turning θ, its sideways travel is tan(θ/2) of
+        its travel out (0.25 at 0.5 rad)."""
+        if self.hook_released is None or self.handle_normal is None:
+            return False
+        dx = self.hook_released[0] - self.hook_closed[0]
+        dy = self.hook_released[1] - self.hook_closed[1]
+        nx, ny = self.handle_normal
+        out = dx * nx + dy * ny  # s_out = Δ·n
+        side = abs(dy * nx - dx * ny)  # s_side = |Δ × n|
+        return abs(out) >= min_travel_m and side <= max_lateral_ratio * abs(out)
+
+    def handle_released(self) -> tuple[float, float, float] | None:
+        """Where the handle was when the hook let go: the closed handle point moved as the hook moved,
+        h_released = h_closed + (k_released - k_closed), resetter frame; None when not recorded."""
+        if self.hook_released is None or self.handle_closed is None:
+            return None
+        return (
+            self.handle_closed[0] + self.hook_released[0] - self.hook_closed[0],
+            self.handle_closed[1] + self.hook_released[1] - self.hook_closed[1],
+            self.handle_closed[2] + self.hook_released[2] - self.hook_closed[2],
+        )
 
 
 # How an object that may be open was closed again: by the scripted routine, by the operator (asked

@@ -621,6 +621,10 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
             "grasp_offset": list(plan.grasp_offset),
             "view_distance": plan.view_distance,
         }
+        for name in ("handle_closed", "handle_normal", "hook_released"):
+            value = getattr(plan, name)
+            if value is not None:  # absent: the format of before
+                body["close_plan"][name] = list(value)
     return body
 
 
@@ -644,7 +648,14 @@ def _close_plan_from_json(c: dict[str, Any] | None) -> ClosePlan | None:
         hook_closed=tuple(float(v) for v in c["hook_closed"]),  # type: ignore[arg-type]
         grasp_offset=tuple(float(v) for v in c["grasp_offset"]),  # type: ignore[arg-type]
         view_distance=float(c["view_distance"]),
+        handle_closed=_floats(c.get("handle_closed")),  # type: ignore[arg-type]
+        handle_normal=_floats(c.get("handle_normal")),  # type: ignore[arg-type]
+        hook_released=_floats(c.get("hook_released")),  # type: ignore[arg-type]
     )
+
+
+def _floats(values: Any) -> tuple[float, ...] | None:
+    return None if values is None else tuple(float(v) for v in values)
 
 
 def _pose(values: Any) -> Pose2D:

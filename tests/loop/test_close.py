@@ -245,3 +245,86 @@ def test_a_trip_that_left_the_object_shut_needs_no_close(rig: Rig) -> None:
     assert record.reward == -1
     assert record.close is None  # asked (the joint state here), it read closed
     assert rig.sim.closes == 0
+
+
+# ---- a slide's close: the handle where the hook let go, when it came straight out
+
+
+def _plan(released: tuple[float, float, float] | None) -> ClosePlan:
+    return ClosePlan(
+        hook_closed=(1.0, 0.0, 0.9),
+        grasp_offset=(0.0, 0.0, 0.0),
+        handle_closed=(1.02, 0.0, 0.88),
+        handle_normal=(-1.0, 0.0),  # the front faces the robot, which stands at -x
+        hook_released=released,
+    )
+
+
+def test_a_pull_straight_out_of_the_front_is_a_slide_and_an_arc_is_not() -> None:
+    assert _plan((0.6, 0.01, 0.9)).pulled_straight(0.1, 0.06)  # 0.4 m out, 1 cm aside
+    leaf = 0.5  # rad: a 0.6 m leaf hinged at y = -0.6 turned by 0.5 rad moves its handle on an arc
+    arc = (1.0 - 0.6 * np.sin(leaf), -0.6 + 0.6 * np.cos(leaf), 0.9)
+    assert not _plan(arc).pulled_straight(0.1, 0.06)  # aside tan(0.25) = 0.26 of out
+    assert not _plan((0.97, 0.0, 0.9)).pulled_straight(0.1, 0.06)  # 3 cm: it hardly moved
+    assert not _plan(None).pulled_straight(0.1, 0.06)  # a record from before, or a trip mid-pull
+    assert _plan((0.6, 0.01, 0.9)).handle_released() == pytest.approx((0.62, 0.01, 0.88))
+
+
+def test_the_close_plan_keeps_the_seen_handle_and_where_the_hook_let_go_in_the_resetter_frame() -> None:
+    seen = GraspTarget((0.6, 0.8, 0.9), (-1.0, 0.0, 0.0), "test")
+    plan = close_plan(Pose2D(1.0, 2.0, np.pi / 2), (0.5, 0.1, 0.9), (0.0, 0.2, -0.1), seen, (0.2, 0.1, 0.9))
+    assert plan.handle_closed == pytest.approx((0.2, 2.6, 0.9))
+    assert plan.handle_normal == pytest.approx((0.0, -1.0))
+    assert plan.hook_released == pytest.approx((0.9, 2.2, 0.9))
+    assert plan.pulled_straight(0.1, 0.06)
+
+
+class _SlideExecutor(FakeExecutor):
+    """Pulls the handle 0.3 m straight out (a drawer): where the hook let go is on the grasp's line."""
+
+    def __init__(self, rig: Rig) -> None:
+        super().__init__(rig.world)
+        self.close_targets: list[GraspTarget] = []
+        self.faced = 0
+
+    def execute(self, robot, action, target):  # type: ignore[no-untyped-def]
+        result = super().execute(robot, action, target)
+        return dataclasses.replace(result, hook_at_release=(0.4, 0.0, 0.95))
+
+    def face(self, robot, target, offset, distance):  # type: ignore[no-untyped-def]
+        self.faced += 1
+        return super().face(robot, target, offset, distance)
+
+    def close_object(self, robot, plan, target, resetter):  # type: ignore[no-untyped-def]
+        self.close_targets.append(target)
+        return super().close_object(robot, plan, target, resetter)
+
+
+def test_a_slide_is_closed_from_where_the_hook_let_go_without_looking_for_its_handle(rig: Rig) -> None:
+    executor = _SlideExecutor(rig)
+    rig.loop.steps.executor = executor
+    rig.loop.run()
+    successes = [r for r in _records(rig) if r.reward == 1]
+    assert successes
+    assert executor.faced == 0  # no look, no facing the leaf: the handle's place is known
+    for record, target in zip(successes, executor.close_targets, strict=True):
+        assert record.close is not None
+        assert (record.close.method, record.close.scripted_ok) == ("scripted", True)
+        assert target.source == "retrace"
+        # The fake resetter returns the base to the trial's start, so the handle seen at (0.7, 0, 0.95)
+        # and pulled 0.3 m out is at (0.4, 0, 0.95) from there.
+        assert target.p_base == pytest.approx((0.4, 0.0, 0.95), abs=1e-6)
+        assert target.n_base == pytest.approx((-1.0, 0.0, 0.0))
+        assert any("came straight out" in note for note in record.notes)
+        assert record.close_plan is not None
+        assert record.close_plan.hook_released is not None  # and the store kept it
+
+
+def test_the_slide_close_can_be_turned_off(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run")
+    rig.loop.steps.config = dataclasses.replace(rig.loop.steps.config, close_retrace_max_lateral=0.0)
+    executor = _SlideExecutor(rig)
+    rig.loop.steps.executor = executor
+    rig.loop.run()
+    assert executor.close_targets
+    assert all(t.source == "fake" for t in executor.close_targets)  # perception's open-object target
