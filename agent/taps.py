@@ -78,7 +78,12 @@ class Tap:
     def can_frame(
         self, stamp_ns: int, can_id: int, data: bytes, *, direction: CanDirection, is_extended: bool = False
     ) -> None:
-        """A raw CAN frame on the base's bus, stamped by the kernel."""
+        """A raw CAN frame on the base's bus: received ("rx", stamped with the kernel's receive stamp on
+        the robot's clock, `kernel_stamp_ns`) or sent on the bus ("tx", stamped when the send returned)."""
+
+    def kernel_stream_frame(self, stamp_ns: int, can_id: int, data: bytes) -> None:
+        """The frame handed to the kernel's cyclic stream (CAN_BCM) at a refresh, every period: the
+        kernel sends it on the bus each period until the next refresh."""
 
     def event(self, stamp_ns: int, kind: str, payload: Mapping[str, object]) -> None:
         """Something the agent decided or noticed (a grasp target, a refusal, a trip)."""
@@ -95,6 +100,14 @@ class Tap:
 
 
 NO_TAP = Tap()  # what a device not on a robot taps into: nothing
+
+
+def kernel_stamp_ns(clock_now_ns: int, kernel_wall_s: float) -> int:
+    """A frame's kernel receive stamp (SO_TIMESTAMP: wall-clock seconds, as python-can gives it) on the
+    clock that reads `clock_now_ns` now; never later than now. No stamp (0) is read as now."""
+    if kernel_wall_s <= 0.0:
+        return clock_now_ns
+    return min(clock_now_ns, clock_now_ns - (time.time_ns() - round(kernel_wall_s * 1e9)))
 
 
 class TapHub(Tap):
@@ -176,6 +189,9 @@ class TapHub(Tap):
             "can_frame",
             lambda tap: tap.can_frame(stamp_ns, can_id, data, direction=direction, is_extended=is_extended),
         )
+
+    def kernel_stream_frame(self, stamp_ns: int, can_id: int, data: bytes) -> None:
+        self._each("kernel_stream_frame", lambda tap: tap.kernel_stream_frame(stamp_ns, can_id, data))
 
     def event(self, stamp_ns: int, kind: str, payload: Mapping[str, object]) -> None:
         self._each("event", lambda tap: tap.event(stamp_ns, kind, payload))

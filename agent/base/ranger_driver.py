@@ -51,6 +51,7 @@ from agent.errors import DeviceConnectionError, DeviceError, DeviceTimeoutError,
 from agent.lockfile import FileLock, default_lock_dir, device_lock
 from agent.ranges import bounded, check_ranges, positive
 from agent.safety import SafetyMonitor
+from agent.taps import kernel_stamp_ns
 from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D
 
 log = logging.getLogger(__name__)
@@ -956,6 +957,7 @@ class RangerBase(MobileBase):
         if stream.restarts != restarts:
             self._count("kernel_stream_restarts")
         self._count("frames_sent")
+        self.tap.kernel_stream_frame(self.clock.now_ns(), frame.can_id, frame.data)
         log.log(TRACE, "kernel stream %03X#%s", frame.can_id, frame.data.hex())
         return True
 
@@ -995,6 +997,7 @@ class RangerBase(MobileBase):
                 else:
                     self._consecutive_send_failures = 0
                     self._count("frames_sent")
+                    self.tap.can_frame(self.clock.now_ns(), frame.can_id, frame.data, direction="tx")
                     log.log(TRACE, "sent %03X#%s", frame.can_id, frame.data.hex())
                     return True
         return False
@@ -1066,6 +1069,14 @@ class RangerBase(MobileBase):
             except Exception:  # one frame that breaks the decoder's caller must not end reception
                 self._count("thread_errors")
                 log.exception("Ranger receive: unexpected error on frame 0x%03X; dropped", msg.arbitration_id)
+            # After the frame is decoded, so the tap delays neither its wall read nor its state.
+            self.tap.can_frame(
+                kernel_stamp_ns(self.clock.now_ns(), msg.timestamp),
+                msg.arbitration_id,
+                bytes(msg.data),  # python-can's is a bytearray
+                direction="rx",
+                is_extended=msg.is_extended_id,
+            )
 
     def _on_bus_failure(self, reason: str) -> None:
         log.warning("CAN bus failed (%s): command stream stopped, reconnecting", reason)

@@ -19,7 +19,9 @@ from rosbags.typesys.store import Typestore
 # both as text). CAN frames and arm commands get typed fields: they are streams to plot and replay.
 CUSTOM_MSGS = {
     "owmm_msgs/msg/CanFrame": """
-# One raw frame on the base's CAN bus; header.stamp is the kernel's stamp (SO_TIMESTAMP).
+# One raw frame on the base's CAN bus. header.stamp, on the agent's clock: received, the kernel's
+# receive stamp (SO_TIMESTAMP); sent, when the send returned. header.frame_id: "can" (on the bus), or
+# "can_bcm" (the content handed to the kernel's cyclic stream, which sends it every period from then).
 std_msgs/Header header
 uint32 id
 bool is_extended
@@ -216,9 +218,11 @@ def arm_command(
     )
 
 
-def can_frame(stamp_ns: int, can_id: int, data: bytes, *, is_tx: bool, is_extended: bool) -> Any:
+def can_frame(
+    stamp_ns: int, can_id: int, data: bytes, *, is_tx: bool, is_extended: bool, frame_id: str = "can"
+) -> Any:
     return _cls("owmm_msgs/msg/CanFrame")(
-        header=header(stamp_ns, "can"),
+        header=header(stamp_ns, frame_id),
         id=can_id,
         is_extended=is_extended,
         is_tx=is_tx,

@@ -95,6 +95,7 @@ class FlightRecorder(Tap, Lifecycle):
         self._last_frame_seq = -1
         self._last_wheel_ns = -1
         self._last_vo_ns = -1
+        self._kernel_stream: dict[int, bytes] = {}  # the content last recorded per id (tx thread only)
         self._run_dir: Path | None = None
         self._thresholds_a: tuple[float, ...] | None = None
 
@@ -134,6 +135,7 @@ class FlightRecorder(Tap, Lifecycle):
         if self._thresholds_a is not None:  # what `owmm replay` re-runs the safety monitor with
             custom["owmm.current_thresholds_a"] = json.dumps(list(self._thresholds_a))
         self._last_frame_seq = self._last_wheel_ns = self._last_vo_ns = -1
+        self._kernel_stream = {}  # every bag starts with the stream's content
         self._queue.put(_Open(folder / f"{run_id}-trial-{trial_index:06d}", custom, stamp_ns))
         self._recording = True
         self.event(stamp_ns, "trial_started", {"run_id": run_id, "trial_index": trial_index})
@@ -321,6 +323,18 @@ class FlightRecorder(Tap, Lifecycle):
             stamp_ns,
             "/can/frames",
             lambda: m.can_frame(stamp_ns, can_id, payload, is_tx=direction == "tx", is_extended=is_extended),
+        )
+
+    def kernel_stream_frame(self, stamp_ns: int, can_id: int, data: bytes) -> None:
+        # Refreshed every period with mostly the same content: a change is what the bus will carry.
+        payload = bytes(data)
+        if self._kernel_stream.get(can_id) == payload or not self._recording:
+            return
+        self._kernel_stream[can_id] = payload
+        self._put(
+            stamp_ns,
+            "/can/frames",
+            lambda: m.can_frame(stamp_ns, can_id, payload, is_tx=True, is_extended=False, frame_id="can_bcm"),
         )
 
     def event(self, stamp_ns: int, kind: str, payload: Mapping[str, object]) -> None:
