@@ -301,6 +301,7 @@ class _SlideExecutor(FakeExecutor):
 
 
 def test_a_slide_is_closed_from_where_the_hook_let_go_without_looking_for_its_handle(rig: Rig) -> None:
+    rig.loop.steps.config = dataclasses.replace(rig.loop.steps.config, close_retrace_max_lateral=0.1)
     executor = _SlideExecutor(rig)
     rig.loop.steps.executor = executor
     rig.loop.run()
@@ -320,9 +321,9 @@ def test_a_slide_is_closed_from_where_the_hook_let_go_without_looking_for_its_ha
         assert record.close_plan.hook_released is not None  # and the store kept it
 
 
-def test_the_slide_close_can_be_turned_off(tmp_path: Path) -> None:
+def test_the_slide_close_is_off_by_default(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    rig.loop.steps.config = dataclasses.replace(rig.loop.steps.config, close_retrace_max_lateral=0.0)
+    assert rig.loop.steps.config.close_retrace_max_lateral == 0.0
     executor = _SlideExecutor(rig)
     rig.loop.steps.executor = executor
     rig.loop.run()
