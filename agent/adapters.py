@@ -16,9 +16,10 @@ import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.camera.interface import RGBDFrame
 from agent.episodes import Episode
@@ -211,9 +212,27 @@ class EvalTrial:
     close: CloseReport | None = None
 
 
+class EvaluatedPolicy(Protocol):
+    """What an evaluation asks of a policy: `LoopPolicy`, or a fixed one (agent.policy.knn)."""
+
+    @property
+    def version(self) -> int: ...
+
+    def sample(
+        self,
+        image_rgb: npt.NDArray[np.uint8],
+        image_depth_m: npt.NDArray[np.float32] | None,
+        rng: np.random.Generator,
+    ) -> SampledAction: ...
+
+    def act_greedy(
+        self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None
+    ) -> SampledAction: ...
+
+
 def evaluate_policy(
     robot: Robot,
-    policy: LoopPolicy,
+    policy: EvaluatedPolicy,
     *,
     config: AgentConfig,
     reward_source: RewardSource,
