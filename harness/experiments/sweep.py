@@ -211,7 +211,8 @@ def grid(
     options: Sequence[SweepOption],
     scale: CellScale,
 ) -> list[CellSpec]:
-    """Every cell, seed-major (so cells sharing a seed's demos and BC come close together)."""
+    """Every cell, option-major: the first cells at once are other seeds (each building its own demos
+    and BC) rather than the options of one seed waiting on the same cache; later options reuse it."""
     bad = [s for s in object_sets if s not in OBJECT_SETS]
     if bad:
         raise SweepError(f"object set {bad[0]!r}: expected one of {list(OBJECT_SETS)}")
@@ -222,9 +223,9 @@ def grid(
         raise SweepError(f"seeds {list(seeds)}: expected one or more distinct seeds")
     return [
         CellSpec(sweep_dir=sweep_dir, seed=seed, object_set=s, option=o, scale=scale)
-        for seed in seeds
-        for s in object_sets
         for o in options
+        for s in object_sets
+        for seed in seeds
     ]
 
 
