@@ -552,9 +552,12 @@ def _constant(
     return lambda: (policy, executor)
 
 
-def _cell_in_worker(spec: CellSpec) -> dict[str, Any]:
+CellFunction = Callable[[CellSpec], dict[str, Any]]
+
+
+def _cell_in_worker(spec: CellSpec, cell: CellFunction | None = None) -> dict[str, Any]:
     quiet_worker()
-    return run_cell(spec)
+    return (cell or run_cell)(spec)
 
 
 # ---- the sweep ----------------------------------------------------------------------------------------
@@ -591,18 +594,23 @@ def finished(spec: CellSpec) -> bool:
 
 
 def claim_folder(cells: Sequence[CellSpec]) -> None:
-    """Write sweep.json, or check that the folder's holds the same grid (a resume)."""
+    """Write sweep.json, or check that the folder's holds the same grid (a resume). More seeds may be
+    added to a sweep (its cells are independent): sweep.json then lists every seed asked for so far."""
     sweep_dir = cells[0].sweep_dir
     path = sweep_dir / "sweep.json"
     wanted = grid_record(cells)
     if path.exists():
         had = json.loads(path.read_text())
-        if had != wanted:
-            changed = sorted(k for k in wanted.keys() | had.keys() if had.get(k) != wanted.get(k))
+        changed = sorted(
+            k for k in wanted.keys() | had.keys() if k != "seeds" and had.get(k) != wanted.get(k)
+        )
+        if changed:
             raise SweepError(
                 f"{sweep_dir} holds another sweep (it differs in {', '.join(changed)}): name a new --out"
             )
-        return
+        wanted["seeds"] = sorted(set(had.get("seeds", [])) | set(wanted["seeds"]))
+        if wanted == had:
+            return
     atomic_write_bytes(path, json.dumps(wanted, indent=2).encode())
 
 
@@ -631,8 +639,10 @@ def run_cells(
     address: str | None = None,
     workers: int = 2,
     say: Callable[[str], None] = _say,
+    cell: CellFunction | None = None,
 ) -> SweepRun:
-    """Run every cell without a result; each result is written atomically as it comes back."""
+    """Run every cell without a result; each result is written atomically as it comes back. `cell`
+    replaces `run_cell` (a module-level function, for the pool and Ray to import)."""
     claim_folder(cells)
     todo = [c for c in cells if not finished(c)]
     reused = len(cells) - len(todo)
@@ -675,7 +685,7 @@ def run_cells(
             ray.init(address=address, log_to_driver=False)
         try:
             remote = ray.remote(num_cpus=1, max_retries=0)(_cell_in_worker)
-            pending = {remote.remote(spec): spec for spec in todo}
+            pending = {remote.remote(spec, cell): spec for spec in todo}
             while pending:
                 ready, _ = ray.wait(list(pending), num_returns=1)
                 spec = pending.pop(ready[0])
@@ -688,7 +698,7 @@ def run_cells(
     elif todo and chosen == "pool":
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(workers, mp_context=context, max_tasks_per_child=1) as pool:
-            futures = {pool.submit(_cell_in_worker, spec): spec for spec in todo}
+            futures = {pool.submit(_cell_in_worker, spec, cell): spec for spec in todo}
             while futures:
                 ready, _ = wait(list(futures), return_when=FIRST_COMPLETED)
                 for future in ready:
@@ -700,7 +710,7 @@ def run_cells(
     elif todo:
         for spec in todo:
             try:
-                report(spec, run_cell(spec), None)
+                report(spec, (cell or run_cell)(spec), None)
             except Exception as err:
                 report(spec, None, f"{type(err).__name__}: {err}")
     if tty:

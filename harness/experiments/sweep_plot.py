@@ -51,7 +51,7 @@ def plot_sweep(summary: Summary, path: Path) -> Path:
     left.set_ylim(-5, 105)
     left.set_title(f"success per option, mean over seed x object set, {level} t interval", fontsize=9)
     left.grid(alpha=0.3)
-    if summary.options:
+    if left.get_legend_handles_labels()[0]:
         left.legend(fontsize=7)
     contrasts = [c for c in summary.contrasts if c.category == ALL]
     for n, c in enumerate(contrasts):
