@@ -736,6 +736,19 @@ def summarise_folder(cells: Sequence[CellSpec], *, confidence: float = 0.95) -> 
     summary = summarise(results, options=options, methods=methods, confidence=confidence)
     missing = [c.cell_id for c in cells if not finished(c)]
     text = format_summary(summary)
+    record = summary_record(summary)
+    sets = list(dict.fromkeys(c.object_set for c in cells))
+    if len(sets) > 1:  # and each object set on its own (units of that set only)
+        record["by_object_set"] = {}
+        for name in sets:
+            part = summarise(
+                [r for r in results if r.object_set == name],
+                options=options,
+                methods=methods,
+                confidence=confidence,
+            )
+            text += f"\n\nobject set {name} alone\n" + format_summary(part)
+            record["by_object_set"][name] = summary_record(part)
     text = (
         f"{len(results)} of {len(cells)} cells finished"
         + (f" (missing: {', '.join(missing)})" if missing else "")
@@ -743,7 +756,7 @@ def summarise_folder(cells: Sequence[CellSpec], *, confidence: float = 0.95) -> 
         + text
     )
     atomic_write_bytes(sweep_dir / "summary.txt", (text + "\n").encode())
-    atomic_write_bytes(sweep_dir / "summary.json", json.dumps(summary_record(summary), indent=2).encode())
+    atomic_write_bytes(sweep_dir / "summary.json", json.dumps(record, indent=2).encode())
     if results:
         plot_sweep(summary, sweep_dir / "sweep.png")
     return summary, text

@@ -144,3 +144,18 @@ def test_a_real_cell_runs_through_ray_with_both_knn_baselines(tmp_path: Path) ->
     _summary, text = summarise_folder(cells)
     assert "knn_closed - bc [paper]" in text
     assert (tmp_path / "sweep.png").stat().st_size > 0
+
+
+@pytest.mark.unit
+def test_a_sweep_of_two_object_sets_is_summarised_over_both_and_for_each(tmp_path: Path) -> None:
+    options = [load_option(n, base={}, methods=["bc"]) for n in ("base", "other")]
+    cells = grid(tmp_path, seeds=[0, 1], object_sets=["catalogue", "openworld"], options=options, scale=TINY)
+    run_cells(cells, backend="serial", cell=fake_cell, say=lambda _: None)
+    _, text = summarise_folder(cells)
+    overall, catalogue, openworld = text.split("\n\nobject set ")
+    assert "base          bc          all       4" in overall
+    assert catalogue.startswith("catalogue alone")
+    assert openworld.startswith("openworld alone")
+    assert "base          bc          all       2" in openworld
+    body = json.loads((tmp_path / "summary.json").read_text())
+    assert set(body["by_object_set"]) == {"catalogue", "openworld"}
