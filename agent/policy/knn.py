@@ -29,14 +29,12 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.episodes import Episode
-from agent.errors import ConfigError, DataError, SafetyTripError
-from agent.loop.protocols import ExecutionResult
+from agent.errors import ConfigError, DataError
 from agent.primitives.config import PrimitiveConfig
 from agent.primitives.executor import PrimitiveExecutor
 from agent.robot import Robot
-from agent.safety import SafetyEvent
-from agent.trials.record import GRASP_PHASE, PhaseTiming, SampledAction, step_phase
-from agent.types import GraspTarget, PrimitiveType
+from agent.trials.record import PhaseTiming, SampledAction, step_phase
+from agent.types import PrimitiveType
 
 log = logging.getLogger(__name__)
 
@@ -278,39 +276,20 @@ class ClosedLoopKNNExecutor(PrimitiveExecutor):
         self.frame_timeout_s = frame_timeout_s
         self.history: list[ExecutedStep] = []
 
-    def execute(self, robot: Robot, action: SampledAction, target: GraspTarget) -> ExecutionResult:
-        timings: list[PhaseTiming] = []
-        notes: list[str] = []
-        hook_at_grasp: tuple[float, float, float] | None = None
-        tripped: SafetyEvent | None = None
+    def run_steps(
+        self, robot: Robot, action: SampledAction, timings: list[PhaseTiming], notes: list[str]
+    ) -> None:
+        """After the grasp, each step from the demonstration nearest a fresh frame; `history` says which."""
         self.history = []
-        try:
-            origin = robot.base.wheel_odometry().pose
+        for step in range(self.index.steps):
+            frame = robot.camera.async_read(self.frame_timeout_s)
+            demo = self.index.match(step, frame.rgb)
+            episode = self.index.demos[demo].episode
+            kind, c = episode.types[step], episode.params[step]
+            self.history.append(ExecutedStep(step=step, kind=kind, param=c, demo=demo))
+            notes.append(f"knn closed loop: step {step + 1} {kind.name} {c:+.2f} from demo {demo}")
             start = robot.clock.now_s()
-            grasped = self.grasp(robot, target, action.grasp_offset)
-            moved = robot.base.wheel_odometry().pose.relative_to(origin)
-            hook_at_grasp = moved.apply(self.hook_in_base(robot))
-            timings.append(PhaseTiming(GRASP_PHASE, robot.clock.now_s() - start))
-            if not grasped:
-                notes.append("grasp did not converge")
-            for step in range(self.index.steps):
-                frame = robot.camera.async_read(self.frame_timeout_s)
-                demo = self.index.match(step, frame.rgb)
-                episode = self.index.demos[demo].episode
-                kind, c = episode.types[step], episode.params[step]
-                self.history.append(ExecutedStep(step=step, kind=kind, param=c, demo=demo))
-                notes.append(f"knn closed loop: step {step + 1} {kind.name} {c:+.2f} from demo {demo}")
-                start = robot.clock.now_s()
-                self.run_primitive(robot, kind, c)
-                timings.append(PhaseTiming(step_phase(kind), robot.clock.now_s() - start))
-                if len(episode.types) == step + 1:  # the demonstration replayed last ends here
-                    break
-        except SafetyTripError:
-            robot.stop_all()
-            log.info("closed-loop replay cut short by a safety trip")
-            tripped = robot.safety.event
-        finally:
-            robot.stop_all()
-        return ExecutionResult(
-            safety_event=tripped, timings=tuple(timings), notes=tuple(notes), hook_at_grasp=hook_at_grasp
-        )
+            self.run_primitive(robot, kind, c)
+            timings.append(PhaseTiming(step_phase(kind), robot.clock.now_s() - start))
+            if len(episode.types) == step + 1:  # the demonstration replayed last ends here
+                break

@@ -63,10 +63,7 @@ class PrimitiveExecutor:
             timings.append(PhaseTiming(GRASP_PHASE, robot.clock.now_s() - start))
             if not grasped:
                 notes.append("grasp did not converge")
-            for kind, c in zip(action.types, action.params, strict=True):
-                start = robot.clock.now_s()
-                self.run_primitive(robot, kind, c)
-                timings.append(PhaseTiming(step_phase(kind), robot.clock.now_s() - start))
+            self.run_steps(robot, action, timings, notes)
             moved = robot.base.wheel_odometry().pose.relative_to(origin)
             hook_at_release = moved.apply(self.hook_in_base(robot))
         except SafetyTripError:
@@ -82,6 +79,16 @@ class PrimitiveExecutor:
             hook_at_grasp=hook_at_grasp,
             hook_at_release=hook_at_release,
         )
+
+    def run_steps(
+        self, robot: Robot, action: SampledAction, timings: list[PhaseTiming], notes: list[str]
+    ) -> None:
+        """The constrained primitives after the grasp: the action's own, in order. A subclass may choose
+        each step as it goes (agent.policy.knn's closed-loop replay); a trip raises `SafetyTripError`."""
+        for kind, c in zip(action.types, action.params, strict=True):
+            start = robot.clock.now_s()
+            self.run_primitive(robot, kind, c)
+            timings.append(PhaseTiming(step_phase(kind), robot.clock.now_s() - start))
 
     def hook_in_base(self, robot: Robot) -> tuple[float, float, float]:
         """The hook's position in the mobile base frame: arm mount ⊕ the arm's reported TCP."""
