@@ -26,7 +26,7 @@ from agent.episodes import Episode
 from agent.errors import ConfigError, DataError
 from agent.loop import AdaptationLoop, ConsecutiveFailuresError, LoopProgress, PrivilegedGraspTargets
 from agent.loop.config import policy_rng, start_pose_for
-from agent.loop.protocols import Executor, GraspTargetSource, Resetter
+from agent.loop.protocols import Executor, GraspTargetSource, Resetter, SamplingPolicy
 from agent.loop.trial import NotRun, TrialSteps
 from agent.odometry.config import OdometryConfig
 from agent.odometry.fused import FusedOdometry
@@ -212,18 +212,8 @@ class EvalTrial:
     close: CloseReport | None = None
 
 
-class EvaluatedPolicy(Protocol):
+class EvaluatedPolicy(SamplingPolicy, Protocol):
     """What an evaluation asks of a policy: `LoopPolicy`, or a fixed one (agent.policy.knn)."""
-
-    @property
-    def version(self) -> int: ...
-
-    def sample(
-        self,
-        image_rgb: npt.NDArray[np.uint8],
-        image_depth_m: npt.NDArray[np.float32] | None,
-        rng: np.random.Generator,
-    ) -> SampledAction: ...
 
     def act_greedy(
         self, image_rgb: npt.NDArray[np.uint8], image_depth_m: npt.NDArray[np.float32] | None

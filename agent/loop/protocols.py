@@ -42,7 +42,9 @@ from agent.trials.record import ClosePlan, PhaseTiming, ResetReport, SampledActi
 from agent.types import GraspTarget, Pose2D
 
 
-class Policy(Protocol):
+class SamplingPolicy(Protocol):
+    """A policy a trial can run: its version and a draw from it."""
+
     @property
     def version(self) -> int: ...
 
@@ -52,6 +54,10 @@ class Policy(Protocol):
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
     ) -> SampledAction: ...
+
+
+class Policy(SamplingPolicy, Protocol):
+    """The policy the adaptation loop learns: it updates, and its versions are saved and loaded."""
 
     def update(self, trials: Sequence[TrialRecord]) -> int: ...
 
