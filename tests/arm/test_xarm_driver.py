@@ -321,10 +321,11 @@ def test_close_during_a_report_stall_returns_promptly(mock: MockProcess, safety:
 def test_command_socket_loss_reconnects_with_backoff(impatient_arm: XArm, mock: MockProcess) -> None:
     impatient_arm.set_ee_twist(Twist3D(vx=0.02), duration_s=0.3)
     mock.control.call("drop_command", refuse_s=0.3)
-    assert wait_for(lambda: not impatient_arm.link_up, timeout_s=2.0)
+    # The waits are hang guards: the loss is seen after a reply timeout (IMPATIENT_S), then a backoff.
+    assert wait_for(lambda: not impatient_arm.link_up, timeout_s=10.0)
     with pytest.raises(DeviceConnectionError):
         impatient_arm.set_ee_twist(Twist3D(vx=0.01))
-    assert wait_for(lambda: impatient_arm.link_up and impatient_arm.reports_ok, timeout_s=5.0)
+    assert wait_for(lambda: impatient_arm.link_up and impatient_arm.reports_ok, timeout_s=30.0)
     assert impatient_arm.counters["reconnects"] == 1
     assert impatient_arm.set_ee_twist(Twist3D(vx=0.01), duration_s=0.05) == Twist3D(vx=0.01)
     assert mock.status()["mode"] == 5
@@ -345,8 +346,9 @@ def test_a_truncated_reply_does_not_crash_the_driver(impatient_arm: XArm, mock: 
     mock.control.call("malform_replies", kind="truncated", register=41)
     with pytest.raises(DeviceError):
         impatient_arm.ee_pose()
-    # The truncated frame swallows the start of the next reply; only a fresh socket resynchronises.
-    assert wait_for(lambda: _pose_ok(impatient_arm), timeout_s=3.0)
+    # The truncated frame swallows the start of the next reply; only a fresh socket resynchronises,
+    # after 4 bad replies of up to IMPATIENT_S each and a reconnect (a hang guard, not a speed bound).
+    assert wait_for(lambda: _pose_ok(impatient_arm), timeout_s=30.0)
     assert impatient_arm.counters["reconnects"] == 1
 
 

@@ -29,9 +29,13 @@ def _bag_frames(path: Path) -> list:  # type: ignore[type-arg]
     )
 
 
-def test_the_committed_fixtures_stay_under_two_megabytes() -> None:
-    total = sum(p.stat().st_size for p in FIXTURES.rglob("*") if p.is_file() and "__pycache__" not in p.parts)
-    assert total < 2_000_000
+def test_the_committed_sensor_fixtures_stay_under_two_megabytes_and_all_fixtures_under_20_mib() -> None:
+    # The recorded sessions (harness/fixtures/recorded, tests/replay) are the bulk; issue 23's budget
+    # is 20 MiB for every fixture together.
+    files = [p for p in FIXTURES.rglob("*") if p.is_file() and "__pycache__" not in p.parts]
+    sensors = [p for p in files if "recorded" not in p.relative_to(FIXTURES).parts]
+    assert sum(p.stat().st_size for p in sensors) < 2_000_000
+    assert sum(p.stat().st_size for p in files) < 20 * 2**20
 
 
 def test_the_committed_bag_holds_four_d435_like_frames_of_the_door() -> None:
