@@ -79,7 +79,8 @@ class Tap:
         self, stamp_ns: int, can_id: int, data: bytes, *, direction: CanDirection, is_extended: bool = False
     ) -> None:
         """A raw CAN frame on the base's bus: received ("rx", stamped with the kernel's receive stamp on
-        the robot's clock, `kernel_stamp_ns`) or sent on the bus ("tx", stamped when the send returned)."""
+        the robot's clock, `agent.base.frame_time`) or sent on the bus ("tx", stamped when the send
+        returned)."""
 
     def kernel_stream_frame(self, stamp_ns: int, can_id: int, data: bytes) -> None:
         """The frame handed to the kernel's cyclic stream (CAN_BCM) at a refresh, every period: the
@@ -100,14 +101,6 @@ class Tap:
 
 
 NO_TAP = Tap()  # what a device not on a robot taps into: nothing
-
-
-def kernel_stamp_ns(clock_now_ns: int, kernel_wall_s: float) -> int:
-    """A frame's kernel receive stamp (SO_TIMESTAMP: wall-clock seconds, as python-can gives it) on the
-    clock that reads `clock_now_ns` now; never later than now. No stamp (0) is read as now."""
-    if kernel_wall_s <= 0.0:
-        return clock_now_ns
-    return min(clock_now_ns, clock_now_ns - (time.time_ns() - round(kernel_wall_s * 1e9)))
 
 
 class TapHub(Tap):

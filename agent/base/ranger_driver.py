@@ -51,7 +51,6 @@ from agent.errors import DeviceConnectionError, DeviceError, DeviceTimeoutError,
 from agent.lockfile import FileLock, default_lock_dir, device_lock
 from agent.ranges import bounded, check_ranges, positive
 from agent.safety import SafetyMonitor
-from agent.taps import kernel_stamp_ns
 from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D
 
 log = logging.getLogger(__name__)
@@ -1063,15 +1062,23 @@ class RangerBase(MobileBase):
             if msg is None:
                 continue
             read_ns = self.clock.now_ns()  # the Clock first: a preemption before the wall read ages it
+            read_wall_ns = time.time_ns()
             try:
-                if self._ingest(msg, read_ns, time.time_ns()):
+                if self._ingest(msg, read_ns, read_wall_ns):
                     backoff = self.config.reconnect_backoff
             except Exception:  # one frame that breaks the decoder's caller must not end reception
                 self._count("thread_errors")
                 log.exception("Ranger receive: unexpected error on frame 0x%03X; dropped", msg.arbitration_id)
-            # After the frame is decoded, so the tap delays neither its wall read nor its state.
+            # After the frame is decoded, so the tap delays neither its reads nor its state; stamped by
+            # the same reads and mapping as the decoder's (the kernel's receive time on the Clock).
+            when = frame_time(
+                msg.timestamp,
+                read_clock_ns=read_ns,
+                read_wall_ns=read_wall_ns,
+                max_age_ns=self._max_bus_stamp_age_ns,
+            )
             self.tap.can_frame(
-                kernel_stamp_ns(self.clock.now_ns(), msg.timestamp),
+                when.stamp_ns,
                 msg.arbitration_id,
                 bytes(msg.data),  # python-can's is a bytearray
                 direction="rx",

@@ -6,7 +6,6 @@ part is the recorder's call alone)."""
 from __future__ import annotations
 
 import itertools
-import time
 from pathlib import Path
 
 import can
@@ -16,11 +15,10 @@ from rosbags.rosbag2 import Reader
 from agent.base import ranger_codec as rc
 from agent.base.interface import BaseLimits
 from agent.base.ranger_driver import RangerBase, RangerConfig, receive_filters
-from agent.clock import Clock
 from agent.recorder.config import RecorderConfig
 from agent.recorder.messages import typestore
 from agent.recorder.recorder import FlightRecorder
-from agent.taps import TapHub, kernel_stamp_ns
+from agent.taps import TapHub
 from agent.types import BodyTwist
 from firmware_shims.ranger.emulator import EmulatorConfig, RangerEmulator
 from tests.trials.factory import make_record
@@ -134,27 +132,3 @@ def test_the_kernel_stream_s_content_is_recorded_when_it_changes_and_again_in_ea
             (260, stop, "can_bcm"),
         ]
         assert all(f[2] and f[0] == rc.ID_MOTION_COMMAND for _, f, _ in recorded)
-
-
-class _FixedClock(Clock):
-    def __init__(self, now_ns: int) -> None:
-        self.now = now_ns
-
-    def now_ns(self) -> int:
-        return self.now
-
-    def sleep(self, seconds: float) -> None:
-        self.now += round(seconds * 1e9)
-
-
-def test_a_kernel_stamp_is_carried_to_the_clock_by_its_age_and_is_never_later_than_now() -> None:
-    now_ns = 5_000_000_000
-    age_ns = 40_000_000
-    before = time.time_ns()
-    stamp = kernel_stamp_ns(now_ns, (before - age_ns) / 1e9)
-    after = time.time_ns()
-    # The age is measured against the wall clock at the call: at least age_ns, at most that plus the
-    # call's own time (and the float's rounding, under a microsecond).
-    assert now_ns - age_ns - (after - before) - 1_000 <= stamp <= now_ns - age_ns + 1_000
-    assert kernel_stamp_ns(now_ns, (time.time_ns() + 10**9) / 1e9) == now_ns  # a future stamp: now
-    assert kernel_stamp_ns(now_ns, 0.0) == now_ns  # no stamp
