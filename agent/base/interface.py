@@ -23,6 +23,12 @@ from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D
 # spec's 2.6 m/s "max" is the brochure's, above what any driver of the RM2 sends.
 RANGER_MAX_LINEAR = 1.5  # m/s
 RANGER_MAX_ANGULAR = 4.8  # rad/s
+
+# "At rest": a creep, not a motion; below these the servos that wait for the base to stop (the return to
+# start's settle, the primitives' alignment on late feedback) count it as stopped.
+REST_LINEAR_SPEED = 0.005  # m/s
+REST_ANGULAR_SPEED = 0.01  # rad/s
+
 _RANGER_LINEAR = "Ranger Mini 2: ranger_ros2's 1.5 m/s clamp (firmware limit UNCONFIRMED)"
 _RANGER_ANGULAR = "Ranger Mini 2: ranger_ros2's 4.8 rad/s spin clamp (firmware limit UNCONFIRMED)"
 _NO_ACCEL_FIGURE = "no vendor figure (UNCONFIRMED): 1.5 m/s in 0.75 s, a full turn-rate in 1 s"

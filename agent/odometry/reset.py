@@ -16,7 +16,13 @@ from typing import NamedTuple
 import numpy as np
 
 from agent.base.command_history import CommandHistory
-from agent.base.interface import RANGER_MAX_ANGULAR, RANGER_MAX_LINEAR, MobileBase
+from agent.base.interface import (
+    RANGER_MAX_ANGULAR,
+    RANGER_MAX_LINEAR,
+    REST_ANGULAR_SPEED,
+    REST_LINEAR_SPEED,
+    MobileBase,
+)
 from agent.clock import Clock
 from agent.errors import AgentError, DeviceTimeoutError, StaleDataError
 from agent.odometry.fused import FusedOdometry
@@ -55,8 +61,8 @@ class ResetConfig:
     min_angular_speed: float = positive(0.03, 0.3, "rad/s", _CREEP)
     position_tolerance: float = positive(0.01, 0.1, "m", _TOL)
     yaw_tolerance: float = positive(0.008, 0.1, "rad", _TOL)  # 0.46 deg
-    settle_linear_speed: float = positive(0.005, 0.1, "m/s", _REST)  # "at rest" for the estimate
-    settle_angular_speed: float = positive(0.01, 0.3, "rad/s", _REST)
+    settle_linear_speed: float = positive(REST_LINEAR_SPEED, 0.1, "m/s", _REST)  # "at rest" for the estimate
+    settle_angular_speed: float = positive(REST_ANGULAR_SPEED, 0.3, "rad/s", _REST)
     # on the wheel frames' own stamps: the base's time to come to rest
     settle_timeout_s: float = positive(1.5, 10.0, "s", "the base stops from 1.5 m/s in about a second")
     # ...and on the clock, this much longer for those frames to be read (a loaded machine reads late)

@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.base.command_history import CommandHistory
+from agent.base.interface import REST_ANGULAR_SPEED, REST_LINEAR_SPEED
 from agent.errors import SafetyTripError
 from agent.loop.protocols import ExecutionResult, Resetter
 from agent.primitives.config import PrimitiveConfig
@@ -28,10 +29,6 @@ log = logging.getLogger(__name__)
 
 # The hook's orientation at rest (ready and look poses): approaching straight ahead.
 _FORWARD = approach_frame(np.array([1.0, 0.0, 0.0]))
-
-# "At rest" after an alignment: a creep, not a motion (the return to start's settle_* defaults).
-_REST_LINEAR_SPEED = 0.005  # m/s
-_REST_ANGULAR_SPEED = 0.01  # rad/s
 
 Vec = npt.NDArray[np.float64]
 
@@ -310,8 +307,8 @@ class PrimitiveExecutor:
             t = odom.twist
             if (
                 odom.stamp_ns >= stopped_ns
-                and math.hypot(t.vx, t.vy) < _REST_LINEAR_SPEED
-                and abs(t.wz) < _REST_ANGULAR_SPEED
+                and math.hypot(t.vx, t.vy) < REST_LINEAR_SPEED
+                and abs(t.wz) < REST_ANGULAR_SPEED
             ):
                 return odom.pose
         return None
