@@ -327,8 +327,10 @@ class FlightRecorder(Tap, Lifecycle):
 
     def kernel_stream_frame(self, stamp_ns: int, can_id: int, data: bytes) -> None:
         # Refreshed every period with mostly the same content: a change is what the bus will carry.
+        if not self._recording:
+            return
         payload = bytes(data)
-        if self._kernel_stream.get(can_id) == payload or not self._recording:
+        if self._kernel_stream.get(can_id) == payload:
             return
         self._kernel_stream[can_id] = payload
         self._put(
