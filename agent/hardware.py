@@ -1,7 +1,8 @@
 """The `hardware` robot backend: the real drivers (Ranger over CAN, xArm over TCP, cameras) in one `Robot`.
 
 The same code runs on the robot and in CI, where the firmware shims answer on vcan0 and loopback TCP.
-Registered as `hardware` in the `owmm.robots` entry-point group; `open_hardware_robot` is its factory.
+Registered as `hardware` in the `owmm.robots` entry-point group: `hardware_backend` reads the request's
+hardware file and calls `open_hardware_robot`, which tests and benchmarks call with a config directly.
 """
 
 from __future__ import annotations
@@ -25,17 +26,13 @@ from agent.errors import ConfigError
 from agent.odometry.interface import PoseSource
 from agent.odometry.replay import ReplayPoseSource
 from agent.odometry.t265 import T265Config, T265PoseSource
-from agent.robot import Robot
+from agent.robot import Robot, RobotRequest
 from agent.safety import SafetyMonitor
 
 log = logging.getLogger(__name__)
 
 CameraBackend = Literal["realsense", "replay"]
 VisualOdometryBackend = Literal["t265", "replay", "none"]
-
-# Options the `sim` factory takes that mean nothing to real hardware; accepted so that one caller can
-# open either backend with the same keywords (`object_id`, `seed`), and ignored.
-_SIM_ONLY_OPTIONS = frozenset({"object_id", "seed"})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -136,7 +133,18 @@ def _visual_odometry(selection: VisualOdometrySelection, clock: Clock) -> PoseSo
     return T265PoseSource(selection.t265, clock)
 
 
-def open_hardware_robot(config: HardwareConfig, *, clock: Clock | None = None, **options: object) -> Robot:
+def hardware_backend(request: RobotRequest) -> Robot:
+    """The `hardware` entry of `owmm.robots`: the real robot from `request.hardware_config`.
+
+    The object and the seed mean nothing to real hardware (it has the one object in front of it), so
+    they are not read.
+    """
+    if request.hardware_config is None:
+        raise ConfigError("robot.backend = 'hardware' needs --hardware-config (the hardware TOML file)")
+    return open_hardware_robot(load_hardware_config(request.hardware_config))
+
+
+def open_hardware_robot(config: HardwareConfig, *, clock: Clock | None = None) -> Robot:
     """The (unopened) real robot: one `SafetyMonitor` from the thresholds file shared by base and arm.
 
     A thresholds file whose source says PLACEHOLDER (the repository's, derived from the xArm mock) is a
@@ -145,17 +153,7 @@ def open_hardware_robot(config: HardwareConfig, *, clock: Clock | None = None, *
     Both drivers register their `stop` with the monitor, so a current trip seen on the arm's report
     thread stops the arm and makes the base stream zeros. `clock` defaults to the wall clock (the
     drivers' threads run in real time; a simulated clock makes no sense against real firmware).
-
-    The `sim` factory's signature is `open_sim_robot(*, object_id, seed, **options)`; this one takes
-    the config first. `object_id` and `seed` are accepted and ignored (real hardware has one object:
-    the one in front of it); any other option is a `ConfigError`, so a misspelt option never passes.
     """
-    unknown = sorted(set(options) - _SIM_ONLY_OPTIONS)
-    if unknown:
-        raise ConfigError(
-            f"open_hardware_robot: unknown option {unknown[0]!r}; "
-            f"it takes a HardwareConfig and optionally {sorted(_SIM_ONLY_OPTIONS)} (ignored)"
-        )
     if not isinstance(config, HardwareConfig):
         raise ConfigError(f"open_hardware_robot: expected a HardwareConfig, got {type(config).__name__}")
     thresholds = load_thresholds(config.current_thresholds)
@@ -190,6 +188,7 @@ __all__ = [
     "HardwareConfig",
     "PoseReplayConfig",
     "VisualOdometrySelection",
+    "hardware_backend",
     "load_hardware_config",
     "open_hardware_robot",
 ]

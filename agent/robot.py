@@ -2,7 +2,9 @@
 
 Backends are found by name through the `owmm.robots` entry-point group (python-can's pattern for
 out-of-tree interfaces), so the agent never imports the harness: `sim` is the pybullet robot the
-harness registers, `hardware` is the real drivers below (on the robot, or against the firmware shims).
+harness registers, `hardware` is the real drivers (on the robot, or against the firmware shims).
+Every entry is a `RobotFactory`: it takes one `RobotRequest` and returns the unopened `Robot`, so the
+caller never asks which backend it has.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
+from pathlib import Path
 from typing import Any, Protocol
 
 from agent.arm.interface import Arm
@@ -117,12 +120,38 @@ class Robot(Lifecycle):
         self.arm.stop()
 
 
-RobotFactory = Callable[..., Robot]
+@dataclass(frozen=True, kw_only=True)
+class RobotRequest:
+    """What a robot backend is opened from; each backend reads the fields it needs.
+
+    `object_id` names the object in front of the robot (the simulator builds it; real hardware has the
+    one it stands at and ignores it), `seed` seeds what the backend randomises (the simulated start pose
+    and sensor noise), and `hardware_config` is the hardware backend's TOML file (a backend that needs
+    none refuses one, so a file meant for the robot is never silently unused).
+    """
+
+    object_id: str
+    seed: int
+    hardware_config: Path | None = None
+
+    def __post_init__(self) -> None:
+        if not self.object_id:
+            raise ConfigError("RobotRequest.object_id is empty: name the object in front of the robot")
+        if not 0 <= self.seed < 2**63:
+            raise ConfigError(f"RobotRequest.seed = {self.seed!r}: expected an integer in [0, 2**63)")
+
+
+RobotFactory = Callable[[RobotRequest], Robot]
 
 
 def robot_backends() -> dict[str, str]:
     """Names of the registered robot backends and where they live (`module:function`)."""
     return {ep.name: ep.value for ep in entry_points(group=ROBOTS_GROUP)}
+
+
+def open_backend(name: str, request: RobotRequest) -> Robot:
+    """The unopened robot of backend `name` (`config.robot.backend`), built from `request`."""
+    return load_robot_factory(name)(request)
 
 
 def load_robot_factory(name: str) -> RobotFactory:

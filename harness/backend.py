@@ -1,6 +1,7 @@
 """The simulated robot: the agent's device interfaces over one `SimWorld`, in simulated time.
 
-`open_sim_robot(object_id=..., seed=...)` is the `sim` entry of the `owmm.robots` group. Time moves
+`sim_backend(request)` is the `sim` entry of the `owmm.robots` group; harness code calls
+`open_sim_robot(object_id=..., seed=..., options=...)` directly for the options. Time moves
 only when something calls `SimClock.sleep`, which steps the physics; the arm's joint currents reach
 the safety monitor every report step, so a trip stops the base and arm inside the same sleep.
 """
@@ -21,7 +22,7 @@ from agent.camera.interface import Camera, CameraIntrinsics, RGBDFrame
 from agent.clock import Clock
 from agent.errors import ConfigError, DeviceTimeoutError, StaleDataError
 from agent.odometry.modes import realisable_twist
-from agent.robot import Robot
+from agent.robot import Robot, RobotRequest
 from agent.safety import JointCurrents, SafetyMonitor
 from agent.types import BodyTwist, GraspTarget, Pose2D, Pose3D, Twist3D
 from harness.catalogue import get_object
@@ -331,6 +332,17 @@ def open_sim_robot(
         visual_odometry=vo,
         sim=SimAccess(world),
     )
+
+
+def sim_backend(request: RobotRequest) -> Robot:
+    """The `sim` entry of `owmm.robots`: the simulated robot in front of `request.object_id`, with the
+    default options. A hardware file is refused: it means the caller meant the real robot."""
+    if request.hardware_config is not None:
+        raise ConfigError(
+            f"robot.backend = 'sim' takes no hardware file ({request.hardware_config}); "
+            "set robot.backend = 'hardware' to drive the robot it describes"
+        )
+    return open_sim_robot(object_id=request.object_id, seed=request.seed)
 
 
 def world_of(robot: Robot) -> SimWorld:

@@ -118,7 +118,7 @@ def run_record(args: argparse.Namespace) -> int:
         )
     except ValueError as err:
         raise ConfigError(str(err)) from err
-    check_hardware_config(config, args.hardware_config)
+    check_hardware_config(args.hardware_config)
     if args.events is None and not teleop.device:
         raise ConfigError(
             "no input: name the gamepad's event node ([teleop] device or --device), or --events FILE"

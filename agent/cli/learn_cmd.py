@@ -1,8 +1,8 @@
 """`owmm train-bc`, `owmm adapt`, `owmm eval`: behaviour cloning, practice on one object, evaluation.
 
 A thin shell over `agent.policy.trainer`, `agent.adapters` and `agent.loop`. `open_robot` is the one
-place that opens a robot backend with its arguments: `sim` takes the object and the seed, `hardware`
-its own TOML file (`--hardware-config`).
+place that opens a robot backend: one `RobotRequest` (the object, the seed and `--hardware-config`)
+to whichever `owmm.robots` entry `robot.backend` names.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from agent.episodes import Episode, iter_episodes, load_episode, load_episodes
 from agent.errors import ConfigError, DataError
 from agent.loop import LoopProgress
 from agent.rewards.config import make_reward_source
-from agent.robot import Robot, load_robot_factory
+from agent.robot import Robot, RobotRequest, open_backend
 from agent.service.notify import Notifier, notify_payload
 from agent.service.runlock import RunLock
 from agent.storage import atomic_write_bytes
@@ -102,22 +102,15 @@ def _seed(text: str) -> int:
 
 
 def open_robot(config: AgentConfig, *, object_id: str, hardware_config: Path | None = None) -> Robot:
-    """The unopened robot of `config.robot.backend` with the arguments that backend takes."""
-    backend = config.robot.backend
-    factory = load_robot_factory(backend)
-    if backend == "hardware":
-        if hardware_config is None:
-            raise ConfigError("robot.backend = 'hardware' needs --hardware-config (the hardware TOML file)")
-        # Imported only here: the hardware drivers are not needed to simulate.
-        hardware = importlib.import_module("agent.hardware")
-        return factory(hardware.load_hardware_config(hardware_config))
-    return factory(object_id=object_id, seed=config.robot.seed)
+    """The unopened robot of `config.robot.backend`, through its `owmm.robots` entry point."""
+    request = RobotRequest(object_id=object_id, seed=config.robot.seed, hardware_config=hardware_config)
+    return open_backend(config.robot.backend, request)
 
 
-def check_hardware_config(config: AgentConfig, hardware_config: Path | None) -> None:
-    """Load (and so check) the hardware file up front: a wrong one exits 2 before a lock is taken or a
-    run folder is written. `open_robot` reads it again when the robot is built."""
-    if config.robot.backend == "hardware" and hardware_config is not None:
+def check_hardware_config(hardware_config: Path | None) -> None:
+    """Load (and so check) a named hardware file up front: a wrong one exits 2 before a lock is taken or
+    a run folder is written. The backend reads it again when the robot is built."""
+    if hardware_config is not None:
         importlib.import_module("agent.hardware").load_hardware_config(hardware_config)
 
 
@@ -193,7 +186,7 @@ def demo_counts(episodes: Sequence[Episode]) -> str:
 
 def run_adapt(args: argparse.Namespace) -> int:
     config = _with_overrides(load_config(args.config), args)
-    check_hardware_config(config, args.hardware_config)
+    check_hardware_config(args.hardware_config)
     run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
     if not RUN_ID.fullmatch(run_dir.name):
         raise ConfigError(f"--run-dir {run_dir}: its name is the run id: letters, digits, '.', '_', '-' only")
@@ -308,7 +301,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from agent.policy.trainer import PolicyTrainer  # noqa: PLC0415
 
     config = _with_overrides(load_config(args.config), args)
-    check_hardware_config(config, args.hardware_config)
+    check_hardware_config(args.hardware_config)
     with tempfile.TemporaryDirectory(prefix="owmm-eval-") as scratch:  # the trainer writes nothing there
         trainer = PolicyTrainer(config.policy, config.trainer, Path(scratch))
         trainer.restore(args.checkpoint)

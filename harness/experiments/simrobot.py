@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.robot import Robot, load_robot_factory
+from agent.robot import Robot, RobotRequest, open_backend
 from harness.backend import SimBase
 from harness.odometry_sim import SimulatedVisualOdometry, VisualOdometryErrorParams
 
 
 def open_practice_robot(object_id: str, seed: int, *, visual_odometry: bool = True) -> Robot:
     """An unopened simulated robot in front of `object_id`, through the `owmm.robots` entry point."""
-    robot = load_robot_factory("sim")(object_id=object_id, seed=seed)
+    robot = open_backend("sim", RobotRequest(object_id=object_id, seed=seed))
     if visual_odometry and robot.visual_odometry is None:
         attach_visual_odometry(robot, seed)
     return robot

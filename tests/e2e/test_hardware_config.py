@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tomllib
 from importlib.metadata import EntryPoint
 from pathlib import Path
 
@@ -13,9 +14,10 @@ from agent.camera.realsense import RealSenseCamera
 from agent.camera.replay import ReplayCamera
 from agent.config.loader import from_mapping, load_toml, to_mapping
 from agent.errors import ClosedError, ConfigError
-from agent.hardware import HardwareConfig, load_hardware_config, open_hardware_robot
+from agent.hardware import HardwareConfig, hardware_backend, load_hardware_config, open_hardware_robot
 from agent.odometry.replay import ReplayPoseSource
 from agent.odometry.t265 import T265PoseSource
+from agent.robot import RobotRequest
 from agent.types import BodyTwist
 
 pytestmark = pytest.mark.unit
@@ -85,19 +87,22 @@ def test_both_drivers_hand_their_stop_to_the_shared_monitor() -> None:
     assert robot.safety._stop_hooks == [robot.base.stop, robot.arm.stop]
 
 
-def test_a_misspelt_factory_option_is_refused() -> None:
-    with pytest.raises(ConfigError, match="objct_id"):
-        open_hardware_robot(MEASURED, objct_id="door")
+def test_the_hardware_backend_needs_a_hardware_file() -> None:
+    with pytest.raises(ConfigError, match="needs --hardware-config"):
+        hardware_backend(RobotRequest(object_id="door_0", seed=3))
 
 
-def test_sim_only_options_are_accepted_and_ignored() -> None:
-    robot = open_hardware_robot(MEASURED, object_id="door_0", seed=3)
+def test_the_hardware_backend_opens_the_robot_its_file_describes() -> None:
+    robot = hardware_backend(RobotRequest(object_id="door_0", seed=3, hardware_config=E2E_CONFIG))
     assert robot.sim is None
+    assert isinstance(robot.camera, ReplayCamera)
+    assert robot.safety.thresholds_a == (2.0, 3.0, 2.5, 2.0, 2.0, 2.0)
 
 
-def test_the_entry_point_line_resolves_to_the_factory() -> None:
-    line = EntryPoint(name="hardware", value="agent.hardware:open_hardware_robot", group="owmm.robots")
-    assert line.load() is open_hardware_robot
+def test_the_entry_point_line_in_pyproject_resolves_to_the_request_factory() -> None:
+    robots = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["entry-points"]["owmm.robots"]
+    value = robots["hardware"]
+    assert EntryPoint(name="hardware", value=value, group="owmm.robots").load() is hardware_backend
 
 
 def test_an_unopened_robot_refuses_motion() -> None:

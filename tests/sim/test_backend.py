@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+import inspect
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from agent.errors import SafetyTripError, StaleDataError
+from agent.errors import ConfigError, SafetyTripError, StaleDataError
 from agent.primitives.executor import PrimitiveExecutor
-from agent.robot import Robot, load_robot_factory
+from agent.robot import Robot, RobotRequest, load_robot_factory, robot_backends
 from agent.safety import JointCurrents
 from agent.types import BodyTwist, Twist3D
-from harness.backend import SimBase, SimCamera, SimRobotOptions, open_sim_robot
+from harness.backend import SimBase, SimCamera, SimRobotOptions, open_sim_robot, sim_backend, world_of
 from harness.odometry_sim import SimulatedVisualOdometry
 from harness.render import LABELS
 
@@ -20,7 +22,32 @@ pytestmark = pytest.mark.sim
 
 
 def test_the_sim_backend_is_found_through_the_entry_point() -> None:
-    assert load_robot_factory("sim") is open_sim_robot
+    assert load_robot_factory("sim") is sim_backend
+
+
+def test_every_backend_takes_one_request() -> None:
+    for name in robot_backends():
+        (parameter,) = inspect.signature(load_robot_factory(name)).parameters.values()
+        assert parameter.annotation in (RobotRequest, "RobotRequest")
+
+
+def test_the_sim_backend_builds_the_requested_object_at_the_requested_seed() -> None:
+    robot = sim_backend(RobotRequest(object_id="D1", seed=4))
+    again = open_sim_robot(object_id="D1", seed=4)
+    assert world_of(robot).spec == world_of(again).spec
+    assert world_of(robot).base_pose == world_of(again).base_pose
+
+
+def test_the_sim_backend_refuses_a_hardware_file() -> None:
+    with pytest.raises(ConfigError, match="takes no hardware file"):
+        sim_backend(RobotRequest(object_id="D1", seed=0, hardware_config=Path("hardware.toml")))
+
+
+def test_a_request_without_an_object_or_with_a_negative_seed_is_refused() -> None:
+    with pytest.raises(ConfigError, match="object_id is empty"):
+        RobotRequest(object_id="", seed=0)
+    with pytest.raises(ConfigError, match="seed = -1"):
+        RobotRequest(object_id="D1", seed=-1)
 
 
 def test_sleep_advances_simulated_time_by_whole_physics_steps(sim_robot: Robot) -> None:
