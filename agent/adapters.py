@@ -29,10 +29,10 @@ from agent.loop.config import policy_rng, start_pose_for
 from agent.loop.protocols import Executor, GraspTargetSource, Resetter, SamplingPolicy
 from agent.loop.trial import NotRun, TrialSteps
 from agent.odometry.config import OdometryConfig
-from agent.odometry.fused import FusedOdometry
-from agent.odometry.fusion import OdometryFilter
-from agent.odometry.reset import ReturnToStart
+from agent.odometry.ekf import OdometryFilter
+from agent.odometry.fused_odometry import FusedOdometry
 from agent.odometry.resetter import OdometryResetter
+from agent.odometry.return_to_start import ReturnToStart
 from agent.perception.calibration_files import CameraCalibration, load_camera_calibration
 from agent.perception.grasp import perceive_grasp
 from agent.perception.segmentation import Segmenter

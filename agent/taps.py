@@ -23,7 +23,7 @@ if TYPE_CHECKING:
 
     from agent.base.interface import WheelOdometry
     from agent.clock import Clock
-    from agent.odometry.fusion import PoseEstimate
+    from agent.odometry.ekf import PoseEstimate
     from agent.safety import JointCurrents
     from agent.trials.record import TrialRecord
     from agent.types import BodyTwist, Twist3D

@@ -11,11 +11,11 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from agent.base.ranger_kinematics import integrate_twist
-from agent.odometry.fused import FusedOdometry
-from agent.odometry.fusion import FusionConfig, OdometryFilter
+from agent.odometry.ekf import FusionConfig, OdometryFilter
+from agent.odometry.fused_odometry import FusedOdometry
 from agent.odometry.interface import VisualOdometrySample
 from agent.odometry.modes import MotionMode
-from agent.odometry.reset import ResetConfig, ResetError, ReturnToStart, TrialStartBounds
+from agent.odometry.return_to_start import ResetConfig, ResetError, ReturnToStart, TrialStartBounds
 from agent.types import BodyTwist, Pose2D
 from harness.odometry_sim import (
     KinematicBase,

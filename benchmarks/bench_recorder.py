@@ -29,7 +29,7 @@ from agent.base import ranger_codec as rc
 from agent.base.ranger_driver import RangerBase
 from agent.camera.interface import CameraIntrinsics, RGBDFrame
 from agent.clock import WallClock
-from agent.odometry.fusion import PoseEstimate
+from agent.odometry.ekf import PoseEstimate
 from agent.recorder.config import MIB, RecorderConfig
 from agent.recorder.recorder import FlightRecorder
 from agent.safety import JointCurrents

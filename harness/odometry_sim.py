@@ -21,11 +21,11 @@ from agent.base.interface import BaseLimits, MobileBase, WheelOdometry
 from agent.base.ranger_kinematics import integrate_twist  # the driver's exact SE2 integrator
 from agent.clock import Clock
 from agent.errors import DeviceTimeoutError, StaleDataError
-from agent.odometry.fused import FusedOdometry
-from agent.odometry.fusion import FusionConfig, FusionStats, OdometryFilter
+from agent.odometry.ekf import FusionConfig, FusionStats, OdometryFilter
+from agent.odometry.fused_odometry import FusedOdometry
 from agent.odometry.interface import PoseSource, VisualOdometrySample
 from agent.odometry.modes import MotionMode, realisable_twist
-from agent.odometry.reset import (
+from agent.odometry.return_to_start import (
     ResetConfig,
     ResetError,
     ResetResult,

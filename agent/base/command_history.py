@@ -3,7 +3,7 @@
 Feedback read late (seconds, on a loaded machine: a receive backlog) says where the base was, not
 where it is; a servo that drives on it overshoots and oscillates. The base follows its commands under
 the acceleration limits the servos already respect, so the twists sent since the feedback's stamp say
-how far it has gone since. Used by the return to start (agent.odometry.reset) and the primitives'
+how far it has gone since. Used by the return to start (agent.odometry.return_to_start) and the primitives'
 alignment servo (agent.primitives.executor).
 """
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from agent.odometry.fusion import FusionConfig
-from agent.odometry.reset import ResetConfig, TrialStartBounds
+from agent.odometry.ekf import FusionConfig
+from agent.odometry.return_to_start import ResetConfig, TrialStartBounds
 from agent.odometry.t265 import T265Config
 from agent.ranges import positive
 
@@ -24,7 +24,7 @@ class RunTrialStartBounds(TrialStartBounds):
     reset goal. What is weaker: a start is no longer refused for a slow, *modelled* accumulation of
     uncertainty over a run, which the simulated T265 drifts less than the filter assumes. A gate on the
     std growth since the run's anchor (the stricter design) needs the gate itself to change
-    (`agent/odometry/reset.py`). A config file's `[odometry.trial_gate]` table starts from these
+    (`agent/odometry/return_to_start.py`). A config file's `[odometry.trial_gate]` table starts from these
     defaults.
     """
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 from typing import TYPE_CHECKING
 
-from agent.odometry.reset import (
+from agent.odometry.return_to_start import (
     ResetError,
     ResetResult,
     ReturnToStart,

@@ -32,7 +32,7 @@ from agent.taps import ArmCommandKind, CanDirection, Tap
 if TYPE_CHECKING:
     from agent.base.interface import WheelOdometry
     from agent.camera.interface import RGBDFrame
-    from agent.odometry.fusion import PoseEstimate
+    from agent.odometry.ekf import PoseEstimate
     from agent.odometry.interface import VisualOdometrySample
     from agent.safety import JointCurrents
     from agent.trials.record import TrialRecord

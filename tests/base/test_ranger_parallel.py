@@ -18,9 +18,9 @@ import pytest
 from agent.base.interface import BaseLimits
 from agent.base.ranger_driver import RangerBase, RangerConfig
 from agent.clock import WallClock
-from agent.odometry.fused import FusedOdometry
-from agent.odometry.fusion import FusionConfig, OdometryFilter
-from agent.odometry.reset import ResetConfig, ResetError, ReturnToStart
+from agent.odometry.ekf import FusionConfig, OdometryFilter
+from agent.odometry.fused_odometry import FusedOdometry
+from agent.odometry.return_to_start import ResetConfig, ResetError, ReturnToStart
 from agent.types import BodyTwist, Pose2D
 from firmware_shims.ranger.emulator import RangerEmulator
 from tests.base.rig import wait_until

@@ -22,10 +22,10 @@ from agent.config import AgentConfig
 from agent.config.loader import from_mapping, load_toml
 from agent.hardware import HardwareConfig, VisualOdometrySelection, open_hardware_robot
 from agent.loop import AdaptationLoop, LoopConfig
-from agent.odometry.fused import FusedOdometry
-from agent.odometry.fusion import OdometryFilter
-from agent.odometry.reset import ReturnToStart
+from agent.odometry.ekf import OdometryFilter
+from agent.odometry.fused_odometry import FusedOdometry
 from agent.odometry.resetter import OdometryResetter
+from agent.odometry.return_to_start import ReturnToStart
 from agent.primitives.executor import PrimitiveExecutor
 from agent.rewards.interface import RewardSource
 from agent.robot import Robot

@@ -9,7 +9,7 @@ import pytest
 
 from agent.config import from_mapping
 from agent.errors import ConfigError
-from agent.odometry.fusion import FusionConfig, OdometryFilter, Outcome
+from agent.odometry.ekf import FusionConfig, OdometryFilter, Outcome
 from agent.odometry.interface import VisualOdometrySample
 from agent.odometry.modes import MotionMode
 from agent.types import BodyTwist, Pose2D

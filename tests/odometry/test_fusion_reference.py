@@ -9,7 +9,7 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from agent.odometry.fusion import FusionConfig, OdometryFilter, Outcome, chi2_quantile
+from agent.odometry.ekf import FusionConfig, OdometryFilter, Outcome, chi2_quantile
 from agent.odometry.interface import VisualOdometrySample
 from agent.odometry.modes import MotionMode
 from agent.types import BodyTwist, Pose2D

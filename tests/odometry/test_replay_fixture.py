@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from agent.clock import ManualClock
-from agent.odometry.fused import FusedOdometry
-from agent.odometry.fusion import FusionConfig, OdometryFilter
+from agent.odometry.ekf import FusionConfig, OdometryFilter
+from agent.odometry.fused_odometry import FusedOdometry
 from agent.odometry.replay import ReplayPoseSource
 
 pytestmark = pytest.mark.unit

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from rosbags.rosbag2 import Reader
 
-from agent.odometry.fused import FusedOdometry
-from agent.odometry.fusion import FusionConfig, OdometryFilter, PoseEstimate
+from agent.odometry.ekf import FusionConfig, OdometryFilter, PoseEstimate
+from agent.odometry.fused_odometry import FusedOdometry
 from agent.odometry.modes import MotionMode
 from agent.recorder import messages as m
 from agent.recorder.config import RecorderConfig

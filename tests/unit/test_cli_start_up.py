@@ -43,7 +43,7 @@ from agent.robot import load_robot_factory
 build_parser(["--config", "agent.toml", "adapt", "--object", "door", "--hardware-config", "hw.toml"])
 import agent.adapters, agent.hardware, agent.policy.checkpoints
 load_robot_factory("hardware")
-from agent.odometry.fusion import FusionConfig, OdometryFilter
+from agent.odometry.ekf import FusionConfig, OdometryFilter
 OdometryFilter(FusionConfig())
 from agent.policy.optimizers import EagerAdam
 p = torch.nn.Parameter(torch.ones(2))

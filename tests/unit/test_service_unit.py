@@ -13,7 +13,7 @@ from agent.cli import EXIT_BAD_INPUT, build_parser
 from agent.cli.learn_cmd import run_adapt
 from agent.config import load_config
 from agent.hardware import load_hardware_config
-from agent.odometry.reset import ResetConfig
+from agent.odometry.return_to_start import ResetConfig
 from agent.service.exits import exit_for_signal
 from agent.service.stop import STOP_DEADLINE_S, STOP_SIGNALS
 from tests.service_unit import CAN_UNIT, ETC_TEMPLATES, UNIT, exec_start_argv, read_env_file, unit_section

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from agent.odometry.fused import FusedOdometry
-from agent.odometry.fusion import FusionConfig, OdometryFilter
+from agent.odometry.ekf import FusionConfig, OdometryFilter
+from agent.odometry.fused_odometry import FusedOdometry
 from agent.odometry.modes import MotionMode
-from agent.odometry.reset import ResetConfig, ReturnToStart, TrialStartBounds, perturbed_goal
+from agent.odometry.return_to_start import ResetConfig, ReturnToStart, TrialStartBounds, perturbed_goal
 from agent.types import BodyTwist, Pose2D
 from harness import backend, odometry_sim  # plain imports: pybullet is in the test extra, never skip
 

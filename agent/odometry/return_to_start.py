@@ -25,8 +25,8 @@ from agent.base.interface import (
 )
 from agent.clock import Clock
 from agent.errors import AgentError, DeviceTimeoutError, StaleDataError
-from agent.odometry.fused import FusedOdometry
-from agent.odometry.fusion import PoseEstimate
+from agent.odometry.ekf import PoseEstimate
+from agent.odometry.fused_odometry import FusedOdometry
 from agent.odometry.modes import MotionMode, mode_for_twist
 from agent.ranges import check_ranges, positive
 from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D, wrap_angle

@@ -10,10 +10,11 @@ import pytest
 from agent.config import from_mapping
 from agent.errors import ConfigError
 from agent.odometry.config import OdometryConfig
-from agent.odometry.fused import FusedOdometry
-from agent.odometry.fusion import FusionConfig, OdometryFilter, PoseEstimate
+from agent.odometry.ekf import FusionConfig, OdometryFilter, PoseEstimate
+from agent.odometry.fused_odometry import FusedOdometry
 from agent.odometry.modes import MotionMode
-from agent.odometry.reset import (
+from agent.odometry.resetter import OdometryResetter
+from agent.odometry.return_to_start import (
     ResetConfig,
     ResetNotConvergedError,
     ResetResult,
@@ -24,7 +25,6 @@ from agent.odometry.reset import (
     require_trial_may_start,
     trial_may_start,
 )
-from agent.odometry.resetter import OdometryResetter
 from agent.types import BodyTwist, Pose2D
 from harness.odometry_sim import KinematicBase, SteppedClock, run_reset_trial
 

@@ -1,4 +1,4 @@
-"""`FusedOdometry`: reads the base's wheel odometry and a `PoseSource`, and feeds the fusion filter."""
+"""`FusedOdometry`: reads the base's wheel odometry and a `PoseSource`, and feeds the EKF (`ekf`)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from agent.base.interface import MobileBase, WheelOdometry
 from agent.base.ranger_kinematics import integrate_twist
 from agent.clock import Clock
 from agent.errors import ClosedError, DeviceTimeoutError, StaleDataError
-from agent.odometry.fusion import OdometryFilter, PoseEstimate
+from agent.odometry.ekf import OdometryFilter, PoseEstimate
 from agent.odometry.interface import PoseSource
 from agent.odometry.modes import MotionMode
 from agent.taps import NO_TAP, Tap
