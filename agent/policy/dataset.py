@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -132,29 +132,43 @@ def episode_name(episode: Episode) -> str:
     return f"episode of {episode.object_id!r} ({episode.source}, stamp_ns={episode.stamp_ns})"
 
 
+class Example(Protocol):
+    """What a batch is made of, demonstration or online trial alike: I_s and the action taken on it."""
+
+    @property
+    def image_rgb(self) -> npt.NDArray[np.uint8]: ...
+    @property
+    def image_depth_m(self) -> npt.NDArray[np.float32] | None: ...
+    @property
+    def types(self) -> tuple[PrimitiveType, ...]: ...
+    @property
+    def grasp_offset(self) -> tuple[float, float, float]: ...
+    @property
+    def params(self) -> tuple[float, ...]: ...
+
+
+def examples_to_batch(examples: Sequence[Example], config: PolicyConfig, name: Callable[[int], str]) -> Batch:
+    """The one conversion of examples into tensors; `name(i)` names example i in an error."""
+    for i, example in enumerate(examples):
+        _check_length(example.types, config, name(i))
+    return Batch(
+        images=torch.stack([preprocess_image(e.image_rgb, e.image_depth_m, config) for e in examples]),
+        types=torch.tensor([[int(t) for t in e.types] for e in examples], dtype=torch.int64),
+        actions=torch.tensor([[*e.grasp_offset, *e.params] for e in examples], dtype=torch.float32),
+    )
+
+
 def episodes_to_batch(episodes: Sequence[Episode], config: PolicyConfig) -> Batch:
     if not episodes:
         raise DataError("no demonstrations given")
-    for ep in episodes:
-        _check_length(ep.types, config, episode_name(ep))
-    return Batch(
-        images=torch.stack([preprocess_image(ep.image_rgb, ep.image_depth_m, config) for ep in episodes]),
-        types=torch.tensor([[int(t) for t in ep.types] for ep in episodes], dtype=torch.int64),
-        actions=torch.tensor([[*ep.grasp_offset, *ep.params] for ep in episodes], dtype=torch.float32),
-    )
+    return examples_to_batch(episodes, config, lambda i: episode_name(episodes[i]))
 
 
 def trials_to_batch(trials: Sequence[OnlineTrial], config: PolicyConfig) -> tuple[Batch, torch.Tensor]:
     """The online batch and its rewards (B,)."""
     if not trials:
         raise DataError("no online trials given")
-    for i, trial in enumerate(trials):
-        _check_length(trial.types, config, f"online trial {i}")
-    batch = Batch(
-        images=torch.stack([preprocess_image(t.image_rgb, t.image_depth_m, config) for t in trials]),
-        types=torch.tensor([[int(c) for c in t.types] for t in trials], dtype=torch.int64),
-        actions=torch.tensor([[*t.grasp_offset, *t.params] for t in trials], dtype=torch.float32),
-    )
+    batch = examples_to_batch(trials, config, lambda i: f"online trial {i}")
     return batch, torch.tensor([t.reward for t in trials], dtype=torch.float32)
 
 
