@@ -220,17 +220,15 @@ class TappedCamera(Camera):
         self.inner.close()
 
     def read(self, timeout_s: float = 1.0) -> RGBDFrame:
-        frame = self.inner.read(timeout_s)
-        self.tap.camera_frame(frame)
-        return frame
+        return self._seen(self.inner.read(timeout_s))
 
     def async_read(self, timeout_s: float = 1.0) -> RGBDFrame:
-        frame = self.inner.async_read(timeout_s)
-        self.tap.camera_frame(frame)
-        return frame
+        return self._seen(self.inner.async_read(timeout_s))
 
     def read_latest(self, max_age_s: float) -> RGBDFrame:
-        frame = self.inner.read_latest(max_age_s)
+        return self._seen(self.inner.read_latest(max_age_s))
+
+    def _seen(self, frame: RGBDFrame) -> RGBDFrame:
         self.tap.camera_frame(frame)
         return frame
 
