@@ -18,7 +18,6 @@ import contextlib
 import importlib
 import io
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -65,26 +64,6 @@ reset_attempts = 1
 [odometry.reset]
 time_limit_s = 5.0
 """
-# harness/fixtures/door_bag.py's camera (320 x 180, fx = fy = 227.5 px), 0.5 m above the base origin,
-# looking along the base's x axis.
-DOOR_BAG_CAMERA_TOML = """
-format = "owmm.camera_calibration"
-version = 1
-camera = "door-bag"
-created = "2026-12-20T00:00:00Z"
-source = "harness/fixtures/door_bag.py DoorScene: a camera 0.5 m up, looking straight ahead"
-[intrinsics]
-width = 320
-height = 180
-fx = 227.5
-fy = 227.5
-cx = 159.5
-cy = 89.5
-distortion = []
-[T_base_cam]
-translation_m = [0.0, 0.0, 0.5]
-quaternion_xyzw = [-0.5, 0.5, -0.5, 0.5]
-"""
 # Imported alone, each in a fresh interpreter. "torch.optim first use" is torch with one Adam step, which
 # imports torch._dynamo and sympy (agent/policy/optimizers.py avoids it).
 LIBRARIES = (
@@ -102,8 +81,6 @@ LIBRARIES = (
     "matplotlib.pyplot",
     "transformers",
 )
-MULTICAST_GROUP = "239.74.163.2"  # python-can's default IPv4 group for udp_multicast
-XARM_MOCK_IP = "127.0.0.77"
 
 
 # ---- what each child process runs ----------------------------------------------------------------------
@@ -261,67 +238,37 @@ def _print(label: str, result: dict[str, Any]) -> None:
     print(f"    heavy modules loaded: {modules}")
 
 
-def _hardware_unavailable() -> str | None:
-    """Why the hardware case cannot run here, or None. It needs the Ranger emulator on a bus shared
-    between processes without a kernel vcan0 (python-can's udp_multicast, which needs msgpack) and the
-    xArm mock on port 502 of a loopback address (root)."""
-    try:
-        import msgpack  # noqa: F401
-    except ImportError:
-        return "python-can's udp_multicast bus needs msgpack (pip install msgpack)"
-    if os.geteuid() != 0:
-        return "the xArm mock listens on port 502, which needs root"
-    return None
+# The rig's shims on udp_multicast; imported only by the parent, so that no measured child imports them.
+RIG_CAN_CHANNEL = "239.74.163.2"  # firmware_shims.rig.MULTICAST_GROUP
+RIG_XARM_IP = "127.0.0.77"  # firmware_shims.rig.XARM_MOCK_IP
+
+
+def hardware_unavailable() -> str | None:
+    """Why this machine cannot host the shims, or None."""
+    from firmware_shims.rig import ShimRig, why_shims_cannot_run
+
+    return why_shims_cannot_run(ShimRig(can_channel=RIG_CAN_CHANNEL, xarm_ip=RIG_XARM_IP))
 
 
 @contextlib.contextmanager
 def _shims(folder: Path) -> Iterator[None]:
-    """Both firmware shims, and the hardware TOML (tests/e2e's, on udp_multicast) pointing at them."""
-    from firmware_shims.xarm.process import start_mock
+    """Both firmware shims on udp_multicast, and the hardware TOML (tests/e2e's) pointing at them."""
+    from firmware_shims.rig import ShimRig, hardware_toml, running_shims
+    from harness.fixtures.door_bag import camera_calibration_toml
 
-    ranger = subprocess.Popen(
-        [sys.executable, "-m", "firmware_shims.ranger", "--interface", "udp_multicast",
-         "--channel", MULTICAST_GROUP, "--control", "stdin"],
-        cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    mock = None
-    try:
-        assert ranger.stdout is not None
-        ready = json.loads(ranger.stdout.readline() or "{}")
-        if ready.get("ready") is not True:
-            raise RuntimeError(f"the Ranger emulator did not start: {ready}")
-        mock = start_mock(XARM_MOCK_IP, ready_timeout_s=60.0, control_timeout_s=30.0)
-        e2e = REPO / "tests" / "e2e"
-        text = (e2e / "hardware_shims.toml").read_text()
-        for old, new in (
-            ('interface = "socketcan"', 'interface = "udp_multicast"'),
-            ('channel = "vcan0"', f'channel = "{MULTICAST_GROUP}"'),
-            ('ip = "127.0.0.1"', f'ip = "{XARM_MOCK_IP}"'),
-            ('"current_thresholds.toml"', f'"{e2e / "current_thresholds.toml"}"'),
-            ('"../../harness/', f'"{REPO}/harness/'),
-            # tests/e2e/test_loop_on_shims.py: the recorded T265 stream shows a robot at rest
-            ('[visual_odometry]\nbackend = "replay"', '[visual_odometry]\nbackend = "none"'),
-        ):
-            if old not in text:
-                raise RuntimeError(f"tests/e2e/hardware_shims.toml has no {old!r} any more")
-            text = text.replace(old, new)
-        (folder / "hardware.toml").write_text(text)
-        (folder / "camera.toml").write_text(DOOR_BAG_CAMERA_TOML)
+    rig = ShimRig(can_channel=RIG_CAN_CHANNEL, xarm_ip=RIG_XARM_IP)
+    with running_shims(rig, cwd=REPO):
+        (folder / "hardware.toml").write_text(
+            hardware_toml(
+                REPO / "tests" / "e2e" / "hardware_shims.toml",
+                rig,
+                paths=("current_thresholds.toml", "../../harness/"),
+                visual_odometry=False,  # test_loop_on_shims.py: the recorded T265 stream is at rest
+            )
+        )
+        (folder / "camera.toml").write_text(camera_calibration_toml())
         (folder / "agent.toml").write_text(HARDWARE_AGENT_TOML.format(folder=folder))
         yield
-    finally:
-        if mock is not None:
-            mock.stop()
-        if ranger.poll() is None:
-            with contextlib.suppress(OSError, ValueError):
-                assert ranger.stdin is not None
-                ranger.stdin.write('{"cmd": "quit"}\n')
-                ranger.stdin.flush()
-            try:
-                ranger.wait(15)
-            except subprocess.TimeoutExpired:
-                ranger.kill()
-                ranger.wait(15)
 
 
 def main() -> None:
@@ -342,7 +289,7 @@ def main() -> None:
         _print("policy build + sample + update (bench_policy)", _run("policy", folder))
         _run("prepare", folder)
         _print("owmm adapt, simulated robot, 1 x 1", _run("adapt-sim", folder))
-        why_not = _hardware_unavailable()
+        why_not = hardware_unavailable()
         if why_not is not None:
             print(f"owmm adapt, hardware backend on the shims: skipped ({why_not})")
         else:

@@ -25,13 +25,13 @@ from pathlib import Path
 import can
 
 from benchmarks.bench_memory import (
-    MULTICAST_GROUP,
     REPO,
-    XARM_MOCK_IP,
+    RIG_CAN_CHANNEL,
+    RIG_XARM_IP,
     _adapt_argv,
-    _hardware_unavailable,
     _run,
     _shims,
+    hardware_unavailable,
 )
 from firmware_shims.ranger.wire import read_motion_command
 from firmware_shims.xarm.server import ControlClient
@@ -46,7 +46,7 @@ def _is_zero(data: bytes) -> bool:
 
 def _one_stop(folder: Path, run: int) -> dict[str, float] | str:
     """Latencies (ms) from the signal, or why the run gave none."""
-    bus = can.Bus(interface="udp_multicast", channel=MULTICAST_GROUP, receive_own_messages=False)
+    bus = can.Bus(interface="udp_multicast", channel=RIG_CAN_CHANNEL, receive_own_messages=False)
     argv = ["--config", str(folder / "agent.toml"), *_adapt_argv(folder, f"run-stop-{run}"),
             "--hardware-config", str(folder / "hardware.toml")]  # fmt: skip
     child = subprocess.Popen(
@@ -83,7 +83,7 @@ def _one_stop(folder: Path, run: int) -> dict[str, float] | str:
                 child.kill()
                 return "owmm adapt did not exit within 60 s of SIGTERM"
         exited_ns = time.monotonic_ns()  # within one 50 ms poll of the exit
-        arm = ControlClient(XARM_MOCK_IP).call("command_log", since_ns=sent_ns - 5_000_000_000)
+        arm = ControlClient(RIG_XARM_IP).call("command_log", since_ns=sent_ns - 5_000_000_000)
     finally:
         if child.poll() is None:
             child.kill()
@@ -107,7 +107,7 @@ def _one_stop(folder: Path, run: int) -> dict[str, float] | str:
 
 
 def main() -> None:
-    why_not = _hardware_unavailable()
+    why_not = hardware_unavailable()
     if why_not is not None:
         print(f"SIGTERM on the hardware backend: skipped ({why_not})")
         return

@@ -1,5 +1,6 @@
 """The replay tier: `owmm replay` (the real CLI, in a subprocess) on every committed recorded fixture
-(harness/fixtures/recorded, made by `python -m harness.record_fixtures`) makes the recorded decisions
+(harness/fixtures/recorded, made by `python -m harness.record_fixtures` on the simulated robot and by
+`python -m harness.record_shims_fixture` against the firmware shims) makes the recorded decisions
 again; a bag whose recorded decision was altered is reported (exit 1). Needs no vcan and no devices.
 
 A change that alters a decision on purpose re-records the fixtures in the same commit
@@ -23,6 +24,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from agent.recorder.messages import typestore
 from agent.recorder.read import read_trial
 from agent.trials import TrialStore
+from harness import record_shims_fixture
 from harness.record_fixtures import SCENARIOS
 
 pytestmark = pytest.mark.replay
@@ -65,6 +67,16 @@ EXPECTED = {
     # A failed trial: the policy sampled nothing, the loop gave 0.
     "perception_refusal": Expected(
         ("safety: first current trip", "safety: current trips", *_PERCEPTION_REFUSED, "reward")
+    ),
+    # The whole agent on the hardware backend against the shims; the operator answered on the terminal.
+    record_shims_fixture.NAME: Expected(
+        (
+            "safety: first current trip",
+            "safety: current trips",
+            "perception: view 0 frame 1",
+            "policy: sample",
+        ),
+        ("reward",),
     ),
     "vo_dropout": Expected(
         (
@@ -144,7 +156,7 @@ def _verdicts(out: str) -> dict[str, str]:
 
 def test_every_scenario_of_the_recorder_script_is_committed_and_has_its_expectations() -> None:
     committed = {p.name for p in FIXTURES.iterdir() if p.is_dir()}
-    assert committed == {s.name for s in SCENARIOS} == set(EXPECTED)
+    assert committed == {s.name for s in SCENARIOS} | {record_shims_fixture.NAME} == set(EXPECTED)
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
@@ -170,6 +182,29 @@ def test_the_fixtures_are_the_scenarios_they_are_named_after() -> None:
     assert trip.safety_events[0].joint is not None  # a current trip, which the replay re-makes
     assert refusal.failure is not None
     assert refusal.failure.kind == "no_grasp_target"
+
+
+def test_the_shims_fixture_was_recorded_over_the_wire_by_the_hardware_backend() -> None:
+    folder = FIXTURES / record_shims_fixture.NAME
+    recorded = json.loads((folder / "recorded.json").read_text())
+    assert recorded["can_interface"] in ("udp_multicast", "socketcan")
+    trial = _trial(record_shims_fixture.NAME)
+    assert (trial.reward, trial.reward_source, trial.failure) == (0, "terminal", None)
+    # The Ranger's frames both ways (the 0x111 motion command sent, the 0x221 motion state received)
+    # and the arm's joint states from the mock's reports.
+    with Reader(_bag(record_shims_fixture.NAME)) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        store = typestore()
+        ids = {
+            (frame.id, frame.is_tx)
+            for c, _, raw in reader.messages()
+            if c.topic == "/can/frames"
+            for frame in [store.deserialize_cdr(raw, c.msgtype)]
+        }
+    assert counts["/arm/joint_states"] > 0
+    assert counts["/can/frames"] > 0
+    assert (0x111, True) in ids
+    assert (0x221, False) in ids
 
 
 def _t265_gaps_s(name: str) -> list[float]:

@@ -1,0 +1,193 @@
+"""Re-record the replay tier's fixture of the whole agent against the firmware shims (docs/recorder.md):
+
+    python -m harness.record_shims_fixture harness/fixtures/recorded
+
+One trial of `owmm adapt`, the real CLI in a process of its own, on the hardware backend: the Ranger
+driver talks the Ranger's CAN frames to the emulator, the xArm driver the SDK's TCP protocol to the
+mock, the camera replays harness/fixtures/door_d435, perception finds the handle in those frames, a
+tiny BC policy samples the action, the safety monitor watches the mock's currents and the operator's
+answer comes on the terminal. The flight recorder is on. The CAN bus is python-can's `udp_multicast`
+by default, where this kernel has no CAN; `--can-interface socketcan --can-channel vcan0` records on a
+kernel vcan0 (run it beside one: `tests/vcan/run.py --exec python -m harness.record_shims_fixture OUT
+--can-interface socketcan --can-channel vcan0`). Which one recorded a fixture is in its `recorded.json`.
+
+Needs root (the mock listens on port 502) and, for udp_multicast, msgpack. Unlike the simulated
+fixtures (harness.record_fixtures) it runs in wall time against real processes, so a re-recording
+makes the same decisions of perception, policy and safety (`owmm replay` checks these), while the bag's
+timing and the shims' currents differ from run to run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from agent.config import load_config
+from agent.episodes import Episode, save_episode
+from agent.policy.trainer import PolicyTrainer
+from agent.trials import TrialStore
+from agent.types import PrimitiveType
+from firmware_shims.rig import ShimRig, hardware_toml, running_shims, why_shims_cannot_run
+from harness.fixtures.door_bag import camera_calibration_toml
+
+REPO = Path(__file__).resolve().parents[1]
+NAME = "shims_trial"
+TEMPLATE = REPO / "tests" / "e2e" / "hardware_shims.toml"
+OPERATOR_ANSWERS = "0\n" * 4  # the trial's reward, and any question after it: "failed"
+
+# The agent's settings: the hardware backend, perception by the depth-plane segmenter on the replayed
+# door (camera.toml beside this file), the tiny policy of the simulated fixtures, the recorder on and
+# the operator on the terminal. The return to start has one short try: on the shims over
+# udp_multicast it does not converge (benchmarks/bench_memory.py says the same), and the fixture is
+# about the trial's decisions. Paths are relative to the repository root, where the replay tier runs.
+CONFIG = """\
+# Written by `python -m harness.record_shims_fixture`; the config this fixture was recorded with.
+[robot]
+backend = "hardware"
+
+[reward]
+kind = "terminal"
+
+[adapt]
+iterations = 1
+rollouts_per_iteration = 1
+seed = 3
+reset_attempts = 1
+
+[odometry.reset]
+time_limit_s = 5.0
+
+[recorder]
+record = "on"
+
+[grasp]
+source = "perception"
+calibration_path = "{calibration}"
+
+[perception.segmentation]
+backend = "depth_plane"
+fallback = false
+
+[policy]
+image_size_px = 16
+use_depth = false
+encoder_channels = [8, 16]
+encoder_pool_cells = 2
+feature_dim = 16
+hidden_dim = 16
+
+[trainer]
+bc_max_epochs = 300
+online_gradient_steps = 1
+"""
+
+
+def _demos() -> list[Episode]:
+    """Four synthetic demonstrations of a short pull (random 16 px images: the tiny policy learns the
+    action's mean, which is all the fixture needs)."""
+    rng = np.random.default_rng(3)
+    return [
+        Episode(
+            image_rgb=rng.integers(0, 255, (16, 16, 3), dtype=np.uint8),
+            image_depth_m=None,
+            grasp_offset=(0.0, 0.0, 0.0),
+            types=(PrimitiveType.OPEN, PrimitiveType.OPEN),
+            params=(-0.4, -0.4),
+            object_id="shim-door",
+            source="record_shims_fixture",
+            stamp_ns=k,
+            success=True,
+        )
+        for k in range(4)
+    ]
+
+
+def record(out: Path, rig: ShimRig, *, timeout_s: float) -> Path:
+    """Record the trial into `out/shims_trial` (replacing it); returns that folder."""
+    folder = out / NAME
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    calibration = (folder / "camera.toml").resolve()
+    if calibration.is_relative_to(REPO):  # a committed fixture names it from the repository root
+        calibration = calibration.relative_to(REPO)
+    (folder / "config.toml").write_text(CONFIG.format(calibration=calibration))
+    (folder / "camera.toml").write_text(camera_calibration_toml())
+    config = load_config(folder / "config.toml")
+    with tempfile.TemporaryDirectory(prefix="owmm-shims-fixture-") as scratch_name:
+        scratch = Path(scratch_name)
+        demos = _demos()
+        for k, demo in enumerate(demos):
+            save_episode(scratch / "demos" / f"demo-{k}", demo)
+        PolicyTrainer(config.policy, config.trainer, scratch / "bc").train_bc(demos)
+        hardware = scratch / "hardware.toml"
+        paths = ("current_thresholds.toml", "../../harness/")
+        hardware.write_text(hardware_toml(TEMPLATE, rig, paths=paths, visual_odometry=False))
+        argv = [sys.executable, "-m", "agent", "--config", str(folder / "config.toml"), "adapt",
+                "--object", "shim-door", "--checkpoint", str(scratch / "bc/checkpoints/policy-v00000.pt"),
+                "--demos", str(scratch / "demos"), "--run-dir", str(folder / "run"),
+                "--hardware-config", str(hardware)]  # fmt: skip
+        with running_shims(rig, cwd=REPO):
+            done = subprocess.run(
+                argv,
+                cwd=REPO,
+                input=OPERATOR_ANSWERS,
+                capture_output=True,
+                text=True,
+                timeout=timeout_s,
+                check=False,
+            )
+    if done.returncode != 0:
+        raise RuntimeError(f"owmm adapt exited {done.returncode}:\n{done.stderr[-3000:]}")
+    (folder / "run" / "owmm.lock").unlink(missing_ok=True)  # the run lock's file: only a live run holds it
+    (folder / "recorded.json").write_text(
+        json.dumps(
+            {
+                "command": "python -m harness.record_shims_fixture " + " ".join(sys.argv[1:]),
+                "can_interface": rig.can_interface,
+                "can_channel": rig.can_channel,
+                "xarm_ip": rig.xarm_ip,
+                "kernel": platform.release(),
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    return folder
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m harness.record_shims_fixture", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument("out", type=Path, help="the fixtures folder (harness/fixtures/recorded)")
+    parser.add_argument("--can-interface", default="udp_multicast", choices=("udp_multicast", "socketcan"))
+    parser.add_argument("--can-channel", default=None, help="default: the rig's multicast group, or vcan0")
+    parser.add_argument("--timeout-s", type=float, default=900.0, help="the whole trial's hang guard")
+    args = parser.parse_args(argv)
+    channel = args.can_channel or ("vcan0" if args.can_interface == "socketcan" else ShimRig().can_channel)
+    rig = ShimRig(can_interface=args.can_interface, can_channel=channel)
+    why_not = why_shims_cannot_run(rig)
+    if why_not is not None:
+        print(f"cannot record against the shims here: {why_not}", file=sys.stderr)
+        return 2
+    folder = record(args.out, rig, timeout_s=args.timeout_s)
+    trial = TrialStore.open_existing(folder / "run").load_trial(0)
+    size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+    print(
+        f"{NAME}: reward {trial.reward} from {trial.reward_source}, {len(trial.safety_events)} trips, "
+        f"failure {trial.failure}, reset {trial.reset}, {size} B, bags {trial.bags}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
