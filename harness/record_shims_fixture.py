@@ -45,9 +45,9 @@ OPERATOR_ANSWERS = "0\n" * 4  # the trial's reward, and any question after it: "
 
 # The agent's settings: the hardware backend, perception by the depth-plane segmenter on the replayed
 # door (camera.toml beside this file), the tiny policy of the simulated fixtures, the recorder on and
-# the operator on the terminal. The return to start has one short try: on the shims over
-# udp_multicast it does not converge (benchmarks/bench_memory.py says the same), and the fixture is
-# about the trial's decisions. Paths are relative to the repository root, where the replay tier runs.
+# the operator on the terminal. One try of the return to start, long enough to drive back the metre
+# and more the grasp's approach drove (at the shims config's 0.3 m/s). Paths are relative to the
+# repository root, where the replay tier runs.
 CONFIG = """\
 # Written by `python -m harness.record_shims_fixture`; the config this fixture was recorded with.
 [robot]
@@ -63,7 +63,7 @@ seed = 3
 reset_attempts = 1
 
 [odometry.reset]
-time_limit_s = 5.0
+time_limit_s = 30.0
 
 [recorder]
 record = "on"
