@@ -1,8 +1,8 @@
-"""Re-record the replay tier's fixture of the whole agent against the firmware shims (docs/recorder.md):
+"""Re-record the replay tier's fixtures of the whole agent against the firmware shims (docs/recorder.md):
 
     python -m harness.record_shims_fixture harness/fixtures/recorded
 
-One trial of `owmm adapt`, the real CLI in a process of its own, on the hardware backend: the Ranger
+Each is one trial of `owmm adapt`, the real CLI in a process of its own, on the hardware backend: the Ranger
 driver talks the Ranger's CAN frames to the emulator, the xArm driver the SDK's TCP protocol to the
 mock, the camera replays harness/fixtures/door_d435, perception finds the handle in those frames, a
 tiny BC policy samples the action, the safety monitor watches the mock's currents and the operator's
@@ -26,6 +26,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,9 +40,29 @@ from firmware_shims.rig import ShimRig, hardware_toml, running_shims, why_shims_
 from harness.fixtures.door_bag import camera_calibration_toml
 
 REPO = Path(__file__).resolve().parents[1]
-NAME = "shims_trial"
 TEMPLATE = REPO / "tests" / "e2e" / "hardware_shims.toml"
 OPERATOR_ANSWERS = "0\n" * 4  # the trial's reward, and any question after it: "failed"
+E2E_THRESHOLDS_A = (2.0, 3.0, 2.5, 2.0, 2.0, 2.0)  # tests/e2e/current_thresholds.toml
+
+
+@dataclass(frozen=True, kw_only=True)
+class ShimScenario:
+    """One fixture against the shims: its name, what makes it, and the arm's trip thresholds."""
+
+    name: str
+    what: str
+    thresholds_a: tuple[float, ...] = E2E_THRESHOLDS_A
+
+
+SCENARIOS = (
+    ShimScenario(name="shims_trial", what="the whole trial on the shims; the operator answers 0"),
+    ShimScenario(
+        name="shims_safety_trip",
+        what="joint 2's limit at 0.5 A, under the load the mock's current model puts on it in the pull: "
+        "the monitor trips, and the driver stops the arm and the base",
+        thresholds_a=(2.0, 0.5, 2.5, 2.0, 2.0, 2.0),
+    ),
+)
 
 # The agent's settings: the hardware backend, perception by the depth-plane segmenter on the replayed
 # door (camera.toml beside this file), the tiny policy of the simulated fixtures, the recorder on and
@@ -110,9 +131,18 @@ def _demos() -> list[Episode]:
     ]
 
 
-def record(out: Path, rig: ShimRig, *, timeout_s: float) -> Path:
-    """Record the trial into `out/shims_trial` (replacing it); returns that folder."""
-    folder = out / NAME
+def _thresholds_toml(scenario: ShimScenario) -> str:
+    values = ", ".join(f"{a:.3f}" for a in scenario.thresholds_a)
+    return (
+        'schema_version = 1\narm = "xarm6"\n'
+        f"thresholds_a = [{values}]\nmargin = 1.5\n"
+        f'source = "harness.record_shims_fixture {scenario.name}: {scenario.what}"\nrecorded = ""\n'
+    )
+
+
+def record(scenario: ShimScenario, out: Path, rig: ShimRig, *, timeout_s: float) -> Path:
+    """Record `scenario` into `out/<name>` (replacing it); returns that folder."""
+    folder = out / scenario.name
     if folder.exists():
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
@@ -129,8 +159,9 @@ def record(out: Path, rig: ShimRig, *, timeout_s: float) -> Path:
             save_episode(scratch / "demos" / f"demo-{k}", demo)
         PolicyTrainer(config.policy, config.trainer, scratch / "bc").train_bc(demos)
         hardware = scratch / "hardware.toml"
-        paths = ("current_thresholds.toml", "../../harness/")
-        hardware.write_text(hardware_toml(TEMPLATE, rig, paths=paths, visual_odometry=False))
+        text = hardware_toml(TEMPLATE, rig, paths=("../../harness/",), visual_odometry=False)
+        (scratch / "current_thresholds.toml").write_text(_thresholds_toml(scenario))
+        hardware.write_text(text)  # its "current_thresholds.toml" is the scenario's, beside it
         argv = [sys.executable, "-m", "agent", "--config", str(folder / "config.toml"), "adapt",
                 "--object", "shim-door", "--checkpoint", str(scratch / "bc/checkpoints/policy-v00000.pt"),
                 "--demos", str(scratch / "demos"), "--run-dir", str(folder / "run"),
@@ -171,7 +202,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("out", type=Path, help="the fixtures folder (harness/fixtures/recorded)")
     parser.add_argument("--can-interface", default="udp_multicast", choices=("udp_multicast", "socketcan"))
     parser.add_argument("--can-channel", default=None, help="default: the rig's multicast group, or vcan0")
-    parser.add_argument("--timeout-s", type=float, default=900.0, help="the whole trial's hang guard")
+    parser.add_argument("--timeout-s", type=float, default=900.0, help="each trial's hang guard")
+    parser.add_argument(
+        "--only", action="append", choices=[s.name for s in SCENARIOS], help="these scenarios"
+    )
     args = parser.parse_args(argv)
     channel = args.can_channel or ("vcan0" if args.can_interface == "socketcan" else ShimRig().can_channel)
     rig = ShimRig(can_interface=args.can_interface, can_channel=channel)
@@ -179,13 +213,17 @@ def main(argv: list[str] | None = None) -> int:
     if why_not is not None:
         print(f"cannot record against the shims here: {why_not}", file=sys.stderr)
         return 2
-    folder = record(args.out, rig, timeout_s=args.timeout_s)
-    trial = TrialStore.open_existing(folder / "run").load_trial(0)
-    size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
-    print(
-        f"{NAME}: reward {trial.reward} from {trial.reward_source}, {len(trial.safety_events)} trips, "
-        f"failure {trial.failure}, reset {trial.reset}, {size} B, bags {trial.bags}"
-    )
+    for scenario in SCENARIOS:
+        if args.only and scenario.name not in args.only:
+            continue
+        folder = record(scenario, args.out, rig, timeout_s=args.timeout_s)
+        trial = TrialStore.open_existing(folder / "run").load_trial(0)
+        size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+        print(
+            f"{scenario.name}: reward {trial.reward} from {trial.reward_source}, "
+            f"{len(trial.safety_events)} trips, failure {trial.failure}, "
+            f"reset {'ok' if trial.reset and trial.reset.ok else trial.reset}, {size} B"
+        )
     return 0
 
 

@@ -144,7 +144,10 @@ class FlightRecorder(Tap, Lifecycle):
         if not self._recording:
             return ()
         end = record.ended_ns
-        for e in record.safety_events:
+        # Every trip within the bag's time, the close's too: `owmm replay` re-runs the monitor on all of
+        # the bag's currents, so a trip it finds must be a recorded one.
+        close_trips = record.close.safety_events if record.close is not None else ()
+        for e in (*record.safety_events, *close_trips):
             self.event(e.stamp_ns, "safety_trip", e._asdict())
         if record.action is not None:
             self.event(end, "action", dataclasses.asdict(record.action))

@@ -69,6 +69,14 @@ def monitor_trips(
     return tuple(trips)
 
 
+def trips_before_reward(trial: RecordedTrial, trips: Sequence[SafetyEvent]) -> tuple[SafetyEvent, ...]:
+    """The trips that decide the trial's reward: those up to I_f (the `final_frame` event), which is
+    captured just before the reward is asked; the close comes after it, and its trips are its own.
+    A trial without I_f (failed, aborted) has no close after it: all of them."""
+    final = trial.first("final_frame")
+    return tuple(trips) if final is None else tuple(t for t in trips if t.stamp_ns <= final.stamp_ns)
+
+
 def _trip_text(e: SafetyEvent | None) -> str:
     if e is None:
         return "no trip"
@@ -231,7 +239,8 @@ def replay_reward(
     why_not: str = "",
 ) -> list[Decision]:
     """The reward against the same rule and backend: -1 from "safety" when the (replayed) monitor
-    tripped, 0 from the loop for a failed trial, else the backend on I_f (the `final_frame` event's)."""
+    tripped before I_f (`replayed_trips`, from `trips_before_reward`), 0 from the loop for a failed
+    trial, else the backend on I_f (the `final_frame` event's)."""
     event = trial.first("reward")
     if event is None:
         return [not_replayable("reward", "none recorded", "the bag has no reward event (trial aborted?)")]

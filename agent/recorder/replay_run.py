@@ -88,7 +88,7 @@ def replay_bag(
     decisions = r.replay_safety(trial, thresholds)
     replayed_trips = None
     if thresholds is not None and trial.currents:
-        replayed_trips = len(r.monitor_trips(trial.currents, thresholds))
+        replayed_trips = len(r.trips_before_reward(trial, r.monitor_trips(trial.currents, thresholds)))
     with ExitStack() as stack:
         grasp, why_grasp = _grasp_function(config, stack)
         decisions += r.replay_perception(trial, grasp, why_grasp)

@@ -200,6 +200,20 @@ def test_each_run_of_over_limit_reports_is_one_trip_at_its_first_report() -> Non
     assert [(t.stamp_ns, t.joint, t.value_a) for t in trips] == [(1_300, 2, 7.5), (5_000, 2, 9.0)]
 
 
+def test_only_the_trips_before_i_f_decide_the_reward_a_close_trip_after_it_does_not() -> None:
+    # I_f at 3,000 ns; the close, after the reward, trips at 5,000 ns.
+    currents = _currents(7.5) + [JointCurrents(5_000 + k, (1.0, 1.0, 9.0, 1.0, 1.0, 1.0)) for k in range(3)]
+    trips = r.monitor_trips(currents, THRESHOLDS_A)
+    with_i_f = _trial(Event(3_000, "final_frame", {"frame_seq": 2}))
+    assert [t.stamp_ns for t in r.trips_before_reward(with_i_f, trips)] == [1_300]
+    assert r.trips_before_reward(_trial(), trips) == trips  # no I_f (a failed trial): every trip
+    reward = Event(6_000, "reward", {"value": 0, "source": "terminal"})
+    answered = _trial(Event(3_000, "final_frame", {"frame_seq": 2}), reward)
+    close_trip_only = trips[1:]
+    (decision,) = r.replay_reward(answered, len(r.trips_before_reward(answered, close_trip_only)), None)
+    assert decision.verdict == "not replayable"  # the operator's 0 stands: the close's trip is its own
+
+
 @pytest.mark.parametrize(
     ("source", "why"), [("sim", "sim oracle"), ("terminal", "operator"), ("button", "operator")]
 )

@@ -69,7 +69,7 @@ EXPECTED = {
         ("safety: first current trip", "safety: current trips", *_PERCEPTION_REFUSED, "reward")
     ),
     # The whole agent on the hardware backend against the shims; the operator answered on the terminal.
-    record_shims_fixture.NAME: Expected(
+    "shims_trial": Expected(
         (
             "safety: first current trip",
             "safety: current trips",
@@ -77,6 +77,16 @@ EXPECTED = {
             "policy: sample",
         ),
         ("reward",),
+    ),
+    # The same with joint 2's limit under the pull's load: the trip, and -1 from safety.
+    "shims_safety_trip": Expected(
+        (
+            "safety: first current trip",
+            "safety: current trips",
+            "perception: view 0 frame 1",
+            "policy: sample",
+            "reward",
+        )
     ),
     "vo_dropout": Expected(
         (
@@ -156,7 +166,8 @@ def _verdicts(out: str) -> dict[str, str]:
 
 def test_every_scenario_of_the_recorder_script_is_committed_and_has_its_expectations() -> None:
     committed = {p.name for p in FIXTURES.iterdir() if p.is_dir()}
-    assert committed == {s.name for s in SCENARIOS} | {record_shims_fixture.NAME} == set(EXPECTED)
+    recorders = {s.name for s in SCENARIOS} | {s.name for s in record_shims_fixture.SCENARIOS}
+    assert committed == recorders == set(EXPECTED)
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
@@ -184,15 +195,13 @@ def test_the_fixtures_are_the_scenarios_they_are_named_after() -> None:
     assert refusal.failure.kind == "no_grasp_target"
 
 
-def test_the_shims_fixture_was_recorded_over_the_wire_by_the_hardware_backend() -> None:
-    folder = FIXTURES / record_shims_fixture.NAME
-    recorded = json.loads((folder / "recorded.json").read_text())
+@pytest.mark.parametrize("name", [s.name for s in record_shims_fixture.SCENARIOS])
+def test_the_shims_fixtures_were_recorded_over_the_wire_by_the_hardware_backend(name: str) -> None:
+    recorded = json.loads((FIXTURES / name / "recorded.json").read_text())
     assert recorded["can_interface"] in ("udp_multicast", "socketcan")
-    trial = _trial(record_shims_fixture.NAME)
-    assert (trial.reward, trial.reward_source, trial.failure) == (0, "terminal", None)
     # The Ranger's frames both ways (the 0x111 motion command sent, the 0x221 motion state received)
     # and the arm's joint states from the mock's reports.
-    with Reader(_bag(record_shims_fixture.NAME)) as reader:
+    with Reader(_bag(name)) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
         store = typestore()
         ids = {
@@ -205,6 +214,13 @@ def test_the_shims_fixture_was_recorded_over_the_wire_by_the_hardware_backend() 
     assert counts["/can/frames"] > 0
     assert (0x111, True) in ids
     assert (0x221, False) in ids
+
+
+def test_the_shims_fixtures_are_the_scenarios_they_are_named_after() -> None:
+    answered, tripped = _trial("shims_trial"), _trial("shims_safety_trip")
+    assert (answered.reward, answered.reward_source, answered.safety_events) == (0, "terminal", ())
+    assert (tripped.reward, tripped.reward_source, len(tripped.safety_events)) == (-1, "safety", 1)
+    assert tripped.safety_events[0].joint == 1  # joint 2, counted from 0
 
 
 def _t265_gaps_s(name: str) -> list[float]:
