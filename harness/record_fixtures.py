@@ -33,6 +33,7 @@ from agent.policy.trainer import PolicyTrainer
 from agent.primitives import PrimitiveConfig
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.trials import TrialStore
+from agent.trials.record import SampledAction
 from harness.backend import DEFAULT_CURRENT_THRESHOLDS_A, SimRobotOptions, open_sim_robot
 from harness.catalogue import get_object
 from harness.expert import expert_action
@@ -121,13 +122,10 @@ SCENARIOS = (
 )
 
 
-def _demos(seed: int, *, wrong_way: bool = False) -> list[Episode]:
-    """Four synthetic demonstrations of the expert's A1 action (random images: the tiny policy learns
-    the action's mean, which is all a fixture needs); `wrong_way` negates its first parameter."""
+def tiny_demos(action: SampledAction, *, object_id: str, source: str, seed: int) -> list[Episode]:
+    """Four demonstrations of `action` on random 16 x 16 images: the fixtures' tiny policy learns the
+    action's mean from them, which is all a fixture needs."""
     rng = np.random.default_rng(seed)
-    action = expert_action(get_object(OBJECT_ID), PrimitiveConfig(), np.random.default_rng(seed))
-    if wrong_way:
-        action = dataclasses.replace(action, params=(-action.params[0], *action.params[1:]))
     return [
         Episode(
             image_rgb=rng.integers(0, 255, (16, 16, 3), dtype=np.uint8),
@@ -135,13 +133,21 @@ def _demos(seed: int, *, wrong_way: bool = False) -> list[Episode]:
             grasp_offset=action.grasp_offset,
             types=action.types,
             params=action.params,
-            object_id=OBJECT_ID,
-            source="record_fixtures",
+            object_id=object_id,
+            source=source,
             stamp_ns=0,
             success=True,
         )
         for _ in range(4)
     ]
+
+
+def _demos(seed: int, *, wrong_way: bool = False) -> list[Episode]:
+    """The expert's A1 action; `wrong_way` negates its first parameter."""
+    action = expert_action(get_object(OBJECT_ID), PrimitiveConfig(), np.random.default_rng(seed))
+    if wrong_way:
+        action = dataclasses.replace(action, params=(-action.params[0], *action.params[1:]))
+    return tiny_demos(action, object_id=OBJECT_ID, source="record_fixtures", seed=seed)
 
 
 def record(scenario: Scenario, out: Path) -> Path:

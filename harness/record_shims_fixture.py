@@ -29,15 +29,15 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from agent.config import load_config
-from agent.episodes import Episode, save_episode
+from agent.episodes import save_episode
 from agent.policy.trainer import PolicyTrainer
 from agent.trials import TrialStore
+from agent.trials.record import SampledAction
 from agent.types import PrimitiveType
 from firmware_shims.rig import ShimRig, hardware_toml, running_shims, why_shims_cannot_run
 from harness.fixtures.door_bag import camera_calibration_toml
+from harness.record_fixtures import tiny_demos
 
 REPO = Path(__file__).resolve().parents[1]
 TEMPLATE = REPO / "tests" / "e2e" / "hardware_shims.toml"
@@ -111,24 +111,15 @@ online_gradient_steps = 1
 """
 
 
-def _demos() -> list[Episode]:
-    """Four synthetic demonstrations of a short pull (random 16 px images: the tiny policy learns the
-    action's mean, which is all the fixture needs)."""
-    rng = np.random.default_rng(3)
-    return [
-        Episode(
-            image_rgb=rng.integers(0, 255, (16, 16, 3), dtype=np.uint8),
-            image_depth_m=None,
-            grasp_offset=(0.0, 0.0, 0.0),
-            types=(PrimitiveType.OPEN, PrimitiveType.OPEN),
-            params=(-0.4, -0.4),
-            object_id="shim-door",
-            source="record_shims_fixture",
-            stamp_ns=k,
-            success=True,
-        )
-        for k in range(4)
-    ]
+# A short pull, as a policy draw is recorded (log-probabilities do not matter to BC).
+PULL = SampledAction(
+    types=(PrimitiveType.OPEN, PrimitiveType.OPEN),
+    grasp_offset=(0.0, 0.0, 0.0),
+    params=(-0.4, -0.4),
+    log_prob_types=0.0,
+    log_prob_params=0.0,
+    policy_version=0,
+)
 
 
 def _thresholds_toml(scenario: ShimScenario) -> str:
@@ -154,7 +145,7 @@ def record(scenario: ShimScenario, out: Path, rig: ShimRig, *, timeout_s: float)
     config = load_config(folder / "config.toml")
     with tempfile.TemporaryDirectory(prefix="owmm-shims-fixture-") as scratch_name:
         scratch = Path(scratch_name)
-        demos = _demos()
+        demos = tiny_demos(PULL, object_id="shim-door", source="record_shims_fixture", seed=3)
         for k, demo in enumerate(demos):
             save_episode(scratch / "demos" / f"demo-{k}", demo)
         PolicyTrainer(config.policy, config.trainer, scratch / "bc").train_bc(demos)
