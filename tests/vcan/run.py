@@ -9,6 +9,7 @@ with Debian's kernel (shared/specs/vcan-in-qemu.md), then User-Mode Linux (vcan-
 says which one ran. Environment: OWMM_VCAN_HOG_PASSES (after the plain pass, this many more with a CPU
 hog on every guest CPU, default 0), OWMM_VCAN_TIMEOUT_S (the whole guest run, default 3600),
 OWMM_VCAN_TEST_TIMEOUT_S (per test in the guest, default 900), OWMM_VCAN_MEM (guest memory),
+OWMM_VCAN_GUEST_NICE (the guest's niceness on the host, default -10: root raises it over other work),
 OWMM_DEBIAN_MIRROR (UML: else taken from the system's apt sources), OWMM_ALLOW_NO_VCAN=1 (outside CI
 only: exit 0, loudly, when no route works).
 """

@@ -169,19 +169,53 @@ def raise_exit(signum: int, _frame: object) -> None:
     raise SystemExit(128 + signum)
 
 
+def guest_niceness() -> int:
+    """How much to raise the guest's priority over the host's other work (OWMM_VCAN_GUEST_NICE, a
+    niceness; default -10). The guest is the machine under test, and on a shared host other sessions'
+    work starved it: its CAN receive queue fell seconds behind (issue 24). The tier's own load, the CPU
+    hog, runs inside the guest and is untouched by this. Raising priority needs root (CAP_SYS_NICE);
+    without it the guest runs at the runner's own niceness, and the log says which it got."""
+    raw = os.environ.get("OWMM_VCAN_GUEST_NICE", "-10") or "0"
+    try:
+        value = int(raw)
+    except ValueError as err:
+        raise RouteUnavailableError(f"OWMM_VCAN_GUEST_NICE={raw!r}: expected a niceness, -20 to 19") from err
+    if not -20 <= value <= 19:
+        raise RouteUnavailableError(f"OWMM_VCAN_GUEST_NICE={raw!r}: expected a niceness, -20 to 19")
+    return value
+
+
+def _niceness_once_set(pid: int, wanted: int, wait_s: float = 2.0) -> int:
+    """The guest's niceness, once nice(1) has set it (or after `wait_s`, what it has then)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            now = os.getpriority(os.PRIO_PROCESS, pid)
+        except OSError:  # already gone: its exit is reported by the caller
+            return wanted
+        if now == wanted or time.monotonic() > deadline:
+            return now
+        time.sleep(0.05)
+
+
 def boot(command: Sequence[str], *, status_file: Path, timeout_s: float, what: str) -> int:
     """Run a guest `command` to its end (console streamed), then read the job's status from the file."""
     # The guest runs in its own session (so it can be killed whole); take it down with us on SIGTERM too.
     for stop in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(stop, raise_exit)
     started = time.monotonic()
+    niceness = guest_niceness()
+    # nice(1) execs the guest: every thread it starts has that niceness (or, without the right to raise
+    # it, nice says so and runs the guest at the runner's own).
+    nice = ["nice", "-n", str(niceness)] if niceness and shutil.which("nice") else []
     process = subprocess.Popen(
-        list(command),
+        [*nice, *command],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         start_new_session=True,
     )
+    log(f"{what} guest at niceness {_niceness_once_set(process.pid, niceness)}")
     try:
         finished = stream_until_exit(process, started + timeout_s)
     finally:
