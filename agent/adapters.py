@@ -26,6 +26,7 @@ from agent.episodes import Episode
 from agent.errors import ConfigError, DataError
 from agent.loop import AdaptationLoop, ConsecutiveFailuresError, LoopProgress, PrivilegedGraspTargets
 from agent.loop.config import policy_rng, start_pose_for
+from agent.loop.corrections import RewardCorrections
 from agent.loop.protocols import Executor, GraspTargetSource, Resetter, SamplingPolicy
 from agent.loop.trial import NotRun, TrialSteps
 from agent.odometry.config import OdometryConfig
@@ -171,6 +172,7 @@ def build_adaptation_loop(
     grasp_targets: GraspTargetSource | None = None,
     on_progress: Callable[[LoopProgress], None] | None = None,
     on_phase: Callable[[str, int], None] | None = None,
+    corrections: RewardCorrections | None = None,
 ) -> AdaptationLoop:
     """The loop over an opened robot: primitives, odometry resets, grasp targets, the given reward."""
     return AdaptationLoop(
@@ -186,6 +188,7 @@ def build_adaptation_loop(
         reward_kind=config.reward.kind,
         on_progress=on_progress,
         on_phase=on_phase,
+        corrections=corrections,
     )
 
 

@@ -281,6 +281,7 @@ def _adapt_locked(args: argparse.Namespace, config: AgentConfig, run_dir: Path) 
                 reward_source=reward,
                 on_progress=progressed,
                 on_phase=phase,
+                corrections=None if console is None else console.corrections,
             )
             loaded.append(policy)
             try:

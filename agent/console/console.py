@@ -11,6 +11,7 @@ from agent.console.feed import ConsoleFeed
 from agent.console.server import ConsoleServer
 from agent.console.state import ConsoleState, RunInfo
 from agent.lifecycle import Lifecycle
+from agent.loop.corrections import RewardCorrections
 from agent.perception.calibration_files import load_camera_calibration
 
 if TYPE_CHECKING:
@@ -20,11 +21,13 @@ if TYPE_CHECKING:
 
 
 class Console(Lifecycle):
-    """Opening it starts the page; closing it sends each page the last state, then stops serving."""
+    """Opening it starts the page; closing it sends each page the last state, then stops serving.
+    `corrections` is the mailbox of "correct the last reward" that the loop drains."""
 
     def __init__(self, server: ConsoleServer, feed: ConsoleFeed) -> None:
         self.server = server
         self.feed = feed
+        self.corrections = server.corrections
 
     def _open(self) -> None:
         self.server.open()
@@ -70,4 +73,6 @@ def attach_console(robot: Robot, config: AgentConfig, *, object_id: str) -> Cons
     state = ConsoleState(run_info(config, object_id=object_id))
     feed = ConsoleFeed(state)
     robot.attach_tap(feed)
-    return Console(ConsoleServer(config.console, state, T_base_cam=T_base_cam), feed)
+    corrections = RewardCorrections()
+    server = ConsoleServer(config.console, state, T_base_cam=T_base_cam, corrections=corrections)
+    return Console(server, feed)

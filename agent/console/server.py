@@ -19,21 +19,26 @@ import numpy.typing as npt
 from agent.console.config import ConsoleConfig
 from agent.console.page import PAGE
 from agent.console.state import ConsoleState, Shot
-from agent.console.view import shot_png, snapshot
+from agent.console.view import result_json, shot_png, snapshot
 from agent.errors import DeviceConnectionError
 from agent.lifecycle import Lifecycle
+from agent.loop.corrections import RewardCorrections
 from agent.service.stop import request_stop
 
 log = logging.getLogger(__name__)
 
 TICK_S = 1.0  # a quiet stream still sends the device health this often
 STOP_HEADER = "X-Owmm-Console"  # a form on another site cannot set it: the stop is not a cross-site POST
+CORRECT_WAIT_S = 5.0  # how long a correction's request waits for the loop before it answers "queued"
+MAX_BODY_BYTES = 1024
+_STATUS = {"applied": HTTPStatus.OK, "queued": HTTPStatus.ACCEPTED, "refused": HTTPStatus.CONFLICT}
 _JOIN_S = 2.0
 
 
 class ConsoleServer(Lifecycle):
     """Serves `state` at `config.bind`:`config.port` (`address` is where it listens once open).
-    `stop` is what the stop control calls: by default SIGTERM to this process."""
+    `stop` is what the stop control calls: by default SIGTERM to this process; `corrections` is the
+    mailbox "correct the last reward" posts to (the loop applies it; a new, unused one by default)."""
 
     def __init__(
         self,
@@ -43,9 +48,15 @@ class ConsoleServer(Lifecycle):
         T_base_cam: npt.NDArray[np.float64] | None = None,
         stop: Callable[[], None] = request_stop,
         tick_s: float = TICK_S,
+        corrections: RewardCorrections | None = None,
+        correct_wait_s: float = CORRECT_WAIT_S,
     ) -> None:
         self.config = config
         self.state = state
+        self.corrections = corrections or RewardCorrections()
+        self.corrections.on_change = state.corrections_changed
+        state.corrections = self.corrections
+        self.correct_wait_s = correct_wait_s
         self.T_base_cam = T_base_cam
         self.stop = stop
         self.tick_s = tick_s
@@ -182,7 +193,9 @@ def _handler(server: ConsoleServer) -> type[BaseHTTPRequestHandler]:
             if checked is None:
                 return
             path, _ = checked
-            if path != "/stop":
+            if path == "/correct":
+                self._correct()
+            elif path != "/stop":
                 self._send(HTTPStatus.NOT_FOUND, b"not found\n", "text/plain; charset=utf-8")
             elif self.headers.get(STOP_HEADER) != "stop":
                 self._send(HTTPStatus.FORBIDDEN, f"{STOP_HEADER}: stop is needed\n".encode(), "text/plain")
@@ -190,6 +203,27 @@ def _handler(server: ConsoleServer) -> type[BaseHTTPRequestHandler]:
                 log.warning("console: the operator asked the robot to stop (%s)", self.client_address[0])
                 server.stop()  # before the answer: 202 says the stop was requested
                 self._send(HTTPStatus.ACCEPTED, b"stopping\n", "text/plain; charset=utf-8")
+
+        def _correct(self) -> None:
+            """`POST /correct` {"trial": <number from 1>, "reward": -1 | 0 | 1}; X-Owmm-Console: correct."""
+            if self.headers.get(STOP_HEADER) != "correct":
+                self._send(HTTPStatus.FORBIDDEN, f"{STOP_HEADER}: correct is needed\n".encode(), "text/plain")
+                return
+            try:
+                length = int(self.headers.get("Content-Length", "0"))
+                if not 0 < length <= MAX_BODY_BYTES:
+                    raise ValueError(f"a body of 1 to {MAX_BODY_BYTES} bytes is needed")
+                body = json.loads(self.rfile.read(length))
+                trial, reward = body["trial"], body["reward"]
+                if not (isinstance(trial, int) and isinstance(reward, int)) or trial < 1:
+                    raise ValueError("trial (a number from 1) and reward (-1, 0 or 1) must be integers")
+            except (ValueError, KeyError, TypeError) as err:
+                self._send(HTTPStatus.BAD_REQUEST, f"{err}\n".encode(), "text/plain; charset=utf-8")
+                return
+            log.warning("console: the operator corrects trial %d's reward to %+d (%s)", trial, reward,
+                        self.client_address[0])  # fmt: skip
+            result = server.corrections.submit(trial - 1, reward, wait_s=server.correct_wait_s)
+            self._send(_STATUS[result.status], json.dumps(result_json(result)).encode(), "application/json")
 
         def _events(self) -> None:
             self.send_response(HTTPStatus.OK)

@@ -8,10 +8,14 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 from agent.camera.interface import RGBDFrame
 from agent.types import GraspTarget
+
+if TYPE_CHECKING:
+    from agent.loop.corrections import RewardCorrections
 
 MAX_TRIPS = 50  # the page lists the newest ones; a run of hundreds of trips is read in the journal
 
@@ -87,6 +91,9 @@ class Fields:
     stop_advice: str = ""
     stopped: bool = False
     health: Health = field(default_factory=Health)
+    # the reward source's last answer: (value, wall-clock time of the answer, how the device acknowledged)
+    last_press: tuple[int, float, str] | None = None
+    corrections_seen_ns: int = 0  # the newest applied correction already on the curve
 
 
 class ConsoleState:
@@ -100,6 +107,20 @@ class ConsoleState:
         self.version = 0
         self._changed = threading.Condition(self.lock)
         self._last_frame: RGBDFrame | None = None
+        self.corrections: RewardCorrections | None = None  # the server's mailbox, read by the snapshot
+
+    def corrections_changed(self) -> None:
+        """The mailbox changed: wake the pages, and put an applied correction on the success curve."""
+        last = None if self.corrections is None else self.corrections.view()[1]
+        with self.lock:
+            f = self.fields
+            if last is not None and last.status == "applied" and last.wall_time_ns > f.corrections_seen_ns:
+                f.corrections_seen_ns = last.wall_time_ns
+                f.curve = _corrected(f.curve, last.trial_index + 1, last.original, last.corrected)
+                f.last_reward = (
+                    f"trial {last.trial_index + 1}: {last.corrected:+d}, corrected from the console"
+                )
+            self.changed()
 
     def changed(self) -> None:
         """Call with `lock` held."""
@@ -125,3 +146,18 @@ class ConsoleState:
     def claim_frame(self, seq: int) -> RGBDFrame | None:
         frame = self._last_frame
         return frame if frame is not None and frame.seq == seq else None
+
+
+def _corrected(
+    curve: list[TrialPoint], number: int, original: int | None, corrected: int
+) -> list[TrialPoint]:
+    """The curve with trial `number`'s reward changed, and the running counts from it on."""
+    wins = int(corrected == 1) - int(original == 1)
+    rewarded = int(original is None)
+    out: list[TrialPoint] = []
+    for point in curve:
+        p = replace(point, reward=corrected) if point.trial_number == number else point
+        if p.trial_number >= number:
+            p = replace(p, successes=p.successes + wins, rewarded=p.rewarded + rewarded)
+        out.append(p)
+    return out

@@ -14,6 +14,7 @@ import numpy.typing as npt
 from agent.base.ranger_codec import RangerCodecError, SystemState, decode_frame, describe_errors
 from agent.camera.interface import RGBDFrame
 from agent.console.state import ConsoleState, Health, Shot
+from agent.loop.corrections import CorrectionResult
 
 LINK_STALE_S = 1.0  # a device whose last report is older than this is shown as silent
 
@@ -49,10 +50,37 @@ def snapshot(state: ConsoleState) -> dict[str, Any]:
             "stopped": f.stopped,
             "stop_reason": f.stop_reason,
             "stop_advice": f.stop_advice,
+            "last_press": None
+            if f.last_press is None
+            else {"reward": f.last_press[0], "wall_time_s": f.last_press[1], "ack": f.last_press[2]},
         }
         health = dataclasses.replace(f.health)
     body["health"] = _health(health)
+    body["correction"] = _correction(state)
     return body
+
+
+def _correction(state: ConsoleState) -> dict[str, Any]:
+    """Which trial "correct the last reward" would change now (None: none), and the last outcome."""
+    if state.corrections is None:
+        return {"open": None, "last": None}
+    now, last = state.corrections.view()
+    return {
+        "open": None if now is None else {"trial": now.trial_index + 1, "reward": now.reward},
+        "last": None if last is None else result_json(last),
+    }
+
+
+def result_json(result: CorrectionResult) -> dict[str, Any]:
+    """A correction's outcome as the page and `POST /correct` show it (trial numbers from 1)."""
+    return {
+        "status": result.status,
+        "trial": result.trial_index + 1,
+        "original": result.original,
+        "corrected": result.corrected,
+        "message": result.message,
+        "wall_time_s": result.wall_time_ns * 1e-9,
+    }
 
 
 def _window(state: ConsoleState, opened_s: float | None) -> dict[str, Any] | None:

@@ -38,6 +38,7 @@ from agent.errors import (
     OperatorNeededError,
 )
 from agent.loop.config import LoopConfig, policy_rng, start_pose_for
+from agent.loop.corrections import RewardCorrections
 from agent.loop.deploy import deployed_version
 from agent.loop.protocols import Executor, GraspTargetSource, Policy, Resetter
 from agent.loop.trial import NotRun, TrialSteps, timed
@@ -176,6 +177,7 @@ class AdaptationLoop:
         reward_kind: str | None = None,
         on_progress: Callable[[LoopProgress], None] | None = None,
         on_phase: Callable[[str, int], None] | None = None,
+        corrections: RewardCorrections | None = None,
     ) -> None:
         self.robot = robot
         self.policy = policy
@@ -188,6 +190,10 @@ class AdaptationLoop:
         # Called as each phase begins, with the number of trials committed: the loop's own progress
         # (the service's STATUS= and WATCHDOG=1), so a phase that hangs stops the calls.
         self.on_phase = on_phase
+        # The operator's reward corrections (the console's), applied only on this thread
+        # (agent.loop.corrections): after each commit, as each phase begins, before an update's batch.
+        self.corrections = corrections
+        self._store: TrialStore | None = None
         self.steps = TrialSteps(
             robot=robot,
             executor=executor,
@@ -196,8 +202,14 @@ class AdaptationLoop:
             reward_source=reward_source,
             object_id=object_id,
             config=config,
-            on_phase=on_phase,
+            on_phase=self._phase,
         )
+
+    def _phase(self, name: str, trials_done: int) -> None:
+        if self.corrections is not None and self._store is not None:
+            self.corrections.drain(self._store)
+        if self.on_phase is not None:
+            self.on_phase(name, trials_done)
 
     @property
     def config(self) -> LoopConfig:
@@ -223,6 +235,7 @@ class AdaptationLoop:
         stop (`KeyboardInterrupt`, `SystemExit`) goes on unwrapped with a note; a `DataError` (run
         folder, policy) as itself. Every one leaves the robot stopped and the run resumable."""
         store, resumed = self._open_store()
+        self._store = store
         try:
             return self._run(store, resumed)
         except RunStoppedError:
@@ -239,6 +252,9 @@ class AdaptationLoop:
                 log.error("run %s stopped by the operator %s", store.manifest.run_id, where)
                 err.add_note(f"operator stop: run {store.manifest.run_id} stopped {where}")
             raise
+        finally:
+            if self.corrections is not None:
+                self.corrections.end()
 
     def _run(self, store: TrialStore, resumed: bool) -> RunSummary:
         require_free_disk(self.run_dir, self.config.min_free_disk_mib)  # a resume may close the object first
@@ -443,6 +459,9 @@ class AdaptationLoop:
             in_flight_trial=None,
         )
         store.write_state(state)
+        if self.corrections is not None:
+            self.corrections.drain(store)  # requests for the trial before, accepted while it was the last
+            self.corrections.offer(record.trial_index, record.reward)
         self._report(store, record, state)
         return state
 
@@ -512,6 +531,8 @@ class AdaptationLoop:
         iteration = state.updates_done
         self.steps.trials_done = state.trials_done
         self.steps.phase("update")
+        if self.corrections is not None:
+            self.corrections.seal(store)  # from here the update uses the trials: no more corrections
         indices = self._update_batch(store, iteration)
         trials = store.load_trials(indices)
         # A failed trial's 0 counts in the success rates, but it has no action to learn from.

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal, NamedTuple, get_args
 
 import numpy as np
@@ -210,6 +210,29 @@ class TrialFailure:
             raise DataError("trial failure: the reason must say what went wrong")
 
 
+CORRECTION_SOURCES: tuple[str, ...] = ("console",)  # who may correct a committed reward
+
+
+@dataclass(frozen=True, kw_only=True)
+class RewardCorrection:
+    """An operator's correction of a committed trial's reward, made before any update learnt from it:
+    what the reward was (`original`, None when the source gave none), what it became, when
+    (`wall_time_ns`, time.time_ns()) and from where (`source`, e.g. "console")."""
+
+    original: int | None
+    corrected: int
+    wall_time_ns: int
+    source: str
+
+    def __post_init__(self) -> None:
+        if self.corrected not in (-1, 0, 1):
+            raise DataError(f"correction: corrected reward {self.corrected!r} not in (-1, 0, 1)")
+        if self.original is not None and self.original not in (-1, 0, 1):
+            raise DataError(f"correction: original reward {self.original!r} not in (-1, 0, 1)")
+        if self.source not in CORRECTION_SOURCES:
+            raise DataError(f"correction: source {self.source!r} not in {CORRECTION_SOURCES}")
+
+
 @dataclass(frozen=True, kw_only=True)
 class TrialRecord:
     """One trial. `reward` is None when the reward source gave none (the reason says why); such a trial
@@ -253,6 +276,9 @@ class TrialRecord:
     # How the object was closed after the trial (None: no close was needed); the plan it went on.
     close: CloseReport | None = None
     close_plan: ClosePlan | None = None
+    # The operator's corrections of `reward`, oldest first (`reward` is the last one's `corrected`);
+    # () in records never corrected, and in records from before corrections.
+    corrections: tuple[RewardCorrection, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("iteration", "rollout", "trial_index"):
@@ -285,6 +311,8 @@ class TrialRecord:
             raise DataError(f"trial {self.trial_index}: a trial that ran must have its grasp target")
         if self.failure is not None and (self.reward != 0 or self.safety_events):
             raise DataError(f"trial {self.trial_index}: a failed trial has reward 0 and no safety events")
+        if self.corrections and self.corrections[-1].corrected != self.reward:
+            raise DataError(f"trial {self.trial_index}: reward {self.reward!r} is not its last correction's")
 
     @property
     def policy_version(self) -> int:
@@ -292,6 +320,21 @@ class TrialRecord:
             return self.action.policy_version
         assert self.failure is not None  # __post_init__: one of the two is set
         return self.failure.policy_version
+
+    def with_corrected_reward(self, reward: int, *, wall_time_ns: int, source: str) -> TrialRecord:
+        """This record with `reward` as its reward and the correction that made it recorded.
+        `DataError` where the record cannot take it: a failed trial (the loop's 0, nothing was done), or
+        a trial with a safety trip (its -1 is the safety rule's, not a judgement)."""
+        if self.failure is not None:
+            raise DataError(
+                f"trial {self.trial_index} could not run: its reward 0 is the loop's, not a judgement"
+            )
+        if self.safety_events and reward != -1:
+            raise DataError(f"trial {self.trial_index} had a safety trip: its reward stays -1")
+        correction = RewardCorrection(
+            original=self.reward, corrected=reward, wall_time_ns=wall_time_ns, source=source
+        )
+        return replace(self, reward=reward, corrections=(*self.corrections, correction))
 
     @property
     def failed(self) -> bool:

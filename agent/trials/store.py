@@ -41,6 +41,7 @@ from agent.trials.record import (
     CloseReport,
     PhaseTiming,
     ResetReport,
+    RewardCorrection,
     SampledAction,
     TrialFailure,
     TrialRecord,
@@ -239,6 +240,18 @@ class TrialStore:
         os.rename(tmp, final)
         fsync_dir(final.parent)
         return final
+
+    def correct_reward(self, index: int, reward: int, *, wall_time_ns: int, source: str) -> TrialRecord:
+        """Give committed trial `index` the reward `reward`, recorded as a correction (the original
+        kept), and return the new record. Only record.json changes, replaced atomically: a crash leaves
+        the old record or the new one. Whether the correction may still be made (no update has used
+        the trial) is the caller's rule (`agent.loop.corrections`). `DataError` if the record refuses it."""
+        folder = self.trial_dir(index)
+        old = self.load_trial(index)  # verifies the images the file list names
+        record = old.with_corrected_reward(reward, wall_time_ns=wall_time_ns, source=source)
+        listed = _read_json(folder / "record.json")["files"]
+        atomic_write_bytes(folder / "record.json", _checked_json_bytes(_record_to_json(record, dict(listed))))
+        return record
 
     def trial_indices(self) -> list[int]:
         folder = self.run_dir / "trials"
@@ -440,7 +453,9 @@ class TrialStore:
 
     def _remove_torn_files(self) -> list[str]:
         removed: list[str] = []
-        for folder in (self.run_dir, self.run_dir / "trials", self.run_dir / "updates"):
+        # a trial folder holds a temporary file only when a reward correction was cut short
+        trials = [self.trial_dir(i) for i in self.trial_indices()]
+        for folder in (self.run_dir, self.run_dir / "trials", self.run_dir / "updates", *trials):
             if not folder.is_dir():
                 continue
             for path in folder.iterdir():
@@ -614,6 +629,16 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
             "safety_events": [e._asdict() for e in c.safety_events],
             "operator_requests": c.operator_requests,
         }
+    if r.corrections:  # absent when never corrected: the format of before
+        body["corrections"] = [
+            {
+                "original": c.original,
+                "corrected": c.corrected,
+                "wall_time_ns": c.wall_time_ns,
+                "source": c.source,
+            }
+            for c in r.corrections
+        ]
     if r.close_plan is not None:
         plan = r.close_plan
         body["close_plan"] = {
@@ -716,6 +741,15 @@ def _record_from_json(
         bags=tuple(str(p) for p in b.get("bags", ())),  # absent before the flight recorder
         close=_close_from_json(b.get("close")),
         close_plan=_close_plan_from_json(b.get("close_plan")),
+        corrections=tuple(  # absent before corrections, and in records never corrected
+            RewardCorrection(
+                original=None if c["original"] is None else int(c["original"]),
+                corrected=int(c["corrected"]),
+                wall_time_ns=int(c["wall_time_ns"]),
+                source=str(c["source"]),
+            )
+            for c in b.get("corrections", ())
+        ),
     )
 
 

@@ -4,9 +4,11 @@ endpoints, the token check beyond localhost, and the stop control."""
 from __future__ import annotations
 
 import json
+import threading
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -16,7 +18,9 @@ from agent.console.console import Console
 from agent.console.feed import stop_text
 from agent.console.view import snapshot
 from agent.errors import ConfigError, DeviceConnectionError
+from agent.trials import TrialStore
 from tests.console.fakes import TOKEN, console, play_to_reward_window
+from tests.trials.factory import MANIFEST, make_record
 
 pytestmark = pytest.mark.unit
 
@@ -124,3 +128,61 @@ def test_a_stream_gets_the_stop_reason_before_the_server_closes() -> None:
     response.close()
     assert lines[-1]["stopped"] is True
     assert "controller error 22" in lines[-1]["stop_reason"]
+
+
+def _correct(url: str, body: bytes, *, header: str = "correct") -> tuple[int, dict[str, object] | str]:
+    request = urllib.request.Request(
+        f"{url}/correct?token={TOKEN}", method="POST", data=body, headers={"X-Owmm-Console": header}
+    )
+    try:
+        with urllib.request.urlopen(request, timeout=10) as response:
+            return int(response.status), json.loads(response.read())
+    except urllib.error.HTTPError as err:
+        text = err.read().decode()
+        return err.code, json.loads(text) if text.startswith("{") else text
+
+
+def test_a_correction_needs_the_token_the_header_and_a_well_formed_body(
+    served: tuple[Console, str, list[int]],
+) -> None:
+    _, url, _ = served
+    unauthorised = urllib.request.Request(f"{url}/correct", method="POST", data=b"{}")
+    assert _status(unauthorised) == 401
+    assert _correct(url, b'{"trial": 1, "reward": 0}', header="stop")[0] == 403
+    assert _correct(url, b'{"trial": 1}')[0] == 400
+    assert _correct(url, b'{"trial": "one", "reward": 0}')[0] == 400
+
+
+def test_a_correction_with_no_trial_open_to_it_is_refused_as_a_conflict(
+    served: tuple[Console, str, list[int]],
+) -> None:
+    c, url, _ = served
+    status, body = _correct(url, b'{"trial": 1, "reward": 0}')
+    assert status == 409
+    assert isinstance(body, dict) and body["status"] == "refused"
+    assert snapshot(c.feed.state)["correction"]["last"]["status"] == "refused"
+
+
+def test_a_correction_the_loop_applies_is_answered_and_shown(
+    served: tuple[Console, str, list[int]], tmp_path: Path
+) -> None:
+    c, url, _ = served
+    store = TrialStore.create(tmp_path / "run-test", MANIFEST)
+    store.write_trial(make_record(0, reward=1))
+    c.corrections.offer(0, 1)
+    assert snapshot(c.feed.state)["correction"]["open"] == {"trial": 1, "reward": 1}
+    loop = threading.Thread(target=_drain_until_applied, args=(c, store))  # the loop's thread
+    loop.start()
+    try:
+        status, body = _correct(url, b'{"trial": 1, "reward": 0}')
+    finally:
+        loop.join(10)
+    assert status == 200
+    assert isinstance(body, dict) and (body["status"], body["original"], body["corrected"]) == ("applied", 1, 0)
+    assert store.load_trial(0).reward == 0
+    assert snapshot(c.feed.state)["correction"]["open"] == {"trial": 1, "reward": 0}
+
+
+def _drain_until_applied(c: Console, store: TrialStore) -> None:
+    if c.corrections.wait_for_request(10.0):
+        c.corrections.drain(store)
