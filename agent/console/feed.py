@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from agent.trials.record import TrialRecord
 
 REWARD_PHASE = "reward"
+ANSWERING_SOURCES = ("button", "terminal")  # reward sources a person answers (the page shows the press)
 
 
 class ConsoleFeed(Tap):
@@ -57,6 +58,9 @@ class ConsoleFeed(Tap):
     # ---- the loop's events
 
     def event(self, stamp_ns: int, kind: str, payload: Mapping[str, object]) -> None:
+        if kind == "reward_answer":
+            self._answered(payload)
+            return
         if kind not in ("grasp_target", "final_frame"):
             return
         seq = payload.get("frame_seq")
@@ -75,6 +79,15 @@ class ConsoleFeed(Tap):
                 f.start, f.final = Shot(index, frame, target), None
             else:
                 f.final = Shot(index, frame)
+            self.state.changed()
+
+    def _answered(self, payload: Mapping[str, object]) -> None:
+        """A person's answer (button press or terminal), shown as received with its acknowledgement."""
+        value = payload.get("value")
+        if payload.get("source") not in ANSWERING_SOURCES or not isinstance(value, int):
+            return
+        with self.state.lock:
+            self.state.fields.last_press = (value, time.time(), str(payload.get("acknowledged", "")))
             self.state.changed()
 
     def trial_started(self, *, run_dir: object, run_id: str, trial_index: int, stamp_ns: int) -> None:

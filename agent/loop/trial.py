@@ -197,6 +197,7 @@ class TrialSteps:
                     safety_events=tuple(events),
                 )
             )
+        self.answered("opened", outcome)
         close: CloseReport | None = None
         # A success is open; a trip may have left the object open or not: it is asked first.
         if self.should_close(outcome.value, tripped=bool(events)) and (
@@ -398,9 +399,21 @@ class TrialSteps:
 
     def _ask(self, index: int, question: RewardQuestion) -> RewardOutcome:
         frame = self.robot.camera.async_read(self.config.frame_timeout_s)
-        return self.reward_source.get_reward(
+        outcome = self.reward_source.get_reward(
             RewardRequest(trial_index=index, object_id=self.object_id, final_rgb=frame.rgb, question=question)
         )
+        self.answered(question, outcome)
+        return outcome
+
+    def answered(self, question: RewardQuestion, outcome: RewardOutcome) -> None:
+        """Tell the taps (the console's "press received") what the reward source answered, and how the
+        device acknowledged it, as soon as it did (the trial's record comes after the close)."""
+        self.robot.taps.event(
+            self.robot.clock.now_ns(),
+            "reward_answer",
+            {"question": question, "value": outcome.value, "source": outcome.source,
+             "acknowledged": outcome.acknowledged},
+        )  # fmt: skip
 
     # ---- getting ready and resets
 

@@ -8,6 +8,7 @@ reader through the decoder, so tests exercise the same decoding path without `/d
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import logging
 import math
@@ -102,12 +103,24 @@ class ButtonConfig:
     grab: bool = True  # exclusive access, so presses do not also reach a desktop
     cue_sound: bool = True
     cue_led: str = "LED_SCROLLL"  # "" for none
+    # A press that decided the answer is acknowledged by flashing this LED `ack_flashes` times, each
+    # `ack_flash_s` on and off, where the device reports it (EV_LED); "" for none. Whether the real
+    # presenter has an LED it lets the host set is UNCONFIRMED (docs/unconfirmed.md).
+    ack_led: str = "LED_SCROLLL"
+    ack_flashes: int = 2
+    ack_flash_s: float = 0.1
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.window_s) and self.window_s > 0.0):
             raise ValueError(f"window_s = {self.window_s!r}: expected a positive number of seconds")
-        if self.cue_led and self.cue_led not in LED_CODES:
-            raise ValueError(f"cue_led = {self.cue_led!r}: expected one of {sorted(LED_CODES)} or ''")
+        for name in ("cue_led", "ack_led"):
+            led = getattr(self, name)
+            if led and led not in LED_CODES:
+                raise ValueError(f"{name} = {led!r}: expected one of {sorted(LED_CODES)} or ''")
+        if not 1 <= self.ack_flashes <= 10:
+            raise ValueError(f"ack_flashes = {self.ack_flashes!r}: expected 1 to 10")
+        if not (math.isfinite(self.ack_flash_s) and 0.0 < self.ack_flash_s <= 1.0):
+            raise ValueError(f"ack_flash_s = {self.ack_flash_s!r}: expected a duration in (0, 1] s")
         self.key_map()  # raises for unknown or doubly mapped keys
 
     def key_map(self) -> dict[int, int]:
@@ -201,6 +214,11 @@ class EventReader(Lifecycle):
     def cue(self, on: bool) -> None:
         """Show or sound that the window is open (`on`) or closed, where the device can; default none."""
 
+    def acknowledge(self, value: int) -> str:
+        """Show the operator that the press which gave `value` was taken, where the device can; say
+        how ("" for not at all, the default). Must not raise for the device's own trouble."""
+        return ""
+
 
 # What the operator is asked, by `RewardRequest.question`; the keys keep their meaning (+1 yes, 0 no).
 _PROMPTS: dict[RewardQuestion, str] = {
@@ -274,12 +292,21 @@ class ButtonRewardSource(RewardSource):
         if result.value is None:
             return self._none(f"no mapped key pressed within {self.config.window_s:g} s (timeout)")
         assert result.event is not None
-        return RewardOutcome(
+        outcome = RewardOutcome(
             value=result.value,
             source=self.name,
             reason=f"key {result.event.code} pressed",
             stamp_ns=result.event.stamp_ns,
         )
+        return dataclasses.replace(outcome, acknowledged=self._acknowledge(reader, result.value))
+
+    def _acknowledge(self, reader: EventReader, value: int) -> str:
+        """The press is taken whatever the acknowledgement does: any failure of it is only logged."""
+        try:
+            return reader.acknowledge(value)
+        except Exception as err:
+            log.warning("reward button: the press acknowledgement failed: %s", err)
+            return ""
 
     def _none(self, reason: str) -> RewardOutcome:
         return RewardOutcome(value=None, source=self.name, reason=reason)
@@ -288,11 +315,18 @@ class ButtonRewardSource(RewardSource):
 class EvdevReader(EventReader):
     """A real `/dev/input/event*` node through python-evdev (optional dependency `evdev`)."""
 
-    def __init__(self, config: ButtonConfig, *, realtime_ns: Callable[[], int] = time.time_ns) -> None:
+    def __init__(
+        self,
+        config: ButtonConfig,
+        *,
+        realtime_ns: Callable[[], int] = time.time_ns,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         if not config.device:
             raise RewardError("reward.button.device is empty: name the input event node of the button")
         self.config = config
         self._realtime_ns = realtime_ns  # evdev stamps events with CLOCK_REALTIME by default
+        self._sleep = sleep  # the acknowledgement's flashes are operator time, never simulated time
         self._device: Any = None
         self._evdev: Any = None
 
@@ -372,6 +406,26 @@ class EvdevReader(EventReader):
                 device.set_led(led, 1 if on else 0)
         except OSError as err:  # a cue is a courtesy: never lose a reward over it
             log.debug("reward cue failed on %s: %s", self.config.device, err)
+
+    def acknowledge(self, value: int) -> str:
+        led = LED_CODES.get(self.config.ack_led)
+        device = self._device
+        if led is None or device is None:
+            return ""
+        try:
+            if led not in device.capabilities().get(EV_LED, ()):
+                return ""  # the device has no such LED: nothing to flash
+            for _ in range(self.config.ack_flashes):
+                device.set_led(led, 1)
+                self._sleep(self.config.ack_flash_s)
+                device.set_led(led, 0)
+                self._sleep(self.config.ack_flash_s)
+        except OSError as err:  # never lose a reward over it
+            log.warning(
+                "reward button: flashing %s on %s failed: %s", self.config.ack_led, self.config.device, err
+            )
+            return ""
+        return f"{self.config.ack_led} flashed"
 
 
 def _disconnected(device: str, err: BaseException) -> DeviceConnectionError:

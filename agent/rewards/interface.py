@@ -52,12 +52,15 @@ class RewardOutcome:
     """The reward of one trial, or an explicit "no reward" with the reason (never an invented value).
 
     `source` names what gave the value: a backend name, or "safety" when a trip forced -1.
+    `acknowledged` says how the device showed the operator that the answer was taken (e.g. the
+    presenter's LED flashed); "" where it did not or cannot.
     """
 
     value: int | None
     source: str
     reason: str
     stamp_ns: int = 0
+    acknowledged: str = ""
 
     def __post_init__(self) -> None:
         if self.value is not None and self.value not in REWARD_VALUES:

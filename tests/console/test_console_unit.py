@@ -159,7 +159,8 @@ def test_a_correction_with_no_trial_open_to_it_is_refused_as_a_conflict(
     c, url, _ = served
     status, body = _correct(url, b'{"trial": 1, "reward": 0}')
     assert status == 409
-    assert isinstance(body, dict) and body["status"] == "refused"
+    assert isinstance(body, dict)
+    assert body["status"] == "refused"
     assert snapshot(c.feed.state)["correction"]["last"]["status"] == "refused"
 
 
@@ -178,7 +179,12 @@ def test_a_correction_the_loop_applies_is_answered_and_shown(
     finally:
         loop.join(10)
     assert status == 200
-    assert isinstance(body, dict) and (body["status"], body["original"], body["corrected"]) == ("applied", 1, 0)
+    assert isinstance(body, dict)
+    assert (body["status"], body["original"], body["corrected"]) == (
+        "applied",
+        1,
+        0,
+    )
     assert store.load_trial(0).reward == 0
     assert snapshot(c.feed.state)["correction"]["open"] == {"trial": 1, "reward": 0}
 
@@ -186,3 +192,20 @@ def test_a_correction_the_loop_applies_is_answered_and_shown(
 def _drain_until_applied(c: Console, store: TrialStore) -> None:
     if c.corrections.wait_for_request(10.0):
         c.corrections.drain(store)
+
+
+def test_a_press_is_shown_as_received_with_its_acknowledgement() -> None:
+    c = console(ConsoleConfig(port=0))
+    play_to_reward_window(c.feed)
+    answer = {"question": "opened", "value": 1, "source": "button", "acknowledged": "LED_SCROLLL flashed"}
+    c.feed.event(10_000, "reward_answer", answer)
+    press = snapshot(c.feed.state)["last_press"]
+    assert (press["reward"], press["ack"]) == (1, "LED_SCROLLL flashed")
+
+
+def test_the_sim_oracle_is_no_press() -> None:
+    c = console(ConsoleConfig(port=0))
+    c.feed.event(
+        10_000, "reward_answer", {"question": "opened", "value": 1, "source": "sim", "acknowledged": ""}
+    )
+    assert snapshot(c.feed.state)["last_press"] is None

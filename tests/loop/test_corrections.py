@@ -1,9 +1,10 @@
-""""Correct the last reward": accepted only for the last committed trial before the update that uses
+""" "Correct the last reward": accepted only for the last committed trial before the update that uses
 it, recorded in the trial record as a correction (the original kept), and learnt from by that update."""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,7 @@ import pytest
 from agent.errors import DataError
 from agent.loop import LoopProgress
 from agent.loop.corrections import RewardCorrections
+from agent.taps import Tap
 from agent.trials import RewardCorrection, TrialRecord, TrialStore
 from tests.loop.fakes import Rig
 from tests.trials.factory import MANIFEST, make_record
@@ -36,7 +38,9 @@ def test_a_correction_rewrites_the_record_and_keeps_the_original(store: TrialSto
     record = store.correct_reward(0, 0, wall_time_ns=123, source="console")
     loaded = store.load_trial(0)
     assert loaded.reward == 0 == record.reward
-    assert loaded.corrections == (RewardCorrection(original=1, corrected=0, wall_time_ns=123, source="console"),)
+    assert loaded.corrections == (
+        RewardCorrection(original=1, corrected=0, wall_time_ns=123, source="console"),
+    )
     assert loaded.reward_source == "sim"  # who gave the original stays on the record
     assert store.summary(0).reward == 0
     store.check_trial(0)  # the rewritten record still matches its images' checksums
@@ -70,8 +74,10 @@ def test_the_last_trial_is_corrected_when_the_loop_drains(store: TrialStore) -> 
     assert store.load_trial(0).reward == 1  # the HTTP thread changed nothing
     mailbox.drain(store)
     now, last = mailbox.view()
-    assert last is not None and (last.status, last.original, last.corrected) == ("applied", 1, -1)
-    assert now is not None and (now.trial_index, now.reward) == (0, -1)
+    assert last is not None
+    assert (last.status, last.original, last.corrected) == ("applied", 1, -1)
+    assert now is not None
+    assert (now.trial_index, now.reward) == (0, -1)
     assert store.load_trial(0).corrections[0].original == 1
 
 
@@ -100,7 +106,9 @@ def test_a_request_the_run_never_applied_is_refused_when_it_ends(store: TrialSto
     mailbox.submit(0, 0, wait_s=0.0)
     mailbox.end()
     _, last = mailbox.view()
-    assert last is not None and last.status == "refused" and "run ended" in last.message
+    assert last is not None
+    assert last.status == "refused"
+    assert "run ended" in last.message
     assert store.load_trial(0).reward == 1
 
 
@@ -109,7 +117,9 @@ def test_a_reward_outside_minus_one_to_one_is_refused(store: TrialStore) -> None
     assert mailbox.submit(0, 2, wait_s=0.0).status == "refused"
 
 
-def test_the_update_learns_from_the_corrected_reward_and_later_corrections_are_refused(tmp_path: Path) -> None:
+def test_the_update_learns_from_the_corrected_reward_and_later_corrections_are_refused(
+    tmp_path: Path,
+) -> None:
     rig = Rig(tmp_path / "run", iterations=2, rollouts=2)
     mailbox = RewardCorrections()
     rig.loop.corrections = mailbox
@@ -138,3 +148,23 @@ def test_the_update_learns_from_the_corrected_reward_and_later_corrections_are_r
     assert learnt[0][1] == (1, correction.corrected)
     assert correction.original != correction.corrected
     assert correction.source == "console"
+
+
+class _Answers(Tap):
+    def __init__(self) -> None:
+        self.answers: list[Mapping[str, object]] = []
+
+    def event(self, stamp_ns: int, kind: str, payload: Mapping[str, object]) -> None:
+        if kind == "reward_answer":
+            self.answers.append(payload)
+
+
+def test_each_reward_answer_is_told_to_the_taps_before_the_record(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run", iterations=1, rollouts=2, reward="terminal")
+    rig.answers.write("1\n0\n")
+    rig.answers.seek(0)
+    tap = _Answers()
+    rig.robot.taps.add(tap)
+    rig.loop.run()
+    opened = [(a["value"], a["source"]) for a in tap.answers if a["question"] == "opened"]
+    assert opened == [(1, "terminal"), (0, "terminal")]

@@ -229,7 +229,8 @@ def fake_evdev(monkeypatch: pytest.MonkeyPatch) -> type[_FakeInputDevice]:
 
 
 def _evdev_source(clock: ManualClock) -> ButtonRewardSource:
-    config = ButtonConfig(device="/dev/input/event-presenter", window_s=30.0)
+    # the window's cue alone; the press's acknowledgement (the same LED by default) has its own tests
+    config = ButtonConfig(device="/dev/input/event-presenter", window_s=30.0, ack_led="")
     reader = EvdevReader(config, realtime_ns=clock.now_ns)
     return ButtonRewardSource(config, reader=reader, clock=clock)
 
@@ -257,3 +258,51 @@ def test_evdev_missing_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None
     source = ButtonRewardSource(ButtonConfig(device="/dev/input/event0"))
     with pytest.raises(RewardError, match="optional package 'evdev'"):
         source.open()
+
+
+def _acked_source(clock: ManualClock, **config: Any) -> ButtonRewardSource:
+    cfg = ButtonConfig(device="/dev/input/event-presenter", window_s=30.0, cue_led="", **config)
+    reader = EvdevReader(cfg, realtime_ns=clock.now_ns, sleep=lambda _: None)
+    return ButtonRewardSource(cfg, reader=reader, clock=clock)
+
+
+def test_a_registered_press_flashes_the_led_and_says_so(fake_evdev: type[_FakeInputDevice]) -> None:
+    clock = ManualClock(rec.WINDOW_OPEN_NS)
+    fake_evdev.script = [[], rec.PAGEDOWN_AT_101]
+    with _acked_source(clock, ack_flashes=2).open() as source:
+        outcome = source.get_reward(_request())
+    assert (outcome.value, outcome.acknowledged) == (1, "LED_SCROLLL flashed")
+    assert fake_evdev.instances[0].leds == [(2, 1), (2, 0), (2, 1), (2, 0)]
+
+
+def test_a_device_without_the_led_takes_the_press_unacknowledged(
+    fake_evdev: type[_FakeInputDevice], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(fake_evdev, "caps", {EV_SND: [SND_BELL]})
+    clock = ManualClock(rec.WINDOW_OPEN_NS)
+    fake_evdev.script = [[], rec.PAGEUP_AT_102]
+    with _acked_source(clock).open() as source:
+        outcome = source.get_reward(_request())
+    assert (outcome.value, outcome.acknowledged, fake_evdev.instances[0].leds) == (0, "", [])
+
+
+def test_an_led_that_fails_never_costs_the_reward(
+    fake_evdev: type[_FakeInputDevice], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def broken(self: _FakeInputDevice, led: int, value: int) -> None:
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(fake_evdev, "set_led", broken)
+    clock = ManualClock(rec.WINDOW_OPEN_NS)
+    fake_evdev.script = [[], rec.B_AT_102]
+    with _acked_source(clock).open() as source:
+        outcome = source.get_reward(_request())
+    assert (outcome.value, outcome.acknowledged) == (-1, "")
+
+
+def test_the_acknowledgement_can_be_turned_off(fake_evdev: type[_FakeInputDevice]) -> None:
+    clock = ManualClock(rec.WINDOW_OPEN_NS)
+    fake_evdev.script = [[], rec.PAGEDOWN_AT_101]
+    with _acked_source(clock, ack_led="").open() as source:
+        outcome = source.get_reward(_request())
+    assert (outcome.value, outcome.acknowledged, fake_evdev.instances[0].leds) == (1, "", [])
