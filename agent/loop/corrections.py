@@ -180,8 +180,8 @@ class RewardCorrections:
                 message=f"trial {index + 1}: reward {_signed(original)} -> {_signed(request.reward)} "
                 f"({request.source})",
             )
-            log.warning("reward of trial %d corrected from %s to %+d by the %s", index, _signed(original),
-                        request.reward, request.source)  # fmt: skip
+            log.warning("reward of trial %d corrected from %s to %s by the %s", index, _signed(original),
+                        _signed(request.reward), request.source)  # fmt: skip
             with self._lock:
                 if self._correctable is not None and self._correctable.trial_index == index:
                     self._correctable = Correctable(trial_index=index, reward=record.reward)
@@ -202,7 +202,7 @@ class RewardCorrections:
 
 
 def _signed(reward: int | None) -> str:
-    return "none" if reward is None else f"{reward:+d}"
+    return "none" if reward is None else f"{reward:+d}" if reward else "0"
 
 
 def _not_correctable(index: int, now: Correctable | None) -> str:

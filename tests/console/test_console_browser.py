@@ -1,6 +1,8 @@
 """The console in a real browser (Debian's chromium, headless): the page renders the phase, the trial,
 the reward window's banner and countdown, I_s and I_f from the server-sent snapshot, the stop reason
-when the run ends, and refuses a request without the token when it listens beyond localhost.
+when the run ends, and refuses a request without the token when it listens beyond localhost; driven
+over the DevTools protocol (tests/console/cdp.py), it shows a press as received and uses "correct the
+last reward", whose correction is then in the trial record on disk.
 
 chromium's `--dump-dom` writes the DOM once the page's network is idle and the virtual-time budget
 is spent; an open event stream keeps the network busy, so each test ends the stream (closes the
@@ -9,6 +11,7 @@ console) once the page has fetched what it shows, and nothing here depends on ho
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -21,7 +24,10 @@ import pytest
 from agent.console.config import ConsoleConfig
 from agent.console.console import Console
 from agent.errors import DeviceConnectionError
+from agent.trials import TrialStore
+from tests.console.cdp import Chromium
 from tests.console.fakes import TOKEN, console, play_to_reward_window
+from tests.trials.factory import MANIFEST, make_record
 
 pytestmark = [pytest.mark.browser]
 
@@ -135,3 +141,45 @@ def test_beyond_localhost_the_page_is_refused_without_the_token(
         browser.wait()
     assert "a token is needed" in dom
     assert 'id="phase"' not in dom
+
+
+def test_correct_the_last_reward_from_the_page_rewrites_the_trial_record(
+    chromium: str, served: tuple[Console, str], tmp_path: Path
+) -> None:
+    c, url = served
+    store = TrialStore.create(tmp_path / "run-test", MANIFEST)
+    store.write_trial(make_record(0, reward=1))
+    c.feed.event(10_000, "reward_answer", {"question": "opened", "value": 1, "source": "button",
+                                           "acknowledged": "LED_SCROLLL flashed"})  # fmt: skip
+    c.corrections.offer(0, 1)  # what the loop does once trial 1 is committed
+    loop = threading.Thread(target=_loop_applies_one_correction, args=(c, store), daemon=True)
+    loop.start()
+    with Chromium(chromium, timeout_s=WAIT_S) as browser:
+        browser.open(f"{url}?token={TOKEN}")
+        target = browser.wait_for('document.getElementById("correct-target").textContent.includes("trial 1")'
+                                  ' && document.getElementById("correct-target").textContent')  # fmt: skip
+        press = browser.evaluate('document.getElementById("press").textContent')
+        browser.evaluate(
+            'window.confirm = () => true; document.getElementById("correct-reward").value = "0";'
+            ' document.getElementById("correct").click(); true'
+        )
+        shown = browser.wait_for(
+            '(document.getElementById("correction").textContent.startsWith("applied")'
+            ' && document.getElementById("correct-target").textContent.includes("now 0"))'
+            ' && document.getElementById("correction").textContent'
+        )
+    loop.join(WAIT_S)
+    assert target == "would correct trial 1 (reward now +1)"
+    assert re.fullmatch(r"press received: \+1 at \d\d:\d\d:\d\d \(LED_SCROLLL flashed\)", press)
+    assert shown == "applied: trial 1: reward +1 -> 0 (console)"
+    on_disk = json.loads((store.trial_dir(0) / "record.json").read_text())["body"]
+    assert on_disk["reward"] == 0
+    (correction,) = on_disk["corrections"]
+    assert (correction["original"], correction["corrected"], correction["source"]) == (1, 0, "console")
+    assert store.load_trial(0).reward == 0  # and the record still verifies
+
+
+def _loop_applies_one_correction(c: Console, store: TrialStore) -> None:
+    """The loop's side: it drains the mailbox at its next drain point."""
+    if c.corrections.wait_for_request(WAIT_S):
+        c.corrections.drain(store)

@@ -48,7 +48,7 @@ def test_a_correction_rewrites_the_record_and_keeps_the_original(store: TrialSto
 
 def test_a_record_without_corrections_is_written_and_read_as_before(store: TrialStore) -> None:
     folder = store.write_trial(make_record(0))
-    assert "corrections" not in json.loads((folder / "record.json").read_text())
+    assert "corrections" not in json.loads((folder / "record.json").read_text())["body"]
     assert store.load_trial(0).corrections == ()
 
 
