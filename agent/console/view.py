@@ -66,7 +66,9 @@ def _correction(state: ConsoleState) -> dict[str, Any]:
         return {"open": None, "last": None}
     now, last = state.corrections.view()
     return {
-        "open": None if now is None else {"trial": now.trial_index + 1, "reward": now.reward},
+        "open": None
+        if now is None
+        else {"trial": now.trial_index + 1, "reward": now.reward, "refusal": now.refusal},
         "last": None if last is None else result_json(last),
     }
 

@@ -27,10 +27,12 @@ CorrectionStatus = Literal["applied", "refused", "queued"]
 
 @dataclass(frozen=True, kw_only=True)
 class Correctable:
-    """The trial a correction would change now: its index (0-based) and its reward as committed."""
+    """The last committed trial: its index (0-based), its reward as it stands, and why its reward
+    cannot be corrected (`refusal`; "" when it can)."""
 
     trial_index: int
     reward: int | None
+    refusal: str = ""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -86,7 +88,7 @@ class RewardCorrections:
             ))  # fmt: skip
         with self._lock:
             now = self._correctable
-            if now is None or now.trial_index != trial_index:
+            if now is None or now.trial_index != trial_index or now.refusal:
                 refused = CorrectionResult(
                     status="refused",
                     trial_index=trial_index,
@@ -116,10 +118,11 @@ class RewardCorrections:
 
     # ---- the loop's thread
 
-    def offer(self, trial_index: int, reward: int | None) -> None:
-        """Trial `trial_index` was committed: from now on it is the one a correction changes."""
+    def offer(self, trial_index: int, reward: int | None, *, refusal: str = "") -> None:
+        """Trial `trial_index` was committed: from now on it is the one a correction changes, unless
+        `refusal` says why its reward is not the operator's to correct (a safety trip's -1)."""
         with self._lock:
-            self._correctable = Correctable(trial_index=trial_index, reward=reward)
+            self._correctable = Correctable(trial_index=trial_index, reward=reward, refusal=refusal)
         self._changed()
 
     def wait_for_request(self, timeout_s: float) -> bool:
@@ -211,6 +214,8 @@ def _not_correctable(index: int, now: Correctable | None) -> str:
             f"trial {index + 1} cannot be corrected: no trial is open to correction (an update has used "
             "the last one, or none is committed since the run started)"
         )
+    if index == now.trial_index:
+        return f"trial {index + 1} cannot be corrected: {now.refusal}"
     if index < now.trial_index:
         return f"trial {index + 1} cannot be corrected: only the last trial ({now.trial_index + 1}) can"
     return f"trial {index + 1} cannot be corrected: it is not committed (the last is {now.trial_index + 1})"

@@ -461,7 +461,7 @@ class AdaptationLoop:
         store.write_state(state)
         if self.corrections is not None:
             self.corrections.drain(store)  # requests for the trial before, accepted while it was the last
-            self.corrections.offer(record.trial_index, record.reward)
+            self.corrections.offer(record.trial_index, record.reward, refusal=_not_correctable(record))
         self._report(store, record, state)
         return state
 
@@ -657,6 +657,15 @@ class AdaptationLoop:
             deployed_version=deployed_version(summaries, state.policy_version, self.config.deploy),
             resumed=resumed,
         )
+
+
+def _not_correctable(record: TrialRecord) -> str:
+    """Why the operator may not correct `record`'s reward ("" when they may): the rules the record keeps."""
+    if record.failed:
+        return "it could not run; its 0 is the loop's, not a judgement"
+    if record.safety_events:
+        return "it had a safety trip; its -1 is the safety rule's"
+    return ""
 
 
 def _failed_in_a_row(store: TrialStore) -> int:

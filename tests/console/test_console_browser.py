@@ -1,7 +1,7 @@
 """The console in a real browser (Debian's chromium, headless): the page renders the phase, the trial,
 the reward window's banner and countdown, I_s and I_f from the server-sent snapshot, the stop reason
 when the run ends, and refuses a request without the token when it listens beyond localhost; driven
-over the DevTools protocol (tests/console/cdp.py), it shows a press as received and uses "correct the
+over the DevTools protocol (tools/cdp.py), it shows a press as received and uses "correct the
 last reward", whose correction is then in the trial record on disk.
 
 chromium's `--dump-dom` writes the DOM once the page's network is idle and the virtual-time budget
@@ -25,9 +25,9 @@ from agent.console.config import ConsoleConfig
 from agent.console.console import Console
 from agent.errors import DeviceConnectionError
 from agent.trials import TrialStore
-from tests.console.cdp import Chromium
 from tests.console.fakes import TOKEN, console, play_to_reward_window
 from tests.trials.factory import MANIFEST, make_record
+from tools.cdp import Chromium
 
 pytestmark = [pytest.mark.browser]
 

@@ -171,7 +171,7 @@ def test_a_correction_the_loop_applies_is_answered_and_shown(
     store = TrialStore.create(tmp_path / "run-test", MANIFEST)
     store.write_trial(make_record(0, reward=1))
     c.corrections.offer(0, 1)
-    assert snapshot(c.feed.state)["correction"]["open"] == {"trial": 1, "reward": 1}
+    assert snapshot(c.feed.state)["correction"]["open"] == {"trial": 1, "reward": 1, "refusal": ""}
     loop = threading.Thread(target=_drain_until_applied, args=(c, store))  # the loop's thread
     loop.start()
     try:
@@ -186,7 +186,7 @@ def test_a_correction_the_loop_applies_is_answered_and_shown(
         0,
     )
     assert store.load_trial(0).reward == 0
-    assert snapshot(c.feed.state)["correction"]["open"] == {"trial": 1, "reward": 0}
+    assert snapshot(c.feed.state)["correction"]["open"] == {"trial": 1, "reward": 0, "refusal": ""}
 
 
 def _drain_until_applied(c: Console, store: TrialStore) -> None:

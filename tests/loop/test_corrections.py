@@ -168,3 +168,13 @@ def test_each_reward_answer_is_told_to_the_taps_before_the_record(tmp_path: Path
     rig.loop.run()
     opened = [(a["value"], a["source"]) for a in tap.answers if a["question"] == "opened"]
     assert opened == [(1, "terminal"), (0, "terminal")]
+
+
+def test_a_tripped_trial_is_offered_as_not_correctable_and_refused_at_once(store: TrialStore) -> None:
+    store.write_trial(make_record(0, tripped=True))
+    mailbox = RewardCorrections()
+    mailbox.offer(0, -1, refusal="it had a safety trip; its -1 is the safety rule's")
+    result = mailbox.submit(0, 1, wait_s=0.0)
+    assert result.status == "refused"
+    assert "safety trip" in result.message
+    assert store.load_trial(0).reward == -1

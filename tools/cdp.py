@@ -1,10 +1,11 @@
 """Headless chromium driven over the DevTools protocol on a pipe (`--remote-debugging-pipe`: fd 3 in,
 fd 4 out, NUL-separated JSON), so a test can click the page's controls without a WebDriver or a
-websocket package. Only what the console tests use: open a page, evaluate JavaScript, await a
-condition (a MutationObserver in the page, not a poll)."""
+websocket package. Only what the console's browser tier and screenshots use: open a page, evaluate
+JavaScript, await a condition (a MutationObserver in the page, not a poll), take a screenshot."""
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import fcntl
 import json
@@ -116,6 +117,12 @@ class Chromium:
     def wait_for(self, expression: str) -> Any:
         """The value of `expression` once it is truthy in the page."""
         return self.evaluate(_AWAIT % expression)
+
+    def screenshot(self, width: int = 1280, height: int = 1000) -> bytes:
+        """The page as PNG, laid out `width` x `height` CSS pixels."""
+        metrics = {"width": width, "height": height, "deviceScaleFactor": 1, "mobile": False}
+        self.send("Emulation.setDeviceMetricsOverride", metrics)
+        return base64.b64decode(self.send("Page.captureScreenshot", {"format": "png"})["data"])
 
     def send(self, method: str, params: dict[str, Any], *, timeout_s: float | None = None) -> dict[str, Any]:
         self._next_id += 1
