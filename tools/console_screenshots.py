@@ -1,12 +1,13 @@
 """The console's two screenshots in docs/console/, from a real `owmm adapt` on the simulated robot.
 
-A tiny policy (BC on synthetic demos, 32 px images) runs 1 iteration x 2 rollouts on D1 with the
+A tiny policy (BC on synthetic demos, 32 px images) runs 1 iteration x 3 rollouts on D1 with the
 terminal reward (it waits for the operator, as the button does) and the console on. One headless
-chromium page stays connected through the run: it is shot during trial 1's reward window
-(reward-window.png); the tool then answers +1 at the terminal, corrects trial 1's reward from the
-page's control (to 0, to show the control at work), and stops the robot from the page during trial
-2's reward window; once the agent has exited (143), the page, which keeps the last state, is shot
-again (stopped.png).
+chromium page stays connected through the run: it is shot during the first reward window the terminal
+asks in (reward-window.png); the tool then answers +1 at the terminal, corrects that trial's reward
+from the page's control once it is committed (to 0, to show the control at work), and stops the robot
+from the page in the next trial; once the agent has exited (143), the page, which keeps the last
+state, is shot again (stopped.png). A trial with a safety trip gets -1 without a window; the seed
+picks the policy's draws, and the default one gives a window in trial 2 and a third trial to stop in.
 
     PYTHONPATH=. .venv/bin/python -m tools.console_screenshots [--out docs/console]
 """
@@ -133,9 +134,9 @@ def _wait_listening(port: int, child: subprocess.Popen[bytes]) -> None:
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "console")
-    parser.add_argument("--seed", type=int, default=0, help="[adapt] seed (the policy's draws)")
+    parser.add_argument("--seed", type=int, default=2, help="[adapt] seed (the policy's draws)")
     parser.add_argument("--object", default="D1")
-    parser.add_argument("--rollouts", type=int, default=2)
+    parser.add_argument("--rollouts", type=int, default=3)
     parser.add_argument("--keep", action="store_true", help="keep the run folder (printed)")
     args = parser.parse_args(argv)
     chromium = shutil.which("chromium")
@@ -175,14 +176,11 @@ def main(argv: list[str]) -> int:
                     child.stdin.flush()
                     step = "committed"
                 elif step == "committed" and (state["correction"]["open"] or {}).get("trial") == answered + 1:
-                    print(
-                        _post(
-                            f"{base}/correct?token={TOKEN}", "correct", {"trial": answered + 1, "reward": 0}
-                        )
-                    )
-                    step = "window 2"
-                elif step == "window 2" and prompted and prompted[-1] > answered:
-                    print(_post(f"{base}/stop?token={TOKEN}", "stop").strip())
+                    fix = {"trial": answered + 1, "reward": 0}
+                    print(_post(f"{base}/correct?token={TOKEN}", "correct", fix))
+                    # then the operator stops the robot in the next trial (a run whose last trial was
+                    # the answered one ends done instead: choose --seed and --rollouts so it is not)
+                    print(_post(f"{base}/stop?token={TOKEN}", "stop"))
                     step = "stopping"
             code = child.wait(WAIT_S)
             page.wait_for(

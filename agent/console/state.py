@@ -117,9 +117,8 @@ class ConsoleState:
             if last is not None and last.status == "applied" and last.wall_time_ns > f.corrections_seen_ns:
                 f.corrections_seen_ns = last.wall_time_ns
                 f.curve = _corrected(f.curve, last.trial_index + 1, last.original, last.corrected)
-                f.last_reward = (
-                    f"trial {last.trial_index + 1}: {last.corrected:+d}, corrected from the console"
-                )
+                value = f"{last.corrected:+d}" if last.corrected else "0"
+                f.last_reward = f"trial {last.trial_index + 1}: {value}, corrected from the console"
             self.changed()
 
     def changed(self) -> None:

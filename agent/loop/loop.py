@@ -459,6 +459,7 @@ class AdaptationLoop:
             in_flight_trial=None,
         )
         store.write_state(state)
+        self.steps.trials_done = state.trials_done  # the phases after the commit (the drive on) count it
         if self.corrections is not None:
             self.corrections.drain(store)  # requests for the trial before, accepted while it was the last
             self.corrections.offer(record.trial_index, record.reward, refusal=_not_correctable(record))
