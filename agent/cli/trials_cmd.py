@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -116,6 +117,11 @@ def run_show(args: argparse.Namespace) -> int:
         + ("none" if target is None else f"p {target.p_base} n {target.n_base} ({target.source})"),
         f"reward          {_reward_text(r.reward)} from {r.reward_source} ({r.reward_reason})",
         f"safety events   {len(r.safety_events)}",
+    ]
+    lines[-1:-1] = [
+        f"  corrected     {_reward_text(c.original)} -> {_reward_text(c.corrected)} from the {c.source} at "
+        f"{time.strftime('%Y-%m-%d %H:%M:%S', time.localtime(c.wall_time_ns * 1e-9))}"
+        for c in r.corrections
     ]
     lines += [f"  - {e.reason} (joint {e.joint}, {e.value_a} A > {e.threshold_a} A)" for e in r.safety_events]
     lines.append(

@@ -90,3 +90,15 @@ def test_show_says_how_the_object_was_closed_and_the_store_keeps_it(
     assert "  - close trip: joint current over threshold" in out
     assert _run("show", str(store.run_dir), "1") == 0
     assert "closed          not needed" in capsys.readouterr().out
+
+
+def test_show_lists_a_reward_correction_under_the_reward(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    store = TrialStore.create(tmp_path / "run-test", MANIFEST)
+    store.write_trial(make_record(0, reward=1))
+    store.correct_reward(0, 0, wall_time_ns=1_700_000_000_000_000_000, source="console")
+    assert _run("show", str(store.run_dir), "0") == 0
+    out = capsys.readouterr().out
+    assert "reward          0 from sim" in out
+    assert "  corrected     +1 -> 0 from the console at 20" in out
