@@ -169,7 +169,7 @@ class RewardCorrections:
             record = store.correct_reward(
                 index, request.reward, wall_time_ns=time.time_ns(), source=request.source
             )
-        except DataError as err:
+        except (DataError, OSError) as err:  # the record is as it was (an atomic rewrite); the run goes on
             result = CorrectionResult(
                 status="refused", trial_index=index, corrected=request.reward, message=str(err)
             )

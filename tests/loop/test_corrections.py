@@ -178,3 +178,21 @@ def test_a_tripped_trial_is_offered_as_not_correctable_and_refused_at_once(store
     assert result.status == "refused"
     assert "safety trip" in result.message
     assert store.load_trial(0).reward == -1
+
+
+def test_a_correction_the_disk_refuses_leaves_the_record_and_the_run_alone(
+    store: TrialStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    mailbox = _committed(store, make_record(0))
+    mailbox.submit(0, 0, wait_s=0.0)
+
+    def full(*args: object, **kwargs: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("agent.trials.store.atomic_write_bytes", full)
+    mailbox.drain(store)  # does not raise into the loop
+    _, last = mailbox.view()
+    assert last is not None
+    assert last.status == "refused"
+    assert "No space left" in last.message
+    assert store.load_trial(0).reward == 1
