@@ -215,7 +215,7 @@ def _handler(server: ConsoleServer) -> type[BaseHTTPRequestHandler]:
                     raise ValueError(f"a body of 1 to {MAX_BODY_BYTES} bytes is needed")
                 body = json.loads(self.rfile.read(length))
                 trial, reward = body["trial"], body["reward"]
-                if not (isinstance(trial, int) and isinstance(reward, int)) or trial < 1:
+                if any(type(v) is not int for v in (trial, reward)) or trial < 1:
                     raise ValueError("trial (a number from 1) and reward (-1, 0 or 1) must be integers")
             except (ValueError, KeyError, TypeError) as err:
                 self._send(HTTPStatus.BAD_REQUEST, f"{err}\n".encode(), "text/plain; charset=utf-8")

@@ -151,6 +151,7 @@ def test_a_correction_needs_the_token_the_header_and_a_well_formed_body(
     assert _correct(url, b'{"trial": 1, "reward": 0}', header="stop")[0] == 403
     assert _correct(url, b'{"trial": 1}')[0] == 400
     assert _correct(url, b'{"trial": "one", "reward": 0}')[0] == 400
+    assert _correct(url, b'{"trial": 1, "reward": true}')[0] == 400
 
 
 def test_a_correction_with_no_trial_open_to_it_is_refused_as_a_conflict(
