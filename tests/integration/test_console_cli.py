@@ -1,5 +1,6 @@
 """`owmm adapt` with the operator console on, in a subprocess on the simulated robot: the console is
-fed by the robot's taps and the loop's callbacks, and its stop control stops the run as SIGTERM does."""
+fed by the robot's taps and the loop's callbacks, its stop control stops the run as SIGTERM does, and
+a reward corrected from it is in the trial record before the update that learns from it."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import signal
 import socket
 import subprocess
 import sys
+import time
+import urllib.error
 import urllib.request
 import uuid
 from collections.abc import Iterator
@@ -18,6 +21,7 @@ from typing import Any
 import pytest
 
 from agent.service.exits import exit_for_signal
+from agent.trials import TrialStore
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
 
@@ -96,3 +100,66 @@ def test_the_console_follows_the_run_and_its_stop_control_stops_it_as_sigterm_do
     assert len(phases) > 1  # it followed the run (which phases depends on when the page looked)
     assert last["stopped"] is True
     assert last["stop_reason"].startswith("stopped on request")
+
+
+def test_a_reward_corrected_from_the_console_is_in_the_record_before_the_update_that_learns_from_it(
+    tiny: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    config, demos, checkpoint = tiny
+    port = _free_port()
+    with_console = tmp_path / "console.toml"
+    # with seed 2 the tiny policy's first trial trips (not correctable: its -1 is the safety rule's) and
+    # its second does not: the correction goes to the first trial without a trip, before the last
+    with_console.write_text(
+        config.read_text() + f"\n[adapt]\nseed = 2\n\n[console]\nenabled = true\nport = {port}\n"
+    )
+    child = subprocess.Popen(
+        [sys.executable, "-m", "agent", "--config", str(with_console), "adapt", "--object", "D1",
+         "--iterations", "1", "--rollouts", "3", "--checkpoint", str(checkpoint), "--demos", str(demos),
+         "--run-dir", str(tmp_path / "run"), "--reward", "sim"],
+        cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    answers: list[tuple[int, dict[str, Any]]] = []
+    try:
+        for state in _messages_when_listening(port, child):
+            open_ = state["correction"]["open"]
+            if not answers and open_ is not None and not open_["refusal"] and open_["trial"] < 3:
+                flipped = 0 if open_["reward"] == 1 else 1
+                post = urllib.request.Request(
+                    f"http://127.0.0.1:{port}/correct",
+                    method="POST",
+                    data=json.dumps({"trial": open_["trial"], "reward": flipped}).encode(),
+                    headers={"X-Owmm-Console": "correct"},
+                )
+                with urllib.request.urlopen(post, timeout=WAIT_S) as answer:
+                    answers.append((answer.status, json.loads(answer.read())))
+        _, err = child.communicate(timeout=WAIT_S)
+    finally:
+        child.kill()
+        child.wait()
+    assert child.returncode == 0, err.decode(errors="replace")
+    assert answers, "no trial was open to correction before the update"
+    status, body = answers[0]
+    assert (status, body["status"]) in ((200, "applied"), (202, "queued"))
+    store = TrialStore.open_existing(tmp_path / "run")
+    record = store.load_trial(body["trial"] - 1)
+    (correction,) = record.corrections
+    assert (correction.corrected, correction.source) == (body["corrected"], "console")
+    assert record.reward == body["corrected"]
+    (update,) = store.updates()
+    assert record.trial_index in update.trial_indices
+    assert correction.wall_time_ns < update.wall_time_ns  # the update read the corrected record
+
+
+def _messages_when_listening(port: int, child: subprocess.Popen[bytes]) -> Iterator[dict[str, Any]]:
+    """The console's snapshots, once it listens (it opens before the robot), until the run ends."""
+    deadline = time.monotonic() + WAIT_S
+    while True:
+        try:
+            yield from _messages(f"http://127.0.0.1:{port}/events")
+            return
+        except urllib.error.URLError:
+            if child.poll() is not None or time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)  # not listening yet: nothing to await but the port
