@@ -127,7 +127,7 @@ class RobotRequest:
     `object_id` names the object in front of the robot (the simulator builds it; real hardware has the
     one it stands at and ignores it), `seed` seeds what the backend randomises (the simulated start pose
     and sensor noise), and `hardware_config` is the hardware backend's TOML file (a backend that needs
-    none refuses one, so a file meant for the robot is never silently unused).
+    none does not read it, and logs that it did not).
     """
 
     object_id: str

@@ -336,11 +336,12 @@ def open_sim_robot(
 
 def sim_backend(request: RobotRequest) -> Robot:
     """The `sim` entry of `owmm.robots`: the simulated robot in front of `request.object_id`, with the
-    default options. A hardware file is refused: it means the caller meant the real robot."""
+    default options. A hardware file is not read (the service's command line names one whatever the
+    config's backend), and the log says so."""
     if request.hardware_config is not None:
-        raise ConfigError(
-            f"robot.backend = 'sim' takes no hardware file ({request.hardware_config}); "
-            "set robot.backend = 'hardware' to drive the robot it describes"
+        log.warning(
+            "robot.backend = 'sim': the hardware file %s is not used (robot.backend = 'hardware' drives it)",
+            request.hardware_config,
         )
     return open_sim_robot(object_id=request.object_id, seed=request.seed)
 

@@ -11,6 +11,8 @@ from agent.cli import EXIT_BAD_INPUT, main
 from agent.trials import TrialStore
 from tests.service_unit import exec_start_argv
 
+REPO = Path(__file__).resolve().parents[2]
+
 pytestmark = pytest.mark.sim
 
 
@@ -76,8 +78,12 @@ def test_the_service_command_line_starts_the_run_once_and_resumes_it_after(
     # /etc/owmm/agent.toml and the run folder under tmp_path: every start runs the same command.
     config, demos, checkpoint = tiny
     env = {"OWMM_OBJECT": "D1", "OWMM_CHECKPOINT": str(checkpoint), "OWMM_DEMOS": str(demos)}
+    # The hardware file is the unit's template: checked before the run (it loads), not read by the sim.
+    hardware = REPO / "systemd" / "etc" / "owmm" / "hardware.toml"
     argv = [
-        word.replace("/etc/owmm/agent.toml", str(config)).replace("/var/lib/owmm", str(tmp_path))
+        word.replace("/etc/owmm/agent.toml", str(config))
+        .replace("/etc/owmm/hardware.toml", str(hardware))
+        .replace("/var/lib/owmm", str(tmp_path))
         for word in exec_start_argv(env)[1:]
     ]
     budget = ["--iterations", "1", "--rollouts", "1"]

@@ -38,9 +38,10 @@ def test_the_sim_backend_builds_the_requested_object_at_the_requested_seed() -> 
     assert world_of(robot).base_pose == world_of(again).base_pose
 
 
-def test_the_sim_backend_refuses_a_hardware_file() -> None:
-    with pytest.raises(ConfigError, match="takes no hardware file"):
-        sim_backend(RobotRequest(object_id="D1", seed=0, hardware_config=Path("hardware.toml")))
+def test_the_sim_backend_does_not_read_a_hardware_file_and_says_so(caplog: pytest.LogCaptureFixture) -> None:
+    robot = sim_backend(RobotRequest(object_id="D1", seed=0, hardware_config=Path("no/such/hardware.toml")))
+    assert robot.sim is not None
+    assert "the hardware file no/such/hardware.toml is not used" in caplog.text
 
 
 def test_a_request_without_an_object_or_with_a_negative_seed_is_refused() -> None:
