@@ -41,11 +41,28 @@ from harness.odometry_sim import VisualOdometryErrorParams
 
 OBJECT_ID = "A1"
 
+# The fixtures' policy (theirs and harness.record_shims_fixture's): small enough that its checkpoints
+# are a few kB; BC learns the demonstrations' mean action from four random images.
+TINY_POLICY_TOML = """\
+[policy]
+image_size_px = 16
+use_depth = false
+encoder_channels = [8, 16]
+encoder_pool_cells = 2
+feature_dim = 16
+hidden_dim = 16
+
+[trainer]
+bc_max_epochs = 300
+online_gradient_steps = 1
+"""
+
 # The agent's settings every scenario shares: perception as harness/experiments/perception.toml (the
 # depth-plane segmenter at 128 x 128), a policy small enough that its checkpoints are a few kB, and the
 # recorder on (it is off in simulation by default). Paths are relative to the repository root, where
 # the replay tier runs `owmm replay`.
-BASE_CONFIG = """\
+BASE_CONFIG = (
+    """\
 # Written by `python -m harness.record_fixtures`; the config this fixture was recorded with.
 [adapt]
 iterations = 1
@@ -70,18 +87,9 @@ hull_margin_px = 4
 door_refits = 1
 handle_open_px = 0
 
-[policy]
-image_size_px = 16
-use_depth = false
-encoder_channels = [8, 16]
-encoder_pool_cells = 2
-feature_dim = 16
-hidden_dim = 16
-
-[trainer]
-bc_max_epochs = 300
-online_gradient_steps = 1
 """
+    + TINY_POLICY_TOML
+)
 
 
 @dataclass(frozen=True, kw_only=True)

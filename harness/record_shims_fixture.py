@@ -37,7 +37,7 @@ from agent.trials.record import SampledAction
 from agent.types import PrimitiveType
 from firmware_shims.rig import ShimRig, hardware_toml, running_shims, why_shims_cannot_run
 from harness.fixtures.door_bag import camera_calibration_toml
-from harness.record_fixtures import tiny_demos
+from harness.record_fixtures import TINY_POLICY_TOML, tiny_demos
 
 REPO = Path(__file__).resolve().parents[1]
 TEMPLATE = REPO / "tests" / "e2e" / "hardware_shims.toml"
@@ -69,7 +69,8 @@ SCENARIOS = (
 # the operator on the terminal. One try of the return to start, long enough to drive back the metre
 # and more the grasp's approach drove (at the shims config's 0.3 m/s). Paths are relative to the
 # repository root, where the replay tier runs.
-CONFIG = """\
+CONFIG = (
+    """\
 # Written by `python -m harness.record_shims_fixture`; the config this fixture was recorded with.
 [robot]
 backend = "hardware"
@@ -97,18 +98,9 @@ calibration_path = "{calibration}"
 backend = "depth_plane"
 fallback = false
 
-[policy]
-image_size_px = 16
-use_depth = false
-encoder_channels = [8, 16]
-encoder_pool_cells = 2
-feature_dim = 16
-hidden_dim = 16
-
-[trainer]
-bc_max_epochs = 300
-online_gradient_steps = 1
 """
+    + TINY_POLICY_TOML
+)
 
 
 # A short pull, as a policy draw is recorded (log-probabilities do not matter to BC).
