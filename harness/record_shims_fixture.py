@@ -54,8 +54,10 @@ class ShimScenario:
     thresholds_a: tuple[float, ...] = E2E_THRESHOLDS_A
 
 
+# One scenario: the fixtures share issue 23's 20 MiB with the others, and this one holds a whole trial
+# (perception, the policy's sample, the trip, the reward) and the close after it (two more trips and
+# the operator's confirmation). A plain trial answered 0 (3 MB) was dropped to stay under the budget.
 SCENARIOS = (
-    ShimScenario(name="shims_trial", what="the whole trial on the shims; the operator answers 0"),
     ShimScenario(
         name="shims_safety_trip",
         what="joint 2's limit at 0.5 A, under the load the mock's current model puts on it in the pull: "

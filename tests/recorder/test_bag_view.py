@@ -47,6 +47,6 @@ def test_the_picture_draws_what_the_bag_holds(tmp_path: Path) -> None:
 
 def test_the_command_writes_the_picture_of_a_trial_recorded_against_the_shims(tmp_path: Path) -> None:
     out = tmp_path / "shims.png"
-    assert main([str(_bag("shims_trial")), "--out", str(out)]) == 0
+    assert main([str(_bag("shims_safety_trip")), "--out", str(out)]) == 0
     with Image.open(out) as png:
         assert png.size == (1120, 720)

@@ -68,17 +68,8 @@ EXPECTED = {
     "perception_refusal": Expected(
         ("safety: first current trip", "safety: current trips", *_PERCEPTION_REFUSED, "reward")
     ),
-    # The whole agent on the hardware backend against the shims; the operator answered on the terminal.
-    "shims_trial": Expected(
-        (
-            "safety: first current trip",
-            "safety: current trips",
-            "perception: view 0 frame 1",
-            "policy: sample",
-        ),
-        ("reward",),
-    ),
-    # The same with joint 2's limit under the pull's load: the trip, and -1 from safety.
+    # The whole agent on the hardware backend against the shims, with joint 2's limit under the pull's
+    # load: the trip, and -1 from safety.
     "shims_safety_trip": Expected(
         (
             "safety: first current trip",
@@ -216,11 +207,14 @@ def test_the_shims_fixtures_were_recorded_over_the_wire_by_the_hardware_backend(
     assert (0x221, False) in ids
 
 
-def test_the_shims_fixtures_are_the_scenarios_they_are_named_after() -> None:
-    answered, tripped = _trial("shims_trial"), _trial("shims_safety_trip")
-    assert (answered.reward, answered.reward_source, answered.safety_events) == (0, "terminal", ())
+def test_the_shims_fixture_is_the_scenario_it_is_named_after() -> None:
+    tripped = _trial("shims_safety_trip")
     assert (tripped.reward, tripped.reward_source, len(tripped.safety_events)) == (-1, "safety", 1)
     assert tripped.safety_events[0].joint == 1  # joint 2, counted from 0
+    # The close after the trip tripped too, and the operator (the terminal) confirmed it closed.
+    assert tripped.close is not None
+    assert tripped.close.safety_events
+    assert tripped.close.method == "operator"
 
 
 def _t265_gaps_s(name: str) -> list[float]:
