@@ -4,10 +4,17 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
+
+
+def name_part(text: str) -> str:
+    """`text` as one file or folder name: each run of characters other than letters, digits, '.', '_'
+    and '-' (a PartNet object name's '/' and ':') as one '_', none at either end."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_")
 
 
 @contextlib.contextmanager

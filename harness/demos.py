@@ -11,6 +11,7 @@ import numpy as np
 
 from agent.episodes import Episode, save_episode
 from agent.primitives import PrimitiveConfig, PrimitiveExecutor
+from agent.storage import name_part
 from harness.backend import open_sim_robot
 from harness.catalogue import CATALOGUE_VERSION, get_object
 from harness.expert import expert_action, run_trial
@@ -67,7 +68,7 @@ def write_expert_demos(
                         ("seed", str(trial_seed)),
                     ),
                 )
-                written.append(save_episode(out / f"{object_id}-{kept:02d}", episode))
+                written.append(save_episode(out / f"{name_part(object_id)}-{kept:02d}", episode))
                 kept += 1
                 done += 1
                 if progress is not None:

@@ -28,7 +28,7 @@ from agent.rewards.config import make_reward_source
 from agent.robot import Robot, load_robot_factory
 from agent.service.notify import Notifier, notify_payload
 from agent.service.runlock import RunLock
-from agent.storage import atomic_write_bytes
+from agent.storage import atomic_write_bytes, name_part
 from agent.trials import TrialStore
 from agent.trials.identity import record_origin, require_same_run
 from agent.trials.store import RUN_ID
@@ -58,7 +58,9 @@ def register(sub: Any) -> None:
     adapt.add_argument("--object", required=True, help="the object id (catalogue id in simulation)")
     adapt.add_argument("--checkpoint", type=Path, help="the BC checkpoint to start from (new runs)")
     adapt.add_argument("--demos", type=Path, help="demonstrations for the offline BC term of each update")
-    adapt.add_argument("--run-dir", type=Path, help="the run folder (default runs/adapt-<object>)")
+    adapt.add_argument(
+        "--run-dir", type=Path, help="the run folder (default runs/adapt-<object>, with / and : as _)"
+    )
     adapt.add_argument("--iterations", type=_positive_int, help="updates (default: [adapt] iterations)")
     adapt.add_argument("--rollouts", type=_positive_int, help="rollouts per iteration (default: [adapt])")
     adapt.add_argument("--reward", choices=REWARD_KINDS, help="reward source (default: [reward] kind)")
@@ -194,7 +196,7 @@ def demo_counts(episodes: Sequence[Episode]) -> str:
 def run_adapt(args: argparse.Namespace) -> int:
     config = _with_overrides(load_config(args.config), args)
     check_hardware_config(config, args.hardware_config)
-    run_dir: Path = args.run_dir or Path("runs") / f"adapt-{args.object}"
+    run_dir: Path = args.run_dir or Path("runs") / f"adapt-{name_part(args.object)}"
     if not RUN_ID.fullmatch(run_dir.name):
         raise ConfigError(f"--run-dir {run_dir}: its name is the run id: letters, digits, '.', '_', '-' only")
     # Before anything else, and held to the end: a second process on this folder exits 2 here.

@@ -10,6 +10,7 @@ import pytest
 from agent.cli import EXIT_BAD_INPUT, main
 from agent.trials import TrialStore
 from tests.service_unit import exec_start_argv
+from tests.sim.partnet_fixture import write_object
 
 pytestmark = pytest.mark.sim
 
@@ -92,3 +93,19 @@ def test_the_service_command_line_starts_the_run_once_and_resumes_it_after(
 def test_resume_without_a_run_or_a_checkpoint_is_a_data_error(tmp_path: Path) -> None:
     args = ["adapt", "--object", "D1", "--run-dir", str(tmp_path / "none"), "--resume"]
     assert main(args) == EXIT_BAD_INPUT
+
+
+def test_adapt_on_a_partnet_object_writes_one_run_folder_by_default(
+    tiny: tuple[Path, Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    config, demos, checkpoint = tiny
+    folder = write_object(tmp_path / "objects" / "StorageFurniture" / "0001")
+    monkeypatch.chdir(tmp_path)
+    status = main(
+        ["--config", str(config), "adapt", "--object", f"partnet:{folder}:link_1", "--iterations", "1",
+         "--rollouts", "1", "--reward", "sim", "--checkpoint", str(checkpoint), "--demos", str(demos)]
+    )  # fmt: skip
+    assert status == 0
+    (run_dir,) = (tmp_path / "runs").iterdir()  # not a tree named after the object's path
+    assert run_dir.name.startswith("adapt-partnet_")
+    assert TrialStore.open_existing(run_dir).read_state().trials_done == 1

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pybullet as p
 import pytest
 
+from agent.cli import main
+from agent.episodes import load_episodes
 from agent.types import Pose2D
 from harness.backend import open_sim_robot, world_of
 from harness.catalogue import get_object
@@ -115,3 +118,21 @@ def test_get_object_resolves_partnet_names_and_refuses_a_missing_folder(tmp_path
 def test_the_expert_opens_the_fixture(folder: Path, link: str) -> None:
     outcome = expert_trial(f"partnet:{folder}:{link}", seed=0)
     assert outcome.success, outcome
+
+
+def test_sim_show_draws_a_partnet_object(
+    folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "show.png"
+    assert main(["sim", "show", "--object", f"partnet:{folder}:link_0", "--out", str(out)]) == 0
+    assert cv2.imread(str(out)) is not None
+    assert "success" in capsys.readouterr().out
+
+
+def test_demos_writes_an_episode_of_a_partnet_object(folder: Path, tmp_path: Path) -> None:
+    name = f"partnet:{folder}:link_1"
+    out = tmp_path / "demos"
+    assert main(["demos", "--sim", "--out", str(out), "--per-object", "1", "--objects", name]) == 0
+    (episode,) = load_episodes(out)
+    assert episode.object_id == name
+    assert episode.success is True
