@@ -57,9 +57,16 @@ def aimed_open(spec: ObjectSpec) -> float:
 
 
 def expert_action(
-    spec: ObjectSpec, config: PrimitiveConfig, rng: np.random.Generator, noise: float = 1.0
+    spec: ObjectSpec,
+    config: PrimitiveConfig,
+    rng: np.random.Generator,
+    noise: float = 1.0,
+    *,
+    wide_open: bool = True,
 ) -> SampledAction:
-    """The expert's action for `spec`; `noise` scales its randomness (0 = deterministic)."""
+    """The expert's action for `spec`; `noise` scales its randomness (0 = deterministic). With
+    `wide_open=False` its pull aims at `required_open` instead of `aimed_open` (a diagnostic: the
+    demos and every published figure use the wide pull)."""
     types = EXPERT_TYPES[spec.category]
     nominal = np.asarray(spec.nominal_grasp_point())
     best = np.asarray(spec.best_grasp_point())
@@ -80,7 +87,7 @@ def expert_action(
             params.append(-magnitude if spec.opens == "pull" else magnitude)
         else:  # the one pull (A, B after the handle; C, D first) that opens the object
             radius = 1.0 if spec.prismatic else abs(spec.handle_y - spec.hinge_y)
-            target = aimed_open(spec)
+            target = aimed_open(spec) if wide_open else required_open(spec)
             distance = target if spec.prismatic else radius * math.sin(min(target, 1.2))
             need = distance / (config.open_max_speed * config.open_duration_s)
             magnitude = min(1.0, need * 1.15 + abs(rng.normal(0.0, 0.05 * noise)))
