@@ -11,7 +11,7 @@ import pytest
 
 from agent.episodes import Episode, load_episode, load_episodes, save_episode
 from agent.errors import DataError
-from agent.storage import atomic_write_bytes, atomic_writer
+from agent.storage import atomic_write_bytes, atomic_writer, name_part
 from agent.types import PrimitiveType
 
 pytestmark = pytest.mark.unit
@@ -101,3 +101,8 @@ def test_episode_with_unknown_primitive_is_rejected(tmp_path: Path) -> None:
         z.writestr("meta.npy", buf.getvalue())
     with pytest.raises(DataError, match=r"ep0\.episode\.npz: field 'JUMP'"):
         load_episode(path)
+
+
+def test_name_part_makes_a_partnet_name_one_path_component() -> None:
+    assert name_part("partnet:/data/Fridge/12248:link_0") == "partnet_data_Fridge_12248_link_0"
+    assert name_part("train-C1") == "train-C1"
