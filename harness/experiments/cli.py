@@ -22,8 +22,9 @@ def register(sub: Any) -> None:
     kinds = experiment.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
     reproduce = kinds.add_parser("reproduce", help="the paper's reproduction with every knob exposed")
     _options(reproduce, out_default=Path("runs/reproduce"))
-    reproduce.add_argument("--train-objects", nargs="+", default=list(TRAINING_OBJECTS))
-    reproduce.add_argument("--test-objects", nargs="+", default=list(TEST_OBJECTS))
+    names = "object names, or set:FILE for a set file's (harness/object_sets.py)"
+    reproduce.add_argument("--train-objects", nargs="+", default=list(TRAINING_OBJECTS), help=names)
+    reproduce.add_argument("--test-objects", nargs="+", default=list(TEST_OBJECTS), help=names)
     reproduce.add_argument("--demos-per-object", type=int, default=10)
     reproduce.add_argument("--iterations", type=int, default=5)
     reproduce.add_argument("--rollouts", type=int, default=5)
@@ -49,6 +50,7 @@ def _options(parser: argparse.ArgumentParser, *, out_default: Path) -> None:
 def run_reproduce(args: argparse.Namespace) -> int:
     # Imported here so that `owmm --help` does not load pybullet and torch.
     from harness.experiments.reproduce import ReproductionSettings, reproduce  # noqa: PLC0415
+    from harness.object_sets import expand_object_names  # noqa: PLC0415
 
     settings = ReproductionSettings(
         out_dir=args.out,
@@ -59,7 +61,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
         fresh=args.fresh,
         **({"agent": load_config(args.config)} if args.config is not None else {}),
         **{
-            k: tuple(v) if isinstance(v, list) else v
+            k: expand_object_names(v) if k.endswith("_objects") else v
             for k, v in (
                 ("train_objects", getattr(args, "train_objects", None)),
                 ("test_objects", getattr(args, "test_objects", None)),
