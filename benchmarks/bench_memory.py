@@ -238,16 +238,15 @@ def _print(label: str, result: dict[str, Any]) -> None:
     print(f"    heavy modules loaded: {modules}")
 
 
-# The rig's shims on udp_multicast; imported only by the parent, so that no measured child imports them.
-RIG_CAN_CHANNEL = "239.74.163.2"  # firmware_shims.rig.MULTICAST_GROUP
-RIG_XARM_IP = "127.0.0.77"  # firmware_shims.rig.XARM_MOCK_IP
+# The shims run on `firmware_shims.rig.ShimRig()`'s defaults (udp_multicast, a loopback xArm). The rig is
+# imported in the parent's functions only, so that no measured child imports it.
 
 
 def hardware_unavailable() -> str | None:
     """Why this machine cannot host the shims, or None."""
     from firmware_shims.rig import ShimRig, why_shims_cannot_run
 
-    return why_shims_cannot_run(ShimRig(can_channel=RIG_CAN_CHANNEL, xarm_ip=RIG_XARM_IP))
+    return why_shims_cannot_run(ShimRig())
 
 
 @contextlib.contextmanager
@@ -256,7 +255,7 @@ def _shims(folder: Path) -> Iterator[None]:
     from firmware_shims.rig import ShimRig, hardware_toml, running_shims
     from harness.fixtures.door_bag import camera_calibration_toml
 
-    rig = ShimRig(can_channel=RIG_CAN_CHANNEL, xarm_ip=RIG_XARM_IP)
+    rig = ShimRig()
     with running_shims(rig, cwd=REPO):
         (folder / "hardware.toml").write_text(
             hardware_toml(

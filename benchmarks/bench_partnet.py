@@ -29,6 +29,7 @@ from benchmarks.bench_sim_grasp import FrameResult, measure_frame, perception_co
 from harness.backend import open_sim_robot
 from harness.catalogue import get_object
 from harness.expert import TrialOutcome, expert_action, run_trial
+from harness.object_sets import PARTNET_DIR_ENV
 from harness.partnet import PartNetError, PartNetOptions, _scaled_urdf, load_partnet
 from harness.world import WorldConfig
 
@@ -115,7 +116,7 @@ def _bare_pybullet(folder: Path) -> str:
 
 
 def main() -> None:
-    root = Path(os.environ.get("OWMM_PARTNET_DIR", str(DEFAULT_DIR)))
+    root = Path(os.environ.get(PARTNET_DIR_ENV, str(DEFAULT_DIR)))
     seeds = int(os.environ.get("OWMM_PARTNET_SEEDS", "3"))
     folders = sorted(d.parent for d in root.glob("*/*/mobility.urdf")) if root.is_dir() else []
     if not folders:

@@ -26,17 +26,17 @@ import can
 
 from benchmarks.bench_memory import (
     REPO,
-    RIG_CAN_CHANNEL,
-    RIG_XARM_IP,
     _adapt_argv,
     _run,
     _shims,
     hardware_unavailable,
 )
 from firmware_shims.ranger.wire import read_motion_command
+from firmware_shims.rig import ShimRig
 from firmware_shims.xarm.server import ControlClient
 
 MOTION_ID = 0x111
+RIG = ShimRig()  # bench_memory's shims run on the rig's defaults
 
 
 def _is_zero(data: bytes) -> bool:
@@ -46,7 +46,7 @@ def _is_zero(data: bytes) -> bool:
 
 def _one_stop(folder: Path, run: int) -> dict[str, float] | str:
     """Latencies (ms) from the signal, or why the run gave none."""
-    bus = can.Bus(interface="udp_multicast", channel=RIG_CAN_CHANNEL, receive_own_messages=False)
+    bus = can.Bus(interface="udp_multicast", channel=RIG.can_channel, receive_own_messages=False)
     argv = ["--config", str(folder / "agent.toml"), *_adapt_argv(folder, f"run-stop-{run}"),
             "--hardware-config", str(folder / "hardware.toml")]  # fmt: skip
     child = subprocess.Popen(
@@ -83,7 +83,7 @@ def _one_stop(folder: Path, run: int) -> dict[str, float] | str:
                 child.kill()
                 return "owmm adapt did not exit within 60 s of SIGTERM"
         exited_ns = time.monotonic_ns()  # within one 50 ms poll of the exit
-        arm = ControlClient(RIG_XARM_IP).call("command_log", since_ns=sent_ns - 5_000_000_000)
+        arm = ControlClient(RIG.xarm_ip).call("command_log", since_ns=sent_ns - 5_000_000_000)
     finally:
         if child.poll() is None:
             child.kill()

@@ -29,6 +29,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from agent.arm.thresholds import load_thresholds
 from agent.config import load_config
 from agent.episodes import save_episode
 from agent.policy.trainer import PolicyTrainer
@@ -42,16 +43,23 @@ from harness.record_fixtures import TINY_POLICY_TOML, tiny_demos
 REPO = Path(__file__).resolve().parents[1]
 TEMPLATE = REPO / "tests" / "e2e" / "hardware_shims.toml"
 OPERATOR_ANSWERS = "0\n" * 4  # the trial's reward, and any question after it: "failed"
-E2E_THRESHOLDS_A = (2.0, 3.0, 2.5, 2.0, 2.0, 2.0)  # tests/e2e/current_thresholds.toml
+E2E_THRESHOLDS = TEMPLATE.parent / "current_thresholds.toml"  # the template's own limits
 
 
 @dataclass(frozen=True, kw_only=True)
 class ShimScenario:
-    """One fixture against the shims: its name, what makes it, and the arm's trip thresholds."""
+    """One fixture against the shims: its name, what makes it, and the arm's trip limits that differ
+    from the e2e tier's (`lowered_a`: (joint index from 0, |I| limit in A))."""
 
     name: str
     what: str
-    thresholds_a: tuple[float, ...] = E2E_THRESHOLDS_A
+    lowered_a: tuple[tuple[int, float], ...] = ()
+
+    def thresholds_a(self) -> tuple[float, ...]:
+        limits = list(load_thresholds(E2E_THRESHOLDS).thresholds_a)
+        for joint, limit in self.lowered_a:
+            limits[joint] = limit
+        return tuple(limits)
 
 
 # One scenario: the fixtures share issue 23's 20 MiB with the others, and this one holds a whole trial
@@ -62,7 +70,7 @@ SCENARIOS = (
         name="shims_safety_trip",
         what="joint 2's limit at 0.5 A, under the load the mock's current model puts on it in the pull: "
         "the monitor trips, and the driver stops the arm and the base",
-        thresholds_a=(2.0, 0.5, 2.5, 2.0, 2.0, 2.0),
+        lowered_a=((1, 0.5),),
     ),
 )
 
@@ -117,7 +125,7 @@ PULL = SampledAction(
 
 
 def _thresholds_toml(scenario: ShimScenario) -> str:
-    values = ", ".join(f"{a:.3f}" for a in scenario.thresholds_a)
+    values = ", ".join(f"{a:.3f}" for a in scenario.thresholds_a())
     return (
         'schema_version = 1\narm = "xarm6"\n'
         f"thresholds_a = [{values}]\nmargin = 1.5\n"
