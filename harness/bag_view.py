@@ -37,7 +37,8 @@ class BagView:
 
 
 def _series(bag: Path) -> tuple[dict[str, tuple[str, int]], dict[str, list[Any]]]:
-    """The topic table and the few streams the picture plots, as (stamp_ns, message) lists."""
+    """The topic table (from the bags' own message counts) and the few streams the picture plots, as
+    (stamp_ns, message) lists; only those streams' messages are read (`read_trial` has the rest)."""
     counts: Counter[str] = Counter()
     types: dict[str, str] = {}
     wanted = {"/base/cmd_vel", "/odom/wheel", "/tf_static"}
@@ -47,11 +48,11 @@ def _series(bag: Path) -> tuple[dict[str, tuple[str, int]], dict[str, list[Any]]
         with Reader(split) as reader:
             for connection in reader.connections:
                 types[connection.topic] = connection.msgtype
-            for connection, stamp_ns, raw in reader.messages():
-                counts[connection.topic] += 1
-                if connection.topic in wanted:
-                    message = store.deserialize_cdr(raw, connection.msgtype)
-                    series[connection.topic].append((stamp_ns, message))
+                counts[connection.topic] += connection.msgcount
+            plotted = [c for c in reader.connections if c.topic in wanted]
+            # No connections would mean every message to rosbags: a bag without these topics reads none.
+            for connection, stamp_ns, raw in reader.messages(connections=plotted) if plotted else ():
+                series[connection.topic].append((stamp_ns, store.deserialize_cdr(raw, connection.msgtype)))
     return {t: (types[t], counts[t]) for t in sorted(types)}, series
 
 
