@@ -40,6 +40,7 @@ class MeshObject:
     handle_direction: Vec3T  # its unit direction, handle-link frame
     handle_half_length: float
     locked: tuple[tuple[int, float], ...]  # (joint index, closed position) of every other moving joint
+    handle_zero: float = 0.0  # joint position of a handle link's rest (a lever of its own: category A)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -1,4 +1,5 @@
-"""PartNet-Mobility objects as harness objects of category C (a hinged leaf) or D (a drawer).
+"""PartNet-Mobility objects as harness objects of category A (a leaf with a lever of its own), C (a
+hinged leaf) or D (a drawer).
 
 `load_partnet(folder, link)` reads the dataset's layout (mobility.urdf, semantics.txt, meta.json),
 picks one leaf or drawer (by default the largest), scales the object to a real height for its kind,
@@ -6,7 +7,10 @@ finds the handle on the mesh, turns the object so that leaf faces the robot, and
 `ObjectSpec` whose `mesh` tells `harness.world` what to load. The spec's geometry fields (width,
 hinge side, handle height, inset, standoff) are measured from the mesh, so the expert and the
 privileged target read them as they read a procedural object's; its dynamics (friction, closer,
-hold-open zone, mass) are the harness's, from `PartNetDynamics`. Every other moving joint is locked.
+hold-open zone, mass) are the harness's, from `PartNetDynamics`. A hinged leaf that carries a lever
+on a joint of its own (a revolute child turning about the leaf's normal, as the dataset's doors have)
+is category A: the lever's joint is the handle, its lower limit is rest, and the harness's latch holds
+the leaf until the lever has turned `unlatch_angle` from rest. Every other moving joint is locked.
 Names: `partnet:DIR` or `partnet:DIR:LINK` (`parse_name`).
 """
 
@@ -18,6 +22,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -32,6 +37,7 @@ Points = npt.NDArray[np.float64]
 # Real object heights (m) by the dataset's model_cat: (tall, low), tall when height > 1.6 x the
 # larger footprint side: a fridge or a tall cabinet, else a mini fridge, a base cabinet or a desk.
 REAL_HEIGHT_M: dict[str, tuple[float, float]] = {
+    "Door": (2.0, 2.0),
     "Refrigerator": (1.75, 0.85),
     "StorageFurniture": (1.85, 0.88),
     "Table": (0.9, 0.75),
@@ -56,13 +62,24 @@ class PartNetDynamics:
     closer_torque: float = 1.0
     closer_zone: float | None = None
     success_threshold: float | None = None
+    # Category A only: the latch, and the lever's own joint (rad from its rest, N m).
+    latch_strength: float = 300.0
+    unlatch_angle: float | None = None  # None = LEVER_UNLATCH_RAD, or half the lever's travel if less
+    handle_spring: float = 0.55
 
 
 _DEFAULTS = {
     # category: leaf_mass (fridge, other), friction, closer zone, success threshold
+    "A": ((10.0, 10.0), 1.0, 0.12, 0.3),
     "C": ((6.0, 2.2), 0.6, 0.12, 0.3),
     "D": ((2.0, 2.0), 2.5, 0.04, 0.12),
 }
+
+
+LEVER_UNLATCH_RAD = 0.42  # the middle of `harness.objects.generate`'s A range
+LEVER_AXIS_COS = 0.9  # a lever turns about the leaf's normal, within about 25 deg
+KNOB_ARM_RATIO = 0.5  # a bar centred this close to its own axis (in half lengths) turns as a knob
+LEVER_MASS_KG = 0.3  # as the harness's own levers
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -168,7 +185,9 @@ class _Part:
 
     joint: str
     kind: str  # "revolute" or "prismatic"
+    parent: str
     child: str
+    links: tuple[str, ...]  # the child and every link fixed to it
     lower: float
     upper: float
     leaf: Points
@@ -316,8 +335,9 @@ def _measure(root: ET.Element, folder: Path) -> tuple[dict[str, int], Frames, li
         kind = str(j.get("type"))
         if kind not in ("revolute", "prismatic"):
             continue
-        child_el = j.find("child")
+        child_el, parent_el = j.find("child"), j.find("parent")
         child = str(child_el.get("link")) if child_el is not None else ""
+        parent = str(parent_el.get("link")) if parent_el is not None else ""
         limit = j.find("limit")
         lower = float(limit.get("lower", 0)) if limit is not None else 0.0
         upper = float(limit.get("upper", 0)) if limit is not None else 0.0
@@ -330,7 +350,9 @@ def _measure(root: ET.Element, folder: Path) -> tuple[dict[str, int], Frames, li
             _Part(
                 joint=str(j.get("name")),
                 kind=kind,
+                parent=parent,
                 child=child,
+                links=tuple(names),
                 lower=lower,
                 upper=upper,
                 leaf=points(names, False),
@@ -375,6 +397,18 @@ def _frontal_area(part: _Part, up: npt.NDArray[np.float64]) -> float:
     w = np.ptp(np.percentile(pts @ side, [1, 99]))
     h = np.ptp(np.percentile(pts[:, 2], [1, 99]))
     return float(w * h)
+
+
+def _lever_on(leaf: _Part, parts: list[_Part], rot: npt.NDArray[np.float64]) -> _Part | None:
+    """The revolute part that rides on `leaf` and turns about its normal (object frame x, after
+    `rot`): the leaf's own lever. None when it has none (its handle is part of its mesh)."""
+
+    def size(q: _Part) -> int:
+        return len(q.leaf) + len(q.handle)
+
+    riders = [q for q in parts if q.kind == "revolute" and q is not leaf and q.parent in leaf.links]
+    levers = [q for q in riders if abs(float((rot @ q.axis)[0])) >= LEVER_AXIS_COS and size(q) > 0]
+    return max(levers, key=size, default=None)
 
 
 def _face_x(x: npt.NDArray[np.float64]) -> float:
@@ -471,7 +505,7 @@ def _quat_xyzw(m: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:
 def load_partnet(
     folder: Path, options: PartNetOptions | None = None, *, object_id: str | None = None
 ) -> ObjectSpec:
-    """The PartNet-Mobility object in `folder` as a category C or D `ObjectSpec` (see the module)."""
+    """The PartNet-Mobility object in `folder` as a category A, C or D `ObjectSpec` (see the module)."""
     opts = options or PartNetOptions()
     folder = folder.expanduser()
     if not folder.is_dir():
@@ -499,6 +533,7 @@ def load_partnet(
         raise PartNetError(f"{folder}: {part.child} cannot move (limits {part.lower}..{part.upper})")
     n = _front(part, up)
     rot = _yaw_matrix(math.pi - math.atan2(n[1], n[0])) @ up  # the leaf opens towards -x
+    lever = _lever_on(part, parts, rot) if part.kind == "revolute" else None
     all_pts = whole @ rot.T
     height_raw = float(np.ptp(all_pts[:, 2]))
     footprint = float(max(np.ptp(all_pts[:, 0]), np.ptp(all_pts[:, 1])))
@@ -513,16 +548,19 @@ def load_partnet(
             "give height_m"
         )
     scale = height_m / height_raw
-    category = "C" if part.kind == "revolute" else "D"
+    category = "D" if part.kind == "prismatic" else ("C" if lever is None else "A")
     source = f"{folder}:{part.child}"
     leaf = part.leaf @ rot.T * scale
-    named_handle = part.handle @ rot.T * scale
+    if lever is None:
+        named_handle = part.handle @ rot.T * scale
+    else:  # the whole lever link is the handle, whatever its visuals are named
+        named_handle = np.vstack([lever.leaf, lever.handle]) @ rot.T * scale
     handle, face, leaf_only = _find_handle(leaf, named_handle, source)
     floor = float(all_pts[:, 2].min()) * scale
     y0, y1 = np.percentile(leaf_only[:, 1], [0.5, 99.5])
     z0, z1 = np.percentile(leaf_only[:, 2], [0.5, 99.5])
     x_back = float(np.percentile(leaf_only[:, 0], 99.5))
-    if category == "C":
+    if part.kind == "revolute":
         hinge = float((rot @ part.axis_point)[1]) * scale
         hinge_side = "left" if hinge > (y0 + y1) / 2.0 else "right"
         width = float(max(abs(y1 - hinge), abs(hinge - y0)))
@@ -532,14 +570,42 @@ def load_partnet(
         width = float(y1 - y0)
         ty = -float(handle.centre[1])
     shift = np.array([-face, ty, -floor])
+    turn: Literal["cw", "ccw", "none"] = "none"
+    lever_points: Literal["left", "right"] = "right"
+    lever_arm = lever_travel = 0.0
+    pivot_y = float(handle.centre[1])  # object frame, unshifted: a bar's centre, a lever's hub
+    if lever is not None:
+        # A lever's bar points away from its hub along +y (the direction the spec fields assume).
+        if handle.direction[1] < 0:
+            handle = _Handle(handle.centre, -handle.direction, handle.half_length, handle.standoff)
+        hub_y = float((rot @ lever.axis_point)[1]) * scale
+        lever_arm, pivot_y = abs(float(handle.centre[1]) - hub_y), hub_y
+        if lever_arm < KNOB_ARM_RATIO * handle.half_length:
+            raise PartNetError(
+                f"{source}: its handle {lever.child} turns about its own middle (a knob, category B), "
+                "which the loader does not build"
+            )
+        lever_points = "left" if handle.centre[1] > hub_y else "right"
+        # Seen from the robot (looking along +x), a turn about +x is clockwise.
+        turn = "cw" if float((rot @ lever.axis)[0]) > 0 else "ccw"
+        lever_travel = lever.upper - lever.lower
     centre = handle.centre + shift
-    kind = "drawer" if category == "D" else ("fridge" if model_cat == "Refrigerator" else "cabinet")
+    kind = {"A": "door", "D": "drawer"}.get(category, "fridge" if model_cat == "Refrigerator" else "cabinet")
     dyn = opts.dynamics
     mass_d, friction_d, zone_d, threshold_d = _DEFAULTS[category]
     travel = (part.upper - part.lower) * (scale if category == "D" else 1.0)
     threshold = dyn.success_threshold if dyn.success_threshold is not None else threshold_d
     if threshold >= travel:
         raise PartNetError(f"{source}: travel {travel:.3f} is short of the success threshold {threshold:.3f}")
+    unlatch = 0.0
+    if lever is not None:
+        unlatch = min(LEVER_UNLATCH_RAD, lever_travel / 2)
+        unlatch = dyn.unlatch_angle if dyn.unlatch_angle is not None else unlatch
+        if not 0.0 < unlatch < lever_travel:
+            raise PartNetError(
+                f"{source}: unlatch angle {unlatch:.3f} rad is outside the lever's travel "
+                f"0..{lever_travel:.3f}"
+            )
     leaf_mass = dyn.leaf_mass if dyn.leaf_mass is not None else mass_d[0 if kind == "fridge" else 1]
     hinge_y = width / 2.0 if hinge_side == "left" else -width / 2.0
     # Inertials, in each link's own (dataset) frame scaled to metres.
@@ -550,26 +616,38 @@ def load_partnet(
     frame_pos, frame_rot = frames[part.child]
     com_local = frame_rot.T @ (com_base - frame_pos * scale)
     size_local = np.ptp((leaf_pts_raw * scale - frame_pos * scale) @ frame_rot, axis=0)
-    urdf = _scaled_urdf(root, folder, scale, {part.child: _inertial(leaf_mass, com_local, size_local)})
+    inertials = {part.child: _inertial(leaf_mass, com_local, size_local)}
+    handle_part = part if lever is None else lever
+    if lever is not None:
+        lever_raw = np.vstack([lever.leaf, lever.handle])
+        lever_pos, lever_rot = frames[lever.child]
+        inertials[lever.child] = _inertial(
+            LEVER_MASS_KG,
+            lever_rot.T @ (lever_raw.mean(axis=0) * scale - lever_pos * scale),
+            np.ptp((lever_raw * scale - lever_pos * scale) @ lever_rot, axis=0),
+        )
+    urdf = _scaled_urdf(root, folder, scale, inertials)
     world_rot = rot  # object-frame orientation of the base
     base_position = (float(shift[0]), float(shift[1]), float(shift[2]))
     # Handle in the leaf link's frame (scaled): object frame -> base frame -> link frame.
     centre_base = world_rot.T @ (centre - shift)
     dir_base = world_rot.T @ handle.direction
-    handle_centre = frame_rot.T @ (centre_base - frame_pos * scale)
-    handle_dir = frame_rot.T @ dir_base
+    handle_pos, handle_rot = frames[handle_part.child]
+    handle_centre = handle_rot.T @ (centre_base - handle_pos * scale)
+    handle_dir = handle_rot.T @ dir_base
     mesh = MeshObject(
         source=source,
         urdf=urdf,
         base_position=base_position,
         base_orientation=_quat_xyzw(world_rot),
         leaf_link=leaf_link,
-        handle_link=leaf_link,
+        handle_link=index[handle_part.child],
         leaf_zero=part.lower,
+        handle_zero=lever.lower if lever is not None else 0.0,
         handle_centre=(float(handle_centre[0]), float(handle_centre[1]), float(handle_centre[2])),
         handle_direction=(float(handle_dir[0]), float(handle_dir[1]), float(handle_dir[2])),
         handle_half_length=handle.half_length,
-        locked=tuple((index[q.child], q.lower) for q in parts if q is not part),
+        locked=tuple((index[q.child], q.lower) for q in parts if q is not part and q is not lever),
     )
     grey = (0.7, 0.7, 0.7, 1.0)
     return ObjectSpec(
@@ -587,16 +665,16 @@ def load_partnet(
         hinge_damping=dyn.hinge_damping,
         closer_torque=dyn.closer_torque,
         closer_zone=dyn.closer_zone if dyn.closer_zone is not None else zone_d,
-        latch_strength=0.0,
+        latch_strength=dyn.latch_strength if lever is not None else 0.0,
         handle_height=float(centre[2]),
-        handle_inset=width - abs(float(centre[1]) - hinge_y) if category == "C" else 0.0,
-        handle_length=2.0 * handle.half_length,
+        handle_inset=width - abs(pivot_y + ty - hinge_y) if category != "D" else 0.0,
+        handle_length=2.0 * (lever_arm if lever is not None else handle.half_length),
         handle_standoff=handle.standoff,
-        turn="none",
-        lever_points="right",
-        unlatch_angle=0.0,
-        handle_travel=0.0,
-        handle_spring=0.0,
+        turn=turn,
+        lever_points=lever_points,
+        unlatch_angle=unlatch,
+        handle_travel=lever_travel,
+        handle_spring=dyn.handle_spring if lever is not None else 0.0,
         success_threshold=threshold,
         leaf_rgba=grey,
         frame_rgba=grey,

@@ -113,6 +113,7 @@ class SimWorld:
         self.leaf_link = LEAF_LINK if mesh is None else mesh.leaf_link
         self.handle_link = HANDLE_LINK if mesh is None else mesh.handle_link
         self._leaf_zero = 0.0 if mesh is None else mesh.leaf_zero
+        self._handle_zero = 0.0 if mesh is None else mesh.handle_zero
         with tempfile.TemporaryDirectory(prefix="owmm-obj-") as tmp:
             path = Path(tmp) / "object.urdf"
             path.write_text(to_urdf(spec) if mesh is None else mesh.urdf)
@@ -209,6 +210,8 @@ class SimWorld:
             )
         if s.mesh is not None:
             p.resetJointState(self.obj, leaf, self._leaf_zero, 0.0, physicsClientId=c)
+            if self.handle_link != leaf:
+                p.resetJointState(self.obj, self.handle_link, self._handle_zero, 0.0, physicsClientId=c)
             # The other doors and drawers of a real object stay shut: a position motor far stronger
             # than anything in the scene (nothing but gravity acts on them; the hook holds only the leaf).
             for joint, closed in s.mesh.locked:
@@ -233,7 +236,8 @@ class SimWorld:
     def handle_angle(self) -> float:
         if self.spec.category not in ("A", "B"):
             return 0.0
-        return float(p.getJointState(self.obj, self.handle_link, physicsClientId=self.cid)[0])
+        q = float(p.getJointState(self.obj, self.handle_link, physicsClientId=self.cid)[0])
+        return q - self._handle_zero
 
     def _object_forces(self) -> None:
         """Latch, closer, friction and handle spring: joint motors with bounded torque."""
@@ -251,7 +255,7 @@ class SimWorld:
                 self.obj,
                 self.handle_link,
                 p.POSITION_CONTROL,
-                targetPosition=0.0,
+                targetPosition=self._handle_zero,
                 positionGain=0.05,
                 force=s.handle_spring,
                 physicsClientId=c,
@@ -290,7 +294,7 @@ class SimWorld:
         self.release_grasp()
         p.resetJointState(self.obj, self.leaf_link, self._leaf_zero, 0.0, physicsClientId=self.cid)
         if self.spec.category in ("A", "B"):
-            p.resetJointState(self.obj, self.handle_link, 0.0, 0.0, physicsClientId=self.cid)
+            p.resetJointState(self.obj, self.handle_link, self._handle_zero, 0.0, physicsClientId=self.cid)
         self.latched = self.spec.category in ("A", "B")
         self.max_opening = 0.0
 
