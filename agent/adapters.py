@@ -36,6 +36,7 @@ from agent.odometry.resetter import OdometryResetter
 from agent.odometry.return_to_start import ReturnToStart
 from agent.perception.calibration_files import CameraCalibration, load_camera_calibration
 from agent.perception.grasp import perceive_grasp
+from agent.perception.line_search import first_surface_along
 from agent.perception.segmentation import Segmenter
 from agent.perception.service import GraspPerceptionConfig, build_segmenter, with_calibrated_intrinsics
 from agent.policy.loop_adapter import LoopPolicy
@@ -46,7 +47,7 @@ from agent.recorder.recorder import FlightRecorder
 from agent.rewards.interface import RewardSource
 from agent.robot import Robot
 from agent.trials.record import FAILED_REWARD_SOURCE, CloseReport, ResetReport, SampledAction
-from agent.types import GraspTarget
+from agent.types import GraspTarget, Vec3
 
 if TYPE_CHECKING:
     from agent.config import AgentConfig
@@ -96,6 +97,15 @@ class PerceptionGraspTargets:
         """The handle of an object that stands open (the close): `open_segmenter`, whose door may be
         turned further from facing the camera."""
         return self._target(self.open_segmenter, frame)
+
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
+        """The first surface on the line in the frame's depth, through the calibrated camera pose."""
+        if self.config.use_calibrated_intrinsics:
+            frame = with_calibrated_intrinsics(frame, self.calibration)
+        hit = first_surface_along(
+            frame.depth_m, frame.intrinsics, self.calibration.T_base_cam, np.asarray(outer), np.asarray(inner)
+        )
+        return None if hit is None else (float(hit.p_base[0]), float(hit.p_base[1]), float(hit.p_base[2]))
 
     def _target(self, segmenter: Segmenter, frame: RGBDFrame) -> GraspTarget:
         if self.config.use_calibrated_intrinsics:

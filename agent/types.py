@@ -90,6 +90,9 @@ def wrap_angle(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
+Vec3 = tuple[float, float, float]  # a point (m) or a direction; its frame is in the name using it
+
+
 class GraspTarget(NamedTuple):
     """Where to grasp, in the mobile base frame: the handle point and the door's unit normal.
 

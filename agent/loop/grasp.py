@@ -17,7 +17,7 @@ from agent.perception.geometry import PerceptionError
 from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import ResetReport
-from agent.types import GraspTarget, Pose2D
+from agent.types import GraspTarget, Pose2D, Vec3
 
 log = logging.getLogger(__name__)
 
@@ -110,3 +110,6 @@ class PrivilegedGraspTargets:
 
     def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         return self.grasp_target(robot, frame)  # the geometry knows where the handle is, open or not
+
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
+        return self.grasp_target(robot, frame).p_base  # the handle itself, wherever the line is

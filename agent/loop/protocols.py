@@ -39,7 +39,7 @@ from agent.camera.interface import RGBDFrame
 from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import ClosePlan, PhaseTiming, ResetReport, SampledAction, TrialRecord
-from agent.types import GraspTarget, Pose2D
+from agent.types import GraspTarget, Pose2D, Vec3
 
 
 class SamplingPolicy(Protocol):
@@ -111,3 +111,8 @@ class GraspTargetSource(Protocol):
     def grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget: ...
 
     def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget: ...
+
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
+        """The first point from `outer` to `inner` (base frame) where `frame` shows a surface, or None
+        (a slide's handle, after a pull that may have passed its end stop)."""
+        ...

@@ -41,7 +41,7 @@ from agent.trials.record import (
     ResetReport,
     SampledAction,
 )
-from agent.types import GraspTarget, Pose2D
+from agent.types import GraspTarget, Pose2D, Vec3
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +50,9 @@ T = TypeVar("T")
 CLOSE_PHASE = "close"
 # `GraspTarget.source` of a handle placed where the hook let go of it (a slide's close), not seen.
 RETRACE_SOURCE = "retrace"
+# A slide's close searches its handle's line from this far beyond where the hook let go (the depth's
+# noise and the hook's play); the search itself is `GraspTargetSource.surface_on_line`.
+SLIDE_SEARCH_BEYOND_M = 0.05
 
 
 class ObjectLeftOpenError(OperatorNeededError):
@@ -241,12 +244,8 @@ class TrialSteps:
         if plan is None:
             detail = "the trial never closed the hook on the handle: nothing to retrace"
         else:
-            target, refusal = self._retrace_target(plan), ""
-            if target is not None:
-                notes.append(
-                    "close: the handle came straight out (a slide): retraced from where the hook let go"
-                )
-            else:
+            target, refusal = self._retrace_target(plan, seen, events, notes), ""
+            if target is None:
                 target, refusal = self._close_target(seen, plan, events, notes)
             if target is not None and target.source != RETRACE_SOURCE:
                 # Seen obliquely, a turned leaf's handle point is off by 10 cm and more (issue 21: C2):
@@ -303,22 +302,57 @@ class TrialSteps:
             " ([adapt] operator_close_requests): close it, then resume"
         )
 
-    def _retrace_target(self, plan: ClosePlan) -> GraspTarget | None:
-        """The handle where the hook let go of it, seen from here, when the pull was a slide's
-        (`close_retrace_max_lateral`); None otherwise."""
+    def _retrace_target(
+        self, plan: ClosePlan, seen: RGBDFrame, events: list[SafetyEvent], notes: list[str]
+    ) -> GraspTarget | None:
+        """A slide's handle, when the pull came straight out (`close_retrace_max_lateral`): the first
+        surface the depth shows on the line the handle travels, h(s) = h_closed + s n, marching in from
+        `SLIDE_SEARCH_BEYOND_M` past where the hook let go of it to `close_target_min_travel_m`; in
+        `seen`, then from `close_look_back_m` further back (a drawer pulled out brings its handle too
+        near the camera to see). A pull past the drawer's end stop lets the hook slip off there, so
+        where it let go is only how far out the handle can be. None when the pull was not a slide's or
+        nothing lies on the line: the perception route then looks for the handle."""
         cfg = self.config
         if cfg.close_retrace_max_lateral <= 0.0 or not plan.pulled_straight(
             cfg.close_retrace_max_lateral, cfg.close_target_min_travel_m
         ):
             return None
-        released, normal = plan.handle_released(), plan.handle_normal
-        if released is None or normal is None:
+        released, closed, normal = plan.handle_released(), plan.handle_closed, plan.handle_normal
+        if released is None or closed is None or normal is None:
             return None
-        here = self.resetter.current_pose()
         nx, ny = normal
-        c, s = math.cos(here.yaw), math.sin(here.yaw)
-        n_base = (c * nx + s * ny, -s * nx + c * ny, 0.0)  # n_base = R(yaw)ᵀ n
-        return GraspTarget(here.inverse().apply(released), n_base, RETRACE_SOURCE)
+        let_go_m = (released[0] - closed[0]) * nx + (released[1] - closed[1]) * ny  # s_released = Δ·n
+        start = self.resetter.current_pose()
+        views = [start] + (
+            [start.compose(Pose2D(-cfg.close_look_back_m, 0.0, 0.0))] if cfg.close_look_back_m else []
+        )
+        for view, pose in enumerate(views):
+            if view > 0:
+                self.guarded("close_look", partial(self.resetter.return_to_start, pose), events)
+                seen = self.robot.camera.async_read(cfg.frame_timeout_s)
+            here = self.resetter.current_pose()
+
+            def on_line(s_m: float, here: Pose2D = here) -> Vec3:  # h(s), base frame; a slide stays level
+                return here.inverse().apply((closed[0] + s_m * nx, closed[1] + s_m * ny, closed[2]))
+
+            outer = on_line(let_go_m + SLIDE_SEARCH_BEYOND_M)
+            hit = self.grasp_targets.surface_on_line(
+                self.robot, seen, outer, on_line(cfg.close_target_min_travel_m)
+            )
+            if hit is not None:
+                out_m = let_go_m + SLIDE_SEARCH_BEYOND_M - math.dist(hit, outer)
+                notes.append(
+                    f"close: the handle came straight out (a slide): found on its line {out_m:.2f} m out"
+                    f" (view {view}), where the hook let go {let_go_m:.2f} m out"
+                )
+                c, s = math.cos(here.yaw), math.sin(here.yaw)
+                n_base = (c * nx + s * ny, -s * nx + c * ny, 0.0)  # n_base = R(yaw)ᵀ n
+                return GraspTarget(hit, n_base, RETRACE_SOURCE)
+        notes.append(
+            f"close: the handle came straight out (a slide, let go {let_go_m:.2f} m out) but no surface"
+            f" lies on its line in {len(views)} views: looking for it instead"
+        )
+        return None
 
     def _close_target(
         self,

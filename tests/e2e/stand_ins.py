@@ -11,7 +11,7 @@ from agent.camera.interface import RGBDFrame
 from agent.rewards.button import EV_KEY, KEY_PRESS, EventReader, InputEvent, key_code
 from agent.rewards.interface import RewardOutcome, RewardRequest, RewardSource
 from agent.robot import Robot
-from agent.types import GraspTarget
+from agent.types import GraspTarget, Vec3
 
 # 6 cm ahead of the mock arm's power-on tool point (0.39, 0, 0.41 m in the arm frame), through the
 # default arm mount (0.20, 0, 0.55 m): the base is already aligned and the reach is short.
@@ -24,6 +24,9 @@ class FixedGraspTarget:
 
     def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         return GRASP  # the shims have no door: the close re-grasps where the trial grasped
+
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
+        return None  # no depth to search: a slide's close goes the perception route
 
 
 class FixedReward(RewardSource):

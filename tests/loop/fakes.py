@@ -37,7 +37,7 @@ from agent.safety import JointCurrents, SafetyMonitor
 from agent.storage import atomic_write_bytes
 from agent.trials import ResetReport, SampledAction, TrialRecord, TrialStore
 from agent.trials.record import ClosePlan
-from agent.types import BodyTwist, GraspTarget, Pose2D, Pose3D, PrimitiveType, Twist3D
+from agent.types import BodyTwist, GraspTarget, Pose2D, Pose3D, PrimitiveType, Twist3D, Vec3
 
 THRESHOLDS_A = (5.0,) * 6
 
@@ -366,6 +366,9 @@ class FixedGraspTargets:
 
     def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         return GraspTarget((0.6, -0.3, 0.95), (-0.6, -0.8, 0.0), "fake")  # the leaf turned 53 deg
+
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
+        return None  # no depth to search: a slide's close goes the perception route
 
 
 def _block(where: str) -> None:

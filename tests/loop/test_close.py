@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 
 from agent.adapters import evaluate_policy
+from agent.camera.interface import RGBDFrame
 from agent.config import AgentConfig
 from agent.errors import SafetyTripError
 from agent.loop.trial import ObjectLeftOpenError, close_plan
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.robot import Robot
 from agent.trials.record import ClosePlan
-from agent.types import GraspTarget, Pose2D, Twist3D
+from agent.types import GraspTarget, Pose2D, Twist3D, Vec3
 from tests.loop.fakes import FakeExecutor, FixedGraspTargets, Rig
 
 pytestmark = pytest.mark.unit
@@ -282,14 +283,15 @@ def test_the_close_plan_keeps_the_seen_handle_and_where_the_hook_let_go_in_the_r
 class _SlideExecutor(FakeExecutor):
     """Pulls the handle 0.3 m straight out (a drawer): where the hook let go is on the grasp's line."""
 
-    def __init__(self, rig: Rig) -> None:
+    def __init__(self, rig: Rig, *, let_go_at_x: float = 0.4) -> None:
         super().__init__(rig.world)
         self.close_targets: list[GraspTarget] = []
         self.faced = 0
+        self.let_go_at_x = let_go_at_x
 
     def execute(self, robot, action, target):  # type: ignore[no-untyped-def]
         result = super().execute(robot, action, target)
-        return dataclasses.replace(result, hook_at_release=(0.4, 0.0, 0.95))
+        return dataclasses.replace(result, hook_at_release=(self.let_go_at_x, 0.0, 0.95))
 
     def face(self, robot, target, offset, distance):  # type: ignore[no-untyped-def]
         self.faced += 1
@@ -300,10 +302,38 @@ class _SlideExecutor(FakeExecutor):
         return super().close_object(robot, plan, target, resetter)
 
 
-def test_a_slide_is_closed_from_where_the_hook_let_go_without_looking_for_its_handle(rig: Rig) -> None:
+class _DepthOnTheLine(FixedGraspTargets):
+    """A depth image that shows one surface, at `surface` (base frame), or none: the line search
+    answers with the point of the line nearest it when the line passes within 1 cm."""
+
+    def __init__(self, surface: tuple[float, float, float] | None) -> None:
+        self.surface = surface
+        self.searches: list[tuple[Vec3, Vec3]] = []
+
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
+        self.searches.append((outer, inner))
+        if self.surface is None:
+            return None
+        a, b, q = np.asarray(outer), np.asarray(inner), np.asarray(self.surface)
+        t = float(np.clip((q - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0))
+        nearest = a + t * (b - a)
+        return tuple(float(v) for v in nearest) if np.linalg.norm(nearest - q) < 0.01 else None  # type: ignore[return-value]
+
+
+def _slide_rig(
+    rig: Rig, surface: tuple[float, float, float] | None, *, let_go_at_x: float = 0.4
+) -> _SlideExecutor:
     rig.loop.steps.config = dataclasses.replace(rig.loop.steps.config, close_retrace_max_lateral=0.1)
-    executor = _SlideExecutor(rig)
+    rig.loop.steps.grasp_targets = _DepthOnTheLine(surface)
+    executor = _SlideExecutor(rig, let_go_at_x=let_go_at_x)
     rig.loop.steps.executor = executor
+    return executor
+
+
+def test_a_slide_is_closed_where_its_line_meets_the_handle_without_segmenting_it(rig: Rig) -> None:
+    # The fake resetter returns the base to the trial's start, so the handle seen at (0.7, 0, 0.95)
+    # and pulled 0.3 m out is at (0.4, 0, 0.95) from there; the depth shows it there.
+    executor = _slide_rig(rig, (0.4, 0.0, 0.95))
     rig.loop.run()
     successes = [r for r in _records(rig) if r.reward == 1]
     assert successes
@@ -312,13 +342,40 @@ def test_a_slide_is_closed_from_where_the_hook_let_go_without_looking_for_its_ha
         assert record.close is not None
         assert (record.close.method, record.close.scripted_ok) == ("scripted", True)
         assert target.source == "retrace"
-        # The fake resetter returns the base to the trial's start, so the handle seen at (0.7, 0, 0.95)
-        # and pulled 0.3 m out is at (0.4, 0, 0.95) from there.
         assert target.p_base == pytest.approx((0.4, 0.0, 0.95), abs=1e-6)
         assert target.n_base == pytest.approx((-1.0, 0.0, 0.0))
-        assert any("came straight out" in note for note in record.notes)
+        assert any(
+            "came straight out" in note and "found on its line 0.30 m out" in note for note in record.notes
+        )
         assert record.close_plan is not None
         assert record.close_plan.hook_released is not None  # and the store kept it
+
+
+def test_a_pull_past_the_end_stop_finds_the_handle_short_of_where_the_hook_let_go(rig: Rig) -> None:
+    # The hook went on 0.6 m out and slipped off; the drawer stopped at 0.3 m, where the depth shows it.
+    executor = _slide_rig(rig, (0.4, 0.0, 0.95), let_go_at_x=0.1)
+    rig.loop.run()
+    targets = executor.close_targets
+    assert targets
+    assert all(t.source == "retrace" for t in targets)
+    assert all(t.p_base == pytest.approx((0.4, 0.0, 0.95), abs=1e-6) for t in targets)
+    outer, inner = rig.loop.steps.grasp_targets.searches[0]  # type: ignore[attr-defined]
+    # Searched from 5 cm beyond where the hook let go in to 6 cm from closed (the handle seen at 0.7).
+    assert outer == pytest.approx((0.05, 0.0, 0.95), abs=1e-6)
+    assert inner == pytest.approx((0.64, 0.0, 0.95), abs=1e-6)
+
+
+def test_a_slide_whose_line_shows_nothing_is_looked_for_from_further_back_then_by_perception(
+    rig: Rig,
+) -> None:
+    executor = _slide_rig(rig, None)
+    rig.loop.run()
+    successes = [r for r in _records(rig) if r.reward == 1]
+    assert successes
+    assert all(t.source == "fake" for t in executor.close_targets)  # perception's open-object target
+    searches = rig.loop.steps.grasp_targets.searches  # type: ignore[attr-defined]
+    assert len(searches) == 2 * len(successes)  # from where I_f was seen, then close_look_back_m back
+    assert all(any("no surface lies on its line in 2 views" in n for n in r.notes) for r in successes)
 
 
 def test_the_slide_close_is_off_by_default(tmp_path: Path) -> None:

@@ -11,7 +11,7 @@ from agent.camera.interface import RGBDFrame
 from agent.loop import RunStoppedError
 from agent.perception.geometry import PerceptionError
 from agent.robot import Robot
-from agent.types import GraspTarget
+from agent.types import GraspTarget, Vec3
 from tests.loop.fakes import FakeArm, FakeBase, FixedGraspTargets, Rig
 
 pytestmark = pytest.mark.unit
@@ -34,6 +34,9 @@ class RefusingRequests:
 
     def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         return FixedGraspTargets().open_grasp_target(robot, frame)
+
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
+        return None  # no depth to search: a slide's close goes the perception route
 
 
 def _refusing_from_trial_2(rig: Rig) -> RefusingRequests:
