@@ -84,6 +84,7 @@ DOOR_RAW_HEIGHT = 1.0
 DOOR_SCALE = 2.0  # harness.partnet.REAL_HEIGHT_M["Door"]
 LEAF_WIDTH = 0.42
 LEVER_HUB = (0.0, -0.385, 0.5)  # link_2's frame in link_0's (which sits on the hinge)
+MIRRORED_HUB_Y = -0.30  # a bar pointing to the free edge needs its hub further in to stay on the leaf
 LEVER_LENGTH = 0.06
 LEVER_STANDOFF = 0.028  # from the leaf's face to the bar's axis
 LEVER_TRAVEL = 1.2  # rad, from rest (its lower limit)
@@ -91,7 +92,8 @@ LEVER_TRAVEL = 1.2  # rad, from rest (its lower limit)
 
 def write_door(folder: Path, *, lever_sign: float = 1.0, centred: bool = False) -> Path:
     """A door with a lever in the dataset's layout; `lever_sign` -1 mirrors the lever about its hub
-    (its bar points to the free edge) and reverses its joint, so pressing it down still opens.
+    (its bar points to the free edge, its hub at `MIRRORED_HUB_Y`) and reverses its joint, so pressing
+    it down still opens.
     `centred` puts the bar's middle on the hub instead: a handle that turns like a knob."""
     folder.mkdir(parents=True, exist_ok=True)
     half = LEAF_WIDTH / 2 + 0.01
@@ -108,7 +110,7 @@ def write_door(folder: Path, *, lever_sign: float = 1.0, centred: bool = False) 
         + _box("neck", (LEVER_STANDOFF, 0.008, 0.008), (LEVER_STANDOFF / 2, 0.0, 0.0))
         + _box("lever_bar", (0.008, LEVER_LENGTH, 0.009), (LEVER_STANDOFF, bar_y, 0.0))
     )
-    hx, hy, hz = LEVER_HUB
+    hx, hy, hz = LEVER_HUB if lever_sign > 0 else (LEVER_HUB[0], MIRRORED_HUB_Y, LEVER_HUB[2])
     urdf = f"""<?xml version="1.0" ?>
 <robot name="partnet_door_fixture">
   <link name="base"/>

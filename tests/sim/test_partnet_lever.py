@@ -20,13 +20,16 @@ from tests.sim.partnet_fixture import (
     LEVER_HUB,
     LEVER_LENGTH,
     LEVER_TRAVEL,
+    MIRRORED_HUB_Y,
     write_door,
 )
 
 pytestmark = [pytest.mark.sim]
 
-# The hub's distance from the hinge, real metres: link_0's frame is on the hinge, the hub at LEVER_HUB in it.
-HUB_FROM_HINGE_M = abs(LEVER_HUB[1]) * DOOR_SCALE
+
+def _hub_from_hinge_m(lever_sign: float) -> float:
+    """Real metres: link_0's frame is on the hinge, the hub at LEVER_HUB (mirrored: MIRRORED_HUB_Y) in it."""
+    return abs(LEVER_HUB[1] if lever_sign > 0 else MIRRORED_HUB_Y) * DOOR_SCALE
 
 
 def _run(world: SimWorld, seconds: float) -> None:
@@ -48,7 +51,7 @@ def test_a_leaf_with_a_lever_joint_is_category_a(
     # down clockwise, the mirrored one points left and turns counter-clockwise.
     assert (spec.lever_points, spec.turn) == (points, turn)
     assert spec.width == pytest.approx(LEAF_WIDTH * DOOR_SCALE, abs=0.01)
-    assert spec.width - spec.handle_inset == pytest.approx(HUB_FROM_HINGE_M, abs=0.01)
+    assert spec.width - spec.handle_inset == pytest.approx(_hub_from_hinge_m(lever_sign), abs=0.01)
     assert spec.handle_height == pytest.approx(LEVER_HUB[2] * DOOR_SCALE, abs=0.01)
     assert spec.handle_length == pytest.approx(LEVER_LENGTH * DOOR_SCALE, abs=0.015)
     assert spec.unlatch_angle == pytest.approx(LEVER_UNLATCH_RAD)
