@@ -11,6 +11,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from agent.cli import main
+from agent.episodes import Episode, load_episodes
+
 RAW_HEIGHT = 1.0
 REAL_HEIGHT_M = 0.88  # harness.partnet.REAL_HEIGHT_M["StorageFurniture"], low
 SCALE = REAL_HEIGHT_M / RAW_HEIGHT
@@ -28,9 +31,56 @@ def _box(name: str, size: tuple[float, float, float], xyz: tuple[float, float, f
     return f'<visual name="{name}">{geom}</visual><collision>{geom}</collision>'
 
 
+def one_demo(name: str, out: Path) -> Episode:
+    """`owmm demos --sim` of one episode of `name` into `out`, read back."""
+    assert main(["demos", "--sim", "--out", str(out), "--per-object", "1", "--objects", name]) == 0
+    (episode,) = load_episodes(out)
+    return episode
+
+
+def _joint(
+    name: str,
+    kind: str,
+    child: str,
+    parent: str,
+    *,
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    axis: tuple[float, float, float] | None = None,
+    limits: tuple[float, float] | None = None,
+) -> str:
+    xyz = " ".join(f"{v:g}" for v in origin)
+    parts = [f'<origin xyz="{xyz}"/>']
+    if axis is not None:
+        parts.append('<axis xyz="{}"/>'.format(" ".join(f"{v:g}" for v in axis)))
+    parts.append(f'<child link="{child}"/><parent link="{parent}"/>')
+    if limits is not None:
+        parts.append(f'<limit lower="{limits[0]:g}" upper="{limits[1]:g}"/>')
+    return f'<joint name="{name}" type="{kind}">{"".join(parts)}</joint>'
+
+
+def _write(
+    folder: Path,
+    *,
+    robot: str,
+    links: dict[str, str],
+    joints: list[str],
+    semantics: str,
+    meta: dict[str, str],
+) -> Path:
+    """mobility.urdf (a root link `base`, then `links`' visuals and `joints`), semantics.txt, meta.json."""
+    folder.mkdir(parents=True, exist_ok=True)
+    body = "".join(f'<link name="{name}">{visuals}</link>' for name, visuals in links.items())
+    urdf = (
+        f'<?xml version="1.0" ?>\n<robot name="{robot}"><link name="base"/>{body}{"".join(joints)}</robot>\n'
+    )
+    (folder / "mobility.urdf").write_text(urdf)
+    (folder / "semantics.txt").write_text(semantics)
+    (folder / "meta.json").write_text(json.dumps(meta))
+    return folder
+
+
 def write_object(folder: Path) -> Path:
     """Write mobility.urdf, semantics.txt and meta.json into `folder`; returns it."""
-    folder.mkdir(parents=True, exist_ok=True)
     hx, hy, hz = DOOR_HANDLE
     dx, dy, dz = DRAWER_HANDLE
     body = _box("carcass-1", (0.5, 0.7, RAW_HEIGHT), (0.0, 0.0, RAW_HEIGHT / 2))
@@ -47,33 +97,26 @@ def write_object(folder: Path) -> Path:
         + _box("handle-3", (0.023, 0.012, 0.012), (0.2815, dy - 0.05, dz))
         + _box("handle-3", (0.023, 0.012, 0.012), (0.2815, dy + 0.05, dz))
     )
-    urdf = f"""<?xml version="1.0" ?>
-<robot name="partnet_fixture">
-  <link name="base"/>
-  <link name="link_2">{body}</link>
-  <joint name="joint_2" type="fixed">
-    <origin xyz="0 0 0"/><child link="link_2"/><parent link="base"/>
-  </joint>
-  <link name="link_0">{door}</link>
-  <joint name="joint_0" type="revolute">
-    <origin xyz="0.27 0.3 0"/><axis xyz="0 0 1"/>
-    <child link="link_0"/><parent link="link_2"/>
-    <limit lower="0.0" upper="2.0"/>
-  </joint>
-  <link name="link_1">{drawer}</link>
-  <joint name="joint_1" type="prismatic">
-    <origin xyz="0 0 0"/><axis xyz="1 0 0"/>
-    <child link="link_1"/><parent link="link_2"/>
-    <limit lower="0" upper="0.4"/>
-  </joint>
-</robot>
-"""
-    (folder / "mobility.urdf").write_text(urdf)
-    (folder / "semantics.txt").write_text(
-        "link_0 hinge rotation_door\nlink_1 slider drawer\nlink_2 heavy furniture_body\n"
+    return _write(
+        folder,
+        robot="partnet_fixture",
+        links={"link_2": body, "link_0": door, "link_1": drawer},
+        joints=[
+            _joint("joint_2", "fixed", "link_2", "base"),
+            _joint(
+                "joint_0",
+                "revolute",
+                "link_0",
+                "link_2",
+                origin=(0.27, 0.3, 0.0),
+                axis=(0, 0, 1),
+                limits=(0.0, 2.0),
+            ),
+            _joint("joint_1", "prismatic", "link_1", "link_2", axis=(1, 0, 0), limits=(0.0, 0.4)),
+        ],
+        semantics="link_0 hinge rotation_door\nlink_1 slider drawer\nlink_2 heavy furniture_body\n",
+        meta={"model_cat": "StorageFurniture", "anno_id": "fixture"},
     )
-    (folder / "meta.json").write_text(json.dumps({"model_cat": "StorageFurniture", "anno_id": "fixture"}))
-    return folder
 
 
 # A door in its frame with a lever on a joint of its own (the dataset's Door layout: link_0 the leaf,
@@ -93,9 +136,8 @@ LEVER_TRAVEL = 1.2  # rad, from rest (its lower limit)
 def write_door(folder: Path, *, lever_sign: float = 1.0, centred: bool = False) -> Path:
     """A door with a lever in the dataset's layout; `lever_sign` -1 mirrors the lever about its hub
     (its bar points to the free edge, its hub at `MIRRORED_HUB_Y`) and reverses its joint, so pressing
-    it down still opens.
-    `centred` puts the bar's middle on the hub instead: a handle that turns like a knob."""
-    folder.mkdir(parents=True, exist_ok=True)
+    it down still opens. `centred` puts the bar's middle on the hub instead: a handle that turns like a
+    knob."""
     half = LEAF_WIDTH / 2 + 0.01
     frame = (
         _box("frame_post_a", (0.06, 0.04, DOOR_RAW_HEIGHT), (0.0, half + 0.02, DOOR_RAW_HEIGHT / 2))
@@ -111,30 +153,31 @@ def write_door(folder: Path, *, lever_sign: float = 1.0, centred: bool = False) 
         + _box("lever_bar", (0.008, LEVER_LENGTH, 0.009), (LEVER_STANDOFF, bar_y, 0.0))
     )
     hx, hy, hz = LEVER_HUB if lever_sign > 0 else (LEVER_HUB[0], MIRRORED_HUB_Y, LEVER_HUB[2])
-    urdf = f"""<?xml version="1.0" ?>
-<robot name="partnet_door_fixture">
-  <link name="base"/>
-  <link name="link_1">{frame}</link>
-  <joint name="joint_1" type="fixed">
-    <origin xyz="0 0 0"/><child link="link_1"/><parent link="base"/>
-  </joint>
-  <link name="link_0">{leaf}</link>
-  <joint name="joint_0" type="revolute">
-    <origin xyz="0 {LEAF_WIDTH / 2:g} 0"/><axis xyz="0 0 1"/>
-    <child link="link_0"/><parent link="link_1"/>
-    <limit lower="0.0" upper="1.8"/>
-  </joint>
-  <link name="link_2">{lever}</link>
-  <joint name="joint_2" type="revolute">
-    <origin xyz="{hx:g} {hy:g} {hz:g}"/><axis xyz="{-s:g} 0 0"/>
-    <child link="link_2"/><parent link="link_0"/>
-    <limit lower="0.0" upper="{LEVER_TRAVEL:g}"/>
-  </joint>
-</robot>
-"""
-    (folder / "mobility.urdf").write_text(urdf)
-    (folder / "semantics.txt").write_text(
-        "link_0 hinge rotation_door\nlink_1 static door_frame\nlink_2 hinge rotation_door\n"
+    return _write(
+        folder,
+        robot="partnet_door_fixture",
+        links={"link_1": frame, "link_0": leaf, "link_2": lever},
+        joints=[
+            _joint("joint_1", "fixed", "link_1", "base"),
+            _joint(
+                "joint_0",
+                "revolute",
+                "link_0",
+                "link_1",
+                origin=(0.0, LEAF_WIDTH / 2, 0.0),
+                axis=(0, 0, 1),
+                limits=(0.0, 1.8),
+            ),
+            _joint(
+                "joint_2",
+                "revolute",
+                "link_2",
+                "link_0",
+                origin=(hx, hy, hz),
+                axis=(-s, 0, 0),
+                limits=(0.0, LEVER_TRAVEL),
+            ),
+        ],
+        semantics="link_0 hinge rotation_door\nlink_1 static door_frame\nlink_2 hinge rotation_door\n",
+        meta={"model_cat": "Door", "anno_id": "fixture-door"},
     )
-    (folder / "meta.json").write_text(json.dumps({"model_cat": "Door", "anno_id": "fixture-door"}))
-    return folder

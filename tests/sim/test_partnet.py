@@ -10,14 +10,21 @@ import pybullet as p
 import pytest
 
 from agent.cli import main
-from agent.episodes import load_episodes
 from agent.types import Pose2D
 from harness.backend import open_sim_robot, world_of
 from harness.catalogue import get_object
 from harness.partnet import PartNetError, PartNetOptions, load_partnet
 from harness.world import SimWorld
 from tests.sim.conftest import expert_trial
-from tests.sim.partnet_fixture import DOOR_HANDLE, DOOR_HEIGHT, DOOR_WIDTH, DRAWER_HANDLE, SCALE, write_object
+from tests.sim.partnet_fixture import (
+    DOOR_HANDLE,
+    DOOR_HEIGHT,
+    DOOR_WIDTH,
+    DRAWER_HANDLE,
+    SCALE,
+    one_demo,
+    write_object,
+)
 
 pytestmark = [pytest.mark.sim]
 
@@ -131,8 +138,6 @@ def test_sim_show_draws_a_partnet_object(
 
 def test_demos_writes_an_episode_of_a_partnet_object(folder: Path, tmp_path: Path) -> None:
     name = f"partnet:{folder}:link_1"
-    out = tmp_path / "demos"
-    assert main(["demos", "--sim", "--out", str(out), "--per-object", "1", "--objects", name]) == 0
-    (episode,) = load_episodes(out)
+    episode = one_demo(name, tmp_path / "demos")
     assert episode.object_id == name
     assert episode.success is True

@@ -8,8 +8,6 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from agent.cli import main
-from agent.episodes import load_episodes
 from agent.types import Pose2D, PrimitiveType
 from harness.partnet import LEVER_UNLATCH_RAD, PartNetError, load_partnet
 from harness.world import SimWorld
@@ -21,6 +19,7 @@ from tests.sim.partnet_fixture import (
     LEVER_LENGTH,
     LEVER_TRAVEL,
     MIRRORED_HUB_Y,
+    one_demo,
     write_door,
 )
 
@@ -120,9 +119,7 @@ def test_a_handle_that_turns_about_its_middle_is_refused_as_a_knob(tmp_path: Pat
 
 def test_demos_of_the_door_record_its_unlock_then_open(tmp_path: Path) -> None:
     name = f"partnet:{write_door(tmp_path / 'Door' / '0001')}"
-    out = tmp_path / "demos"
-    assert main(["demos", "--sim", "--out", str(out), "--per-object", "1", "--objects", name]) == 0
-    (episode,) = load_episodes(out)
+    episode = one_demo(name, tmp_path / "demos")
     assert episode.object_id == name
     assert episode.success is True
     assert episode.types == (PrimitiveType.UNLOCK, PrimitiveType.OPEN)
