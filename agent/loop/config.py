@@ -123,6 +123,10 @@ class LoopConfig:
     # drawer's travel, where the hook slips and where it let go is not where the handle is
     # (docs/experiments.md: the demo's D2 closed 3 of 20 this way, 21 of 21 by perception).
     close_retrace_max_lateral: float = bounded(0.0, 0.0, 0.5, "", "a fraction: tan(θ/2) of a leaf's arc")
+    # When perception finds no handle on an open leaf, look for it on the arc the handle travels (the
+    # circle through where it was closed and where the hook let go, `agent.trials.handle_arc`) before
+    # asking the operator.
+    close_arc_search: bool = False
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
     # The online batch of each update (`UpdateBatch`). Earlier trials keep a learnt direction's pull

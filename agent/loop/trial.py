@@ -15,6 +15,7 @@ front of an open object.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from collections.abc import Callable, Iterator
@@ -22,6 +23,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import partial
 from typing import TypeVar
+
+import numpy as np
 
 from agent.camera.interface import RGBDFrame
 from agent.errors import ConfigError, OperatorNeededError, SafetyTripError
@@ -32,6 +35,7 @@ from agent.perception.geometry import PerceptionError
 from agent.rewards.interface import RewardOutcome, RewardQuestion, RewardRequest, RewardSource
 from agent.robot import Robot
 from agent.safety import SafetyEvent
+from agent.trials.handle_arc import handle_arc
 from agent.trials.record import (
     CloseMethod,
     ClosePlan,
@@ -53,6 +57,11 @@ RETRACE_SOURCE = "retrace"
 # A slide's close searches its handle's line from this far beyond where the hook let go (the depth's
 # noise and the hook's play); the search itself is `GraspTargetSource.surface_on_line`.
 SLIDE_SEARCH_BEYOND_M = 0.05
+# A leaf's close searches its handle's arc from this far past where the hook let go (a leaf swings on
+# after the release, or a closer pulls it back), in chords this long (`TrialSteps._arc_target`).
+ARC_SOURCE = "arc"
+ARC_SEARCH_BEYOND_RAD = 0.3
+ARC_CHORD_RAD = 0.05
 
 
 class ObjectLeftOpenError(OperatorNeededError):
@@ -244,6 +253,7 @@ class TrialSteps:
         if plan is None:
             detail = "the trial never closed the hook on the handle: nothing to retrace"
         else:
+            seen_from = self.resetter.current_pose()
             target, refusal = self._retrace_target(plan, seen, events, notes), ""
             if target is None:
                 target, refusal = self._close_target(seen, plan, events, notes)
@@ -255,6 +265,8 @@ class TrialSteps:
                 target, refusal = self._close_target(
                     self.robot.camera.async_read(self.config.frame_timeout_s), plan, events, notes, look=False
                 )
+            if target is None and self.config.close_arc_search:
+                target = self._arc_target(plan, seen_from, events, notes)
             if target is None:
                 detail = f"no grasp target on the open object: {refusal}"
             else:
@@ -351,6 +363,47 @@ class TrialSteps:
         notes.append(
             f"close: the handle came straight out (a slide, let go {let_go_m:.2f} m out) but no surface"
             f" lies on its line in {len(views)} views: looking for it instead"
+        )
+        return None
+
+    def _arc_target(
+        self, plan: ClosePlan, seen_from: Pose2D, events: list[SafetyEvent], notes: list[str]
+    ) -> GraspTarget | None:
+        """A leaf's handle on the arc it travels (`handle_arc`), when perception found none on the open
+        object: the first surface the depth shows on the arc, marching in chords of `ARC_CHORD_RAD` from
+        `ARC_SEARCH_BEYOND_RAD` past where the hook let go (a leaf swings on after the release) to
+        `close_target_min_travel_m` along it; from `seen_from` (where I_f was seen), then from
+        `close_look_back_m` behind it. None when the plan holds no leaf's arc or nothing lies on it."""
+        cfg = self.config
+        arc = handle_arc(plan)
+        if arc is None:
+            return None
+        first, last = arc.released_rad + ARC_SEARCH_BEYOND_RAD, cfg.close_target_min_travel_m / arc.radius_m
+        if first <= last:
+            return None
+        angles = np.linspace(first, last, max(2, math.ceil((first - last) / ARC_CHORD_RAD) + 1))
+        back = (
+            [seen_from.compose(Pose2D(-cfg.close_look_back_m, 0.0, 0.0))] if cfg.close_look_back_m > 0 else []
+        )
+        for view, pose in enumerate([seen_from, *back]):
+            self.guarded("close_look", partial(self.resetter.return_to_start, pose), events)
+            frame = self.robot.camera.async_read(cfg.frame_timeout_s)
+            here = self.resetter.current_pose()
+            for outer, inner in itertools.pairwise(angles):
+                a, b = here.inverse().apply(arc.point(outer)), here.inverse().apply(arc.point(inner))
+                hit = self.grasp_targets.surface_on_line(self.robot, frame, a, b)
+                if hit is None:
+                    continue
+                turned = outer + (inner - outer) * math.dist(hit, a) / max(math.dist(a, b), 1e-9)
+                nx, ny = arc.front_normal(turned)
+                c, s = math.cos(here.yaw), math.sin(here.yaw)
+                notes.append(
+                    f"close: no handle seen on the open leaf; found on its arc (radius {arc.radius_m:.2f} m)"
+                    f" turned {turned:.2f} rad (view {view}), where the hook let go at {arc.released_rad:.2f}"
+                )
+                return GraspTarget(hit, (c * nx + s * ny, -s * nx + c * ny, 0.0), ARC_SOURCE)  # R(yaw)ᵀ n
+        notes.append(
+            f"close: nothing on the leaf's arc (radius {arc.radius_m:.2f} m) in {len(back) + 1} views"
         )
         return None
 

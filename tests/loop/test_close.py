@@ -14,6 +14,7 @@ from agent.camera.interface import RGBDFrame
 from agent.config import AgentConfig
 from agent.errors import SafetyTripError
 from agent.loop.trial import ObjectLeftOpenError, close_plan
+from agent.perception.geometry import PerceptionError
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.robot import Robot
 from agent.trials.record import ClosePlan
@@ -283,15 +284,17 @@ def test_the_close_plan_keeps_the_seen_handle_and_where_the_hook_let_go_in_the_r
 class _SlideExecutor(FakeExecutor):
     """Pulls the handle 0.3 m straight out (a drawer): where the hook let go is on the grasp's line."""
 
-    def __init__(self, rig: Rig, *, let_go_at_x: float = 0.4) -> None:
+    def __init__(
+        self, rig: Rig, *, let_go_at_x: float = 0.4, released: tuple[float, float, float] | None = None
+    ) -> None:
         super().__init__(rig.world)
         self.close_targets: list[GraspTarget] = []
         self.faced = 0
-        self.let_go_at_x = let_go_at_x
+        self.released = released or (let_go_at_x, 0.0, 0.95)
 
     def execute(self, robot, action, target):  # type: ignore[no-untyped-def]
         result = super().execute(robot, action, target)
-        return dataclasses.replace(result, hook_at_release=(self.let_go_at_x, 0.0, 0.95))
+        return dataclasses.replace(result, hook_at_release=self.released)
 
     def face(self, robot, target, offset, distance):  # type: ignore[no-untyped-def]
         self.faced += 1
@@ -386,3 +389,53 @@ def test_the_slide_close_is_off_by_default(tmp_path: Path) -> None:
     rig.loop.run()
     assert executor.close_targets
     assert all(t.source == "fake" for t in executor.close_targets)  # perception's open-object target
+
+
+# ---- a leaf whose handle perception cannot see open: found on the arc it travels
+
+LEAF_TURNED_RAD = 0.8
+# The hook grasped at (0.7, 0, 0.95) with the front facing -x; a 0.6 m leaf hinged at (0.7, -0.6).
+LEAF_HANDLE = (0.7 - 0.6 * np.sin(LEAF_TURNED_RAD), -0.6 + 0.6 * np.cos(LEAF_TURNED_RAD), 0.95)
+
+
+class _BlindOnTheOpenLeaf(_DepthOnTheLine):
+    def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
+        raise PerceptionError("nothing stands out of the door plane like a handle")  # a knob edge-on
+
+
+def _leaf_rig(rig: Rig, surface: tuple[float, float, float] | None, *, arc_search: bool) -> _SlideExecutor:
+    rig.loop.steps.config = dataclasses.replace(
+        rig.loop.steps.config, close_retrace_max_lateral=0.1, close_arc_search=arc_search
+    )
+    rig.loop.steps.grasp_targets = _BlindOnTheOpenLeaf(surface)
+    executor = _SlideExecutor(rig, released=LEAF_HANDLE)
+    rig.loop.steps.executor = executor
+    return executor
+
+
+def test_a_leaf_perception_cannot_see_open_is_closed_from_its_handle_on_the_arc(rig: Rig) -> None:
+    executor = _leaf_rig(rig, LEAF_HANDLE, arc_search=True)
+    rig.loop.run()
+    successes = [r for r in _records(rig) if r.reward == 1]
+    assert successes
+    assert len(executor.close_targets) == len(successes)
+    for record, target in zip(successes, executor.close_targets, strict=True):
+        assert record.close is not None
+        assert (record.close.method, record.close.scripted_ok) == ("scripted", True)
+        assert target.source == "arc"
+        assert target.p_base == pytest.approx(LEAF_HANDLE, abs=0.01)  # on a 0.05 rad chord of the arc
+        # The turned leaf's normal: -x turned 0.8 rad, square to the hinge-to-handle line.
+        turned_normal = (-np.cos(LEAF_TURNED_RAD), -np.sin(LEAF_TURNED_RAD), 0.0)
+        assert target.n_base == pytest.approx(turned_normal, abs=0.03)
+        assert any("found on its arc (radius 0.60 m)" in note for note in record.notes)
+
+
+def test_without_the_arc_search_or_with_nothing_on_the_arc_the_operator_is_asked(tmp_path: Path) -> None:
+    for name, surface, arc_search in (("off", LEAF_HANDLE, False), ("empty", None, True)):
+        rig = Rig(tmp_path / name)
+        executor = _leaf_rig(rig, surface, arc_search=arc_search)
+        rig.loop.run()
+        successes = [r for r in _records(rig) if r.reward == 1]
+        assert successes
+        assert executor.close_targets == []  # no target: the routine never grasped
+        assert all(r.close is not None and r.close.method == "operator" for r in successes)
