@@ -125,8 +125,9 @@ class LoopConfig:
     close_retrace_max_lateral: float = bounded(0.0, 0.0, 0.5, "", "a fraction: tan(θ/2) of a leaf's arc")
     # When perception finds no handle on an open leaf, look for it on the arc the handle travels (the
     # circle through where it was closed and where the hook let go, `agent.trials.handle_arc`) before
-    # asking the operator.
-    close_arc_search: bool = False
+    # asking the operator. On by its rule (docs/experiments.md): after the expert's openings it closed
+    # A 24/24 and B 20/25 where perception alone closed 23/24 and 19/25, and nothing fewer.
+    close_arc_search: bool = True
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
     # The online batch of each update (`UpdateBatch`). Earlier trials keep a learnt direction's pull
