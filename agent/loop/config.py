@@ -116,13 +116,13 @@ class LoopConfig:
         0.08, 0.0, 0.3, "m", "a handle keeps its height as a hinged leaf or a drawer opens"
     )
     # A pull whose handle came straight out of the front (sideways travel at most this fraction of its
-    # travel out, `ClosePlan.pulled_straight`) was a slide: the close grasps the handle where the hook
-    # let go and pushes it back, with no look for it (perception takes an open drawer's top edge for its
-    # handle). A leaf opened 0.2 rad already swings 0.1 sideways; 0.1 separates them. Off (0) by
-    # default: after the expert's pulls it closed every drawer, but a policy's pull can run past the
-    # drawer's travel, where the hook slips and where it let go is not where the handle is
-    # (docs/experiments.md: the demo's D2 closed 3 of 20 this way, 21 of 21 by perception).
-    close_retrace_max_lateral: float = bounded(0.0, 0.0, 0.5, "", "a fraction: tan(θ/2) of a leaf's arc")
+    # travel out, `ClosePlan.pulled_straight`) was a slide: the close finds the handle on the line it
+    # travelled, in the depth (a policy's pull can run past the drawer's travel and the hook slip off,
+    # so where it let go is only how far out it can be), grasps it there and pushes it back; perception
+    # takes an open drawer's top edge for its handle. A leaf opened 0.2 rad already swings 0.1 sideways;
+    # 0.1 separates them; 0 turns the slide's route off. On by its rule (docs/experiments.md): D closed
+    # 21/21 after the expert's pulls (perception 5/21), 28/37 after `make demo`'s policies (21/37).
+    close_retrace_max_lateral: float = bounded(0.1, 0.0, 0.5, "", "a fraction: tan(θ/2) of a leaf's arc")
     # When perception finds no handle on an open leaf, look for it on the arc the handle travels (the
     # circle through where it was closed and where the hook let go, `agent.trials.handle_arc`) before
     # asking the operator. On by its rule (docs/experiments.md): after the expert's openings it closed

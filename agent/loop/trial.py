@@ -364,6 +364,8 @@ class TrialSteps:
             f"close: the handle came straight out (a slide, let go {let_go_m:.2f} m out) but no surface"
             f" lies on its line in {len(views)} views: looking for it instead"
         )
+        if len(views) > 1:  # back to where `seen` was taken: the perception route starts from its frame
+            self.guarded("close_look", partial(self.resetter.return_to_start, start), events)
         return None
 
     def _arc_target(

@@ -379,11 +379,17 @@ def test_a_slide_whose_line_shows_nothing_is_looked_for_from_further_back_then_b
     searches = rig.loop.steps.grasp_targets.searches  # type: ignore[attr-defined]
     assert len(searches) == 2 * len(successes)  # from where I_f was seen, then close_look_back_m back
     assert all(any("no surface lies on its line in 2 views" in n for n in r.notes) for r in successes)
+    # Each second view stepped 0.4 m back and came back to where I_f was seen before perception looked.
+    goals = rig.loop.steps.resetter.goals  # type: ignore[attr-defined]
+    steps_back = [i for i, g in enumerate(goals) if g.x < -0.3]
+    assert len(steps_back) == len(successes)
+    assert all(goals[i + 1].x == pytest.approx(goals[i].x + 0.4, abs=0.01) for i in steps_back)
 
 
-def test_the_slide_close_is_off_by_default(tmp_path: Path) -> None:
+def test_with_the_slide_route_off_a_drawer_goes_the_perception_route(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run")
-    assert rig.loop.steps.config.close_retrace_max_lateral == 0.0
+    assert rig.loop.steps.config.close_retrace_max_lateral == 0.1  # on by default
+    rig.loop.steps.config = dataclasses.replace(rig.loop.steps.config, close_retrace_max_lateral=0.0)
     executor = _SlideExecutor(rig)
     rig.loop.steps.executor = executor
     rig.loop.run()
