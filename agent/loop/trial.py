@@ -52,7 +52,7 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 CLOSE_PHASE = "close"
-# `GraspTarget.source` of a handle placed where the hook let go of it (a slide's close), not seen.
+# `GraspTarget.source` of a slide's handle found on the line it came out along (not segmented).
 RETRACE_SOURCE = "retrace"
 # A slide's close searches its handle's line from this far beyond where the hook let go (the depth's
 # noise and the hook's play); the search itself is `GraspTargetSource.surface_on_line`.
@@ -62,6 +62,13 @@ SLIDE_SEARCH_BEYOND_M = 0.05
 ARC_SOURCE = "arc"
 ARC_SEARCH_BEYOND_RAD = 0.3
 ARC_CHORD_RAD = 0.05
+
+
+def _in_base(here: Pose2D, normal: tuple[float, float]) -> Vec3:
+    """A horizontal direction of the resetter's frame in the base frame of a base at `here`: R(yaw)ᵀ n."""
+    c, s = math.cos(here.yaw), math.sin(here.yaw)
+    nx, ny = normal
+    return (c * nx + s * ny, -s * nx + c * ny, 0.0)
 
 
 class ObjectLeftOpenError(OperatorNeededError):
@@ -357,9 +364,7 @@ class TrialSteps:
                     f"close: the handle came straight out (a slide): found on its line {out_m:.2f} m out"
                     f" (view {view}), where the hook let go {let_go_m:.2f} m out"
                 )
-                c, s = math.cos(here.yaw), math.sin(here.yaw)
-                n_base = (c * nx + s * ny, -s * nx + c * ny, 0.0)  # n_base = R(yaw)ᵀ n
-                return GraspTarget(hit, n_base, RETRACE_SOURCE)
+                return GraspTarget(hit, _in_base(here, (nx, ny)), RETRACE_SOURCE)
         notes.append(
             f"close: the handle came straight out (a slide, let go {let_go_m:.2f} m out) but no surface"
             f" lies on its line in {len(views)} views: looking for it instead"
@@ -397,13 +402,11 @@ class TrialSteps:
                 if hit is None:
                     continue
                 turned = outer + (inner - outer) * math.dist(hit, a) / max(math.dist(a, b), 1e-9)
-                nx, ny = arc.front_normal(turned)
-                c, s = math.cos(here.yaw), math.sin(here.yaw)
                 notes.append(
                     f"close: no handle seen on the open leaf; found on its arc (radius {arc.radius_m:.2f} m)"
                     f" turned {turned:.2f} rad (view {view}), where the hook let go at {arc.released_rad:.2f}"
                 )
-                return GraspTarget(hit, (c * nx + s * ny, -s * nx + c * ny, 0.0), ARC_SOURCE)  # R(yaw)ᵀ n
+                return GraspTarget(hit, _in_base(here, arc.front_normal(turned)), ARC_SOURCE)
         notes.append(
             f"close: nothing on the leaf's arc (radius {arc.radius_m:.2f} m) in {len(back) + 1} views"
         )
