@@ -139,6 +139,15 @@ class RangerConfig:
     # foreign IDs); False = every frame (all feedback, unknown-ID counts); None = False when listening
     # only (diagnostics), True otherwise.
     receive_filter: bool | None = None
+    # SO_RCVBUF asked for the SocketCAN socket (bytes; Linux doubles it and charges each frame several
+    # hundred bytes of buffer). A reader that falls behind the bus then reads feedback a fraction of a
+    # second old while the kernel drops what does not fit, where the default buffer (rmem_default, about
+    # 200 KiB) held seconds of it and every frame read was that old: the vcan tier under its CPU hog
+    # stopped on "newest 0x211 system state is 5.5 s old" again and again. The 0x311 odometers cover
+    # dropped 0x221 frames (`OdometerWindow`). None: the kernel's default. Other interfaces ignore it.
+    receive_buffer_bytes: int | None = bounded(
+        8192, 1024, 1 << 20, "B", "a few dozen frames to seconds of them"
+    )
     # While open, lower the interpreter's GIL switch interval to this (s) so the stream thread gets the
     # GIL within about this bound after its timer fires; Python's default 5 ms otherwise dominates the
     # 50 Hz jitter when other threads are busy. Process-wide; restored on close. None leaves it alone.
@@ -347,8 +356,9 @@ def _error_code(err: BaseException) -> int | None:
     return code
 
 
-def _never_block_on_read(bus: can.BusABC) -> can.BusABC:
-    """Make the socket of a bus that reads one (python-can's SocketcanBus) non-blocking; returns `bus`.
+def _prepare_read_socket(bus: can.BusABC, receive_buffer_bytes: int | None) -> can.BusABC:
+    """Make the socket of a bus that reads one (python-can's SocketcanBus) non-blocking and give it
+    `receive_buffer_bytes` of receive buffer (`RangerConfig.receive_buffer_bytes`); returns `bus`.
 
     SocketcanBus.recv is select() then a blocking recvmsg(). At link down the kernel leaves one ENETDOWN
     pending on the socket, which a send takes as well as a recvmsg: when the stream thread sends between
@@ -360,6 +370,9 @@ def _never_block_on_read(bus: can.BusABC) -> can.BusABC:
     sock = getattr(bus, "socket", None)
     if isinstance(sock, socket.socket):
         sock.setblocking(False)
+        if receive_buffer_bytes is not None:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer_bytes)
+            log.debug("CAN receive buffer: %d B", sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
     return bus
 
 
@@ -461,7 +474,7 @@ class RangerBase(MobileBase):
         if c.take_control and c.lock_dir is not None and c.interface != "virtual":
             self._device_lock = device_lock(c.lock_dir, "can", str(c.channel)).open()
         try:
-            self._bus = _never_block_on_read(self._bus_factory())
+            self._bus = _prepare_read_socket(self._bus_factory(), self.config.receive_buffer_bytes)
         except (can.CanError, OSError, ValueError) as err:
             self._release_device_lock()
             raise DeviceConnectionError(
@@ -1028,7 +1041,7 @@ class RangerBase(MobileBase):
                     self._stop_event.wait(min(wait, 0.1))
                     continue
                 try:
-                    new_bus = _never_block_on_read(self._bus_factory())
+                    new_bus = _prepare_read_socket(self._bus_factory(), self.config.receive_buffer_bytes)
                 except (can.CanError, OSError, ValueError) as err:
                     log.debug("CAN bus still unavailable: %s", err)
                     reopen_at = time.monotonic() + backoff

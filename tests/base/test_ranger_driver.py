@@ -26,6 +26,7 @@ from agent.base.ranger_driver import (
     RangerConfig,
     RangerEnableError,
     RangerState,
+    _prepare_read_socket,
     receive_filters,
 )
 from agent.clock import ManualClock
@@ -678,3 +679,23 @@ def test_frames_that_slip_past_the_filter_are_counted_and_never_decoded(
         stats = base.state().stats
     assert decoded == [rc.ID_SYSTEM_STATE]
     assert (stats.frames_received, stats.outside_filter, stats.unknown_ids) == (4, 3, 0)
+
+
+def test_the_read_socket_is_non_blocking_with_the_configured_receive_buffer() -> None:
+    class SocketBus:  # python-can's SocketcanBus keeps its socket here
+        def __init__(self) -> None:
+            self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    small, default = SocketBus(), SocketBus()
+    try:
+        kernel_default = default.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        _prepare_read_socket(small, 8192)  # type: ignore[arg-type]
+        _prepare_read_socket(default, None)  # type: ignore[arg-type]
+        assert not small.socket.getblocking()
+        assert not default.socket.getblocking()
+        # Linux doubles what is asked (socket(7)); None leaves the kernel's default.
+        assert small.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) == 2 * 8192
+        assert default.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) == kernel_default
+    finally:
+        small.socket.close()
+        default.socket.close()
