@@ -27,7 +27,7 @@ from tests.e2e.shims import RangerEmulatorProcess, close_within, wait_until
 pytestmark = [pytest.mark.vcan, pytest.mark.e2e, pytest.mark.timeout(240)]
 
 REFRESH_S = 0.1
-WAIT_S = 20.0
+WAIT_S = 120.0  # only so that a hang fails the test; every wait returns once its event is seen
 BASE_SPEED = 0.2  # m/s
 ARM_SPEED = 0.04  # m/s
 SPIKE_A = 6.0  # over every joint's threshold in current_thresholds.toml
@@ -190,10 +190,9 @@ def _trip_while_moving(robot: Robot, ranger: RangerEmulatorProcess, xarm: MockPr
     """
     base_cmd, arm_cmd = BodyTwist(BASE_SPEED, 0.0, 0.0), Twist3D(vx=ARM_SPEED)
     _drive_until(robot, lambda: ranger.snapshot()["vx"] > 0.1, "the base to move", base=base_cmd, arm=arm_cmd)
-    # A fresh, longer command: under a loaded UML the emulator's answer can outlast the 0.3 s duration.
-    robot.base.set_twist(base_cmd)
-    robot.arm.set_ee_twist(arm_cmd, duration_s=1.0)
-    wait_until(lambda: xarm.status()["moving"], WAIT_S, "the mock arm to move")
+    # Both commands refreshed until the mock says the arm moves: under the vcan tier's CPU hog one
+    # 1 s command could expire before the mock's status showed it (a 20 s wait ran out).
+    _drive_until(robot, lambda: xarm.status()["moving"], "the mock arm to move", base=base_cmd, arm=arm_cmd)
     xarm.control.call("spike", joint=0, amps=SPIKE_A, duration_s=SPIKE_S)
     deadline = time.monotonic() + WAIT_S
     while not robot.safety.tripped:
