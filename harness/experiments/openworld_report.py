@@ -17,6 +17,7 @@ import numpy as np
 
 from agent.trials import TrialStore, first_success_trial
 from harness.catalogue import get_object
+from harness.experiments.reproduce import adapt_run_dir
 
 
 def _rate(wins: int, n: int) -> str:
@@ -56,7 +57,7 @@ def report(outs: Sequence[Path]) -> str:
             for key in keys:
                 groups.setdefault(key, []).append((bc[0], bc[1], ad[0], ad[1]))
             bc_w, bc_n, ad_w, ad_n = bc_w + bc[0], bc_n + bc[1], ad_w + ad[0], ad_n + ad[1]
-            first = first_success(out / "adapt" / obj["object_id"] / "run")
+            first = first_success(adapt_run_dir(out, obj["object_id"]))
             firsts.append(np.inf if first is None else float(first))
             block.append(
                 f"  {obj['object_id']}: BC {bc[0]}/{bc[1]}, adapted {ad[0]}/{ad[1]},"

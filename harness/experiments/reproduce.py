@@ -35,7 +35,7 @@ from agent.loop import LoopProgress
 from agent.policy.loop_adapter import LoopPolicy
 from agent.policy.trainer import PolicyTrainer
 from agent.rewards.oracle import SimOracleRewardSource
-from agent.storage import atomic_write_bytes
+from agent.storage import atomic_write_bytes, name_part
 from agent.trials import TrialStore, first_success_trial
 from harness.catalogue import CATALOGUE_VERSION, TEST_OBJECTS, TRAINING_OBJECTS, get_object
 from harness.experiments.demos import DemoReport, generate_demos, quiet_worker
@@ -79,6 +79,12 @@ class ObjectResult:
     closes_scripted: int = 0
     adapted_version: int | None = None  # the version the run handed on (`[adapt] deploy`), evaluated
     first_success_trial: int | None = None  # 1-based number of the first trial rewarded +1; None: none
+
+
+def adapt_run_dir(out_dir: Path, object_id: str) -> Path:
+    """One test object's adaptation run: `adapt/<object id as one folder name>/run` (a PartNet object's
+    name holds '/' and ':', which made nested folders of its path)."""
+    return out_dir / "adapt" / name_part(object_id) / "run"
 
 
 def _rate(pair: tuple[int, int]) -> float:
@@ -184,8 +190,7 @@ def adapt_object(job: _ObjectJob) -> ObjectResult:
     )
     began = time.monotonic()
     demos = load_episodes(job.demos_dir)
-    folder = s.out_dir / "adapt" / oid
-    run_dir = folder / "run"
+    run_dir = adapt_run_dir(s.out_dir, oid)
     total = s.iterations * s.rollouts
 
     def progress(p: LoopProgress) -> None:
@@ -431,7 +436,7 @@ def reproduce(settings: ReproductionSettings) -> list[ObjectResult]:
     }
     atomic_write_bytes(settings.out_dir / "results.json", json.dumps(body, indent=2).encode())
     atomic_write_bytes(settings.out_dir / "results.txt", (table + "\n").encode())
-    example = settings.out_dir / "adapt" / settings.test_objects[0] / "run"
+    example = adapt_run_dir(settings.out_dir, settings.test_objects[0])
     _say(f"plot: {plot}")
     _say(f"results: {settings.out_dir / 'results.json'}")
     _say(f"trial records: {settings.out_dir / 'adapt'} (browse with `owmm trials list {example}`)")

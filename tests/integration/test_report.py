@@ -16,6 +16,7 @@ from harness.experiments.plot import plot_curves
 from harness.experiments.reproduce import (
     ObjectResult,
     ReproductionSettings,
+    adapt_run_dir,
     evaluate_in_turn,
     format_table,
     start_over_if_settings_changed,
@@ -179,3 +180,11 @@ def test_the_open_world_report_counts_a_stopped_run_as_failing_its_evaluation(tm
     assert "C: BC 1/5 (20 %) -> adapted 0/5 (0 %)" in text
     assert "D: BC 0/5 (0 %) -> adapted 0/5 (0 %)" in text  # its BC evaluation stopped too
     assert "runs that stopped: 2" in text
+
+
+def test_each_test_objects_run_is_one_folder_under_adapt_whatever_its_name(tmp_path: Path) -> None:
+    assert adapt_run_dir(tmp_path, "A1") == tmp_path / "adapt" / "A1" / "run"
+    # A PartNet object's name is a path: one folder, not a tree of its parts.
+    run = adapt_run_dir(tmp_path, "partnet:/data/pm/Door/8867:link_0")
+    assert run == tmp_path / "adapt" / "partnet_data_pm_Door_8867_link_0" / "run"
+    assert adapt_run_dir(tmp_path, "world:C:101").parent.name == "world_C_101"
