@@ -100,16 +100,20 @@ class PerceptionGraspTargets:
 
     def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
         """The first surface on the line in the frame's depth, through the calibrated camera pose."""
-        if self.config.use_calibrated_intrinsics:
-            frame = with_calibrated_intrinsics(frame, self.calibration)
+        frame = self._with_intrinsics(frame)
         hit = first_surface_along(
             frame.depth_m, frame.intrinsics, self.calibration.T_base_cam, np.asarray(outer), np.asarray(inner)
         )
         return None if hit is None else (float(hit.p_base[0]), float(hit.p_base[1]), float(hit.p_base[2]))
 
-    def _target(self, segmenter: Segmenter, frame: RGBDFrame) -> GraspTarget:
+    def _with_intrinsics(self, frame: RGBDFrame) -> RGBDFrame:
+        """`frame` with the calibration file's intrinsics when the config asks for them."""
         if self.config.use_calibrated_intrinsics:
-            frame = with_calibrated_intrinsics(frame, self.calibration)
+            return with_calibrated_intrinsics(frame, self.calibration)
+        return frame
+
+    def _target(self, segmenter: Segmenter, frame: RGBDFrame) -> GraspTarget:
+        frame = self._with_intrinsics(frame)
         masks = segmenter.segment(frame)
         return perceive_grasp(frame, masks, self.calibration.T_base_cam, self.config.geometry).target
 

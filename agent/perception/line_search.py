@@ -47,13 +47,14 @@ def first_surface_along(
     samples = outer + distances[:, None] * direction  # p(s) = outer + s (inner - outer) / |inner - outer|
     p_cam = transform_points(invert_transform(T_base_cam), samples)
     height, width = depth_m.shape
-    for i, (distance, z_p) in enumerate(zip(distances, p_cam[:, 2], strict=True)):
-        if z_p < MIN_DEPTH_M:
-            continue
-        u, v = np.rint(project(p_cam[i : i + 1], intrinsics)[0]).astype(int)
-        if not (0 <= u < width and 0 <= v < height):
-            continue
-        z_img = float(depth_m[v, u])
-        if np.isfinite(z_img) and z_img > 0.0 and abs(z_img - z_p) <= tolerance_m:
-            return SurfaceHit(float(distance), samples[i])
-    return None
+    z_p = p_cam[:, 2]
+    seen = np.flatnonzero(z_p >= MIN_DEPTH_M)  # in front of the camera; projected all at once
+    u, v = np.rint(project(p_cam[seen], intrinsics)).astype(int).T
+    on_image = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    seen, u, v = seen[on_image], u[on_image], v[on_image]
+    z_img = depth_m[v, u].astype(float)
+    hits = np.isfinite(z_img) & (z_img > 0.0) & (np.abs(z_img - z_p[seen]) <= tolerance_m)
+    if not hits.any():
+        return None
+    first = int(seen[np.argmax(hits)])  # samples are in marching order: the first hit is the nearest
+    return SurfaceHit(float(distances[first]), samples[first])
