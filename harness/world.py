@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -52,6 +52,9 @@ class WorldConfig:
     joint_kd: tuple[float, ...] = (20.0, 20.0, 10.0, 0.0, 0.0, 0.0)  # N m s/rad
     wrist_gain: float = 20.0  # 1/s: wrist joint velocity per rad of lag
     max_joint_lag: float = 0.15  # rad the target may run ahead of a blocked joint
+    # Bound on the explicit servo's step index (`servo_gain_scale`); 2 is where it chatters, the
+    # catalogue's expert trials stay below 1.2.
+    servo_step_index_max: float = 1.5
     grasp_force: float = 80.0  # N: bound of each of the hook's two anchor points
     grasp_spacing: float = 0.05  # m: the anchors sit this far above and below the hook centre
     # m: hook centre to handle axis for a grasp to form. The xArm gripper opens 86 mm, so closing it
@@ -178,6 +181,8 @@ class SimWorld:
         self.grasp: list[int] = []
         self._joint_velocity = np.zeros(6)
         self._gravity = np.zeros(6)
+        self._servo_scale = 1.0
+        self._servo_scale_q: npt.NDArray[np.float64] | None = None
         self._tau = np.zeros(6)
         info = [p.getJointInfo(self.arm, j, physicsClientId=c) for j in ARM_JOINTS]
         self._q_lower = np.array([i[8] for i in info])
@@ -394,6 +399,15 @@ class SimWorld:
         zeros = [0.0] * len(q_all)
         gravity = p.calculateInverseDynamics(self.arm, q_all, zeros, zeros, physicsClientId=self.cid)
         self._gravity = np.asarray(gravity[:6])
+        arm_q = np.asarray(q_all[:6])
+        if self._servo_scale_q is None or float(np.max(np.abs(arm_q - self._servo_scale_q))) > 0.05:
+            # The inertia changes slowly with the pose: refresh the scale when a joint moved 0.05 rad.
+            mass = np.asarray(p.calculateMassMatrix(self.arm, q_all, physicsClientId=self.cid))[:3, :3]
+            cfg = self.config
+            self._servo_scale = servo_gain_scale(
+                mass, cfg.joint_kp[:3], cfg.joint_kd[:3], cfg.dt, cfg.servo_step_index_max
+            )
+            self._servo_scale_q = arm_q
 
     def _apply_arm_torques(self) -> None:
         """The joint servo, every physics step: tau = g(q) + Kp (q* - q) + Kd (dq* - dq), clipped."""
@@ -404,7 +418,11 @@ class SimWorld:
         self.q_target = self.q_target + self._joint_velocity * cfg.dt
         lag = cfg.max_joint_lag
         self.q_target = q + np.clip(self.q_target - q, -lag, lag)  # anti-windup
-        kp = np.asarray(cfg.joint_kp)
+        # Shoulder and elbow gains scaled down where the arm's pose would make this explicit PD chatter.
+        gain_scale = np.ones(6)
+        gain_scale[:3] = self._servo_scale
+        kp = np.asarray(cfg.joint_kp) * gain_scale
+        kd = np.asarray(cfg.joint_kd) * gain_scale
         limit = np.asarray(ARM_MAX_TORQUE)
         if self.grasp:
             # Hooked, the shoulder yields (the xArm's compliant mode) so a swinging leaf can pull the
@@ -412,9 +430,7 @@ class SimWorld:
             self.q_target[0] = q[0]
             limit = limit.copy()
             limit[0] = cfg.hooked_shoulder_torque
-        tau = (
-            self._gravity + kp * (self.q_target - q) + np.asarray(cfg.joint_kd) * (self._joint_velocity - qd)
-        )
+        tau = self._gravity + kp * (self.q_target - q) + kd * (self._joint_velocity - qd)
         tau = np.clip(tau, -limit, limit)
         # Shoulder and elbow: this PD on torque (the current rises with how hard they are held back).
         # Wrist: pybullet's velocity motor (its small inertias make an explicit PD stiff to integrate);
@@ -714,6 +730,30 @@ class SimWorld:
         near_lower = (q < self._q_lower + 0.05) & (dq < 0.0)
         dq[near_upper | near_lower] = 0.0
         self._apply_arm_motors(dq)
+
+
+def servo_gain_scale(
+    mass: npt.NDArray[np.float64], kp: Sequence[float], kd: Sequence[float], dt: float, index_max: float
+) -> float:
+    """The factor (<= 1) on a PD servo's gains that keeps it stable when its torque is computed once per
+    physics step of `dt` from the state at the step's start.
+
+    For the joints' inertia `mass` (M), the stiffest mode has a = λmax(M⁻¹ Kd) dt and b = λmax(M⁻¹ Kp) dt²;
+    such an explicit step overshoots and alternates sign once a + b/2 reaches 2 (for a scalar joint,
+    |1 - a - b| > 1 in the velocity update). A folded arm's inertia along that mode is small, so its
+    servo chattered at full torque, with nothing touching it, and the currents read a trip at rest.
+    Scaling both gains by s keeps a + b/2 <= `index_max`: s = min(1, index_max / (a + b/2)).
+    """
+    a = _max_mode(mass, kd) * dt
+    b = _max_mode(mass, kp) * dt * dt
+    index = a + b / 2.0
+    return 1.0 if index <= index_max else index_max / index
+
+
+def _max_mode(mass: npt.NDArray[np.float64], gains: Sequence[float]) -> float:
+    """λmax(M⁻¹ K) for a positive-definite M and diagonal K >= 0: the symmetric K^½ M⁻¹ K^½'s largest."""
+    root = np.diag(np.sqrt(np.asarray(gains, dtype=float)))
+    return float(np.linalg.eigvalsh(root @ np.linalg.solve(mass, root))[-1])
 
 
 def _matrix_to_quat(m: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:
