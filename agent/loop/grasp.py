@@ -53,46 +53,86 @@ def perceive_from_views(
     seed: int,
     config: LoopConfig,
     notes: list[str],
+    look_aside: Callable[[], bool | None] | None = None,
 ) -> StartView:
     """I_s and its grasp target: `grasp_target_attempts` frames at `start`; if perception refuses every
-    one (a bad view, speckle, a handle hidden behind the arm), up to `config.view_steps.views` fresh
-    views from poses a seeded small step from `start` (`view_pose_for`), as many frames each. Every
-    refusal is noted, and every refusal and the target found go to the robot's taps as events stamped
-    with their frame (the flight recorder's `perception_refused` / `grasp_target`). Never raises a
-    `PerceptionError`: after the last view the result has no target and the last refusal. Trips while
-    stepping are noted, not punished (the policy has not acted)."""
-    pose = start
-    for view in range(config.view_steps.views + 1):
-        if view > 0:
-            pose = view_pose_for(start, trial_index, view, seed, config.view_steps)
-            log.warning("no grasp target from %s: stepping to %s for fresh view %d", start, pose, view)
-            notes.append(f"fresh view {view}: stepping to {_pose_text(pose)}")
-            events: list[SafetyEvent] = []
-            report = guard("view_step", partial(resetter.return_to_start, pose), events)
-            notes.extend(f"safety trip while stepping for view {view}: {e.reason}" for e in events)
-            if isinstance(report, ResetReport) and not report.ok:
-                notes.append(f"view {view}: the step did not reach its pose ({report.detail})")
-        for attempt in range(1, config.grasp_target_attempts + 1):
-            frame = robot.camera.async_read(config.frame_timeout_s)
+    one (a bad view, speckle, a handle hidden behind the arm), first `look_aside` (the hook moved out of
+    the camera's way, `PrimitiveExecutor.look_aside`; None from it: nothing moved, no such view) and as
+    many frames from the same pose, then up to `config.view_steps.views` fresh views from poses a seeded
+    small step from `start` (`view_pose_for`), as many frames each. Every refusal is noted, and every
+    refusal and the target found go to the robot's taps as events stamped with their frame (the flight
+    recorder's `perception_refused` / `grasp_target`). Never raises a `PerceptionError`: after the last
+    view the result has no target and the last refusal. Trips while stepping or looking aside are
+    noted, not punished (the policy has not acted)."""
+    looks = _Looks(robot, targets, config, notes)
+    found = looks.frames(start, view=0, where="start frame {attempt}")
+    if found is not None:
+        return found
+    if look_aside is not None:
+        events: list[SafetyEvent] = []
+        moved = guard("look_aside", look_aside, events)
+        notes.extend(f"safety trip while moving the hook aside: {e.reason}" for e in events)
+        if moved is not None or events:
+            log.warning("no grasp target from %s: the hook moved aside for another view", start)
+            notes.append("the hook moved aside for another view" + ("" if moved else ", short of its pose"))
+            found = looks.frames(start, view=0, where="frame {attempt} with the hook aside", aside=True)
+            if found is not None:
+                return found
+    for view in range(1, config.view_steps.views + 1):
+        pose = view_pose_for(start, trial_index, view, seed, config.view_steps)
+        log.warning("no grasp target from %s: stepping to %s for fresh view %d", start, pose, view)
+        notes.append(f"fresh view {view}: stepping to {_pose_text(pose)}")
+        events = []
+        report = guard("view_step", partial(resetter.return_to_start, pose), events)
+        notes.extend(f"safety trip while stepping for view {view}: {e.reason}" for e in events)
+        if isinstance(report, ResetReport) and not report.ok:
+            notes.append(f"view {view}: the step did not reach its pose ({report.detail})")
+        found = looks.frames(pose, view=view, where=f"frame {{attempt}} of view {view}")
+        if found is not None:
+            return found
+    if looks.last is None:  # grasp_target_attempts >= 1 (LoopConfig): every view left a refusal
+        raise AssertionError("no frame was tried")
+    return looks.last
+
+
+@dataclass
+class _Looks:
+    """Frames tried for a grasp target, and the last refusal (the `StartView` when none is found)."""
+
+    robot: Robot
+    targets: GraspTargetSource
+    config: LoopConfig
+    notes: list[str]
+    last: StartView | None = None
+
+    def frames(self, pose: Pose2D, *, view: int, where: str, aside: bool = False) -> StartView | None:
+        """`grasp_target_attempts` frames from `pose`: the first with a target, or None. `where` names
+        each frame in the notes, with `{attempt}` for its number."""
+        for attempt in range(1, self.config.grasp_target_attempts + 1):
+            frame = self.robot.camera.async_read(self.config.frame_timeout_s)
             try:
-                target = targets.grasp_target(robot, frame)
+                target = self.targets.grasp_target(self.robot, frame)
             except PerceptionError as err:
                 refusal = str(err)
                 # Recorded with the frame's stamp: a replay re-runs perception on that very frame.
-                robot.taps.event(
+                self.robot.taps.event(
                     frame.stamp_ns,
                     "perception_refused",
-                    {"frame_seq": frame.seq, "view": view, "attempt": attempt, "error": refusal},
-                )
-                where = f"start frame {attempt}" if view == 0 else f"frame {attempt} of view {view}"
-                log.warning("no grasp target in %s: %s", where, refusal)
-                notes.append(f"no grasp target in {where}: {refusal}")
+                    {"frame_seq": frame.seq, "view": view, "attempt": attempt, "error": refusal,
+                     "hook_aside": aside},
+                )  # fmt: skip
+                text = where.format(attempt=attempt)
+                log.warning("no grasp target in %s: %s", text, refusal)
+                self.notes.append(f"no grasp target in {text}: {refusal}")
+                self.last = StartView(frame=frame, pose=pose, target=None, refusal=refusal)
                 continue
-            robot.taps.event(
-                frame.stamp_ns, "grasp_target", {"frame_seq": frame.seq, "view": view, **target._asdict()}
+            self.robot.taps.event(
+                frame.stamp_ns,
+                "grasp_target",
+                {"frame_seq": frame.seq, "view": view, "hook_aside": aside, **target._asdict()},
             )
             return StartView(frame=frame, pose=pose, target=target)
-    return StartView(frame=frame, pose=pose, target=None, refusal=refusal)
+        return None
 
 
 def _pose_text(pose: Pose2D) -> str:

@@ -167,6 +167,7 @@ class TrialSteps:
                 seed=self.config.seed,
                 config=self.config,
                 notes=notes,
+                look_aside=lambda: self.executor.look_aside(self.robot),
             )
         frame, target = view.frame, view.target
         if target is None:

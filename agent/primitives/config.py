@@ -68,6 +68,11 @@ class PrimitiveConfig:
     # harness's value, (0.2, -0.3, 0.05)) it leaves the view: bench_sim_grasp, docs/experiments.md.
     # UNCONFIRMED on the robot: clear it against the Ranger's deck and mast before use.
     look_position: tuple[float, float, float] | None = bounded(None, -0.7, 0.7, "m", _REACH)
+    # Hook in the arm frame for one more view from the same base pose when perception refused every
+    # start frame with the hook where `look` left it (`look_aside`), before the base steps for fresh
+    # views; None: no such view. I_s then shows the hook there, so it stays off the catalogue's trials
+    # unless they are refused. UNCONFIRMED on the robot, as `look_position`.
+    refusal_look_position: tuple[float, float, float] | None = bounded(None, -0.7, 0.7, "m", _REACH)
 
     def __post_init__(self) -> None:
         check_ranges(self)

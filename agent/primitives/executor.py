@@ -117,6 +117,17 @@ class PrimitiveExecutor:
         position = self.config.look_position
         if position is None:
             return True
+        return self._look_from(robot, position)
+
+    def look_aside(self, robot: Robot) -> bool | None:
+        """Move the hook to `refusal_look_position` for a view past the arm; None (nothing moved) when
+        unset, else whether the reach converged."""
+        position = self.config.refusal_look_position
+        if position is None:
+            return None
+        return self._look_from(robot, position)
+
+    def _look_from(self, robot: Robot, position: tuple[float, float, float]) -> bool:
         try:
             return self._reach(robot, np.asarray(position), _FORWARD, self.config.arm_timeout_s)
         finally:

@@ -252,6 +252,7 @@ class DemoRecorder:
             seed=self.loop.seed,
             config=self.loop,
             notes=notes,
+            look_aside=lambda: self.executor.look_aside(self.robot),
         )
         if view.target is None:
             self.say(f"no handle target: {view.refusal}")

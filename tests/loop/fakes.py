@@ -281,6 +281,8 @@ class FakeExecutor:
         self.block_on_close: int | None = None
         self.releases = 0
         self.looks = 0
+        self.aside: bool | None = None  # what `look_aside` answers: None, no aside pose configured
+        self.look_asides = 0
         self.closes = 0
         self.failing_closes: set[int] = set()  # scripted closes (0-based) that leave the object open
         self.close_plans: list[ClosePlan] = []
@@ -313,6 +315,11 @@ class FakeExecutor:
     def look(self, robot: Robot) -> bool:
         self.looks += 1
         return True
+
+    def look_aside(self, robot: Robot) -> bool | None:
+        if self.aside is not None:
+            self.look_asides += 1
+        return self.aside
 
     def face(
         self, robot: Robot, target: GraspTarget, offset: tuple[float, float, float], distance: float

@@ -97,3 +97,38 @@ def test_a_run_stopped_for_no_grasp_target_resumes_at_the_next_trial(tmp_path: P
     summary = again.loop.run()
     assert (summary.resumed, summary.trials, again.store.trial_indices()) == (True, 6, list(range(6)))
     assert again.executor.calls == 1  # only trial 5 was left to run
+
+
+def test_with_an_aside_pose_a_refused_start_pose_is_seen_again_with_the_hook_aside_before_any_step(
+    tmp_path: Path,
+) -> None:
+    rig = Rig(tmp_path / "run")
+    rig.executor.aside = True
+    attempts = rig.loop.config.grasp_target_attempts
+    rig.loop.steps.grasp_targets = RefusingRequests(set(range(1, 1 + attempts)))  # trial 1's start frames
+    base = rig.robot.base
+    assert isinstance(base, FakeBase)
+    rig.loop.run()
+    record = rig.store.load_trial(1)
+    assert not record.failed
+    assert rig.executor.look_asides == 1
+    assert "the hook moved aside for another view" in record.notes
+    assert not [n for n in record.notes if n.startswith("fresh view")]  # found before any base step
+    assert (
+        record.notes.count(
+            "no grasp target in start frame 1: nothing stands out of the door plane like a handle"
+        )
+        == 1
+    )
+
+
+def test_an_aside_view_is_one_more_pose_before_the_run_stops(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run")
+    rig.executor.aside = True
+    source = _refusing_from_trial_2(rig)
+    with pytest.raises(RunStoppedError):
+        rig.loop.run()
+    cfg = rig.loop.config
+    per_trial = (2 + cfg.view_steps.views) * cfg.grasp_target_attempts
+    assert source.requests == 2 + cfg.max_consecutive_failed_trials * per_trial
+    assert rig.executor.look_asides == cfg.max_consecutive_failed_trials
