@@ -15,7 +15,6 @@ front of an open object.
 
 from __future__ import annotations
 
-import itertools
 import logging
 import math
 from collections.abc import Callable, Iterator
@@ -24,18 +23,15 @@ from dataclasses import dataclass
 from functools import partial
 from typing import TypeVar
 
-import numpy as np
-
 from agent.camera.interface import RGBDFrame
 from agent.errors import ConfigError, OperatorNeededError, SafetyTripError
+from agent.loop.close_targets import RETRACE_SOURCE, CloseTargets
 from agent.loop.config import LoopConfig
 from agent.loop.grasp import perceive_from_views
 from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, Resetter
-from agent.perception.geometry import PerceptionError
 from agent.rewards.interface import RewardOutcome, RewardQuestion, RewardRequest, RewardSource
 from agent.robot import Robot
 from agent.safety import SafetyEvent
-from agent.trials.handle_arc import handle_arc
 from agent.trials.record import (
     CloseMethod,
     ClosePlan,
@@ -45,30 +41,13 @@ from agent.trials.record import (
     ResetReport,
     SampledAction,
 )
-from agent.types import GraspTarget, Pose2D, Vec3
+from agent.types import GraspTarget, Pose2D
 
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
 CLOSE_PHASE = "close"
-# `GraspTarget.source` of a slide's handle found on the line it came out along (not segmented).
-RETRACE_SOURCE = "retrace"
-# A slide's close searches its handle's line from this far beyond where the hook let go (the depth's
-# noise and the hook's play); the search itself is `GraspTargetSource.surface_on_line`.
-SLIDE_SEARCH_BEYOND_M = 0.05
-# A leaf's close searches its handle's arc from this far past where the hook let go (a leaf swings on
-# after the release, or a closer pulls it back), in chords this long (`TrialSteps._arc_target`).
-ARC_SOURCE = "arc"
-ARC_SEARCH_BEYOND_RAD = 0.3
-ARC_CHORD_RAD = 0.05
-
-
-def _in_base(here: Pose2D, normal: tuple[float, float]) -> Vec3:
-    """A horizontal direction of the resetter's frame in the base frame of a base at `here`: R(yaw)ᵀ n."""
-    c, s = math.cos(here.yaw), math.sin(here.yaw)
-    nx, ny = normal
-    return (c * nx + s * ny, -s * nx + c * ny, 0.0)
 
 
 class ObjectLeftOpenError(OperatorNeededError):
@@ -245,6 +224,17 @@ class TrialSteps:
 
     # ---- the close
 
+    @property
+    def close_targets(self) -> CloseTargets:
+        """The close's handle searches on this robot, with the trial's current grasp-target source."""
+        return CloseTargets(
+            robot=self.robot,
+            resetter=self.resetter,
+            grasp_targets=self.grasp_targets,
+            guard=self.guarded,
+            config=self.config,
+        )
+
     def close(self, index: int, plan: ClosePlan | None, seen: RGBDFrame, notes: list[str]) -> CloseReport:
         """Close the object: the scripted close, then the operator while it reads open. `seen` is the
         newest frame from where the robot stands (I_f), in which perception looks for the handle."""
@@ -262,19 +252,19 @@ class TrialSteps:
             detail = "the trial never closed the hook on the handle: nothing to retrace"
         else:
             seen_from = self.resetter.current_pose()
-            target, refusal = self._retrace_target(plan, seen, events, notes), ""
+            target, refusal = self.close_targets.on_line(plan, seen, events, notes), ""
             if target is None:
-                target, refusal = self._close_target(seen, plan, events, notes)
+                target, refusal = self.close_targets.perceived(seen, plan, events, notes)
             if target is not None and target.source != RETRACE_SOURCE:
                 # Seen obliquely, a turned leaf's handle point is off by 10 cm and more (issue 21: C2):
                 # face the leaf first from as far as at the start, then look again, square on.
                 face = partial(self.executor.face, self.robot, target, plan.grasp_offset, plan.view_distance)
                 self.guarded("close_face", face, events)
-                target, refusal = self._close_target(
+                target, refusal = self.close_targets.perceived(
                     self.robot.camera.async_read(self.config.frame_timeout_s), plan, events, notes, look=False
                 )
             if target is None and self.config.close_arc_search:
-                target = self._arc_target(plan, seen_from, events, notes)
+                target = self.close_targets.on_arc(plan, seen_from, events, notes)
             if target is None:
                 detail = f"no grasp target on the open object: {refusal}"
             else:
@@ -321,156 +311,6 @@ class TrialSteps:
             f" did not close {self.object_id} in {self.config.operator_close_requests} requests"
             " ([adapt] operator_close_requests): close it, then resume"
         )
-
-    def _retrace_target(
-        self, plan: ClosePlan, seen: RGBDFrame, events: list[SafetyEvent], notes: list[str]
-    ) -> GraspTarget | None:
-        """A slide's handle, when the pull came straight out (`close_retrace_max_lateral`): the first
-        surface the depth shows on the line the handle travels, h(s) = h_closed + s n, marching in from
-        `SLIDE_SEARCH_BEYOND_M` past where the hook let go of it to `close_target_min_travel_m`; in
-        `seen`, then from `close_look_back_m` further back (a drawer pulled out brings its handle too
-        near the camera to see). A pull past the drawer's end stop lets the hook slip off there, so
-        where it let go is only how far out the handle can be. None when the pull was not a slide's or
-        nothing lies on the line: the perception route then looks for the handle."""
-        cfg = self.config
-        if cfg.close_retrace_max_lateral <= 0.0 or not plan.pulled_straight(
-            cfg.close_retrace_max_lateral, cfg.close_target_min_travel_m
-        ):
-            return None
-        released, closed, normal = plan.handle_released(), plan.handle_closed, plan.handle_normal
-        if released is None or closed is None or normal is None:
-            return None
-        nx, ny = normal
-        let_go_m = (released[0] - closed[0]) * nx + (released[1] - closed[1]) * ny  # s_released = Δ·n
-        start = self.resetter.current_pose()
-        views = [start] + (
-            [start.compose(Pose2D(-cfg.close_look_back_m, 0.0, 0.0))] if cfg.close_look_back_m else []
-        )
-        for view, pose in enumerate(views):
-            if view > 0:
-                self.guarded("close_look", partial(self.resetter.return_to_start, pose), events)
-                seen = self.robot.camera.async_read(cfg.frame_timeout_s)
-            here = self.resetter.current_pose()
-
-            def on_line(s_m: float, here: Pose2D = here) -> Vec3:  # h(s), base frame; a slide stays level
-                return here.inverse().apply((closed[0] + s_m * nx, closed[1] + s_m * ny, closed[2]))
-
-            outer = on_line(let_go_m + SLIDE_SEARCH_BEYOND_M)
-            hit = self.grasp_targets.surface_on_line(
-                self.robot, seen, outer, on_line(cfg.close_target_min_travel_m)
-            )
-            if hit is not None:
-                out_m = let_go_m + SLIDE_SEARCH_BEYOND_M - math.dist(hit, outer)
-                notes.append(
-                    f"close: the handle came straight out (a slide): found on its line {out_m:.2f} m out"
-                    f" (view {view}), where the hook let go {let_go_m:.2f} m out"
-                )
-                return GraspTarget(hit, _in_base(here, (nx, ny)), RETRACE_SOURCE)
-        notes.append(
-            f"close: the handle came straight out (a slide, let go {let_go_m:.2f} m out) but no surface"
-            f" lies on its line in {len(views)} views: looking for it instead"
-        )
-        if len(views) > 1:  # back to where `seen` was taken: the perception route starts from its frame
-            self.guarded("close_look", partial(self.resetter.return_to_start, start), events)
-        return None
-
-    def _arc_target(
-        self, plan: ClosePlan, seen_from: Pose2D, events: list[SafetyEvent], notes: list[str]
-    ) -> GraspTarget | None:
-        """A leaf's handle on the arc it travels (`handle_arc`), when perception found none on the open
-        object: the first surface the depth shows on the arc, marching in chords of `ARC_CHORD_RAD` from
-        `ARC_SEARCH_BEYOND_RAD` past where the hook let go (a leaf swings on after the release) to
-        `close_target_min_travel_m` along it; from `seen_from` (where I_f was seen), then from
-        `close_look_back_m` behind it. None when the plan holds no leaf's arc or nothing lies on it."""
-        cfg = self.config
-        arc = handle_arc(plan)
-        if arc is None:
-            return None
-        first, last = arc.released_rad + ARC_SEARCH_BEYOND_RAD, cfg.close_target_min_travel_m / arc.radius_m
-        if first <= last:
-            return None
-        angles = np.linspace(first, last, max(2, math.ceil((first - last) / ARC_CHORD_RAD) + 1))
-        back = (
-            [seen_from.compose(Pose2D(-cfg.close_look_back_m, 0.0, 0.0))] if cfg.close_look_back_m > 0 else []
-        )
-        for view, pose in enumerate([seen_from, *back]):
-            self.guarded("close_look", partial(self.resetter.return_to_start, pose), events)
-            frame = self.robot.camera.async_read(cfg.frame_timeout_s)
-            here = self.resetter.current_pose()
-            for outer, inner in itertools.pairwise(angles):
-                a, b = here.inverse().apply(arc.point(outer)), here.inverse().apply(arc.point(inner))
-                hit = self.grasp_targets.surface_on_line(self.robot, frame, a, b)
-                if hit is None:
-                    continue
-                turned = outer + (inner - outer) * math.dist(hit, a) / max(math.dist(a, b), 1e-9)
-                notes.append(
-                    f"close: no handle seen on the open leaf; found on its arc (radius {arc.radius_m:.2f} m)"
-                    f" turned {turned:.2f} rad (view {view}), where the hook let go at {arc.released_rad:.2f}"
-                )
-                return GraspTarget(hit, _in_base(here, arc.front_normal(turned)), ARC_SOURCE)
-        notes.append(
-            f"close: nothing on the leaf's arc (radius {arc.radius_m:.2f} m) in {len(back) + 1} views"
-        )
-        return None
-
-    def _close_target(
-        self,
-        seen: RGBDFrame,
-        plan: ClosePlan,
-        events: list[SafetyEvent],
-        notes: list[str],
-        *,
-        look: bool = True,
-    ) -> tuple[GraspTarget | None, str]:
-        """The handle on the open object: from `seen` and fresh frames (`grasp_target_attempts` in all),
-        then (`look`) from `close_look_back_m` further back and turned in place by each of
-        `close_look_yaws_rad` (a drawer pulled out brings its handle too near the camera to see, a leaf
-        that swung towards the robot can hold its handle out of the camera's view). A hinge is vertical
-        and a drawer slides level, so a handle keeps its height as the object opens: a target further
-        than `close_target_height_tolerance_m` from the height the hook held it at is something else (a
-        frame, a wall) and is refused; so is one within `close_target_min_travel_m` of where the handle
-        was closed, since the object is open (a cabinet's front behind a drawer pulled out)."""
-        cfg = self.config
-        frame, refusal = seen, ""
-        here = self.resetter.current_pose()
-        looks = [Pose2D(0.0, 0.0, 0.0)]
-        if look:
-            looks += [Pose2D(-cfg.close_look_back_m, 0.0, 0.0)] if cfg.close_look_back_m > 0.0 else []
-            looks += [Pose2D(0.0, 0.0, yaw) for yaw in cfg.close_look_yaws_rad]
-        for turn, step in enumerate(looks):
-            if turn > 0:
-                pose = here.compose(step)
-                self.guarded("close_look", partial(self.resetter.return_to_start, pose), events)
-                notes.append(f"close: looking for the handle from {step.x:+.2f} m, {step.yaw:+.2f} rad")
-                frame = self.robot.camera.async_read(cfg.frame_timeout_s)
-            for attempt in range(cfg.grasp_target_attempts):
-                if attempt > 0:
-                    frame = self.robot.camera.async_read(cfg.frame_timeout_s)
-                try:
-                    target = self.grasp_targets.open_grasp_target(self.robot, frame)
-                except PerceptionError as err:
-                    refusal = str(err)
-                else:
-                    refusal = self._implausible(target, plan)
-                    if not refusal:
-                        return target, ""
-                log.info("no close target (look %d, frame %d): %s", turn, attempt + 1, refusal)
-        return None, refusal
-
-    def _implausible(self, target: GraspTarget, plan: ClosePlan) -> str:
-        """Why `target` cannot be the handle of the open object, or "" when it can."""
-        cfg = self.config
-        off = abs(target.p_base[2] - plan.hook_closed[2])
-        if off > cfg.close_target_height_tolerance_m:
-            return (
-                f"a handle {off:.2f} m off the height it was held at"
-                f" (tolerance {cfg.close_target_height_tolerance_m:.2f} m)"
-            )
-        closed = plan.hook_closed_seen_from(self.resetter.current_pose())
-        travel = math.hypot(target.p_base[0] - closed[0], target.p_base[1] - closed[1])
-        if travel < cfg.close_target_min_travel_m:
-            return f"a handle {travel:.2f} m from where it was closed: the object is open, that is not it"
-        return ""
 
     def object_closed(self, index: int, *, confirmed: bool = False) -> bool:
         """Whether the object reads closed: in simulation its joint state; on the robot the reward
