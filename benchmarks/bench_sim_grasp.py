@@ -3,7 +3,8 @@ gives a target at the test objects' start poses, and its error against the simul
 
 Run: `.venv/bin/python -m benchmarks sim_grasp`. With `OWMM_SIM_GRASP_SET=openworld`, instead: open-world
 objects (harness/openworld.py, `OWMM_SIM_GRASP_DRAWS` per category, default 10, drawn from seeds no set
-uses) at seeds 0-1, the outcome by handle height.
+uses) at seeds 0-1, the outcome by handle height; with `[primitives] refusal_look_position` in the
+config (`OWMM_SIM_GRASP_CONFIG`), a refused frame is followed by one with the hook aside, as in a trial.
 """
 
 from __future__ import annotations
@@ -17,14 +18,18 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from agent.adapters import PerceptionGraspTargets, make_grasp_targets
+from agent.camera.interface import RGBDFrame
 from agent.config import AgentConfig, load_config
 from agent.perception.geometry import PerceptionError, angle_between
 from agent.perception.grasp import perceive_grasp
 from agent.perception.segmentation import SegmentationMasks
 from agent.perception.service import with_calibrated_intrinsics
 from agent.primitives import PrimitiveExecutor
+from agent.robot import Robot
+from agent.types import GraspTarget
 from harness.backend import SimCamera
 from harness.catalogue import TEST_OBJECTS
 from harness.experiments.simrobot import open_practice_robot
@@ -49,6 +54,7 @@ class FrameResult:
     true_masks_handle_mm: float = math.nan  # the geometry on the labelled masks: its own error
     wrong_blob_labels: tuple[str, ...] = ()  # what the mask covered when it was another blob
     handle_in_view: bool = True  # False: the labelled handle has too few pixels in the frame for a target
+    aside: bool = False  # the start frame was refused and this is the frame with the hook aside
     reason: str = ""
 
 
@@ -94,37 +100,52 @@ def measure_frame(
             true_masks_mm = float(np.linalg.norm(reference.p_base - p_true)) * 1e3
         except PerceptionError:  # too few labelled handle pixels: the handle is out of the camera's view
             true_masks_mm, in_view = math.nan, False
-        try:
-            target = targets.grasp_target(robot, frame)
-        except PerceptionError as err:
-            return FrameResult(
-                object_id=object_id,
-                seed=seed,
-                outcome="refused",
-                true_masks_handle_mm=true_masks_mm,
-                handle_in_view=in_view,
-                reason=str(err),
-            )
-        handle_m = float(np.linalg.norm(np.asarray(target.p_base) - p_true))
-        normal_deg = math.degrees(angle_between(np.asarray(target.n_base), np.asarray(truth.n_base)))
-        if handle_m <= WRONG_BLOB_M:
-            outcome: Outcome = "found"
-            covered: tuple[str, ...] = ()
-        else:
-            outcome = "wrong"
-            mask = targets.segmenter.segment(frame).handle  # deterministic: the mask behind that target
-            names = {v: k for k, v in LABELS.items()}
-            covered = tuple(sorted({names[int(v)] for v in np.unique(labels[mask])}))
-        return FrameResult(
+        context = FrameResult(
             object_id=object_id,
             seed=seed,
-            outcome=outcome,
-            handle_mm=handle_m * 1e3,
-            normal_deg=normal_deg,
+            outcome="refused",
             true_masks_handle_mm=true_masks_mm,
             handle_in_view=in_view,
-            wrong_blob_labels=covered,
         )
+        result = _judge(robot, targets, frame, labels, truth, context=context)
+        if result.outcome == "refused" and config.primitives.refusal_look_position is not None:
+            # As a trial does when every frame at the start pose is refused: the hook aside, a new frame.
+            PrimitiveExecutor(config.primitives).look_aside(robot)
+            frame = camera.async_read(config.adapt.frame_timeout_s)
+            labels = camera.labels_for(frame)
+            aside = dataclasses.replace(context, aside=True)
+            result = _judge(robot, targets, frame, labels, truth, context=aside)
+        return result
+
+
+def _judge(
+    robot: Robot,
+    targets: PerceptionGraspTargets,
+    frame: RGBDFrame,
+    labels: npt.NDArray[np.int32],
+    truth: GraspTarget,
+    *,
+    context: FrameResult,
+) -> FrameResult:
+    """The perception target of one frame against the simulator's handle: found, another blob, refused
+    (`context` carries the frame's object, seed and labelled-mask figures)."""
+    try:
+        target = targets.grasp_target(robot, frame)
+    except PerceptionError as err:
+        return dataclasses.replace(context, outcome="refused", reason=str(err))
+    handle_m = float(np.linalg.norm(np.asarray(target.p_base) - np.asarray(truth.p_base)))
+    normal_deg = math.degrees(angle_between(np.asarray(target.n_base), np.asarray(truth.n_base)))
+    if handle_m <= WRONG_BLOB_M:
+        outcome: Outcome = "found"
+        covered: tuple[str, ...] = ()
+    else:
+        outcome = "wrong"
+        mask = targets.segmenter.segment(frame).handle  # deterministic: the mask behind that target
+        names = {v: k for k, v in LABELS.items()}
+        covered = tuple(sorted({names[int(v)] for v in np.unique(labels[mask])}))
+    return dataclasses.replace(
+        context, outcome=outcome, handle_mm=handle_m * 1e3, normal_deg=normal_deg, wrong_blob_labels=covered
+    )
 
 
 def _stats(values: list[float]) -> str:
@@ -165,7 +186,8 @@ def openworld_by_height(draws: int) -> None:
 
     path = Path(os.environ.get("OWMM_SIM_GRASP_CONFIG", str(CONFIG)))
     config = perception_config(path)
-    print(f"config {path}: hook at {config.primitives.look_position}")
+    aside = config.primitives.refusal_look_position
+    print(f"config {path}: hook at {config.primitives.look_position}, aside when refused: {aside}")
     base = 3_000_000  # beyond every held-out and training set's seeds
     print(f"open-world objects, {draws} per category (seeds {base}..{base + draws - 1}), start seeds 0-1")
     rows: dict[int, Counter[str]] = {i: Counter() for i in range(len(HEIGHT_BINS_M) - 1)}
@@ -179,13 +201,18 @@ def openworld_by_height(draws: int) -> None:
                 row[r.outcome] += 1
                 row[f"{category}:{r.outcome}"] += 1
                 row["hidden"] += not r.handle_in_view
-    print("handle height (m)  frames  found  another blob  refused  handle out of view  refused per category")
+                row["aside"] += r.aside
+    print(
+        "handle height (m)  frames  found  another blob  refused  handle out of view  seen aside"
+        "  refused per category"
+    )
     for i, counts in rows.items():
         n = counts["found"] + counts["wrong"] + counts["refused"]
         by_cat = " ".join(f"{c}{counts[f'{c}:refused']}" for c in "ABCD" if counts[f"{c}:refused"])
         print(
             f"{HEIGHT_BINS_M[i]:.2f}-{HEIGHT_BINS_M[i + 1]:.2f}         {n:6d} {counts['found']:6d}"
-            f" {counts['wrong']:13d} {counts['refused']:8d} {counts['hidden']:18d}  {by_cat}"
+            f" {counts['wrong']:13d} {counts['refused']:8d} {counts['hidden']:18d} {counts['aside']:11d}"
+            f"  {by_cat}"
         )
 
 
