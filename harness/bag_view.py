@@ -65,7 +65,7 @@ def _camera_from_base(tf_static: list[Any]) -> npt.NDArray[np.float64] | None:
                 T = np.eye(4)
                 T[:3, :3] = quaternion_to_rotation((q.x, q.y, q.z, q.w))
                 T[:3, 3] = (p.x, p.y, p.z)
-                return np.linalg.inv(T)
+                return np.asarray(np.linalg.inv(T), dtype=np.float64)
     return None
 
 
@@ -90,7 +90,9 @@ def render(bag: Path, out: Path) -> BagView:
     trial = read_trial(bag)
     topics, series = _series(bag)
     t0 = min([e.stamp_ns for e in trial.events] + [c.stamp_ns for c in trial.currents[:1]])
-    seconds = lambda ns: (ns - t0) / 1e9  # noqa: E731
+
+    def seconds(ns: int) -> float:
+        return (ns - t0) / 1e9
 
     fig = plt.figure(figsize=(14, 9), dpi=80)
     grid = fig.add_gridspec(3, 3, height_ratios=(1.1, 1, 1), width_ratios=(1, 1, 1.1))
