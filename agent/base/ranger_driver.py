@@ -95,6 +95,11 @@ class RangerConfig:
     mode_timeout: float = positive(5.0, 120.0, "s", _WAIT)  # for 0x291 to confirm a motion mode
     # s: motion is refused when 0x211 is older than this
     state_max_age: float = positive(0.5, 10.0, "s", "staleness of the base's state; a loaded guest needs 5 s")
+    # s of wall time a motion command waits, when 0x211 is older than state_max_age, for a newer one
+    # before it is refused: after a stall of the whole process (a machine loaded for seconds) the caller
+    # can run before the receive thread has read what came in meanwhile. A silent bus is refused this
+    # much later. 0: refuse at once.
+    stale_state_grace: float = bounded(0.5, 0.0, 2.0, "s", "a wait on the receive thread, within a hold time")
     # m/s and rad/s: a motion-mode change (0x141) goes out only once the newest 0x221 is below this in
     # every field, so the wheels never re-orient while the base still rolls after its zero command.
     standstill_speed: float = positive(0.02, 0.2, "m/s", '"at rest": a walking pace is not')
@@ -286,6 +291,7 @@ class RangerStats:
     kernel_stream_restarts: int = 0  # times the kernel's 0x111 stream was (re)started: 1 per bus, + stalls
     odometer_windows: int = 0  # 0x311 cross-check windows closed
     odometer_disagreements: int = 0  # of which the 0x221 path and the odometers' disagreed
+    stale_state_waits: int = 0  # motion commands that found 0x211 stale and got a fresh one in the grace
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -747,7 +753,7 @@ class RangerBase(MobileBase):
             raise RangerLinkDownError(
                 f"motion refused: CAN bus {state.link.value} ({state.link_error or 'no feedback yet'})"
             )
-        system = self._fresh(state.system, self.config.state_max_age, "0x211 system state").value
+        system = self._fresh_system(state.system).value
         if system.vehicle_state is rc.VehicleState.ESTOP:
             raise RangerEStopError("motion refused: the base reports an emergency stop")
         if system.vehicle_state is rc.VehicleState.FAULT:
@@ -761,6 +767,32 @@ class RangerBase(MobileBase):
             raise RangerRefusedError(
                 f"motion refused: control mode {system.control_mode.name} (re-enabling CAN control)"
             )
+
+    def _fresh_system(self, item: Stamped[rc.SystemState] | None) -> Stamped[rc.SystemState]:
+        """The newest 0x211 within `state_max_age`, waiting up to `stale_state_grace` of wall time for
+        the receive thread to decode a newer one when it is not; else `StaleDataError`."""
+        cfg, name = self.config, "0x211 system state"
+        try:
+            return self._fresh(item, cfg.state_max_age, name)
+        except StaleDataError:
+            if item is None or cfg.stale_state_grace <= 0.0:
+                raise
+        # Wall time, not the driver's clock: this waits on the receive thread's scheduling.
+        deadline = time.monotonic() + cfg.stale_state_grace
+        with self._changed:
+            while True:
+                newest: Stamped[rc.SystemState] | None = self._fields.get("system")
+                age_s = (self.clock.now_ns() - newest.stamp_ns) * 1e-9 if newest is not None else math.inf
+                if newest is not None and age_s <= cfg.state_max_age:
+                    self._stats["stale_state_waits"] += 1
+                    return newest
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    raise StaleDataError(
+                        f"newest {name} is {age_s:.3f} s old (max {cfg.state_max_age} s; waited"
+                        f" {cfg.stale_state_grace} s for a newer one)"
+                    )
+                self._changed.wait(min(0.05, left))
 
     def _fresh(self, item: Stamped[T] | None, max_age_s: float | None, name: str) -> Stamped[T]:
         if item is None:

@@ -271,6 +271,50 @@ def test_silent_base_refuses_motion_as_stale(emulator: RangerEmulator, config: R
         wait_until(refused_as_stale, TIMEOUT, "a stale-state refusal")
 
 
+def _await_stale_system(base: RangerBase, max_age_s: float) -> None:
+    def stale() -> bool:
+        system = base.state().system
+        return system is not None and (base.clock.now_ns() - system.stamp_ns) * 1e-9 > max_age_s
+
+    wait_until(stale, TIMEOUT, "a 0x211 older than state_max_age")
+
+
+def test_a_stale_state_is_waited_on_until_the_receive_thread_reads_a_newer_one(
+    emulator: RangerEmulator, channel: str
+) -> None:
+    # As after a stall of the whole process: the command comes before the receive thread has read
+    # the frames that arrived meanwhile. Here the base goes silent, then speaks again once the command
+    # is waiting.
+    config = RangerConfig(interface="virtual", channel=channel, state_max_age=0.5, stale_state_grace=2.0)
+    with RangerBase(config) as base:
+        emulator.set_fault("silent", True)
+        _await_stale_system(base, config.state_max_age)
+
+        def speak_once_waited_on() -> None:
+            # Condition._waiters: the command is blocked in its grace (CPython's own bookkeeping)
+            wait_until(lambda: len(base._changed._waiters) > 0, TIMEOUT, "the command waiting")  # type: ignore[attr-defined]
+            emulator.set_fault("silent", False)
+
+        speaker = threading.Thread(target=speak_once_waited_on)
+        speaker.start()
+        try:
+            sent = base.set_twist(BodyTwist(0.1, 0.0, 0.0))
+        finally:
+            speaker.join(TIMEOUT)
+        assert sent.vx > 0.0
+        assert base.state().stats.stale_state_waits == 1
+
+
+def test_a_base_silent_through_the_grace_is_refused_saying_so(emulator: RangerEmulator, channel: str) -> None:
+    config = RangerConfig(interface="virtual", channel=channel, state_max_age=0.5, stale_state_grace=0.3)
+    with RangerBase(config) as base:
+        emulator.set_fault("silent", True)
+        _await_stale_system(base, config.state_max_age)
+        with pytest.raises(StaleDataError, match=r"0x211 .*waited 0\.3 s for a newer one"):
+            base.set_twist(BodyTwist(0.1, 0.0, 0.0))
+        assert base.state().stats.stale_state_waits == 0
+
+
 def test_open_against_a_silent_bus_says_no_system_state(channel: str) -> None:
     with pytest.raises(RangerEnableError, match="no 0x211"):
         RangerBase(RangerConfig(interface="virtual", channel=channel, enable_timeout=0.3)).open()
