@@ -3,6 +3,7 @@ and the simulator's privileged target (marked "privileged")."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,13 +34,15 @@ class Guard(Protocol):
 
 @dataclass(frozen=True, kw_only=True)
 class StartView:
-    """What perception made of a trial's start: the frame it last looked at, the pose it looked from
-    (the start pose, or a view step away from it), and the target, or None with the last refusal."""
+    """What perception made of a trial's start: the frame it last looked at (the policy's I_s), the pose
+    it looked from (the start pose, or a view step away from it), and the target, or None with the last
+    refusal."""
 
     frame: RGBDFrame
     pose: Pose2D
     target: GraspTarget | None
     refusal: str = ""
+    target_frame: RGBDFrame | None = None  # where perception found the target, when not in `frame`
 
 
 def perceive_from_views(
@@ -58,12 +61,13 @@ def perceive_from_views(
     """I_s and its grasp target: `grasp_target_attempts` frames at `start`; if perception refuses every
     one (a bad view, speckle, a handle hidden behind the arm), first `look_aside` (the hook moved out of
     the camera's way, `PrimitiveExecutor.look_aside`; None from it: nothing moved, no such view) and as
-    many frames from the same pose, then up to `config.view_steps.views` fresh views from poses a seeded
-    small step from `start` (`view_pose_for`), as many frames each. Every refusal is noted, and every
-    refusal and the target found go to the robot's taps as events stamped with their frame (the flight
-    recorder's `perception_refused` / `grasp_target`). Never raises a `PerceptionError`: after the last
-    view the result has no target and the last refusal. Trips while stepping or looking aside are
-    noted, not punished (the policy has not acted)."""
+    many frames from the same pose, whose target goes with the start pose's last frame as I_s; then up
+    to `config.view_steps.views` fresh views from poses a seeded small step from `start`
+    (`view_pose_for`), as many frames each. Every refusal is noted, and every refusal and the target
+    found go to the robot's taps as events stamped with their frame (the flight recorder's
+    `perception_refused` / `grasp_target`). Never raises a `PerceptionError`: after the last view the
+    result has no target and the last refusal. Trips while stepping or looking aside are noted, not
+    punished (the policy has not acted)."""
     looks = _Looks(robot, targets, config, notes)
     found = looks.frames(start, view=0, where="start frame {attempt}")
     if found is not None:
@@ -75,9 +79,13 @@ def perceive_from_views(
         if moved is not None or events:
             log.warning("no grasp target from %s: the hook moved aside for another view", start)
             notes.append("the hook moved aside for another view" + ("" if moved else ", short of its pose"))
+            ready = looks.last
             found = looks.frames(start, view=0, where="frame {attempt} with the hook aside", aside=True)
-            if found is not None:
-                return found
+            if found is not None and ready is not None:
+                # The policy's I_s stays the start pose's frame, the hook where its demonstrations had it
+                # (a drawer seen past the hook aside read as a lever door to BC); the target is the aside
+                # frame's, from the same base pose.
+                return dataclasses.replace(found, frame=ready.frame, target_frame=found.frame)
     for view in range(1, config.view_steps.views + 1):
         pose = view_pose_for(start, trial_index, view, seed, config.view_steps)
         log.warning("no grasp target from %s: stepping to %s for fresh view %d", start, pose, view)

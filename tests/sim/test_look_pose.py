@@ -99,6 +99,12 @@ def test_a_refused_ready_pose_view_is_tried_again_with_the_hook_aside() -> None:
             look_aside=lambda: executor.look_aside(robot),
         )
         truth = robot.sim.privileged_grasp_target()
+        labels = robot.camera.labels_for  # type: ignore[attr-defined]
+        assert view.target_frame is not None
+        # I_s is the ready pose's last frame (the hook in view, as in BC's demos), the target the next
+        # frame's, with the hook aside
+        assert view.target_frame.seq == view.frame.seq + 1
+        assert int((labels(view.target_frame) == LABELS["robot"]).sum()) == 0
     assert view.target is not None
     assert float(np.linalg.norm(np.subtract(view.target.p_base, truth.p_base))) < 0.05
     assert view.pose == start
