@@ -96,10 +96,10 @@ class RangerConfig:
     # s: motion is refused when 0x211 is older than this
     state_max_age: float = positive(0.5, 10.0, "s", "staleness of the base's state; a loaded guest needs 5 s")
     # s of wall time a motion command waits, when 0x211 is older than state_max_age, for a newer one
-    # before it is refused: after a stall of the whole process (a machine loaded for seconds) the caller
-    # can run before the receive thread has read what came in meanwhile. A silent bus is refused this
-    # much later. 0: refuse at once.
-    stale_state_grace: float = bounded(0.5, 0.0, 2.0, "s", "a wait on the receive thread, within a hold time")
+    # before it is refused (the stream sends zero meanwhile): after a stall of the whole process (a
+    # machine loaded for seconds) the caller can run before the receive thread has read what came in.
+    # A silent bus is refused this much later. 0: refuse at once.
+    stale_state_grace: float = bounded(0.5, 0.0, 2.0, "s", "a wait on the receive thread, not a timeout")
     # m/s and rad/s: a motion-mode change (0x141) goes out only once the newest 0x221 is below this in
     # every field, so the wheels never re-orient while the base still rolls after its zero command.
     standstill_speed: float = positive(0.02, 0.2, "m/s", '"at rest": a walking pace is not')
@@ -780,6 +780,9 @@ class RangerBase(MobileBase):
         # Wall time, not the driver's clock: this waits on the receive thread's scheduling.
         deadline = time.monotonic() + cfg.stale_state_grace
         with self._changed:
+            # Stale is stale: the stream sends zero while it waits, as it would on a refusal.
+            self._target = ZERO_BODY_TWIST
+            self._target_ns = self.clock.now_ns()
             while True:
                 newest: Stamped[rc.SystemState] | None = self._fields.get("system")
                 age_s = (self.clock.now_ns() - newest.stamp_ns) * 1e-9 if newest is not None else math.inf
