@@ -739,9 +739,10 @@ def servo_gain_scale(
     physics step of `dt` from the state at the step's start.
 
     For the joints' inertia `mass` (M), the stiffest mode has a = λmax(M⁻¹ Kd) dt and b = λmax(M⁻¹ Kp) dt²;
-    such an explicit step overshoots and alternates sign once a + b/2 reaches 2 (for a scalar joint,
-    |1 - a - b| > 1 in the velocity update). A folded arm's inertia along that mode is small, so its
-    servo chattered at full torque, with nothing touching it, and the currents read a trip at rest.
+    such an explicit step overshoots and alternates sign once a + b/2 reaches 2 (for a scalar joint the
+    step's characteristic polynomial z² - (2 - a - b) z + (1 - a) then has its root at z = -1). A
+    folded arm's inertia along that mode is small, so its servo chattered at full torque, with nothing
+    touching it, and the currents read a trip at rest.
     Scaling both gains by s keeps a + b/2 <= `index_max`: s = min(1, index_max / (a + b/2)).
     """
     a = _max_mode(mass, kd) * dt

@@ -70,8 +70,8 @@ class PrimitiveConfig:
     look_position: tuple[float, float, float] | None = bounded(None, -0.7, 0.7, "m", _REACH)
     # Hook in the arm frame for one more view from the same base pose when perception refused every
     # start frame with the hook where `look` left it (`look_aside`), before the base steps for fresh
-    # views; None: no such view. I_s then shows the hook there, so it stays off the catalogue's trials
-    # unless they are refused. UNCONFIRMED on the robot, as `look_position`.
+    # views; None: no such view. Perception's frame only: the policy's I_s stays the start pose's, the
+    # hook where BC's demonstrations had it. UNCONFIRMED on the robot, as `look_position`.
     refusal_look_position: tuple[float, float, float] | None = bounded(None, -0.7, 0.7, "m", _REACH)
 
     def __post_init__(self) -> None:
