@@ -137,6 +137,13 @@ class LoopConfig:
     # in every batch and keeps pushing its types down; "successes" keeps only the earlier R > 0. Measured
     # in docs/experiments.md.
     update_batch: UpdateBatch = "successes"
+    # The widened search over the primitive types (issue 19): a trial whose iteration follows one in
+    # which no trial earned R > 0 draws each step's type from (1 - eps) pi_phi + eps / K, so a type
+    # combination BC is sure against (log pi about -0.02 on the open-world doors) is still tried and,
+    # once it earns a success, has a sample to learn from. The update is unchanged (REINFORCE + alpha BC
+    # on pi's own log-probabilities of the drawn actions). 0 = the paper's sampling from pi alone.
+    # Measured in docs/experiments.md.
+    type_exploration_floor: float = bounded(0.0, 0.0, 1.0, "", "a mixture weight: 1 draws types uniformly")
     # A policy update whose loss, gradients or weights went NaN or inf is always refused: no version
     # is written and the previous one stays current. "skip": the update record says it was refused
     # (and why), the next iteration samples the previous version, and the run goes on. "stop": the run

@@ -376,8 +376,16 @@ class AdaptationLoop:
             run_dir=self.run_dir, run_id=store.manifest.run_id, trial_index=index, stamp_ns=started_ns
         )
 
+        type_floor = self._type_floor(store, iteration)
+
         def sample(frame: RGBDFrame) -> SampledAction:
-            action = self.policy.sample(frame.rgb, frame.depth_m, policy_rng(self.config.seed, index))
+            rng = policy_rng(self.config.seed, index)
+            action = self.policy.sample(frame.rgb, frame.depth_m, rng, type_floor=type_floor)
+            if type_floor > 0.0:
+                notes.append(
+                    f"types drawn with the exploration floor {type_floor:g}: no trial of the iteration "
+                    "before earned a success"
+                )
             if action.policy_version != state.policy_version:
                 raise DataError(
                     f"policy sampled with version {action.policy_version}, run is at {state.policy_version}"
@@ -600,6 +608,16 @@ class AdaptationLoop:
             f"the policy update after iteration {iteration + 1} was refused (non-finite) and version "
             f"{version} stays current: {reason}"
         )
+
+    def _type_floor(self, store: TrialStore, iteration: int) -> float:
+        """`type_exploration_floor` if no trial of the iteration before `iteration` earned R > 0, else 0
+        (read from the durable records, so a resumed run draws as the first try would have)."""
+        floor = self.config.type_exploration_floor
+        if floor == 0.0 or iteration == 0:
+            return 0.0
+        per = self.config.rollouts_per_iteration
+        previous = range((iteration - 1) * per, iteration * per)
+        return 0.0 if any((store.summary(i).reward or 0) > 0 for i in previous) else floor
 
     def _update_batch(self, store: TrialStore, iteration: int) -> tuple[int, ...]:
         """The trial indices the update after `iteration` learns from (`LoopConfig.update_batch`)."""

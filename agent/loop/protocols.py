@@ -53,7 +53,13 @@ class SamplingPolicy(Protocol):
         image_rgb: npt.NDArray[np.uint8],
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
-    ) -> SampledAction: ...
+        *,
+        type_floor: float = 0.0,
+    ) -> SampledAction:
+        """A draw given I_s. `type_floor` eps > 0: each step's type from `(1 - eps) pi + eps / K`, the
+        loop's widened search after an iteration without a success; a policy with no distribution over
+        the types (a replay) ignores it."""
+        ...
 
 
 class Policy(SamplingPolicy, Protocol):

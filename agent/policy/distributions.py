@@ -31,6 +31,21 @@ def categorical_sample(logits: torch.Tensor, generator: torch.Generator | None) 
     return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
 
 
+def floored_categorical_sample(
+    logits: torch.Tensor, floor: float, generator: torch.Generator | None
+) -> torch.Tensor:
+    """One index per step from `q = (1 - eps) softmax(logits) + eps / K`; (B, N, K) -> (B, N) int64.
+
+    The behaviour of a widened search: every type keeps probability at least eps / K, however sure
+    softmax(logits) is. It draws from q, not from pi; eps = 0 is `categorical_sample`.
+    """
+    if not 0.0 <= floor <= 1.0:
+        raise ValueError(f"floor = {floor}: expected in [0, 1]")
+    probs = (1.0 - floor) * F.softmax(logits, dim=-1) + floor / logits.shape[-1]  # q_ik
+    flat = probs.reshape(-1, probs.shape[-1])
+    return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
+
+
 def categorical_entropy(logits: torch.Tensor) -> torch.Tensor:
     """`H = -sum_i sum_k p_ik log p_ik` summed over steps; (B, N, K) -> (B,)."""
     log_p = F.log_softmax(logits, dim=-1)

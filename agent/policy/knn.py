@@ -202,9 +202,15 @@ class KNNPolicy:
         return replay(self.demos[index])
 
     def sample(
-        self, image_rgb: RGB, image_depth_m: npt.NDArray[np.float32] | None, rng: np.random.Generator
+        self,
+        image_rgb: RGB,
+        image_depth_m: npt.NDArray[np.float32] | None,
+        rng: np.random.Generator,
+        *,
+        type_floor: float = 0.0,
     ) -> SampledAction:
-        """The replay is deterministic: the same as `act_greedy` (`rng` is not used)."""
+        """The replay is deterministic: the same as `act_greedy` (`rng` and `type_floor` are not used:
+        a replayed demonstration has no distribution over the types to widen)."""
         return self.act_greedy(image_rgb, image_depth_m)
 
 

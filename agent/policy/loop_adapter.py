@@ -41,8 +41,11 @@ class LoopPolicy:
         image_rgb: npt.NDArray[np.uint8],
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
+        *,
+        type_floor: float = 0.0,
     ) -> SampledAction:
-        s = self.trainer.policy.sample(image_rgb, image_depth_m, seed=int(rng.integers(0, 2**63 - 1)))
+        seed = int(rng.integers(0, 2**63 - 1))
+        s = self.trainer.policy.sample(image_rgb, image_depth_m, seed=seed, type_floor=type_floor)
         return _action(s)
 
     def act_greedy(

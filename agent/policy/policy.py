@@ -16,6 +16,7 @@ from agent.policy.distributions import (
     categorical_log_prob,
     categorical_log_prob_terms,
     categorical_sample,
+    floored_categorical_sample,
     signed_log_prob_terms,
     signed_sample,
     squashed_log_prob_terms,
@@ -101,13 +102,21 @@ class Policy:
         image_depth_m: npt.NDArray[np.float32] | None = None,
         *,
         seed: int | None = None,
+        type_floor: float = 0.0,
     ) -> PolicySample:
         """Sample `C ~ pi_phi(. | I)`, then `(g, c) ~ pi_theta(. | I, C)`. `seed` makes this one draw
-        reproducible (e.g. per trial, for a resumed run); without it the policy's own stream is used."""
+        reproducible (e.g. per trial, for a resumed run); without it the policy's own stream is used.
+
+        `type_floor` eps > 0 draws each step's type from `(1 - eps) pi_phi + eps / K` instead (a widened
+        search, `LoopConfig.type_exploration_floor`); the log-probabilities returned stay pi's, the
+        policy's own, at the drawn action."""
         generator = self._generator if seed is None else torch.Generator().manual_seed(seed)
         features = self._features(image_rgb, image_depth_m)
         logits = self.network.type_logits(features).cpu()
-        types = categorical_sample(logits, generator)
+        if type_floor > 0.0:
+            types = floored_categorical_sample(logits, type_floor, generator)
+        else:  # the paper's draw, kept apart so that seeded runs without a floor stay as they were
+            types = categorical_sample(logits, generator)
         mean, log_std, sign_logit = self.network.action_distribution(features, types.to(self.device))
         mean, log_std = mean.cpu(), log_std.cpu()
         actions, _ = squashed_sample(mean, log_std, generator)

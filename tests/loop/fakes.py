@@ -188,6 +188,8 @@ class ScriptedPolicy:
         image_rgb: npt.NDArray[np.uint8],
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
+        *,
+        type_floor: float = 0.0,
     ) -> SampledAction:
         action = self.actions[self.samples % len(self.actions)]
         self.samples += 1
@@ -218,6 +220,7 @@ class FakePolicy:
         self.block_update: int | None = None  # print BLOCKED and hang in this update (crash tests)
         self.block_after_save: int | None = None
         self.refuse_updates = 0  # the next this many updates raise NonFiniteUpdateError
+        self.type_floors: list[float] = []  # the exploration floor each draw was asked for
 
     @property
     def version(self) -> int:
@@ -228,7 +231,10 @@ class FakePolicy:
         image_rgb: npt.NDArray[np.uint8],
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
+        *,
+        type_floor: float = 0.0,
     ) -> SampledAction:
+        self.type_floors.append(type_floor)
         c = float(np.clip(rng.normal(self.bias, 0.4), -1.0, 1.0))
         log_p = -0.5 * ((c - self.bias) / 0.4) ** 2 - math.log(0.4 * math.sqrt(2 * math.pi))
         return SampledAction(
@@ -402,6 +408,7 @@ class Rig:
         deploy: DeployRule = "final",
         update_batch: UpdateBatch = "iteration",
         on_non_finite_update: NonFiniteAction = "skip",
+        type_exploration_floor: float = 0.0,
     ) -> None:
         self.world = world or World()
         self.robot = make_robot(self.world)
@@ -434,6 +441,7 @@ class Rig:
                 deploy=deploy,
                 update_batch=update_batch,
                 on_non_finite_update=on_non_finite_update,
+                type_exploration_floor=type_exploration_floor,
             ),
             on_progress=self.progress.append,
         )

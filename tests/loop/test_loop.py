@@ -47,6 +47,26 @@ def test_with_the_successes_batch_each_update_adds_every_earlier_success(tmp_pat
     assert [u.trial_indices for u in rig.store.updates()] == rig.policy.updates
 
 
+def test_the_type_floor_widens_only_the_iteration_after_one_without_a_success(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run", iterations=4, rollouts=2, reward="terminal", type_exploration_floor=0.4)
+    rig.answers.write("0\n-1\n1\n0\n0\n0\n0\n0\n")
+    rig.answers.seek(0)
+    rig.loop.run()
+    assert [s.reward for s in rig.store.summaries()] == [0, -1, 1, 0, 0, 0, 0, 0]
+    # iteration 0 is BC's own; 1 follows zeros and a trip; 2 follows a success; 3 follows zeros again
+    assert rig.policy.type_floors == [0.0, 0.0, 0.4, 0.4, 0.0, 0.0, 0.4, 0.4]
+    noted = ["exploration floor 0.4" in " ".join(r.notes) for r in rig.store.load_trials(range(8))]
+    assert noted == [f > 0 for f in rig.policy.type_floors]
+
+
+def test_without_a_type_floor_every_draw_is_the_policys_own(tmp_path: Path) -> None:
+    rig = Rig(tmp_path / "run", iterations=2, rollouts=2, reward="terminal")
+    rig.answers.write("0\n0\n0\n0\n")
+    rig.answers.seek(0)
+    rig.loop.run()
+    assert rig.policy.type_floors == [0.0] * 4
+
+
 def test_the_update_batch_is_validated_on_construction() -> None:
     with pytest.raises(ValueError, match="update_batch"):
         LoopConfig(update_batch="all")  # type: ignore[arg-type]

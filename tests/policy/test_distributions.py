@@ -12,6 +12,7 @@ from agent.policy.distributions import (
     categorical_log_prob,
     categorical_log_prob_terms,
     clipped_atanh,
+    floored_categorical_sample,
     squashed_log_prob,
     squashed_log_prob_terms,
     squashed_sample,
@@ -107,3 +108,20 @@ def test_the_per_term_log_probabilities_sum_to_the_totals() -> None:
     dims = squashed_log_prob_terms(a, mean, log_std, 1e-3)
     assert dims.shape == (4, 5)
     assert torch.allclose(dims.sum(dim=-1), squashed_log_prob(a, mean, log_std, 1e-3))
+
+
+def test_a_floored_draw_keeps_every_type_at_least_eps_over_k() -> None:
+    # softmax puts 1 - 2e-9 on type 2; with eps = 0.3 each other type is drawn at 0.1
+    logits = torch.tensor([[[-10.0, -10.0, 10.0]]]).expand(30000, 1, 3)
+    draws = floored_categorical_sample(logits, 0.3, torch.Generator().manual_seed(0)).flatten()
+    shares = torch.bincount(draws, minlength=3).double() / draws.numel()
+    assert shares.tolist() == pytest.approx([0.1, 0.1, 0.8], abs=0.01)
+
+
+def test_a_floor_of_zero_draws_as_the_categorical_and_a_bad_floor_is_refused() -> None:
+    logits = torch.tensor([[[0.0, 2.0, -1.0]]]).expand(20000, 2, 3)
+    draws = floored_categorical_sample(logits, 0.0, torch.Generator().manual_seed(1)).flatten()
+    shares = torch.bincount(draws, minlength=3).double() / draws.numel()
+    assert shares.tolist() == pytest.approx(torch.softmax(logits[0, 0], -1).tolist(), abs=0.01)
+    with pytest.raises(ValueError, match="floor"):
+        floored_categorical_sample(logits, 1.5, None)
