@@ -1,0 +1,97 @@
+"""A type BC is sure against, on the synthetic bandit: the loop's widened search over the primitive types
+(`LoopConfig.type_exploration_floor`) with and without BC's label smoothing (`bc_label_smoothing`).
+
+The held-out objects look like one category and open only with another's types: a lever-looking
+door that turns like a knob (ROTATE, OPEN), a knob-looking door with a lever (UNLOCK, OPEN). As the
+loop runs it: 5 x 5 trials, the successes batch (`update_batch = "successes"`), the floor on every trial
+of an iteration that follows one without a success; a wrong sign on a right type trips (-1, credited to
+that step), wrong types earn 0. Then the greedy success over 50 images. BC on noise-free demos, so no
+demo ever shows the wanted types for that look. Seeds `OWMM_TYPE_SEEDS` (default 0-5).
+
+Run: `.venv/bin/python -m benchmarks type_exploration`.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from agent.policy import OnlineTrial, PolicySample, PolicyTrainer, TrainerConfig
+from tests.policy.bandit import (
+    OPEN,
+    ROTATE,
+    UNLOCK,
+    HeldOutObject,
+    noisy_demos,
+    online_trial,
+    tiny_policy_config,
+)
+
+OBJECTS = {
+    "lever look, knob types": HeldOutObject(
+        "lever", patch_px=8, brightness=0.8, types=(ROTATE, OPEN), signs=(-1, -1)
+    ),
+    "knob look, lever types": HeldOutObject(
+        "knob", patch_px=8, brightness=0.8, types=(UNLOCK, OPEN), signs=(1, -1)
+    ),
+}
+# option -> (type_exploration_floor, bc_label_smoothing)
+OPTIONS = {
+    "paper": (0.0, 0.0),
+    "floor 0.5": (0.5, 0.0),
+    "smoothing 0.1": (0.0, 0.1),
+    "floor 0.5 + smoothing 0.1": (0.5, 0.1),
+}
+
+
+def _reward(obj: HeldOutObject, s: PolicySample) -> tuple[float, int | None]:
+    for i, (kind, param, want_kind, want_sign) in enumerate(
+        zip(s.types, s.params, obj.types, obj.signs, strict=True)
+    ):
+        if kind != want_kind:
+            return 0.0, None
+        if np.sign(param) != want_sign:
+            return -1.0, i + 1
+    return 1.0, None
+
+
+def adapted_success(obj: HeldOutObject, floor: float, smoothing: float, seed: int) -> tuple[float, int]:
+    """(greedy success after 5 x 5, successes among the 25 trials)."""
+    rng = np.random.default_rng(seed)
+    demos = noisy_demos(rng, noise=0.0)
+    config = TrainerConfig(seed=seed, bc_random_shift_px=1, bc_label_smoothing=smoothing)
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = PolicyTrainer(tiny_policy_config(), config, Path(tmp))
+        trainer.train_bc(demos)
+        earlier_successes: list[OnlineTrial] = []
+        widen = False
+        for _ in range(5):
+            trials = []
+            for _ in range(5):
+                image = obj.image(rng)
+                s = trainer.policy.sample(image, type_floor=floor if widen else 0.0)
+                reward, step = _reward(obj, s)
+                trials.append(online_trial(image, s, reward, step))
+            trainer.online_update(earlier_successes + trials, demos)
+            earlier_successes += [t for t in trials if t.reward > 0]
+            widen = not any(t.reward > 0 for t in trials)
+        test = np.random.default_rng(2000 + seed)
+        greedy = [obj.success(trainer.policy.act_deterministic(obj.image(test))) for _ in range(50)]
+        return float(np.mean(greedy)), len(earlier_successes)
+
+
+def main() -> None:
+    seeds = [int(s) for s in os.environ.get("OWMM_TYPE_SEEDS", "0,1,2,3,4,5").split(",")]
+    print(f"seeds {seeds}; greedy success after 5 x 5 trials (mean over seeds; per seed: greedy/successes)")
+    for name, obj in OBJECTS.items():
+        for option, (floor, smoothing) in OPTIONS.items():
+            per_seed = [adapted_success(obj, floor, smoothing, seed) for seed in seeds]
+            detail = " ".join(f"{g:.2f}/{n}" for g, n in per_seed)
+            print(f"  {name}, {option}: {np.mean([g for g, _ in per_seed]):.2f}  ({detail})", flush=True)
+
+
+if __name__ == "__main__":
+    main()
