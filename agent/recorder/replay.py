@@ -89,9 +89,16 @@ def recorded_trips(trial: RecordedTrial) -> tuple[SafetyEvent, ...]:
     return tuple(SafetyEvent(**e.body) for e in trial.of_kind("safety_trip"))
 
 
-def replay_safety(trial: RecordedTrial, thresholds_a: Sequence[float] | None) -> list[Decision]:
+def replay_safety(
+    trial: RecordedTrial,
+    thresholds_a: Sequence[float] | None,
+    *,
+    replayed: Sequence[SafetyEvent] | None = None,
+) -> list[Decision]:
     """The first current trip, and the number of trips, against the recorded ones. A recorded trip
-    without a joint (a controller's collision error, an executor's own stop) is not from the currents."""
+    without a joint (a controller's collision error, an executor's own stop) is not from the currents.
+    `replayed`: the monitor's trips on the bag's currents if the caller already has them
+    (`monitor_trips`), so one replay runs the monitor once."""
     recorded = recorded_trips(trial)
     current_trips = [e for e in recorded if e.joint is not None]
     other = [e for e in recorded if e.joint is None]
@@ -101,7 +108,8 @@ def replay_safety(trial: RecordedTrial, thresholds_a: Sequence[float] | None) ->
         return [not_replayable("safety: first current trip", first, why)]
     if not trial.currents:
         return [not_replayable("safety: first current trip", first, "no /arm/joint_states in the bag")]
-    replayed = monitor_trips(trial.currents, thresholds_a)
+    if replayed is None:
+        replayed = monitor_trips(trial.currents, thresholds_a)
     decisions = [
         compared(
             "safety: first current trip",

@@ -85,10 +85,9 @@ def replay_bag(
     else:
         record = _record(found, trial, bag)
         seed = TrialStore.open_existing(found).manifest.seed
-    decisions = r.replay_safety(trial, thresholds)
-    replayed_trips = None
-    if thresholds is not None and trial.currents:
-        replayed_trips = len(r.trips_before_reward(trial, r.monitor_trips(trial.currents, thresholds)))
+    trips = r.monitor_trips(trial.currents, thresholds) if thresholds is not None and trial.currents else None
+    decisions = r.replay_safety(trial, thresholds, replayed=trips)
+    replayed_trips = None if trips is None else len(r.trips_before_reward(trial, trips))
     with ExitStack() as stack:
         grasp, why_grasp = _grasp_function(config, stack)
         decisions += r.replay_perception(trial, grasp, why_grasp)

@@ -166,6 +166,21 @@ def test_replaying_with_the_run_s_config_makes_every_decision_the_same(
         assert f"SAME            {decision}" in out, out
 
 
+def test_one_replay_runs_the_current_monitor_over_the_bag_once(
+    recorded: Recorded, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    calls = []
+    monitor_trips = r.monitor_trips
+
+    def counted(*args: object, **kwargs: object) -> object:
+        calls.append(1)
+        return monitor_trips(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(r, "monitor_trips", counted)
+    assert main(["--config", str(recorded.config), "replay", str(recorded.bag)]) == 0, capsys.readouterr().out
+    assert len(calls) == 1
+
+
 def test_other_thresholds_make_the_trip_differ_and_the_command_exit_1(
     recorded: Recorded, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
