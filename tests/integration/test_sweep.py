@@ -119,6 +119,9 @@ def test_an_option_file_overrides_the_config_and_names_its_methods(tmp_path: Pat
 
 @pytest.mark.sim
 @pytest.mark.slow
+# 28 s alone; over pytest's 300 s once beside the vcan guest and a `make demo` (load 5 or more), in Ray's
+# start-up and the cell's sim. The limit only bounds a hang: a busy machine is not a failure.
+@pytest.mark.timeout(1200)
 def test_a_real_cell_runs_through_ray_with_both_knn_baselines(tmp_path: Path) -> None:
     """One cell of the smallest size through a local Ray: demos, BC, the closed-loop step frames, and
     one greedy trial of BC and of each KNN replay; then a second run reuses it."""
