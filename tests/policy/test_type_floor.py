@@ -1,0 +1,58 @@
+"""The loop's widened search over the types (`Policy.sample(type_floor=...)`) on a policy that is sure."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+import torch
+
+from agent.policy import Policy
+from agent.types import PrimitiveType
+from tests.policy.bandit import render, tiny_policy_config
+
+pytestmark = pytest.mark.unit
+
+SURE_LOGIT = 8.0  # p(OPEN) = e^8 / (e^8 + 2) = 0.9993 at each step, whatever the image
+
+
+@pytest.fixture(scope="module")
+def sure_policy() -> Policy:
+    policy = Policy(tiny_policy_config(), seed=0)
+    last = policy.network.classifier[-1]
+    assert isinstance(last, torch.nn.Linear)
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.0, 0.0, SURE_LOGIT] * policy.config.num_primitives))
+    return policy
+
+
+IMAGE = render("drawer", np.random.default_rng(3))
+
+
+def _first_types(policy: Policy, floor: float, draws: int) -> Counter[PrimitiveType]:
+    return Counter(policy.sample(IMAGE, seed=k, type_floor=floor).types[0] for k in range(draws))
+
+
+def test_a_floor_of_zero_is_the_policys_own_draw(sure_policy: Policy) -> None:
+    for k in range(20):
+        assert sure_policy.sample(IMAGE, seed=k, type_floor=0.0) == sure_policy.sample(IMAGE, seed=k)
+
+
+def test_the_floor_draws_the_types_the_policy_is_sure_against(sure_policy: Policy) -> None:
+    plain = _first_types(sure_policy, 0.0, 300)
+    floored = _first_types(sure_policy, 0.6, 300)
+    assert plain[PrimitiveType.OPEN] >= 298
+    # each other type at 0.6 / 3 = 0.2 of the floored draws (60 of 300; 35 is 3.5 sigma below)
+    assert all(floored[t] >= 35 for t in (PrimitiveType.UNLOCK, PrimitiveType.ROTATE)), floored
+
+
+def test_the_log_probabilities_are_the_policys_not_the_floors(sure_policy: Policy) -> None:
+    draws = [sure_policy.sample(IMAGE, seed=k, type_floor=0.9) for k in range(40)]
+    rare = [s.log_prob_types for s in draws if s.types[0] != PrimitiveType.OPEN]
+    assert rare
+    # pi puts 1 / (e^8 + 2) on each: about -8 nats, where the floor's q gives at least log 0.3
+    assert max(rare) < -7.0
+    again = [sure_policy.sample(IMAGE, seed=k, type_floor=0.9) for k in range(40)]
+    assert again == draws  # seeded: a resumed run draws the same
