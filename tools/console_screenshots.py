@@ -15,7 +15,6 @@ picks the policy's draws, and the default one gives a window in trial 2 and a th
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import shutil
@@ -24,11 +23,7 @@ import subprocess
 import sys
 import tempfile
 import time
-import urllib.error
-import urllib.request
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -37,6 +32,7 @@ from agent.episodes import Episode, load_episodes, save_episode
 from agent.policy.trainer import PolicyTrainer
 from agent.types import PrimitiveType
 from tools.cdp import Chromium
+from tools.console_client import events, free_port, post_control
 
 REPO = Path(__file__).resolve().parents[1]
 TOKEN = "screenshot-token-0123456789"
@@ -65,12 +61,6 @@ token = "{token}"
 """
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _tiny_policy(root: Path, port: int, seed: int) -> tuple[Path, Path, Path]:
     """(config, demos, BC checkpoint): synthetic demos of a pull, trained for a few epochs."""
     config_path = root / "tiny.toml"
@@ -93,24 +83,6 @@ def _tiny_policy(root: Path, port: int, seed: int) -> tuple[Path, Path, Path]:
         save_episode(demos / f"demo-{k}", episode)
     trainer = PolicyTrainer(config.policy, config.trainer, root / "bc")
     return config_path, demos, trainer.train_bc(load_episodes(demos)).checkpoint
-
-
-def _post(url: str, header: str, body: dict[str, Any] | None = None) -> str:
-    """The answer's status and body (a refusal, e.g. 409, is an answer too)."""
-    data = b"" if body is None else json.dumps(body).encode()
-    request = urllib.request.Request(url, method="POST", data=data, headers={"X-Owmm-Console": header})
-    try:
-        with urllib.request.urlopen(request, timeout=30) as response:
-            return f"{response.status} {response.read().decode().strip()}"
-    except urllib.error.HTTPError as err:
-        return f"{err.code} {err.read().decode().strip()}"
-
-
-def _states(url: str) -> Iterator[dict[str, Any]]:
-    with urllib.request.urlopen(url, timeout=WAIT_S) as stream:
-        for line in stream:
-            if line.startswith(b"data: "):
-                yield json.loads(line.removeprefix(b"data: "))
 
 
 def _prompted(log: Path) -> list[int]:
@@ -144,7 +116,7 @@ def main(argv: list[str]) -> int:
         print("chromium is not installed (apt-get install chromium)", file=sys.stderr)
         return 1
     root = Path(tempfile.mkdtemp(prefix="owmm-screenshots-"))
-    port = _free_port()
+    port = free_port()
     config, demos, checkpoint = _tiny_policy(root, port, args.seed)
     base = f"http://127.0.0.1:{port}"
     log = root / "agent.log"
@@ -162,7 +134,7 @@ def main(argv: list[str]) -> int:
         with Chromium(chromium, timeout_s=WAIT_S) as page:
             page.open(f"{base}/?token={TOKEN}")
             step, answered = "window 1", -1
-            for state in _states(f"{base}/events?token={TOKEN}"):
+            for state in events(f"{base}/events?token={TOKEN}", timeout_s=WAIT_S):
                 # A trial with a safety trip has its -1 without asking: a window is real once the
                 # terminal has prompted for it.
                 prompted = _prompted(log)
@@ -177,10 +149,10 @@ def main(argv: list[str]) -> int:
                     step = "committed"
                 elif step == "committed" and (state["correction"]["open"] or {}).get("trial") == answered + 1:
                     fix = {"trial": answered + 1, "reward": 0}
-                    print(_post(f"{base}/correct?token={TOKEN}", "correct", fix))
+                    print(*post_control(f"{base}/correct?token={TOKEN}", "correct", fix, timeout_s=WAIT_S))
                     # then the operator stops the robot in the next trial (a run whose last trial was
                     # the answered one ends done instead: choose --seed and --rollouts so it is not)
-                    print(_post(f"{base}/stop?token={TOKEN}", "stop"))
+                    print(*post_control(f"{base}/stop?token={TOKEN}", "stop", timeout_s=WAIT_S))
                     step = "stopping"
             code = child.wait(WAIT_S)
             page.wait_for(

@@ -10,11 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
-import time
-import urllib.error
-import urllib.request
 import uuid
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +18,7 @@ import pytest
 
 from agent.service.exits import exit_for_signal
 from agent.trials import TrialStore
+from tools.console_client import events, events_when_listening, free_port, post_control
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
 
@@ -30,25 +27,11 @@ WAIT_S = 180.0  # only so that a child that hangs fails the test instead of hang
 TOKEN = "a-test-token-0123456789"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _messages(url: str) -> Iterator[dict[str, Any]]:
-    """The snapshots the event stream sends, until the server ends it."""
-    with urllib.request.urlopen(url, timeout=WAIT_S) as stream:
-        for line in stream:
-            if line.startswith(b"data: "):
-                yield json.loads(line.removeprefix(b"data: "))
-
-
 def test_the_console_follows_the_run_and_its_stop_control_stops_it_as_sigterm_does(
     tiny: tuple[Path, Path, Path], tmp_path: Path
 ) -> None:
     config, demos, checkpoint = tiny
-    port = _free_port()
+    port = free_port()
     with_console = tmp_path / "console.toml"
     with_console.write_text(
         config.read_text()
@@ -73,18 +56,12 @@ def test_the_console_follows_the_run_and_its_stop_control_stops_it_as_sigterm_do
                 pass
             phases: set[str] = set()
             stopped: dict[str, Any] | None = None
-            for state in _messages(f"http://127.0.0.1:{port}/events?token={TOKEN}"):
+            for state in events(f"http://127.0.0.1:{port}/events?token={TOKEN}", timeout_s=WAIT_S):
                 phases.add(state["phase"])
                 if stopped is None and state["curve"] and state["start"] and state["final"]:
                     stopped = state  # trial 1 is committed, with its I_s and I_f: stop the robot
-                    post = urllib.request.Request(
-                        f"http://127.0.0.1:{port}/stop?token={TOKEN}",
-                        method="POST",
-                        data=b"",
-                        headers={"X-Owmm-Console": "stop"},
-                    )
-                    with urllib.request.urlopen(post, timeout=WAIT_S) as answer:
-                        assert answer.status == 202
+                    url = f"http://127.0.0.1:{port}/stop?token={TOKEN}"
+                    assert post_control(url, "stop", timeout_s=WAIT_S)[0] == 202
                 last = state
             _, err = child.communicate(timeout=WAIT_S)
         finally:
@@ -106,7 +83,7 @@ def test_a_reward_corrected_from_the_console_is_in_the_record_before_the_update_
     tiny: tuple[Path, Path, Path], tmp_path: Path
 ) -> None:
     config, demos, checkpoint = tiny
-    port = _free_port()
+    port = free_port()
     with_console = tmp_path / "console.toml"
     # with seed 2 the tiny policy's first trial trips (not correctable: its -1 is the safety rule's) and
     # its second does not: the correction goes to the first trial without a trip, before the last
@@ -122,18 +99,15 @@ def test_a_reward_corrected_from_the_console_is_in_the_record_before_the_update_
     )  # fmt: skip
     answers: list[tuple[int, dict[str, Any]]] = []
     try:
-        for state in _messages_when_listening(port, child):
+        for state in events_when_listening(f"http://127.0.0.1:{port}/events", child, timeout_s=WAIT_S):
             open_ = state["correction"]["open"]
             if not answers and open_ is not None and not open_["refusal"] and open_["trial"] < 3:
                 flipped = 0 if open_["reward"] == 1 else 1
-                post = urllib.request.Request(
-                    f"http://127.0.0.1:{port}/correct",
-                    method="POST",
-                    data=json.dumps({"trial": open_["trial"], "reward": flipped}).encode(),
-                    headers={"X-Owmm-Console": "correct"},
+                fix = {"trial": open_["trial"], "reward": flipped}
+                status, body = post_control(
+                    f"http://127.0.0.1:{port}/correct", "correct", fix, timeout_s=WAIT_S
                 )
-                with urllib.request.urlopen(post, timeout=WAIT_S) as answer:
-                    answers.append((answer.status, json.loads(answer.read())))
+                answers.append((status, json.loads(body)))
         _, err = child.communicate(timeout=WAIT_S)
     finally:
         child.kill()
@@ -150,16 +124,3 @@ def test_a_reward_corrected_from_the_console_is_in_the_record_before_the_update_
     (update,) = store.updates()
     assert record.trial_index in update.trial_indices
     assert correction.wall_time_ns < update.wall_time_ns  # the update read the corrected record
-
-
-def _messages_when_listening(port: int, child: subprocess.Popen[bytes]) -> Iterator[dict[str, Any]]:
-    """The console's snapshots, once it listens (it opens before the robot), until the run ends."""
-    deadline = time.monotonic() + WAIT_S
-    while True:
-        try:
-            yield from _messages(f"http://127.0.0.1:{port}/events")
-            return
-        except urllib.error.URLError:
-            if child.poll() is not None or time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)  # not listening yet: nothing to await but the port
