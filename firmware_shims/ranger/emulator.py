@@ -392,16 +392,19 @@ class RangerEmulator:
 
     def _step(self, now: float) -> None:
         s = self._state
-        elapsed = max(0.0, now - self._last_step)
+        start = self._last_step
+        elapsed = max(0.0, now - start)
         self._last_step = now
-        if now - s.last_command_at > self.config.watchdog and not s.watchdog_tripped:
+        was_tripped = s.watchdog_tripped
+        expires_at = s.last_command_at + self.config.watchdog
+        if now > expires_at and not s.watchdog_tripped:
             s.watchdog_tripped = True
             self.stats.watchdog_expiries += 1
             log.info("emulator: no 0x111 for %.0f ms, stopping", self.config.watchdog * 1e3)
             if self.config.watchdog_sets_error:
                 s.latched_errors |= ERR_HOST_COMM
         blocked = (
-            s.watchdog_tripped
+            was_tripped
             or self._vehicle_state() != VEHICLE_NORMAL
             or s.control_mode != CONTROL_CAN
             or self._mode_changing(now)
@@ -409,13 +412,17 @@ class RangerEmulator:
         # A blocked base stops (spec §1.3: the timeout "commands zero speed") and keeps its steering
         # where it is; nothing on the wire says it re-centres the wheels.
         hold = CommandedMotion(s.mode, 0.0, 0.0, 0.0, s.achieved.steering)
-        command = hold if blocked else s.command._replace(mode=s.mode)
-        # A starved loop still integrates all of the elapsed time (in short steps, so the ramps hold):
-        # the reported speeds and the ground truth then agree over wall time.
-        while elapsed > 0.0:
-            dt = min(elapsed, 0.01)
-            elapsed -= dt
-            self._advance(command, dt)
+        # A starved loop still integrates all of the elapsed time (in short steps, so the ramps hold),
+        # so the reported speeds and the ground truth agree over wall time; but the command drives only
+        # until the watchdog expires within it, as the base's firmware, which never stalls with the
+        # host, would stop there (issue 24: after a 2 s stall of the guest, the whole 2 s were driven).
+        driving_s = 0.0 if blocked else min(elapsed, max(0.0, expires_at - start))
+        for command, span_s in ((s.command._replace(mode=s.mode), driving_s), (hold, elapsed - driving_s)):
+            left_s = span_s
+            while left_s > 1e-12:
+                dt = min(left_s, 0.01)
+                left_s -= dt
+                self._advance(command, dt)
 
     def _advance(self, command: CommandedMotion, dt: float) -> None:
         s = self._state
@@ -488,6 +495,9 @@ class RangerEmulator:
                 if s.control_mode != CONTROL_CAN or self._vehicle_state() != VEHICLE_NORMAL:
                     self.stats.ignored_motion_commands += 1
                 else:
+                    # The time up to this frame ran on the command before it (and its watchdog): a
+                    # command read late must not drive the base through the stall that delayed it.
+                    self._step(now)
                     m = wire.read_motion_command(data)
                     s.command = CommandedMotion(s.mode, m.linear, m.angular, m.lateral, m.steering)
                     if s.wheels_parked and s.mode != PARK:

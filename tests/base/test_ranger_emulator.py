@@ -165,6 +165,34 @@ def test_command_watchdog_stops_the_base_after_500_ms(host: Host, emulator: Rang
     wait_until(lambda: emulator.snapshot()["vx"] == 0.0, TIMEOUT, "standstill")
 
 
+def test_after_a_stall_of_host_and_emulator_the_base_drove_no_longer_than_its_watchdog(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A loaded guest stalls the agent and the emulator together; the real base's firmware does not
+    # stall, and stops 0.5 s after its last 0x111. Time here is a fake clock; no thread runs.
+    now = [100.0]
+    monkeypatch.setattr(time, "monotonic", lambda: now[0])
+    emu = _emulator("never-opened")
+    emu._last_step = now[0]
+
+    def frame(f: rc.CanFrame) -> can.Message:
+        return can.Message(arbitration_id=f.can_id, data=f.data, is_extended_id=False)
+
+    emu._handle(frame(rc.encode_control_mode(rc.ControlMode.CAN)))
+    for _ in range(100):  # 2 s at 0.2 m/s, refreshed every 20 ms: up to speed
+        emu._handle(frame(rc.encode_motion_command(0.2, 0.0, 0.0, 0.0)))
+        now[0] += 0.02
+        emu._step(now[0])
+    driven = emu.snapshot()["x"]
+    now[0] += 2.0  # the stall; the first thing read after it is the host's next refresh
+    emu._handle(frame(rc.encode_motion_command(0.2, 0.0, 0.0, 0.0)))
+    emu._step(now[0])  # then the emulator's own tick
+    through_stall = emu.snapshot()["x"] - driven
+    # 0.5 s at 0.2 m/s, then the ramp down; the whole 2 s would be 0.4 m
+    assert 0.08 <= through_stall <= 0.12, through_stall
+    assert emu.stats.watchdog_expiries == 1
+
+
 def test_mode_command_raises_the_changing_flag_then_clears_it(host: Host, emulator: RangerEmulator) -> None:
     _enable(host, emulator)
     host.send(rc.encode_motion_mode(rc.MotionMode.SPIN))
