@@ -55,11 +55,17 @@ class BaseLimits:
 
 
 class WheelOdometry(NamedTuple):
-    """The base's own estimate: pose in its odom frame and measured body twist, with receive time."""
+    """The base's own estimate: pose in its odom frame and measured body twist, with receive time.
+
+    `corrections` counts the times the backend has corrected its pose since it opened (the Ranger's
+    0x311 check, agent/base/odometer_check.py): a reader that integrates the twist takes the pose's
+    increment across a change of it, or the correction never reaches its estimate.
+    """
 
     stamp_ns: int
     pose: Pose2D
     twist: BodyTwist
+    corrections: int = 0
 
 
 class MobileBase(Lifecycle):
@@ -104,6 +110,12 @@ class MobileBase(Lifecycle):
         odom = self._wheel_odometry(max_age_s)
         self.tap.wheel_odometry(odom)
         return odom
+
+    def odometry_settled(self) -> bool:
+        """Whether `wheel_odometry`'s pose is final for the motion so far: False while the backend
+        still holds motion it will check against the base's own odometers, and may correct the pose
+        (the Ranger's 0x311 window). A backend that never corrects its pose later is always settled."""
+        return True
 
     @abstractmethod
     def _set_twist(self, twist: BodyTwist) -> BodyTwist:

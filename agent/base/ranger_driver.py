@@ -61,6 +61,9 @@ _FATAL_SEND_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.EBADF, errno
 _NOTHING_TO_READ_ERRNOS = frozenset({errno.EAGAIN, errno.EWOULDBLOCK})
 _CONSECUTIVE_SEND_FAILURES_FOR_DOWN = 10
 _CAN_ERR_BUSOFF = 0x40  # error-frame class bit in the CAN ID (linux/can/error.h)
+# m of 0x221 path (or spin rim travel) in the open 0x311 window below which nothing is left to check:
+# the odometers count whole millimetres.
+_UNCHECKED_M = 1e-3
 _THREAD_JOIN_TIMEOUT_S = 5.0  # each loop wakes at least every 0.1 s, so only a hung bus call is slower
 
 
@@ -291,6 +294,7 @@ class RangerStats:
     kernel_stream_restarts: int = 0  # times the kernel's 0x111 stream was (re)started: 1 per bus, + stalls
     odometer_windows: int = 0  # 0x311 cross-check windows closed
     odometer_disagreements: int = 0  # of which the 0x221 path and the odometers' disagreed
+    odometer_corrections: int = 0  # of which "correct" moved the pose (`WheelOdometry.corrections`)
     stale_state_waits: int = 0  # motion commands that found 0x211 stale and got a fresh one in the grace
 
 
@@ -732,14 +736,36 @@ class RangerBase(MobileBase):
         return self._wire_to_twist(wire)
 
     def _wheel_odometry(self, max_age_s: float | None) -> WheelOdometry:
-        with self._lock:
-            last = self._last_motion
+        """The newest dead-reckoned pose. With `max_age_s`, a 0x221 older than that is waited on for
+        up to `stale_state_grace` of wall time (the receive thread may not have run yet after a stall
+        of the whole process) before `StaleDataError`."""
+        deadline = time.monotonic() + self.config.stale_state_grace
+        with self._changed:
+            while True:
+                last = self._last_motion
+                if last is None:
+                    raise StaleDataError("no 0x221 motion state received yet")
+                age_s = (self.clock.now_ns() - last[0]) * 1e-9
+                left = deadline - time.monotonic()
+                if max_age_s is None or age_s <= max_age_s or left <= 0.0:
+                    break
+                self._changed.wait(min(0.05, left))
             pose = self._pose
-        if last is None:
-            raise StaleDataError("no 0x221 motion state received yet")
+            corrections = self._stats["odometer_corrections"]
         stamp_ns, twist = last
         self._check_age(stamp_ns, max_age_s, "0x221 motion state")
-        return WheelOdometry(stamp_ns, pose, twist)
+        return WheelOdometry(stamp_ns, pose, twist, corrections)
+
+    def odometry_settled(self) -> bool:
+        """False while `odometer_check = "correct"` holds 0x221 motion that no 0x311 has checked yet:
+        the pose may still be rescaled when the window closes (the next 0x311 once the base stands)."""
+        if self.config.odometer_check != "correct":
+            return True
+        with self._lock:
+            window = self._odometer_window
+        if window is None:
+            return True
+        return abs(window.path_m) < _UNCHECKED_M and abs(window.spin_rad) * SPIN_RIM_RADIUS < _UNCHECKED_M
 
     # --- refusal ---------------------------------------------------------------------------------
 
@@ -1344,6 +1370,8 @@ class RangerBase(MobileBase):
                 verdict.odometer_spin_rad,
                 "rescaled to the odometers" if c.odometer_check == "correct" else "flagged only",
             )
+        if verdict.pose != self._pose:
+            self._stats["odometer_corrections"] += 1
         self._pose = verdict.pose
         self._odometer_window = OdometerWindow(self._pose, odometers.left_mm, odometers.right_mm)
 

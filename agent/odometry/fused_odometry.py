@@ -71,7 +71,10 @@ class FusedOdometry:
                 last = self._last_wheel
                 if last is None or odom.stamp_ns > last.stamp_ns:
                     self._last_wheel = odom
-                    if last is not None and (odom.stamp_ns - last.stamp_ns) * 1e-9 > self.max_wheel_gap_s:
+                    gap = last is not None and (odom.stamp_ns - last.stamp_ns) * 1e-9 > self.max_wheel_gap_s
+                    # the twist does not hold a correction of the base's pose (its 0x311 check)
+                    corrected = last is not None and odom.corrections != last.corrections
+                    if last is not None and (gap or corrected):
                         self._bridge(last, odom)
                     self.filter.update_wheel(odom.stamp_ns, odom.twist, mode)
         if self.vo is not None:

@@ -368,6 +368,8 @@ class ReturnToStart:
         zero_from_ns = self.clock.now_ns()
         settle_ns = round(cfg.settle_timeout_s * 1e9)
         until_ns = zero_from_ns + settle_ns + round(cfg.max_feedback_lag_s * 1e9)
+        settled_ns: int | None = None  # when the odometers had checked the pose, if that was waited for
+        waited = False
         while True:
             estimate = self._tick(ZERO_BODY_TWIST, deadline_ns)
             newest_ns = self._newest_wheel_stamp_ns()
@@ -378,10 +380,20 @@ class ReturnToStart:
                 and newest_ns is not None
                 and newest_ns >= zero_from_ns
             )
-            if at_rest:
-                return self.odometry.measured(), True
             timed_out = newest_ns is not None and newest_ns >= zero_from_ns + settle_ns
-            if timed_out or self.clock.now_ns() >= until_ns:
+            # At rest, the base's own odometers may still correct the pose (the motion since their last
+            # frame; frames lost in a stall): the estimate says where the base stopped once they have,
+            # on a wheel frame read after that. Waited for within the settle time, then taken as it is.
+            if settled_ns is None and at_rest:
+                if self.base.odometry_settled() and not waited:
+                    return self.odometry.measured(), True
+                waited = True
+                if self.base.odometry_settled() or timed_out:
+                    settled_ns = self.clock.now_ns()
+            if settled_ns is not None:
+                if (newest_ns is not None and newest_ns >= settled_ns) or self.clock.now_ns() >= until_ns:
+                    return self.odometry.measured(), True
+            elif timed_out or self.clock.now_ns() >= until_ns:
                 return estimate, False
 
     def _newest_wheel_stamp_ns(self) -> int | None:

@@ -132,6 +132,7 @@ def test_a_gap_in_0x221_is_recovered_from_the_odometers_when_correcting() -> Non
     assert state.stats.integration_gaps == 1  # 1.0 s between 0x221 frames, integrated as 0.5 s
     assert state.stats.odometer_windows == 1
     assert state.stats.odometer_disagreements == 1
+    assert state.stats.odometer_corrections == 1  # WheelOdometry.corrections: a reader bridges it
     assert pose.x == pytest.approx(0.252, abs=1e-6)
 
 
@@ -139,6 +140,7 @@ def test_flagging_counts_the_gap_and_keeps_the_dead_reckoned_pose() -> None:
     channel = f"odometer-flag-{next(_channels)}"
     state, pose = _replay(channel, "flag")
     assert state.stats.odometer_disagreements == 1
+    assert state.stats.odometer_corrections == 0
     # 0.5 s (the gap bound) at 0.25 m/s, then the 20 ms ramp down: 0.125 + 0.0025 m.
     assert pose.x == pytest.approx(0.1275, abs=1e-6)
 

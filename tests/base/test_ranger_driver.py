@@ -305,6 +305,39 @@ def test_a_stale_state_is_waited_on_until_the_receive_thread_reads_a_newer_one(
         assert base.state().stats.stale_state_waits == 1
 
 
+def test_a_stale_wheel_odometry_is_waited_on_until_a_newer_0x221_is_read(
+    emulator: RangerEmulator, channel: str
+) -> None:
+    config = RangerConfig(interface="virtual", channel=channel, state_max_age=0.5, stale_state_grace=2.0)
+    with RangerBase(config) as base:
+        emulator.set_fault("silent", True)
+        _await_stale_system(base, config.state_max_age)
+        before = base.wheel_odometry()  # the newest 0x221 before the silence
+
+        def speak_once_waited_on() -> None:
+            # Condition._waiters: the read is blocked in its grace (CPython's own bookkeeping)
+            wait_until(lambda: len(base._changed._waiters) > 0, TIMEOUT, "the read waiting")  # type: ignore[attr-defined]
+            emulator.set_fault("silent", False)
+
+        speaker = threading.Thread(target=speak_once_waited_on)
+        speaker.start()
+        try:
+            odom = base.wheel_odometry(max_age_s=0.5)
+        finally:
+            speaker.join(TIMEOUT)
+        assert odom.stamp_ns > before.stamp_ns  # a frame the base sent after it spoke again
+
+
+def test_a_wheel_odometry_silent_through_the_grace_is_stale(emulator: RangerEmulator, channel: str) -> None:
+    config = RangerConfig(interface="virtual", channel=channel, state_max_age=0.5, stale_state_grace=0.3)
+    with RangerBase(config) as base:
+        emulator.set_fault("silent", True)
+        _await_stale_system(base, config.state_max_age)
+        with pytest.raises(StaleDataError, match="0x221 motion state is"):
+            base.wheel_odometry(max_age_s=0.5)
+        base.wheel_odometry()  # without an age, the newest is what there is
+
+
 def test_a_base_silent_through_the_grace_is_refused_saying_so(emulator: RangerEmulator, channel: str) -> None:
     config = RangerConfig(interface="virtual", channel=channel, state_max_age=0.5, stale_state_grace=0.3)
     with RangerBase(config) as base:

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from agent.base.interface import WheelOdometry
 from agent.config import from_mapping
 from agent.errors import ConfigError
 from agent.odometry.config import OdometryConfig
@@ -357,4 +358,52 @@ def test_polls_through_a_stall_of_wheel_frames_do_not_inflate_the_yaw_std() -> N
     # bridged with the base's own (zero) increment; 0.6 s of blind prediction gave 0.039 rad
     assert estimate.yaw_std == pytest.approx(yaw_std_before, abs=2e-3)
     assert odometry.filter.stats.odometry_increments == 1
+    base.close()
+
+
+class _LateCorrectedBase(KinematicBase):
+    """Wheel odometry (pose and twist) that misses `lost_share` of the motion since its last check,
+    until the base has stood still for `check_after_s`: then the base's own odometers correct the pose,
+    as the Ranger driver's 0x311 window does (0x221 frames lost in a stall; the window closes at the
+    first 0x311 at standstill)."""
+
+    def __init__(self, clock: SteppedClock, *, lost_share: float, check_after_s: float = 0.2) -> None:
+        super().__init__(clock)
+        self.lost_share = lost_share
+        self.check_after_s = check_after_s
+        self._anchor = Pose2D(0.0, 0.0, 0.0)  # the true odom pose at the last check
+        self._still_s = 0.0
+        self.corrections = 0
+        clock.add_stepper(self._check)
+
+    def _check(self, dt_s: float) -> None:
+        self._still_s = self._still_s + dt_s if self.true_twist() == BodyTwist() else 0.0
+        if self._still_s >= self.check_after_s and self._odom is not None:
+            if math.dist(self._odom.pose[:2], self._anchor[:2]) >= 1e-3:
+                self.corrections += 1
+            self._anchor = self._odom.pose
+
+    def odometry_settled(self) -> bool:
+        odom = self._odom
+        return odom is None or math.dist(odom.pose[:2], self._anchor[:2]) < 1e-3
+
+    def _wheel_odometry(self, max_age_s: float | None) -> WheelOdometry:
+        odom = super()._wheel_odometry(max_age_s)
+        moved = self._anchor.inverse().compose(odom.pose)
+        k = 1.0 - self.lost_share
+        pose = self._anchor.compose(Pose2D(k * moved.x, k * moved.y, k * moved.yaw))
+        twist = BodyTwist(k * odom.twist.vx, k * odom.twist.vy, k * odom.twist.wz)
+        return odom._replace(pose=pose, twist=twist, corrections=self.corrections)
+
+
+def test_a_reset_waits_for_the_base_odometers_to_correct_the_pose_before_it_calls_itself_done() -> None:
+    clock = SteppedClock(0.01)
+    base = _LateCorrectedBase(clock, lost_share=0.1, check_after_s=0.6).open()
+    odometry = FusedOdometry(OdometryFilter(FusionConfig()), clock, base=base, vo=None)
+    controller = ReturnToStart(base, odometry, clock, ResetConfig())
+    goal = Pose2D(0.3, 0.0, 0.0)
+    result = controller.drive_to(goal)
+    truth = base.true_pose().relative_to(goal)
+    # Taken before the odometers' check, the first round's stop is 3.3 cm past the goal (0.3 / 0.9)
+    assert math.hypot(truth.x, truth.y) <= ResetConfig().position_tolerance, (truth, result)
     base.close()
