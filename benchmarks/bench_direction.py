@@ -17,8 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.policy import PolicySample, PolicyTrainer, TrainerConfig
-from tests.policy.bandit import OPEN, ROTATE, HeldOutObject, noisy_demos, online_trial, tiny_policy_config
+from agent.policy import PolicyTrainer, TrainerConfig
+from tests.policy.bandit import (
+    OPEN,
+    ROTATE,
+    HeldOutObject,
+    noisy_demos,
+    online_trial,
+    reward_and_tripped_step,
+    tiny_policy_config,
+)
 
 OBJECTS = {
     "knob that pushes": HeldOutObject(
@@ -29,17 +37,6 @@ OBJECTS = {
     ),
 }
 OPTIONS = {"tanh (paper)": (False, 0.0), "heads, 0.1": (True, 0.1), "heads, 0.2": (True, 0.2)}
-
-
-def _reward(obj: HeldOutObject, s: PolicySample) -> tuple[float, int | None]:
-    for i, (kind, param, want_kind, want_sign) in enumerate(
-        zip(s.types, s.params, obj.types, obj.signs, strict=True)
-    ):
-        if kind != want_kind:
-            return 0.0, None
-        if np.sign(param) != want_sign:
-            return -1.0, i + 1
-    return 1.0, None
 
 
 def adapted_success(obj: HeldOutObject, heads: bool, smoothing: float, seed: int) -> float:
@@ -58,7 +55,7 @@ def adapted_success(obj: HeldOutObject, heads: bool, smoothing: float, seed: int
             for _ in range(5):
                 image = obj.image(rng)
                 s = trainer.policy.sample(image)
-                reward, step = _reward(obj, s)
+                reward, step = reward_and_tripped_step(obj, s)
                 trials.append(online_trial(image, s, reward, step))
             trainer.online_update(trials, demos)
         test = np.random.default_rng(2000 + seed)

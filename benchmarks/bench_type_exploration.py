@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.policy import OnlineTrial, PolicySample, PolicyTrainer, TrainerConfig
+from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig
 from tests.policy.bandit import (
     OPEN,
     ROTATE,
@@ -27,6 +27,7 @@ from tests.policy.bandit import (
     HeldOutObject,
     noisy_demos,
     online_trial,
+    reward_and_tripped_step,
     tiny_policy_config,
 )
 
@@ -44,18 +45,8 @@ OPTIONS = {
     "floor 0.5": (0.5, 0.0),
     "smoothing 0.1": (0.0, 0.1),
     "floor 0.5 + smoothing 0.1": (0.5, 0.1),
+    "floor 0.5 + smoothing 0.3": (0.5, 0.3),
 }
-
-
-def _reward(obj: HeldOutObject, s: PolicySample) -> tuple[float, int | None]:
-    for i, (kind, param, want_kind, want_sign) in enumerate(
-        zip(s.types, s.params, obj.types, obj.signs, strict=True)
-    ):
-        if kind != want_kind:
-            return 0.0, None
-        if np.sign(param) != want_sign:
-            return -1.0, i + 1
-    return 1.0, None
 
 
 def adapted_success(obj: HeldOutObject, floor: float, smoothing: float, seed: int) -> tuple[float, int]:
@@ -73,7 +64,7 @@ def adapted_success(obj: HeldOutObject, floor: float, smoothing: float, seed: in
             for _ in range(5):
                 image = obj.image(rng)
                 s = trainer.policy.sample(image, type_floor=floor if widen else 0.0)
-                reward, step = _reward(obj, s)
+                reward, step = reward_and_tripped_step(obj, s)
                 trials.append(online_trial(image, s, reward, step))
             trainer.online_update(earlier_successes + trials, demos)
             earlier_successes += [t for t in trials if t.reward > 0]

@@ -11,6 +11,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
+from typing import TypeVar
 
 import can
 import pytest
@@ -279,6 +280,27 @@ def _await_stale_system(base: RangerBase, max_age_s: float) -> None:
     wait_until(stale, TIMEOUT, "a 0x211 older than state_max_age")
 
 
+T = TypeVar("T")
+
+
+def _once_the_call_waits_the_base_speaks(
+    base: RangerBase, emulator: RangerEmulator, call: Callable[[], T]
+) -> T:
+    """Run `call` on a silent base, which speaks again once the call waits in its grace."""
+
+    def speak_once_waited_on() -> None:
+        # Condition._waiters: the call is blocked in its grace (CPython's own bookkeeping)
+        wait_until(lambda: len(base._changed._waiters) > 0, TIMEOUT, "the call waiting")  # type: ignore[attr-defined]
+        emulator.set_fault("silent", False)
+
+    speaker = threading.Thread(target=speak_once_waited_on)
+    speaker.start()
+    try:
+        return call()
+    finally:
+        speaker.join(TIMEOUT)
+
+
 def test_a_stale_state_is_waited_on_until_the_receive_thread_reads_a_newer_one(
     emulator: RangerEmulator, channel: str
 ) -> None:
@@ -289,18 +311,9 @@ def test_a_stale_state_is_waited_on_until_the_receive_thread_reads_a_newer_one(
     with RangerBase(config) as base:
         emulator.set_fault("silent", True)
         _await_stale_system(base, config.state_max_age)
-
-        def speak_once_waited_on() -> None:
-            # Condition._waiters: the command is blocked in its grace (CPython's own bookkeeping)
-            wait_until(lambda: len(base._changed._waiters) > 0, TIMEOUT, "the command waiting")  # type: ignore[attr-defined]
-            emulator.set_fault("silent", False)
-
-        speaker = threading.Thread(target=speak_once_waited_on)
-        speaker.start()
-        try:
-            sent = base.set_twist(BodyTwist(0.1, 0.0, 0.0))
-        finally:
-            speaker.join(TIMEOUT)
+        sent = _once_the_call_waits_the_base_speaks(
+            base, emulator, lambda: base.set_twist(BodyTwist(0.1, 0.0, 0.0))
+        )
         assert sent.vx > 0.0
         assert base.state().stats.stale_state_waits == 1
 
@@ -313,18 +326,9 @@ def test_a_stale_wheel_odometry_is_waited_on_until_a_newer_0x221_is_read(
         emulator.set_fault("silent", True)
         _await_stale_system(base, config.state_max_age)
         before = base.wheel_odometry()  # the newest 0x221 before the silence
-
-        def speak_once_waited_on() -> None:
-            # Condition._waiters: the read is blocked in its grace (CPython's own bookkeeping)
-            wait_until(lambda: len(base._changed._waiters) > 0, TIMEOUT, "the read waiting")  # type: ignore[attr-defined]
-            emulator.set_fault("silent", False)
-
-        speaker = threading.Thread(target=speak_once_waited_on)
-        speaker.start()
-        try:
-            odom = base.wheel_odometry(max_age_s=0.5)
-        finally:
-            speaker.join(TIMEOUT)
+        odom = _once_the_call_waits_the_base_speaks(
+            base, emulator, lambda: base.wheel_odometry(max_age_s=0.5)
+        )
         assert odom.stamp_ns > before.stamp_ns  # a frame the base sent after it spoke again
 
 

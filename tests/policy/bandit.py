@@ -53,6 +53,20 @@ class HeldOutObject:
         )
 
 
+def reward_and_tripped_step(obj: HeldOutObject, sample: PolicySample) -> tuple[float, int | None]:
+    """The harness's rewards on the bandit: +1 for the right types and signs; a step of the right type
+    and the wrong sign trips (-1, and the 1-based step, as a joint-current trip is credited); 0 for a
+    wrong type before any trip."""
+    for i, (kind, param, want_kind, want_sign) in enumerate(
+        zip(sample.types, sample.params, obj.types, obj.signs, strict=True)
+    ):
+        if kind != want_kind:
+            return 0.0, None
+        if np.sign(param) != want_sign:
+            return -1.0, i + 1
+    return 1.0, None
+
+
 def render(
     category: str, rng: np.random.Generator, *, patch_px: int = 6, brightness: float = 1.0
 ) -> npt.NDArray[np.uint8]:
