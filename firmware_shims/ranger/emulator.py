@@ -393,7 +393,9 @@ class RangerEmulator:
     def _step(self, now: float) -> None:
         s = self._state
         start = self._last_step
-        elapsed = max(0.0, now - start)
+        if now <= start:  # a tick that read its time before a command's step took the lock
+            return
+        elapsed = now - start
         self._last_step = now
         was_tripped = s.watchdog_tripped
         expires_at = s.last_command_at + self.config.watchdog
