@@ -111,3 +111,23 @@ class PrimitiveType(enum.IntEnum):
     UNLOCK = 0  # (0, 0, v_z, v_yaw, 0, 0, 0, 0, 0): press and turn a lever
     ROTATE = 1  # (0, 0, 0, v_yaw, 0, 0, 0, 0, 0): turn a knob
     OPEN = 2  # (0, 0, 0, 0, 0, 0, V_x, 0, 0): drive the base forward or backward
+
+
+class Widening(NamedTuple):
+    """How far one draw reaches beyond the policy's own distribution (the loop's widened search after
+    an iteration without a success, `LoopConfig.type_exploration_floor` and `sign_flip_probability`).
+
+    `type_floor` eps: each step's type from `(1 - eps) pi_phi + eps / K`. `sign_flip` p: each primitive
+    parameter's sign flipped with probability p after it is drawn (push for pull, ccw for cw). Both 0:
+    the policy's own draw.
+    """
+
+    type_floor: float = 0.0
+    sign_flip: float = 0.0
+
+    @property
+    def widens(self) -> bool:
+        return self.type_floor > 0.0 or self.sign_flip > 0.0
+
+
+NO_WIDENING = Widening()

@@ -1,5 +1,6 @@
 """A type BC is sure against, on the synthetic bandit: the loop's widened search over the primitive types
-(`LoopConfig.type_exploration_floor`) with and without BC's label smoothing (`bc_label_smoothing`).
+(`LoopConfig.type_exploration_floor`), with BC's label smoothing (`bc_label_smoothing`) or with the
+other direction too (`LoopConfig.sign_flip_probability`).
 
 The held-out objects look like one category and open only with another's types: a lever-looking
 door that turns like a knob (ROTATE, OPEN), a knob-looking door with a lever (UNLOCK, OPEN). As the
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.policy import OnlineTrial, PolicyTrainer, TrainerConfig
+from agent.types import NO_WIDENING, Widening
 from tests.policy.bandit import (
     OPEN,
     ROTATE,
@@ -39,17 +41,18 @@ OBJECTS = {
         "knob", patch_px=8, brightness=0.8, types=(UNLOCK, OPEN), signs=(1, -1)
     ),
 }
-# option -> (type_exploration_floor, bc_label_smoothing)
+# option -> (the widening after an iteration without a success, bc_label_smoothing)
 OPTIONS = {
-    "paper": (0.0, 0.0),
-    "floor 0.5": (0.5, 0.0),
-    "smoothing 0.1": (0.0, 0.1),
-    "floor 0.5 + smoothing 0.1": (0.5, 0.1),
-    "floor 0.5 + smoothing 0.3": (0.5, 0.3),
+    "paper": (NO_WIDENING, 0.0),
+    "floor 0.5": (Widening(type_floor=0.5), 0.0),
+    "smoothing 0.1": (NO_WIDENING, 0.1),
+    "floor 0.5 + smoothing 0.1": (Widening(type_floor=0.5), 0.1),
+    "floor 0.5 + smoothing 0.3": (Widening(type_floor=0.5), 0.3),
+    "floor 0.5 + sign flip 0.3": (Widening(type_floor=0.5, sign_flip=0.3), 0.0),
 }
 
 
-def adapted_success(obj: HeldOutObject, floor: float, smoothing: float, seed: int) -> tuple[float, int]:
+def adapted_success(obj: HeldOutObject, widening: Widening, smoothing: float, seed: int) -> tuple[float, int]:
     """(greedy success after 5 x 5, successes among the 25 trials)."""
     rng = np.random.default_rng(seed)
     demos = noisy_demos(rng, noise=0.0)
@@ -63,7 +66,7 @@ def adapted_success(obj: HeldOutObject, floor: float, smoothing: float, seed: in
             trials = []
             for _ in range(5):
                 image = obj.image(rng)
-                s = trainer.policy.sample(image, type_floor=floor if widen else 0.0)
+                s = trainer.policy.sample(image, widen=widening if widen else NO_WIDENING)
                 reward, step = reward_and_tripped_step(obj, s)
                 trials.append(online_trial(image, s, reward, step))
             trainer.online_update(earlier_successes + trials, demos)
@@ -78,8 +81,8 @@ def main() -> None:
     seeds = [int(s) for s in os.environ.get("OWMM_TYPE_SEEDS", "0,1,2,3,4,5").split(",")]
     print(f"seeds {seeds}; greedy success after 5 x 5 trials (mean over seeds; per seed: greedy/successes)")
     for name, obj in OBJECTS.items():
-        for option, (floor, smoothing) in OPTIONS.items():
-            per_seed = [adapted_success(obj, floor, smoothing, seed) for seed in seeds]
+        for option, (widening, smoothing) in OPTIONS.items():
+            per_seed = [adapted_success(obj, widening, smoothing, seed) for seed in seeds]
             detail = " ".join(f"{g:.2f}/{n}" for g, n in per_seed)
             print(f"  {name}, {option}: {np.mean([g for g, _ in per_seed]):.2f}  ({detail})", flush=True)
 

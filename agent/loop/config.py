@@ -144,6 +144,11 @@ class LoopConfig:
     # on pi's own log-probabilities of the drawn actions). 0 = the paper's sampling from pi alone.
     # Measured in docs/experiments.md.
     type_exploration_floor: float = bounded(0.0, 0.0, 1.0, "", "a mixture weight: 1 draws types uniformly")
+    # With it, the other direction (issue 19: a push door needs another type and a push at once): in the
+    # same iterations each primitive parameter's sign is flipped with this probability once drawn, and
+    # the update learns from pi's log-density at the flipped action. 0: never. Measured in
+    # docs/experiments.md.
+    sign_flip_probability: float = bounded(0.0, 0.0, 0.5, "", "above 0.5 the flip is the policy's direction")
     # A policy update whose loss, gradients or weights went NaN or inf is always refused: no version
     # is written and the previous one stays current. "skip": the update record says it was refused
     # (and why), the next iteration samples the previous version, and the run goes on. "stop": the run

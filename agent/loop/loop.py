@@ -54,7 +54,7 @@ from agent.trials.record import (
     success_per_iteration,
 )
 from agent.trials.store import RunManifest, RunState, TrialStore, UpdateRecord
-from agent.types import Pose2D
+from agent.types import NO_WIDENING, Pose2D, Widening
 
 log = logging.getLogger(__name__)
 
@@ -376,15 +376,15 @@ class AdaptationLoop:
             run_dir=self.run_dir, run_id=store.manifest.run_id, trial_index=index, stamp_ns=started_ns
         )
 
-        type_floor = self._type_floor(store, iteration)
+        widen = self._widening(store, iteration)
 
         def sample(frame: RGBDFrame) -> SampledAction:
             rng = policy_rng(self.config.seed, index)
-            action = self.policy.sample(frame.rgb, frame.depth_m, rng, type_floor=type_floor)
-            if type_floor > 0.0:
+            action = self.policy.sample(frame.rgb, frame.depth_m, rng, widen=widen)
+            if widen.widens:
                 notes.append(
-                    f"types drawn with the exploration floor {type_floor:g}: no trial of the iteration "
-                    "before earned a success"
+                    f"drawn widened (types with the exploration floor {widen.type_floor:g}, signs flipped "
+                    f"with probability {widen.sign_flip:g}): no trial of the iteration before succeeded"
                 )
             if action.policy_version != state.policy_version:
                 raise DataError(
@@ -609,15 +609,17 @@ class AdaptationLoop:
             f"{version} stays current: {reason}"
         )
 
-    def _type_floor(self, store: TrialStore, iteration: int) -> float:
-        """`type_exploration_floor` if no trial of the iteration before `iteration` earned R > 0, else 0
-        (read from the durable records, so a resumed run draws as the first try would have)."""
-        floor = self.config.type_exploration_floor
-        if floor == 0.0 or iteration == 0:
-            return 0.0
-        per = self.config.rollouts_per_iteration
+    def _widening(self, store: TrialStore, iteration: int) -> Widening:
+        """The configured widening (`type_exploration_floor`, `sign_flip_probability`) if no trial of the
+        iteration before `iteration` earned R > 0, else none (read from the durable records, so a
+        resumed run draws as the first try would have)."""
+        cfg = self.config
+        configured = Widening(cfg.type_exploration_floor, cfg.sign_flip_probability)
+        if not configured.widens or iteration == 0:
+            return NO_WIDENING
+        per = cfg.rollouts_per_iteration
         previous = range((iteration - 1) * per, iteration * per)
-        return 0.0 if any((store.summary(i).reward or 0) > 0 for i in previous) else floor
+        return NO_WIDENING if any((store.summary(i).reward or 0) > 0 for i in previous) else configured
 
     def _update_batch(self, store: TrialStore, iteration: int) -> tuple[int, ...]:
         """The trial indices the update after `iteration` learns from (`LoopConfig.update_batch`)."""

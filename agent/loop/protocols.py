@@ -39,7 +39,7 @@ from agent.camera.interface import RGBDFrame
 from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import ClosePlan, PhaseTiming, ResetReport, SampledAction, TrialRecord
-from agent.types import GraspTarget, Pose2D, Vec3
+from agent.types import NO_WIDENING, GraspTarget, Pose2D, Vec3, Widening
 
 
 class SamplingPolicy(Protocol):
@@ -54,11 +54,10 @@ class SamplingPolicy(Protocol):
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
         *,
-        type_floor: float = 0.0,
+        widen: Widening = NO_WIDENING,
     ) -> SampledAction:
-        """A draw given I_s. `type_floor` eps > 0: each step's type from `(1 - eps) pi + eps / K`, the
-        loop's widened search after an iteration without a success; a policy with no distribution over
-        the types (a replay) ignores it."""
+        """A draw given I_s; `widen` reaches beyond the policy's own distribution (`Widening`: the loop's
+        search after an iteration without a success). A policy that replays (no distribution) ignores it."""
         ...
 
 

@@ -46,6 +46,17 @@ def floored_categorical_sample(
     return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
 
 
+def sign_flipped(values: torch.Tensor, probability: float, generator: torch.Generator | None) -> torch.Tensor:
+    """`values` with each element's sign flipped with `probability` (independently); the widened
+    search's other direction. A probability of 0 draws nothing and returns `values`."""
+    if not 0.0 <= probability <= 1.0:
+        raise ValueError(f"probability = {probability}: expected in [0, 1]")
+    if probability == 0.0:
+        return values
+    draw = torch.rand(values.shape, generator=generator, dtype=values.dtype, device=values.device)
+    return torch.where(draw < probability, -values, values)
+
+
 def categorical_entropy(logits: torch.Tensor) -> torch.Tensor:
     """`H = -sum_i sum_k p_ik log p_ik` summed over steps; (B, N, K) -> (B,)."""
     log_p = F.log_softmax(logits, dim=-1)

@@ -34,7 +34,7 @@ from agent.primitives.config import PrimitiveConfig
 from agent.primitives.executor import PrimitiveExecutor
 from agent.robot import Robot
 from agent.trials.record import PhaseTiming, SampledAction, step_phase
-from agent.types import PrimitiveType
+from agent.types import NO_WIDENING, PrimitiveType, Widening
 
 log = logging.getLogger(__name__)
 
@@ -207,10 +207,10 @@ class KNNPolicy:
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
         *,
-        type_floor: float = 0.0,
+        widen: Widening = NO_WIDENING,
     ) -> SampledAction:
-        """The replay is deterministic: the same as `act_greedy` (`rng` and `type_floor` are not used:
-        a replayed demonstration has no distribution over the types to widen)."""
+        """The replay is deterministic: the same as `act_greedy` (`rng` and `widen` are not used: a
+        replayed demonstration has no distribution to widen)."""
         return self.act_greedy(image_rgb, image_depth_m)
 
 

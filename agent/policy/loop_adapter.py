@@ -16,6 +16,7 @@ from agent.policy.dataset import OnlineTrial, at_policy_resolution
 from agent.policy.policy import PolicySample
 from agent.policy.trainer import PolicyTrainer
 from agent.trials.record import SampledAction, TrialRecord
+from agent.types import NO_WIDENING, Widening
 
 if TYPE_CHECKING:
     from agent.loop.protocols import Policy as LoopProtocol
@@ -42,10 +43,10 @@ class LoopPolicy:
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
         *,
-        type_floor: float = 0.0,
+        widen: Widening = NO_WIDENING,
     ) -> SampledAction:
         seed = int(rng.integers(0, 2**63 - 1))
-        s = self.trainer.policy.sample(image_rgb, image_depth_m, seed=seed, type_floor=type_floor)
+        s = self.trainer.policy.sample(image_rgb, image_depth_m, seed=seed, widen=widen)
         return _action(s)
 
     def act_greedy(

@@ -17,13 +17,14 @@ from agent.policy.distributions import (
     categorical_log_prob_terms,
     categorical_sample,
     floored_categorical_sample,
+    sign_flipped,
     signed_log_prob_terms,
     signed_sample,
     squashed_log_prob_terms,
     squashed_sample,
 )
 from agent.policy.networks import PolicyNetwork, load_pretrained_encoder
-from agent.types import PrimitiveType
+from agent.types import NO_WIDENING, PrimitiveType, Widening
 
 log = logging.getLogger(__name__)
 
@@ -102,19 +103,19 @@ class Policy:
         image_depth_m: npt.NDArray[np.float32] | None = None,
         *,
         seed: int | None = None,
-        type_floor: float = 0.0,
+        widen: Widening = NO_WIDENING,
     ) -> PolicySample:
         """Sample `C ~ pi_phi(. | I)`, then `(g, c) ~ pi_theta(. | I, C)`. `seed` makes this one draw
         reproducible (e.g. per trial, for a resumed run); without it the policy's own stream is used.
 
-        `type_floor` eps > 0 draws each step's type from `(1 - eps) pi_phi + eps / K` instead (a widened
-        search, `LoopConfig.type_exploration_floor`); the log-probabilities returned stay pi's, the
-        policy's own, at the drawn action."""
+        `widen` reaches beyond pi (the loop's widened search, `Widening`): each step's type from
+        `(1 - eps) pi_phi + eps / K`, and each parameter's sign flipped with probability p once drawn.
+        The log-probabilities returned stay pi's, the policy's own, at the action drawn."""
         generator = self._generator if seed is None else torch.Generator().manual_seed(seed)
         features = self._features(image_rgb, image_depth_m)
         logits = self.network.type_logits(features).cpu()
-        if type_floor > 0.0:
-            types = floored_categorical_sample(logits, type_floor, generator)
+        if widen.type_floor > 0.0:
+            types = floored_categorical_sample(logits, widen.type_floor, generator)
         else:  # the paper's draw, kept apart so that seeded runs without a floor stay as they were
             types = categorical_sample(logits, generator)
         mean, log_std, sign_logit = self.network.action_distribution(features, types.to(self.device))
@@ -124,6 +125,9 @@ class Policy:
             params = signed_sample(mean[:, 3:], log_std[:, 3:], sign_logit.cpu(), generator)
             actions = torch.cat([actions[:, :3], params], dim=1)
             sign_logit = sign_logit.cpu()
+        if widen.sign_flip > 0.0:  # the grasp offset refines a point: only the primitives' directions
+            params = sign_flipped(actions[:, 3:], widen.sign_flip, generator)
+            actions = torch.cat([actions[:, :3], params], dim=1)
         log_prob_continuous = self._continuous_log_prob_terms(actions, mean, log_std, sign_logit).sum(dim=-1)
         log_prob_types = categorical_log_prob(logits, types)
         return self._result(types, actions, log_prob_types, log_prob_continuous)

@@ -37,7 +37,17 @@ from agent.safety import JointCurrents, SafetyMonitor
 from agent.storage import atomic_write_bytes
 from agent.trials import ResetReport, SampledAction, TrialRecord, TrialStore
 from agent.trials.record import ClosePlan
-from agent.types import BodyTwist, GraspTarget, Pose2D, Pose3D, PrimitiveType, Twist3D, Vec3
+from agent.types import (
+    NO_WIDENING,
+    BodyTwist,
+    GraspTarget,
+    Pose2D,
+    Pose3D,
+    PrimitiveType,
+    Twist3D,
+    Vec3,
+    Widening,
+)
 
 THRESHOLDS_A = (5.0,) * 6
 
@@ -189,7 +199,7 @@ class ScriptedPolicy:
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
         *,
-        type_floor: float = 0.0,
+        widen: Widening = NO_WIDENING,
     ) -> SampledAction:
         action = self.actions[self.samples % len(self.actions)]
         self.samples += 1
@@ -220,7 +230,7 @@ class FakePolicy:
         self.block_update: int | None = None  # print BLOCKED and hang in this update (crash tests)
         self.block_after_save: int | None = None
         self.refuse_updates = 0  # the next this many updates raise NonFiniteUpdateError
-        self.type_floors: list[float] = []  # the exploration floor each draw was asked for
+        self.widenings: list[Widening] = []  # how far each draw was asked to reach beyond pi
 
     @property
     def version(self) -> int:
@@ -232,9 +242,9 @@ class FakePolicy:
         image_depth_m: npt.NDArray[np.float32] | None,
         rng: np.random.Generator,
         *,
-        type_floor: float = 0.0,
+        widen: Widening = NO_WIDENING,
     ) -> SampledAction:
-        self.type_floors.append(type_floor)
+        self.widenings.append(widen)
         c = float(np.clip(rng.normal(self.bias, 0.4), -1.0, 1.0))
         log_p = -0.5 * ((c - self.bias) / 0.4) ** 2 - math.log(0.4 * math.sqrt(2 * math.pi))
         return SampledAction(
@@ -409,6 +419,7 @@ class Rig:
         update_batch: UpdateBatch = "iteration",
         on_non_finite_update: NonFiniteAction = "skip",
         type_exploration_floor: float = 0.0,
+        sign_flip_probability: float = 0.0,
     ) -> None:
         self.world = world or World()
         self.robot = make_robot(self.world)
@@ -442,6 +453,7 @@ class Rig:
                 update_batch=update_batch,
                 on_non_finite_update=on_non_finite_update,
                 type_exploration_floor=type_exploration_floor,
+                sign_flip_probability=sign_flip_probability,
             ),
             on_progress=self.progress.append,
         )

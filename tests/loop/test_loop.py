@@ -11,7 +11,7 @@ from agent.errors import DataError, DeviceError
 from agent.loop import LoopConfig, LoopError, PerturbationConfig, PrivilegedGraspTargets, start_pose_for
 from agent.safety import SafetyEvent
 from agent.trials import ResetReport
-from agent.types import Pose2D
+from agent.types import NO_WIDENING, Pose2D, Widening
 from tests.loop.fakes import FakeArm, FakeBase, Rig, make_robot
 
 pytestmark = pytest.mark.unit
@@ -47,24 +47,35 @@ def test_with_the_successes_batch_each_update_adds_every_earlier_success(tmp_pat
     assert [u.trial_indices for u in rig.store.updates()] == rig.policy.updates
 
 
-def test_the_type_floor_widens_only_the_iteration_after_one_without_a_success(tmp_path: Path) -> None:
-    rig = Rig(tmp_path / "run", iterations=4, rollouts=2, reward="terminal", type_exploration_floor=0.4)
+def test_the_search_widens_only_the_iteration_after_one_without_a_success(tmp_path: Path) -> None:
+    rig = Rig(
+        tmp_path / "run",
+        iterations=4,
+        rollouts=2,
+        reward="terminal",
+        type_exploration_floor=0.4,
+        sign_flip_probability=0.2,
+    )
     rig.answers.write("0\n-1\n1\n0\n0\n0\n0\n0\n")
     rig.answers.seek(0)
     rig.loop.run()
     assert [s.reward for s in rig.store.summaries()] == [0, -1, 1, 0, 0, 0, 0, 0]
     # iteration 0 is BC's own; 1 follows zeros and a trip; 2 follows a success; 3 follows zeros again
-    assert rig.policy.type_floors == [0.0, 0.0, 0.4, 0.4, 0.0, 0.0, 0.4, 0.4]
-    noted = ["exploration floor 0.4" in " ".join(r.notes) for r in rig.store.load_trials(range(8))]
-    assert noted == [f > 0 for f in rig.policy.type_floors]
+    wide = Widening(0.4, 0.2)
+    assert rig.policy.widenings == [NO_WIDENING] * 2 + [wide] * 2 + [NO_WIDENING] * 2 + [wide] * 2
+    noted = [
+        "exploration floor 0.4, signs flipped with probability 0.2" in " ".join(r.notes)
+        for r in rig.store.load_trials(range(8))
+    ]
+    assert noted == [w.widens for w in rig.policy.widenings]
 
 
-def test_without_a_type_floor_every_draw_is_the_policys_own(tmp_path: Path) -> None:
+def test_without_a_widening_every_draw_is_the_policys_own(tmp_path: Path) -> None:
     rig = Rig(tmp_path / "run", iterations=2, rollouts=2, reward="terminal")
     rig.answers.write("0\n0\n0\n0\n")
     rig.answers.seek(0)
     rig.loop.run()
-    assert rig.policy.type_floors == [0.0] * 4
+    assert rig.policy.widenings == [NO_WIDENING] * 4
 
 
 def test_the_update_batch_is_validated_on_construction() -> None:

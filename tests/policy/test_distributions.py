@@ -13,6 +13,7 @@ from agent.policy.distributions import (
     categorical_log_prob_terms,
     clipped_atanh,
     floored_categorical_sample,
+    sign_flipped,
     squashed_log_prob,
     squashed_log_prob_terms,
     squashed_sample,
@@ -125,3 +126,13 @@ def test_a_floor_of_zero_draws_as_the_categorical_and_a_bad_floor_is_refused() -
     assert shares.tolist() == pytest.approx(torch.softmax(logits[0, 0], -1).tolist(), abs=0.01)
     with pytest.raises(ValueError, match="floor"):
         floored_categorical_sample(logits, 1.5, None)
+
+
+def test_a_sign_flip_keeps_magnitudes_and_flips_about_its_share() -> None:
+    values = torch.linspace(0.1, 0.9, 9).repeat(2000, 1)
+    flipped = sign_flipped(values, 0.25, torch.Generator().manual_seed(2))
+    assert torch.equal(flipped.abs(), values)
+    assert float((flipped < 0).double().mean()) == pytest.approx(0.25, abs=0.01)
+    assert sign_flipped(values, 0.0, None) is values
+    with pytest.raises(ValueError, match="probability"):
+        sign_flipped(values, 1.5, None)

@@ -1,4 +1,4 @@
-"""The loop's widened search over the types (`Policy.sample(type_floor=...)`) on a policy that is sure."""
+"""The loop's widened search (`Policy.sample(widen=...)`) on a policy that is sure of its types."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from agent.policy import Policy
-from agent.types import PrimitiveType
+from agent.types import NO_WIDENING, PrimitiveType, Widening
 from tests.policy.bandit import render, tiny_policy_config
 
 pytestmark = pytest.mark.unit
@@ -32,12 +32,14 @@ IMAGE = render("drawer", np.random.default_rng(3))
 
 
 def _first_types(policy: Policy, floor: float, draws: int) -> Counter[PrimitiveType]:
-    return Counter(policy.sample(IMAGE, seed=k, type_floor=floor).types[0] for k in range(draws))
+    return Counter(
+        policy.sample(IMAGE, seed=k, widen=Widening(type_floor=floor)).types[0] for k in range(draws)
+    )
 
 
 def test_a_floor_of_zero_is_the_policys_own_draw(sure_policy: Policy) -> None:
     for k in range(20):
-        assert sure_policy.sample(IMAGE, seed=k, type_floor=0.0) == sure_policy.sample(IMAGE, seed=k)
+        assert sure_policy.sample(IMAGE, seed=k, widen=NO_WIDENING) == sure_policy.sample(IMAGE, seed=k)
 
 
 def test_the_floor_draws_the_types_the_policy_is_sure_against(sure_policy: Policy) -> None:
@@ -49,10 +51,22 @@ def test_the_floor_draws_the_types_the_policy_is_sure_against(sure_policy: Polic
 
 
 def test_the_log_probabilities_are_the_policys_not_the_floors(sure_policy: Policy) -> None:
-    draws = [sure_policy.sample(IMAGE, seed=k, type_floor=0.9) for k in range(40)]
+    draws = [sure_policy.sample(IMAGE, seed=k, widen=Widening(type_floor=0.9)) for k in range(40)]
     rare = [s.log_prob_types for s in draws if s.types[0] != PrimitiveType.OPEN]
     assert rare
     # pi puts 1 / (e^8 + 2) on each: about -8 nats, where the floor's q gives at least log 0.3
     assert max(rare) < -7.0
-    again = [sure_policy.sample(IMAGE, seed=k, type_floor=0.9) for k in range(40)]
+    again = [sure_policy.sample(IMAGE, seed=k, widen=Widening(type_floor=0.9)) for k in range(40)]
     assert again == draws  # seeded: a resumed run draws the same
+
+
+def test_a_sign_flip_reverses_the_primitives_directions_and_never_the_grasp(sure_policy: Policy) -> None:
+    flips, draws = 0, 200
+    for k in range(draws):
+        own = sure_policy.sample(IMAGE, seed=k)
+        wide = sure_policy.sample(IMAGE, seed=k, widen=Widening(sign_flip=0.3))
+        assert wide.types == own.types
+        assert wide.grasp_offset == own.grasp_offset
+        assert [abs(p) for p in wide.params] == [abs(p) for p in own.params]
+        flips += sum(a != b for a, b in zip(wide.params, own.params, strict=True))
+    assert 0.2 * 2 * draws <= flips <= 0.4 * 2 * draws  # 0.3 of the 400 parameters, about 120
