@@ -596,18 +596,17 @@ class RangerBase(MobileBase):
         )
 
     def system_state(self, max_age_s: float | None = None) -> Stamped[rc.SystemState]:
-        return self._fresh(self.state().system, max_age_s, "0x211 system state")
+        return self._fresh(self._awaited("system", max_age_s), max_age_s, "0x211 system state")
 
     def motion_mode(self, max_age_s: float | None = None) -> Stamped[rc.MotionModeState]:
-        return self._fresh(self.state().motion_mode, max_age_s, "0x291 motion mode")
+        return self._fresh(self._awaited("motion_mode", max_age_s), max_age_s, "0x291 motion mode")
 
     def odometer(self, max_age_s: float | None = None) -> Odometer:
         """The 0x311 odometers since `open()` (int32 wrap handled)."""
         self._require_open()
+        frame = self._fresh(self._awaited("odometers", max_age_s), max_age_s, "0x311 odometry")
         with self._lock:
-            frame = self._fields.get("odometers")
             origin = self._odometer_origin
-        frame = self._fresh(frame, max_age_s, "0x311 odometry")
         assert origin is not None  # set with the first frame
         return Odometer(
             stamp_ns=frame.stamp_ns,
@@ -821,6 +820,21 @@ class RangerBase(MobileBase):
                         f"newest {name} is {age_s:.3f} s old (max {cfg.state_max_age} s; waited"
                         f" {cfg.stale_state_grace} s for a newer one)"
                     )
+                self._changed.wait(min(0.05, left))
+
+    def _awaited(self, field: str, max_age_s: float | None) -> Any:
+        """The newest decoded `field`; with `max_age_s`, one older than that is waited on for up to
+        `stale_state_grace` of wall time first (the receive thread may not have run yet after a stall
+        of the whole process). The caller's `_fresh` then refuses what is still stale."""
+        deadline = time.monotonic() + self.config.stale_state_grace
+        with self._changed:
+            while True:
+                item = self._fields.get(field)
+                left = deadline - time.monotonic()
+                if max_age_s is None or left <= 0.0:
+                    return item
+                if item is not None and (self.clock.now_ns() - item.stamp_ns) * 1e-9 <= max_age_s:
+                    return item
                 self._changed.wait(min(0.05, left))
 
     def _fresh(self, item: Stamped[T] | None, max_age_s: float | None, name: str) -> Stamped[T]:

@@ -68,7 +68,9 @@ def _arm_still(xarm: MockProcess) -> bool:
 
 
 class MotionRecorder:
-    """Every 0x111 motion command on the bus, with its receive time, from a listener of our own."""
+    """Every 0x111 motion command on the bus, with the kernel's receive stamp (wall clock, `time.time()`),
+    from a listener of our own. The kernel's stamp, not the time this thread read it: on a loaded guest
+    the listener reads a backlog late, and frames sent before a stop would look sent after it."""
 
     def __init__(self, channel: str) -> None:
         self._bus = can.Bus(
@@ -85,7 +87,7 @@ class MotionRecorder:
             msg = self._bus.recv(timeout=0.2)
             if msg is not None and msg.arbitration_id == 0x111:
                 with self._lock:
-                    self.frames.append((time.monotonic(), read_motion_command(bytes(msg.data))))
+                    self.frames.append((msg.timestamp, read_motion_command(bytes(msg.data))))
 
     def since(self, t: float) -> list[HostMotion]:
         with self._lock:
@@ -230,7 +232,7 @@ def test_current_trip_makes_the_base_stream_zeros(
     wait_until(lambda: _base_still(ranger), WAIT_S, "the emulated base to stop after the trip")
     with pytest.raises(SafetyTripError):
         robot.base.set_twist(BodyTwist(BASE_SPEED, 0.0, 0.0))
-    watched_from = time.monotonic()
+    watched_from = time.time()  # the clock of the kernel's receive stamps
     wait_until(lambda: len(motion_frames.since(watched_from)) >= 10, WAIT_S, "ten more 0x111 frames")
     after = motion_frames.since(watched_from)
     assert all(_is_zero(m) for m in after), (
