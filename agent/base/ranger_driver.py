@@ -738,17 +738,15 @@ class RangerBase(MobileBase):
         """The newest dead-reckoned pose. With `max_age_s`, a 0x221 older than that is waited on for
         up to `stale_state_grace` of wall time (the receive thread may not have run yet after a stall
         of the whole process) before `StaleDataError`."""
-        deadline = time.monotonic() + self.config.stale_state_grace
         with self._changed:
-            while True:
-                last = self._last_motion
-                if last is None:
-                    raise StaleDataError("no 0x221 motion state received yet")
-                age_s = (self.clock.now_ns() - last[0]) * 1e-9
-                left = deadline - time.monotonic()
-                if max_age_s is None or age_s <= max_age_s or left <= 0.0:
-                    break
-                self._changed.wait(min(0.05, left))
+            if self._last_motion is None:
+                raise StaleDataError("no 0x221 motion state received yet")
+            if max_age_s is not None:
+                self._wait_until_fresh(
+                    lambda: None if self._last_motion is None else self._last_motion[0], max_age_s
+                )
+            last = self._last_motion
+            assert last is not None  # never cleared once set
             pose = self._pose
             corrections = self._stats["odometer_corrections"]
         stamp_ns, twist = last
@@ -802,40 +800,46 @@ class RangerBase(MobileBase):
         except StaleDataError:
             if item is None or cfg.stale_state_grace <= 0.0:
                 raise
-        # Wall time, not the driver's clock: this waits on the receive thread's scheduling.
-        deadline = time.monotonic() + cfg.stale_state_grace
         with self._changed:
             # Stale is stale: the stream sends zero while it waits, as it would on a refusal.
             self._target = ZERO_BODY_TWIST
             self._target_ns = self.clock.now_ns()
-            while True:
-                newest: Stamped[rc.SystemState] | None = self._fields.get("system")
-                age_s = (self.clock.now_ns() - newest.stamp_ns) * 1e-9 if newest is not None else math.inf
-                if newest is not None and age_s <= cfg.state_max_age:
-                    self._stats["stale_state_waits"] += 1
-                    return newest
-                left = deadline - time.monotonic()
-                if left <= 0.0:
-                    raise StaleDataError(
-                        f"newest {name} is {age_s:.3f} s old (max {cfg.state_max_age} s; waited"
-                        f" {cfg.stale_state_grace} s for a newer one)"
-                    )
-                self._changed.wait(min(0.05, left))
+            fresh = self._wait_until_fresh(lambda: self._field_stamp_ns("system"), cfg.state_max_age)
+            newest: Stamped[rc.SystemState] | None = self._fields.get("system")
+            if fresh and newest is not None:
+                self._stats["stale_state_waits"] += 1
+                return newest
+            age_s = (self.clock.now_ns() - newest.stamp_ns) * 1e-9 if newest is not None else math.inf
+            raise StaleDataError(
+                f"newest {name} is {age_s:.3f} s old (max {cfg.state_max_age} s; waited"
+                f" {cfg.stale_state_grace} s for a newer one)"
+            )
 
     def _awaited(self, field: str, max_age_s: float | None) -> Any:
-        """The newest decoded `field`; with `max_age_s`, one older than that is waited on for up to
-        `stale_state_grace` of wall time first (the receive thread may not have run yet after a stall
-        of the whole process). The caller's `_fresh` then refuses what is still stale."""
-        deadline = time.monotonic() + self.config.stale_state_grace
+        """The newest decoded `field`; with `max_age_s`, one older than that is waited on first
+        (`_wait_until_fresh`). The caller's `_fresh` then refuses what is still stale."""
         with self._changed:
-            while True:
-                item = self._fields.get(field)
-                left = deadline - time.monotonic()
-                if max_age_s is None or left <= 0.0:
-                    return item
-                if item is not None and (self.clock.now_ns() - item.stamp_ns) * 1e-9 <= max_age_s:
-                    return item
-                self._changed.wait(min(0.05, left))
+            if max_age_s is not None:
+                self._wait_until_fresh(lambda: self._field_stamp_ns(field), max_age_s)
+            return self._fields.get(field)
+
+    def _field_stamp_ns(self, field: str) -> int | None:
+        item = self._fields.get(field)
+        return None if item is None else int(item.stamp_ns)
+
+    def _wait_until_fresh(self, stamp_ns: Callable[[], int | None], max_age_s: float) -> bool:
+        """Under `_changed`: wait up to `stale_state_grace` of wall time for `stamp_ns()` to be within
+        `max_age_s` of now (the receive thread may not have run yet after a stall of the whole process);
+        whether it is. Wall time, not the driver's clock: this waits on the receive thread's scheduling."""
+        deadline = time.monotonic() + self.config.stale_state_grace
+        while True:
+            stamp = stamp_ns()
+            if stamp is not None and (self.clock.now_ns() - stamp) * 1e-9 <= max_age_s:
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return False
+            self._changed.wait(min(0.05, left))
 
     def _fresh(self, item: Stamped[T] | None, max_age_s: float | None, name: str) -> Stamped[T]:
         if item is None:
