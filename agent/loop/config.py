@@ -96,6 +96,14 @@ class LoopConfig:
     # in its hold-open zone, and the next start frames showed no closed door to grasp.
     close_after_trip: bool = True
     close_after_lost_trial: bool = True  # a trial cut off by a crash may have left the object open
+    # A trial that earned no success and tripped nothing can still leave the object ajar: a drawer
+    # pulled short of its success travel, a leaf turned short of open (issue 19: claim seed 111's
+    # drawer, pulled out and left so, refused every later start frame and stopped the run). After such a
+    # trial whose hook ended at least `ajar_hook_travel_m` from where it grasped, the loop asks whether
+    # the object reads closed (sim: its joint state; robot: the reward source's "is it closed?", one
+    # press of the button) and closes it when not.
+    close_when_ajar: bool = True
+    ajar_hook_travel_m: float = bounded(0.03, 0.0, 1.0, "m", "a hook that stayed put moved nothing")
     close_routine: CloseRoutine = "scripted"
     # Times the operator is asked to close the object by hand (and confirm) when the scripted close left
     # it open, before the run stops (`ObjectLeftOpenError`, exit 2).

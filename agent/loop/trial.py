@@ -198,8 +198,11 @@ class TrialSteps:
             )
         self.answered("opened", outcome)
         close: CloseReport | None = None
-        # A success is open; a trip may have left the object open or not: it is asked first.
-        if self.should_close(outcome.value, tripped=bool(events)) and (
+        # A success is open; a trip, or a hook that moved, may have left it open or not: it is asked first.
+        ajar = not events and self.may_be_ajar(outcome.value, plan)
+        if ajar:
+            notes.append("the hook moved the handle without a success: asked whether the object reads closed")
+        if (self.should_close(outcome.value, tripped=bool(events)) or ajar) and (
             outcome.value == 1 or not self.object_closed(index)
         ):
             with timed(timings, CLOSE_PHASE, clock.now_ns):
@@ -221,6 +224,14 @@ class TrialSteps:
         """Whether the object may be open after a trial: it opened (+1), or a trip cut the trial short."""
         cfg = self.config
         return (cfg.close_on_success and reward == 1) or (cfg.close_after_trip and tripped)
+
+    def may_be_ajar(self, reward: int | None, plan: ClosePlan | None) -> bool:
+        """Whether a trial without a success may have left the object ajar: its hook ended at least
+        `ajar_hook_travel_m` (horizontally) from where it grasped the handle."""
+        cfg = self.config
+        if not cfg.close_when_ajar or reward == 1 or plan is None or plan.hook_released is None:
+            return False
+        return math.dist(plan.hook_closed[:2], plan.hook_released[:2]) >= cfg.ajar_hook_travel_m
 
     # ---- the close
 

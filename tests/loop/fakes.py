@@ -60,6 +60,7 @@ class World:
         self.open_threshold = open_threshold
         self.state_file = state_file
         self._is_open = bool(state_file and state_file.exists() and json.loads(state_file.read_text()))
+        self.ajar = False  # moved off shut but short of open: no success, and not closed either
         self.base_pose = Pose2D(0.0, 0.0, 0.0)
 
     @property
@@ -155,7 +156,7 @@ class FakeSim:
         return self.world.is_open
 
     def object_closed(self) -> bool:
-        return not self.world.is_open
+        return not (self.world.is_open or self.world.ajar)
 
     def privileged_grasp_target(self) -> GraspTarget:
         return GraspTarget((0.7, 0.0, 0.95), (-1.0, 0.0, 0.0), "privileged")
@@ -163,7 +164,7 @@ class FakeSim:
     def close_object(self) -> None:
         """The simulated operator's hands (or `close_routine = "sim_reset"`)."""
         self.closes += 1
-        self.world.is_open = False
+        self.world.is_open = self.world.ajar = False
 
 
 def make_robot(world: World | None = None) -> Robot:
@@ -301,6 +302,8 @@ class FakeExecutor:
         self.look_asides = 0
         self.closes = 0
         self.failing_closes: set[int] = set()  # scripted closes (0-based) that leave the object open
+        self.ajar_on_calls: set[int] = set()  # executions that leave the object ajar, short of open
+        self.hook_travel_m = 0.0  # how far back from where it grasped the hook ends each execution
         self.close_plans: list[ClosePlan] = []
 
     def execute(self, robot: Robot, action: SampledAction, target: GraspTarget) -> ExecutionResult:
@@ -322,7 +325,12 @@ class FakeExecutor:
         robot.base.stop()
         if action.params[0] > self.world.open_threshold:
             self.world.is_open = True
-        return ExecutionResult(notes=(f"fake execution {call}",), hook_at_grasp=(0.7, 0.0, 0.95))
+        elif call in self.ajar_on_calls:
+            self.world.ajar = True
+        released = None if not self.hook_travel_m else (0.7 - self.hook_travel_m, 0.0, 0.95)
+        return ExecutionResult(
+            notes=(f"fake execution {call}",), hook_at_grasp=(0.7, 0.0, 0.95), hook_at_release=released
+        )
 
     def release(self, robot: Robot) -> None:
         self.releases += 1
@@ -360,7 +368,7 @@ class FakeExecutor:
         robot.base.stop()
         if call in self.failing_closes:
             return "the fake close slipped off the handle"
-        self.world.is_open = False
+        self.world.is_open = self.world.ajar = False
         return None
 
 

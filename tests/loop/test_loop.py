@@ -144,6 +144,33 @@ def test_the_close_routine_also_runs_after_a_trip_unless_configured_off(
     assert rig.sim.closes == (1 if close_after_trip else 0)
 
 
+@pytest.mark.parametrize(
+    ("hook_travel_m", "leaves_it_ajar", "closes_the_misses"),
+    [(0.1, True, True), (0.1, False, False), (0.0, True, False)],
+)
+def test_a_miss_whose_hook_moved_is_asked_whether_closed_and_closed_when_ajar(
+    tmp_path: Path, hook_travel_m: float, leaves_it_ajar: bool, closes_the_misses: bool
+) -> None:
+    # Issue 19: a pull short of the success travel left a drawer ajar, and every later start frame was
+    # refused. A hook that moved asks whether the object reads closed; a hook that stayed put asks nothing.
+    rig = Rig(tmp_path / "run")
+    rig.executor.hook_travel_m = hook_travel_m
+    rig.executor.ajar_on_calls = set(range(6)) if leaves_it_ajar else set()
+    rig.loop.run()
+    records = rig.store.load_trials(rig.store.trial_indices())
+    misses = [r for r in records if r.reward == 0]
+    successes = [r for r in records if r.reward == 1]
+    assert misses
+    assert successes
+    assert all(r.close is not None and r.close.method == "scripted" for r in successes)
+    closed = [r.close is not None and r.close.method == "scripted" for r in misses]
+    assert closed == [closes_the_misses] * len(misses)
+    asked = [any("asked whether the object reads closed" in n for n in r.notes) for r in misses]
+    assert asked == [hook_travel_m > 0.0] * len(misses)
+    assert rig.executor.closes == len(successes) + (len(misses) if closes_the_misses else 0)
+    assert rig.world.ajar == (leaves_it_ajar and not closes_the_misses)
+
+
 def test_each_trial_starts_at_its_seeded_perturbed_pose(rig: Rig) -> None:
     rig.loop.run()
     nominal = rig.store.manifest.nominal_start_pose
