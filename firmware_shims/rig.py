@@ -9,14 +9,12 @@ them. Benchmarks and the fixture recorder use this; the e2e tier has its own pyt
 from __future__ import annotations
 
 import contextlib
-import json
 import os
-import subprocess
-import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from firmware_shims.ranger.process import EmulatorProcess
 from firmware_shims.xarm.process import MockProcess, start_mock
 
 MULTICAST_GROUP = "239.74.163.2"  # python-can's default IPv4 group for udp_multicast
@@ -38,7 +36,7 @@ class RunningShims:
     """The two shim processes of a `ShimRig`; the mock's control client is `xarm.control`."""
 
     rig: ShimRig
-    ranger: subprocess.Popen[str]
+    ranger: EmulatorProcess
     xarm: MockProcess
 
 
@@ -57,36 +55,17 @@ def why_shims_cannot_run(rig: ShimRig) -> str | None:
 @contextlib.contextmanager
 def running_shims(rig: ShimRig, *, cwd: Path | None = None) -> Iterator[RunningShims]:
     """Start the Ranger emulator, then the xArm mock; stop both on exit (the emulator by its control)."""
-    ranger = subprocess.Popen(
-        [sys.executable, "-m", "firmware_shims.ranger", "--interface", rig.can_interface,
-         "--channel", rig.can_channel, "--control", "stdin", *rig.emulator_args],
-        cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    ranger = EmulatorProcess.start(
+        ["--interface", rig.can_interface, "--channel", rig.can_channel, *rig.emulator_args], cwd=cwd
+    )
     mock: MockProcess | None = None
     try:
-        assert ranger.stdout is not None
-        ready = json.loads(ranger.stdout.readline() or "{}")
-        if ready.get("ready") is not True:
-            raise RuntimeError(f"the Ranger emulator did not start: {ready}")
         mock = start_mock(rig.xarm_ip, ready_timeout_s=60.0, control_timeout_s=30.0)
         yield RunningShims(rig, ranger, mock)
     finally:
         if mock is not None:
             mock.stop()
-        _stop_emulator(ranger)
-
-
-def _stop_emulator(ranger: subprocess.Popen[str]) -> None:
-    if ranger.poll() is None:
-        with contextlib.suppress(OSError, ValueError):
-            assert ranger.stdin is not None
-            ranger.stdin.write('{"cmd": "quit"}\n')
-            ranger.stdin.flush()
-        try:
-            ranger.wait(15)
-        except subprocess.TimeoutExpired:
-            ranger.kill()
-            ranger.wait(15)
+        ranger.close()
 
 
 def hardware_toml(template: Path, rig: ShimRig, *, paths: Sequence[str], visual_odometry: bool) -> str:

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.base.rig import ProcessEmulator
+from tests.base.rig import EmulatorProcess
 from tests.vcan.fixtures import VCAN_CHANNEL, vcan_channel, vcan_link
 
 # About 250 frames/s instead of the full 890: in a guest kernel (user code about 5x slower under QEMU
@@ -25,14 +25,14 @@ GUEST_RATES = [
 
 
 @pytest.fixture(scope="module")
-def vcan_emulator_process() -> Iterator[ProcessEmulator]:
+def vcan_emulator_process() -> Iterator[EmulatorProcess]:
     """The Ranger emulator as a process of its own on vcan0, one per test module (reset it per test)."""
     # Module-scoped, so it cannot take the function-scoped `vcan_channel`: check the channel here too.
     try:
         socket.if_nametoindex(VCAN_CHANNEL)
     except OSError:
         pytest.fail(f"no {VCAN_CHANNEL} on this kernel: run the vcan tier with tests/vcan/run.py")
-    emu = ProcessEmulator(["--interface", "socketcan", "--channel", VCAN_CHANNEL, *GUEST_RATES])
+    emu = EmulatorProcess.start(["--interface", "socketcan", "--channel", VCAN_CHANNEL, *GUEST_RATES])
     yield emu
     emu.close()
 

@@ -15,7 +15,7 @@ from agent.base.interface import BaseLimits
 from agent.base.ranger_codec import ControlMode
 from agent.base.ranger_driver import LinkState, RangerBase, RangerConfig, RangerLinkDownError
 from agent.types import BodyTwist
-from tests.base.rig import ProcessEmulator, wait_until
+from tests.base.rig import EmulatorProcess, wait_until
 from tests.base.scenarios import BackToBackScenarios, MakeBase
 from tests.vcan.fixtures import VcanLink
 
@@ -23,7 +23,7 @@ pytestmark = pytest.mark.vcan
 
 
 @pytest.fixture
-def emulator(vcan_channel: str, vcan_emulator_process: ProcessEmulator) -> ProcessEmulator:
+def emulator(vcan_channel: str, vcan_emulator_process: EmulatorProcess) -> EmulatorProcess:
     vcan_emulator_process.reset()
     return vcan_emulator_process
 
@@ -49,7 +49,7 @@ class TestVcan(BackToBackScenarios):
     TIMEOUT = 30.0
 
     def test_bus_down_and_up_recovers_automatically(
-        self, emulator: ProcessEmulator, make_base: MakeBase, vcan_link: VcanLink
+        self, emulator: EmulatorProcess, make_base: MakeBase, vcan_link: VcanLink
     ) -> None:
         with make_base() as base:
             vcan_link.down()

@@ -16,7 +16,7 @@ from agent.base import ranger_codec as rc
 from agent.base.ranger_driver import RangerBase, RangerConfig
 from agent.types import BodyTwist
 from firmware_shims.ranger import wire
-from tests.base.rig import ProcessEmulator, wait_until
+from tests.base.rig import EmulatorProcess, wait_until
 from tests.vcan.fixtures import VCAN_CHANNEL
 
 pytestmark = pytest.mark.vcan
@@ -26,7 +26,7 @@ SILENCE = 0.6  # s without 0x111: longer than the base's own 500 ms command time
 
 
 @pytest.fixture
-def emulator(vcan_channel: str, vcan_emulator_process: ProcessEmulator) -> ProcessEmulator:
+def emulator(vcan_channel: str, vcan_emulator_process: EmulatorProcess) -> EmulatorProcess:
     vcan_emulator_process.reset()
     return vcan_emulator_process
 
@@ -67,7 +67,7 @@ def _frames_until_silence(sniffer: can.BusABC) -> list[can.Message]:
 
 
 def test_on_socketcan_the_kernel_sends_the_command_stream(
-    emulator: ProcessEmulator,
+    emulator: EmulatorProcess,
     sniffer: can.BusABC,
 ) -> None:
     with RangerBase(_config()) as base:
@@ -85,7 +85,7 @@ def test_on_socketcan_the_kernel_sends_the_command_stream(
 
 
 def test_a_stream_thread_that_stops_refreshing_lets_the_kernel_stop_and_the_base_with_it(
-    emulator: ProcessEmulator,
+    emulator: EmulatorProcess,
     sniffer: can.BusABC,
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -122,7 +122,7 @@ def test_a_stream_thread_that_stops_refreshing_lets_the_kernel_stop_and_the_base
 
 
 def test_closing_the_driver_ends_the_kernel_stream_on_a_zero_command(
-    emulator: ProcessEmulator,
+    emulator: EmulatorProcess,
     sniffer: can.BusABC,
 ) -> None:
     with RangerBase(_config()) as base:
@@ -138,7 +138,7 @@ def test_closing_the_driver_ends_the_kernel_stream_on_a_zero_command(
 
 
 def test_the_thread_stream_remains_a_choice_on_socketcan(
-    emulator: ProcessEmulator,
+    emulator: EmulatorProcess,
     sniffer: can.BusABC,
 ) -> None:
     with RangerBase(_config(command_stream="thread")) as base:

@@ -62,7 +62,7 @@ def ranger_process() -> Iterator[RangerEmulatorProcess]:
             f"no {VCAN_CHANNEL} on this kernel: run this tier with"
             " `.venv/bin/python tests/vcan/run.py tests/e2e`"
         )
-    emulator = RangerEmulatorProcess(VCAN_CHANNEL, UML_EMULATOR_RATES)
+    emulator = RangerEmulatorProcess.on_channel(VCAN_CHANNEL, UML_EMULATOR_RATES)
     yield emulator
     emulator.close()
 

@@ -8,20 +8,17 @@ Every wait is bounded and generous: inside User-Mode Linux a Python start-up alo
 
 from __future__ import annotations
 
-import contextlib
-import json
 import os
-import select
-import subprocess
 import sys
 import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
-from typing import IO, Any, Protocol
+from typing import Protocol
 
 import can
 
+from firmware_shims.ranger.process import EmulatorProcess
 from firmware_shims.xarm.process import MockProcess, start_mock
 
 START_TIMEOUT_S = 120.0  # a Python process importing numpy and python-can under UML
@@ -79,65 +76,29 @@ def thread_stacks() -> str:
     )
 
 
-def _read_line(stream: IO[str], timeout_s: float, what: str) -> str:
-    ready, _, _ = select.select([stream], [], [], timeout_s)
-    if not ready:
-        raise ShimError(f"{what}: no line within {timeout_s} s")
-    line = stream.readline()
-    if not line:
-        raise ShimError(f"{what}: the process closed its output")
-    return line
+class RangerEmulatorProcess(EmulatorProcess):
+    """The emulator on a socketcan `channel`, started and awaited until it answers on its control channel
+    and publishes on the bus (`python -m firmware_shims.ranger --interface socketcan --channel ...`)."""
 
+    channel: str
 
-def _stop(process: subprocess.Popen[str]) -> None:
-    if process.poll() is None:
-        process.terminate()
-        try:
-            process.wait(timeout=15.0)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout=15.0)
-
-
-class RangerEmulatorProcess:
-    """`python -m firmware_shims.ranger --interface socketcan --channel <vcan> --control stdin`."""
-
-    def __init__(self, channel: str, extra_args: Sequence[str] = ()) -> None:
-        self.channel = channel
-        self.process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "firmware_shims.ranger",
-                "--interface",
-                "socketcan",
-                "--channel",
-                channel,
-                "--control",
-                "stdin",
-                *extra_args,
-            ],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            text=True,
-            bufsize=1,
+    @classmethod
+    def on_channel(cls, channel: str, extra_args: Sequence[str] = ()) -> RangerEmulatorProcess:
+        emulator = cls.start(
+            ["--interface", "socketcan", "--channel", channel, *extra_args],
+            ready_timeout_s=START_TIMEOUT_S,
+            reply_timeout_s=CALL_TIMEOUT_S,
         )
+        emulator.channel = channel
         try:
-            ready = json.loads(_read_line(self._stdout, START_TIMEOUT_S, "Ranger emulator ready line"))
-            if ready.get("ready") is not True:
-                raise ShimError(f"Ranger emulator not ready: {ready}")
-            self.snapshot()  # the control channel answers
-            self._await_feedback()  # and the emulator publishes on the bus
+            emulator.snapshot()  # the control channel answers
+            emulator.await_feedback()  # and the emulator publishes on the bus
         except BaseException:
-            self.close()
+            emulator.close()
             raise
+        return emulator
 
-    @property
-    def _stdout(self) -> IO[str]:
-        assert self.process.stdout is not None
-        return self.process.stdout
-
-    def _await_feedback(self) -> None:
+    def await_feedback(self) -> None:
         """Block until a 0x211 system-state frame from the emulator arrives on the bus."""
         bus = can.Bus(
             interface="socketcan", channel=self.channel, can_filters=[{"can_id": 0x211, "can_mask": 0x7FF}]
@@ -151,33 +112,6 @@ class RangerEmulatorProcess:
         finally:
             bus.shutdown()
         raise ShimError(f"Ranger emulator: no 0x211 frame on {self.channel} within {ANSWER_TIMEOUT_S} s")
-
-    def call(self, request: dict[str, Any]) -> dict[str, Any]:
-        assert self.process.stdin is not None
-        self.process.stdin.write(json.dumps(request) + "\n")
-        self.process.stdin.flush()
-        reply: dict[str, Any] = json.loads(_read_line(self._stdout, CALL_TIMEOUT_S, f"reply to {request}"))
-        if not reply.get("ok"):
-            raise ShimError(f"Ranger emulator refused {request}: {reply.get('error')}")
-        return reply
-
-    def snapshot(self) -> dict[str, Any]:
-        state: dict[str, Any] = self.call({"cmd": "state"})["state"]
-        return state
-
-    def reset(self) -> None:
-        self.call({"cmd": "reset"})
-
-    def close(self) -> None:
-        if self.process.poll() is None:
-            with contextlib.suppress(OSError, ValueError, ShimError):
-                self.call({"cmd": "quit"})
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.process.wait(timeout=15.0)
-        _stop(self.process)
-        for stream in (self.process.stdin, self.process.stdout):
-            if stream is not None:
-                stream.close()
 
 
 def _loopback_address(attempt: int) -> str:
