@@ -41,6 +41,12 @@ ARC_SEARCH_BEYOND_RAD = 0.3
 ARC_CHORD_RAD = 0.05
 
 
+# The depth's "does it read closed?" searches the closed handle's normal line from this far out (an ajar
+# pull leaf or drawer stands out along it) to this far in (an ajar push leaf stands back).
+FRONT_LINE_OUT_M = 0.3
+FRONT_LINE_IN_M = 0.2
+
+
 def _in_base(here: Pose2D, normal: tuple[float, float]) -> Vec3:
     """A horizontal direction of the resetter's frame in the base frame of a base at `here`: R(yaw)ᵀ n."""
     c, s = math.cos(here.yaw), math.sin(here.yaw)
@@ -58,6 +64,40 @@ class CloseTargets:
     grasp_targets: GraspTargetSource
     guard: Guard
     config: LoopConfig
+
+    def front_on_normal(self, plan: ClosePlan, frame: RGBDFrame, seen_from: Pose2D) -> float | None:
+        """s (m) of the first surface `frame`, seen from `seen_from`, shows on the closed handle's normal
+        line h(s) = h_closed + s n, from s = FRONT_LINE_OUT_M in to -FRONT_LINE_IN_M: the handle or the
+        front behind it while the object is closed. None without the plan's handle, or when nothing on
+        the line reads as a surface."""
+        closed, normal = plan.handle_closed, plan.handle_normal
+        if closed is None or normal is None:
+            return None
+        nx, ny = normal
+
+        def on_line(s_m: float) -> Vec3:  # base frame of a base at `seen_from`
+            return seen_from.inverse().apply((closed[0] + s_m * nx, closed[1] + s_m * ny, closed[2]))
+
+        outer = on_line(FRONT_LINE_OUT_M)
+        hit = self.grasp_targets.surface_on_line(self.robot, frame, outer, on_line(-FRONT_LINE_IN_M))
+        return None if hit is None else FRONT_LINE_OUT_M - math.dist(hit, outer)
+
+    def reads_closed(self, plan: ClosePlan, notes: list[str]) -> bool | None:
+        """Whether a fresh frame from here shows the front where I_s showed it with the object closed
+        (`plan.closed_front_m`), within `closed_check_tolerance_m`; None when either shows no surface."""
+        if plan.closed_front_m is None:
+            return None
+        frame = self.robot.camera.async_read(self.config.frame_timeout_s)
+        now = self.front_on_normal(plan, frame, self.resetter.current_pose())
+        if now is None:
+            notes.append("closed check: no surface on the handle's line in the depth")
+            return None
+        closed = abs(now - plan.closed_front_m) <= self.config.closed_check_tolerance_m
+        notes.append(
+            f"closed check: the front reads {now - plan.closed_front_m:+.3f} m from where I_s showed it:"
+            f" {'closed' if closed else 'open'}"
+        )
+        return closed
 
     def on_line(
         self, plan: ClosePlan, seen: RGBDFrame, events: list[SafetyEvent], notes: list[str]

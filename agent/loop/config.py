@@ -22,6 +22,9 @@ NonFiniteAction = Literal["skip", "stop"]
 # executor's close routine (then the operator while it reads open); "sim_reset", the simulator puts it
 # back (simulation only: the harness's reset, recorded in each trial it closed).
 CloseRoutine = Literal["scripted", "sim_reset"]
+# How the robot reads whether the object is closed (the simulator reads its joint state): the depth on
+# the closed handle's normal line against I_s's, else the reward source asked; or always asked.
+ClosedCheck = Literal["depth", "ask"]
 
 # A start (or a view) off the nominal pose by at most this much keeps the object within reach: the
 # grasp aligns the base at the 0.65 m standoff from there, and the handle stays in the D435's view
@@ -104,6 +107,15 @@ class LoopConfig:
     # press of the button) and closes it when not.
     close_when_ajar: bool = True
     ajar_hook_travel_m: float = bounded(0.03, 0.0, 1.0, "m", "a hook that stayed put moved nothing")
+    # On the robot, "does it read closed?" (after a trip, a miss that moved the hook, and the scripted
+    # close): "depth" reads the first surface on the closed handle's normal line in a fresh frame from
+    # the start pose against where I_s showed it, within `closed_check_tolerance_m`, and asks the reward
+    # source (the operator's button) only where the depth shows no surface; "ask" always asks.
+    # Measured in the simulator only (docs/experiments.md); UNCONFIRMED on the robot's D435.
+    closed_check: ClosedCheck = "depth"
+    closed_check_tolerance_m: float = bounded(
+        0.02, 0.005, 0.1, "m", "above the D435's depth noise at 1 m, below an ajar leaf's travel"
+    )
     close_routine: CloseRoutine = "scripted"
     # Times the operator is asked to close the object by hand (and confirm) when the scripted close left
     # it open, before the run stops (`ObjectLeftOpenError`, exit 2).
@@ -178,6 +190,8 @@ class LoopConfig:
             raise ValueError(f"deploy = {self.deploy!r}: expected one of {get_args(DeployRule)}")
         if self.update_batch not in get_args(UpdateBatch):
             raise ValueError(f"update_batch = {self.update_batch!r}: expected one of {get_args(UpdateBatch)}")
+        if self.closed_check not in get_args(ClosedCheck):
+            raise ValueError(f"closed_check = {self.closed_check!r}: expected one of {get_args(ClosedCheck)}")
         if self.close_routine not in get_args(CloseRoutine):
             raise ValueError(
                 f"close_routine = {self.close_routine!r}: expected one of {get_args(CloseRoutine)}"

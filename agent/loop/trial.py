@@ -19,7 +19,7 @@ import logging
 import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import TypeVar
 
@@ -176,6 +176,11 @@ class TrialSteps:
                 plan = close_plan(
                     executed_from, result.hook_at_grasp, action.grasp_offset, target, result.hook_at_release
                 )
+                if self.robot.sim is None and self.config.closed_check == "depth":
+                    # I_s, the object closed, is the depth's reference for reading it closed again (the
+                    # simulator reads its joint state instead).
+                    front = self.close_targets.front_on_normal(plan, frame, executed_from)
+                    plan = replace(plan, closed_front_m=front)
         if events:
             notes.append(f"ended early by a safety trip: {events[0].reason}")
         with timed(timings, "release", clock.now_ns):
@@ -203,7 +208,7 @@ class TrialSteps:
         if ajar:
             notes.append("the hook moved the handle without a success: asked whether the object reads closed")
         if (self.should_close(outcome.value, tripped=bool(events)) or ajar) and (
-            outcome.value == 1 or not self.object_closed(index)
+            outcome.value == 1 or not self.object_closed(index, plan, notes)
         ):
             with timed(timings, CLOSE_PHASE, clock.now_ns):
                 close = self.close(index, plan, final, notes)
@@ -286,7 +291,7 @@ class TrialSteps:
                 )
                 if events:  # the hook may still be on the handle
                     self.guarded("release", lambda: self.executor.release(self.robot), events)
-                scripted_ok = self.object_closed(index)
+                scripted_ok = self.object_closed(index, plan, notes)
                 if events:
                     detail = f"safety trip during the close: {events[0].reason}"
                 elif why:
@@ -323,13 +328,25 @@ class TrialSteps:
             " ([adapt] operator_close_requests): close it, then resume"
         )
 
-    def object_closed(self, index: int, *, confirmed: bool = False) -> bool:
-        """Whether the object reads closed: in simulation its joint state; on the robot the reward
-        source's answer to "is it closed?" on a fresh frame, or the operator's confirmation itself."""
+    def object_closed(
+        self,
+        index: int,
+        plan: ClosePlan | None = None,
+        notes: list[str] | None = None,
+        *,
+        confirmed: bool = False,
+    ) -> bool:
+        """Whether the object reads closed: in simulation its joint state; on the robot the operator's
+        confirmation itself, the depth against I_s's (`closed_check = "depth"`, with the trial's `plan`)
+        where it shows a surface, else the reward source's answer to "is it closed?" on a fresh frame."""
         if self.robot.sim is not None:
             return self.robot.sim.object_closed()
         if confirmed:
             return True
+        if plan is not None and self.config.closed_check == "depth":
+            closed = self.close_targets.reads_closed(plan, notes if notes is not None else [])
+            if closed is not None:
+                return closed
         return self._ask(index, "closed").value == 1
 
     def _operator_closes(self, index: int) -> bool:

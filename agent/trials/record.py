@@ -89,7 +89,9 @@ class ClosePlan:
     records from before it and when the execution did not get there: `handle_closed`, the handle point
     seen at the start, and `handle_normal`, the front's unit normal towards the robot (x, y), both in
     the resetter's frame; `hook_released`, where the hook was, still on the handle, when the last
-    primitive ended.
+    primitive ended. `closed_front_m` is where I_s, with the object closed, showed the first surface on
+    the handle's normal line h(s) = handle_closed + s n (s in m, out towards the robot): the depth's
+    reference for reading the object closed again (`[adapt] closed_check = "depth"`).
     """
 
     hook_closed: tuple[float, float, float]
@@ -98,6 +100,7 @@ class ClosePlan:
     handle_closed: tuple[float, float, float] | None = None
     handle_normal: tuple[float, float] | None = None
     hook_released: tuple[float, float, float] | None = None
+    closed_front_m: float | None = None
 
     def __post_init__(self) -> None:
         if len(self.hook_closed) != 3 or not all(math.isfinite(v) for v in self.hook_closed):
@@ -114,6 +117,8 @@ class ClosePlan:
             value = getattr(self, name)
             if value is not None and (len(value) != size or not all(math.isfinite(v) for v in value)):
                 raise DataError(f"close plan: {name} must be {size} finite numbers or absent, got {value!r}")
+        if self.closed_front_m is not None and not math.isfinite(self.closed_front_m):
+            raise DataError(f"close plan: closed_front_m must be finite or absent, got {self.closed_front_m}")
         if self.handle_normal is not None and abs(math.hypot(*self.handle_normal) - 1.0) > 1e-6:
             raise DataError(f"close plan: handle_normal must be a unit vector, got {self.handle_normal!r}")
 

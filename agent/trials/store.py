@@ -650,6 +650,8 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
             value = getattr(plan, name)
             if value is not None:  # absent: the format of before
                 body["close_plan"][name] = list(value)
+        if plan.closed_front_m is not None:
+            body["close_plan"]["closed_front_m"] = plan.closed_front_m
     return body
 
 
@@ -676,6 +678,7 @@ def _close_plan_from_json(c: dict[str, Any] | None) -> ClosePlan | None:
         handle_closed=_floats(c.get("handle_closed")),  # type: ignore[arg-type]
         handle_normal=_floats(c.get("handle_normal")),  # type: ignore[arg-type]
         hook_released=_floats(c.get("hook_released")),  # type: ignore[arg-type]
+        closed_front_m=None if c.get("closed_front_m") is None else float(c["closed_front_m"]),
     )
 
 

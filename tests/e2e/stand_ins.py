@@ -33,6 +33,8 @@ class FixedReward(RewardSource):
     name = "fixed-test-reward"
 
     def _get_reward(self, request: RewardRequest) -> RewardOutcome:
+        if request.question == "closed":  # the shims have no door: it never opened
+            return RewardOutcome(value=1, source=self.name, reason="the shims' door is always closed")
         return RewardOutcome(value=0, source=self.name, reason="the e2e test's fixed reward")
 
 

@@ -82,7 +82,8 @@ def main(argv: list[str]) -> int:
     data["arm"]["ip"] = arm_ip
     hardware = from_mapping(HardwareConfig, data).resolved(CONFIG_PATH.parent)
     hardware = dataclasses.replace(hardware, visual_odometry=VisualOdometrySelection(backend="none"))
-    config = AgentConfig(adapt=LoopConfig(iterations=1, rollouts_per_iteration=2, seed=0))
+    # "Is it closed?" after a miss is asked (the fixed reward says closed): the shims' camera shows no door.
+    config = AgentConfig(adapt=LoopConfig(iterations=1, rollouts_per_iteration=2, seed=0, closed_check="ask"))
     try:
         with (
             stop_on_signals(deadline_s=GUEST_STOP_DEADLINE_S),

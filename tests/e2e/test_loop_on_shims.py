@@ -50,7 +50,11 @@ def test_one_full_trial_runs_on_the_shims_and_is_recorded(
     hardware_config: HardwareConfig,
 ) -> None:
     config = dataclasses.replace(hardware_config, visual_odometry=VisualOdometrySelection(backend="none"))
-    agent_config = AgentConfig(adapt=LoopConfig(iterations=1, rollouts_per_iteration=1, seed=0))
+    # The trial's hook moves 0.15 m without a success, so the object is asked whether it is closed:
+    # asked, not read in the depth, as the shims' camera shows no door (the fixed reward says closed).
+    agent_config = AgentConfig(
+        adapt=LoopConfig(iterations=1, rollouts_per_iteration=1, seed=0, closed_check="ask")
+    )
     robot = open_hardware_robot(config).open()
     try:
         with FixedReward() as reward:
@@ -87,9 +91,12 @@ def _button_run(
     tmp_path: Path, hardware_config: HardwareConfig, keys: list[str], trials: int
 ) -> tuple[TrialStore, OperatorPresses]:
     """`trials` trials of OPEN_FORWARD on the shims, rewarded by the operator's presenter (`keys`, one per
-    window: the reward, then the close's "is it closed?", then "close it by hand" when asked)."""
+    window: the reward, then "is it closed?" (after the close, and after a miss whose hook moved), then
+    "close it by hand" when asked). Asked, not read in the depth: the shims' camera shows no door."""
     config = dataclasses.replace(hardware_config, visual_odometry=VisualOdometrySelection(backend="none"))
-    agent_config = AgentConfig(adapt=LoopConfig(iterations=1, rollouts_per_iteration=trials, seed=0))
+    agent_config = AgentConfig(
+        adapt=LoopConfig(iterations=1, rollouts_per_iteration=trials, seed=0, closed_check="ask")
+    )
     presses = OperatorPresses(keys)
     robot = open_hardware_robot(config).open()
     try:
@@ -146,8 +153,9 @@ def test_a_close_that_leaves_it_open_asks_the_operator_and_the_run_goes_on(
     hardware_config: HardwareConfig,
 ) -> None:
     # Trial 0 opens (reward +1), the operator says it is still open after the close (failure), is asked
-    # to close it by hand and presses; trial 1 runs and earns 0 (no close).
-    keys = ["KEY_PAGEDOWN", "KEY_PAGEUP", "KEY_PAGEDOWN", "KEY_PAGEUP"]
+    # to close it by hand and presses; trial 1 runs and earns 0, its hook moved 0.15 m, so the operator
+    # is asked whether it is closed, says yes, and nothing is closed.
+    keys = ["KEY_PAGEDOWN", "KEY_PAGEUP", "KEY_PAGEDOWN", "KEY_PAGEUP", "KEY_PAGEDOWN"]
     store, presses = _button_run(tmp_path, hardware_config, keys, trials=2)
     first, second = store.load_trial(0), store.load_trial(1)
     assert first.reward == 1
@@ -159,5 +167,6 @@ def test_a_close_that_leaves_it_open_asks_the_operator_and_the_run_goes_on(
     )
     assert not first.safety_events  # the operator's close is no safety trip
     assert (second.reward, second.close) == (0, None)
-    assert len(presses.window_ns) == 4
+    assert any("asked whether the object reads closed" in n for n in second.notes)
+    assert len(presses.window_ns) == 5
     assert not presses.keys

@@ -152,6 +152,66 @@ def test_an_object_no_one_closes_stops_the_run_and_no_trial_record_is_written(tm
     assert rig.robot.base.sent[-1].is_zero()  # type: ignore[attr-defined]
 
 
+class _FrontOnTheLine(FixedGraspTargets):
+    """A depth whose first surface on the closed handle's normal line is the handle (s = 0) in a frame of
+    the shut door, and stands 0.1 m out along the line in a frame of the open one (the fake camera's
+    open door: pixel (3, 3) red 220)."""
+
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
+        from agent.loop.close_targets import FRONT_LINE_OUT_M
+
+        s_m = 0.1 if frame.rgb[3, 3, 0] == 220 else 0.0
+        a, b = np.asarray(outer), np.asarray(inner)
+        point = a + (FRONT_LINE_OUT_M - s_m) * (b - a) / np.linalg.norm(b - a)
+        return (float(point[0]), float(point[1]), float(point[2]))
+
+
+def _depth_rig(tmp_path: Path, answers: str) -> Rig:
+    rig = _hardware_rig(tmp_path, answers)
+    rig.loop.steps.grasp_targets = _FrontOnTheLine()
+    return rig
+
+
+def test_on_the_robot_the_depth_reads_a_closed_object_closed_and_no_one_is_asked(tmp_path: Path) -> None:
+    rig = _depth_rig(tmp_path, "+1\n")  # the reward only: "is it closed?" is never asked
+    rig.loop.run()
+    (record,) = _records(rig)
+    assert record.close is not None
+    assert (record.close.method, record.close.scripted_ok, record.close.operator_requests) == (
+        "scripted",
+        True,
+        0,
+    )
+    assert record.close_plan is not None
+    assert record.close_plan.closed_front_m == pytest.approx(0.0, abs=1e-9)  # I_s: the handle, stored
+    assert any("closed check: the front reads +0.000 m" in n and n.endswith("closed") for n in record.notes)
+    assert rig.answers.read() == ""  # every answer was used, and no more were wanted
+
+
+def test_on_the_robot_the_depth_reads_a_failed_close_open_and_the_operator_closes_it(tmp_path: Path) -> None:
+    rig = _depth_rig(tmp_path, "+1\n+1\n")  # the reward; "close it by hand": done
+    rig.executor.failing_closes = {0}
+    rig.loop.run()
+    (record,) = _records(rig)
+    assert record.close is not None
+    assert (record.close.method, record.close.scripted_ok, record.close.operator_requests) == (
+        "operator",
+        False,
+        1,
+    )
+    assert any("closed check: the front reads +0.100 m" in n and n.endswith("open") for n in record.notes)
+
+
+def test_with_closed_check_ask_the_robot_asks_even_where_the_depth_could_tell(tmp_path: Path) -> None:
+    rig = _depth_rig(tmp_path, "+1\n+1\n")  # the reward; "is it closed?" yes
+    rig.loop.config = dataclasses.replace(rig.loop.config, closed_check="ask")
+    rig.loop.run()
+    (record,) = _records(rig)
+    assert record.close is not None
+    assert (record.close.method, record.close.operator_requests) == ("scripted", 0)
+    assert not any(n.startswith("closed check") for n in record.notes)
+
+
 def test_the_close_plan_is_the_hook_grasp_point_in_the_resetter_frame() -> None:
     seen = GraspTarget((0.6, 0.8, 0.9), (-1.0, 0.0, 0.0), "test")
     plan = close_plan(Pose2D(1.0, 2.0, np.pi / 2), (0.5, 0.1, 0.9), (0.0, 0.2, -0.1), seen)
