@@ -111,10 +111,12 @@ class MobileBase(Lifecycle):
         self.tap.wheel_odometry(odom)
         return odom
 
-    def odometry_settled(self) -> bool:
+    def odometry_settled(self, since_ns: int | None = None) -> bool:
         """Whether `wheel_odometry`'s pose is final for the motion so far: False while the backend
         still holds motion it will check against the base's own odometers, and may correct the pose
-        (the Ranger's 0x311 window). A backend that never corrects its pose later is always settled."""
+        (the Ranger's 0x311 window), and, with `since_ns` (a time on the wheel odometry's stamps), until
+        the odometers have checked it on a frame stamped then or later: motion whose speed frames were
+        all lost shows only there. A backend that never corrects its pose later is always settled."""
         return True
 
     @abstractmethod

@@ -76,12 +76,15 @@ def close_window(
     tolerance_m: float,
     tolerance_ratio: float,
     correct: bool,
+    direction: tuple[float, float] | None = None,
 ) -> OdometerVerdict:
     """Compare a window's integrated path with the odometers'; rescale it to them when `correct`.
 
     A path disagrees when |s_odo − s_int| > max(tolerance_m, tolerance_ratio·|s_odo|); the spin angle
-    likewise, as rim travel r·Δθ. A window that 0x221 saw no motion in keeps its pose (nothing gives
-    a direction to rescale), and disagrees if the odometers moved beyond the tolerance.
+    likewise, as rim travel r·Δθ. A window that 0x221 saw no motion in disagrees if the odometers moved
+    beyond the tolerance; correcting, their path is applied along `direction` (the unit direction of
+    travel for a positive path, in the pose's frame, from the last 0x221 that moved: p' = p + s_odo·u),
+    and without one the pose is kept (nothing gives a direction).
     """
     dl = int32_delta_m(left_mm, window.left_mm)
     dr = int32_delta_m(right_mm, window.right_mm)
@@ -92,7 +95,10 @@ def close_window(
 
     disagrees = off(odo_path, window.path_m) or off(odo_spin * rim_radius_m, window.spin_rad * rim_radius_m)
     kept = pose
-    if correct:
+    unseen = abs(window.path_m) <= 1e-6 and abs(window.spin_rad) <= 1e-6
+    if correct and unseen and direction is not None and off(odo_path, 0.0):
+        kept = Pose2D(pose.x + odo_path * direction[0], pose.y + odo_path * direction[1], pose.yaw)
+    elif correct:
         translation = odo_path / window.path_m if abs(window.path_m) > 1e-6 else 1.0
         # Spin turns on the spot; otherwise the heading changes with the path (Ackermann's curvature).
         rotation = odo_spin / window.spin_rad if abs(window.spin_rad) > 1e-6 else translation

@@ -465,6 +465,10 @@ class RangerBase(MobileBase):
         self._last_motion_time_ns: int | None = None  # the time base the integration uses
         self._odometer_origin: rc.Odometers | None = None
         self._odometer_window: OdometerWindow | None = None
+        self._odometers_checked_ns: int | None = None  # stamp of the newest 0x311 that checked the pose
+        # Unit direction of travel for a positive 0x221 linear speed, in the pose's frame, from the newest
+        # 0x221 that moved: where odometers that rolled while every 0x221 was lost are applied.
+        self._travel_direction: tuple[float, float] | None = None
         self._device_lock: FileLock | None = None
         self._last_motion_wire: rc.MotionState | None = None
         self._version_chunks: list[rc.VersionTextChunk] = []
@@ -753,13 +757,17 @@ class RangerBase(MobileBase):
         self._check_age(stamp_ns, max_age_s, "0x221 motion state")
         return WheelOdometry(stamp_ns, pose, twist, corrections)
 
-    def odometry_settled(self) -> bool:
+    def odometry_settled(self, since_ns: int | None = None) -> bool:
         """False while `odometer_check = "correct"` holds 0x221 motion that no 0x311 has checked yet:
-        the pose may still be rescaled when the window closes (the next 0x311 once the base stands)."""
+        the pose may still be rescaled when the window closes (the next 0x311 once the base stands);
+        with `since_ns`, also until a 0x311 stamped at or after it has checked the pose (a stall can
+        drop every 0x221 of a short motion, which then shows in the odometers only)."""
         if self.config.odometer_check != "correct":
             return True
         with self._lock:
-            window = self._odometer_window
+            window, checked_ns = self._odometer_window, self._odometers_checked_ns
+        if since_ns is not None and (checked_ns is None or checked_ns < since_ns):
+            return False
         if window is None:
             return True
         return abs(window.path_m) < _UNCHECKED_M and abs(window.spin_rad) * SPIN_RIM_RADIUS < _UNCHECKED_M
@@ -1295,7 +1303,7 @@ class RangerBase(MobileBase):
                 f["odometers"] = stamped
                 if self._odometer_origin is None:
                     self._odometer_origin = decoded
-                self._check_odometers(decoded)
+                self._check_odometers(decoded, stamp_ns)
             case rc.BmsBasic():
                 f["bms"] = stamped
             case rc.BmsExtended():
@@ -1342,11 +1350,15 @@ class RangerBase(MobileBase):
                         path_m=0.0 if spinning else 0.5 * (last_wire.linear + motion.linear) * dt,
                         spin_rad=0.5 * (last_twist.wz + twist.wz) * dt if spinning else 0.0,
                     )
+        if abs(motion.linear) > 1e-3 and mode.value.mode is not rc.MotionMode.SPIN:
+            c, s = math.cos(self._pose.yaw), math.sin(self._pose.yaw)
+            bx, by = twist.vx / motion.linear, twist.vy / motion.linear  # body direction of +linear
+            self._travel_direction = (c * bx - s * by, s * bx + c * by)  # R(yaw) b
         self._last_motion = (stamp_ns, twist)
         self._last_motion_wire = motion
         self._last_motion_time_ns = time_ns
 
-    def _check_odometers(self, odometers: rc.Odometers) -> None:
+    def _check_odometers(self, odometers: rc.Odometers, stamp_ns: int) -> None:
         """Close the 0x311 window once the wheels rolled `odometer_window` or the base stopped (under
         the lock): count a disagreement, and in "correct" keep the rescaled pose."""
         c = self.config
@@ -1355,6 +1367,7 @@ class RangerBase(MobileBase):
         window = self._odometer_window
         if window is None or self._last_motion is None:
             self._odometer_window = OdometerWindow(self._pose, odometers.left_mm, odometers.right_mm)
+            self._odometers_checked_ns = stamp_ns
             return
         rolled = max(
             abs(int32_delta_m(odometers.left_mm, window.left_mm)),
@@ -1363,6 +1376,8 @@ class RangerBase(MobileBase):
             abs(window.spin_rad) * SPIN_RIM_RADIUS,
         )
         standing = self._last_motion[1].is_zero()
+        if standing and rolled == 0.0:
+            self._odometers_checked_ns = stamp_ns  # nothing moved since the anchor: the pose stands
         if rolled < c.odometer_window and not (standing and rolled > 0.0):
             return
         verdict = close_window(
@@ -1374,7 +1389,9 @@ class RangerBase(MobileBase):
             tolerance_m=c.odometer_tolerance,
             tolerance_ratio=c.odometer_tolerance_ratio,
             correct=c.odometer_check == "correct",
+            direction=self._travel_direction,
         )
+        self._odometers_checked_ns = stamp_ns
         self._stats["odometer_windows"] += 1
         if verdict.disagrees:
             self._stats["odometer_disagreements"] += 1

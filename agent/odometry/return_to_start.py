@@ -385,10 +385,10 @@ class ReturnToStart:
             # frame; frames lost in a stall): the estimate says where the base stopped once they have,
             # on a wheel frame read after that. Waited for within the settle time, then taken as it is.
             if settled_ns is None and at_rest:
-                if self.base.odometry_settled() and not waited:
+                if self.base.odometry_settled(since_ns=zero_from_ns) and not waited:
                     return self.odometry.measured(), True
                 waited = True
-                if self.base.odometry_settled() or timed_out:
+                if self.base.odometry_settled(since_ns=zero_from_ns) or timed_out:
                     settled_ns = self.clock.now_ns()
             if settled_ns is not None:
                 if (newest_ns is not None and newest_ns >= settled_ns) or self.clock.now_ns() >= until_ns:

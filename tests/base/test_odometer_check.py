@@ -89,6 +89,27 @@ def test_odometers_that_run_backwards_against_the_integration_are_flagged_not_ap
     assert verdict.pose == Pose2D(0.1, 0.0, 0.0)
 
 
+def test_odometers_that_rolled_while_every_0x221_was_lost_are_applied_along_the_last_travel() -> None:
+    # A stall dropped every 0x221 of a short creep backwards: 0x221 integrated nothing, the odometers
+    # rolled -35 mm. Along the last direction of travel (+x for a positive speed) that is 3.5 cm back.
+    window = OdometerWindow(Pose2D(0.2, 0.1, 0.0), 0, 0)
+    verdict = close_window(
+        window,
+        Pose2D(0.2, 0.1, 0.0),
+        left_mm=-35,
+        right_mm=-35,
+        correct=True,
+        direction=(1.0, 0.0),
+        **TOLERANCE,
+    )
+    assert verdict.disagrees
+    assert (verdict.pose.x, verdict.pose.y, verdict.pose.yaw) == pytest.approx((0.165, 0.1, 0.0))
+    # Without a direction of travel nothing says where the base went: the pose is kept, and flagged.
+    blind = close_window(window, Pose2D(0.2, 0.1, 0.0), left_mm=-35, right_mm=-35, correct=True, **TOLERANCE)
+    assert blind.disagrees
+    assert blind.pose == Pose2D(0.2, 0.1, 0.0)
+
+
 def test_rescaled_is_identity_at_unit_factors() -> None:
     anchor, pose = Pose2D(0.3, -0.2, 1.0), Pose2D(0.5, 0.1, 1.4)
     kept = rescaled(anchor, pose, translation=1.0, rotation=1.0)
@@ -150,3 +171,52 @@ def test_off_checks_nothing() -> None:
     state, pose = _replay(channel, "off")
     assert state.stats.odometer_windows == 0
     assert pose.x == pytest.approx(0.1275, abs=1e-6)
+
+
+def test_a_creep_whose_0x221_were_all_lost_is_found_by_the_odometers_before_the_pose_is_settled() -> None:
+    # 0.25 m/s backwards for 0.4 s (seen), a stop and a 0x311 that checks it; then a creep whose every
+    # 0x221 was lost in a stall: only zero-speed 0x221 arrive, and the odometers rolled 35 mm more.
+    channel = f"odometer-unseen-{next(_channels)}"
+    sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    t0 = time.time() - 3.0  # in the past, within max_bus_stamp_age
+    before = [
+        (0.00, rc.ID_MOTION_MODE_STATE, wire.motion_mode_state(0, False)),
+        (0.00, rc.ID_MOTION_STATE, wire.motion_state(0.0, 0.0, 0.0, 0.0)),
+        (0.01, rc.ID_ODOMETRY, wire.odometry(0, 0)),
+        *((0.02 + 0.05 * i, rc.ID_MOTION_STATE, wire.motion_state(-0.25, 0.0, 0.0, 0.0)) for i in range(9)),
+        (0.45, rc.ID_MOTION_STATE, wire.motion_state(0.0, 0.0, 0.0, 0.0)),
+        (0.50, rc.ID_ODOMETRY, wire.odometry(-107, -107)),  # the wheels' own count of the seen motion
+        (1.00, rc.ID_MOTION_STATE, wire.motion_state(0.0, 0.0, 0.0, 0.0)),
+    ]
+    after = [(1.50, rc.ID_MOTION_STATE, wire.motion_state(0.0, 0.0, 0.0, 0.0))]
+    last = (1.55, rc.ID_ODOMETRY, wire.odometry(-142, -142))
+    config = RangerConfig(interface="virtual", channel=channel, take_control=False, odometer_check="correct")
+
+    def send(frames: list[tuple[float, int, bytes]]) -> None:
+        for at, can_id, data in frames:
+            sender.send(
+                can.Message(arbitration_id=can_id, data=data, is_extended_id=False, timestamp=t0 + at)
+            )
+
+    try:
+        with RangerBase(config) as base:
+            send(before + after)
+            base.wait_for(lambda s: s.stats.frames_decoded >= len(before + after), 10.0, "the frames before")
+            seen = base.wheel_odometry().pose
+            assert seen.x == pytest.approx(-0.107, abs=1e-6)  # the seen motion, checked by the first 0x311
+            # 1.2 s after t0 on the driver's clock, which its frames' stamps are mapped onto.
+            since_ns = base.clock.now_ns() - round((time.time() - (t0 + 1.2)) * 1e9)
+            assert base.odometry_settled()  # nothing unchecked in the window
+            assert not base.odometry_settled(since_ns=since_ns)  # but no 0x311 since the creep
+            send([last])
+            base.wait_for(
+                lambda s: s.odometers is not None and s.odometers.value.left_mm == -142,
+                10.0,
+                "the last 0x311",
+            )
+            assert base.odometry_settled(since_ns=since_ns)
+            pose = base.wheel_odometry().pose
+    finally:
+        sender.shutdown()
+    assert pose.x == pytest.approx(-0.142, abs=1e-6)  # the creep applied along the last travel, backwards
+    assert pose.y == pytest.approx(0.0, abs=1e-9)

@@ -383,7 +383,7 @@ class _LateCorrectedBase(KinematicBase):
                 self.corrections += 1
             self._anchor = self._odom.pose
 
-    def odometry_settled(self) -> bool:
+    def odometry_settled(self, since_ns: int | None = None) -> bool:
         odom = self._odom
         return odom is None or math.dist(odom.pose[:2], self._anchor[:2]) < 1e-3
 
