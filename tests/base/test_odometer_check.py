@@ -119,6 +119,12 @@ def test_rescaled_is_identity_at_unit_factors() -> None:
 # --- the driver: a listen-only RangerBase fed crafted frames with chosen bus stamps --------------------
 
 
+def _send(sender: can.BusABC, t0: float, frames: list[tuple[float, int, bytes]]) -> None:
+    """Each (seconds after `t0`, id, data) as a frame with that bus stamp."""
+    for at, can_id, data in frames:
+        sender.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False, timestamp=t0 + at))
+
+
 def _replay(channel: str, check: str) -> tuple[RangerState, Pose2D]:
     """0x221 at 0.25 m/s, then one second with no 0x221 (beyond max_integration_gap), then a stop; the
     odometers rolled 0.252 m in all. Returns the state after the last 0x311 and the dead-reckoned pose."""
@@ -135,10 +141,7 @@ def _replay(channel: str, check: str) -> tuple[RangerState, Pose2D]:
     config = RangerConfig(interface="virtual", channel=channel, take_control=False, odometer_check=check)  # type: ignore[arg-type]
     try:
         with RangerBase(config) as base:
-            for at, can_id, data in frames:
-                sender.send(
-                    can.Message(arbitration_id=can_id, data=data, is_extended_id=False, timestamp=t0 + at)
-                )
+            _send(sender, t0, frames)
             state = base.wait_for(
                 lambda s: s.odometers is not None and s.odometers.value.left_mm == 252, 10.0, "the last 0x311"
             )
@@ -192,15 +195,9 @@ def test_a_creep_whose_0x221_were_all_lost_is_found_by_the_odometers_before_the_
     last = (1.55, rc.ID_ODOMETRY, wire.odometry(-142, -142))
     config = RangerConfig(interface="virtual", channel=channel, take_control=False, odometer_check="correct")
 
-    def send(frames: list[tuple[float, int, bytes]]) -> None:
-        for at, can_id, data in frames:
-            sender.send(
-                can.Message(arbitration_id=can_id, data=data, is_extended_id=False, timestamp=t0 + at)
-            )
-
     try:
         with RangerBase(config) as base:
-            send(before + after)
+            _send(sender, t0, before + after)
             base.wait_for(lambda s: s.stats.frames_decoded >= len(before + after), 10.0, "the frames before")
             seen = base.wheel_odometry().pose
             assert seen.x == pytest.approx(-0.107, abs=1e-6)  # the seen motion, checked by the first 0x311
@@ -208,7 +205,7 @@ def test_a_creep_whose_0x221_were_all_lost_is_found_by_the_odometers_before_the_
             since_ns = base.clock.now_ns() - round((time.time() - (t0 + 1.2)) * 1e9)
             assert base.odometry_settled()  # nothing unchecked in the window
             assert not base.odometry_settled(since_ns=since_ns)  # but no 0x311 since the creep
-            send([last])
+            _send(sender, t0, [last])
             base.wait_for(
                 lambda s: s.odometers is not None and s.odometers.value.left_mm == -142,
                 10.0,

@@ -17,7 +17,7 @@ from agent.loop.trial import ObjectLeftOpenError, close_plan
 from agent.perception.geometry import PerceptionError
 from agent.rewards.oracle import SimOracleRewardSource
 from agent.robot import Robot
-from agent.trials.record import ClosePlan
+from agent.trials.record import ClosePlan, TrialRecord
 from agent.types import GraspTarget, Pose2D, Twist3D, Vec3
 from tests.loop.fakes import FakeExecutor, FixedGraspTargets, Rig
 
@@ -120,28 +120,25 @@ def _hardware_rig(tmp_path: Path, answers: str) -> Rig:
     return rig
 
 
-def test_on_the_robot_the_reward_source_is_asked_whether_the_object_is_closed(tmp_path: Path) -> None:
-    rig = _hardware_rig(tmp_path, "+1\n+1\n")  # the reward; "is it closed?" yes
+def _the_close(rig: Rig) -> tuple[TrialRecord, tuple[str, bool | None, int]]:
+    """Run the rig's one trial; its record, and how it was closed (method, scripted_ok, requests)."""
     rig.loop.run()
     (record,) = _records(rig)
-    assert record.reward == 1
     assert record.close is not None
-    assert (record.close.method, record.close.operator_requests) == (
-        "scripted",
-        0,
-    )
+    return record, (record.close.method, record.close.scripted_ok, record.close.operator_requests)
+
+
+def test_on_the_robot_the_reward_source_is_asked_whether_the_object_is_closed(tmp_path: Path) -> None:
+    rig = _hardware_rig(tmp_path, "+1\n+1\n")  # the reward; "is it closed?" yes
+    record, close = _the_close(rig)
+    assert record.reward == 1
+    assert close == ("scripted", True, 0)
 
 
 def test_on_the_robot_an_object_left_open_is_closed_by_the_operator_who_confirms(tmp_path: Path) -> None:
     rig = _hardware_rig(tmp_path, "+1\n0\n+1\n")  # reward; closed? no; close it by hand: done
-    rig.loop.run()
-    (record,) = _records(rig)
-    assert record.close is not None
-    assert (record.close.method, record.close.scripted_ok, record.close.operator_requests) == (
-        "operator",
-        False,
-        1,
-    )
+    _, close = _the_close(rig)
+    assert close == ("operator", False, 1)
 
 
 def test_an_object_no_one_closes_stops_the_run_and_no_trial_record_is_written(tmp_path: Path) -> None:
@@ -173,42 +170,29 @@ def _depth_rig(tmp_path: Path, answers: str) -> Rig:
 
 
 def test_on_the_robot_the_depth_reads_a_closed_object_closed_and_no_one_is_asked(tmp_path: Path) -> None:
-    rig = _depth_rig(tmp_path, "+1\n")  # the reward only: "is it closed?" is never asked
-    rig.loop.run()
-    (record,) = _records(rig)
-    assert record.close is not None
-    assert (record.close.method, record.close.scripted_ok, record.close.operator_requests) == (
-        "scripted",
-        True,
-        0,
-    )
+    # The reward is the only answer: had "is it closed?" been asked, it would have read no answer (open)
+    # and the run would have stopped on an object left open.
+    rig = _depth_rig(tmp_path, "+1\n")
+    record, close = _the_close(rig)
+    assert close == ("scripted", True, 0)
     assert record.close_plan is not None
     assert record.close_plan.closed_front_m == pytest.approx(0.0, abs=1e-9)  # I_s: the handle, stored
     assert any("closed check: the front reads +0.000 m" in n and n.endswith("closed") for n in record.notes)
-    assert rig.answers.read() == ""  # every answer was used, and no more were wanted
 
 
 def test_on_the_robot_the_depth_reads_a_failed_close_open_and_the_operator_closes_it(tmp_path: Path) -> None:
     rig = _depth_rig(tmp_path, "+1\n+1\n")  # the reward; "close it by hand": done
     rig.executor.failing_closes = {0}
-    rig.loop.run()
-    (record,) = _records(rig)
-    assert record.close is not None
-    assert (record.close.method, record.close.scripted_ok, record.close.operator_requests) == (
-        "operator",
-        False,
-        1,
-    )
+    record, close = _the_close(rig)
+    assert close == ("operator", False, 1)
     assert any("closed check: the front reads +0.100 m" in n and n.endswith("open") for n in record.notes)
 
 
 def test_with_closed_check_ask_the_robot_asks_even_where_the_depth_could_tell(tmp_path: Path) -> None:
     rig = _depth_rig(tmp_path, "+1\n+1\n")  # the reward; "is it closed?" yes
     rig.loop.config = dataclasses.replace(rig.loop.config, closed_check="ask")
-    rig.loop.run()
-    (record,) = _records(rig)
-    assert record.close is not None
-    assert (record.close.method, record.close.operator_requests) == ("scripted", 0)
+    record, close = _the_close(rig)
+    assert close == ("scripted", True, 0)
     assert not any(n.startswith("closed check") for n in record.notes)
 
 
