@@ -50,13 +50,22 @@ OPTIONS = {
     "floor 0.5 + smoothing 0.3": (Widening(type_floor=0.5), 0.3),
     "floor 0.5 + sign flip 0.3": (Widening(type_floor=0.5, sign_flip=0.3), 0.0),
 }
+# Options with the successes cloned in each update (`online_success_imitation`), beside the above.
+IMITATION = {
+    "floor 0.5 + sign flip 0.3 + imitation 1": (Widening(type_floor=0.5, sign_flip=0.3), 0.0, 1.0),
+    "floor 0.5 + sign flip 0.3 + imitation 3": (Widening(type_floor=0.5, sign_flip=0.3), 0.0, 3.0),
+}
 
 
-def adapted_success(obj: HeldOutObject, widening: Widening, smoothing: float, seed: int) -> tuple[float, int]:
+def adapted_success(
+    obj: HeldOutObject, widening: Widening, smoothing: float, seed: int, imitation: float = 0.0
+) -> tuple[float, int]:
     """(greedy success after 5 x 5, successes among the 25 trials)."""
     rng = np.random.default_rng(seed)
     demos = noisy_demos(rng, noise=0.0)
-    config = TrainerConfig(seed=seed, bc_random_shift_px=1, bc_label_smoothing=smoothing)
+    config = TrainerConfig(
+        seed=seed, bc_random_shift_px=1, bc_label_smoothing=smoothing, online_success_imitation=imitation
+    )
     with tempfile.TemporaryDirectory() as tmp:
         trainer = PolicyTrainer(tiny_policy_config(), config, Path(tmp))
         trainer.train_bc(demos)
@@ -80,9 +89,13 @@ def adapted_success(obj: HeldOutObject, widening: Widening, smoothing: float, se
 def main() -> None:
     seeds = [int(s) for s in os.environ.get("OWMM_TYPE_SEEDS", "0,1,2,3,4,5").split(",")]
     print(f"seeds {seeds}; greedy success after 5 x 5 trials (mean over seeds; per seed: greedy/successes)")
+    only = os.environ.get("OWMM_TYPE_OPTIONS", "")  # comma-separated option names; empty: every one
+    options = {name: (w, s, 0.0) for name, (w, s) in OPTIONS.items()} | IMITATION
     for name, obj in OBJECTS.items():
-        for option, (widening, smoothing) in OPTIONS.items():
-            per_seed = [adapted_success(obj, widening, smoothing, seed) for seed in seeds]
+        for option, (widening, smoothing, imitation) in options.items():
+            if only and option not in only.split(","):
+                continue
+            per_seed = [adapted_success(obj, widening, smoothing, seed, imitation) for seed in seeds]
             detail = " ".join(f"{g:.2f}/{n}" for g, n in per_seed)
             print(f"  {name}, {option}: {np.mean([g for g, _ in per_seed]):.2f}  ({detail})", flush=True)
 

@@ -171,6 +171,13 @@ class TrainerConfig:
     # (dataset.trip_credit_masks). A trip says the motion hit something, not that the types were wrong:
     # blamed on the types, one early trip can flip a knob's ROTATE to UNLOCK.
     online_trip_credit: TripCredit = "tripped_step"
+    # Weight of cloning the online batch's own successes (self-imitation, `success_imitation_loss`):
+    # L += w * mean over R > 0 of -log pi(a | I), with no ratio clip. One success under the clip lifts
+    # its types by at most log 2 per update, and BC leaves an unseen type 4-6 nats down (issue 19);
+    # 0 is the paper's update.
+    online_success_imitation: float = bounded(
+        0.0, 0.0, 10.0, "", "a weight beside the online term's; at 10 the successes are all it learns"
+    )
 
     def __post_init__(self) -> None:
         check_ranges(self)

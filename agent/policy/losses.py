@@ -80,6 +80,13 @@ def clipped_surrogate_loss(
     return -torch.minimum(ratio * adv, ratio.clamp(low, high) * adv).mean()
 
 
+def success_imitation_loss(log_prob: torch.Tensor, reward: torch.Tensor) -> torch.Tensor:
+    """-(1/|S|) sum_{i in S} log pi(a_i | I_i) over the online successes S = {i : R_i > 0}: their actions
+    cloned, unclipped (self-imitation); 0 when there is none."""
+    success = (reward > 0).to(log_prob.dtype)
+    return -(log_prob * success).sum() / success.sum().clamp_min(1.0)
+
+
 def finetune_loss(online_loss: torch.Tensor, offline_loss: torch.Tensor, alpha: float) -> torch.Tensor:
     """`L = L_online + alpha * L_offline` (online by REINFORCE, offline by BC)."""
     return online_loss + alpha * offline_loss

@@ -46,6 +46,7 @@ from agent.policy.losses import (
     reward_advantage,
     smoothed_action_log_likelihood,
     smoothed_type_log_likelihood,
+    success_imitation_loss,
 )
 from agent.policy.optimizers import EagerAdam, EagerSGD
 from agent.policy.policy import Policy
@@ -327,6 +328,10 @@ class PolicyTrainer:
                 else:
                     loss_offline = torch.zeros((), device=self.policy.device)
                 loss = finetune_loss(loss_online, loss_offline, cfg.alpha)
+                if cfg.online_success_imitation > 0.0:
+                    loss = loss + cfg.online_success_imitation * success_imitation_loss(
+                        lp_types + lp_cont, rewards
+                    )
                 if not math.isfinite(loss.item()):
                     raise NonFiniteUpdateError(f"the loss is {loss.item()}")
                 optimizer.zero_grad()

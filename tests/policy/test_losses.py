@@ -15,6 +15,7 @@ from agent.policy.losses import (
     reinforce_loss,
     reward_advantage,
     smoothed_type_log_likelihood,
+    success_imitation_loss,
 )
 
 pytestmark = pytest.mark.unit
@@ -136,3 +137,14 @@ def test_reward_baseline_is_off_by_default_and_centres_when_chosen() -> None:
     assert normalised.mean().item() == pytest.approx(0.0, abs=1e-6)
     assert normalised.std(unbiased=False).item() == pytest.approx(1.0, rel=1e-5)
     torch.testing.assert_close(reward_advantage(torch.ones(3), "batch_normalise"), torch.zeros(3))
+
+
+def test_success_imitation_is_minus_the_mean_log_prob_of_the_successes_only() -> None:
+    log_prob = torch.tensor([-1.0, -2.0, -4.0, -8.0], requires_grad=True)
+    reward = torch.tensor([1.0, 0.0, 1.0, -1.0])
+    loss = success_imitation_loss(log_prob, reward)
+    assert loss.item() == pytest.approx(2.5)  # -(-1 - 4) / 2
+    loss.backward()  # type: ignore[no-untyped-call]
+    assert log_prob.grad is not None
+    assert log_prob.grad.tolist() == pytest.approx([-0.5, 0.0, -0.5, 0.0])
+    assert success_imitation_loss(log_prob, torch.zeros(4)).item() == 0.0  # no success: nothing to clone

@@ -326,6 +326,33 @@ def test_the_ratio_clip_stops_an_all_tripped_batch_from_pushing_its_samples_away
         assert float(ratio.min()) > 0.65  # ...and none much beyond the clip's 0.8
 
 
+@pytest.mark.parametrize("imitation", [0.0, 1.0])
+def test_success_imitation_lifts_a_success_past_what_the_ratio_clip_allows(
+    tmp_path: Path, bc_checkpoint: Path, demos: list[Episode], imitation: float
+) -> None:
+    # One success among misses under the default clip (pi / pi_old <= 2), over 60 steps: the clipped
+    # surrogate stops pulling at twice its probability (the shared weights carry it to about 3x);
+    # cloning it goes on (about 12x). Over the default 10 steps Adam's step size, not the clip, holds
+    # both near 2x.
+    trainer = _trainer(
+        tmp_path / "run",
+        bc_checkpoint,
+        online_gradient_steps=60,
+        online_clip_low=0.5,
+        online_clip_high=1.0,
+        alpha=0.0,
+        online_success_imitation=imitation,
+    )
+    trials = [dataclasses.replace(t, reward=float(i == 0)) for i, t in enumerate(_trials(trainer, 5))]
+    before = _joint_log_prob(trainer, trials[:1])
+    trainer.online_update(trials, demos)
+    ratio = float(torch.exp(_joint_log_prob(trainer, trials[:1]) - before).item())
+    if imitation:
+        assert ratio > 6.0, ratio
+    else:
+        assert ratio < 4.0, ratio
+
+
 def test_the_ratio_clip_is_on_by_default_and_validated() -> None:
     assert (TrainerConfig().online_clip_low, TrainerConfig().online_clip_high) == (0.5, 1.0)
     with pytest.raises(ValueError, match="online_clip_low"):
