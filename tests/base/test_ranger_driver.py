@@ -324,7 +324,7 @@ def test_a_stale_wheel_odometry_is_waited_on_until_a_newer_0x221_is_read(
     config = RangerConfig(interface="virtual", channel=channel, state_max_age=0.5, stale_state_grace=2.0)
     with RangerBase(config) as base:
         emulator.set_fault("silent", True)
-        _await_stale_system(base, config.state_max_age)
+        _await_stale_system(base, 2 * config.state_max_age)  # the 0x221 stale too (see below)
         before = base.wheel_odometry()  # the newest 0x221 before the silence
         odom = _once_the_call_waits_the_base_speaks(
             base, emulator, lambda: base.wheel_odometry(max_age_s=0.5)
@@ -336,7 +336,9 @@ def test_a_wheel_odometry_silent_through_the_grace_is_stale(emulator: RangerEmul
     config = RangerConfig(interface="virtual", channel=channel, state_max_age=0.5, stale_state_grace=0.3)
     with RangerBase(config) as base:
         emulator.set_fault("silent", True)
-        _await_stale_system(base, config.state_max_age)
+        # Twice the age: the last 0x221 may have gone out a tick after the last 0x211, so at exactly
+        # state_max_age it can still be fresh (a fresh clone's host tier, beside other work, failed so).
+        _await_stale_system(base, 2 * config.state_max_age)
         with pytest.raises(StaleDataError, match="0x221 motion state is"):
             base.wheel_odometry(max_age_s=0.5)
         base.wheel_odometry()  # without an age, the newest is what there is
