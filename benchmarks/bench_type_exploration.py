@@ -50,21 +50,38 @@ OPTIONS = {
     "floor 0.5 + smoothing 0.3": (Widening(type_floor=0.5), 0.3),
     "floor 0.5 + sign flip 0.3": (Widening(type_floor=0.5, sign_flip=0.3), 0.0),
 }
-# Options with the successes cloned in each update (`online_success_imitation`), beside the above.
+# option -> (widening, smoothing, `online_success_imitation`, `online_gradient_steps`): the successes
+# cloned in each update, over the default 10 steps and over option (viii)'s 40 (docs/experiments.md).
 IMITATION = {
-    "floor 0.5 + sign flip 0.3 + imitation 1": (Widening(type_floor=0.5, sign_flip=0.3), 0.0, 1.0),
-    "floor 0.5 + sign flip 0.3 + imitation 3": (Widening(type_floor=0.5, sign_flip=0.3), 0.0, 3.0),
+    "floor 0.5 + sign flip 0.3 + 40 steps": (Widening(type_floor=0.5, sign_flip=0.3), 0.0, 0.0, 40),
+    "floor 0.5 + sign flip 0.3 + imitation 1": (Widening(type_floor=0.5, sign_flip=0.3), 0.0, 1.0, 10),
+    "floor 0.5 + sign flip 0.3 + imitation 1 + 40 steps (viii)": (
+        Widening(type_floor=0.5, sign_flip=0.3),
+        0.0,
+        1.0,
+        40,
+    ),
 }
 
 
 def adapted_success(
-    obj: HeldOutObject, widening: Widening, smoothing: float, seed: int, imitation: float = 0.0
+    obj: HeldOutObject,
+    widening: Widening,
+    smoothing: float,
+    seed: int,
+    *,
+    imitation: float = 0.0,
+    steps: int = TrainerConfig().online_gradient_steps,
 ) -> tuple[float, int]:
     """(greedy success after 5 x 5, successes among the 25 trials)."""
     rng = np.random.default_rng(seed)
     demos = noisy_demos(rng, noise=0.0)
     config = TrainerConfig(
-        seed=seed, bc_random_shift_px=1, bc_label_smoothing=smoothing, online_success_imitation=imitation
+        seed=seed,
+        bc_random_shift_px=1,
+        bc_label_smoothing=smoothing,
+        online_success_imitation=imitation,
+        online_gradient_steps=steps,
     )
     with tempfile.TemporaryDirectory() as tmp:
         trainer = PolicyTrainer(tiny_policy_config(), config, Path(tmp))
@@ -90,12 +107,16 @@ def main() -> None:
     seeds = [int(s) for s in os.environ.get("OWMM_TYPE_SEEDS", "0,1,2,3,4,5").split(",")]
     print(f"seeds {seeds}; greedy success after 5 x 5 trials (mean over seeds; per seed: greedy/successes)")
     only = os.environ.get("OWMM_TYPE_OPTIONS", "")  # comma-separated option names; empty: every one
-    options = {name: (w, s, 0.0) for name, (w, s) in OPTIONS.items()} | IMITATION
+    steps = TrainerConfig().online_gradient_steps
+    options = {name: (w, s, 0.0, steps) for name, (w, s) in OPTIONS.items()} | IMITATION
     for name, obj in OBJECTS.items():
-        for option, (widening, smoothing, imitation) in options.items():
+        for option, (widening, smoothing, imitation, n) in options.items():
             if only and option not in only.split(","):
                 continue
-            per_seed = [adapted_success(obj, widening, smoothing, seed, imitation) for seed in seeds]
+            per_seed = [
+                adapted_success(obj, widening, smoothing, seed, imitation=imitation, steps=n)
+                for seed in seeds
+            ]
             detail = " ".join(f"{g:.2f}/{n}" for g, n in per_seed)
             print(f"  {name}, {option}: {np.mean([g for g, _ in per_seed]):.2f}  ({detail})", flush=True)
 
