@@ -65,6 +65,28 @@ class CloseTargets:
     guard: Guard
     config: LoopConfig
 
+    def _first_on_normal(
+        self,
+        closed: Vec3,
+        normal: tuple[float, float],
+        frame: RGBDFrame,
+        here: Pose2D,
+        *,
+        outer_m: float,
+        inner_m: float,
+    ) -> tuple[Vec3, float] | None:
+        """The first surface `frame`, seen from `here`, shows on the closed handle's normal line
+        h(s) = h_closed + s n (level), marching in from s = `outer_m` to `inner_m`: the point in the
+        base frame at `here`, and its s (m). None when nothing on the line reads as a surface."""
+        nx, ny = normal
+
+        def on_line(s_m: float) -> Vec3:
+            return here.inverse().apply((closed[0] + s_m * nx, closed[1] + s_m * ny, closed[2]))
+
+        outer = on_line(outer_m)
+        hit = self.grasp_targets.surface_on_line(self.robot, frame, outer, on_line(inner_m))
+        return None if hit is None else (hit, outer_m - math.dist(hit, outer))
+
     def front_on_normal(self, plan: ClosePlan, frame: RGBDFrame, seen_from: Pose2D) -> float | None:
         """s (m) of the first surface `frame`, seen from `seen_from`, shows on the closed handle's normal
         line h(s) = h_closed + s n, from s = FRONT_LINE_OUT_M in to -FRONT_LINE_IN_M: the handle or the
@@ -73,14 +95,10 @@ class CloseTargets:
         closed, normal = plan.handle_closed, plan.handle_normal
         if closed is None or normal is None:
             return None
-        nx, ny = normal
-
-        def on_line(s_m: float) -> Vec3:  # base frame of a base at `seen_from`
-            return seen_from.inverse().apply((closed[0] + s_m * nx, closed[1] + s_m * ny, closed[2]))
-
-        outer = on_line(FRONT_LINE_OUT_M)
-        hit = self.grasp_targets.surface_on_line(self.robot, frame, outer, on_line(-FRONT_LINE_IN_M))
-        return None if hit is None else FRONT_LINE_OUT_M - math.dist(hit, outer)
+        found = self._first_on_normal(
+            closed, normal, frame, seen_from, outer_m=FRONT_LINE_OUT_M, inner_m=-FRONT_LINE_IN_M
+        )
+        return None if found is None else found[1]
 
     def reads_closed(self, plan: ClosePlan, notes: list[str]) -> bool | None:
         """Whether a fresh frame from here shows the front where I_s showed it with the object closed
@@ -128,16 +146,16 @@ class CloseTargets:
                 self.guard("close_look", partial(self.resetter.return_to_start, pose), events)
                 seen = self.robot.camera.async_read(cfg.frame_timeout_s)
             here = self.resetter.current_pose()
-
-            def on_line(s_m: float, here: Pose2D = here) -> Vec3:  # h(s), base frame; a slide stays level
-                return here.inverse().apply((closed[0] + s_m * nx, closed[1] + s_m * ny, closed[2]))
-
-            outer = on_line(let_go_m + SLIDE_SEARCH_BEYOND_M)
-            hit = self.grasp_targets.surface_on_line(
-                self.robot, seen, outer, on_line(cfg.close_target_min_travel_m)
+            found = self._first_on_normal(  # a slide stays level
+                closed,
+                normal,
+                seen,
+                here,
+                outer_m=let_go_m + SLIDE_SEARCH_BEYOND_M,
+                inner_m=cfg.close_target_min_travel_m,
             )
-            if hit is not None:
-                out_m = let_go_m + SLIDE_SEARCH_BEYOND_M - math.dist(hit, outer)
+            if found is not None:
+                hit, out_m = found
                 notes.append(
                     f"close: the handle came straight out (a slide): found on its line {out_m:.2f} m out"
                     f" (view {view}), where the hook let go {let_go_m:.2f} m out"
