@@ -54,6 +54,8 @@ from agent.safety import SafetyMonitor
 from agent.types import ZERO_BODY_TWIST, BodyTwist, Pose2D
 
 log = logging.getLogger(__name__)
+
+_GRACE_SLICE_S = 0.05  # s: one wait on the receive thread inside stale_state_grace
 TRACE = 5  # per-frame logs sit below DEBUG
 
 T = TypeVar("T")
@@ -812,15 +814,23 @@ class RangerBase(MobileBase):
             # Stale is stale: the stream sends zero while it waits, as it would on a refusal.
             self._target = ZERO_BODY_TWIST
             self._target_ns = self.clock.now_ns()
+            decoded_before = self._stats["frames_decoded"]
             fresh = self._wait_until_fresh(lambda: self._field_stamp_ns("system"), cfg.state_max_age)
             newest: Stamped[rc.SystemState] | None = self._fields.get("system")
             if fresh and newest is not None:
                 self._stats["stale_state_waits"] += 1
                 return newest
-            age_s = (self.clock.now_ns() - newest.stamp_ns) * 1e-9 if newest is not None else math.inf
+            now_ns = self.clock.now_ns()
+            age_s = (now_ns - newest.stamp_ns) * 1e-9 if newest is not None else math.inf
+            # What else came in tells a silent base (nothing newer of any ID) from a reader that is
+            # behind (old frames still being read) or a bus that lost only this ID.
+            stamps = [item.stamp_ns for item in self._fields.values() if isinstance(item, Stamped)]
+            any_age_s = (now_ns - max(stamps)) * 1e-9 if stamps else math.inf
             raise StaleDataError(
                 f"newest {name} is {age_s:.3f} s old (max {cfg.state_max_age} s; waited"
-                f" {cfg.stale_state_grace} s for a newer one)"
+                f" {cfg.stale_state_grace} s for a newer one, in which"
+                f" {self._stats['frames_decoded'] - decoded_before} frames were decoded; the newest"
+                f" frame of any ID is {any_age_s:.3f} s old)"
             )
 
     def _awaited(self, field: str, max_age_s: float | None) -> Any:
@@ -838,16 +848,21 @@ class RangerBase(MobileBase):
     def _wait_until_fresh(self, stamp_ns: Callable[[], int | None], max_age_s: float) -> bool:
         """Under `_changed`: wait up to `stale_state_grace` of wall time for `stamp_ns()` to be within
         `max_age_s` of now (the receive thread may not have run yet after a stall of the whole process);
-        whether it is. Wall time, not the driver's clock: this waits on the receive thread's scheduling."""
-        deadline = time.monotonic() + self.config.stale_state_grace
+        whether it is. Wall time, not the driver's clock: this waits on the receive thread's scheduling.
+        A slice counts at most its own length, so a stall of the process inside the wait does not use
+        the grace up before the receive thread has run after it."""
+        waited_s = 0.0
         while True:
             stamp = stamp_ns()
             if stamp is not None and (self.clock.now_ns() - stamp) * 1e-9 <= max_age_s:
                 return True
-            left = deadline - time.monotonic()
-            if left <= 0.0:
+            left_s = self.config.stale_state_grace - waited_s
+            if left_s <= 0.0:
                 return False
-            self._changed.wait(min(0.05, left))
+            slice_s = min(_GRACE_SLICE_S, left_s)
+            began = time.monotonic()
+            self._changed.wait(slice_s)
+            waited_s += min(time.monotonic() - began, slice_s)
 
     def _fresh(self, item: Stamped[T] | None, max_age_s: float | None, name: str) -> Stamped[T]:
         if item is None:

@@ -44,6 +44,7 @@ ERR_HOST_COMM = 0x0200
 
 WHEEL_RADIUS = 0.08  # m (UNCONFIRMED; only scales the reported RPM and pulses)
 PULSES_PER_REV = 4096
+LATE_TICK_S = 0.5  # s: a loop this late has missed the base's own 500 ms command timeout
 ALIGNED_WITHIN = 1e-3  # rad (the 0x271 LSB): a re-orienting wheel has reached its mode's pattern
 FAULT_NAMES = (
     "estop",
@@ -106,6 +107,10 @@ class EmulatorStats:
     ignored_motion_commands: int = 0
     watchdog_expiries: int = 0
     bus_reopens: int = 0
+    # The loop's own lateness (monotonic s between ticks): a periodic frame cannot be fresher than
+    # the tick that built it, so a stale-state refusal on the far side reads against these.
+    max_tick_gap_s: float = 0.0
+    late_ticks: int = 0  # ticks more than LATE_TICK_S after the one before
 
 
 @dataclass
@@ -288,6 +293,7 @@ class RangerEmulator:
 
     def _run(self) -> None:
         next_tick = time.monotonic()
+        last_tick: float | None = None
         reopen_at = 0.0
         while not self._stop.is_set():
             if self._bus is None:
@@ -310,7 +316,16 @@ class RangerEmulator:
             now = time.monotonic()
             if now >= next_tick:
                 next_tick = max(next_tick + self.config.tick, now)
+                if last_tick is not None:
+                    self._count_tick_gap(now - last_tick)
+                last_tick = now
                 self._tick(now)
+
+    def _count_tick_gap(self, gap_s: float) -> None:
+        stats = self.stats
+        stats.max_tick_gap_s = max(stats.max_tick_gap_s, gap_s)
+        if gap_s > LATE_TICK_S:
+            stats.late_ticks += 1
 
     def _reopen(self) -> None:
         try:

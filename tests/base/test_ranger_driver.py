@@ -318,6 +318,37 @@ def test_a_stale_state_is_waited_on_until_the_receive_thread_reads_a_newer_one(
         assert base.state().stats.stale_state_waits == 1
 
 
+def test_a_stall_inside_the_grace_does_not_use_it_up(emulator: RangerEmulator, channel: str) -> None:
+    # The whole process stalls (the guest of a loaded machine: 6-13 s seen) while the command waits:
+    # the first wait slice returns late, holding the lock, so nothing was read meanwhile. The grace
+    # counts that slice at its own length and waits on for the frames that came in.
+    config = RangerConfig(interface="virtual", channel=channel, state_max_age=0.5, stale_state_grace=0.3)
+    with RangerBase(config) as base:
+        emulator.set_fault("silent", True)
+        _await_stale_system(base, config.state_max_age)
+        condition = base._changed
+        plain_wait = condition.wait
+        stalls: list[float] = []
+
+        def wait_then_stall(timeout: float | None = None) -> bool:
+            woke = plain_wait(timeout)
+            if not stalls:
+                stalls.append(1.0)
+                time.sleep(stalls[0])  # with the lock held, as a stopped process holds it
+            return woke
+
+        condition.wait = wait_then_stall  # type: ignore[method-assign]
+        try:
+            sent = _once_the_call_waits_the_base_speaks(
+                base, emulator, lambda: base.set_twist(BodyTwist(0.1, 0.0, 0.0))
+            )
+        finally:
+            condition.wait = plain_wait  # type: ignore[method-assign]
+        assert stalls == [1.0]
+        assert sent.vx > 0.0
+        assert base.state().stats.stale_state_waits == 1
+
+
 def test_a_stale_wheel_odometry_is_waited_on_until_a_newer_0x221_is_read(
     emulator: RangerEmulator, channel: str
 ) -> None:
@@ -349,7 +380,9 @@ def test_a_base_silent_through_the_grace_is_refused_saying_so(emulator: RangerEm
     with RangerBase(config) as base:
         emulator.set_fault("silent", True)
         _await_stale_system(base, config.state_max_age)
-        with pytest.raises(StaleDataError, match=r"0x211 .*waited 0\.3 s for a newer one"):
+        with pytest.raises(
+            StaleDataError, match=r"0x211 .*waited 0\.3 s for a newer one, in which 0 frames were decoded"
+        ):
             base.set_twist(BodyTwist(0.1, 0.0, 0.0))
         assert base.state().stats.stale_state_waits == 0
 

@@ -193,6 +193,17 @@ def test_after_a_stall_of_host_and_emulator_the_base_drove_no_longer_than_its_wa
     assert emu.stats.watchdog_expiries == 1
 
 
+def test_the_loops_own_lateness_is_in_the_snapshot() -> None:
+    # What a stale-state refusal on the agent's side is read against: no frame is fresher than the
+    # emulator's tick that built it.
+    emu = _emulator("never-opened")
+    emu._count_tick_gap(0.02)
+    emu._count_tick_gap(0.8)
+    emu._count_tick_gap(0.1)
+    stats = emu.snapshot()["stats"]
+    assert (stats["max_tick_gap_s"], stats["late_ticks"]) == (0.8, 1)
+
+
 def test_mode_command_raises_the_changing_flag_then_clears_it(host: Host, emulator: RangerEmulator) -> None:
     _enable(host, emulator)
     host.send(rc.encode_motion_mode(rc.MotionMode.SPIN))

@@ -98,7 +98,8 @@ def test_sigterm_mid_trial_zeroes_arm_and_base_drops_the_trial_and_a_resume_fini
 
     resumed_log = tmp_path / "resumed.log"
     resumed = _runner(run_dir, xarm, resumed_log)
-    assert _finish(resumed, 2 * WAIT_S) == EXIT_DONE, resumed_log.read_text()
+    # With the emulator's counters: a stale-state refusal reads against the emulator's own lateness.
+    assert _finish(resumed, 2 * WAIT_S) == EXIT_DONE, (resumed_log.read_text(), ranger.snapshot()["stats"])
     state = store.read_state()
     assert (state.trials_done, state.updates_done, state.in_flight_trial) == (2, 1, None)
     assert any("trial 0 was lost in flight" in note for note in store.load_trial(0).notes)
