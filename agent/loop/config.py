@@ -148,6 +148,11 @@ class LoopConfig:
     # asking the operator. On by its rule (docs/experiments.md): after the expert's openings it closed
     # A 24/24 and B 20/25 where perception alone closed 23/24 and 19/25, and nothing fewer.
     close_arc_search: bool = True
+    # With the arc search: face the leaf at the arc's point and look again, square on, before grasping
+    # (as after perception's own target), then the arc again from there. Off: grasp the arc's first
+    # surface as seen from where I_f was taken, which on a leaf turned 1.1 rad is the face 6-10 cm short
+    # of a handle that stands out of it (probe in docs/experiments.md).
+    close_arc_face: bool = False
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
     # The online batch of each update (`UpdateBatch`). Earlier trials keep a learnt direction's pull

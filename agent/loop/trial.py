@@ -271,6 +271,9 @@ class TrialSteps:
             target, refusal = self.close_targets.on_line(plan, seen, events, notes), ""
             if target is None:
                 target, refusal = self.close_targets.perceived(seen, plan, events, notes)
+            arc_first = target is None and self.config.close_arc_search and self.config.close_arc_face
+            if arc_first:
+                target = self.close_targets.on_arc(plan, seen_from, events, notes)
             if target is not None and target.source != RETRACE_SOURCE:
                 # Seen obliquely, a turned leaf's handle point is off by 10 cm and more (issue 21: C2):
                 # face the leaf first from as far as at the start, then look again, square on.
@@ -279,7 +282,11 @@ class TrialSteps:
                 target, refusal = self.close_targets.perceived(
                     self.robot.camera.async_read(self.config.frame_timeout_s), plan, events, notes, look=False
                 )
-            if target is None and self.config.close_arc_search:
+                if target is None and arc_first:
+                    # The arc meets the leaf's face a few cm short of a handle that stands out of it:
+                    # from square on, the arc again (here) when perception still sees none.
+                    target = self.close_targets.on_arc(plan, self.resetter.current_pose(), events, notes)
+            if target is None and self.config.close_arc_search and not arc_first:
                 target = self.close_targets.on_arc(plan, seen_from, events, notes)
             if target is None:
                 detail = f"no grasp target on the open object: {refusal}"

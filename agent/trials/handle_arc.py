@@ -67,3 +67,43 @@ def handle_arc(plan: ClosePlan) -> HandleArc | None:
     vx, vy = released[0] - cx, released[1] - cy
     turned = abs(math.atan2(ux * vy - uy * vx, ux * vx + uy * vy))
     return HandleArc((cx, cy), radius, math.atan2(uy, ux), sense, turned, closed[2], (nx, ny))
+
+
+def retrace_path(
+    arc: HandleArc,
+    hook_now: tuple[float, float],
+    hook_closed: tuple[float, float],
+    chord_rad: float,
+) -> list[tuple[float, float]]:
+    """Waypoints (x, y, resetter frame) that take the hook from `hook_now`, on the handle of the open
+    leaf, back to `hook_closed` along the arc the leaf takes it, in chords of at most `chord_rad`; the
+    last is `hook_closed`. A straight line from the open leaf cuts the arc by its sagitta,
+    r (1 - cos(phi/2)): 10 cm for a 0.66 m radius turned 1.1 rad, more than the hook's play, so the
+    hook slips off.
+
+    A hook held on the leaf turns with it: k(phi) = c + R(sense phi) (k_c - c). The leaf's angle now is
+    the hook's about the hinge, phi_0 = sense angle(k_c - c, k_0 - c); what the rigid turn leaves over,
+    e = k_0 - k(phi_0) (a re-grasp a little off the trial's), fades out linearly in phi:
+    waypoint(phi) = k(phi) + (phi / phi_0) e. One chord or less to go (or `chord_rad` 0): the straight
+    line alone."""
+    cx, cy = arc.centre
+    ux, uy = hook_closed[0] - cx, hook_closed[1] - cy  # k_c - c
+    vx, vy = hook_now[0] - cx, hook_now[1] - cy  # k_0 - c
+    turned = arc.sense * math.atan2(ux * vy - uy * vx, ux * vx + uy * vy)  # phi_0 in (-pi, pi]
+    if chord_rad <= 0.0 or turned <= chord_rad:
+        return [hook_closed]
+
+    def rigid(phi: float) -> tuple[float, float]:
+        c, s = math.cos(arc.sense * phi), math.sin(arc.sense * phi)
+        return (cx + c * ux - s * uy, cy + s * ux + c * uy)
+
+    k0 = rigid(turned)
+    ex, ey = hook_now[0] - k0[0], hook_now[1] - k0[1]
+    steps = math.ceil(turned / chord_rad)
+    path: list[tuple[float, float]] = []
+    for k in range(1, steps):
+        phi = turned * (1.0 - k / steps)
+        x, y = rigid(phi)
+        path.append((x + phi / turned * ex, y + phi / turned * ey))
+    path.append(hook_closed)
+    return path
