@@ -271,23 +271,18 @@ class TrialSteps:
             target, refusal = self.close_targets.on_line(plan, seen, events, notes), ""
             if target is None:
                 target, refusal = self.close_targets.perceived(seen, plan, events, notes)
-            arc_first = target is None and self.config.close_arc_search and self.config.close_arc_face
-            if arc_first:
-                target = self.close_targets.on_arc(plan, seen_from, events, notes)
             if target is not None and target.source != RETRACE_SOURCE:
                 # Seen obliquely, a turned leaf's handle point is off by 10 cm and more (issue 21: C2):
                 # face the leaf first from as far as at the start, then look again, square on.
-                face = partial(self.executor.face, self.robot, target, plan.grasp_offset, plan.view_distance)
-                self.guarded("close_face", face, events)
-                target, refusal = self.close_targets.perceived(
-                    self.robot.camera.async_read(self.config.frame_timeout_s), plan, events, notes, look=False
-                )
-                if target is None and arc_first:
-                    # The arc meets the leaf's face a few cm short of a handle that stands out of it:
-                    # from square on, the arc again (here) when perception still sees none.
-                    target = self.close_targets.on_arc(plan, self.resetter.current_pose(), events, notes)
-            if target is None and self.config.close_arc_search and not arc_first:
+                target, refusal = self._faced(target, plan, events, notes)
+            if target is None and self.config.close_arc_search:
                 target = self.close_targets.on_arc(plan, seen_from, events, notes)
+                if target is not None and self.config.close_arc_face:
+                    # The arc meets the leaf's face a few cm short of a handle that stands out of it:
+                    # face it and look, square on; the arc again from there when perception sees none.
+                    faced, refusal = self._faced(target, plan, events, notes)
+                    here = self.resetter.current_pose()
+                    target = faced or self.close_targets.on_arc(plan, here, events, notes)
             if target is None:
                 detail = f"no grasp target on the open object: {refusal}"
             else:
@@ -334,6 +329,16 @@ class TrialSteps:
             f" did not close {self.object_id} in {self.config.operator_close_requests} requests"
             " ([adapt] operator_close_requests): close it, then resume"
         )
+
+    def _faced(
+        self, target: GraspTarget, plan: ClosePlan, events: list[SafetyEvent], notes: list[str]
+    ) -> tuple[GraspTarget | None, str]:
+        """Face `target` from the start's view distance, then perception's target from there (one
+        look, no steps), or None and why not."""
+        face = partial(self.executor.face, self.robot, target, plan.grasp_offset, plan.view_distance)
+        self.guarded("close_face", face, events)
+        frame = self.robot.camera.async_read(self.config.frame_timeout_s)
+        return self.close_targets.perceived(frame, plan, events, notes, look=False)
 
     def object_closed(
         self,

@@ -489,3 +489,40 @@ def test_without_the_arc_search_or_with_nothing_on_the_arc_the_operator_is_asked
         assert successes
         assert executor.close_targets == []  # no target: the routine never grasped
         assert all(r.close is not None and r.close.method == "operator" for r in successes)
+
+
+class _SeesOnceFaced(_BlindOnTheOpenLeaf):
+    """Blind on the open leaf but for one look right after each time the executor faced it."""
+
+    def __init__(
+        self, surface: tuple[float, float, float] | None, executor: _SlideExecutor | None = None
+    ) -> None:
+        super().__init__(surface)
+        self.executor = executor
+        self.seen_after = 0  # faces already looked after
+
+    def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
+        if self.executor is not None and self.executor.faced > self.seen_after:
+            self.seen_after = self.executor.faced
+            return GraspTarget(
+                LEAF_HANDLE, (-np.cos(LEAF_TURNED_RAD), -np.sin(LEAF_TURNED_RAD), 0.0), "square-on"
+            )
+        return super().open_grasp_target(robot, frame)
+
+
+def test_with_close_arc_face_the_arcs_target_is_faced_and_looked_at_square_on(tmp_path: Path) -> None:
+    # After a full pull the arc's first surface is the leaf's face short of the handle (issue 21): the
+    # option faces it, and grasps what perception sees from there; blind there too, the arc again.
+    for name, sees in (("sees", True), ("blind", False)):
+        rig = Rig(tmp_path / name)
+        executor = _leaf_rig(rig, LEAF_HANDLE, arc_search=True)
+        rig.loop.steps.config = dataclasses.replace(rig.loop.steps.config, close_arc_face=True)
+        targets = _SeesOnceFaced(LEAF_HANDLE, executor if sees else None)
+        rig.loop.steps.grasp_targets = targets
+        rig.loop.run()
+        successes = [r for r in _records(rig) if r.reward == 1]
+        assert successes
+        assert executor.faced == len(successes)  # each arc target faced once
+        assert [t.source for t in executor.close_targets] == ["square-on" if sees else "arc"] * len(successes)
+        found_on_arc = [sum("found on its arc" in n for n in r.notes) for r in successes]
+        assert found_on_arc == [1 if sees else 2] * len(successes)
