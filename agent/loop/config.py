@@ -150,9 +150,10 @@ class LoopConfig:
     close_arc_search: bool = True
     # With the arc search: face the leaf at the arc's point and look again, square on, before grasping
     # (as after perception's own target), then the arc again from there. Off: grasp the arc's first
-    # surface as seen from where I_f was taken, which on a leaf turned 1.1 rad is the face 6-10 cm short
-    # of a handle that stands out of it (probe in docs/experiments.md).
-    close_arc_face: bool = False
+    # surface as seen from where I_f was taken, which on a leaf turned 1.1 rad is the face 6-13 cm short
+    # of a handle that stands out of it. On by its rule (docs/experiments.md): after full pulls it closed
+    # 8/12 (0/12 off), and after the expert's openings as many as before in every category.
+    close_arc_face: bool = True
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
     # The online batch of each update (`UpdateBatch`). Earlier trials keep a learnt direction's pull
