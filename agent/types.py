@@ -119,15 +119,23 @@ class Widening(NamedTuple):
 
     `type_floor` eps: each step's type from `(1 - eps) pi_phi + eps / K`. `sign_flip` p: each primitive
     parameter's sign flipped with probability p after it is drawn (push for pull, ccw for cw). Both 0:
-    the policy's own draw.
+    the policy's own draw. `tripped`: (step, type, sign) of the primitives that safety trips cut short
+    in the iteration before; a drawn parameter that repeats one is flipped with `tripped_flip` instead
+    of p (a direction that tripped is the likelier wrong one).
     """
 
     type_floor: float = 0.0
     sign_flip: float = 0.0
+    tripped: tuple[tuple[int, PrimitiveType, float], ...] = ()
+    tripped_flip: float = 0.0
 
     @property
     def widens(self) -> bool:
-        return self.type_floor > 0.0 or self.sign_flip > 0.0
+        return self.type_floor > 0.0 or self.sign_flip > 0.0 or self.flips_tripped
+
+    @property
+    def flips_tripped(self) -> bool:
+        return self.tripped_flip > 0.0 and bool(self.tripped)
 
 
 NO_WIDENING = Widening()

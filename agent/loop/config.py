@@ -175,6 +175,10 @@ class LoopConfig:
     # the update learns from pi's log-density at the flipped action. 0: never. Measured in
     # docs/experiments.md.
     sign_flip_probability: float = bounded(0.0, 0.0, 0.5, "", "above 0.5 the flip is the policy's direction")
+    # In the same iterations, a parameter drawn with the step, type and sign of a primitive that a
+    # safety trip cut short in the iteration before (a lever turned against its stop) is flipped with
+    # this probability instead. 0: as any other. Not measured yet (docs/experiments.md).
+    tripped_sign_flip_probability: float = bounded(0.0, 0.0, 1.0, "", "a probability")
     # A policy update whose loss, gradients or weights went NaN or inf is always refused: no version
     # is written and the previous one stays current. "skip": the update record says it was refused
     # (and why), the next iteration samples the previous version, and the run goes on. "stop": the run

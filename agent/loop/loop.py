@@ -52,9 +52,10 @@ from agent.trials.record import (
     TrialFailure,
     TrialRecord,
     success_per_iteration,
+    tripped_step,
 )
 from agent.trials.store import RunManifest, RunState, TrialStore, UpdateRecord
-from agent.types import NO_WIDENING, Pose2D, Widening
+from agent.types import NO_WIDENING, Pose2D, PrimitiveType, Widening
 
 log = logging.getLogger(__name__)
 
@@ -382,9 +383,12 @@ class AdaptationLoop:
             rng = policy_rng(self.config.seed, index)
             action = self.policy.sample(frame.rgb, frame.depth_m, rng, widen=widen)
             if widen.widens:
+                tripped = ", ".join(f"step {k} {kind.name} {sign:+.0f}" for k, kind, sign in widen.tripped)
+                flips = f"; tripped directions ({tripped}) with {widen.tripped_flip:g}" if tripped else ""
                 notes.append(
                     f"drawn widened (types with the exploration floor {widen.type_floor:g}, signs flipped "
-                    f"with probability {widen.sign_flip:g}): no trial of the iteration before succeeded"
+                    f"with probability {widen.sign_flip:g}{flips}): no trial of the iteration before"
+                    " succeeded"
                 )
             if action.policy_version != state.policy_version:
                 raise DataError(
@@ -610,16 +614,31 @@ class AdaptationLoop:
         )
 
     def _widening(self, store: TrialStore, iteration: int) -> Widening:
-        """The configured widening (`type_exploration_floor`, `sign_flip_probability`) if no trial of the
-        iteration before `iteration` earned R > 0, else none (read from the durable records, so a
-        resumed run draws as the first try would have)."""
+        """The configured widening (`type_exploration_floor`, `sign_flip_probability`, and the directions
+        that tripped with `tripped_sign_flip_probability`) if no trial of the iteration before
+        `iteration` earned R > 0, else none (read from the durable records, so a resumed run draws as
+        the first try would have)."""
         cfg = self.config
         configured = Widening(cfg.type_exploration_floor, cfg.sign_flip_probability)
-        if not configured.widens or iteration == 0:
+        if not (configured.widens or cfg.tripped_sign_flip_probability > 0.0) or iteration == 0:
             return NO_WIDENING
         per = cfg.rollouts_per_iteration
         previous = range((iteration - 1) * per, iteration * per)
-        return NO_WIDENING if any((store.summary(i).reward or 0) > 0 for i in previous) else configured
+        summaries = [store.summary(i) for i in previous]
+        if any((s.reward or 0) > 0 for s in summaries):
+            return NO_WIDENING
+        if cfg.tripped_sign_flip_probability > 0.0:
+            tripped: list[tuple[int, PrimitiveType, float]] = []
+            for s in summaries:
+                if s.safety_trips:
+                    record = store.load_trial(s.trial_index)
+                    cut = tripped_step(record.timings, record.action, bool(record.safety_events))
+                    if cut is not None and (cut.step, cut.kind, cut.sign) not in tripped:
+                        tripped.append((cut.step, cut.kind, cut.sign))
+            configured = configured._replace(
+                tripped=tuple(tripped), tripped_flip=cfg.tripped_sign_flip_probability
+            )
+        return configured if configured.widens else NO_WIDENING
 
     def _update_batch(self, store: TrialStore, iteration: int) -> tuple[int, ...]:
         """The trial indices the update after `iteration` learns from (`LoopConfig.update_batch`)."""

@@ -46,15 +46,19 @@ def floored_categorical_sample(
     return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
 
 
-def sign_flipped(values: torch.Tensor, probability: float, generator: torch.Generator | None) -> torch.Tensor:
-    """`values` with each element's sign flipped with `probability` (independently); the widened
-    search's other direction. A probability of 0 draws nothing and returns `values`."""
-    if not 0.0 <= probability <= 1.0:
+def sign_flipped(
+    values: torch.Tensor, probability: float | torch.Tensor, generator: torch.Generator | None
+) -> torch.Tensor:
+    """`values` with each element's sign flipped with `probability` (independently; a tensor of
+    `values`' shape gives each element its own); the widened search's other direction. A probability
+    of 0 everywhere draws nothing and returns `values`."""
+    p = torch.as_tensor(probability, dtype=values.dtype, device=values.device)
+    if bool(((p < 0.0) | (p > 1.0)).any()):
         raise ValueError(f"probability = {probability}: expected in [0, 1]")
-    if probability == 0.0:
+    if not bool((p > 0.0).any()):
         return values
     draw = torch.rand(values.shape, generator=generator, dtype=values.dtype, device=values.device)
-    return torch.where(draw < probability, -values, values)
+    return torch.where(draw < p, -values, values)
 
 
 def categorical_entropy(logits: torch.Tensor) -> torch.Tensor:

@@ -53,6 +53,18 @@ class PolicySample:
         return self.log_prob_types + self.log_prob_continuous
 
 
+def _flip_probabilities(types: torch.Tensor, params: torch.Tensor, widen: Widening) -> torch.Tensor:
+    """Each drawn parameter's flip probability (B, N): `widen.tripped_flip` where its (step, type,
+    sign) is one that a trip cut short in the iteration before, else `widen.sign_flip`."""
+    probability = torch.full_like(params, widen.sign_flip)
+    for step, kind, sign in widen.tripped:
+        if step >= params.shape[1]:
+            continue
+        same = (types[:, step] == int(kind)) & (torch.sign(params[:, step]) == sign)
+        probability[:, step] = torch.where(same, widen.tripped_flip, probability[:, step])
+    return probability
+
+
 def set_torch_threads(config: PolicyConfig) -> None:
     """torch's intra-op and inter-op thread counts from `config`.
 
@@ -125,8 +137,11 @@ class Policy:
             params = signed_sample(mean[:, 3:], log_std[:, 3:], sign_logit.cpu(), generator)
             actions = torch.cat([actions[:, :3], params], dim=1)
             sign_logit = sign_logit.cpu()
-        if widen.sign_flip > 0.0:  # the grasp offset refines a point: only the primitives' directions
-            params = sign_flipped(actions[:, 3:], widen.sign_flip, generator)
+        if widen.sign_flip > 0.0 or widen.flips_tripped:  # the grasp offset refines a point: only the
+            # primitives' directions; a direction that tripped in the iteration before is flipped likelier
+            params = sign_flipped(
+                actions[:, 3:], _flip_probabilities(types, actions[:, 3:], widen), generator
+            )
             actions = torch.cat([actions[:, :3], params], dim=1)
         log_prob_continuous = self._continuous_log_prob_terms(actions, mean, log_std, sign_logit).sum(dim=-1)
         log_prob_types = categorical_log_prob(logits, types)

@@ -428,6 +428,7 @@ class Rig:
         on_non_finite_update: NonFiniteAction = "skip",
         type_exploration_floor: float = 0.0,
         sign_flip_probability: float = 0.0,
+        tripped_sign_flip_probability: float = 0.0,
     ) -> None:
         self.world = world or World()
         self.robot = make_robot(self.world)
@@ -462,6 +463,7 @@ class Rig:
                 on_non_finite_update=on_non_finite_update,
                 type_exploration_floor=type_exploration_floor,
                 sign_flip_probability=sign_flip_probability,
+                tripped_sign_flip_probability=tripped_sign_flip_probability,
             ),
             on_progress=self.progress.append,
         )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +13,8 @@ from agent.errors import DataError, DeviceError
 from agent.loop import LoopConfig, LoopError, PerturbationConfig, PrivilegedGraspTargets, start_pose_for
 from agent.safety import SafetyEvent
 from agent.trials import ResetReport
-from agent.types import NO_WIDENING, Pose2D, Widening
+from agent.trials.record import PhaseTiming
+from agent.types import NO_WIDENING, Pose2D, PrimitiveType, Widening
 from tests.loop.fakes import FakeArm, FakeBase, Rig, make_robot
 
 pytestmark = pytest.mark.unit
@@ -364,3 +367,35 @@ def test_a_trip_while_resuming_after_a_lost_trial_is_noted_on_the_next_trial(rig
     resumed = again.store.load_trial(1)
     assert "safety trip while resuming: gripper stall" in resumed.notes
     assert resumed.reward_source == "sim"  # noted, not punished: the trip was not this trial's
+
+
+def test_a_direction_that_tripped_is_handed_to_the_next_iterations_draws(tmp_path: Path) -> None:
+    # Iteration 0: both trials trip in their first primitive (OPEN with the sign each drew); the
+    # draws of iteration 1 get those (step, type, sign) with tripped_sign_flip_probability.
+    rig = Rig(
+        tmp_path / "run", iterations=2, rollouts=2, reward="terminal", tripped_sign_flip_probability=0.8
+    )
+    plain_execute = rig.executor.execute
+
+    def tripping(robot, action, target):  # type: ignore[no-untyped-def]
+        result = plain_execute(robot, action, target)
+        if rig.executor.calls <= 2:  # the first primitive cut short: only the grasp was timed
+            event = SafetyEvent(robot.clock.now_ns(), "joint current over threshold", 5, 6.2, 6.0)
+            result = dataclasses.replace(result, safety_event=event, timings=(PhaseTiming("grasp", 1.0),))
+        return result
+
+    rig.executor.execute = tripping  # type: ignore[method-assign]
+    rig.answers.write("0\n0\n0\n0\n")
+    rig.answers.seek(0)
+    rig.loop.run()
+    first = rig.store.load_trials(range(2))
+    assert all(r.safety_events for r in first)
+    expected = tuple(
+        dict.fromkeys(
+            (0, PrimitiveType.OPEN, math.copysign(1.0, r.action.params[0])) for r in first if r.action
+        )
+    )
+    assert rig.policy.widenings[:2] == [NO_WIDENING] * 2
+    assert rig.policy.widenings[2:] == [Widening(tripped=expected, tripped_flip=0.8)] * 2
+    noted = [" ".join(r.notes) for r in rig.store.load_trials(range(2, 4))]
+    assert all("tripped directions (step 0 OPEN" in n and "with 0.8" in n for n in noted)

@@ -70,3 +70,17 @@ def test_a_sign_flip_reverses_the_primitives_directions_and_never_the_grasp(sure
         assert [abs(p) for p in wide.params] == [abs(p) for p in own.params]
         flips += sum(a != b for a, b in zip(wide.params, own.params, strict=True))
     assert 0.2 * 2 * draws <= flips <= 0.4 * 2 * draws  # 0.3 of the 400 parameters, about 120
+
+
+def test_a_direction_that_tripped_is_flipped_with_its_own_probability(sure_policy: Policy) -> None:
+    # The sure policy draws OPEN, OPEN; a trip cut short step 0 with the sign it drew: that sign is
+    # flipped with tripped_flip = 1, the other sign of step 0 and step 1 never (sign_flip 0).
+    for k in range(40):
+        own = sure_policy.sample(IMAGE, seed=k)
+        sign = 1.0 if own.params[0] > 0 else -1.0
+        tripped = Widening(tripped=((0, PrimitiveType.OPEN, sign),), tripped_flip=1.0)
+        wide = sure_policy.sample(IMAGE, seed=k, widen=tripped)
+        assert wide.types == own.types
+        assert wide.params == (-own.params[0], own.params[1])
+        other = Widening(tripped=((0, PrimitiveType.OPEN, -sign),), tripped_flip=1.0)
+        assert sure_policy.sample(IMAGE, seed=k, widen=other).params == own.params
