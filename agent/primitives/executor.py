@@ -307,13 +307,13 @@ class PrimitiveExecutor:
                 pose = sent.carried(odom.pose, odom.stamp_ns, now_ns) if late else odom.pose
                 if pass_within_m is not None:
                     err = goal_odom.relative_to(pose)
-                    if math.hypot(err.x, err.y) < pass_within_m:
+                    distance = math.hypot(err.x, err.y)
+                    if distance < pass_within_m:
                         passed = True
                         return True
-                    # At speed towards the waypoint: the gain's slow-down is for a goal it stops at.
-                    v = top_speed
-                    d = math.hypot(err.x, err.y)
-                    sent.record(now_ns, robot.base.set_twist(BodyTwist(v * err.x / d, v * err.y / d, 0.0)))
+                    # At full speed towards a waypoint: the gain's slow-down is for a goal it stops at.
+                    command = BodyTwist(top_speed * err.x / distance, top_speed * err.y / distance, 0.0)
+                    sent.record(now_ns, robot.base.set_twist(command))
                     robot.clock.sleep(cfg.control_period_s)
                     continue
                 if reached(pose):
