@@ -554,6 +554,7 @@ def test_with_close_look_aside_the_hook_leaves_the_view_before_the_close_looks(t
         records = [r for r in _records(rig) if r.reward == 1]
         assert records
         assert executor.look_asides == (len(records) if aside_on else 0)
+        assert executor.readies == executor.look_asides  # and back before anything moves
         assert all(r.close is not None and r.close.method == "scripted" for r in records)
         finals = [int(r.final_rgb[0, 0, 0]) for r in records]  # I_f's seq, as the fake camera marks it
         assert len(targets.frames) == len(records)  # one search a close: the line meets the handle
