@@ -19,6 +19,7 @@ whose `cause` and message say which); a data error (the run folder, the policy) 
 from __future__ import annotations
 
 import logging
+import math
 import shutil
 import time
 from collections.abc import Callable
@@ -52,7 +53,6 @@ from agent.trials.record import (
     TrialFailure,
     TrialRecord,
     success_per_iteration,
-    tripped_step,
 )
 from agent.trials.store import RunManifest, RunState, TrialStore, UpdateRecord
 from agent.types import NO_WIDENING, Pose2D, PrimitiveType, Widening
@@ -632,9 +632,13 @@ class AdaptationLoop:
             for s in summaries:
                 if s.safety_trips:
                     record = store.load_trial(s.trial_index)
-                    cut = tripped_step(record.timings, record.action, bool(record.safety_events))
-                    if cut is not None and (cut.step, cut.kind, cut.sign) not in tripped:
-                        tripped.append((cut.step, cut.kind, cut.sign))
+                    step = record.tripped_step  # 0: the grasp, i: the i-th primitive
+                    if step is None or step == 0 or record.action is None:
+                        continue
+                    k = step - 1
+                    cut = (k, record.action.types[k], math.copysign(1.0, record.action.params[k]))
+                    if cut not in tripped:
+                        tripped.append(cut)
             configured = configured._replace(
                 tripped=tuple(tripped), tripped_flip=cfg.tripped_sign_flip_probability
             )

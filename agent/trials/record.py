@@ -193,35 +193,6 @@ def step_phase(kind: PrimitiveType) -> str:
     return kind.name.lower()
 
 
-class TrippedStep(NamedTuple):
-    """The constrained primitive a safety trip cut short: its step index, type and the sign of its
-    parameter (+1 or -1): the direction that tripped (a lever turned against its stop, a pull on a
-    door that pushes)."""
-
-    step: int
-    kind: PrimitiveType
-    sign: float
-
-
-def tripped_step(
-    timings: Iterable[PhaseTiming], action: SampledAction | None, tripped: bool
-) -> TrippedStep | None:
-    """Which primitive of `action` a trip cut short, read from the trial's timings: the executor times
-    G(g) (`GRASP_PHASE`) and then each primitive once it has run (`step_phase`), so the steps timed
-    after the grasp are the ones that ran to their end and the trip came in the next. None without a
-    trip or an action, for a trip before the grasp was timed (in it), or after every step had run."""
-    if not tripped or action is None:
-        return None
-    names = [t.phase for t in timings]
-    if GRASP_PHASE not in names:
-        return None
-    steps = {step_phase(kind) for kind in PrimitiveType}
-    done = sum(1 for name in names[names.index(GRASP_PHASE) + 1 :] if name in steps)
-    if done >= len(action.types):
-        return None
-    return TrippedStep(done, action.types[done], math.copysign(1.0, action.params[done]))
-
-
 # Why the loop could not run a trial: "no_grasp_target", perception refused every frame of every view;
 # "not_ready", the robot could not be made ready at the start pose (reset or localisation).
 FailureKind = Literal["no_grasp_target", "not_ready"]

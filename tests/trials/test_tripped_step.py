@@ -1,40 +1,42 @@
-"""`tripped_step`: which primitive a safety trip cut short, read from a trial's timings."""
+"""Which step of the action a safety trip cut short, read from the executor's phase timings."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
-from agent.trials.record import PhaseTiming, SampledAction, TrippedStep, tripped_step
+from agent.trials import PhaseTiming
+from agent.trials.record import GRASP_PHASE, step_phase
 from agent.types import PrimitiveType
+from tests.trials.factory import make_record
 
-pytestmark = [pytest.mark.unit]
+pytestmark = pytest.mark.unit
 
-ACTION = SampledAction(
-    types=(PrimitiveType.UNLOCK, PrimitiveType.OPEN),
-    grasp_offset=(0.0, 0.0, 0.0),
-    params=(-0.99, 0.9),
-    log_prob_types=0.0,
-    log_prob_params=0.0,
-    policy_version=0,
+LOOP_PHASES = (PhaseTiming("ready", 0.1), PhaseTiming("perceive", 0.1), PhaseTiming("execute", 3.0))
+
+
+@pytest.mark.parametrize(
+    ("finished", "step"),
+    [
+        ((), 0),  # tripped in the grasp
+        ((GRASP_PHASE,), 1),  # in UNLOCK
+        ((GRASP_PHASE, "unlock"), 2),  # in OPEN
+        ((GRASP_PHASE, "unlock", "open"), None),  # every step finished: the trip came later
+    ],
 )
+def test_the_tripped_step_counts_the_steps_that_finished(finished: tuple[str, ...], step: int | None) -> None:
+    timings = (*LOOP_PHASES, *(PhaseTiming(p, 1.0) for p in finished), PhaseTiming("release", 1.0))
+    record = dataclasses.replace(make_record(0, tripped=True), timings=timings)
+    assert record.tripped_step == step
 
 
-def _timings(*phases: str) -> tuple[PhaseTiming, ...]:
-    return tuple(PhaseTiming(name, 1.0) for name in ("ready", "perceive", "sample", "execute", *phases))
-
-
-def test_the_step_after_the_last_timed_one_is_the_one_that_tripped() -> None:
-    # seed 112's A:1112000: a ccw UNLOCK against a cw lever, cut short 0.15 s in (grasp timed only)
-    assert tripped_step(_timings("grasp", "release"), ACTION, True) == TrippedStep(
-        0, PrimitiveType.UNLOCK, -1.0
+def test_a_trial_without_a_trip_has_no_tripped_step() -> None:
+    record = dataclasses.replace(
+        make_record(0, reward=0), timings=(*LOOP_PHASES, PhaseTiming(GRASP_PHASE, 1))
     )
-    assert tripped_step(_timings("grasp", "unlock", "release"), ACTION, True) == TrippedStep(
-        1, PrimitiveType.OPEN, 1.0
-    )
+    assert record.tripped_step is None
 
 
-def test_no_trip_a_trip_in_the_grasp_or_after_every_step_names_no_step() -> None:
-    assert tripped_step(_timings("grasp", "unlock", "open"), ACTION, False) is None
-    assert tripped_step(_timings("release"), ACTION, True) is None  # in G(g): no grasp timing
-    assert tripped_step(_timings("grasp", "unlock", "open", "release"), ACTION, True) is None
-    assert tripped_step(_timings("grasp"), None, True) is None  # a failed trial has no action
+def test_step_phases_are_the_lower_case_primitive_names() -> None:
+    assert [step_phase(k) for k in PrimitiveType] == ["unlock", "rotate", "open"]
