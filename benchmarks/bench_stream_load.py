@@ -36,7 +36,7 @@ from agent.policy import PolicyConfig, PolicyTrainer, TrainerConfig
 from agent.types import BodyTwist
 from benchmarks.bench_policy import _camera_frame, _demo
 from firmware_shims.ranger.emulator import EmulatorConfig, RangerEmulator
-from tests.base.rig import ProcessEmulator
+from firmware_shims.ranger.process import EmulatorProcess
 from tests.perception.scenes import render_scene
 
 SECONDS = 10.0
@@ -133,7 +133,7 @@ def _virtual(steps: dict[str, Callable[[], None]]) -> None:
 
 
 def _vcan(steps: dict[str, Callable[[], None]]) -> None:
-    emulator = ProcessEmulator(["--interface", "socketcan", "--channel", "vcan0"])
+    emulator = EmulatorProcess.start(["--interface", "socketcan", "--channel", "vcan0"])
     try:
         for stream, loaded in itertools.product(("thread", "kernel"), (False, True)):
             emulator.reset()
@@ -151,7 +151,7 @@ def _vcan(steps: dict[str, Callable[[], None]]) -> None:
         emulator.close()
 
 
-def _odometry_error(emulator: ProcessEmulator, steps: dict[str, Callable[[], None]], check: str) -> None:
+def _odometry_error(emulator: EmulatorProcess, steps: dict[str, Callable[[], None]], check: str) -> None:
     """Drive 1 m by the odometry at 0.25 m/s with the load running, stop, and compare with the truth."""
     config = RangerConfig(interface="socketcan", channel="vcan0", odometer_check=check)  # type: ignore[arg-type]
     with RangerBase(config) as base, _load(steps):
