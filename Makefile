@@ -35,9 +35,9 @@ test-host: $(STAMP) browser-deps
 
 # The vcan tier: on the host's vcan0 when the kernel has CAN, otherwise in a guest kernel (QEMU, else
 # User-Mode Linux); once as it is, then VCAN_HOG_PASSES more times with every guest CPU kept busy
-# (`make test-vcan VCAN_HOG_PASSES=3`). 0 by default: under the hog the e2e full trial's reset still
-# failed in 3 of 4 passes (issue 24), and a gate that fails by chance would block every landing.
-VCAN_HOG_PASSES ?= 0
+# (`make test-vcan VCAN_HOG_PASSES=3`). 2 in `make test` (CI), the stress job issue 24 asked for: the
+# tier passed plain and then 10 hog passes in a row (docs/experiments.md); 0 skips the stress.
+VCAN_HOG_PASSES ?= 2
 test-vcan: $(STAMP)
 	OWMM_VCAN_HOG_PASSES=$(VCAN_HOG_PASSES) $(PY) tests/vcan/run.py $(PYTEST_ARGS)
 
