@@ -154,11 +154,6 @@ class LoopConfig:
     # of a handle that stands out of it. On by its rule (docs/experiments.md): after full pulls it closed
     # 8/12 (0/12 off), and after the expert's openings as many as before in every category.
     close_arc_face: bool = True
-    # Before the close looks for the handle, move the hook out of the camera's view
-    # (`[primitives] refusal_look_position`; nothing moves while that is unset) and look from there: at
-    # the ready pose it hides a low handle, and the slide's line search found nothing on a 0.51 m
-    # drawer in 19 closes of 19 (docs/experiments.md). Off: look with the hook where the release left it.
-    close_look_aside: bool = False
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
     # The online batch of each update (`UpdateBatch`). Earlier trials keep a learnt direction's pull

@@ -268,14 +268,6 @@ class TrialSteps:
             detail = "the trial never closed the hook on the handle: nothing to retrace"
         else:
             seen_from = self.resetter.current_pose()
-            if self.config.close_look_aside:
-                # The hook at its ready pose hides a low handle (a drawer's at 0.5 m) from the camera:
-                # out of the way for one fresh frame from here (`refusal_look_position`), then back
-                # (held low at the side, it hit the open leaves as the base moved: docs/experiments.md).
-                moved = self.guarded("close_look", lambda: self.executor.look_aside(self.robot), events)
-                if moved is not None:
-                    seen = self.robot.camera.async_read(self.config.frame_timeout_s)
-                    self.guarded("close_look", lambda: self.executor.ready(self.robot), events)
             target, refusal = self.close_targets.on_line(plan, seen, events, notes), ""
             if target is None:
                 target, refusal = self.close_targets.perceived(seen, plan, events, notes)

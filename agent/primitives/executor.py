@@ -128,11 +128,6 @@ class PrimitiveExecutor:
             return None
         return self._look_from(robot, position)
 
-    def ready(self, robot: Robot) -> bool:
-        """The hook back at `ready_position`, facing forward, from wherever a look left it; whether the
-        reach converged."""
-        return self._look_from(robot, self.config.ready_position)
-
     def _look_from(self, robot: Robot, position: tuple[float, float, float]) -> bool:
         try:
             return self._reach(robot, np.asarray(position), _FORWARD, self.config.arm_timeout_s)

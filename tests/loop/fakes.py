@@ -300,7 +300,6 @@ class FakeExecutor:
         self.looks = 0
         self.aside: bool | None = None  # what `look_aside` answers: None, no aside pose configured
         self.look_asides = 0
-        self.readies = 0  # hooks sent back to the ready pose after a look aside
         self.closes = 0
         self.failing_closes: set[int] = set()  # scripted closes (0-based) that leave the object open
         self.ajar_on_calls: set[int] = set()  # executions that leave the object ajar, short of open
@@ -345,10 +344,6 @@ class FakeExecutor:
         if self.aside is not None:
             self.look_asides += 1
         return self.aside
-
-    def ready(self, robot: Robot) -> bool:
-        self.readies += 1
-        return True
 
     def face(
         self, robot: Robot, target: GraspTarget, offset: tuple[float, float, float], distance: float

@@ -526,39 +526,3 @@ def test_with_close_arc_face_the_arcs_target_is_faced_and_looked_at_square_on(tm
         assert [t.source for t in executor.close_targets] == ["square-on" if sees else "arc"] * len(successes)
         found_on_arc = [sum("found on its arc" in n for n in r.notes) for r in successes]
         assert found_on_arc == [1 if sees else 2] * len(successes)
-
-
-class _FramesSeen(_DepthOnTheLine):
-    """The slide's line search, remembering which camera frame (its seq) each search looked in."""
-
-    def __init__(self, surface: tuple[float, float, float] | None) -> None:
-        super().__init__(surface)
-        self.frames: list[int] = []
-
-    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
-        self.frames.append(frame.seq)
-        return super().surface_on_line(robot, frame, outer, inner)
-
-
-def test_with_close_look_aside_the_hook_leaves_the_view_before_the_close_looks(tmp_path: Path) -> None:
-    # A low drawer's handle hides behind the hook at its ready pose: the option moves it aside (the
-    # executor's look_aside) and searches a frame taken after that, not I_f.
-    for name, aside_on in (("on", True), ("off", False)):
-        rig = Rig(tmp_path / name)
-        executor = _slide_rig(rig, (0.4, 0.0, 0.95))
-        executor.aside = True  # a refusal_look_position is configured
-        rig.loop.steps.config = dataclasses.replace(rig.loop.steps.config, close_look_aside=aside_on)
-        targets = _FramesSeen((0.4, 0.0, 0.95))
-        rig.loop.steps.grasp_targets = targets
-        rig.loop.run()
-        records = [r for r in _records(rig) if r.reward == 1]
-        assert records
-        assert executor.look_asides == (len(records) if aside_on else 0)
-        assert executor.readies == executor.look_asides  # and back before anything moves
-        assert all(r.close is not None and r.close.method == "scripted" for r in records)
-        finals = [int(r.final_rgb[0, 0, 0]) for r in records]  # I_f's seq, as the fake camera marks it
-        assert len(targets.frames) == len(records)  # one search a close: the line meets the handle
-        if aside_on:
-            assert not set(targets.frames) & set(finals)  # each a frame taken after the hook moved
-        else:
-            assert targets.frames == finals
