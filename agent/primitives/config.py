@@ -52,12 +52,6 @@ class PrimitiveConfig:
     # The scripted close's alignment to an open leaf (turned by up to its opening, about 1 rad) and its
     # drive back: a turn of 1 rad alone takes the servo 3-4 s.
     close_base_timeout_s: float = positive(15.0, 60.0, "s", _TIMEOUT)
-    # The close drives the hook back along the handle's arc (a hinged leaf's, `retrace_path`) in chords
-    # of at most this; 0: one straight line from where it grasped the open handle (the chord cuts the
-    # arc by 10 cm on a leaf turned 1.1 rad, and the hook slips off).
-    close_arc_chord_rad: float = bounded(0.0, 0.0, 1.0, "rad", "a chord of the leaf's turn")
-    # m from an intermediate waypoint of that path at which the base heads for the next without stopping
-    close_waypoint_tolerance: float = positive(0.03, 0.1, "m", "the hook's play on a handle")
     arm_speed: float = positive(0.2, XARM_MAX_TCP_SPEED, "m/s", _ARM_TCP)  # while reaching
     arm_turn_rate: float = positive(1.0, XARM_MAX_JOINT_SPEED, "rad/s", _ARM_TURN)  # while reaching
     arm_gain: float = positive(4.0, 20.0, "1/s", _GAIN)

@@ -22,9 +22,8 @@ from agent.primitives.control import ControlVector, control_vector, duration_s
 from agent.primitives.geometry import approach_frame, quat_to_matrix, rotation_vector
 from agent.robot import Robot
 from agent.safety import SafetyEvent
-from agent.trials.handle_arc import handle_arc, retrace_path
 from agent.trials.record import GRASP_PHASE, ClosePlan, PhaseTiming, SampledAction, step_phase
-from agent.types import ZERO_BODY_TWIST, BodyTwist, GraspTarget, Pose2D, PrimitiveType, Twist3D, Vec3
+from agent.types import ZERO_BODY_TWIST, BodyTwist, GraspTarget, Pose2D, PrimitiveType, Twist3D
 
 log = logging.getLogger(__name__)
 
@@ -147,43 +146,24 @@ class PrimitiveExecutor:
         cfg = self.config
         # An open leaf stands turned by up to its full opening: the base turns that far to face it.
         grasped = self.grasp(robot, target, plan.grasp_offset, base_timeout_s=cfg.close_base_timeout_s)
-        here = resetter.current_pose()
+        closed = plan.hook_closed_seen_from(resetter.current_pose())
         hook = self.hook_in_base(robot)
-        path = self._retrace_path(plan, here.apply(hook))
         # Driven in the base frame on wheel odometry with the heading kept (a turn with the hook on the
         # handle would wrench the leaf), no faster than the primitives open.
         start = robot.base.wheel_odometry().pose
-        deadline_s = robot.clock.now_s() + cfg.close_base_timeout_s
-        retraced = True
-        for i, waypoint in enumerate(path):
-            goal = here.inverse().apply((waypoint[0], waypoint[1], hook[2]))
-            last = i == len(path) - 1
-            retraced = self._drive_to(
-                robot,
-                start.compose(Pose2D(goal[0] - hook[0], goal[1] - hook[1], 0.0)),
-                speed=min(cfg.base_speed, cfg.open_max_speed),
-                turn=False,
-                timeout_s=max(0.0, deadline_s - robot.clock.now_s()),
-                pass_within_m=None if last else cfg.close_waypoint_tolerance,
-            )
-            if not retraced:
-                break
+        retraced = self._drive_to(
+            robot,
+            start.compose(Pose2D(closed[0] - hook[0], closed[1] - hook[1], 0.0)),
+            speed=min(cfg.base_speed, cfg.open_max_speed),
+            turn=False,
+            timeout_s=cfg.close_base_timeout_s,
+        )
         self.release(robot)
         if not grasped:
             return "the re-grasp did not converge"
         if not retraced:
             return "the base did not bring the handle back to where it was closed"
         return None
-
-    def _retrace_path(self, plan: ClosePlan, hook_now: Vec3) -> list[tuple[float, float]]:
-        """The hook's waypoints back to `plan.hook_closed` (resetter frame): along a leaf's handle arc
-        (`handle_arc`, `retrace_path`) when the plan holds one and `close_arc_chord_rad` > 0, else the
-        straight line. A slide fits no arc, or one so wide that it is the line within a centimetre."""
-        closed = (plan.hook_closed[0], plan.hook_closed[1])
-        arc = handle_arc(plan) if self.config.close_arc_chord_rad > 0.0 else None
-        if arc is None:
-            return [closed]
-        return retrace_path(arc, (hook_now[0], hook_now[1]), closed, self.config.close_arc_chord_rad)
 
     # ---- grasp G(g) ------------------------------------------------------------------------------------
 
@@ -269,7 +249,6 @@ class PrimitiveExecutor:
         speed: float | None = None,
         turn: bool = True,
         timeout_s: float | None = None,
-        pass_within_m: float | None = None,
     ) -> bool:
         """Proportional servo of the base to `goal_odom` on its own wheel odometry.
 
@@ -277,8 +256,7 @@ class PrimitiveExecutor:
         at a time, and crab mode drops the yaw rate (ranger-mini-2-can.md §4), so a combined command
         would never square the base to the door. Turning in place leaves the position where it is.
         `speed` caps the translation (default `base_speed`); `turn=False` leaves the heading as it is;
-        `timeout_s` defaults to `base_timeout_s`. With `pass_within_m` the goal is a waypoint: reached
-        within that distance (position only), at speed, and the base is left moving for the next one.
+        `timeout_s` defaults to `base_timeout_s`.
 
         Feedback older than two control periods (read late by a loaded machine) is carried to now by the
         twists sent since (`CommandHistory`), and a goal reached on carried feedback counts only once a
@@ -298,24 +276,12 @@ class PrimitiveExecutor:
                 not turn or abs(err.yaw) < cfg.base_tolerance
             )
 
-        passed = False
         try:
             while robot.clock.now_s() < deadline:
                 odom = robot.base.wheel_odometry()
                 now_ns = robot.clock.now_ns()
                 late = now_ns - odom.stamp_ns > late_ns
                 pose = sent.carried(odom.pose, odom.stamp_ns, now_ns) if late else odom.pose
-                if pass_within_m is not None:
-                    err = goal_odom.relative_to(pose)
-                    distance = math.hypot(err.x, err.y)
-                    if distance < pass_within_m:
-                        passed = True
-                        return True
-                    # At full speed towards a waypoint: the gain's slow-down is for a goal it stops at.
-                    command = BodyTwist(top_speed * err.x / distance, top_speed * err.y / distance, 0.0)
-                    sent.record(now_ns, robot.base.set_twist(command))
-                    robot.clock.sleep(cfg.control_period_s)
-                    continue
                 if reached(pose):
                     if not late:
                         return True
@@ -337,8 +303,7 @@ class PrimitiveExecutor:
             log.debug("base alignment timed out")
             return False
         finally:
-            if not passed:
-                robot.base.stop()
+            robot.base.stop()
 
     def _at_rest(self, robot: Robot, deadline_s: float) -> Pose2D | None:
         """Command zero until a wheel frame stamped after the stop shows the base at rest; its pose, or

@@ -80,21 +80,3 @@ def test_with_current_feedback_the_servo_returns_at_the_goal_without_waiting_for
     goal = Pose2D(0.2, 0.0, 0.0)
     assert executor._drive_to(robot, goal)  # type: ignore[arg-type]
     assert math.hypot(base.true_pose().x - goal.x, base.true_pose().y) < 0.02
-
-
-def test_a_waypoint_is_passed_at_speed_and_the_last_goal_reached_at_rest() -> None:
-    # The close's path along a leaf's arc: the base heads for the next waypoint once within
-    # pass_within_m of this one, without stopping, and stops only at the last.
-    robot, base = _rig(0.0)
-    executor = PrimitiveExecutor(PrimitiveConfig(base_timeout_s=30.0))
-    waypoint, goal = Pose2D(0.25, 0.0, 0.0), Pose2D(0.25, 0.25, 0.0)
-    assert executor._drive_to(robot, waypoint, turn=False, pass_within_m=0.03)  # type: ignore[arg-type]
-    at_waypoint = base.true_pose()
-    speed_there = math.hypot(base.true_twist().vx, base.true_twist().vy)
-    assert executor._drive_to(robot, goal, turn=False)  # type: ignore[arg-type]
-    assert math.hypot(at_waypoint.x - waypoint.x, at_waypoint.y - waypoint.y) < 0.03 + 0.02
-    assert speed_there > 0.1  # still moving when it turned for the goal
-    truth = base.true_pose()
-    assert math.hypot(truth.x - goal.x, truth.y - goal.y) < executor.config.base_tolerance, truth
-    robot.clock.sleep(0.5)  # the stop's own ramp down
-    assert base.true_twist() == BodyTwist(0.0, 0.0, 0.0)
