@@ -84,7 +84,9 @@ class CloseTargets:
             return here.inverse().apply((closed[0] + s_m * nx, closed[1] + s_m * ny, closed[2]))
 
         outer = on_line(outer_m)
-        hit = self.grasp_targets.surface_on_line(self.robot, frame, outer, on_line(inner_m))
+        hit = self.grasp_targets.surface_on_line(
+            self.robot, frame, outer, on_line(inner_m), clear_before_m=self.config.close_line_clear_m
+        )
         return None if hit is None else (hit, outer_m - math.dist(hit, outer))
 
     def front_on_normal(self, plan: ClosePlan, frame: RGBDFrame, seen_from: Pose2D) -> float | None:

@@ -8,6 +8,7 @@ through the depth image finds the handle where it is, with no segmentation of th
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -32,13 +33,16 @@ def first_surface_along(
     *,
     step_m: float = 0.005,
     tolerance_m: float = 0.015,
+    clear_before_m: float = 0.0,
 ) -> SurfaceHit | None:
     """The first sample, marching from `outer_base` to `inner_base` every `step_m`, that lies on a
     surface the image shows: its pixel's depth z_img agrees with its own depth z_p (|z_img - z_p| <=
     `tolerance_m`). A sample in free air reads z_img > z_p + tol (the camera sees past it); one hidden
     behind something nearer (the arm) reads z_img < z_p - tol and is skipped, as are samples off the
-    image, too near the camera and at pixels with no depth. None when no sample lies on a surface.
-    Pinhole projection without distortion, as `project`."""
+    image, too near the camera and at pixels with no depth. With `clear_before_m`, a surface counts only
+    where the samples in that length before it were seen in free air: where the camera did not see the
+    line's approach (off the image, behind the arm), the surface it meets may be a front behind a handle
+    it did not see. None when no sample qualifies. Pinhole projection without distortion, as `project`."""
     outer, inner = np.asarray(outer_base, dtype=float), np.asarray(inner_base, dtype=float)
     length = float(np.linalg.norm(inner - outer))
     count = max(2, int(length / step_m) + 1)
@@ -53,8 +57,19 @@ def first_surface_along(
     on_image = (u >= 0) & (u < width) & (v >= 0) & (v < height)
     seen, u, v = seen[on_image], u[on_image], v[on_image]
     z_img = depth_m[v, u].astype(float)
-    hits = np.isfinite(z_img) & (z_img > 0.0) & (np.abs(z_img - z_p[seen]) <= tolerance_m)
+    valid = np.isfinite(z_img) & (z_img > 0.0)
+    hits = np.zeros(count, dtype=bool)
+    hits[seen] = valid & (np.abs(z_img - z_p[seen]) <= tolerance_m)
+    if clear_before_m > 0.0:
+        free = np.zeros(count, dtype=bool)
+        free[seen] = valid & (z_img > z_p[seen] + tolerance_m)
+        spacing = length / (count - 1) if length > 0.0 else step_m
+        before = max(1, math.ceil(clear_before_m / spacing - 1e-9))  # samples that must read free air
+        free_run = np.concatenate([[0], np.cumsum(free)])  # free_run[i] = free samples before i
+        index = np.arange(count)
+        clear = (index >= before) & (free_run[index] - free_run[np.maximum(index - before, 0)] == before)
+        hits &= clear
     if not hits.any():
         return None
-    first = int(seen[np.argmax(hits)])  # samples are in marching order: the first hit is the nearest
+    first = int(np.argmax(hits))  # samples are in marching order: the first hit is the nearest
     return SurfaceHit(float(distances[first]), samples[first])

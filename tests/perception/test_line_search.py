@@ -69,3 +69,34 @@ def test_a_line_behind_the_camera_or_off_the_image_is_not_looked_at() -> None:
         )
         is None
     )
+
+
+def _hidden_up_to(depth: np.ndarray, outer: np.ndarray, inner: np.ndarray, x_m: float) -> None:
+    """Put something 0.3 m ahead (the arm) over the pixels of the line's samples nearer than `x_m`."""
+    for t in np.linspace(0.0, 1.0, 400):
+        p = outer + t * (inner - outer)
+        if p[0] < x_m:
+            u = int(np.rint(K.cx + K.fx * -p[1] / p[0]))  # optical x = -y, depth = x
+            depth[:, max(0, u - 1) : u + 2] = 0.3
+
+
+def test_with_clear_before_a_surface_counts_only_where_its_approach_was_seen_in_free_air() -> None:
+    # An oblique line to a wall at 1.0 m; its samples nearer than 0.97 m are hidden behind the arm, so
+    # the camera never saw the line come up to the wall (a handle could stand there unseen).
+    outer, inner = np.array([0.6, 0.3, 0.0]), np.array([1.4, -0.3, 0.0])
+    depth = _wall_at(1.0)
+    _hidden_up_to(depth, outer, inner, 0.97)
+    taken = first_surface_along(depth, K, T_BASE_CAM, outer, inner)
+    assert taken is not None
+    assert float(taken.p_base[0]) == pytest.approx(1.0, abs=0.02)
+    assert first_surface_along(depth, K, T_BASE_CAM, outer, inner, clear_before_m=0.01) is None
+    # Seen in free air up to the wall, the same wall counts.
+    seen = first_surface_along(_wall_at(1.0), K, T_BASE_CAM, outer, inner, clear_before_m=0.01)
+    assert seen is not None
+    assert float(seen.p_base[0]) == pytest.approx(1.0, abs=0.02)
+
+
+def test_with_clear_before_a_line_that_starts_on_a_surface_has_no_approach_and_no_hit() -> None:
+    line = (np.array([1.0, 0.05, 0.0]), np.array([1.4, 0.05, 0.0]))
+    assert first_surface_along(_wall_at(1.0), K, T_BASE_CAM, *line) is not None
+    assert first_surface_along(_wall_at(1.0), K, T_BASE_CAM, *line, clear_before_m=0.01) is None
