@@ -6,7 +6,8 @@ the handle and the reference surface on its normal line; then the leaf (or drawe
 opening in `OPENINGS_RAD` (`OPENINGS_M`) by the harness, a fresh frame is read from the same pose, and
 the check's verdict is counted against the truth (closed below `harness.backend.CLOSED_TOLERANCE`).
 Objects: the catalogue's 8 test objects and open-world set 0's 8 (`OWMM_CLOSED_CHECK_OBJECTS` to name
-others, comma-separated); seeds `OWMM_CLOSED_CHECK_SEEDS` (default 3: 0, 1, 2).
+others, comma-separated); seeds `OWMM_CLOSED_CHECK_SEEDS` (default 3: 0, 1, 2). The line search reads the
+perception config's `[adapt]` (`close_line_clear_m`); `OWMM_CLOSED_CHECK_LINE_CLEAR_M` overrides it.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ import pybullet as p
 
 from agent.adapters import PerceptionGraspTargets, make_grasp_targets
 from agent.loop.close_targets import CloseTargets
-from agent.loop.config import LoopConfig
 from agent.loop.trial import close_plan
 from agent.perception.geometry import PerceptionError
 from agent.primitives import PrimitiveExecutor
@@ -68,6 +68,11 @@ class Verdict:
 def measure(object_id: str, seed: int) -> list[Verdict] | str:
     """Every opening's verdict for one object and seed, or why I_s gave no handle."""
     config = perception_config()
+    clear = os.environ.get("OWMM_CLOSED_CHECK_LINE_CLEAR_M")
+    if clear is not None:
+        config = dataclasses.replace(
+            config, adapt=dataclasses.replace(config.adapt, close_line_clear_m=float(clear))
+        )
     category = get_object(object_id).category
     openings = OPENINGS_M if category == "D" else OPENINGS_RAD
     with open_practice_robot(object_id, seed, visual_odometry=False) as robot:
@@ -85,7 +90,7 @@ def measure(object_id: str, seed: int) -> list[Verdict] | str:
             resetter=_Standing(),  # type: ignore[arg-type]
             grasp_targets=targets,
             guard=_unguarded,
-            config=LoopConfig(),
+            config=config.adapt,
         )
         here = Pose2D(0.0, 0.0, 0.0)
         plan = close_plan(here, target.p_base, (0.0, 0.0, 0.0), target)
