@@ -85,7 +85,7 @@ class CloseTargets:
 
         outer = on_line(outer_m)
         hit = self.grasp_targets.surface_on_line(
-            self.robot, frame, outer, on_line(inner_m), clear_before_m=self.config.close_line_clear_m
+            self.robot, frame, outer, on_line(inner_m), in_view_before_m=self.config.close_line_in_view_m
         )
         return None if hit is None else (hit, outer_m - math.dist(hit, outer))
 

@@ -33,16 +33,20 @@ def first_surface_along(
     *,
     step_m: float = 0.005,
     tolerance_m: float = 0.015,
-    clear_before_m: float = 0.0,
+    in_view_before_m: float = 0.0,
 ) -> SurfaceHit | None:
     """The first sample, marching from `outer_base` to `inner_base` every `step_m`, that lies on a
     surface the image shows: its pixel's depth z_img agrees with its own depth z_p (|z_img - z_p| <=
     `tolerance_m`). A sample in free air reads z_img > z_p + tol (the camera sees past it); one hidden
     behind something nearer (the arm) reads z_img < z_p - tol and is skipped, as are samples off the
-    image, too near the camera and at pixels with no depth. With `clear_before_m`, a surface counts only
-    where the samples in that length before it were seen in free air: where the camera did not see the
-    line's approach (off the image, behind the arm), the surface it meets may be a front behind a handle
-    it did not see. None when no sample qualifies. Pinhole projection without distortion, as `project`."""
+    image, too near the camera and at pixels with no depth. With `in_view_before_m`, the first surface
+    counts only where the samples in that length before it lie in the image (in front of the camera,
+    on the image, with depth), and else none does: a line that comes in from past the image's edge
+    meets the front behind a handle that stands outside the view (a drawer pulled out holds its handle
+    below a D435 at the start pose), and any later surface is further still from the handle. A sample
+    hidden behind something nearer is in the image: the handle it would hide reads hidden too. None
+    when no sample lies on a surface, or the first one came in from outside the image. Pinhole
+    projection without distortion, as `project`."""
     outer, inner = np.asarray(outer_base, dtype=float), np.asarray(inner_base, dtype=float)
     length = float(np.linalg.norm(inner - outer))
     count = max(2, int(length / step_m) + 1)
@@ -60,16 +64,14 @@ def first_surface_along(
     valid = np.isfinite(z_img) & (z_img > 0.0)
     hits = np.zeros(count, dtype=bool)
     hits[seen] = valid & (np.abs(z_img - z_p[seen]) <= tolerance_m)
-    if clear_before_m > 0.0:
-        free = np.zeros(count, dtype=bool)
-        free[seen] = valid & (z_img > z_p[seen] + tolerance_m)
-        spacing = length / (count - 1) if length > 0.0 else step_m
-        before = max(1, math.ceil(clear_before_m / spacing - 1e-9))  # samples that must read free air
-        free_run = np.concatenate([[0], np.cumsum(free)])  # free_run[i] = free samples before i
-        index = np.arange(count)
-        clear = (index >= before) & (free_run[index] - free_run[np.maximum(index - before, 0)] == before)
-        hits &= clear
     if not hits.any():
         return None
     first = int(np.argmax(hits))  # samples are in marching order: the first hit is the nearest
+    if in_view_before_m > 0.0:
+        in_view = np.zeros(count, dtype=bool)
+        in_view[seen] = valid
+        spacing = length / (count - 1) if length > 0.0 else step_m
+        before = max(1, math.ceil(in_view_before_m / spacing - 1e-9))  # samples that must be in view
+        if first < before or not in_view[first - before : first].all():
+            return None
     return SurfaceHit(float(distances[first]), samples[first])

@@ -80,23 +80,33 @@ def _hidden_up_to(depth: np.ndarray, outer: np.ndarray, inner: np.ndarray, x_m: 
             depth[:, max(0, u - 1) : u + 2] = 0.3
 
 
-def test_with_clear_before_a_surface_counts_only_where_its_approach_was_seen_in_free_air() -> None:
-    # An oblique line to a wall at 1.0 m; its samples nearer than 0.97 m are hidden behind the arm, so
-    # the camera never saw the line come up to the wall (a handle could stand there unseen).
-    outer, inner = np.array([0.6, 0.3, 0.0]), np.array([1.4, -0.3, 0.0])
+def test_with_in_view_before_a_surface_met_right_where_the_line_enters_the_image_gives_none() -> None:
+    # The line comes in past the image's left edge (at x = 0.70 m) and meets a surface there at once:
+    # what stood on the line outside the view (a handle) is unknown, so the view shows none, and the
+    # wall at 1.0 m behind it is not taken either. A line seen coming up to the wall takes it.
+    outer, inner = np.array([0.6, 0.6, 0.0]), np.array([1.4, -0.2, 0.0])
     depth = _wall_at(1.0)
-    _hidden_up_to(depth, outer, inner, 0.97)
+    depth[:, :3] = 0.705  # something at the edge of the view, where the line enters it
     taken = first_surface_along(depth, K, T_BASE_CAM, outer, inner)
     assert taken is not None
-    assert float(taken.p_base[0]) == pytest.approx(1.0, abs=0.02)
-    assert first_surface_along(depth, K, T_BASE_CAM, outer, inner, clear_before_m=0.01) is None
-    # Seen in free air up to the wall, the same wall counts.
-    seen = first_surface_along(_wall_at(1.0), K, T_BASE_CAM, outer, inner, clear_before_m=0.01)
+    assert float(taken.p_base[0]) == pytest.approx(0.705, abs=0.02)
+    assert first_surface_along(depth, K, T_BASE_CAM, outer, inner, in_view_before_m=0.01) is None
+    seen = first_surface_along(_wall_at(1.0), K, T_BASE_CAM, outer, inner, in_view_before_m=0.01)
     assert seen is not None
     assert float(seen.p_base[0]) == pytest.approx(1.0, abs=0.02)
 
 
-def test_with_clear_before_a_line_that_starts_on_a_surface_has_no_approach_and_no_hit() -> None:
+def test_with_in_view_before_an_approach_hidden_behind_the_arm_is_in_view() -> None:
+    # Samples behind the arm are in the image (a handle there would read hidden too): the wall counts.
+    outer, inner = np.array([0.6, 0.3, 0.0]), np.array([1.4, -0.3, 0.0])
+    depth = _wall_at(1.0)
+    _hidden_up_to(depth, outer, inner, 0.97)
+    hit = first_surface_along(depth, K, T_BASE_CAM, outer, inner, in_view_before_m=0.01)
+    assert hit is not None
+    assert float(hit.p_base[0]) == pytest.approx(1.0, abs=0.02)
+
+
+def test_with_in_view_before_a_line_that_starts_on_a_surface_has_no_approach_and_no_hit() -> None:
     line = (np.array([1.0, 0.05, 0.0]), np.array([1.4, 0.05, 0.0]))
     assert first_surface_along(_wall_at(1.0), K, T_BASE_CAM, *line) is not None
-    assert first_surface_along(_wall_at(1.0), K, T_BASE_CAM, *line, clear_before_m=0.01) is None
+    assert first_surface_along(_wall_at(1.0), K, T_BASE_CAM, *line, in_view_before_m=0.01) is None
