@@ -99,7 +99,7 @@ class PerceptionGraspTargets:
         return self._target(self.open_segmenter, frame)
 
     def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, in_view_before_m: float = 0.0
+        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
     ) -> Vec3 | None:
         """The first surface on the line in the frame's depth, through the calibrated camera pose."""
         frame = self._with_intrinsics(frame)
@@ -109,7 +109,7 @@ class PerceptionGraspTargets:
             self.calibration.T_base_cam,
             np.asarray(outer),
             np.asarray(inner),
-            in_view_before_m=in_view_before_m,
+            clear_before_m=clear_before_m,
         )
         return None if hit is None else (float(hit.p_base[0]), float(hit.p_base[1]), float(hit.p_base[2]))
 

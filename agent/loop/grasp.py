@@ -160,6 +160,6 @@ class PrivilegedGraspTargets:
         return self.grasp_target(robot, frame)  # the geometry knows where the handle is, open or not
 
     def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, in_view_before_m: float = 0.0
+        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
     ) -> Vec3 | None:
         return self.grasp_target(robot, frame).p_base  # the handle itself, wherever the line is

@@ -33,20 +33,18 @@ def first_surface_along(
     *,
     step_m: float = 0.005,
     tolerance_m: float = 0.015,
-    in_view_before_m: float = 0.0,
+    clear_before_m: float = 0.0,
 ) -> SurfaceHit | None:
     """The first sample, marching from `outer_base` to `inner_base` every `step_m`, that lies on a
     surface the image shows: its pixel's depth z_img agrees with its own depth z_p (|z_img - z_p| <=
     `tolerance_m`). A sample in free air reads z_img > z_p + tol (the camera sees past it); one hidden
     behind something nearer (the arm) reads z_img < z_p - tol and is skipped, as are samples off the
-    image, too near the camera and at pixels with no depth. With `in_view_before_m`, the first surface
-    counts only where the samples in that length before it lie in the image (in front of the camera,
-    on the image, with depth), and else none does: a line that comes in from past the image's edge
-    meets the front behind a handle that stands outside the view (a drawer pulled out holds its handle
-    below a D435 at the start pose), and any later surface is further still from the handle. A sample
-    hidden behind something nearer is in the image: the handle it would hide reads hidden too. None
-    when no sample lies on a surface, or the first one came in from outside the image. Pinhole
-    projection without distortion, as `project`."""
+    image, too near the camera and at pixels with no depth. With `clear_before_m`, the first surface
+    counts only where the samples in that length before it were seen in free air, and else none does:
+    where the camera did not see the line come up to it (past the image's edge, behind the arm), the
+    surface may be a front behind a handle it did not see, and a later surface is further still. None
+    when no sample lies on a surface, or the first one's approach was not seen. Pinhole projection
+    without distortion, as `project`."""
     outer, inner = np.asarray(outer_base, dtype=float), np.asarray(inner_base, dtype=float)
     length = float(np.linalg.norm(inner - outer))
     count = max(2, int(length / step_m) + 1)
@@ -67,11 +65,11 @@ def first_surface_along(
     if not hits.any():
         return None
     first = int(np.argmax(hits))  # samples are in marching order: the first hit is the nearest
-    if in_view_before_m > 0.0:
-        in_view = np.zeros(count, dtype=bool)
-        in_view[seen] = valid
+    if clear_before_m > 0.0:
+        free = np.zeros(count, dtype=bool)
+        free[seen] = valid & (z_img > z_p[seen] + tolerance_m)  # the camera sees past the sample
         spacing = length / (count - 1) if length > 0.0 else step_m
-        before = max(1, math.ceil(in_view_before_m / spacing - 1e-9))  # samples that must be in view
-        if first < before or not in_view[first - before : first].all():
+        before = max(1, math.ceil(clear_before_m / spacing - 1e-9))  # samples that must read free air
+        if first < before or not free[first - before : first].all():
             return None
     return SurfaceHit(float(distances[first]), samples[first])

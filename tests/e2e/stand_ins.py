@@ -26,7 +26,7 @@ class FixedGraspTarget:
         return GRASP  # the shims have no door: the close re-grasps where the trial grasped
 
     def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, in_view_before_m: float = 0.0
+        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
     ) -> Vec3 | None:
         return GRASP.p_base  # as open_grasp_target: the handle is where the trial grasped it
 

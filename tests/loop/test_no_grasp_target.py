@@ -36,7 +36,7 @@ class RefusingRequests:
         return FixedGraspTargets().open_grasp_target(robot, frame)
 
     def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, in_view_before_m: float = 0.0
+        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
     ) -> Vec3 | None:
         return None  # no depth to search: a slide's close goes the perception route
 

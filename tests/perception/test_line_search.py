@@ -80,7 +80,7 @@ def _hidden_up_to(depth: np.ndarray, outer: np.ndarray, inner: np.ndarray, x_m: 
             depth[:, max(0, u - 1) : u + 2] = 0.3
 
 
-def test_with_in_view_before_a_surface_met_right_where_the_line_enters_the_image_gives_none() -> None:
+def test_with_clear_before_a_first_surface_met_right_where_the_line_enters_the_image_gives_none() -> None:
     # The line comes in past the image's left edge (at x = 0.70 m) and meets a surface there at once:
     # what stood on the line outside the view (a handle) is unknown, so the view shows none, and the
     # wall at 1.0 m behind it is not taken either. A line seen coming up to the wall takes it.
@@ -90,23 +90,30 @@ def test_with_in_view_before_a_surface_met_right_where_the_line_enters_the_image
     taken = first_surface_along(depth, K, T_BASE_CAM, outer, inner)
     assert taken is not None
     assert float(taken.p_base[0]) == pytest.approx(0.705, abs=0.02)
-    assert first_surface_along(depth, K, T_BASE_CAM, outer, inner, in_view_before_m=0.01) is None
-    seen = first_surface_along(_wall_at(1.0), K, T_BASE_CAM, outer, inner, in_view_before_m=0.01)
+    assert first_surface_along(depth, K, T_BASE_CAM, outer, inner, clear_before_m=0.01) is None
+    seen = first_surface_along(_wall_at(1.0), K, T_BASE_CAM, outer, inner, clear_before_m=0.01)
     assert seen is not None
     assert float(seen.p_base[0]) == pytest.approx(1.0, abs=0.02)
 
 
-def test_with_in_view_before_an_approach_hidden_behind_the_arm_is_in_view() -> None:
-    # Samples behind the arm are in the image (a handle there would read hidden too): the wall counts.
+def test_with_clear_before_a_first_surface_whose_approach_was_hidden_gives_none_not_the_next_one() -> None:
+    # A bar 3 cm proud of a front, air between: the bar's approach is hidden behind the arm, and the
+    # front behind it is seen in free air. The bar is not known to be the first thing on the line, and
+    # the front is no handle: the view shows none.
     outer, inner = np.array([0.6, 0.3, 0.0]), np.array([1.4, -0.3, 0.0])
-    depth = _wall_at(1.0)
-    _hidden_up_to(depth, outer, inner, 0.97)
-    hit = first_surface_along(depth, K, T_BASE_CAM, outer, inner, in_view_before_m=0.01)
-    assert hit is not None
-    assert float(hit.p_base[0]) == pytest.approx(1.0, abs=0.02)
+    direction = (inner - outer) / np.linalg.norm(inner - outer)
+    depth = _wall_at(1.03)  # the front
+    bar = outer + (0.97 - outer[0]) / direction[0] * direction  # where the line meets x = 0.97
+    u_bar = int(np.rint(K.cx + K.fx * -bar[1] / bar[0]))
+    depth[:, u_bar - 1 : u_bar + 2] = 0.97  # the bar, three columns wide
+    _hidden_up_to(depth, outer, inner, 0.95)
+    taken = first_surface_along(depth, K, T_BASE_CAM, outer, inner)
+    assert taken is not None
+    assert float(taken.p_base[0]) == pytest.approx(0.97, abs=0.02)  # the bar, approach unseen
+    assert first_surface_along(depth, K, T_BASE_CAM, outer, inner, clear_before_m=0.01) is None
 
 
-def test_with_in_view_before_a_line_that_starts_on_a_surface_has_no_approach_and_no_hit() -> None:
+def test_with_clear_before_a_line_that_starts_on_a_surface_has_no_approach_and_no_hit() -> None:
     line = (np.array([1.0, 0.05, 0.0]), np.array([1.4, 0.05, 0.0]))
     assert first_surface_along(_wall_at(1.0), K, T_BASE_CAM, *line) is not None
-    assert first_surface_along(_wall_at(1.0), K, T_BASE_CAM, *line, in_view_before_m=0.01) is None
+    assert first_surface_along(_wall_at(1.0), K, T_BASE_CAM, *line, clear_before_m=0.01) is None
