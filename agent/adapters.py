@@ -98,18 +98,11 @@ class PerceptionGraspTargets:
         turned further from facing the camera."""
         return self._target(self.open_segmenter, frame)
 
-    def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
-    ) -> Vec3 | None:
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
         """The first surface on the line in the frame's depth, through the calibrated camera pose."""
         frame = self._with_intrinsics(frame)
         hit = first_surface_along(
-            frame.depth_m,
-            frame.intrinsics,
-            self.calibration.T_base_cam,
-            np.asarray(outer),
-            np.asarray(inner),
-            clear_before_m=clear_before_m,
+            frame.depth_m, frame.intrinsics, self.calibration.T_base_cam, np.asarray(outer), np.asarray(inner)
         )
         return None if hit is None else (float(hit.p_base[0]), float(hit.p_base[1]), float(hit.p_base[2]))
 

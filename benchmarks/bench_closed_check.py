@@ -22,6 +22,7 @@ import pybullet as p
 
 from agent.adapters import PerceptionGraspTargets, make_grasp_targets
 from agent.loop.close_targets import CloseTargets
+from agent.loop.config import LoopConfig
 from agent.loop.trial import close_plan
 from agent.perception.geometry import PerceptionError
 from agent.primitives import PrimitiveExecutor
@@ -84,7 +85,7 @@ def measure(object_id: str, seed: int) -> list[Verdict] | str:
             resetter=_Standing(),  # type: ignore[arg-type]
             grasp_targets=targets,
             guard=_unguarded,
-            config=config.adapt,
+            config=LoopConfig(),
         )
         here = Pose2D(0.0, 0.0, 0.0)
         plan = close_plan(here, target.p_base, (0.0, 0.0, 0.0), target)

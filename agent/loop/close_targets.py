@@ -74,21 +74,17 @@ class CloseTargets:
         *,
         outer_m: float,
         inner_m: float,
-        clear_before_m: float = 0.0,
     ) -> tuple[Vec3, float] | None:
         """The first surface `frame`, seen from `here`, shows on the closed handle's normal line
         h(s) = h_closed + s n (level), marching in from s = `outer_m` to `inner_m`: the point in the
-        base frame at `here`, and its s (m). None when nothing on the line reads as a surface (or, with
-        `clear_before_m`, the first does not have the line seen in free air before it)."""
+        base frame at `here`, and its s (m). None when nothing on the line reads as a surface."""
         nx, ny = normal
 
         def on_line(s_m: float) -> Vec3:
             return here.inverse().apply((closed[0] + s_m * nx, closed[1] + s_m * ny, closed[2]))
 
         outer = on_line(outer_m)
-        hit = self.grasp_targets.surface_on_line(
-            self.robot, frame, outer, on_line(inner_m), clear_before_m=clear_before_m
-        )
+        hit = self.grasp_targets.surface_on_line(self.robot, frame, outer, on_line(inner_m))
         return None if hit is None else (hit, outer_m - math.dist(hit, outer))
 
     def front_on_normal(self, plan: ClosePlan, frame: RGBDFrame, seen_from: Pose2D) -> float | None:
@@ -157,9 +153,6 @@ class CloseTargets:
                 here,
                 outer_m=let_go_m + SLIDE_SEARCH_BEYOND_M,
                 inner_m=cfg.close_target_min_travel_m,
-                # From where I_f was seen, a drawer pulled far out holds its handle below the view or
-                # behind the arm; from further back the line's first surface is taken as it is.
-                clear_before_m=cfg.close_first_view_clear_m if view == 0 else 0.0,
             )
             if found is not None:
                 hit, out_m = found

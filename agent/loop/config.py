@@ -143,13 +143,6 @@ class LoopConfig:
     # 0.1 separates them; 0 turns the slide's route off. On by its rule (docs/experiments.md): D closed
     # 21/21 after the expert's pulls (perception 5/21), 28/37 after `make demo`'s policies (21/37).
     close_retrace_max_lateral: float = bounded(0.1, 0.0, 0.5, "", "a fraction: tan(θ/2) of a leaf's arc")
-    # From where I_f was seen (the close's first view), the slide's line search counts its first surface
-    # only where the line was seen in free air this long before it, and else looks from
-    # `close_look_back_m` further back, where it takes the first surface as it is: a drawer pulled out
-    # 0.44 m holds its handle below the D435's view or behind the arm from the start pose, and the first
-    # surface the line then meets is the front behind it, 5-7 cm deep (issue 21: D1's "the re-grasp did
-    # not converge"). 0: the first view's first surface, as further views'.
-    close_first_view_clear_m: float = bounded(0.0, 0.0, 0.1, "m", "a few of the line's 5 mm samples")
     # When perception finds no handle on an open leaf, look for it on the arc the handle travels (the
     # circle through where it was closed and where the hook let go, `agent.trials.handle_arc`) before
     # asking the operator. On by its rule (docs/experiments.md): after the expert's openings it closed

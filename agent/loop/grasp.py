@@ -159,7 +159,5 @@ class PrivilegedGraspTargets:
     def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         return self.grasp_target(robot, frame)  # the geometry knows where the handle is, open or not
 
-    def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
-    ) -> Vec3 | None:
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
         return self.grasp_target(robot, frame).p_base  # the handle itself, wherever the line is

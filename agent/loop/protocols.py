@@ -119,11 +119,7 @@ class GraspTargetSource(Protocol):
 
     def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget: ...
 
-    def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
-    ) -> Vec3 | None:
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
         """The first point from `outer` to `inner` (base frame) where `frame` shows a surface, or None
-        (a slide's handle, after a pull that may have passed its end stop); with `clear_before_m`, the
-        first only where the line lies in the image for that length before it
-        (`agent.perception.line_search.first_surface_along`)."""
+        (a slide's handle, after a pull that may have passed its end stop)."""
         ...

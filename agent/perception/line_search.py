@@ -8,7 +8,6 @@ through the depth image finds the handle where it is, with no segmentation of th
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -33,18 +32,13 @@ def first_surface_along(
     *,
     step_m: float = 0.005,
     tolerance_m: float = 0.015,
-    clear_before_m: float = 0.0,
 ) -> SurfaceHit | None:
     """The first sample, marching from `outer_base` to `inner_base` every `step_m`, that lies on a
     surface the image shows: its pixel's depth z_img agrees with its own depth z_p (|z_img - z_p| <=
     `tolerance_m`). A sample in free air reads z_img > z_p + tol (the camera sees past it); one hidden
     behind something nearer (the arm) reads z_img < z_p - tol and is skipped, as are samples off the
-    image, too near the camera and at pixels with no depth. With `clear_before_m`, the first surface
-    counts only where the samples in that length before it were seen in free air, and else none does:
-    where the camera did not see the line come up to it (past the image's edge, behind the arm), the
-    surface may be a front behind a handle it did not see, and a later surface is further still. None
-    when no sample lies on a surface, or the first one's approach was not seen. Pinhole projection
-    without distortion, as `project`."""
+    image, too near the camera and at pixels with no depth. None when no sample lies on a surface.
+    Pinhole projection without distortion, as `project`."""
     outer, inner = np.asarray(outer_base, dtype=float), np.asarray(inner_base, dtype=float)
     length = float(np.linalg.norm(inner - outer))
     count = max(2, int(length / step_m) + 1)
@@ -59,17 +53,8 @@ def first_surface_along(
     on_image = (u >= 0) & (u < width) & (v >= 0) & (v < height)
     seen, u, v = seen[on_image], u[on_image], v[on_image]
     z_img = depth_m[v, u].astype(float)
-    valid = np.isfinite(z_img) & (z_img > 0.0)
-    hits = np.zeros(count, dtype=bool)
-    hits[seen] = valid & (np.abs(z_img - z_p[seen]) <= tolerance_m)
+    hits = np.isfinite(z_img) & (z_img > 0.0) & (np.abs(z_img - z_p[seen]) <= tolerance_m)
     if not hits.any():
         return None
-    first = int(np.argmax(hits))  # samples are in marching order: the first hit is the nearest
-    if clear_before_m > 0.0:
-        free = np.zeros(count, dtype=bool)
-        free[seen] = valid & (z_img > z_p[seen] + tolerance_m)  # the camera sees past the sample
-        spacing = length / (count - 1) if length > 0.0 else step_m
-        before = max(1, math.ceil(clear_before_m / spacing - 1e-9))  # samples that must read free air
-        if first < before or not free[first - before : first].all():
-            return None
+    first = int(seen[np.argmax(hits)])  # samples are in marching order: the first hit is the nearest
     return SurfaceHit(float(distances[first]), samples[first])

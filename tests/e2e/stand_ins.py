@@ -25,9 +25,7 @@ class FixedGraspTarget:
     def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         return GRASP  # the shims have no door: the close re-grasps where the trial grasped
 
-    def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
-    ) -> Vec3 | None:
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
         return GRASP.p_base  # as open_grasp_target: the handle is where the trial grasped it
 
 

@@ -398,9 +398,7 @@ class FixedGraspTargets:
     def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         return GraspTarget((0.6, -0.3, 0.95), (-0.6, -0.8, 0.0), "fake")  # the leaf turned 53 deg
 
-    def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
-    ) -> Vec3 | None:
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
         return None  # no depth to search: a slide's close goes the perception route
 
 

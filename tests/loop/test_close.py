@@ -154,9 +154,7 @@ class _FrontOnTheLine(FixedGraspTargets):
     the shut door, and stands 0.1 m out along the line in a frame of the open one (the fake camera's
     open door: pixel (3, 3) red 220)."""
 
-    def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
-    ) -> Vec3 | None:
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
         from agent.loop.close_targets import FRONT_LINE_OUT_M
 
         s_m = 0.1 if frame.rgb[3, 3, 0] == 220 else 0.0
@@ -358,13 +356,9 @@ class _DepthOnTheLine(FixedGraspTargets):
     def __init__(self, surface: tuple[float, float, float] | None) -> None:
         self.surface = surface
         self.searches: list[tuple[Vec3, Vec3]] = []
-        self.clear: list[float] = []
 
-    def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
-    ) -> Vec3 | None:
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
         self.searches.append((outer, inner))
-        self.clear.append(clear_before_m)
         if self.surface is None:
             return None
         a, b, q = np.asarray(outer), np.asarray(inner), np.asarray(self.surface)
@@ -402,20 +396,6 @@ def test_a_slide_is_closed_where_its_line_meets_the_handle_without_segmenting_it
         )
         assert record.close_plan is not None
         assert record.close_plan.hook_released is not None  # and the store kept it
-
-
-def test_only_the_slides_first_view_asks_for_a_clear_approach_to_the_handle(rig: Rig) -> None:
-    # close_first_view_clear_m: from where I_f was seen, the line's first surface counts only where the
-    # line was seen in free air before it (agent.perception.line_search); from further back, as it is.
-    # 0 by default. The depth shows nothing here, so both views are searched.
-    assert rig.loop.steps.config.close_first_view_clear_m == 0.0
-    _slide_rig(rig, None)
-    rig.loop.steps.config = dataclasses.replace(rig.loop.steps.config, close_first_view_clear_m=0.01)
-    rig.loop.run()
-    clear = rig.loop.steps.grasp_targets.clear  # type: ignore[attr-defined]
-    assert clear
-    assert clear[:2] == [0.01, 0.0]  # view 0, then close_look_back_m further back
-    assert set(clear) == {0.01, 0.0}
 
 
 def test_a_pull_past_the_end_stop_finds_the_handle_short_of_where_the_hook_let_go(rig: Rig) -> None:

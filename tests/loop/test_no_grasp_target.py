@@ -35,9 +35,7 @@ class RefusingRequests:
     def open_grasp_target(self, robot: Robot, frame: RGBDFrame) -> GraspTarget:
         return FixedGraspTargets().open_grasp_target(robot, frame)
 
-    def surface_on_line(
-        self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3, *, clear_before_m: float = 0.0
-    ) -> Vec3 | None:
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
         return None  # no depth to search: a slide's close goes the perception route
 
 
