@@ -93,6 +93,10 @@ def wrap_angle(angle: float) -> float:
 Vec3 = tuple[float, float, float]  # a point (m) or a direction; its frame is in the name using it
 
 
+# `GraspTarget.source` of a slide's handle that the scripted close found on the line it came out along.
+RETRACE_SOURCE = "retrace"
+
+
 class GraspTarget(NamedTuple):
     """Where to grasp, in the mobile base frame: the handle point and the door's unit normal.
 

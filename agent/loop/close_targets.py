@@ -25,12 +25,11 @@ from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.handle_arc import handle_arc
 from agent.trials.record import ClosePlan
-from agent.types import GraspTarget, Pose2D, Vec3
+from agent.types import RETRACE_SOURCE, GraspTarget, Pose2D, Vec3
 
 log = logging.getLogger(__name__)
 
-# `GraspTarget.source` of a slide's handle found on the line it came out along (not segmented).
-RETRACE_SOURCE = "retrace"
+__all__ = ["RETRACE_SOURCE", "CloseTargets"]
 # A slide's close searches its handle's line from this far beyond where the hook let go (the depth's
 # noise and the hook's play); the search itself is `GraspTargetSource.surface_on_line`.
 SLIDE_SEARCH_BEYOND_M = 0.05

@@ -23,7 +23,15 @@ from agent.primitives.geometry import approach_frame, quat_to_matrix, rotation_v
 from agent.robot import Robot
 from agent.safety import SafetyEvent
 from agent.trials.record import GRASP_PHASE, ClosePlan, PhaseTiming, SampledAction, step_phase
-from agent.types import ZERO_BODY_TWIST, BodyTwist, GraspTarget, Pose2D, PrimitiveType, Twist3D
+from agent.types import (
+    RETRACE_SOURCE,
+    ZERO_BODY_TWIST,
+    BodyTwist,
+    GraspTarget,
+    Pose2D,
+    PrimitiveType,
+    Twist3D,
+)
 
 log = logging.getLogger(__name__)
 
@@ -144,9 +152,15 @@ class PrimitiveExecutor:
         difference. Returns None when every step converged, else which did not; the caller checks whether
         the object is closed. Safety trips come out as `SafetyTripError`, as from every motion."""
         cfg = self.config
+        offset, deeper_m = self._close_offset(plan, target)
         # An open leaf stands turned by up to its full opening: the base turns that far to face it.
-        grasped = self.grasp(robot, target, plan.grasp_offset, base_timeout_s=cfg.close_base_timeout_s)
-        closed = plan.hook_closed_seen_from(resetter.current_pose())
+        grasped = self.grasp(robot, target, offset, base_timeout_s=cfg.close_base_timeout_s)
+        here = resetter.current_pose()
+        closed = plan.hook_closed_seen_from(here)
+        if deeper_m > 0.0 and plan.handle_normal is not None:
+            # A hook held deeper on the handle is as much further in when the handle is back: k_c - d n.
+            n = Pose2D(0.0, 0.0, here.yaw).inverse().apply((*plan.handle_normal, 0.0))  # R(yaw)ᵀ n
+            closed = (closed[0] - deeper_m * n[0], closed[1] - deeper_m * n[1], closed[2])
         hook = self.hook_in_base(robot)
         # Driven in the base frame on wheel odometry with the heading kept (a turn with the hook on the
         # handle would wrench the leaf), no faster than the primitives open.
@@ -164,6 +178,15 @@ class PrimitiveExecutor:
         if not retraced:
             return "the base did not bring the handle back to where it was closed"
         return None
+
+    def _close_offset(self, plan: ClosePlan, target: GraspTarget) -> tuple[tuple[float, float, float], float]:
+        """The grasp offset the close's re-grasp takes, and how much deeper (m) than the trial's it holds
+        the hook: g_x at least `close_slide_min_depth` on a slide's line target, else the trial's g."""
+        g = plan.grasp_offset
+        floor = self.config.close_slide_min_depth
+        if target.source != RETRACE_SOURCE or plan.handle_normal is None or g[0] >= floor:
+            return g, 0.0
+        return (floor, g[1], g[2]), (floor - g[0]) * self.config.grasp_offset_scale[0]
 
     # ---- grasp G(g) ------------------------------------------------------------------------------------
 

@@ -3,12 +3,16 @@ joint state (not the routine's word) says whether the object is closed again."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
 
 from agent.config import AgentConfig, load_config
 from agent.loop import LoopConfig
+from agent.primitives import PrimitiveConfig, PrimitiveExecutor
+from agent.trials.record import ClosePlan, SampledAction
+from agent.types import RETRACE_SOURCE, GraspTarget
 from harness.experiments.closes import close_after_expert
 
 pytestmark = pytest.mark.sim
@@ -36,3 +40,54 @@ def test_sim_reset_puts_the_object_back_without_the_routine() -> None:
     config = AgentConfig(adapt=LoopConfig(close_routine="sim_reset"))
     trial = close_after_expert("C1", seed=0, config=config)
     assert (trial.reward, trial.method, trial.closed_after) == (1, "sim_reset", True), trial
+
+
+def _shallow_expert(monkeypatch: pytest.MonkeyPatch, g_x: float) -> None:
+    """The expert's action with the grasp offset's depth g_x set, as a policy can learn it."""
+    from harness.experiments import closes
+
+    real = closes.expert_action
+
+    def shallow(*args: object, **kwargs: object) -> SampledAction:
+        action = real(*args, **kwargs)  # type: ignore[arg-type]
+        _, g_y, g_z = action.grasp_offset
+        return dataclasses.replace(action, grasp_offset=(g_x, g_y, g_z))
+
+    monkeypatch.setattr(closes, "expert_action", shallow)
+
+
+def test_a_slides_re_grasp_goes_at_least_close_slide_min_depth_in_and_the_drawer_still_shuts(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A policy's g_x of -0.7 held the bar at the start; the close's re-grasp on the line's hit (1-1.5
+    # cm in front of perception's point) takes the hook at g_x 0.5 instead and drives it as much
+    # further in, so the drawer reads closed by its joint state. With -1 (the trial's own g) this close
+    # runs to its end and the drawer reads open.
+    _shallow_expert(monkeypatch, -0.7)
+    config = load_config(ROOT / "harness/experiments/perception.toml")
+    deep = dataclasses.replace(
+        config, primitives=dataclasses.replace(config.primitives, close_slide_min_depth=0.5)
+    )
+    trial = close_after_expert("D1", seed=1, config=deep)
+    assert trial.reward == 1, trial
+    assert trial.opening > 0.3, trial
+    assert (trial.method, trial.close_trips, trial.closed_after) == ("scripted", 0, True), trial
+
+
+def test_the_close_offset_is_the_trials_own_but_on_a_slides_line_target() -> None:
+    executor = PrimitiveExecutor(PrimitiveConfig(close_slide_min_depth=0.5))
+    plan = ClosePlan(
+        hook_closed=(1.0, 0.0, 0.8),
+        grasp_offset=(-0.7, 0.2, 0.1),
+        handle_closed=(1.0, 0.0, 0.8),
+        handle_normal=(-1.0, 0.0),
+    )
+    line = GraspTarget((0.6, 0.0, 0.8), (-1.0, 0.0, 0.0), RETRACE_SOURCE)
+    offset, deeper_m = executor._close_offset(plan, line)
+    assert offset == (0.5, 0.2, 0.1)
+    assert deeper_m == pytest.approx(1.2 * executor.config.grasp_offset_scale[0])
+    seen = line._replace(source="perception")
+    assert executor._close_offset(plan, seen) == (plan.grasp_offset, 0.0)  # a leaf's, or perception's
+    deep_plan = dataclasses.replace(plan, grasp_offset=(0.8, 0.2, 0.1))
+    assert executor._close_offset(deep_plan, line) == (deep_plan.grasp_offset, 0.0)  # already deeper
+    assert PrimitiveExecutor()._close_offset(plan, line) == (plan.grasp_offset, 0.0)  # -1: off
