@@ -56,8 +56,9 @@ class PrimitiveConfig:
     # least this deep (the grasp offset's normalised g_x; -1: the trial's own g), and drives the hook as
     # much further in, so the handle still comes back to where it was closed: the line's hit lies 1-1.5
     # cm in front of perception's handle point, and a policy's g_x of -0.5 to -0.7 took the hook 4 cm in
-    # front of the bar, where it did not catch it (issue 21).
-    close_slide_min_depth: float = bounded(-1.0, -1.0, 1.0, "", "a grasp offset's normalised g_x")
+    # front of the bar, where it did not catch it (issue 21). 0.5 by its rule (docs/experiments.md): D
+    # closed by script 76/84 after the policies' openings at fresh seeds, where the trial's g closed 72/84.
+    close_slide_min_depth: float = bounded(0.5, -1.0, 1.0, "", "a grasp offset's normalised g_x")
     arm_speed: float = positive(0.2, XARM_MAX_TCP_SPEED, "m/s", _ARM_TCP)  # while reaching
     arm_turn_rate: float = positive(1.0, XARM_MAX_JOINT_SPEED, "rad/s", _ARM_TURN)  # while reaching
     arm_gain: float = positive(4.0, 20.0, "1/s", _GAIN)

@@ -90,4 +90,6 @@ def test_the_close_offset_is_the_trials_own_but_on_a_slides_line_target() -> Non
     assert executor._close_offset(plan, seen) == (plan.grasp_offset, 0.0)  # a leaf's, or perception's
     deep_plan = dataclasses.replace(plan, grasp_offset=(0.8, 0.2, 0.1))
     assert executor._close_offset(deep_plan, line) == (deep_plan.grasp_offset, 0.0)  # already deeper
-    assert PrimitiveExecutor()._close_offset(plan, line) == (plan.grasp_offset, 0.0)  # -1: off
+    off = PrimitiveExecutor(PrimitiveConfig(close_slide_min_depth=-1.0))
+    assert off._close_offset(plan, line) == (plan.grasp_offset, 0.0)  # -1: the trial's own g
+    assert PrimitiveConfig().close_slide_min_depth == 0.5  # the default, by its rule
