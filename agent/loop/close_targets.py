@@ -29,7 +29,6 @@ from agent.types import RETRACE_SOURCE, GraspTarget, Pose2D, Vec3
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RETRACE_SOURCE", "CloseTargets"]
 # A slide's close searches its handle's line from this far beyond where the hook let go (the depth's
 # noise and the hook's play); the search itself is `GraspTargetSource.surface_on_line`.
 SLIDE_SEARCH_BEYOND_M = 0.05

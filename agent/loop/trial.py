@@ -25,7 +25,7 @@ from typing import TypeVar
 
 from agent.camera.interface import RGBDFrame
 from agent.errors import ConfigError, OperatorNeededError, SafetyTripError
-from agent.loop.close_targets import RETRACE_SOURCE, CloseTargets
+from agent.loop.close_targets import CloseTargets
 from agent.loop.config import LoopConfig
 from agent.loop.grasp import perceive_from_views
 from agent.loop.protocols import ExecutionResult, Executor, GraspTargetSource, Resetter
@@ -41,7 +41,7 @@ from agent.trials.record import (
     ResetReport,
     SampledAction,
 )
-from agent.types import GraspTarget, Pose2D
+from agent.types import RETRACE_SOURCE, GraspTarget, Pose2D
 
 log = logging.getLogger(__name__)
 

@@ -152,15 +152,14 @@ class PrimitiveExecutor:
         difference. Returns None when every step converged, else which did not; the caller checks whether
         the object is closed. Safety trips come out as `SafetyTripError`, as from every motion."""
         cfg = self.config
-        offset, deeper_m = self._close_offset(plan, target)
+        offset, deeper = self._close_offset(plan, target)
         # An open leaf stands turned by up to its full opening: the base turns that far to face it.
         grasped = self.grasp(robot, target, offset, base_timeout_s=cfg.close_base_timeout_s)
         here = resetter.current_pose()
         closed = plan.hook_closed_seen_from(here)
-        if deeper_m > 0.0 and plan.handle_normal is not None:
-            # A hook held deeper on the handle is as much further in when the handle is back: k_c - d n.
-            n = Pose2D(0.0, 0.0, here.yaw).inverse().apply((*plan.handle_normal, 0.0))  # R(yaw)ᵀ n
-            closed = (closed[0] - deeper_m * n[0], closed[1] - deeper_m * n[1], closed[2])
+        # A hook held deeper on the handle is as much further in when the handle is back: k_c - d n.
+        d = Pose2D(0.0, 0.0, here.yaw).inverse().apply((*deeper, 0.0))  # R(yaw)ᵀ d n
+        closed = (closed[0] - d[0], closed[1] - d[1], closed[2])
         hook = self.hook_in_base(robot)
         # Driven in the base frame on wheel odometry with the heading kept (a turn with the hook on the
         # handle would wrench the leaf), no faster than the primitives open.
@@ -179,14 +178,19 @@ class PrimitiveExecutor:
             return "the base did not bring the handle back to where it was closed"
         return None
 
-    def _close_offset(self, plan: ClosePlan, target: GraspTarget) -> tuple[tuple[float, float, float], float]:
-        """The grasp offset the close's re-grasp takes, and how much deeper (m) than the trial's it holds
-        the hook: g_x at least `close_slide_min_depth` on a slide's line target, else the trial's g."""
+    def _close_offset(
+        self, plan: ClosePlan, target: GraspTarget
+    ) -> tuple[tuple[float, float, float], tuple[float, float]]:
+        """The grasp offset the close's re-grasp takes, and how much deeper than the trial's it holds the
+        hook, d n (m, resetter frame; n the closed front's normal): g_x at least `close_slide_min_depth`
+        on a slide's line target, else the trial's g and no change."""
         g = plan.grasp_offset
         floor = self.config.close_slide_min_depth
         if target.source != RETRACE_SOURCE or plan.handle_normal is None or g[0] >= floor:
-            return g, 0.0
-        return (floor, g[1], g[2]), (floor - g[0]) * self.config.grasp_offset_scale[0]
+            return g, (0.0, 0.0)
+        d = (floor - g[0]) * self.config.grasp_offset_scale[0]
+        nx, ny = plan.handle_normal
+        return (floor, g[1], g[2]), (d * nx, d * ny)
 
     # ---- grasp G(g) ------------------------------------------------------------------------------------
 

@@ -83,13 +83,15 @@ def test_the_close_offset_is_the_trials_own_but_on_a_slides_line_target() -> Non
         handle_normal=(-1.0, 0.0),
     )
     line = GraspTarget((0.6, 0.0, 0.8), (-1.0, 0.0, 0.0), RETRACE_SOURCE)
-    offset, deeper_m = executor._close_offset(plan, line)
+    offset, deeper = executor._close_offset(plan, line)
     assert offset == (0.5, 0.2, 0.1)
-    assert deeper_m == pytest.approx(1.2 * executor.config.grasp_offset_scale[0])
+    # d n: 1.2 units of g_x deeper, along the closed front's normal (-1, 0)
+    assert deeper == pytest.approx((-1.2 * executor.config.grasp_offset_scale[0], 0.0))
+    same = (plan.grasp_offset, (0.0, 0.0))
     seen = line._replace(source="perception")
-    assert executor._close_offset(plan, seen) == (plan.grasp_offset, 0.0)  # a leaf's, or perception's
+    assert executor._close_offset(plan, seen) == same  # a leaf's, or perception's
     deep_plan = dataclasses.replace(plan, grasp_offset=(0.8, 0.2, 0.1))
-    assert executor._close_offset(deep_plan, line) == (deep_plan.grasp_offset, 0.0)  # already deeper
+    assert executor._close_offset(deep_plan, line) == (deep_plan.grasp_offset, (0.0, 0.0))  # deeper
     off = PrimitiveExecutor(PrimitiveConfig(close_slide_min_depth=-1.0))
-    assert off._close_offset(plan, line) == (plan.grasp_offset, 0.0)  # -1: the trial's own g
+    assert off._close_offset(plan, line) == same  # -1: the trial's own g
     assert PrimitiveConfig().close_slide_min_depth == 0.5  # the default, by its rule
