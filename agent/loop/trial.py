@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import partial
@@ -174,7 +174,12 @@ class TrialSteps:
                 events.append(result.safety_event)
             if result.hook_at_grasp is not None:
                 plan = close_plan(
-                    executed_from, result.hook_at_grasp, action.grasp_offset, target, result.hook_at_release
+                    executed_from,
+                    result.hook_at_grasp,
+                    action.grasp_offset,
+                    target,
+                    hook_at_release=result.hook_at_release,
+                    hook_path=result.hook_path,
                 )
                 if self.robot.sim is None and self.config.closed_check == "depth":
                     # I_s, the object closed, is the depth's reference for reading it closed again (the
@@ -501,11 +506,14 @@ def close_plan(
     hook_at_grasp: tuple[float, float, float],
     grasp_offset: tuple[float, float, float],
     seen: GraspTarget,
+    *,
     hook_at_release: tuple[float, float, float] | None = None,
+    hook_path: Sequence[tuple[float, float, float]] = (),
 ) -> ClosePlan:
-    """The close's plan: the hook's grasp point and where it let go (each given in the base frame the
-    execution started from), in the resetter's frame; the offset that held it; the handle and its
-    front's normal as seen at the start (`seen`, the start's grasp target), and how far away."""
+    """The close's plan: the hook's grasp point, where it let go and its path between (each given in
+    the base frame the execution started from), in the resetter's frame; the offset that held it; the
+    handle and its front's normal as seen at the start (`seen`, the start's grasp target), and how far
+    away."""
     c, s = math.cos(executed_from.yaw), math.sin(executed_from.yaw)
     nx, ny = seen.n_base[0], seen.n_base[1]
     norm = math.hypot(nx, ny)
@@ -516,6 +524,7 @@ def close_plan(
         handle_closed=executed_from.apply(seen.p_base),
         handle_normal=((c * nx - s * ny) / norm, (s * nx + c * ny) / norm) if norm > 0.0 else None,
         hook_released=None if hook_at_release is None else executed_from.apply(hook_at_release),
+        hook_path=tuple(executed_from.apply(point) for point in hook_path),
     )
 
 

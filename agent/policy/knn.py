@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -283,7 +283,13 @@ class ClosedLoopKNNExecutor(PrimitiveExecutor):
         self.history: list[ExecutedStep] = []
 
     def run_steps(
-        self, robot: Robot, action: SampledAction, timings: list[PhaseTiming], notes: list[str]
+        self,
+        robot: Robot,
+        action: SampledAction,
+        timings: list[PhaseTiming],
+        notes: list[str],
+        *,
+        track: Callable[[], None] | None = None,
     ) -> None:
         """After the grasp, each step from the demonstration nearest a fresh frame; `history` says which."""
         self.history = []
@@ -295,7 +301,7 @@ class ClosedLoopKNNExecutor(PrimitiveExecutor):
             self.history.append(ExecutedStep(step=step, kind=kind, param=c, demo=demo))
             notes.append(f"knn closed loop: step {step + 1} {kind.name} {c:+.2f} from demo {demo}")
             start = robot.clock.now_s()
-            self.run_primitive(robot, kind, c)
+            self.run_primitive(robot, kind, c, track=track)
             timings.append(PhaseTiming(step_phase(kind), robot.clock.now_s() - start))
             if len(episode.types) == step + 1:  # the demonstration replayed last ends here
                 break

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
@@ -35,6 +36,9 @@ from agent.types import (
 
 log = logging.getLogger(__name__)
 
+# The hook's path through the primitives is kept a point every this much of its travel: a leaf's arc
+# for the scripted close (`agent.trials.handle_arc`), some 100 points for a wide opening.
+HOOK_PATH_SPACING_M = 0.01
 # The hook's orientation at rest (ready and look poses): approaching straight ahead.
 _FORWARD = approach_frame(np.array([1.0, 0.0, 0.0]))
 
@@ -58,19 +62,28 @@ class PrimitiveExecutor:
         notes: list[str] = []
         hook_at_grasp: tuple[float, float, float] | None = None
         hook_at_release: tuple[float, float, float] | None = None
+        path: list[tuple[float, float, float]] = []
         tripped: SafetyEvent | None = None
         try:
             origin = robot.base.wheel_odometry().pose
+
+            def hook_now() -> tuple[float, float, float]:  # in the base frame the execution started from
+                return robot.base.wheel_odometry().pose.relative_to(origin).apply(self.hook_in_base(robot))
+
+            def track() -> None:
+                hook = hook_now()
+                if math.dist(hook, path[-1]) >= HOOK_PATH_SPACING_M:
+                    path.append(hook)
+
             start = robot.clock.now_s()
             grasped = self.grasp(robot, target, action.grasp_offset)
-            moved = robot.base.wheel_odometry().pose.relative_to(origin)
-            hook_at_grasp = moved.apply(self.hook_in_base(robot))
+            hook_at_grasp = hook_now()
+            path.append(hook_at_grasp)
             timings.append(PhaseTiming(GRASP_PHASE, robot.clock.now_s() - start))
             if not grasped:
                 notes.append("grasp did not converge")
-            self.run_steps(robot, action, timings, notes)
-            moved = robot.base.wheel_odometry().pose.relative_to(origin)
-            hook_at_release = moved.apply(self.hook_in_base(robot))
+            self.run_steps(robot, action, timings, notes, track=track)
+            hook_at_release = hook_now()
         except SafetyTripError:
             robot.stop_all()
             log.info("execution cut short by a safety trip")
@@ -83,16 +96,24 @@ class PrimitiveExecutor:
             notes=tuple(notes),
             hook_at_grasp=hook_at_grasp,
             hook_at_release=hook_at_release,
+            hook_path=tuple(path),
         )
 
     def run_steps(
-        self, robot: Robot, action: SampledAction, timings: list[PhaseTiming], notes: list[str]
+        self,
+        robot: Robot,
+        action: SampledAction,
+        timings: list[PhaseTiming],
+        notes: list[str],
+        *,
+        track: Callable[[], None] | None = None,
     ) -> None:
         """The constrained primitives after the grasp: the action's own, in order. A subclass may choose
-        each step as it goes (agent.policy.knn's closed-loop replay); a trip raises `SafetyTripError`."""
+        each step as it goes (agent.policy.knn's closed-loop replay); a trip raises `SafetyTripError`.
+        `track` runs once per control period (the hook's path)."""
         for kind, c in zip(action.types, action.params, strict=True):
             start = robot.clock.now_s()
-            self.run_primitive(robot, kind, c)
+            self.run_primitive(robot, kind, c, track=track)
             timings.append(PhaseTiming(step_phase(kind), robot.clock.now_s() - start))
 
     def hook_in_base(self, robot: Robot) -> tuple[float, float, float]:
@@ -377,8 +398,11 @@ class PrimitiveExecutor:
 
     # ---- constrained primitives ------------------------------------------------------------------
 
-    def run_primitive(self, robot: Robot, kind: PrimitiveType, c: float) -> ControlVector:
-        """Hold the control vector of (kind, c) for its configured duration, refreshing every period.
+    def run_primitive(
+        self, robot: Robot, kind: PrimitiveType, c: float, *, track: Callable[[], None] | None = None
+    ) -> ControlVector:
+        """Hold the control vector of (kind, c) for its configured duration, refreshing every period
+        (and calling `track`, when given, after each refresh).
 
         Raises `SafetyTripError` as soon as a trip is latched.
         """
@@ -400,6 +424,8 @@ class PrimitiveExecutor:
                     )
                 if vector.moves_base():
                     robot.base.set_twist(BodyTwist(vector.V_x, vector.V_y, vector.V_omega))
+                if track is not None:
+                    track()
                 robot.clock.sleep(min(cfg.control_period_s, max(0.0, end - robot.clock.now_s())))
             robot.safety.require_clear()
         finally:

@@ -6,11 +6,17 @@ to it). Of the circles tangent to n at h_c, one passes through h_r, where the ha
 let go: its centre is the hinge, c = h_c + r t, with t the unit vector along the front on h_r's side
 and r = |d|² / (2 d·t), d = h_r - h_c (horizontal). Points and angles here are in the resetter's
 frame (x, y in m; the handle's height is h_c's).
+
+Where the trial recorded the hook's path (`ClosePlan.hook_path`), the circle is fitted to the part of it
+the handle was still in the hook: a hook that slips off goes on straight with the base, and a circle
+through where it ended then is no leaf's (a 0.58 m fridge door read as 1.26 m). Each path point
+further than `HELD_TOLERANCE_M` from the circle fitted to the points before it ends that part.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 from agent.trials.record import ClosePlan
@@ -19,6 +25,12 @@ from agent.types import Vec3
 # Radii outside these are not a leaf's: a slide (r -> inf) or a handle that hardly moved.
 MIN_RADIUS_M = 0.2
 MAX_RADIUS_M = 1.6
+# The hook's play on the handle (1-2 cm as it reseats on the turning leaf) stays inside this; a hook that
+# slipped off leaves the arc at the sine of the leaf's turn per metre the base drives on.
+HELD_TOLERANCE_M = 0.02
+# Only a path point this far from where the handle was closed tests the fit: nearer, the arc's sideways
+# travel (second order in the turn) is within the hook's play, and every radius fits.
+FIT_MIN_TRAVEL_M = 0.1
 
 
 class HandleArc(NamedTuple):
@@ -46,24 +58,70 @@ class HandleArc(NamedTuple):
         return (c * nx - s * ny, s * nx + c * ny)
 
 
-def handle_arc(plan: ClosePlan) -> HandleArc | None:
-    """The arc through `plan`'s closed handle point (tangent to its normal) and its released one; None
-    when the plan lacks them or the radius is not a leaf's (`MIN_RADIUS_M` .. `MAX_RADIUS_M`)."""
-    released, closed, normal = plan.handle_released(), plan.handle_closed, plan.handle_normal
-    if released is None or closed is None or normal is None:
-        return None
+def fitted_radius(
+    points: Sequence[tuple[float, float]], closed: tuple[float, float], normal: tuple[float, float]
+) -> float | None:
+    """The signed radius r of the circle tangent to `normal` at `closed` (centre c = h_c + r t0, with
+    t0 = (-n_y, n_x) the front's direction) that best fits `points`: on it |d|² = 2 r d·t0 (d = p - h_c),
+    so least squares gives r = Σ |d_i|² (d_i·t0) / (2 Σ (d_i·t0)²). None when no point lies off the
+    normal's line (a straight pull)."""
     nx, ny = normal
-    dx, dy = released[0] - closed[0], released[1] - closed[1]
-    along = -ny * dx + nx * dy  # d·t0 with t0 = (-ny, nx), the front's direction
-    if abs(along) < 1e-6:
+    num = den = 0.0
+    for x, y in points:
+        dx, dy = x - closed[0], y - closed[1]
+        along = -ny * dx + nx * dy  # d·t0
+        num += (dx * dx + dy * dy) * along
+        den += along * along
+    if den < 1e-12:
         return None
-    tx, ty = (-ny, nx) if along > 0 else (ny, -nx)  # t: the front's direction on h_r's side
-    radius = (dx * dx + dy * dy) / (2.0 * abs(along))  # r = |d|² / (2 d·t)
+    return num / (2.0 * den)
+
+
+def held_part(
+    points: Sequence[tuple[float, float]], closed: tuple[float, float], normal: tuple[float, float]
+) -> list[tuple[float, float]]:
+    """The points of a handle's path up to where it left the circle fitted to the ones before it (the
+    hook slipped off), `HELD_TOLERANCE_M`; all of them when it never did."""
+    nx, ny = normal
+    held: list[tuple[float, float]] = []
+    for x, y in points:
+        if held and math.hypot(x - closed[0], y - closed[1]) >= FIT_MIN_TRAVEL_M:
+            r = fitted_radius(held, closed, normal)
+            if r is not None:
+                cx, cy = closed[0] - ny * r, closed[1] + nx * r  # c = h_c + r t0
+                if abs(math.hypot(x - cx, y - cy) - abs(r)) > HELD_TOLERANCE_M:
+                    break
+        held.append((x, y))
+    return held
+
+
+def handle_arc(plan: ClosePlan) -> HandleArc | None:
+    """The arc through `plan`'s closed handle point, tangent to its normal, fitted to the part of the
+    handle's path the hook held (`held_part`), or through its released point where the plan has no
+    path; None when the plan lacks them or the radius is not a leaf's (`MIN_RADIUS_M` ..
+    `MAX_RADIUS_M`)."""
+    closed, normal = plan.handle_closed, plan.handle_normal
+    if closed is None or normal is None:
+        return None
+    path = [(x, y) for x, y, _ in plan.handle_path()]
+    if not path:
+        released = plan.handle_released()
+        if released is None:
+            return None
+        path = [released[:2]]
+    nx, ny = normal
+    held = held_part(path, (closed[0], closed[1]), normal)
+    signed = fitted_radius(held, (closed[0], closed[1]), normal)
+    if signed is None:
+        return None
+    tx, ty = (-ny, nx) if signed > 0 else (ny, -nx)  # t: the front's direction on the hinge's side
+    radius = abs(signed)
     if not MIN_RADIUS_M <= radius <= MAX_RADIUS_M:
         return None
+    let_go = held[-1]
     cx, cy = closed[0] + radius * tx, closed[1] + radius * ty
     ux, uy = closed[0] - cx, closed[1] - cy  # h_c - c = -r t
     sense = 1.0 if (-uy * nx + ux * ny) > 0.0 else -1.0  # d/dphi of R(sense phi) u is sense J u, along n
-    vx, vy = released[0] - cx, released[1] - cy
+    vx, vy = let_go[0] - cx, let_go[1] - cy
     turned = abs(math.atan2(ux * vy - uy * vx, ux * vx + uy * vy))
     return HandleArc((cx, cy), radius, math.atan2(uy, ux), sense, turned, closed[2], (nx, ny))

@@ -89,9 +89,11 @@ class ClosePlan:
     records from before it and when the execution did not get there: `handle_closed`, the handle point
     seen at the start, and `handle_normal`, the front's unit normal towards the robot (x, y), both in
     the resetter's frame; `hook_released`, where the hook was, still on the handle, when the last
-    primitive ended. `closed_front_m` is where I_s, with the object closed, showed the first surface on
-    the handle's normal line h(s) = handle_closed + s n (s in m, out towards the robot): the depth's
-    reference for reading the object closed again (`[adapt] closed_check = "depth"`).
+    primitive ended; `hook_path`, where it was every cm or so of its travel from the grasp to then
+    (empty in records from before it), for a leaf's arc (`agent.trials.handle_arc`). `closed_front_m`
+    is where I_s, with the object closed, showed the first surface on the handle's normal line
+    h(s) = handle_closed + s n (s in m, out towards the robot): the depth's reference for reading the
+    object closed again (`[adapt] closed_check = "depth"`).
     """
 
     hook_closed: tuple[float, float, float]
@@ -100,6 +102,7 @@ class ClosePlan:
     handle_closed: tuple[float, float, float] | None = None
     handle_normal: tuple[float, float] | None = None
     hook_released: tuple[float, float, float] | None = None
+    hook_path: tuple[tuple[float, float, float], ...] = ()
     closed_front_m: float | None = None
 
     def __post_init__(self) -> None:
@@ -117,6 +120,8 @@ class ClosePlan:
             value = getattr(self, name)
             if value is not None and (len(value) != size or not all(math.isfinite(v) for v in value)):
                 raise DataError(f"close plan: {name} must be {size} finite numbers or absent, got {value!r}")
+        if not all(len(p) == 3 and all(math.isfinite(v) for v in p) for p in self.hook_path):
+            raise DataError("close plan: hook_path must hold points of 3 finite numbers")
         if self.closed_front_m is not None and not math.isfinite(self.closed_front_m):
             raise DataError(f"close plan: closed_front_m must be finite or absent, got {self.closed_front_m}")
         if self.handle_normal is not None and abs(math.hypot(*self.handle_normal) - 1.0) > 1e-6:
@@ -151,6 +156,14 @@ class ClosePlan:
             self.handle_closed[1] + self.hook_released[1] - self.hook_closed[1],
             self.handle_closed[2] + self.hook_released[2] - self.hook_closed[2],
         )
+
+    def handle_path(self) -> list[tuple[float, float, float]]:
+        """The handle along `hook_path`, moved as the hook moved (as in `handle_released`); empty when
+        either is not recorded."""
+        if self.handle_closed is None:
+            return []
+        hx, hy, hz = (h - k for h, k in zip(self.handle_closed, self.hook_closed, strict=True))
+        return [(x + hx, y + hy, z + hz) for x, y, z in self.hook_path]
 
 
 # How an object that may be open was closed again: by the scripted routine, by the operator (asked

@@ -650,6 +650,8 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
             value = getattr(plan, name)
             if value is not None:  # absent: the format of before
                 body["close_plan"][name] = list(value)
+        if plan.hook_path:  # absent: none recorded, and the format of before
+            body["close_plan"]["hook_path"] = [list(point) for point in plan.hook_path]
         if plan.closed_front_m is not None:
             body["close_plan"]["closed_front_m"] = plan.closed_front_m
     return body
@@ -678,6 +680,7 @@ def _close_plan_from_json(c: dict[str, Any] | None) -> ClosePlan | None:
         handle_closed=_floats(c.get("handle_closed")),  # type: ignore[arg-type]
         handle_normal=_floats(c.get("handle_normal")),  # type: ignore[arg-type]
         hook_released=_floats(c.get("hook_released")),  # type: ignore[arg-type]
+        hook_path=tuple(tuple(float(v) for v in point) for point in c.get("hook_path", ())),  # type: ignore[misc]
         closed_front_m=None if c.get("closed_front_m") is None else float(c["closed_front_m"]),
     )
 

@@ -346,9 +346,9 @@ class _FrameRecorder(PrimitiveExecutor):
 
     frames: list[Any]
 
-    def run_primitive(self, robot: Any, kind: Any, c: float) -> Any:
+    def run_primitive(self, robot: Any, kind: Any, c: float, *, track: Any = None) -> Any:
         self.frames.append(robot.camera.async_read(2.0).rgb)
-        return super().run_primitive(robot, kind, c)
+        return super().run_primitive(robot, kind, c, track=track)
 
 
 def step_frames(demos_dir: Path, demos: Sequence[Episode], primitives: PrimitiveConfig) -> list[StepFrames]:

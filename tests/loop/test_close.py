@@ -318,10 +318,19 @@ def test_a_pull_straight_out_of_the_front_is_a_slide_and_an_arc_is_not() -> None
 
 def test_the_close_plan_keeps_the_seen_handle_and_where_the_hook_let_go_in_the_resetter_frame() -> None:
     seen = GraspTarget((0.6, 0.8, 0.9), (-1.0, 0.0, 0.0), "test")
-    plan = close_plan(Pose2D(1.0, 2.0, np.pi / 2), (0.5, 0.1, 0.9), (0.0, 0.2, -0.1), seen, (0.2, 0.1, 0.9))
+    plan = close_plan(
+        Pose2D(1.0, 2.0, np.pi / 2),
+        (0.5, 0.1, 0.9),
+        (0.0, 0.2, -0.1),
+        seen,
+        hook_at_release=(0.2, 0.1, 0.9),
+        hook_path=((0.5, 0.1, 0.9), (0.2, 0.1, 0.9)),
+    )
     assert plan.handle_closed == pytest.approx((0.2, 2.6, 0.9))
     assert plan.handle_normal == pytest.approx((0.0, -1.0))
     assert plan.hook_released == pytest.approx((0.9, 2.2, 0.9))
+    np.testing.assert_allclose(plan.hook_path, [(0.9, 2.5, 0.9), (0.9, 2.2, 0.9)])
+    np.testing.assert_allclose(plan.handle_path(), [(0.2, 2.6, 0.9), (0.2, 2.3, 0.9)])
     assert plan.pulled_straight(0.1, 0.06)
 
 
