@@ -28,9 +28,10 @@ MAX_RADIUS_M = 1.6
 # The hook's play on the handle (1-2 cm as it reseats on the turning leaf) stays inside this; a hook that
 # slipped off leaves the arc at the sine of the leaf's turn per metre the base drives on.
 HELD_TOLERANCE_M = 0.02
-# Only a path point this far from where the handle was closed tests the fit: nearer, the arc's sideways
-# travel (second order in the turn) is within the hook's play, and every radius fits.
-FIT_MIN_TRAVEL_M = 0.1
+# The fit tests a path point only once the points before it came this far sideways off the closed
+# normal's line: nearer, the arc's sideways travel (second order in the turn, r (1 - cos phi)) is within
+# the hook's play, and a circle on either side fits (0.37 rad for a 0.58 m leaf).
+FIT_MIN_SIDEWAYS_M = 0.04
 
 
 class HandleArc(NamedTuple):
@@ -80,18 +81,21 @@ def fitted_radius(
 def held_part(
     points: Sequence[tuple[float, float]], closed: tuple[float, float], normal: tuple[float, float]
 ) -> list[tuple[float, float]]:
-    """The points of a handle's path up to where it left the circle fitted to the ones before it (the
-    hook slipped off), `HELD_TOLERANCE_M`; all of them when it never did."""
+    """The points of a handle's path up to where it left the circle fitted to the ones before it by more
+    than `HELD_TOLERANCE_M` (the hook slipped off), tested from `FIT_MIN_SIDEWAYS_M` on; all of them when
+    it never did."""
     nx, ny = normal
     held: list[tuple[float, float]] = []
+    sideways = 0.0  # max |d·t0| over `held`
     for x, y in points:
-        if held and math.hypot(x - closed[0], y - closed[1]) >= FIT_MIN_TRAVEL_M:
+        if sideways >= FIT_MIN_SIDEWAYS_M:
             r = fitted_radius(held, closed, normal)
             if r is not None:
                 cx, cy = closed[0] - ny * r, closed[1] + nx * r  # c = h_c + r t0
                 if abs(math.hypot(x - cx, y - cy) - abs(r)) > HELD_TOLERANCE_M:
                     break
         held.append((x, y))
+        sideways = max(sideways, abs(-ny * (x - closed[0]) + nx * (y - closed[1])))
     return held
 
 

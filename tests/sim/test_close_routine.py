@@ -12,7 +12,7 @@ from agent.config import AgentConfig, load_config
 from agent.loop import LoopConfig
 from agent.primitives import PrimitiveConfig, PrimitiveExecutor
 from agent.trials.record import ClosePlan, SampledAction
-from agent.types import RETRACE_SOURCE, GraspTarget
+from agent.types import RETRACE_SOURCE, GraspTarget, PrimitiveType
 from harness.experiments.closes import close_after_expert
 
 pytestmark = pytest.mark.sim
@@ -71,6 +71,30 @@ def test_a_slides_re_grasp_goes_at_least_close_slide_min_depth_in_and_the_drawer
     trial = close_after_expert("D1", seed=1, config=deep)
     assert trial.reward == 1, trial
     assert trial.opening > 0.3, trial
+    assert (trial.method, trial.close_trips, trial.closed_after) == ("scripted", 0, True), trial
+
+
+def test_a_leaf_the_hook_slipped_off_is_found_on_the_arc_its_held_path_fits(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A policy's pull on C2 (a 0.58 m fridge door, from `make demo`'s run): the hook slips off the
+    # handle near 0.9 rad and goes on straight with the base, and the leaf swings on to 1.15 rad, side
+    # on to the camera, so perception sees no handle. The circle through where the hook ended is 0.84
+    # m wide and holds nothing; the one fitted to the part of the path that held finds the handle.
+    from harness.experiments import closes
+
+    pull = SampledAction(
+        types=(PrimitiveType.OPEN, PrimitiveType.OPEN),
+        grasp_offset=(0.6, -0.37, 0.33),
+        params=(-1.0, -0.04),
+        log_prob_types=0.0,
+        log_prob_params=0.0,
+        policy_version=0,
+    )
+    monkeypatch.setattr(closes, "expert_action", lambda *_args, **_kwargs: pull)
+    trial = close_after_expert("C2", seed=2, config=load_config(ROOT / "harness/experiments/perception.toml"))
+    assert trial.reward == 1, trial
+    assert trial.opening > 1.0, trial
     assert (trial.method, trial.close_trips, trial.closed_after) == ("scripted", 0, True), trial
 
 

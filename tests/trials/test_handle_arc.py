@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from agent.trials.handle_arc import HandleArc, handle_arc
+from agent.trials.handle_arc import HandleArc, fitted_radius, handle_arc, held_part
 from agent.trials.record import ClosePlan
 
 pytestmark = [pytest.mark.unit]
@@ -56,3 +56,59 @@ def _leaf_arc(turned: float, radius: float = 0.66, hinge_y: float = -0.66) -> Ha
     arc = handle_arc(_plan(released))
     assert arc is not None
     return arc
+
+
+def _path_plan(path: list[tuple[float, float, float]]) -> ClosePlan:
+    return ClosePlan(
+        hook_closed=(1.0, 0.0, 0.9),
+        grasp_offset=(0.0, 0.0, 0.0),
+        handle_closed=(1.0, 0.0, 0.9),
+        handle_normal=(-1.0, 0.0),
+        hook_released=path[-1],
+        hook_path=tuple(path),
+    )
+
+
+def _on_leaf(turned: float, radius: float, wobble_m: float = 0.0) -> tuple[float, float, float]:
+    # A leaf hinged at (1.0, -radius), the robot at -x; `wobble_m` the hook's play, out along the radius.
+    r = radius + wobble_m
+    return (1.0 - r * math.sin(turned), -radius + r * math.cos(turned), 0.9)
+
+
+def test_a_hook_that_slipped_off_and_went_on_straight_leaves_the_arc_fitted_to_where_it_held() -> None:
+    # The handle in the hook (1-2 cm of play) to 0.9 rad, then the hook straight back with the base for
+    # 30 cm: the circle through where it ended is no leaf's, the part that held is.
+    radius, slipped = 0.58, 0.9
+    held = [_on_leaf(k * 0.02, radius, 0.01 * math.sin(7.0 * k * 0.02)) for k in range(46)]
+    x, y, z = held[-1]
+    straight = [(x - 0.01 * k, y, z) for k in range(1, 31)]
+    arc = handle_arc(_path_plan(held + straight))
+    assert arc is not None
+    assert arc.radius_m == pytest.approx(radius, abs=0.02)
+    assert arc.centre == pytest.approx((1.0, -radius), abs=0.02)
+    assert arc.released_rad == pytest.approx(slipped, abs=0.05)
+    # Through the end point alone (a record without the path) the radius is 0.8 m.
+    two_point = handle_arc(_plan(straight[-1]))
+    assert two_point is not None
+    assert two_point.radius_m > 0.75
+
+
+def test_a_path_the_hook_held_all_the_way_fits_as_its_end_point_does() -> None:
+    path = [_on_leaf(k * 0.02, 0.7) for k in range(50)]
+    arc, through_end = handle_arc(_path_plan(path)), handle_arc(_plan(path[-1]))
+    assert arc is not None
+    assert through_end is not None
+    assert arc.radius_m == pytest.approx(through_end.radius_m) == pytest.approx(0.7)
+    assert arc.released_rad == pytest.approx(through_end.released_rad) == pytest.approx(0.98)
+
+
+def test_held_part_and_the_fit_on_their_own() -> None:
+    closed, normal = (1.0, 0.0), (-1.0, 0.0)
+    on_arc = [_on_leaf(k * 0.05, 0.5)[:2] for k in range(12)]
+    assert fitted_radius(on_arc, closed, normal) == pytest.approx(0.5)  # c = h_c + r t0, t0 = (0, -1)
+    assert fitted_radius([(0.8, 0.0), (0.6, 0.0)], closed, normal) is None  # straight out: no circle
+    off = [*on_arc, (on_arc[-1][0] - 0.05, on_arc[-1][1])]
+    assert held_part(off, closed, normal) == on_arc
+    # Near the normal line a circle on either side fits within the play: nothing there ends the part.
+    near = [(0.98, 0.0), (0.9, 0.03), (0.8, -0.03), (0.7, 0.0)]
+    assert held_part(near, closed, normal) == near

@@ -77,7 +77,15 @@ def test_show_says_how_the_object_was_closed_and_the_store_keeps_it(
         safety_events=(trip,),
         operator_requests=1,
     )
-    plan = ClosePlan(hook_closed=(0.9, -0.1, 0.95), grasp_offset=(0.1, -0.2, 0.0), view_distance=0.95)
+    plan = ClosePlan(
+        hook_closed=(0.9, -0.1, 0.95),
+        grasp_offset=(0.1, -0.2, 0.0),
+        view_distance=0.95,
+        handle_closed=(0.92, -0.1, 0.94),
+        handle_normal=(-1.0, 0.0),
+        hook_released=(0.5, 0.1, 0.95),
+        hook_path=((0.9, -0.1, 0.95), (0.7, -0.05, 0.95), (0.5, 0.1, 0.95)),
+    )
     store.write_trial(dataclasses.replace(make_record(0, reward=1), close=close, close_plan=plan))
     store.write_trial(make_record(1, reward=0))
     assert store.load_trial(0).close == close
