@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
-from agent.trials.handle_arc import HandleArc, fitted_radius, handle_arc, held_part
+from agent.trials.handle_arc import HandleArc, handle_arc, held_part, tangent_centre, through_centre
 from agent.trials.record import ClosePlan
 
 pytestmark = [pytest.mark.unit]
@@ -76,10 +77,11 @@ def _on_leaf(turned: float, radius: float, wobble_m: float = 0.0) -> tuple[float
 
 
 def test_a_hook_that_slipped_off_and_went_on_straight_leaves_the_arc_fitted_to_where_it_held() -> None:
-    # The handle in the hook (1-2 cm of play) to 0.9 rad, then the hook straight back with the base for
-    # 30 cm: the circle through where it ended is no leaf's, the part that held is.
+    # The handle in the hook (5 mm of jitter either way) to 0.9 rad, then the hook straight back
+    # with the base for 30 cm: the circle through where it ended is no leaf's, the part that held is.
     radius, slipped = 0.58, 0.9
-    held = [_on_leaf(k * 0.02, radius, 0.01 * math.sin(7.0 * k * 0.02)) for k in range(46)]
+    play = np.random.default_rng(0).uniform(-0.005, 0.005, 46)
+    held = [_on_leaf(k * 0.02, radius, play[k]) for k in range(46)]
     x, y, z = held[-1]
     straight = [(x - 0.01 * k, y, z) for k in range(1, 31)]
     arc = handle_arc(_path_plan(held + straight))
@@ -102,13 +104,49 @@ def test_a_path_the_hook_held_all_the_way_fits_as_its_end_point_does() -> None:
     assert arc.released_rad == pytest.approx(through_end.released_rad) == pytest.approx(0.98)
 
 
-def test_held_part_and_the_fit_on_their_own() -> None:
+def test_held_part_and_the_fits_on_their_own() -> None:
     closed, normal = (1.0, 0.0), (-1.0, 0.0)
     on_arc = [_on_leaf(k * 0.05, 0.5)[:2] for k in range(12)]
-    assert fitted_radius(on_arc, closed, normal) == pytest.approx(0.5)  # c = h_c + r t0, t0 = (0, -1)
-    assert fitted_radius([(0.8, 0.0), (0.6, 0.0)], closed, normal) is None  # straight out: no circle
+    assert tangent_centre(on_arc, closed, normal) == pytest.approx((1.0, -0.5))
+    assert through_centre(on_arc, closed) == pytest.approx((1.0, -0.5))
+    assert tangent_centre([(0.8, 0.0), (0.6, 0.0)], closed, normal) is None  # straight out: no circle
+    assert through_centre([(0.8, 0.0), (0.6, 0.0)], closed) is None
     off = [*on_arc, (on_arc[-1][0] - 0.05, on_arc[-1][1])]
     assert held_part(off, closed, normal) == on_arc
     # Near the normal line a circle on either side fits within the play: nothing there ends the part.
     near = [(0.98, 0.0), (0.9, 0.03), (0.8, -0.03), (0.7, 0.0)]
     assert held_part(near, closed, normal) == near
+
+
+def test_a_hinge_behind_the_front_is_fitted_where_it_is() -> None:
+    # The hinge 7 cm behind the handle's point (its standoff and half the leaf): the circle through
+    # h_c is no longer tangent to the front's normal there, and a tangent fit reads the leaf short.
+    hinge = (1.07, -0.58)
+    r = math.dist(hinge, (1.0, 0.0))
+    a0 = math.atan2(0.0 - hinge[1], 1.0 - hinge[0])
+    path = [
+        (hinge[0] + r * math.cos(a0 + k * 0.02), hinge[1] + r * math.sin(a0 + k * 0.02), 0.9)
+        for k in range(45)
+    ]
+    arc = handle_arc(_path_plan(path))
+    assert arc is not None
+    assert arc.centre == pytest.approx(hinge, abs=1e-6)
+    assert arc.radius_m == pytest.approx(r)
+    assert arc.released_rad == pytest.approx(0.88)
+    through_end = handle_arc(_plan(path[-1]))
+    assert through_end is not None
+    assert through_end.radius_m < r - 0.05
+
+
+def test_a_push_door_turns_away_on_its_arc() -> None:
+    # The leaf swings away from the robot (+x): the arc's points go that way too.
+    path = [(1.0 + 0.6 * math.sin(k * 0.02), -0.6 + 0.6 * math.cos(k * 0.02), 0.9) for k in range(40)]
+    arc = handle_arc(_path_plan(path))
+    assert arc is not None
+    assert arc.radius_m == pytest.approx(0.6)
+    assert arc.point(arc.released_rad) == pytest.approx(path[-1])
+    assert arc.point(0.3)[0] > 1.0
+    # the leaf's normal turns with it, still on the robot's side of the leaf
+    nx, ny = arc.front_normal(arc.released_rad)
+    hx, hy = path[-1][0] - arc.centre[0], path[-1][1] - arc.centre[1]
+    assert nx * hx + ny * hy == pytest.approx(0.0, abs=1e-9)
