@@ -173,7 +173,8 @@ class CloseTargets:
         """A leaf's handle on the arc it travels (`handle_arc`), when perception found none on the open
         object: the first surface the depth shows on the arc, marching in chords of `ARC_CHORD_RAD` from
         `ARC_SEARCH_BEYOND_RAD` past where the hook let go (a leaf swings on after the release) to
-        `close_target_min_travel_m` along it; from `seen_from` (where I_f was seen), then from
+        `close_target_min_travel_m` along it, or the other way for a push door (the leaf hides what lies
+        past it); from `seen_from` (where I_f was seen), then from
         `close_look_back_m` behind it. None when the plan holds no leaf's arc or nothing lies on it."""
         cfg = self.config
         arc = handle_arc(plan)
@@ -183,6 +184,10 @@ class CloseTargets:
         if first <= last:
             return None
         angles = np.linspace(first, last, max(2, math.ceil((first - last) / ARC_CHORD_RAD) + 1))
+        if (
+            arc.pushed
+        ):  # the leaf hides the arc behind it: from the closed side, the handle is the first surface
+            angles = angles[::-1]
         back = (
             [seen_from.compose(Pose2D(-cfg.close_look_back_m, 0.0, 0.0))] if cfg.close_look_back_m > 0 else []
         )
@@ -190,12 +195,12 @@ class CloseTargets:
             self.guard("close_look", partial(self.resetter.return_to_start, pose), events)
             frame = self.robot.camera.async_read(cfg.frame_timeout_s)
             here = self.resetter.current_pose()
-            for outer, inner in itertools.pairwise(angles):
-                a, b = here.inverse().apply(arc.point(outer)), here.inverse().apply(arc.point(inner))
+            for from_rad, to_rad in itertools.pairwise(angles):
+                a, b = here.inverse().apply(arc.point(from_rad)), here.inverse().apply(arc.point(to_rad))
                 hit = self.grasp_targets.surface_on_line(self.robot, frame, a, b)
                 if hit is None:
                     continue
-                turned = outer + (inner - outer) * math.dist(hit, a) / max(math.dist(a, b), 1e-9)
+                turned = from_rad + (to_rad - from_rad) * math.dist(hit, a) / max(math.dist(a, b), 1e-9)
                 notes.append(
                     f"close: no handle seen on the open leaf; found on its arc (radius {arc.radius_m:.2f} m)"
                     f" turned {turned:.2f} rad (view {view}), where the hook let go at {arc.released_rad:.2f}"
