@@ -651,7 +651,8 @@ def _record_to_json(r: TrialRecord, files: dict[str, str]) -> dict[str, Any]:
             if value is not None:  # absent: the format of before
                 body["close_plan"][name] = list(value)
         if plan.hook_path:  # absent: none recorded, and the format of before
-            body["close_plan"]["hook_path"] = [list(point) for point in plan.hook_path]
+            # to 0.1 mm, well inside the arm's and the odometry's own error: some 100 points a trial
+            body["close_plan"]["hook_path"] = [[round(v, 4) for v in point] for point in plan.hook_path]
         if plan.closed_front_m is not None:
             body["close_plan"]["closed_front_m"] = plan.closed_front_m
     return body
