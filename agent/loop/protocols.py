@@ -79,8 +79,8 @@ class ExecutionResult:
     execution started from (m): with the pose it started at, the scripted close's `ClosePlan`. None
     when the execution never got to close the hook. `hook_at_release`, in the same frame, is where it
     was when the last primitive ended, still on the handle; None when a trip cut the primitives short.
-    `hook_path`, in the same frame, is where it was from the grasp on, a point every few cm it moved
-    (the last may lie short of `hook_at_release`).
+    `hook_path`, in the same frame, is where it was while the primitives moved the base (the leaf's
+    swing), a point every cm or so it moved (the last may lie short of `hook_at_release`).
     """
 
     safety_event: SafetyEvent | None = None

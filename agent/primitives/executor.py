@@ -36,8 +36,8 @@ from agent.types import (
 
 log = logging.getLogger(__name__)
 
-# The hook's path through the primitives is kept a point every this much of its travel: a leaf's arc
-# for the scripted close (`agent.trials.handle_arc`), some 100 points for a wide opening.
+# The hook's path while the base swings the leaf (the OPEN primitives) is kept a point every this much
+# of its travel: a leaf's arc for the scripted close (`agent.trials.handle_arc`), some 50-80 points.
 HOOK_PATH_SPACING_M = 0.01
 # The hook's orientation at rest (ready and look poses): approaching straight ahead.
 _FORWARD = approach_frame(np.array([1.0, 0.0, 0.0]))
@@ -72,13 +72,12 @@ class PrimitiveExecutor:
 
             def track() -> None:
                 hook = hook_now()
-                if math.dist(hook, path[-1]) >= HOOK_PATH_SPACING_M:
+                if not path or math.dist(hook, path[-1]) >= HOOK_PATH_SPACING_M:
                     path.append(hook)
 
             start = robot.clock.now_s()
             grasped = self.grasp(robot, target, action.grasp_offset)
             hook_at_grasp = hook_now()
-            path.append(hook_at_grasp)
             timings.append(PhaseTiming(GRASP_PHASE, robot.clock.now_s() - start))
             if not grasped:
                 notes.append("grasp did not converge")
@@ -110,7 +109,7 @@ class PrimitiveExecutor:
     ) -> None:
         """The constrained primitives after the grasp: the action's own, in order. A subclass may choose
         each step as it goes (agent.policy.knn's closed-loop replay); a trip raises `SafetyTripError`.
-        `track` runs once per control period (the hook's path)."""
+        `track` runs once per control period that moves the base (the hook's path)."""
         for kind, c in zip(action.types, action.params, strict=True):
             start = robot.clock.now_s()
             self.run_primitive(robot, kind, c, track=track)
@@ -402,7 +401,7 @@ class PrimitiveExecutor:
         self, robot: Robot, kind: PrimitiveType, c: float, *, track: Callable[[], None] | None = None
     ) -> ControlVector:
         """Hold the control vector of (kind, c) for its configured duration, refreshing every period
-        (and calling `track`, when given, after each refresh).
+        (and calling `track`, when given, after each refresh that moves the base: the leaf's swing).
 
         Raises `SafetyTripError` as soon as a trip is latched.
         """
@@ -424,7 +423,7 @@ class PrimitiveExecutor:
                     )
                 if vector.moves_base():
                     robot.base.set_twist(BodyTwist(vector.V_x, vector.V_y, vector.V_omega))
-                if track is not None:
+                if track is not None and vector.moves_base():
                     track()
                 robot.clock.sleep(min(cfg.control_period_s, max(0.0, end - robot.clock.now_s())))
             robot.safety.require_clear()

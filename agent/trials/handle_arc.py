@@ -1,17 +1,20 @@
 """The arc a hinged leaf's handle travels, from what a trial recorded (the scripted close's search).
 
-A leaf turning about a vertical hinge takes its handle round a circle in the floor plane through the
-closed handle point h_c, centred on the hinge c. Points and angles here are in the resetter's frame
-(x, y in m; the handle's height is h_c's); d = p - h_c is a point's offset from h_c (horizontal).
+A leaf turning about a vertical hinge takes every point on it round a circle in the floor plane centred
+on the hinge c: the closed handle point h_c, and the hook while it holds the handle. Points and angles
+here are in the resetter's frame (x, y in m; the handle's height is h_c's).
 
-Where the trial recorded the hook's path (`ClosePlan.hook_path`), c is the centre of the circle through
-h_c that best fits the part of the handle's path the hook held (`through_centre`): a hook that slips
-off goes on straight with the base, so a path point further than `HELD_TOLERANCE_M` from the circle
-fitted to the points before it ends that part (`held_part`). The hinge stands behind the handle's point
-by the handle's standoff and half the leaf (4-16 % of r on the catalogue's leaves), so it is fitted, not
-put on the front's line. Where only the point the hook let go at, h_r, is known (records from before
-the path, or a pull too short to fit), the circle is the one tangent to the front's normal n at h_c
-through h_r (`tangent_centre`): c = h_c + r t0, r = |d|² / (2 d·t0), t0 = (-n_y, n_x).
+Where the trial recorded the hook's path while the base swung the leaf (`ClosePlan.hook_path`, the
+OPEN primitives: an unlock or a turn moves the hook on the handle's own joint, not on the leaf's), c
+is the centre of the circle through the path's first point k_0 that best fits the part of it the hook
+held (`through_centre`): a hook that slips off goes on straight with the base, so `SLIP_POINTS` path
+points in a row further than `HELD_TOLERANCE_M` from the circle fitted to the points before them end
+that part (`held_part`). The handle's radius is then |h_c - c|, and the leaf turned by the angle the
+hook went round c. The hinge stands behind the handle's point by the handle's standoff and half the
+leaf, so it is fitted, not put on the front's line. Where only the point the hook let go at is known
+(records from before the path, or a pull too short to fit), the circle is the one tangent to the front's
+normal n at h_c through the handle's released point h_r (`tangent_centre`): c = h_c + r t0,
+r = |d|² / (2 d·t0), d = h_r - h_c, t0 = (-n_y, n_x).
 """
 
 from __future__ import annotations
@@ -91,14 +94,14 @@ def tangent_centre(
 
 
 def through_centre(
-    points: Sequence[tuple[float, float]], closed: tuple[float, float]
+    points: Sequence[tuple[float, float]], through: tuple[float, float]
 ) -> tuple[float, float] | None:
-    """The centre of the circle through `closed` that best fits `points`: with u = c - h_c, a point on it
-    has |d|² = 2 d·u, so least squares gives (Σ d_i d_iᵀ) u = ½ Σ |d_i|² d_i. None when the points lie on
-    one line through h_c (the 2 x 2 system is singular)."""
+    """The centre of the circle through `through` (p_0) that best fits `points`: with u = c - p_0 and
+    d = p - p_0, a point on it has |d|² = 2 d·u, so least squares gives (Σ d_i d_iᵀ) u = ½ Σ |d_i|² d_i.
+    None when the points lie on one line through p_0 (the 2 x 2 system is singular)."""
     sxx = sxy = syy = bx = by = 0.0
     for x, y in points:
-        dx, dy = x - closed[0], y - closed[1]
+        dx, dy = x - through[0], y - through[1]
         half_sq = 0.5 * (dx * dx + dy * dy)
         sxx, sxy, syy = sxx + dx * dx, sxy + dx * dy, syy + dy * dy
         bx, by = bx + half_sq * dx, by + half_sq * dy
@@ -106,34 +109,32 @@ def through_centre(
     if det < 1e-12:
         return None
     ux, uy = (syy * bx - sxy * by) / det, (sxx * by - sxy * bx) / det  # u = M⁻¹ b (Cramer)
-    return (closed[0] + ux, closed[1] + uy)
+    return (through[0] + ux, through[1] + uy)
 
 
 def sideways_m(
-    points: Sequence[tuple[float, float]], closed: tuple[float, float], normal: tuple[float, float]
+    points: Sequence[tuple[float, float]], start: tuple[float, float], normal: tuple[float, float]
 ) -> float:
-    """How far the points came off the closed normal's line at most: max |d·t0|."""
+    """How far the points came off the normal's line through `start` at most: max |d·t0|."""
     nx, ny = normal
-    return max((abs(-ny * (x - closed[0]) + nx * (y - closed[1])) for x, y in points), default=0.0)
+    return max((abs(-ny * (x - start[0]) + nx * (y - start[1])) for x, y in points), default=0.0)
 
 
 def held_part(
-    points: Sequence[tuple[float, float]], closed: tuple[float, float], normal: tuple[float, float]
+    points: Sequence[tuple[float, float]], normal: tuple[float, float]
 ) -> list[tuple[float, float]]:
-    """The points of a handle's path up to where it left the circle fitted to the ones before it
-    (`through_centre`): `SLIP_POINTS` in a row further than `HELD_TOLERANCE_M` from it (the hook slipped
-    off), tested once the points before came `FIT_MIN_SIDEWAYS_M` off the closed normal's line; all of
-    them when it never did."""
+    """The points of the hook's path up to where it left the circle through the first that the ones
+    before it fit (`through_centre`): `SLIP_POINTS` in a row further than `HELD_TOLERANCE_M` from it (the
+    hook slipped off), tested once the points before came `FIT_MIN_SIDEWAYS_M` off the normal's line
+    through the first; all of them when it never did."""
     held: list[tuple[float, float]] = []
     off: list[tuple[float, float]] = []  # points in a row off the circle fitted to `held`
     for point in points:
+        first = held[0] if held else point
         centre = (
-            through_centre(held, closed) if sideways_m(held, closed, normal) >= FIT_MIN_SIDEWAYS_M else None
+            through_centre(held, first) if sideways_m(held, first, normal) >= FIT_MIN_SIDEWAYS_M else None
         )
-        if (
-            centre is not None
-            and abs(math.dist(point, centre) - math.dist(centre, closed)) > HELD_TOLERANCE_M
-        ):
+        if centre is not None and abs(math.dist(point, centre) - math.dist(centre, first)) > HELD_TOLERANCE_M:
             off.append(point)
             if len(off) == SLIP_POINTS:
                 break
@@ -145,32 +146,34 @@ def held_part(
 
 
 def handle_arc(plan: ClosePlan) -> HandleArc | None:
-    """The arc through `plan`'s closed handle point fitted to the part of the handle's path the hook held
-    (`held_part`, `through_centre`), or tangent to its normal through its released point where the plan
-    has no path or the held part hardly came off the normal's line; None when the plan lacks them, or
-    the radius is not a leaf's (`MIN_RADIUS_M` .. `MAX_RADIUS_M`)."""
+    """The arc of `plan`'s closed handle point about the hinge fitted to the part of the hook's path that
+    held (`held_part`, `through_centre`), or tangent to its normal through its released point where the
+    plan has no path or the held part hardly came off the normal's line; None when the plan lacks them,
+    or the radius is not a leaf's (`MIN_RADIUS_M` .. `MAX_RADIUS_M`)."""
     closed, normal = plan.handle_closed, plan.handle_normal
     if closed is None or normal is None:
         return None
     h_c = (closed[0], closed[1])
-    path = [(x, y) for x, y, _ in plan.handle_path()]
-    if not path:
+    held = held_part([(x, y) for x, y, _ in plan.hook_path], normal)
+    centre = None
+    if held and sideways_m(held, held[0], normal) >= FIT_MIN_SIDEWAYS_M:
+        centre = through_centre(held, held[0])
+        went = (held[0], held[-1])  # the hook, from where the swing began to where it let go
+    if centre is None:
         released = plan.handle_released()
         if released is None:
             return None
-        path = [released[:2]]
-    held = held_part(path, h_c, normal)
-    centre = through_centre(held, h_c) if sideways_m(held, h_c, normal) >= FIT_MIN_SIDEWAYS_M else None
-    if centre is None:
-        centre = tangent_centre(held[-1:], h_c, normal)
+        centre = tangent_centre([released[:2]], h_c, normal)
+        went = (h_c, released[:2])
     if centre is None:
         return None
     radius = math.dist(centre, h_c)
     if not MIN_RADIUS_M <= radius <= MAX_RADIUS_M:
         return None
-    ux, uy = h_c[0] - centre[0], h_c[1] - centre[1]  # h_c - c
-    vx, vy = held[-1][0] - centre[0], held[-1][1] - centre[1]  # where the hook let go, from c
+    ux, uy = went[0][0] - centre[0], went[0][1] - centre[1]
+    vx, vy = went[1][0] - centre[0], went[1][1] - centre[1]
     cross = ux * vy - uy * vx
-    sense = 1.0 if cross > 0.0 else -1.0  # the way the leaf turned from h_c to where the hook let go
+    sense = 1.0 if cross > 0.0 else -1.0  # the way the leaf turned
     turned = abs(math.atan2(cross, ux * vx + uy * vy))
-    return HandleArc(centre, radius, math.atan2(uy, ux), sense, turned, closed[2], normal)
+    start = math.atan2(h_c[1] - centre[1], h_c[0] - centre[0])
+    return HandleArc(centre, radius, start, sense, turned, closed[2], normal)

@@ -89,11 +89,11 @@ class ClosePlan:
     records from before it and when the execution did not get there: `handle_closed`, the handle point
     seen at the start, and `handle_normal`, the front's unit normal towards the robot (x, y), both in
     the resetter's frame; `hook_released`, where the hook was, still on the handle, when the last
-    primitive ended; `hook_path`, where it was every cm or so of its travel from the grasp to then
-    (empty in records from before it), for a leaf's arc (`agent.trials.handle_arc`). `closed_front_m`
-    is where I_s, with the object closed, showed the first surface on the handle's normal line
-    h(s) = handle_closed + s n (s in m, out towards the robot): the depth's reference for reading the
-    object closed again (`[adapt] closed_check = "depth"`).
+    primitive ended; `hook_path`, where it was every cm or so while the base swung the leaf (the
+    OPEN primitives; empty in records from before it), for a leaf's arc (`agent.trials.handle_arc`).
+    `closed_front_m` is where I_s, with the object closed, showed the first surface on the handle's
+    normal line h(s) = handle_closed + s n (s in m, out towards the robot): the depth's reference for
+    reading the object closed again (`[adapt] closed_check = "depth"`).
     """
 
     hook_closed: tuple[float, float, float]
@@ -156,14 +156,6 @@ class ClosePlan:
             self.handle_closed[1] + self.hook_released[1] - self.hook_closed[1],
             self.handle_closed[2] + self.hook_released[2] - self.hook_closed[2],
         )
-
-    def handle_path(self) -> list[tuple[float, float, float]]:
-        """The handle along `hook_path`, moved as the hook moved (as in `handle_released`); empty when
-        either is not recorded."""
-        if self.handle_closed is None:
-            return []
-        hx, hy, hz = (h - k for h, k in zip(self.handle_closed, self.hook_closed, strict=True))
-        return [(x + hx, y + hy, z + hz) for x, y, z in self.hook_path]
 
 
 # How an object that may be open was closed again: by the scripted routine, by the operator (asked

@@ -330,7 +330,6 @@ def test_the_close_plan_keeps_the_seen_handle_and_where_the_hook_let_go_in_the_r
     assert plan.handle_normal == pytest.approx((0.0, -1.0))
     assert plan.hook_released == pytest.approx((0.9, 2.2, 0.9))
     np.testing.assert_allclose(plan.hook_path, [(0.9, 2.5, 0.9), (0.9, 2.2, 0.9)])
-    np.testing.assert_allclose(plan.handle_path(), [(0.2, 2.6, 0.9), (0.2, 2.3, 0.9)])
     assert plan.pulled_straight(0.1, 0.06)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -86,8 +87,8 @@ def test_a_hook_that_slipped_off_and_went_on_straight_leaves_the_arc_fitted_to_w
     straight = [(x - 0.01 * k, y, z) for k in range(1, 31)]
     arc = handle_arc(_path_plan(held + straight))
     assert arc is not None
-    assert arc.radius_m == pytest.approx(radius, abs=0.02)
-    assert arc.centre == pytest.approx((1.0, -radius), abs=0.02)
+    assert arc.radius_m == pytest.approx(radius, abs=0.03)  # through a first point jittered too
+    assert arc.centre == pytest.approx((1.0, -radius), abs=0.03)
     assert arc.released_rad == pytest.approx(slipped, abs=0.05)
     # Through the end point alone (a record without the path) the radius is 0.8 m.
     two_point = handle_arc(_plan(straight[-1]))
@@ -112,10 +113,10 @@ def test_held_part_and_the_fits_on_their_own() -> None:
     assert tangent_centre([(0.8, 0.0), (0.6, 0.0)], closed, normal) is None  # straight out: no circle
     assert through_centre([(0.8, 0.0), (0.6, 0.0)], closed) is None
     off = [*on_arc, (on_arc[-1][0] - 0.05, on_arc[-1][1])]
-    assert held_part(off, closed, normal) == on_arc
+    assert held_part(off, normal) == on_arc
     # Near the normal line a circle on either side fits within the play: nothing there ends the part.
     near = [(0.98, 0.0), (0.9, 0.03), (0.8, -0.03), (0.7, 0.0)]
-    assert held_part(near, closed, normal) == near
+    assert held_part(near, normal) == near
 
 
 def test_a_hinge_behind_the_front_is_fitted_where_it_is() -> None:
@@ -154,3 +155,21 @@ def test_a_push_door_turns_away_on_its_arc() -> None:
     nx, ny = arc.front_normal(arc.released_rad)
     hx, hy = path[-1][0] - arc.centre[0], path[-1][1] - arc.centre[1]
     assert nx * hx + ny * hy == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_hook_off_the_handle_point_still_fits_the_hinge_and_the_handles_radius() -> None:
+    # The hook holds a lever 6 cm nearer the hinge than perception's handle point (an unlock turned it
+    # down the lever before the swing): its path circles the hinge on a smaller circle, and the
+    # handle's arc is the hinge's circle through h_c.
+    hinge, hook_radius = (1.0, -0.58), 0.52
+    path = [
+        (1.0 - hook_radius * math.sin(k * 0.02), -0.58 + hook_radius * math.cos(k * 0.02), 0.9)
+        for k in range(45)
+    ]
+    plan = dataclasses.replace(_path_plan(path), hook_closed=(1.0, -0.06, 0.9))
+    arc = handle_arc(plan)
+    assert arc is not None
+    assert arc.centre == pytest.approx(hinge, abs=1e-6)
+    assert arc.radius_m == pytest.approx(0.58)
+    assert arc.released_rad == pytest.approx(0.88)
+    assert arc.point(0.0) == pytest.approx((1.0, 0.0, 0.9))
