@@ -173,8 +173,7 @@ class CloseTargets:
         """A leaf's handle on the arc it travels (`handle_arc`), when perception found none on the open
         object: the first surface the depth shows on the arc, marching in chords of `ARC_CHORD_RAD` from
         `ARC_SEARCH_BEYOND_RAD` past where the hook let go (a leaf swings on after the release) to
-        `close_target_min_travel_m` along it, or the other way for a push door (the leaf hides what lies
-        past it); from `seen_from` (where I_f was seen), then from
+        `close_target_min_travel_m` along it; from `seen_from` (where I_f was seen), then from
         `close_look_back_m` behind it. None when the plan holds no leaf's arc or nothing lies on it."""
         cfg = self.config
         arc = handle_arc(plan)
@@ -184,10 +183,6 @@ class CloseTargets:
         if first <= last:
             return None
         angles = np.linspace(first, last, max(2, math.ceil((first - last) / ARC_CHORD_RAD) + 1))
-        if (
-            arc.pushed
-        ):  # the leaf hides the arc behind it: from the closed side, the handle is the first surface
-            angles = angles[::-1]
         back = (
             [seen_from.compose(Pose2D(-cfg.close_look_back_m, 0.0, 0.0))] if cfg.close_look_back_m > 0 else []
         )

@@ -59,14 +59,6 @@ class HandleArc(NamedTuple):
             self.height_m,
         )
 
-    @property
-    def pushed(self) -> bool:
-        """Whether the leaf turned away from the robot (a push door): the hook let go behind the closed
-        front, (h(phi_r) - h_c)·n < 0."""
-        x, y, _ = self.point(self.released_rad)
-        x0, y0, _ = self.point(0.0)
-        return (x - x0) * self.normal[0] + (y - y0) * self.normal[1] < 0.0
-
     def front_normal(self, turned_rad: float) -> tuple[float, float]:
         """The leaf's normal after it turned `turned_rad`: n rotated by sense * phi."""
         c, s = math.cos(self.sense * turned_rad), math.sin(self.sense * turned_rad)

@@ -147,10 +147,6 @@ def test_a_push_door_turns_away_on_its_arc() -> None:
     assert arc.radius_m == pytest.approx(0.6)
     assert arc.point(arc.released_rad) == pytest.approx(path[-1])
     assert arc.point(0.3)[0] > 1.0
-    assert arc.pushed
-    pulled = handle_arc(_path_plan([_on_leaf(k * 0.02, 0.6) for k in range(40)]))
-    assert pulled is not None
-    assert not pulled.pushed
     # the leaf's normal turns with it, still on the robot's side of the leaf
     nx, ny = arc.front_normal(arc.released_rad)
     hx, hy = path[-1][0] - arc.centre[0], path[-1][1] - arc.centre[1]
