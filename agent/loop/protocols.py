@@ -80,7 +80,7 @@ class ExecutionResult:
     when the execution never got to close the hook. `hook_at_release`, in the same frame, is where it
     was when the last primitive ended, still on the handle; None when a trip cut the primitives short.
     `hook_path`, in the same frame, is where it was while the primitives moved the base (the leaf's
-    swing), a point every cm or so it moved (the last may lie short of `hook_at_release`).
+    swing), a point every cm or so it moved, and `hook_at_release` last.
     """
 
     safety_event: SafetyEvent | None = None

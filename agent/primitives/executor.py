@@ -83,6 +83,8 @@ class PrimitiveExecutor:
                 notes.append("grasp did not converge")
             self.run_steps(robot, action, timings, notes, track=track)
             hook_at_release = hook_now()
+            if path:  # the base coasts on after its last command: the swing's end is the release's
+                path.append(hook_at_release)
         except SafetyTripError:
             robot.stop_all()
             log.info("execution cut short by a safety trip")
