@@ -33,9 +33,10 @@ log = logging.getLogger(__name__)
 # noise and the hook's play); the search itself is `GraspTargetSource.surface_on_line`.
 SLIDE_SEARCH_BEYOND_M = 0.05
 # A leaf's close searches its handle's arc from this far past where the hook let go (a leaf swings on
-# after the release, or a closer pulls it back), in chords this long (`CloseTargets.on_arc`).
+# after the release, by 0.3-0.5 rad for make demo's A1; or a closer pulls it back), in chords this long
+# (`CloseTargets.on_arc`).
 ARC_SOURCE = "arc"
-ARC_SEARCH_BEYOND_RAD = 0.3
+ARC_SEARCH_BEYOND_RAD = 0.6
 ARC_CHORD_RAD = 0.05
 
 
