@@ -48,6 +48,7 @@ from agent.errors import (
 from agent.lockfile import FileLock, default_lock_dir, device_lock
 from agent.ranges import check_ranges, positive
 from agent.safety import JointCurrents, SafetyEvent, SafetyMonitor
+from agent.stop_signal import reraise_swallowed_stop, stop_raised_count
 from agent.types import Pose3D, Twist3D
 
 log = logging.getLogger(__name__)
@@ -394,6 +395,7 @@ class XArm(Arm):
         """
         if api is not self._api and self._stop_event.is_set():
             raise DeviceConnectionError(f"xArm {name}: closing, the reconnect is abandoned")
+        stops = stop_raised_count()
         try:
             result = fn(*args, **kwargs)
         except Exception as err:
@@ -402,6 +404,8 @@ class XArm(Arm):
             raise ProtocolError(
                 f"xArm {name}: the SDK failed on the reply ({type(err).__name__}: {err})"
             ) from err
+        # The SDK waits for its reply under a bare `except:`: a stop signal landing there is lost.
+        reraise_swallowed_stop(stops)
         self._note_code(result[0] if isinstance(result, tuple | list) and result else result)
         return result
 

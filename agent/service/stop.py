@@ -21,6 +21,7 @@ from contextlib import contextmanager
 from types import FrameType
 
 from agent.service.exits import exit_for_signal
+from agent.stop_signal import note_stop_raised
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +95,9 @@ def stop_on_signals(*, deadline_s: float = STOP_DEADLINE_S) -> Iterator[None]:
             log.warning("%s again: already stopping", signal.Signals(signum).name)
             return
         deadline.start(signum)
-        raise StopRequested(signum)
+        stop = StopRequested(signum)
+        note_stop_raised(stop)  # for a driver whose vendor SDK swallows it (`agent.stop_signal`)
+        raise stop
 
     previous = {signum: signal.signal(signum, handler) for signum in STOP_SIGNALS}
     try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import queue
 import signal
 import socket
 import subprocess
@@ -20,6 +21,7 @@ from agent.service.exits import EXIT_PERMANENT, EXIT_RETRY, exit_for_signal, exi
 from agent.service.notify import Notifier, notify_payload, socket_address
 from agent.service.runlock import LOCK_NAME, RunLock
 from agent.service.stop import StopRequested, stop_on_signals
+from agent.stop_signal import reraise_swallowed_stop, stop_raised_count
 
 pytestmark = pytest.mark.unit
 
@@ -66,6 +68,27 @@ def test_a_stop_signal_raises_stop_requested_and_the_old_handler_comes_back(sign
         signal.pause()  # the handler raises before this returns; only reached if it did not
     assert stopped.value.exit_status == exit_for_signal(signum)
     assert signal.getsignal(signum) is before
+
+
+def test_a_stop_a_vendor_sdk_swallowed_is_raised_again_where_its_call_returns() -> None:
+    # The xArm SDK waits for a reply on a queue under a bare `except:` (xarm/core/comm/base.py, read):
+    # a SIGTERM landing there raised StopRequested inside the wait and was lost (the e2e stop test's
+    # run then went on to its end). The driver takes the count before the call and raises it again.
+    def sdk_read() -> int:
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            queue.Queue().get(timeout=5.0)  # the handler raises here
+        except:  # noqa: E722 (the vendor's, on purpose)
+            return -1
+        return 0
+
+    with pytest.raises(StopRequested), stop_on_signals():  # noqa: PT012 (the swallowing is the test)
+        before = stop_raised_count()
+        assert sdk_read() == -1  # swallowed
+        reraise_swallowed_stop(before)
+    # A call after the stop (the close zeroing the arm) raises nothing again.
+    count = stop_raised_count()
+    reraise_swallowed_stop(count)
 
 
 def test_a_second_signal_does_not_cut_the_unwinding_short() -> None:
