@@ -35,9 +35,10 @@ HELD_TOLERANCE_M = 0.02
 # A slip is this many path points in a row off the arc (3 cm of the base's travel at 1 cm a point): one
 # point out is the play as the hook reseats.
 SLIP_POINTS = 3
-# The fit tests a path point only once the points before it came this far sideways off the closed
-# normal's line: nearer, the arc's sideways travel (second order in the turn, r (1 - cos phi)) is within
-# the hook's play, and a circle on either side fits (0.37 rad for a 0.58 m leaf).
+# The fit tests a path point only once the points before it came this far sideways off the normal's
+# line through the path's first point: nearer, the arc's sideways travel (second order in the turn,
+# r (1 - cos phi)) is within the hook's play, and a circle on either side fits (0.37 rad for a 0.58 m
+# leaf).
 FIT_MIN_SIDEWAYS_M = 0.04
 
 
