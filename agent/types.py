@@ -125,17 +125,21 @@ class Widening(NamedTuple):
     parameter's sign flipped with probability p after it is drawn (push for pull, ccw for cw). Both 0:
     the policy's own draw. `tripped`: (step, type, sign) of the primitives that safety trips cut short
     in the iteration before; a drawn parameter that repeats one is flipped with `tripped_flip` instead
-    of p (a direction that tripped is the likelier wrong one).
+    of p (a direction that tripped is the likelier wrong one). `grasp_lateral_flip`: the grasp offset's
+    lateral component (door frame y) negated with this probability, so the hook also tries the
+    handle's other end (a lever's hub lies on the side it does not point to).
     """
 
     type_floor: float = 0.0
     sign_flip: float = 0.0
     tripped: tuple[tuple[int, PrimitiveType, float], ...] = ()
     tripped_flip: float = 0.0
+    grasp_lateral_flip: float = 0.0
 
     @property
     def widens(self) -> bool:
-        return self.type_floor > 0.0 or self.sign_flip > 0.0 or self.flips_tripped
+        flips = self.sign_flip > 0.0 or self.flips_tripped or self.grasp_lateral_flip > 0.0
+        return self.type_floor > 0.0 or flips
 
     @property
     def flips_tripped(self) -> bool:

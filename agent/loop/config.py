@@ -177,8 +177,14 @@ class LoopConfig:
     sign_flip_probability: float = bounded(0.0, 0.0, 0.5, "", "above 0.5 the flip is the policy's direction")
     # In the same iterations, a parameter drawn with the step, type and sign of a primitive that a
     # safety trip cut short in the iteration before (a lever turned against its stop) is flipped with
-    # this probability instead. 0: as any other. Not measured yet (docs/experiments.md).
+    # this probability instead. 0: as any other. 0.8 passed its rule in the open-world protocol
+    # (docs/experiments.md); the catalogue's default keeps 0.
     tripped_sign_flip_probability: float = bounded(0.0, 0.0, 1.0, "", "a probability")
+    # In the same iterations, the grasp offset's lateral component (door frame y) negated with this
+    # probability, so the hook also tries the handle's other end: a lever is turned at its hub, which
+    # lies on the side the lever does not point to, and demos of levers pointing one way put the hook
+    # on the wrong end of one pointing the other. 0: never. Measured in docs/experiments.md.
+    grasp_lateral_flip_probability: float = bounded(0.0, 0.0, 0.5, "", "above 0.5 the flip is likelier")
     # A policy update whose loss, gradients or weights went NaN or inf is always refused: no version
     # is written and the previous one stays current. "skip": the update record says it was refused
     # (and why), the next iteration samples the previous version, and the run goes on. "stop": the run

@@ -385,6 +385,8 @@ class AdaptationLoop:
             if widen.widens:
                 tripped = ", ".join(f"step {k} {kind.name} {sign:+.0f}" for k, kind, sign in widen.tripped)
                 flips = f"; tripped directions ({tripped}) with {widen.tripped_flip:g}" if tripped else ""
+                if widen.grasp_lateral_flip > 0.0:
+                    flips += f"; the grasp's side flipped with {widen.grasp_lateral_flip:g}"
                 notes.append(
                     f"drawn widened (types with the exploration floor {widen.type_floor:g}, signs flipped "
                     f"with probability {widen.sign_flip:g}{flips}): no trial of the iteration before"
@@ -614,12 +616,17 @@ class AdaptationLoop:
         )
 
     def _widening(self, store: TrialStore, iteration: int) -> Widening:
-        """The configured widening (`type_exploration_floor`, `sign_flip_probability`, and the directions
-        that tripped with `tripped_sign_flip_probability`) if no trial of the iteration before
+        """The configured widening (`type_exploration_floor`, `sign_flip_probability`,
+        `grasp_lateral_flip_probability`, and the directions that tripped with
+        `tripped_sign_flip_probability`) if no trial of the iteration before
         `iteration` earned R > 0, else none (read from the durable records, so a resumed run draws as
         the first try would have)."""
         cfg = self.config
-        configured = Widening(cfg.type_exploration_floor, cfg.sign_flip_probability)
+        configured = Widening(
+            cfg.type_exploration_floor,
+            cfg.sign_flip_probability,
+            grasp_lateral_flip=cfg.grasp_lateral_flip_probability,
+        )
         if not (configured.widens or cfg.tripped_sign_flip_probability > 0.0) or iteration == 0:
             return NO_WIDENING
         per = cfg.rollouts_per_iteration

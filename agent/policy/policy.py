@@ -121,8 +121,9 @@ class Policy:
         reproducible (e.g. per trial, for a resumed run); without it the policy's own stream is used.
 
         `widen` reaches beyond pi (the loop's widened search, `Widening`): each step's type from
-        `(1 - eps) pi_phi + eps / K`, and each parameter's sign flipped with probability p once drawn.
-        The log-probabilities returned stay pi's, the policy's own, at the action drawn."""
+        `(1 - eps) pi_phi + eps / K`, each parameter's sign flipped with probability p once drawn, and
+        the grasp offset's lateral component with its own. The log-probabilities returned stay pi's,
+        the policy's own, at the action drawn."""
         generator = self._generator if seed is None else torch.Generator().manual_seed(seed)
         features = self._features(image_rgb, image_depth_m)
         logits = self.network.type_logits(features).cpu()
@@ -137,12 +138,15 @@ class Policy:
             params = signed_sample(mean[:, 3:], log_std[:, 3:], sign_logit.cpu(), generator)
             actions = torch.cat([actions[:, :3], params], dim=1)
             sign_logit = sign_logit.cpu()
-        if widen.sign_flip > 0.0 or widen.flips_tripped:  # the grasp offset refines a point: only the
-            # primitives' directions; a direction that tripped in the iteration before is flipped likelier
+        if widen.sign_flip > 0.0 or widen.flips_tripped:  # the primitives' directions; a direction that
+            # tripped in the iteration before is flipped likelier
             params = sign_flipped(
                 actions[:, 3:], _flip_probabilities(types, actions[:, 3:], widen), generator
             )
             actions = torch.cat([actions[:, :3], params], dim=1)
+        if widen.grasp_lateral_flip > 0.0:  # the handle's other end: y negated, depth and height kept
+            lateral = sign_flipped(actions[:, 1:2], widen.grasp_lateral_flip, generator)
+            actions = torch.cat([actions[:, :1], lateral, actions[:, 2:]], dim=1)
         log_prob_continuous = self._continuous_log_prob_terms(actions, mean, log_std, sign_logit).sum(dim=-1)
         log_prob_types = categorical_log_prob(logits, types)
         return self._result(types, actions, log_prob_types, log_prob_continuous)

@@ -429,6 +429,7 @@ class Rig:
         type_exploration_floor: float = 0.0,
         sign_flip_probability: float = 0.0,
         tripped_sign_flip_probability: float = 0.0,
+        grasp_lateral_flip_probability: float = 0.0,
     ) -> None:
         self.world = world or World()
         self.robot = make_robot(self.world)
@@ -464,6 +465,7 @@ class Rig:
                 type_exploration_floor=type_exploration_floor,
                 sign_flip_probability=sign_flip_probability,
                 tripped_sign_flip_probability=tripped_sign_flip_probability,
+                grasp_lateral_flip_probability=grasp_lateral_flip_probability,
             ),
             on_progress=self.progress.append,
         )

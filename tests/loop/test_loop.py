@@ -58,16 +58,18 @@ def test_the_search_widens_only_the_iteration_after_one_without_a_success(tmp_pa
         reward="terminal",
         type_exploration_floor=0.4,
         sign_flip_probability=0.2,
+        grasp_lateral_flip_probability=0.5,
     )
     rig.answers.write("0\n-1\n1\n0\n0\n0\n0\n0\n")
     rig.answers.seek(0)
     rig.loop.run()
     assert [s.reward for s in rig.store.summaries()] == [0, -1, 1, 0, 0, 0, 0, 0]
     # iteration 0 is BC's own; 1 follows zeros and a trip; 2 follows a success; 3 follows zeros again
-    wide = Widening(0.4, 0.2)
+    wide = Widening(0.4, 0.2, grasp_lateral_flip=0.5)
     assert rig.policy.widenings == [NO_WIDENING] * 2 + [wide] * 2 + [NO_WIDENING] * 2 + [wide] * 2
     noted = [
-        "exploration floor 0.4, signs flipped with probability 0.2" in " ".join(r.notes)
+        "exploration floor 0.4, signs flipped with probability 0.2; the grasp's side flipped with 0.5"
+        in " ".join(r.notes)
         for r in rig.store.load_trials(range(8))
     ]
     assert noted == [w.widens for w in rig.policy.widenings]

@@ -84,3 +84,22 @@ def test_a_direction_that_tripped_is_flipped_with_its_own_probability(sure_polic
         assert wide.params == (-own.params[0], own.params[1])
         other = Widening(tripped=((0, PrimitiveType.OPEN, -sign),), tripped_flip=1.0)
         assert sure_policy.sample(IMAGE, seed=k, widen=other).params == own.params
+
+
+def test_a_lateral_flip_moves_the_grasp_to_the_handles_other_end_only(sure_policy: Policy) -> None:
+    flips, draws = 0, 200
+    for k in range(draws):
+        own = sure_policy.sample(IMAGE, seed=k)
+        wide = sure_policy.sample(IMAGE, seed=k, widen=Widening(grasp_lateral_flip=0.3))
+        assert wide.types == own.types
+        assert wide.params == own.params
+        depth, lateral, height = wide.grasp_offset
+        own_depth, own_lateral, own_height = own.grasp_offset
+        assert (depth, abs(lateral), height) == (own_depth, abs(own_lateral), own_height)
+        flips += lateral != own.grasp_offset[1]
+        if lateral != own.grasp_offset[1]:  # the update learns from pi's own density at the flipped offset
+            assert wide.log_prob_continuous != own.log_prob_continuous
+    assert 0.2 * draws <= flips <= 0.4 * draws  # 0.3 of 200, about 60
+    always = [sure_policy.sample(IMAGE, seed=k, widen=Widening(grasp_lateral_flip=1.0)) for k in range(20)]
+    own_laterals = [sure_policy.sample(IMAGE, seed=k).grasp_offset[1] for k in range(20)]
+    assert [w.grasp_offset[1] for w in always] == [-y for y in own_laterals]
