@@ -285,9 +285,12 @@ class TrialSteps:
                 if target is not None and self.config.close_arc_face:
                     # The arc meets the leaf's face a few cm short of a handle that stands out of it:
                     # face it and look, square on; the arc again from there when perception sees none.
+                    sighted, sighted_from = target, self.resetter.current_pose()
                     faced, refusal = self._faced(target, plan, events, notes)
                     here = self.resetter.current_pose()
                     target = faced or self.close_targets.on_arc(plan, here, events, notes)
+                    if target is None and self.config.close_arc_unfaced_fallback and not events:
+                        target = self._back_to_sighting(sighted, sighted_from, events, notes)
             if target is None:
                 detail = f"no grasp target on the open object: {refusal}"
             else:
@@ -334,6 +337,20 @@ class TrialSteps:
             f" did not close {self.object_id} in {self.config.operator_close_requests} requests"
             " ([adapt] operator_close_requests): close it, then resume"
         )
+
+    def _back_to_sighting(
+        self, sighted: GraspTarget, sighted_from: Pose2D, events: list[SafetyEvent], notes: list[str]
+    ) -> GraspTarget | None:
+        """The arc's point as first seen (`close_arc_unfaced_fallback`): back to `sighted_from`, where
+        its base-frame point holds, or None when the drive tripped."""
+        self.guarded("close_look", partial(self.resetter.return_to_start, sighted_from), events)
+        if events:
+            return None
+        notes.append(
+            "close: neither the faced look nor the arc from there found the handle: back to"
+            " where the arc's point was seen, to grasp it"
+        )
+        return sighted
 
     def _faced(
         self, target: GraspTarget, plan: ClosePlan, events: list[SafetyEvent], notes: list[str]
