@@ -343,17 +343,21 @@ class _SlideExecutor(FakeExecutor):
         self.close_targets: list[GraspTarget] = []
         self.faced = 0
         self.released = released or (let_go_at_x, 0.0, 0.95)
+        self.last_motion = ""  # "execute", "face" or "close"
 
     def execute(self, robot, action, target):  # type: ignore[no-untyped-def]
+        self.last_motion = "execute"
         result = super().execute(robot, action, target)
         return dataclasses.replace(result, hook_at_release=self.released)
 
     def face(self, robot, target, offset, distance):  # type: ignore[no-untyped-def]
         self.faced += 1
+        self.last_motion = "face"
         return super().face(robot, target, offset, distance)
 
     def close_object(self, robot, plan, target, resetter):  # type: ignore[no-untyped-def]
         self.close_targets.append(target)
+        self.last_motion = "close"
         return super().close_object(robot, plan, target, resetter)
 
 
@@ -534,3 +538,41 @@ def test_with_close_arc_face_the_arcs_target_is_faced_and_looked_at_square_on(tm
         assert [t.source for t in executor.close_targets] == ["square-on" if sees else "arc"] * len(successes)
         found_on_arc = [sum("found on its arc" in n for n in r.notes) for r in successes]
         assert found_on_arc == [1 if sees else 2] * len(successes)
+
+
+class _BlindOnceFaced(_BlindOnTheOpenLeaf):
+    """The depth shows the leaf's arc point but for the looks after the executor faced it and before it
+    grasped (a push leaf's face-on pose stands in the doorway's line: issue 21)."""
+
+    def __init__(self, surface: tuple[float, float, float] | None, executor: _SlideExecutor) -> None:
+        super().__init__(surface)
+        self.executor = executor
+
+    def surface_on_line(self, robot: Robot, frame: RGBDFrame, outer: Vec3, inner: Vec3) -> Vec3 | None:
+        if self.executor.last_motion == "face":
+            return None
+        return super().surface_on_line(robot, frame, outer, inner)
+
+
+def test_with_the_unfaced_fallback_the_arcs_point_is_grasped_where_it_was_seen(tmp_path: Path) -> None:
+    for name, fallback in (("off", False), ("on", True)):
+        rig = Rig(tmp_path / name)
+        executor = _leaf_rig(rig, LEAF_HANDLE, arc_search=True)
+        rig.loop.steps.config = dataclasses.replace(
+            rig.loop.steps.config, close_arc_face=True, close_arc_unfaced_fallback=fallback
+        )
+        rig.loop.steps.grasp_targets = _BlindOnceFaced(LEAF_HANDLE, executor)
+        rig.loop.run()
+        successes = [r for r in _records(rig) if r.reward == 1]
+        assert successes
+        assert executor.faced == len(successes)
+        methods = [r.close.method if r.close else None for r in successes]
+        if not fallback:  # blind once faced, and nothing on the arc from there: the operator's
+            assert executor.close_targets == []
+            assert methods == ["operator"] * len(successes)
+            continue
+        assert methods == ["scripted"] * len(successes)
+        assert [t.source for t in executor.close_targets] == ["arc"] * len(successes)
+        for target in executor.close_targets:
+            assert target.p_base == pytest.approx(LEAF_HANDLE, abs=0.01)
+        assert all(any("back to where the arc's point was seen" in n for n in r.notes) for r in successes)
