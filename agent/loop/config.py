@@ -120,8 +120,6 @@ class LoopConfig:
     # Times the operator is asked to close the object by hand (and confirm) when the scripted close left
     # it open, before the run stops (`ObjectLeftOpenError`, exit 2).
     operator_close_requests: int = 3
-    # The close's target must be this near the height the hook held the handle at (the grasp offset's
-    # z reaches 4 cm; perception's handle centre is a few cm off on a turned leaf).
     # Turns in place (rad, from where I_f was seen) to look for the handle of the open object when the
     # frames from there show none: a cabinet's or fridge's leaf swung 1 rad towards the robot holds its
     # handle past the edge of the D435's view (issue 21: C2, 0.64 rad to the right).
@@ -132,6 +130,8 @@ class LoopConfig:
     # An open object's handle has moved from where it was closed: half the harness's smallest success
     # travel (a drawer's 0.12 m).
     close_target_min_travel_m: float = bounded(0.06, 0.0, 0.5, "m", "less than an opening that counts")
+    # The close's target must be this near the height the hook held the handle at (the grasp offset's
+    # z reaches 4 cm; perception's handle centre is a few cm off on a turned leaf).
     close_target_height_tolerance_m: float = bounded(
         0.08, 0.0, 0.3, "m", "a handle keeps its height as a hinged leaf or a drawer opens"
     )
