@@ -20,9 +20,10 @@ from agent.errors import SafetyTripError
 from agent.loop.protocols import ExecutionResult, Resetter
 from agent.primitives.config import PrimitiveConfig
 from agent.primitives.control import ControlVector, control_vector, duration_s
-from agent.primitives.geometry import approach_frame, quat_to_matrix, rotation_vector
+from agent.primitives.geometry import approach_frame, arc_waypoints, quat_to_matrix, rotation_vector
 from agent.robot import Robot
 from agent.safety import SafetyEvent
+from agent.trials.handle_arc import handle_arc
 from agent.trials.record import GRASP_PHASE, ClosePlan, PhaseTiming, SampledAction, step_phase
 from agent.types import (
     RETRACE_SOURCE,
@@ -186,19 +187,41 @@ class PrimitiveExecutor:
         # Driven in the base frame on wheel odometry with the heading kept (a turn with the hook on the
         # handle would wrench the leaf), no faster than the primitives open.
         start = robot.base.wheel_odometry().pose
-        retraced = self._drive_to(
-            robot,
-            start.compose(Pose2D(closed[0] - hook[0], closed[1] - hook[1], 0.0)),
-            speed=min(cfg.base_speed, cfg.open_max_speed),
-            turn=False,
-            timeout_s=cfg.close_base_timeout_s,
-        )
+        retraced = True
+        for waypoint in self._drive_back_waypoints(plan, target, here, hook, closed):
+            retraced = self._drive_to(
+                robot,
+                start.compose(Pose2D(waypoint[0] - hook[0], waypoint[1] - hook[1], 0.0)),
+                speed=min(cfg.base_speed, cfg.open_max_speed),
+                turn=False,
+                timeout_s=cfg.close_base_timeout_s,
+            )
+            if not retraced:
+                break
         self.release(robot)
         if not grasped:
             return "the re-grasp did not converge"
         if not retraced:
             return "the base did not bring the handle back to where it was closed"
         return None
+
+    def _drive_back_waypoints(
+        self,
+        plan: ClosePlan,
+        target: GraspTarget,
+        here: Pose2D,
+        hook: tuple[float, float, float],
+        closed: tuple[float, float, float],
+    ) -> list[tuple[float, float]]:
+        """Where the hook is driven to in turn (base frame at `here`), ending at `closed`: a slide's one
+        straight line; a leaf's chords of at most `close_leaf_chord_rad` round the hinge of
+        `handle_arc` (`arc_waypoints`)."""
+        chord = self.config.close_leaf_chord_rad
+        arc = handle_arc(plan) if chord > 0.0 and target.source != RETRACE_SOURCE else None
+        if arc is None:
+            return [closed[:2]]
+        cx, cy, _ = here.inverse().apply((*arc.centre, 0.0))
+        return arc_waypoints((cx, cy), hook[:2], closed[:2], chord)
 
     def _close_offset(
         self, plan: ClosePlan, target: GraspTarget

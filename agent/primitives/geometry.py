@@ -1,4 +1,5 @@
-"""Small rotation helpers for the primitives (pure numpy; quaternions as x, y, z, w)."""
+"""Small geometry helpers for the primitives (pure numpy; quaternions as x, y, z, w): rotations, and
+the chords of a leaf's arc for the close's drive back."""
 
 from __future__ import annotations
 
@@ -43,3 +44,28 @@ def approach_frame(approach: npt.NDArray[np.float64]) -> Matrix:
     x = np.array([0.0, 0.0, -1.0])
     y = np.cross(a, x)
     return np.column_stack([x, y, a])
+
+
+def arc_waypoints(
+    centre: tuple[float, float], start: tuple[float, float], end: tuple[float, float], chord_rad: float
+) -> list[tuple[float, float]]:
+    """Points from `start` round `centre` to `end` in equal turns of at most `chord_rad`, `end` last
+    (`start` left out): with θ the signed angle from start - c to end - c and n = ceil(|θ| / chord),
+    w_k = c + ρ_k (cos(a_0 + kθ/n), sin(a_0 + kθ/n)), ρ_k = |start - c| + (k/n)(|end - c| - |start - c|),
+    k = 1 .. n. One point, `end`, when the turn is within one chord."""
+    if chord_rad <= 0.0:
+        raise ValueError(f"chord_rad = {chord_rad}: expected > 0")
+    cx, cy = centre
+    ux, uy = start[0] - cx, start[1] - cy
+    vx, vy = end[0] - cx, end[1] - cy
+    turn = math.atan2(ux * vy - uy * vx, ux * vx + uy * vy)  # θ, in (-π, π]
+    steps = math.ceil(abs(turn) / chord_rad - 1e-9)
+    if steps <= 1:
+        return [end]
+    a0, r0, r1 = math.atan2(uy, ux), math.hypot(ux, uy), math.hypot(vx, vy)
+    points = []
+    for k in range(1, steps):
+        f = k / steps
+        rho, a = r0 + f * (r1 - r0), a0 + f * turn
+        points.append((cx + rho * math.cos(a), cy + rho * math.sin(a)))
+    return [*points, end]
