@@ -157,8 +157,10 @@ class LoopConfig:
     # With the arc's faced look: when neither it nor the arc from the faced pose finds the handle, go back
     # to where the arc's point was seen and grasp that point. A push leaf turned away stands with its
     # face-on pose in the doorway's line, where the camera sees the frame and no handle (issue 21:
-    # gen:B:1001 went to the operator in every trial). Measured in docs/experiments.md.
-    close_arc_unfaced_fallback: bool = False
+    # gen:B:1001 went to the operator in every trial). On by its rule (docs/experiments.md): after the
+    # expert's openings B closed 23/25 (20/25 off) and nothing fewer; fresh push doors 8/19 (4/19); no
+    # trips.
+    close_arc_unfaced_fallback: bool = True
     # The version a finished run hands on (`RunSummary.deployed_version`; see agent/loop/deploy.py).
     deploy: DeployRule = "final"
     # The online batch of each update (`UpdateBatch`). Earlier trials keep a learnt direction's pull
