@@ -127,7 +127,9 @@ class Widening(NamedTuple):
     in the iteration before; a drawn parameter that repeats one is flipped with `tripped_flip` instead
     of p (a direction that tripped is the likelier wrong one). `grasp_lateral_flip`: the grasp offset's
     lateral component (door frame y) negated with this probability, so the hook also tries the
-    handle's other end (a lever's hub lies on the side it does not point to).
+    handle's other end (a lever's hub lies on the side it does not point to). `tripped_type_avoid`: a
+    step whose drawn type is one that a trip cut short there in the iteration before is drawn again
+    from the other types with this probability (a cabinet read as a lever door trips on every unlock).
     """
 
     type_floor: float = 0.0
@@ -135,15 +137,20 @@ class Widening(NamedTuple):
     tripped: tuple[tuple[int, PrimitiveType, float], ...] = ()
     tripped_flip: float = 0.0
     grasp_lateral_flip: float = 0.0
+    tripped_type_avoid: float = 0.0
 
     @property
     def widens(self) -> bool:
         flips = self.sign_flip > 0.0 or self.flips_tripped or self.grasp_lateral_flip > 0.0
-        return self.type_floor > 0.0 or flips
+        return self.type_floor > 0.0 or flips or self.avoids_tripped_types
 
     @property
     def flips_tripped(self) -> bool:
         return self.tripped_flip > 0.0 and bool(self.tripped)
+
+    @property
+    def avoids_tripped_types(self) -> bool:
+        return self.tripped_type_avoid > 0.0 and bool(self.tripped)
 
 
 NO_WIDENING = Widening()

@@ -192,6 +192,11 @@ class LoopConfig:
     # lies on the side the lever does not point to, and demos of levers pointing one way put the hook
     # on the wrong end of one pointing the other. 0: never. Measured in docs/experiments.md.
     grasp_lateral_flip_probability: float = bounded(0.0, 0.0, 0.5, "", "above 0.5 the flip is likelier")
+    # In the same iterations, a step whose drawn type is the one a safety trip cut short at that step in
+    # the iteration before is drawn again from the other types with this probability (a cabinet that
+    # BC reads as a lever door trips on every unlock, and the sign flips cannot change the type).
+    # 0: never. Measured in docs/experiments.md.
+    tripped_type_avoid_probability: float = bounded(0.0, 0.0, 1.0, "", "a probability")
     # A policy update whose loss, gradients or weights went NaN or inf is always refused: no version
     # is written and the previous one stays current. "skip": the update record says it was refused
     # (and why), the next iteration samples the previous version, and the run goes on. "stop": the run

@@ -384,7 +384,13 @@ class AdaptationLoop:
             action = self.policy.sample(frame.rgb, frame.depth_m, rng, widen=widen)
             if widen.widens:
                 tripped = ", ".join(f"step {k} {kind.name} {sign:+.0f}" for k, kind, sign in widen.tripped)
-                flips = f"; tripped directions ({tripped}) with {widen.tripped_flip:g}" if tripped else ""
+                flips = (
+                    f"; tripped directions ({tripped}) with {widen.tripped_flip:g}"
+                    if widen.flips_tripped
+                    else ""
+                )
+                if widen.avoids_tripped_types:
+                    flips += f"; tripped types ({tripped}) drawn again with {widen.tripped_type_avoid:g}"
                 if widen.grasp_lateral_flip > 0.0:
                     flips += f"; the grasp's side flipped with {widen.grasp_lateral_flip:g}"
                 notes.append(
@@ -627,14 +633,15 @@ class AdaptationLoop:
             cfg.sign_flip_probability,
             grasp_lateral_flip=cfg.grasp_lateral_flip_probability,
         )
-        if not (configured.widens or cfg.tripped_sign_flip_probability > 0.0) or iteration == 0:
+        uses_trips = cfg.tripped_sign_flip_probability > 0.0 or cfg.tripped_type_avoid_probability > 0.0
+        if not (configured.widens or uses_trips) or iteration == 0:
             return NO_WIDENING
         per = cfg.rollouts_per_iteration
         previous = range((iteration - 1) * per, iteration * per)
         summaries = [store.summary(i) for i in previous]
         if any((s.reward or 0) > 0 for s in summaries):
             return NO_WIDENING
-        if cfg.tripped_sign_flip_probability > 0.0:
+        if uses_trips:
             tripped: list[tuple[int, PrimitiveType, float]] = []
             for s in summaries:
                 if s.safety_trips:
@@ -647,7 +654,9 @@ class AdaptationLoop:
                     if cut not in tripped:
                         tripped.append(cut)
             configured = configured._replace(
-                tripped=tuple(tripped), tripped_flip=cfg.tripped_sign_flip_probability
+                tripped=tuple(tripped),
+                tripped_flip=cfg.tripped_sign_flip_probability,
+                tripped_type_avoid=cfg.tripped_type_avoid_probability,
             )
         return configured if configured.widens else NO_WIDENING
 

@@ -46,6 +46,36 @@ def floored_categorical_sample(
     return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
 
 
+def redrawn_away_from(
+    types: torch.Tensor,
+    probs: torch.Tensor,
+    avoid: list[tuple[int, int]],
+    probability: float,
+    generator: torch.Generator | None,
+) -> torch.Tensor:
+    """`types` (B, N) with each step k whose drawn type is t, for (k, t) in `avoid`, drawn again with
+    `probability` from `probs` (B, N, K, the distribution it was drawn from) without t: q_j / sum_{i != t}
+    q_i for j != t. The widened search's other type where one tripped in the iteration before."""
+    if not 0.0 <= probability <= 1.0:
+        raise ValueError(f"probability = {probability}: expected in [0, 1]")
+    out = types.clone()
+    if probability == 0.0:
+        return out
+    for step, kind in avoid:
+        if step >= types.shape[1]:
+            continue
+        hit = out[:, step] == kind
+        draw = torch.rand(hit.shape, generator=generator)
+        redraw = hit & (draw < probability)
+        if not bool(redraw.any()):
+            continue
+        others = probs[:, step, :].clone()
+        others[:, kind] = 0.0
+        fresh = torch.multinomial(others[redraw], 1, generator=generator).squeeze(-1)
+        out[redraw, step] = fresh
+    return out
+
+
 def sign_flipped(
     values: torch.Tensor, probability: float | torch.Tensor, generator: torch.Generator | None
 ) -> torch.Tensor:

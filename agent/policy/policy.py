@@ -17,6 +17,7 @@ from agent.policy.distributions import (
     categorical_log_prob_terms,
     categorical_sample,
     floored_categorical_sample,
+    redrawn_away_from,
     sign_flipped,
     signed_log_prob_terms,
     signed_sample,
@@ -131,6 +132,10 @@ class Policy:
             types = floored_categorical_sample(logits, widen.type_floor, generator)
         else:  # the paper's draw, kept apart so that seeded runs without a floor stay as they were
             types = categorical_sample(logits, generator)
+        if widen.avoids_tripped_types:  # a type a trip cut short at that step: another, likelier
+            q = (1.0 - widen.type_floor) * torch.softmax(logits, dim=-1) + widen.type_floor / logits.shape[-1]
+            avoid = [(step, int(kind)) for step, kind, _ in widen.tripped]
+            types = redrawn_away_from(types, q, avoid, widen.tripped_type_avoid, generator)
         mean, log_std, sign_logit = self.network.action_distribution(features, types.to(self.device))
         mean, log_std = mean.cpu(), log_std.cpu()
         actions, _ = squashed_sample(mean, log_std, generator)

@@ -430,6 +430,7 @@ class Rig:
         sign_flip_probability: float = 0.0,
         tripped_sign_flip_probability: float = 0.0,
         grasp_lateral_flip_probability: float = 0.0,
+        tripped_type_avoid_probability: float = 0.0,
     ) -> None:
         self.world = world or World()
         self.robot = make_robot(self.world)
@@ -466,6 +467,7 @@ class Rig:
                 sign_flip_probability=sign_flip_probability,
                 tripped_sign_flip_probability=tripped_sign_flip_probability,
                 grasp_lateral_flip_probability=grasp_lateral_flip_probability,
+                tripped_type_avoid_probability=tripped_type_avoid_probability,
             ),
             on_progress=self.progress.append,
         )

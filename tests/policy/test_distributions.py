@@ -13,6 +13,7 @@ from agent.policy.distributions import (
     categorical_log_prob_terms,
     clipped_atanh,
     floored_categorical_sample,
+    redrawn_away_from,
     sign_flipped,
     squashed_log_prob,
     squashed_log_prob_terms,
@@ -136,3 +137,18 @@ def test_a_sign_flip_keeps_magnitudes_and_flips_about_its_share() -> None:
     assert sign_flipped(values, 0.0, None) is values
     with pytest.raises(ValueError, match="probability"):
         sign_flipped(values, 1.5, None)
+
+
+def test_a_redraw_away_from_a_tripped_type_takes_the_others_in_their_proportions() -> None:
+    # Step 0 drew type 2 everywhere; q = (0.2, 0.6, 0.2): redrawn, types 0 and 1 come 1 : 3.
+    probs = torch.tensor([[[0.2, 0.6, 0.2], [0.1, 0.1, 0.8]]]).expand(20000, 2, 3)
+    types = torch.full((20000, 2), 2, dtype=torch.int64)
+    out = redrawn_away_from(types, probs, [(0, 2), (5, 0)], 1.0, torch.Generator().manual_seed(3))
+    assert torch.equal(out[:, 1], types[:, 1])  # the other step, and a step past N, untouched
+    shares = torch.bincount(out[:, 0], minlength=3).double() / 20000
+    assert shares.tolist() == pytest.approx([0.25, 0.75, 0.0], abs=0.01)
+    some = redrawn_away_from(types, probs, [(0, 2)], 0.4, torch.Generator().manual_seed(4))
+    assert float((some[:, 0] != 2).double().mean()) == pytest.approx(0.4, abs=0.01)
+    assert torch.equal(redrawn_away_from(types, probs, [(0, 2)], 0.0, None), types)
+    with pytest.raises(ValueError, match="probability"):
+        redrawn_away_from(types, probs, [(0, 2)], 1.5, None)

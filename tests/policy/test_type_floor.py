@@ -103,3 +103,28 @@ def test_a_lateral_flip_moves_the_grasp_to_the_handles_other_end_only(sure_polic
     always = [sure_policy.sample(IMAGE, seed=k, widen=Widening(grasp_lateral_flip=1.0)) for k in range(20)]
     own_laterals = [sure_policy.sample(IMAGE, seed=k).grasp_offset[1] for k in range(20)]
     assert [w.grasp_offset[1] for w in always] == [-y for y in own_laterals]
+
+
+def test_a_type_that_tripped_at_its_step_is_drawn_again_from_the_others(sure_policy: Policy) -> None:
+    # The sure policy draws OPEN at both steps; a trip cut OPEN short at step 0: with 1 step 0 is never
+    # OPEN (UNLOCK and ROTATE, each about half), step 1 is untouched; with 0.5 about half are redrawn.
+    tripped = ((0, PrimitiveType.OPEN, 1.0),)
+    always = [
+        sure_policy.sample(IMAGE, seed=k, widen=Widening(tripped=tripped, tripped_type_avoid=1.0))
+        for k in range(100)
+    ]
+    first = Counter(s.types[0] for s in always)
+    assert first[PrimitiveType.OPEN] == 0
+    assert 30 <= first[PrimitiveType.UNLOCK] <= 70
+    assert all(s.types[1] is PrimitiveType.OPEN for s in always)
+    assert max(s.log_prob_types for s in always) < -7.0  # pi's own log-probability of the drawn types
+    half = [
+        sure_policy.sample(IMAGE, seed=k, widen=Widening(tripped=tripped, tripped_type_avoid=0.5)).types[0]
+        for k in range(200)
+    ]
+    assert 70 <= sum(t is not PrimitiveType.OPEN for t in half) <= 130
+    again = [
+        sure_policy.sample(IMAGE, seed=k, widen=Widening(tripped=tripped, tripped_type_avoid=1.0))
+        for k in range(100)
+    ]
+    assert again == always  # seeded: a resumed run draws the same
