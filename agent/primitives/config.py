@@ -63,8 +63,9 @@ class PrimitiveConfig:
     # (`agent.trials.handle_arc`) in straight chords of at most this angle, where one straight line
     # to where the hook held the closed handle strays from the arc by r (1 - cos(phi / 2)): 12 cm for
     # a 0.58 m leaf opened 1.3 rad, which the hook's play cannot take up (issue 21: gen:C:2021 tripped
-    # joint 5). 0: one straight line, as a slide's. Measured in docs/experiments.md.
-    close_leaf_chord_rad: float = bounded(0.0, 0.0, 1.6, "rad", "a leaf's whole opening is one chord")
+    # joint 5). 0: one straight line, as a slide's. 0.6 by its rule (docs/experiments.md): after the
+    # expert's openings every category closed as before with no trips, on 20 objects and 8 fresh ones.
+    close_leaf_chord_rad: float = bounded(0.6, 0.0, 1.6, "rad", "a leaf's whole opening is one chord")
     arm_speed: float = positive(0.2, XARM_MAX_TCP_SPEED, "m/s", _ARM_TCP)  # while reaching
     arm_turn_rate: float = positive(1.0, XARM_MAX_JOINT_SPEED, "rad/s", _ARM_TURN)  # while reaching
     arm_gain: float = positive(4.0, 20.0, "1/s", _GAIN)
