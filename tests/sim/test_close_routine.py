@@ -119,3 +119,18 @@ def test_the_close_offset_is_the_trials_own_but_on_a_slides_line_target() -> Non
     off = PrimitiveExecutor(PrimitiveConfig(close_slide_min_depth=-1.0))
     assert off._close_offset(plan, line) == same  # -1: the trial's own g
     assert PrimitiveConfig().close_slide_min_depth == 0.5  # the default, by its rule
+
+
+@pytest.mark.parametrize("chord_rad", [0.0, 0.6], ids=["one-straight-line", "chords"])
+def test_a_leaf_opened_past_1_3_rad_is_driven_back_round_its_hinge_without_a_trip(chord_rad: float) -> None:
+    # gen:C:2021 (a 0.58 m leaf) opens 1.39 rad at seed 0; one straight line back strays 12 cm from the
+    # handle's arc and trips joint 5, chords of 0.6 rad bring the leaf back with no trip (issue 21).
+    config = load_config(ROOT / "harness/experiments/perception.toml")
+    primitives = dataclasses.replace(config.primitives, close_leaf_chord_rad=chord_rad)
+    trial = close_after_expert(
+        "gen:C:2021", seed=0, config=dataclasses.replace(config, primitives=primitives)
+    )
+    assert trial.reward == 1, trial
+    assert trial.opening > 1.3, trial
+    assert trial.closed_after, trial  # by the script or, after it, the operator
+    assert trial.close_trips == (0 if chord_rad else 2), trial
