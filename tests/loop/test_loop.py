@@ -371,12 +371,30 @@ def test_a_trip_while_resuming_after_a_lost_trial_is_noted_on_the_next_trial(rig
     assert resumed.reward_source == "sim"  # noted, not punished: the trip was not this trial's
 
 
-def test_a_direction_that_tripped_is_handed_to_the_next_iterations_draws(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("setting", "handed", "noted", "not_noted"),
+    [
+        (
+            {"tripped_sign_flip_probability": 0.8},
+            {"tripped_flip": 0.8},
+            "tripped directions (step 0 OPEN",
+            "tripped types",
+        ),
+        (
+            {"tripped_type_avoid_probability": 0.5},
+            {"tripped_type_avoid": 0.5},
+            "tripped types (step 0 OPEN",
+            "tripped directions",
+        ),
+    ],
+    ids=["signs-flipped", "types-drawn-again"],
+)
+def test_what_tripped_is_handed_to_the_next_iterations_draws(
+    tmp_path: Path, setting: dict[str, float], handed: dict[str, float], noted: str, not_noted: str
+) -> None:
     # Iteration 0: both trials trip in their first primitive (OPEN with the sign each drew); the
-    # draws of iteration 1 get those (step, type, sign) with tripped_sign_flip_probability.
-    rig = Rig(
-        tmp_path / "run", iterations=2, rollouts=2, reward="terminal", tripped_sign_flip_probability=0.8
-    )
+    # draws of iteration 1 get those (step, type, sign) with the tripped flip or the type's redraw.
+    rig = Rig(tmp_path / "run", iterations=2, rollouts=2, reward="terminal", **setting)
     plain_execute = rig.executor.execute
 
     def tripping(robot, action, target):  # type: ignore[no-untyped-def]
@@ -398,38 +416,8 @@ def test_a_direction_that_tripped_is_handed_to_the_next_iterations_draws(tmp_pat
         )
     )
     assert rig.policy.widenings[:2] == [NO_WIDENING] * 2
-    assert rig.policy.widenings[2:] == [Widening(tripped=expected, tripped_flip=0.8)] * 2
-    noted = [" ".join(r.notes) for r in rig.store.load_trials(range(2, 4))]
-    assert all("tripped directions (step 0 OPEN" in n and "with 0.8" in n for n in noted)
-
-
-def test_a_type_that_tripped_is_handed_to_the_next_iterations_draws_alone(tmp_path: Path) -> None:
-    # As above with tripped_type_avoid_probability alone: the same (step, type, sign), no flips.
-    rig = Rig(
-        tmp_path / "run", iterations=2, rollouts=2, reward="terminal", tripped_type_avoid_probability=0.5
-    )
-    plain_execute = rig.executor.execute
-
-    def tripping(robot, action, target):  # type: ignore[no-untyped-def]
-        result = plain_execute(robot, action, target)
-        if rig.executor.calls <= 2:  # the first primitive cut short: only the grasp was timed
-            event = SafetyEvent(robot.clock.now_ns(), "joint current over threshold", 5, 6.2, 6.0)
-            result = dataclasses.replace(result, safety_event=event, timings=(PhaseTiming("grasp", 1.0),))
-        return result
-
-    rig.executor.execute = tripping  # type: ignore[method-assign]
-    rig.answers.write("0\n0\n0\n0\n")
-    rig.answers.seek(0)
-    rig.loop.run()
-    first = rig.store.load_trials(range(2))
-    assert all(r.safety_events for r in first)
-    expected = tuple(
-        dict.fromkeys(
-            (0, PrimitiveType.OPEN, math.copysign(1.0, r.action.params[0])) for r in first if r.action
-        )
-    )
-    assert rig.policy.widenings[:2] == [NO_WIDENING] * 2
-    assert rig.policy.widenings[2:] == [Widening(tripped=expected, tripped_type_avoid=0.5)] * 2
-    noted = [" ".join(r.notes) for r in rig.store.load_trials(range(2, 4))]
-    assert all("tripped types (step 0 OPEN" in n and "drawn again with 0.5" in n for n in noted)
-    assert not any("tripped directions" in n for n in noted)
+    assert rig.policy.widenings[2:] == [Widening(tripped=expected, **handed)] * 2
+    notes = [" ".join(r.notes) for r in rig.store.load_trials(range(2, 4))]
+    value = next(iter(handed.values()))
+    assert all(noted in n and f"with {value:g}" in n for n in notes)
+    assert not any(not_noted in n for n in notes)
