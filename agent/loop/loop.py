@@ -623,8 +623,8 @@ class AdaptationLoop:
 
     def _widening(self, store: TrialStore, iteration: int) -> Widening:
         """The configured widening (`type_exploration_floor`, `sign_flip_probability`,
-        `grasp_lateral_flip_probability`, and the directions that tripped with
-        `tripped_sign_flip_probability`) if no trial of the iteration before
+        `grasp_lateral_flip_probability`, and what tripped, with `tripped_sign_flip_probability` and
+        `tripped_type_avoid_probability`) if no trial of the iteration before
         `iteration` earned R > 0, else none (read from the durable records, so a resumed run draws as
         the first try would have)."""
         cfg = self.config

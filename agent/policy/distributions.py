@@ -31,17 +31,23 @@ def categorical_sample(logits: torch.Tensor, generator: torch.Generator | None) 
     return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
 
 
+def floored_probabilities(logits: torch.Tensor, floor: float) -> torch.Tensor:
+    """`q = (1 - eps) softmax(logits) + eps / K` per step; (B, N, K) -> (B, N, K)."""
+    if not 0.0 <= floor <= 1.0:
+        raise ValueError(f"floor = {floor}: expected in [0, 1]")
+    return (1.0 - floor) * F.softmax(logits, dim=-1) + floor / logits.shape[-1]  # q_ik
+
+
 def floored_categorical_sample(
     logits: torch.Tensor, floor: float, generator: torch.Generator | None
 ) -> torch.Tensor:
-    """One index per step from `q = (1 - eps) softmax(logits) + eps / K`; (B, N, K) -> (B, N) int64.
+    """One index per step from `q = (1 - eps) softmax(logits) + eps / K` (`floored_probabilities`);
+    (B, N, K) -> (B, N) int64.
 
     The behaviour of a widened search: every type keeps probability at least eps / K, however sure
     softmax(logits) is. It draws from q, not from pi; eps = 0 is `categorical_sample`.
     """
-    if not 0.0 <= floor <= 1.0:
-        raise ValueError(f"floor = {floor}: expected in [0, 1]")
-    probs = (1.0 - floor) * F.softmax(logits, dim=-1) + floor / logits.shape[-1]  # q_ik
+    probs = floored_probabilities(logits, floor)
     flat = probs.reshape(-1, probs.shape[-1])
     return torch.multinomial(flat, 1, generator=generator).reshape(probs.shape[:-1])
 

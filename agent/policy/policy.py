@@ -17,6 +17,7 @@ from agent.policy.distributions import (
     categorical_log_prob_terms,
     categorical_sample,
     floored_categorical_sample,
+    floored_probabilities,
     redrawn_away_from,
     sign_flipped,
     signed_log_prob_terms,
@@ -133,7 +134,7 @@ class Policy:
         else:  # the paper's draw, kept apart so that seeded runs without a floor stay as they were
             types = categorical_sample(logits, generator)
         if widen.avoids_tripped_types:  # a type a trip cut short at that step: another, likelier
-            q = (1.0 - widen.type_floor) * torch.softmax(logits, dim=-1) + widen.type_floor / logits.shape[-1]
+            q = floored_probabilities(logits, widen.type_floor)  # what the types were drawn from
             avoid = [(step, int(kind)) for step, kind, _ in widen.tripped]
             types = redrawn_away_from(types, q, avoid, widen.tripped_type_avoid, generator)
         mean, log_std, sign_logit = self.network.action_distribution(features, types.to(self.device))
