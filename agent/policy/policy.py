@@ -135,7 +135,8 @@ class Policy:
             types = categorical_sample(logits, generator)
         if widen.avoids_tripped_types:  # a type a trip cut short at that step: another, likelier
             q = floored_probabilities(logits, widen.type_floor)  # what the types were drawn from
-            avoid = [(step, int(kind)) for step, kind, _ in widen.tripped]
+            # one redraw per (step, type): a type that tripped with both signs is one entry, not two
+            avoid = list(dict.fromkeys((step, int(kind)) for step, kind, _ in widen.tripped))
             types = redrawn_away_from(types, q, avoid, widen.tripped_type_avoid, generator)
         mean, log_std, sign_logit = self.network.action_distribution(features, types.to(self.device))
         mean, log_std = mean.cpu(), log_std.cpu()

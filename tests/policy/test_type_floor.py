@@ -123,6 +123,12 @@ def test_a_type_that_tripped_at_its_step_is_drawn_again_from_the_others(sure_pol
         for k in range(200)
     ]
     assert 70 <= sum(t is not PrimitiveType.OPEN for t in half) <= 130
+    both_signs = ((0, PrimitiveType.OPEN, 1.0), (0, PrimitiveType.OPEN, -1.0))
+    half_again = [
+        sure_policy.sample(IMAGE, seed=k, widen=Widening(tripped=both_signs, tripped_type_avoid=0.5)).types[0]
+        for k in range(200)
+    ]
+    assert half_again == half  # tripped with both signs: still one redraw with 0.5, not two
     again = [
         sure_policy.sample(IMAGE, seed=k, widen=Widening(tripped=tripped, tripped_type_avoid=1.0))
         for k in range(100)
